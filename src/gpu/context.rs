@@ -1,0 +1,238 @@
+//! The GPU context: a wgpu device and queue, either created here (best adapter, its own limits) or
+//! handed over by the application, plus the helpers every stage uses (shader modules, read-back).
+
+use std::sync::Arc;
+
+use crate::error::{Error, Result};
+
+/// A device and queue with what fidnet needs to know about them.
+#[derive(Clone, Debug)]
+pub struct GpuContext {
+    /// The device all buffers and pipelines are created on.
+    pub device: wgpu::Device,
+    /// The queue work is submitted to.
+    pub queue: wgpu::Queue,
+    /// Adapter name, driver, backend (for reports); `None` when the application gave only a device.
+    pub adapter_info: Option<wgpu::AdapterInfo>,
+    /// The device's limits (fidnet splits or shrinks what does not fit them).
+    pub limits: wgpu::Limits,
+    /// The device's features (f16, timestamps).
+    pub features: wgpu::Features,
+}
+
+/// Features fidnet uses when the adapter has them; none is required.
+pub fn wanted_features() -> wgpu::Features {
+    wgpu::Features::SHADER_F16
+        | wgpu::Features::TIMESTAMP_QUERY
+        | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS
+        | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES
+}
+
+fn adapter_rank(t: wgpu::DeviceType) -> u32 {
+    match t {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 3,
+        wgpu::DeviceType::Cpu => 4,
+    }
+}
+
+/// Every adapter wgpu finds on this machine.
+pub fn list_adapters() -> Vec<wgpu::AdapterInfo> {
+    let instance = new_instance();
+    pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+        .iter()
+        .map(|a| a.get_info())
+        .collect()
+}
+
+fn new_instance() -> wgpu::Instance {
+    wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env())
+}
+
+impl GpuContext {
+    /// Opens the best adapter: the one whose name contains `name_filter` (case-insensitive; else the
+    /// `WGPU_ADAPTER_NAME` variable), otherwise a discrete GPU before an integrated one before a CPU
+    /// rasteriser such as lavapipe. The device gets the adapter's own limits.
+    pub fn new(name_filter: Option<&str>) -> Result<GpuContext> {
+        let instance = new_instance();
+        let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+        let filter = name_filter
+            .map(str::to_string)
+            .or_else(|| std::env::var("WGPU_ADAPTER_NAME").ok())
+            .map(|s| s.to_lowercase());
+        let mut candidates: Vec<wgpu::Adapter> = adapters
+            .into_iter()
+            .filter(|a| {
+                let name = a.get_info().name.to_lowercase();
+                filter.as_ref().is_none_or(|f| name.contains(f))
+            })
+            .collect();
+        candidates.sort_by_key(|a| adapter_rank(a.get_info().device_type));
+        let adapter = candidates.into_iter().next().ok_or_else(|| {
+            Error::NoAdapter(match &filter {
+                Some(f) => format!(
+                    "no adapter whose name contains '{f}' (see `fidnet bench --list-adapters`)"
+                ),
+                None => "wgpu found no adapter (install a Vulkan driver, e.g. mesa-vulkan-drivers)"
+                    .into(),
+            })
+        })?;
+        Self::from_adapter(&adapter)
+    }
+
+    /// Opens a device on `adapter` with its limits and the wanted features it has.
+    pub fn from_adapter(adapter: &wgpu::Adapter) -> Result<GpuContext> {
+        let features = adapter.features() & wanted_features();
+        let limits = adapter.limits();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("fidnet"),
+            required_features: features,
+            required_limits: limits.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|e| Error::NoAdapter(format!("request_device failed: {e}")))?;
+        Ok(GpuContext {
+            adapter_info: Some(adapter.get_info()),
+            limits: device.limits(),
+            features: device.features(),
+            device,
+            queue,
+        })
+    }
+
+    /// Wraps the application's device and queue; fidnet works within whatever limits and features the
+    /// application requested.
+    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue) -> GpuContext {
+        GpuContext {
+            limits: device.limits(),
+            features: device.features(),
+            adapter_info: None,
+            device,
+            queue,
+        }
+    }
+
+    /// True when the adapter is a CPU rasteriser (lavapipe, WARP, SwiftShader).
+    pub fn is_cpu_adapter(&self) -> bool {
+        self.adapter_info
+            .as_ref()
+            .is_some_and(|i| i.device_type == wgpu::DeviceType::Cpu)
+    }
+
+    /// A one-line description: name, driver, backend.
+    pub fn describe(&self) -> String {
+        match &self.adapter_info {
+            Some(i) => format!(
+                "{} ({:?}, {:?}, driver {} {})",
+                i.name, i.device_type, i.backend, i.driver, i.driver_info
+            ),
+            None => "application-provided device".into(),
+        }
+    }
+
+    /// Creates a shader module from WGSL source.
+    pub fn shader(&self, label: &str, source: &str) -> wgpu::ShaderModule {
+        self.device
+            .create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(label),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            })
+    }
+
+    /// A compute pipeline with an automatically derived layout.
+    pub fn pipeline(
+        &self,
+        label: &str,
+        module: &wgpu::ShaderModule,
+        entry: &str,
+        constants: &[(&str, f64)],
+    ) -> wgpu::ComputePipeline {
+        self.device
+            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(label),
+                layout: None,
+                module,
+                entry_point: Some(entry),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants,
+                    zero_initialize_workgroup_memory: false,
+                },
+                cache: None,
+            })
+    }
+
+    /// A storage buffer of `size` bytes (at least 4).
+    pub fn storage_buffer(
+        &self,
+        label: &str,
+        size: u64,
+        extra: wgpu::BufferUsages,
+    ) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: size.max(4).next_multiple_of(4),
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_DST
+                | wgpu::BufferUsages::COPY_SRC
+                | extra,
+            mapped_at_creation: false,
+        })
+    }
+
+    /// Copies `size` bytes of `buffer` (which needs COPY_SRC) back to the CPU and waits.
+    pub fn read_buffer<T: bytemuck::Pod>(
+        &self,
+        buffer: &wgpu::Buffer,
+        offset: u64,
+        size: u64,
+    ) -> Result<Vec<T>> {
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("fidnet readback"),
+            size: size.max(4),
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("readback"),
+            });
+        enc.copy_buffer_to_buffer(buffer, offset, &staging, 0, size);
+        self.queue.submit(Some(enc.finish()));
+        self.map_and_read(&staging, size)
+    }
+
+    /// Maps a MAP_READ buffer that the queue has finished writing and returns its first `size` bytes.
+    pub fn map_and_read<T: bytemuck::Pod>(
+        &self,
+        staging: &wgpu::Buffer,
+        size: u64,
+    ) -> Result<Vec<T>> {
+        let slice = staging.slice(..size);
+        let status = Arc::new(std::sync::Mutex::new(None));
+        let s2 = status.clone();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            *s2.lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::Gpu(format!("poll failed: {e}")))?;
+        match status.lock().unwrap_or_else(|p| p.into_inner()).take() {
+            Some(Ok(())) => {}
+            Some(Err(e)) => return Err(Error::Gpu(format!("buffer mapping failed: {e}"))),
+            None => return Err(Error::Gpu("buffer mapping did not complete".into())),
+        }
+        let data = {
+            let view = slice
+                .get_mapped_range()
+                .map_err(|e| Error::Gpu(format!("mapped range: {e:?}")))?;
+            bytemuck::pod_collect_to_vec(&view)
+        };
+        staging.unmap();
+        Ok(data)
+    }
+}

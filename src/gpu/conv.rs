@@ -1,0 +1,682 @@
+//! GPU convolution (`shaders/conv.wgsl`): 1×1 (pad 0) and 3×3 (pad 1) kernels, stride 1 or 2, as an
+//! implicit GEMM with a fused epilogue (bias, residual, LeakyReLU, accumulate), on channel-blocked
+//! C4HW4 tensors. CPU twin: [`crate::cpu::conv::conv2d`] plus `add_inplace` / `leaky_relu_inplace`.
+//!
+//! Everything that can be made ahead of time is: [`ConvPipelines`] once per device and precision,
+//! [`ConvWeights`] once per layer, [`ConvCall`] (bind group, uniform buffer, grid) once per layer and
+//! buffer assignment, so that a frame only records `set_pipeline` / `set_bind_group` / `dispatch`.
+//!
+//! Tensors larger than one storage binding are held as several buffers ("chunks"), each a contiguous
+//! range of channel blocks. A conv over a chunked input is one call per input chunk, all but the first
+//! with `accumulate`, and only the last with `epilogue` (bias, residual, activation); a chunked output
+//! is one call per output chunk (`out_channels`).
+//!
+//! Kernel design (details in the shader's header): workgroup tile 128 output pixels × 128 output
+//! channels, 256 invocations with an 8-pixel × 8-channel register tile each (64 accumulators: 16
+//! workgroup-memory vec4 reads feed 256 FMAs), K-steps of 8 (two input channel blocks of one tap),
+//! A and B step tiles double-buffered in exactly the 16 KiB WebGPU default (one barrier per step).
+//! 128 output channels is FIDNet's backbone width, so the dominant 3×3 layers read each input patch
+//! once; the 64×2048 image gives 1024 workgroups per layer, several waves on any current GPU.
+
+use bytemuck::{Pod, Zeroable};
+use wgpu::util::DeviceExt;
+
+use crate::cpu::conv::conv_out_size;
+use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
+
+/// The WGSL source (f32 variant); see [`shader_source`] for the f16 one.
+const SHADER: &str = include_str!("../../shaders/conv.wgsl");
+
+/// The f32 activation alias line the f16 variant replaces.
+const ALIAS_F32: &str = "alias ActVec = vec4<f32>;";
+
+/// Output pixels per workgroup tile (must match `BM` in the shader).
+pub const TILE_PIXELS: usize = 128;
+/// Output channels per workgroup tile (32 channel blocks; must match `BNB` in the shader).
+pub const TILE_CHANNELS: usize = 128;
+
+/// How activations are stored on the GPU.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Precision {
+    /// `vec4<f32>` activations.
+    F32,
+    /// `vec4<f16>` activations (needs `Features::SHADER_F16`); products and sums are still f32, and
+    /// weights and bias stay f32 (they are small and read from cache, so f16 would only cost
+    /// accuracy). Partial sums between accumulate calls are rounded to f16.
+    F16,
+}
+
+impl Precision {
+    /// Bytes of one stored element (a vec4 of 4 channels of one pixel).
+    pub fn element_bytes(self) -> u64 {
+        match self {
+            Precision::F32 => 16,
+            Precision::F16 => 8,
+        }
+    }
+}
+
+/// The WGSL source of the conv kernel for `precision` (the f16 variant enables `f16` and stores
+/// activations as `vec4<f16>`).
+pub fn shader_source(precision: Precision) -> String {
+    match precision {
+        Precision::F32 => SHADER.to_string(),
+        Precision::F16 => {
+            assert!(
+                SHADER.contains(ALIAS_F32),
+                "conv.wgsl lost its ActVec alias"
+            );
+            format!(
+                "enable f16;\n{}",
+                SHADER.replace(ALIAS_F32, "alias ActVec = vec4<f16>;")
+            )
+        }
+    }
+}
+
+/// The override constants of the specialisation for `kernel` × `stride`.
+pub fn specialisation(kernel: usize, stride: usize) -> [(&'static str, f64); 2] {
+    [("KSIZE", kernel as f64), ("STRIDE", stride as f64)]
+}
+
+/// Planar `[C][H][W]` → C4HW4 (`[⌈C/4⌉][H][W][4]`, zero channels appended up to a multiple of 4).
+pub fn to_blocked(chw: &[f32], c: usize, h: usize, w: usize) -> Vec<f32> {
+    assert_eq!(chw.len(), c * h * w, "to_blocked: size");
+    let hw = h * w;
+    let mut out = vec![0.0f32; c.div_ceil(4) * hw * 4];
+    for ch in 0..c {
+        let (b, j) = (ch / 4, ch % 4);
+        let plane = &chw[ch * hw..(ch + 1) * hw];
+        for (p, &v) in plane.iter().enumerate() {
+            out[(b * hw + p) * 4 + j] = v;
+        }
+    }
+    out
+}
+
+/// C4HW4 → planar `[C][H][W]` (padding channels dropped).
+pub fn from_blocked(blocked: &[f32], c: usize, h: usize, w: usize) -> Vec<f32> {
+    let hw = h * w;
+    assert!(
+        blocked.len() >= c.div_ceil(4) * hw * 4,
+        "from_blocked: size"
+    );
+    let mut out = vec![0.0f32; c * hw];
+    for ch in 0..c {
+        let (b, j) = (ch / 4, ch % 4);
+        for p in 0..hw {
+            out[ch * hw + p] = blocked[(b * hw + p) * 4 + j];
+        }
+    }
+    out
+}
+
+/// Bytes of a C4HW4 tensor of `c` channels (padded to a multiple of 4) and `h`×`w` pixels.
+pub fn activation_bytes(precision: Precision, c: usize, h: usize, w: usize) -> u64 {
+    (c.div_ceil(4) * h * w) as u64 * precision.element_bytes()
+}
+
+/// A storage buffer holding the C4HW4 data `blocked` (f32 values, converted for `precision`).
+pub fn upload_blocked(
+    ctx: &GpuContext,
+    label: &str,
+    precision: Precision,
+    blocked: &[f32],
+) -> wgpu::Buffer {
+    let usage =
+        wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC;
+    let bytes: Vec<u8> = match precision {
+        Precision::F32 => bytemuck::cast_slice(blocked).to_vec(),
+        Precision::F16 => {
+            let h: Vec<half::f16> = blocked.iter().map(|&v| half::f16::from_f32(v)).collect();
+            bytemuck::cast_slice(&h).to_vec()
+        }
+    };
+    ctx.device
+        .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents: &bytes,
+            usage,
+        })
+}
+
+/// Reads the first `floats` values (f32 or f16, returned as f32) of a C4HW4 buffer back.
+pub fn read_blocked(
+    ctx: &GpuContext,
+    precision: Precision,
+    buffer: &wgpu::Buffer,
+    floats: usize,
+) -> Result<Vec<f32>> {
+    match precision {
+        Precision::F32 => ctx.read_buffer::<f32>(buffer, 0, floats as u64 * 4),
+        Precision::F16 => {
+            let h: Vec<half::f16> =
+                ctx.read_buffer(buffer, 0, (floats as u64 * 2).next_multiple_of(4))?;
+            Ok(h[..floats].iter().map(|v| v.to_f32()).collect())
+        }
+    }
+}
+
+/// The conv kernel's four specialisations (1×1 / 3×3 × stride 1 / 2) for one precision, with their
+/// shared bind-group layout. Create once per device and precision.
+#[derive(Debug)]
+pub struct ConvPipelines {
+    precision: Precision,
+    layout: wgpu::BindGroupLayout,
+    /// Indexed by [`pipeline_index`].
+    pipelines: Vec<wgpu::ComputePipeline>,
+}
+
+/// The uniform block of one dispatch (mirrors `Params` in the shader).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+struct Params {
+    in_h: u32,
+    in_w: u32,
+    out_h: u32,
+    out_w: u32,
+    in_blocks: u32,
+    in_block0: u32,
+    w_blocks: u32,
+    w_cols: u32,
+    out_block0: u32,
+    out_blocks: u32,
+    m_tiles: u32,
+    grid_y: u32,
+    flags: u32,
+    k_steps: u32,
+    pairs: u32,
+    _pad: u32,
+}
+
+const FLAG_ACCUMULATE: u32 = 1;
+const FLAG_EPILOGUE: u32 = 2;
+const FLAG_RESIDUAL: u32 = 4;
+const FLAG_LEAKY: u32 = 8;
+
+fn pipeline_index(kernel: usize, stride: usize) -> usize {
+    usize::from(kernel == 3) * 2 + usize::from(stride == 2)
+}
+
+/// The first `size` bytes of `buffer` as a binding.
+fn range(buffer: &wgpu::Buffer, size: u64) -> wgpu::BindingResource<'_> {
+    wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+        buffer,
+        offset: 0,
+        size: wgpu::BufferSize::new(size),
+    })
+}
+
+fn invalid(msg: impl Into<String>) -> Error {
+    Error::InvalidSetting(format!("conv: {}", msg.into()))
+}
+
+/// Layer weights packed for the kernel, and the bias.
+///
+/// Packing: a row-major matrix of `k²·⌈cin/4⌉·4` rows × `⌈cout/4⌉` vec4 columns, row
+/// `(tap·⌈cin/4⌉ + ci/4)·4 + ci%4` (tap = ky·k + kx), column `co/4`, lane `co%4`; zero for padding
+/// channels. The bias is `⌈cout/4⌉` vec4 (zeros when the layer has none). Both are f32.
+#[derive(Debug)]
+pub struct ConvWeights {
+    precision: Precision,
+    cin: usize,
+    cout: usize,
+    kernel: usize,
+    weights: wgpu::Buffer,
+    bias: wgpu::Buffer,
+}
+
+impl ConvWeights {
+    /// Packs OIHW `weight_oihw` (`[cout][cin][k][k]`) and `bias` (`[cout]`, or none) and uploads them.
+    pub fn upload(
+        ctx: &GpuContext,
+        precision: Precision,
+        weight_oihw: &[f32],
+        bias: Option<&[f32]>,
+        cout: usize,
+        cin: usize,
+        kernel: usize,
+    ) -> Result<Self> {
+        if kernel != 1 && kernel != 3 {
+            return Err(invalid(format!("kernel {kernel} (only 1 and 3)")));
+        }
+        if cin == 0 || cout == 0 {
+            return Err(invalid("zero channels"));
+        }
+        if weight_oihw.len() != cout * cin * kernel * kernel {
+            return Err(invalid(format!(
+                "weight has {} values, expected {cout}×{cin}×{kernel}×{kernel}",
+                weight_oihw.len()
+            )));
+        }
+        if let Some(b) = bias {
+            if b.len() != cout {
+                return Err(invalid(format!(
+                    "bias has {} values, expected {cout}",
+                    b.len()
+                )));
+            }
+        }
+        let packed = pack_weights(weight_oihw, cout, cin, kernel);
+        let mut b = vec![0.0f32; cout.div_ceil(4) * 4];
+        if let Some(src) = bias {
+            b[..cout].copy_from_slice(src);
+        }
+        let usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
+        let weights = ctx
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("conv weights"),
+                contents: bytemuck::cast_slice(&packed),
+                usage,
+            });
+        let bias = ctx
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("conv bias"),
+                contents: bytemuck::cast_slice(&b),
+                usage,
+            });
+        Ok(ConvWeights {
+            precision,
+            cin,
+            cout,
+            kernel,
+            weights,
+            bias,
+        })
+    }
+
+    /// Input channels of the layer.
+    pub fn cin(&self) -> usize {
+        self.cin
+    }
+
+    /// Output channels of the layer.
+    pub fn cout(&self) -> usize {
+        self.cout
+    }
+
+    /// Kernel size (1 or 3).
+    pub fn kernel(&self) -> usize {
+        self.kernel
+    }
+}
+
+/// OIHW → the packed layout described at [`ConvWeights`] (as f32 values).
+pub fn pack_weights(weight_oihw: &[f32], cout: usize, cin: usize, kernel: usize) -> Vec<f32> {
+    let (cbw, cols) = (cin.div_ceil(4), cout.div_ceil(4) * 4);
+    let taps = kernel * kernel;
+    let mut packed = vec![0.0f32; taps * cbw * 4 * cols];
+    for co in 0..cout {
+        for ci in 0..cin {
+            for tap in 0..taps {
+                let row = (tap * cbw + ci / 4) * 4 + ci % 4;
+                packed[row * cols + co] = weight_oihw[(co * cin + ci) * taps + tap];
+            }
+        }
+    }
+    packed
+}
+
+/// One conv dispatch over one input chunk into one output chunk.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvArgs<'a> {
+    /// C4HW4 input chunk: channels `in_channels.0 ..` of the layer input, `⌈count/4⌉` blocks.
+    pub input: &'a wgpu::Buffer,
+    /// `(first, count)` input channels held by `input`; `first` is a multiple of 4 and `count` is
+    /// too unless the chunk ends at the layer's last input channel.
+    pub in_channels: (usize, usize),
+    /// Input height.
+    pub in_h: usize,
+    /// Input width.
+    pub in_w: usize,
+    /// C4HW4 output chunk starting at output channel `out_channels.0`.
+    pub output: &'a wgpu::Buffer,
+    /// `(first, count)` output channels this call computes; `first` is a multiple of 4.
+    pub out_channels: (usize, usize),
+    /// Added (with the epilogue) to the result: a C4HW4 tensor laid out like `output`. Must not be
+    /// `output` itself (use `accumulate` for that).
+    pub residual: Option<&'a wgpu::Buffer>,
+    /// 1 or 2.
+    pub stride: usize,
+    /// LeakyReLU(0.01) as the last step of the epilogue.
+    pub leaky: bool,
+    /// `output += result` instead of `output = result`.
+    pub accumulate: bool,
+    /// Apply bias, then `residual` and `leaky` (set on the last call of a chunked input only).
+    pub epilogue: bool,
+}
+
+/// A prepared dispatch: bind group, uniform buffer and grid. Encoding it records three commands.
+#[derive(Debug)]
+pub struct ConvCall {
+    pipeline: wgpu::ComputePipeline,
+    bind_group: wgpu::BindGroup,
+    /// Kept alive for the bind group.
+    _uniform: wgpu::Buffer,
+    groups: [u32; 3],
+    flops: u64,
+    out_h: usize,
+    out_w: usize,
+}
+
+impl ConvCall {
+    /// Records the dispatch into `pass`.
+    pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, &self.bind_group, &[]);
+        pass.dispatch_workgroups(self.groups[0], self.groups[1], self.groups[2]);
+    }
+
+    /// Useful floating-point operations of this dispatch (2·M·N·K of its chunk).
+    pub fn flops(&self) -> u64 {
+        self.flops
+    }
+
+    /// Output size `(height, width)`.
+    pub fn out_size(&self) -> (usize, usize) {
+        (self.out_h, self.out_w)
+    }
+
+    /// Workgroup grid `[x (channel tiles), y, z (pixel tiles)]`.
+    pub fn workgroups(&self) -> [u32; 3] {
+        self.groups
+    }
+}
+
+impl ConvPipelines {
+    /// Compiles the four specialisations for `precision` (F16 needs `Features::SHADER_F16`).
+    ///
+    /// The module is created without wgpu's runtime checks (no index clamping, no loop-bounding
+    /// counters, which otherwise sit in the inner loop): every storage index in `conv.wgsl` is
+    /// clamped into the bound range by the shader itself, the bound ranges are validated against the
+    /// shapes in [`ConvPipelines::prepare`], workgroup indices are in range by construction, divisors
+    /// are non-zero (`out_w ≥ 1`, `KSIZE`), and every loop has a uniform finite trip count.
+    pub fn new(ctx: &GpuContext, precision: Precision) -> Result<Self> {
+        Self::build(ctx, precision, false)
+    }
+
+    /// As [`ConvPipelines::new`] but with wgpu's runtime checks left in (for debugging and for the
+    /// tests that compare both).
+    pub fn new_checked(ctx: &GpuContext, precision: Precision) -> Result<Self> {
+        Self::build(ctx, precision, true)
+    }
+
+    fn build(ctx: &GpuContext, precision: Precision, checked: bool) -> Result<Self> {
+        if precision == Precision::F16 && !ctx.features.contains(wgpu::Features::SHADER_F16) {
+            return Err(Error::NoAdapter(
+                "f16 convolution needs SHADER_F16, which this device lacks".into(),
+            ));
+        }
+        let lim = &ctx.limits;
+        if lim.max_compute_invocations_per_workgroup < 256
+            || lim.max_compute_workgroup_storage_size < 16384
+        {
+            return Err(Error::NoAdapter(
+                "conv needs 256 invocations and 16 KiB workgroup memory per workgroup".into(),
+            ));
+        }
+        let device = &ctx.device;
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let source = shader_source(precision);
+        let desc = wgpu::ShaderModuleDescriptor {
+            label: Some("conv.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(source.into()),
+        };
+        let module = if checked {
+            device.create_shader_module(desc)
+        } else {
+            // SAFETY: see `new` — all accesses are in bounds and all loops terminate by construction.
+            unsafe {
+                device.create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked())
+            }
+        };
+        let storage = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Storage { read_only },
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        };
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("conv"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: wgpu::BufferSize::new(
+                            std::mem::size_of::<Params>() as u64
+                        ),
+                    },
+                    count: None,
+                },
+                storage(1, true),
+                storage(2, true),
+                storage(3, true),
+                storage(4, true),
+                storage(5, false),
+            ],
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("conv"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let mut pipelines = Vec::with_capacity(4);
+        for (kernel, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
+            debug_assert_eq!(pipelines.len(), pipeline_index(kernel, stride));
+            let constants = specialisation(kernel, stride);
+            pipelines.push(
+                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(&format!("conv k{kernel} s{stride} {precision:?}")),
+                    layout: Some(&pipeline_layout),
+                    module: &module,
+                    entry_point: Some("main"),
+                    compilation_options: wgpu::PipelineCompilationOptions {
+                        constants: &constants,
+                        zero_initialize_workgroup_memory: false,
+                    },
+                    cache: None,
+                }),
+            );
+        }
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(Error::Gpu(format!("conv pipelines: {e}")));
+        }
+        Ok(ConvPipelines {
+            precision,
+            layout,
+            pipelines,
+        })
+    }
+
+    /// The precision these pipelines were built for.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// 2·M·N·K for a conv producing `out_h`×`out_w` pixels of `cout` channels from `cin` channels
+    /// with a `kernel`×`kernel` window.
+    pub fn flops(out_h: usize, out_w: usize, cout: usize, cin: usize, kernel: usize) -> u64 {
+        2 * (out_h * out_w) as u64 * cout as u64 * (cin * kernel * kernel) as u64
+    }
+
+    /// Validates `args` against `weights` and the buffers and creates the dispatch (uniform buffer,
+    /// bind group, grid). Do this once per layer and buffer assignment, not per frame.
+    pub fn prepare(
+        &self,
+        ctx: &GpuContext,
+        weights: &ConvWeights,
+        args: &ConvArgs,
+    ) -> Result<ConvCall> {
+        if weights.precision != self.precision {
+            return Err(invalid("weights were uploaded for another precision"));
+        }
+        let (k, s) = (weights.kernel, args.stride);
+        if s != 1 && s != 2 {
+            return Err(invalid(format!("stride {s} (only 1 and 2)")));
+        }
+        let (ci0, cin_n) = args.in_channels;
+        let (co0, cout_n) = args.out_channels;
+        if cin_n == 0
+            || ci0 % 4 != 0
+            || ci0 + cin_n > weights.cin
+            || (cin_n % 4 != 0 && ci0 + cin_n != weights.cin)
+        {
+            return Err(invalid(format!(
+                "input channels {ci0}+{cin_n} of {} (start and, unless last, count must be multiples of 4)",
+                weights.cin
+            )));
+        }
+        if cout_n == 0 || co0 % 4 != 0 || co0 + cout_n > weights.cout {
+            return Err(invalid(format!(
+                "output channels {co0}+{cout_n} of {} (start must be a multiple of 4)",
+                weights.cout
+            )));
+        }
+        if args.in_h == 0 || args.in_w == 0 {
+            return Err(invalid("empty input"));
+        }
+        if args.input == args.output || args.residual == Some(args.output) {
+            return Err(invalid(
+                "the output buffer cannot also be the input or residual (use accumulate for out += conv)",
+            ));
+        }
+        if !args.epilogue && (args.residual.is_some() || args.leaky) {
+            return Err(invalid(
+                "residual and leaky are part of the epilogue; set epilogue",
+            ));
+        }
+        let (oh, ow) = (
+            conv_out_size(args.in_h, k, s),
+            conv_out_size(args.in_w, k, s),
+        );
+        let (ihw, ohw) = (args.in_h * args.in_w, oh * ow);
+        let (in_blocks, out_blocks) = (cin_n.div_ceil(4), cout_n.div_ceil(4));
+        let elem = self.precision.element_bytes();
+        let in_bytes = (in_blocks * ihw) as u64 * elem;
+        let out_bytes = (out_blocks * ohw) as u64 * elem;
+        let max_binding = ctx.limits.max_storage_buffer_binding_size;
+        let check = |what: &str, buf: &wgpu::Buffer, need: u64| -> Result<()> {
+            if buf.size() < need {
+                return Err(invalid(format!(
+                    "{what} buffer has {} bytes, needs {need}",
+                    buf.size()
+                )));
+            }
+            if need > max_binding || need / elem > u64::from(u32::MAX) {
+                return Err(invalid(format!(
+                    "{what} needs a {need}-byte binding, over the device's {max_binding}: split it into channel chunks"
+                )));
+            }
+            Ok(())
+        };
+        check("input", args.input, in_bytes)?;
+        check("output", args.output, out_bytes)?;
+        if let Some(r) = args.residual {
+            check("residual", r, out_bytes)?;
+        }
+        let max_dim = ctx.limits.max_compute_workgroups_per_dimension as usize;
+        let m_tiles = ohw.div_ceil(TILE_PIXELS);
+        let n_tiles = out_blocks.div_ceil(TILE_CHANNELS / 4);
+        let grid_y = m_tiles.min(max_dim);
+        let grid_z = m_tiles.div_ceil(grid_y);
+        if n_tiles > max_dim || grid_z > max_dim {
+            return Err(invalid("output too large for the dispatch grid"));
+        }
+        let pairs = in_blocks.div_ceil(2);
+        let mut flags = 0;
+        if args.accumulate {
+            flags |= FLAG_ACCUMULATE;
+        }
+        if args.epilogue {
+            flags |= FLAG_EPILOGUE;
+            if args.residual.is_some() {
+                flags |= FLAG_RESIDUAL;
+            }
+            if args.leaky {
+                flags |= FLAG_LEAKY;
+            }
+        }
+        let params = Params {
+            in_h: args.in_h as u32,
+            in_w: args.in_w as u32,
+            out_h: oh as u32,
+            out_w: ow as u32,
+            in_blocks: in_blocks as u32,
+            in_block0: (ci0 / 4) as u32,
+            w_blocks: weights.cin.div_ceil(4) as u32,
+            w_cols: weights.cout.div_ceil(4) as u32,
+            out_block0: (co0 / 4) as u32,
+            out_blocks: out_blocks as u32,
+            m_tiles: m_tiles as u32,
+            grid_y: grid_y as u32,
+            flags,
+            k_steps: (k * k * pairs) as u32,
+            pairs: pairs as u32,
+            _pad: 0,
+        };
+        let device = &ctx.device;
+        let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("conv params"),
+            contents: bytemuck::bytes_of(&params),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        // Without a residual the slot still needs a buffer: the input (read-only too) stands in.
+        let (res_buf, res_size) = match args.residual {
+            Some(r) => (r, out_bytes),
+            None => (args.input, in_bytes),
+        };
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("conv"),
+            layout: &self.layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: uniform.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: range(args.input, in_bytes),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: weights.weights.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 3,
+                    resource: weights.bias.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 4,
+                    resource: range(res_buf, res_size),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 5,
+                    resource: range(args.output, out_bytes),
+                },
+            ],
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(Error::Gpu(format!("conv bind group: {e}")));
+        }
+        Ok(ConvCall {
+            pipeline: self.pipelines[pipeline_index(k, s)].clone(),
+            bind_group,
+            _uniform: uniform,
+            groups: [n_tiles as u32, grid_y as u32, grid_z as u32],
+            flops: Self::flops(oh, ow, cout_n, cin_n, k),
+            out_h: oh,
+            out_w: ow,
+        })
+    }
+}

@@ -1,0 +1,222 @@
+//! The network's small kernels around the convolutions: packing the planar input into C4HW4, the FID
+//! head's upsample-and-add epilogue, and the argmax. Pipelines are made once; each call's bind group
+//! and uniform are made at plan time, so a frame only records dispatches.
+
+use wgpu::util::DeviceExt;
+
+use super::conv::Precision;
+use super::GpuContext;
+use crate::error::Result;
+
+const PACK_SRC: &str = include_str!("../../shaders/pack_input.wgsl");
+const FID_SRC: &str = include_str!("../../shaders/fid_upsample_add.wgsl");
+const ARGMAX_SRC: &str = include_str!("../../shaders/argmax.wgsl");
+const ALIAS_F32: &str = "alias ActVec = vec4<f32>;";
+
+/// `src` with its activation type set for `precision` (the f16 variant enables `f16`).
+pub fn with_precision(src: &str, precision: Precision) -> String {
+    match precision {
+        Precision::F32 => src.to_string(),
+        Precision::F16 => format!(
+            "enable f16;\n{}",
+            src.replace(ALIAS_F32, "alias ActVec = vec4<f16>;")
+        ),
+    }
+}
+
+/// Workgroups of 256 for `n` invocations as a 2-D grid within 65535 per dimension; returns the grid
+/// and the row length (invocations per grid row) the shaders use to linearise.
+pub fn grid_for(n: usize) -> ([u32; 3], u32) {
+    let groups = n.div_ceil(256).max(1);
+    let gx = groups.min(32768);
+    let gy = groups.div_ceil(gx);
+    ([gx as u32, gy as u32, 1], (gx * 256) as u32)
+}
+
+/// One prepared dispatch of one of these kernels.
+#[derive(Debug)]
+pub struct LayerCall {
+    pipeline: wgpu::ComputePipeline,
+    bind_group: wgpu::BindGroup,
+    workgroups: [u32; 3],
+    /// Bytes read and written (for bandwidth reports).
+    pub bytes: u64,
+}
+
+impl LayerCall {
+    /// Records the dispatch.
+    pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, &self.bind_group, &[]);
+        pass.dispatch_workgroups(self.workgroups[0], self.workgroups[1], self.workgroups[2]);
+    }
+}
+
+/// The three pipelines for one precision.
+#[derive(Debug)]
+pub struct LayerPipelines {
+    pack: wgpu::ComputePipeline,
+    fid: wgpu::ComputePipeline,
+    argmax: wgpu::ComputePipeline,
+    precision: Precision,
+}
+
+/// A coarse source of [`LayerPipelines::fid_upsample_add`]: its buffer (same channel blocks as the
+/// accumulator chunk) and size.
+pub struct FidSource<'a> {
+    /// C4HW4 partial sum at the coarse resolution.
+    pub buffer: &'a wgpu::Buffer,
+    /// Rows.
+    pub h: usize,
+    /// Columns.
+    pub w: usize,
+}
+
+fn uniform(ctx: &GpuContext, words: &[u32]) -> wgpu::Buffer {
+    ctx.device
+        .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("fidnet layer params"),
+            contents: bytemuck::cast_slice(words),
+            usage: wgpu::BufferUsages::UNIFORM,
+        })
+}
+
+fn bind(
+    ctx: &GpuContext,
+    pipeline: &wgpu::ComputePipeline,
+    buffers: &[&wgpu::Buffer],
+) -> wgpu::BindGroup {
+    let entries: Vec<wgpu::BindGroupEntry> = buffers
+        .iter()
+        .enumerate()
+        .map(|(i, b)| wgpu::BindGroupEntry {
+            binding: i as u32,
+            resource: b.as_entire_binding(),
+        })
+        .collect();
+    ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: None,
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &entries,
+    })
+}
+
+impl LayerPipelines {
+    /// Compiles the three kernels for `precision`.
+    pub fn new(ctx: &GpuContext, precision: Precision) -> Result<LayerPipelines> {
+        let make = |name: &str, src: &str| {
+            let m = ctx.shader(name, &with_precision(src, precision));
+            ctx.pipeline(name, &m, "main", &[])
+        };
+        Ok(LayerPipelines {
+            pack: make("pack_input", PACK_SRC),
+            fid: make("fid_upsample_add", FID_SRC),
+            argmax: make("argmax", ARGMAX_SRC),
+            precision,
+        })
+    }
+
+    /// Planar `[channels][h·w]` f32 → C4HW4 blocks `[0, ⌈channels/4⌉)` of `blocked`.
+    pub fn pack_input(
+        &self,
+        ctx: &GpuContext,
+        planar: &wgpu::Buffer,
+        blocked: &wgpu::Buffer,
+        channels: usize,
+        hw: usize,
+    ) -> LayerCall {
+        let blocks = channels.div_ceil(4);
+        let (workgroups, row_len) = grid_for(hw * blocks);
+        let u = uniform(ctx, &[hw as u32, channels as u32, blocks as u32, row_len]);
+        LayerCall {
+            bind_group: bind(ctx, &self.pack, &[&u, planar, blocked]),
+            pipeline: self.pack.clone(),
+            workgroups,
+            bytes: (hw * channels * 4) as u64
+                + (hw * blocks) as u64 * self.precision.element_bytes(),
+        }
+    }
+
+    /// `acc ← act(acc + bias + Σ up(src))` over one chunk of `blocks` channel blocks starting at global
+    /// block `block0`, at `out_h × out_w`. At most three sources.
+    #[allow(clippy::too_many_arguments)]
+    pub fn fid_upsample_add(
+        &self,
+        ctx: &GpuContext,
+        acc: &wgpu::Buffer,
+        bias: &wgpu::Buffer,
+        sources: &[FidSource<'_>],
+        out_h: usize,
+        out_w: usize,
+        blocks: usize,
+        block0: usize,
+        add_bias: bool,
+        leaky: bool,
+    ) -> LayerCall {
+        assert!(sources.len() <= 3, "at most three coarse sources");
+        let hw = out_h * out_w;
+        let (workgroups, row_len) = grid_for(hw * blocks);
+        let flags = add_bias as u32 | (leaky as u32) << 1;
+        let mut words = vec![
+            out_h as u32,
+            out_w as u32,
+            blocks as u32,
+            block0 as u32,
+            sources.len() as u32,
+            flags,
+            row_len,
+            0,
+        ];
+        let scale = |i: usize, o: usize| {
+            if o > 1 && i > 1 {
+                (i - 1) as f32 / (o - 1) as f32
+            } else {
+                0.0
+            }
+        };
+        for k in 0..3 {
+            match sources.get(k) {
+                Some(s) => words.extend_from_slice(&[
+                    s.h as u32,
+                    s.w as u32,
+                    scale(s.h, out_h).to_bits(),
+                    scale(s.w, out_w).to_bits(),
+                ]),
+                None => words.extend_from_slice(&[1, 1, 0, 0]),
+            }
+        }
+        let u = uniform(ctx, &words);
+        // Unused source slots are bound to the accumulator's bias buffer (never read: n_sources).
+        let s = |k: usize| sources.get(k).map(|s| s.buffer).unwrap_or(bias);
+        let src_bytes: u64 = sources
+            .iter()
+            .map(|s| (s.h * s.w * blocks) as u64 * self.precision.element_bytes())
+            .sum();
+        LayerCall {
+            bind_group: bind(ctx, &self.fid, &[&u, acc, bias, s(0), s(1), s(2)]),
+            pipeline: self.fid.clone(),
+            workgroups,
+            bytes: 2 * (hw * blocks) as u64 * self.precision.element_bytes() + src_bytes,
+        }
+    }
+
+    /// Per-pixel argmax of a C4HW4 logits buffer into u32 labels.
+    pub fn argmax(
+        &self,
+        ctx: &GpuContext,
+        logits: &wgpu::Buffer,
+        labels: &wgpu::Buffer,
+        classes: usize,
+        hw: usize,
+    ) -> LayerCall {
+        let (workgroups, row_len) = grid_for(hw);
+        let u = uniform(ctx, &[hw as u32, classes as u32, row_len, 0]);
+        LayerCall {
+            bind_group: bind(ctx, &self.argmax, &[&u, logits, labels]),
+            pipeline: self.argmax.clone(),
+            workgroups,
+            bytes: (hw * classes.div_ceil(4)) as u64 * self.precision.element_bytes()
+                + hw as u64 * 4,
+        }
+    }
+}

@@ -1,0 +1,10 @@
+//! GPU executor: WGSL compute passes on wgpu. Each kernel in `shaders/` has a CPU twin in the
+//! `projection`, `cpu` or `postprocess` module that the tests compare it with.
+
+mod context;
+pub mod conv;
+pub mod layers;
+pub mod network;
+pub mod projection;
+
+pub use context::{list_adapters, wanted_features, GpuContext};

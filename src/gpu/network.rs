@@ -1,0 +1,910 @@
+//! The GPU executor of the network: walks [`Network::convs`] once at creation to make a plan of
+//! dispatches (bind groups, uniforms, buffers), then records that plan into a command encoder per frame.
+//!
+//! - Tensors are C4HW4 (`[C/4][H][W]` vec4). One that exceeds the device's storage-binding or buffer
+//!   limit is held as several buffers ("chunks", contiguous channel-block ranges); a convolution over
+//!   a chunked input is one accumulating dispatch per input chunk.
+//! - The FID head's first layer never materialises the 1024-channel concatenation: it is the sum of
+//!   one 1×1 conv per source; full-resolution slices accumulate straight into the output, coarse ones
+//!   are convolved at their own resolution and then upsampled and added in one epilogue kernel (both
+//!   steps are linear and the bilinear weights sum to 1). Each partial runs as soon as its source's
+//!   other readers are done, so the 512-channel stem output is freed early.
+//! - Buffers are recycled by liveness at plan time; nothing is allocated per frame.
+
+use std::collections::HashMap;
+
+use wgpu::util::DeviceExt;
+
+use super::conv::{read_blocked, ConvArgs, ConvCall, ConvPipelines, ConvWeights, Precision};
+use super::layers::{FidSource, LayerCall, LayerPipelines};
+use super::GpuContext;
+use crate::cpu::FeatureMap;
+use crate::error::{Error, Result};
+use crate::model::{Activation, Model, Network, TensorId, INPUT};
+
+/// One contiguous channel-block range of a tensor in its own buffer.
+#[derive(Clone, Debug)]
+struct Chunk {
+    buffer: wgpu::Buffer,
+    /// First channel held.
+    c0: usize,
+    /// Channels held.
+    count: usize,
+}
+
+#[derive(Clone, Debug)]
+struct GpuTensor {
+    h: usize,
+    w: usize,
+    chunks: Vec<Chunk>,
+}
+
+/// A planned dispatch.
+#[derive(Debug)]
+enum Call {
+    Conv(ConvCall),
+    Layer(LayerCall),
+}
+
+impl Call {
+    fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
+        match self {
+            Call::Conv(c) => c.encode(pass),
+            Call::Layer(c) => c.encode(pass),
+        }
+    }
+    fn flops(&self) -> u64 {
+        match self {
+            Call::Conv(c) => c.flops(),
+            Call::Layer(_) => 0,
+        }
+    }
+}
+
+/// A run of dispatches recorded as one compute pass (one stage of the timing table).
+#[derive(Debug)]
+struct PassPlan {
+    stage: String,
+    calls: Vec<Call>,
+}
+
+/// Abstract steps before buffers are assigned.
+#[derive(Clone, Debug)]
+enum Step {
+    Pack,
+    /// An ordinary layer.
+    Conv {
+        conv: usize,
+    },
+    /// The 1×1 conv of the head's input slice `source` into `target` (the head output or a coarse partial).
+    Slice {
+        conv: usize,
+        source: usize,
+        target: TensorId,
+        accumulate: bool,
+        epilogue: bool,
+    },
+    /// `target ← act(target + bias + Σ up(partials))`.
+    FidAdd {
+        conv: usize,
+        target: TensorId,
+        partials: Vec<TensorId>,
+        bias: bool,
+        leaky: bool,
+    },
+    Argmax,
+}
+
+impl Step {
+    fn reads(&self, net: &Network, slices: &HashMap<(usize, usize), TensorId>) -> Vec<TensorId> {
+        match self {
+            Step::Pack => vec![],
+            Step::Conv { conv } => {
+                let c = &net.convs[*conv];
+                c.inputs.iter().chain(c.residual.iter()).copied().collect()
+            }
+            Step::Slice {
+                conv,
+                source,
+                target,
+                accumulate,
+                ..
+            } => {
+                let mut r = vec![net.convs[*conv].inputs[*source]];
+                if *accumulate {
+                    r.push(*target);
+                }
+                let _ = slices;
+                r
+            }
+            Step::FidAdd {
+                target, partials, ..
+            } => {
+                let mut r = partials.clone();
+                r.push(*target);
+                r
+            }
+            Step::Argmax => vec![net.logits()],
+        }
+    }
+    fn writes(&self, net: &Network) -> Option<TensorId> {
+        match self {
+            Step::Pack => Some(INPUT),
+            Step::Conv { conv } => Some(net.convs[*conv].output),
+            Step::Slice { target, .. } | Step::FidAdd { target, .. } => Some(*target),
+            Step::Argmax => None,
+        }
+    }
+    fn stage(&self, net: &Network) -> String {
+        match self {
+            Step::Pack => "input".into(),
+            Step::Argmax => "argmax".into(),
+            Step::Conv { conv } | Step::Slice { conv, .. } | Step::FidAdd { conv, .. } => {
+                stage_of(&net.convs[*conv].name)
+            }
+        }
+    }
+}
+
+/// `stem`, `layer1` … `layer4` or `head` for a state_dict prefix.
+pub fn stage_of(conv_name: &str) -> String {
+    if let Some(rest) = conv_name.strip_prefix("backend.layer") {
+        format!("layer{}", rest.chars().next().unwrap_or('?'))
+    } else if conv_name.starts_with("backend.") {
+        "stem".into()
+    } else {
+        "head".into()
+    }
+}
+
+/// Per-stage GPU times from timestamp queries, in milliseconds, in execution order (a stage that
+/// appears in several passes is summed).
+pub type StageTimes = Vec<(String, f64)>;
+
+/// How to plan the network.
+#[derive(Clone, Debug)]
+pub struct PlanOptions {
+    /// Activation storage precision.
+    pub precision: Precision,
+    /// Keep the stage outputs readable (for `fidnet verify`); costs memory.
+    pub keep_stages: bool,
+    /// Split tensors at this many bytes per buffer even if the device allows more (tests use it to
+    /// exercise chunking on small shapes); `None` = the device's limits.
+    pub max_binding_bytes: Option<u64>,
+}
+
+impl Default for PlanOptions {
+    fn default() -> Self {
+        PlanOptions {
+            precision: Precision::F32,
+            keep_stages: false,
+            max_binding_bytes: None,
+        }
+    }
+}
+
+/// The network planned for one input size on one device.
+#[derive(Debug)]
+pub struct GpuNetwork {
+    ctx: GpuContext,
+    precision: Precision,
+    height: usize,
+    width: usize,
+    in_channels: usize,
+    classes: usize,
+    input: wgpu::Buffer,
+    labels: wgpu::Buffer,
+    labels_staging: wgpu::Buffer,
+    logits: GpuTensor,
+    passes: Vec<PassPlan>,
+    kept: Vec<(String, usize, GpuTensor)>,
+    stage_flops: Vec<(String, u64)>,
+    activation_bytes: u64,
+    weight_bytes: u64,
+    timestamps: Option<(wgpu::QuerySet, wgpu::Buffer, wgpu::Buffer)>,
+}
+
+struct Planner<'a> {
+    ctx: &'a GpuContext,
+    precision: Precision,
+    max_binding: u64,
+    free: Vec<wgpu::Buffer>,
+    allocated: u64,
+}
+
+impl Planner<'_> {
+    fn buffer(&mut self, size: u64) -> wgpu::Buffer {
+        let size = size.max(16).next_multiple_of(16);
+        if let Some(i) = self.free.iter().position(|b| b.size() == size) {
+            return self.free.swap_remove(i);
+        }
+        self.allocated += size;
+        self.ctx
+            .storage_buffer("fidnet activation", size, wgpu::BufferUsages::empty())
+    }
+
+    /// Channels per chunk so that one chunk fits a binding; a multiple of 4.
+    fn chunk_channels(&self, channels: usize, h: usize, w: usize) -> Result<usize> {
+        let per_block = (h * w) as u64 * self.precision.element_bytes();
+        let blocks = (self.max_binding / per_block.max(1)) as usize;
+        if blocks == 0 {
+            return Err(Error::InvalidSetting(format!(
+                "a {h}×{w} feature map ({per_block} bytes per 4 channels) exceeds this device's storage binding limit of {} bytes",
+                self.max_binding
+            )));
+        }
+        Ok((blocks * 4).min(channels.div_ceil(4) * 4))
+    }
+
+    fn tensor(&mut self, channels: usize, h: usize, w: usize, chunk: usize) -> GpuTensor {
+        let mut chunks = vec![];
+        let mut c0 = 0;
+        while c0 < channels {
+            let count = chunk.min(channels - c0);
+            let bytes = (count.div_ceil(4) * h * w) as u64 * self.precision.element_bytes();
+            chunks.push(Chunk {
+                buffer: self.buffer(bytes),
+                c0,
+                count,
+            });
+            c0 += count;
+        }
+        GpuTensor { h, w, chunks }
+    }
+
+    fn release(&mut self, t: GpuTensor) {
+        self.free.extend(t.chunks.into_iter().map(|c| c.buffer));
+    }
+}
+
+impl GpuNetwork {
+    /// Plans `model` for `height × width` inputs. `input` is the planar `[C][H][W]` f32 input buffer
+    /// to read each frame (e.g. the GPU projector's); `None` makes one that [`GpuNetwork::upload_input`]
+    /// fills. With `keep_stages`, the stage outputs stay readable ([`GpuNetwork::read_stage`]).
+    pub fn new(
+        ctx: &GpuContext,
+        model: &Model,
+        height: usize,
+        width: usize,
+        options: &PlanOptions,
+        input: Option<&wgpu::Buffer>,
+    ) -> Result<GpuNetwork> {
+        let net = &model.net;
+        let (precision, keep_stages) = (options.precision, options.keep_stages);
+        if precision == Precision::F16 && !ctx.features.contains(wgpu::Features::SHADER_F16) {
+            return Err(Error::NoAdapter(
+                "this adapter has no SHADER_F16; use --precision f32".into(),
+            ));
+        }
+        if height == 0 || width == 0 {
+            return Err(Error::InvalidSetting("empty input size".into()));
+        }
+        let convs = ConvPipelines::new(ctx, precision)?;
+        let layers = LayerPipelines::new(ctx, precision)?;
+        let shapes = net.shapes(height, width);
+        let hw = height * width;
+        let device_max = ctx
+            .limits
+            .max_storage_buffer_binding_size
+            .min(ctx.limits.max_buffer_size);
+        let max_binding = options
+            .max_binding_bytes
+            .map_or(device_max, |m| m.min(device_max));
+        let input_bytes = (net.in_channels * hw * 4) as u64;
+        if input_bytes > device_max {
+            return Err(Error::InvalidSetting(format!(
+                "the {height}×{width} input exceeds the binding limit"
+            )));
+        }
+        let input = match input {
+            Some(b) => b.clone(),
+            None => ctx.storage_buffer("fidnet input", input_bytes, wgpu::BufferUsages::empty()),
+        };
+
+        // Weights: one per ordinary layer; the head's first layer gets one per input slice.
+        let head = net.convs.iter().position(|c| c.inputs.len() > 1);
+        let mut weights: Vec<Vec<ConvWeights>> = vec![];
+        let mut weight_bytes = 0u64;
+        let mut head_bias = ctx.storage_buffer("fidnet head bias", 16, wgpu::BufferUsages::empty());
+        for (i, (c, p)) in net.convs.iter().zip(&model.params).enumerate() {
+            if Some(i) == head {
+                let mut per_source = vec![];
+                let mut c0 = 0;
+                let mut b = p.bias.clone();
+                b.resize(c.cout.div_ceil(4) * 4, 0.0);
+                head_bias = ctx
+                    .device
+                    .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                        label: Some("fidnet head bias"),
+                        contents: bytemuck::cast_slice(&b),
+                        usage: wgpu::BufferUsages::STORAGE,
+                    });
+                for &t in &c.inputs {
+                    let n = net.tensors[t].channels;
+                    let mut w = Vec::with_capacity(c.cout * n);
+                    for o in 0..c.cout {
+                        w.extend_from_slice(&p.weight[o * c.cin + c0..o * c.cin + c0 + n]);
+                    }
+                    per_source.push(ConvWeights::upload(
+                        ctx,
+                        precision,
+                        &w,
+                        Some(&p.bias),
+                        c.cout,
+                        n,
+                        1,
+                    )?);
+                    weight_bytes += (c.cout * n * 4) as u64;
+                    c0 += n;
+                }
+                weights.push(per_source);
+            } else {
+                weights.push(vec![ConvWeights::upload(
+                    ctx,
+                    precision,
+                    &p.weight,
+                    Some(&p.bias),
+                    c.cout,
+                    c.cin,
+                    c.kernel,
+                )?]);
+                weight_bytes += (p.weight.len() * 4) as u64;
+            }
+        }
+
+        // Schedule: every layer in order; head slices right after their source's last other reader.
+        let mut steps = vec![Step::Pack];
+        let mut extra_tensors: Vec<(usize, usize, usize)> = vec![]; // (channels, h, w) of coarse partials
+        let mut head_slices: Vec<(usize, usize)> = vec![]; // (trigger conv index, source index)
+        if let Some(hi) = head {
+            let hc = &net.convs[hi];
+            for (k, &src) in hc.inputs.iter().enumerate() {
+                let trigger = net
+                    .convs
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, c)| {
+                        *j != hi && (c.inputs.contains(&src) || c.residual == Some(src))
+                    })
+                    .map(|(j, _)| j)
+                    .chain(net.convs.iter().position(|c| c.output == src))
+                    .max()
+                    .unwrap_or(0);
+                head_slices.push((trigger, k));
+            }
+        }
+        let mut slice_target: HashMap<usize, TensorId> = HashMap::new();
+        let mut fine_order = vec![];
+        let mut coarse = vec![];
+        if let Some(hi) = head {
+            let hc = &net.convs[hi];
+            let out_shape = shapes[hc.output];
+            let mut sorted = head_slices.clone();
+            sorted.sort();
+            for &(_, k) in &sorted {
+                let src = hc.inputs[k];
+                if shapes[src] == out_shape {
+                    fine_order.push(k);
+                    slice_target.insert(k, hc.output);
+                } else {
+                    let id = net.tensors.len() + extra_tensors.len();
+                    let (sh, sw) = shapes[src];
+                    extra_tensors.push((hc.cout, sh, sw));
+                    coarse.push((k, id));
+                    slice_target.insert(k, id);
+                }
+            }
+        }
+        for (i, c) in net.convs.iter().enumerate() {
+            if Some(i) == head {
+                let hc = c;
+                let partials: Vec<TensorId> = coarse.iter().map(|&(_, id)| id).collect();
+                let groups: Vec<&[TensorId]> = partials.chunks(3).collect();
+                for (g, part) in groups.iter().enumerate() {
+                    let last = g + 1 == groups.len();
+                    steps.push(Step::FidAdd {
+                        conv: i,
+                        target: hc.output,
+                        partials: part.to_vec(),
+                        bias: last,
+                        leaky: last && hc.activation == Activation::LeakyRelu,
+                    });
+                }
+                continue;
+            }
+            steps.push(Step::Conv { conv: i });
+            for &(trigger, k) in &head_slices {
+                if trigger == i {
+                    let hi = head.unwrap_or(0);
+                    let fine_pos = fine_order.iter().position(|&f| f == k);
+                    let (accumulate, epilogue) = match fine_pos {
+                        Some(pos) => (pos > 0, coarse.is_empty() && pos + 1 == fine_order.len()),
+                        None => (false, false),
+                    };
+                    steps.push(Step::Slice {
+                        conv: hi,
+                        source: k,
+                        target: slice_target[&k],
+                        accumulate,
+                        epilogue,
+                    });
+                }
+            }
+        }
+        steps.push(Step::Argmax);
+
+        // Liveness: the last step reading each tensor.
+        let n_tensors = net.tensors.len() + extra_tensors.len();
+        let mut last_read = vec![usize::MAX; n_tensors];
+        let no_slices = HashMap::new();
+        for (s, step) in steps.iter().enumerate() {
+            for t in step.reads(net, &no_slices) {
+                last_read[t] = s;
+            }
+        }
+        let stage_tensors: Vec<(String, TensorId)> = net
+            .stages
+            .iter()
+            .map(|s| (s.name.clone(), s.tensor))
+            .collect();
+        let pinned = |t: TensorId| {
+            t == net.logits() || (keep_stages && stage_tensors.iter().any(|s| s.1 == t))
+        };
+
+        let mut planner = Planner {
+            ctx,
+            precision,
+            max_binding,
+            free: vec![],
+            allocated: 0,
+        };
+        let mut live: Vec<Option<GpuTensor>> = vec![None; n_tensors];
+        let info = |t: TensorId| -> (usize, usize, usize) {
+            if t < net.tensors.len() {
+                (net.tensors[t].channels, shapes[t].0, shapes[t].1)
+            } else {
+                extra_tensors[t - net.tensors.len()]
+            }
+        };
+        let labels = ctx.storage_buffer(
+            "fidnet labels",
+            (hw * 4) as u64,
+            wgpu::BufferUsages::empty(),
+        );
+        let labels_staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("fidnet labels staging"),
+            size: (hw * 4).max(4) as u64,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut passes: Vec<PassPlan> = vec![];
+        let mut stage_flops: Vec<(String, u64)> = vec![];
+        for (s, step) in steps.iter().enumerate() {
+            // Allocate the written tensor (chunked to the binding limit) if it is not live yet.
+            if let Some(t) = step.writes(net) {
+                if live[t].is_none() {
+                    let (c, h, w) = info(t);
+                    // Coarse head partials use the head output's chunking so chunks line up.
+                    let chunk = match head {
+                        Some(hi) if t >= net.tensors.len() || t == net.convs[hi].output => {
+                            let (_, oh, ow) = info(net.convs[hi].output);
+                            planner.chunk_channels(c, oh, ow)?
+                        }
+                        // The input and the logits are read whole by their kernels (small: 8 and 20 channels).
+                        _ if t == INPUT || t == net.logits() => {
+                            let m = planner.max_binding;
+                            planner.max_binding = device_max;
+                            let c = planner.chunk_channels(c, h, w);
+                            planner.max_binding = m;
+                            c?
+                        }
+                        _ => planner.chunk_channels(c, h, w)?,
+                    };
+                    live[t] = Some(planner.tensor(c, h, w, chunk));
+                }
+            }
+            let calls = Self::plan_step(
+                ctx, net, step, &live, &weights, &head_bias, &convs, &layers, &input, &labels, hw,
+            )?;
+            let stage = step.stage(net);
+            let flops: u64 = calls.iter().map(Call::flops).sum();
+            match stage_flops.iter_mut().find(|(n, _)| *n == stage) {
+                Some(e) => e.1 += flops,
+                None => stage_flops.push((stage.clone(), flops)),
+            }
+            match passes.last_mut() {
+                Some(p) if p.stage == stage => p.calls.extend(calls),
+                _ => passes.push(PassPlan { stage, calls }),
+            }
+            // Release tensors whose last reader this was.
+            for t in step.reads(net, &no_slices) {
+                if last_read[t] == s && t != INPUT && !pinned(t) {
+                    if let Some(buf) = live[t].take() {
+                        planner.release(buf);
+                    }
+                }
+            }
+        }
+        let logits = live[net.logits()]
+            .clone()
+            .ok_or_else(|| Error::Gpu("logits not planned".into()))?;
+        let kept = if keep_stages {
+            stage_tensors
+                .iter()
+                .filter_map(|(name, t)| {
+                    live[*t]
+                        .clone()
+                        .map(|g| (name.clone(), net.tensors[*t].channels, g))
+                })
+                .collect()
+        } else {
+            vec![]
+        };
+        let timestamps = if ctx.features.contains(wgpu::Features::TIMESTAMP_QUERY) {
+            let n = (passes.len() * 2) as u32;
+            let qs = ctx.device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("fidnet stage timestamps"),
+                ty: wgpu::QueryType::Timestamp,
+                count: n,
+            });
+            let resolve = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("timestamp resolve"),
+                size: n as u64 * 8,
+                usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            });
+            let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("timestamp staging"),
+                size: n as u64 * 8,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            Some((qs, resolve, staging))
+        } else {
+            None
+        };
+        Ok(GpuNetwork {
+            ctx: ctx.clone(),
+            precision,
+            height,
+            width,
+            in_channels: net.in_channels,
+            classes: net.classes,
+            input,
+            labels,
+            labels_staging,
+            logits,
+            passes,
+            kept,
+            stage_flops,
+            activation_bytes: planner.allocated,
+            weight_bytes,
+            timestamps,
+        })
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn plan_step(
+        ctx: &GpuContext,
+        net: &Network,
+        step: &Step,
+        live: &[Option<GpuTensor>],
+        weights: &[Vec<ConvWeights>],
+        head_bias: &wgpu::Buffer,
+        convs: &ConvPipelines,
+        layers: &LayerPipelines,
+        input: &wgpu::Buffer,
+        labels: &wgpu::Buffer,
+        hw: usize,
+    ) -> Result<Vec<Call>> {
+        let get = |t: TensorId| {
+            live[t]
+                .as_ref()
+                .ok_or_else(|| Error::Gpu(format!("tensor {t} used before it is computed")))
+        };
+        let mut calls = vec![];
+        match step {
+            Step::Pack => {
+                let t = get(INPUT)?;
+                if t.chunks.len() != 1 {
+                    return Err(Error::Gpu("the input tensor must fit one binding".into()));
+                }
+                calls.push(Call::Layer(layers.pack_input(
+                    ctx,
+                    input,
+                    &t.chunks[0].buffer,
+                    net.in_channels,
+                    hw,
+                )));
+            }
+            Step::Conv { conv } => {
+                let c = &net.convs[*conv];
+                let residual = c.residual.map(get).transpose()?;
+                conv_calls(
+                    ctx,
+                    convs,
+                    &weights[*conv][0],
+                    get(c.inputs[0])?,
+                    get(c.output)?,
+                    residual,
+                    c.stride,
+                    c.activation == Activation::LeakyRelu,
+                    false,
+                    true,
+                    &mut calls,
+                )?;
+            }
+            Step::Slice {
+                conv,
+                source,
+                target,
+                accumulate,
+                epilogue,
+            } => {
+                let c = &net.convs[*conv];
+                let leaky = *epilogue && c.activation == Activation::LeakyRelu;
+                conv_calls(
+                    ctx,
+                    convs,
+                    &weights[*conv][*source],
+                    get(c.inputs[*source])?,
+                    get(*target)?,
+                    None,
+                    1,
+                    leaky,
+                    *accumulate,
+                    *epilogue,
+                    &mut calls,
+                )?;
+            }
+            Step::FidAdd {
+                conv,
+                target,
+                partials,
+                bias,
+                leaky,
+            } => {
+                let acc = get(*target)?;
+                let _ = conv;
+                let bias_buf = head_bias;
+                for (ci, chunk) in acc.chunks.iter().enumerate() {
+                    let srcs: Vec<(&GpuTensor, &Chunk)> = partials
+                        .iter()
+                        .map(|&p| get(p).map(|t| (t, &t.chunks[ci])))
+                        .collect::<Result<_>>()?;
+                    let sources: Vec<FidSource> = srcs
+                        .iter()
+                        .map(|(t, ch)| FidSource {
+                            buffer: &ch.buffer,
+                            h: t.h,
+                            w: t.w,
+                        })
+                        .collect();
+                    calls.push(Call::Layer(layers.fid_upsample_add(
+                        ctx,
+                        &chunk.buffer,
+                        bias_buf,
+                        &sources,
+                        acc.h,
+                        acc.w,
+                        chunk.count.div_ceil(4),
+                        chunk.c0 / 4,
+                        *bias,
+                        *leaky,
+                    )));
+                }
+            }
+            Step::Argmax => {
+                let t = get(net.logits())?;
+                if t.chunks.len() != 1 {
+                    return Err(Error::Gpu("the logits must fit one binding".into()));
+                }
+                calls.push(Call::Layer(layers.argmax(
+                    ctx,
+                    &t.chunks[0].buffer,
+                    labels,
+                    net.classes,
+                    hw,
+                )));
+            }
+        }
+        Ok(calls)
+    }
+
+    /// The planar `[C][H][W]` f32 input buffer this network reads.
+    pub fn input_buffer(&self) -> &wgpu::Buffer {
+        &self.input
+    }
+
+    /// The u32 label image (H×W) this network writes.
+    pub fn labels_buffer(&self) -> &wgpu::Buffer {
+        &self.labels
+    }
+
+    /// Writes an input tensor into the input buffer.
+    pub fn upload_input(&self, input: &crate::projection::InputTensor) -> Result<()> {
+        if (input.channels, input.height, input.width)
+            != (self.in_channels, self.height, self.width)
+        {
+            return Err(Error::InvalidSetting(format!(
+                "input tensor is {}×{}×{}, the network was planned for {}×{}×{}",
+                input.channels,
+                input.height,
+                input.width,
+                self.in_channels,
+                self.height,
+                self.width
+            )));
+        }
+        self.ctx
+            .queue
+            .write_buffer(&self.input, 0, bytemuck::cast_slice(&input.data));
+        Ok(())
+    }
+
+    /// Records the whole forward pass (one compute pass per stage run) into `encoder`.
+    pub fn encode(&self, encoder: &mut wgpu::CommandEncoder) {
+        self.encode_inner(encoder, false);
+    }
+
+    fn encode_inner(&self, encoder: &mut wgpu::CommandEncoder, timed: bool) {
+        for (i, p) in self.passes.iter().enumerate() {
+            let ts = match (&self.timestamps, timed) {
+                (Some((qs, _, _)), true) => Some(wgpu::ComputePassTimestampWrites {
+                    query_set: qs,
+                    beginning_of_pass_write_index: Some(2 * i as u32),
+                    end_of_pass_write_index: Some(2 * i as u32 + 1),
+                }),
+                _ => None,
+            };
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some(&p.stage),
+                timestamp_writes: ts,
+            });
+            for c in &p.calls {
+                c.encode(&mut pass);
+            }
+        }
+    }
+
+    /// Runs one frame on the uploaded input and returns the labels (H×W); with `timed`, also the
+    /// per-stage GPU times (when the adapter has timestamp queries).
+    pub fn run(&self, timed: bool) -> Result<(Vec<u32>, Option<StageTimes>)> {
+        let mut enc = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("fidnet forward"),
+            });
+        let timed = timed && self.timestamps.is_some();
+        self.encode_inner(&mut enc, timed);
+        let bytes = (self.height * self.width * 4) as u64;
+        enc.copy_buffer_to_buffer(&self.labels, 0, &self.labels_staging, 0, bytes);
+        if let (true, Some((qs, resolve, staging))) = (timed, &self.timestamps) {
+            let n = (self.passes.len() * 2) as u32;
+            enc.resolve_query_set(qs, 0..n, resolve, 0);
+            enc.copy_buffer_to_buffer(resolve, 0, staging, 0, n as u64 * 8);
+        }
+        self.ctx.queue.submit(Some(enc.finish()));
+        let labels: Vec<u32> = self.ctx.map_and_read(&self.labels_staging, bytes)?;
+        let times = match (timed, &self.timestamps) {
+            (true, Some((_, _, staging))) => {
+                let n = self.passes.len() * 2;
+                let ticks: Vec<u64> = self.ctx.map_and_read(staging, n as u64 * 8)?;
+                let period = self.ctx.queue.get_timestamp_period() as f64;
+                let mut out: StageTimes = vec![];
+                for (i, p) in self.passes.iter().enumerate() {
+                    let ms = ticks[2 * i + 1].saturating_sub(ticks[2 * i]) as f64 * period / 1e6;
+                    match out.iter_mut().find(|(n, _)| *n == p.stage) {
+                        Some(e) => e.1 += ms,
+                        None => out.push((p.stage.clone(), ms)),
+                    }
+                }
+                Some(out)
+            }
+            _ => None,
+        };
+        Ok((labels, times))
+    }
+
+    /// Reads the logits back as planar `[classes][H][W]` f32.
+    pub fn read_logits(&self) -> Result<FeatureMap> {
+        read_tensor(&self.ctx, self.precision, &self.logits, self.classes)
+    }
+
+    /// Reads a stage output (`stem`, `layer1` … `layer4`, `logits`) back; needs `keep_stages`.
+    pub fn read_stage(&self, name: &str) -> Result<FeatureMap> {
+        let (_, c, t) = self
+            .kept
+            .iter()
+            .find(|(n, _, _)| n == name)
+            .ok_or_else(|| {
+                Error::InvalidSetting(format!(
+                    "stage '{name}' was not kept (plan with keep_stages)"
+                ))
+            })?;
+        read_tensor(&self.ctx, self.precision, t, *c)
+    }
+
+    /// Floating-point operations per stage of one frame (convolutions).
+    pub fn stage_flops(&self) -> &[(String, u64)] {
+        &self.stage_flops
+    }
+
+    /// Bytes of GPU memory this plan allocated: activations, weights, input and labels.
+    pub fn memory_bytes(&self) -> u64 {
+        self.activation_bytes + self.weight_bytes + self.input.size() + self.labels.size() * 2
+    }
+
+    /// Dispatches per frame.
+    pub fn dispatches(&self) -> usize {
+        self.passes.iter().map(|p| p.calls.len()).sum()
+    }
+
+    /// The activation storage precision.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+}
+
+fn read_tensor(
+    ctx: &GpuContext,
+    precision: Precision,
+    t: &GpuTensor,
+    channels: usize,
+) -> Result<FeatureMap> {
+    let hw = t.h * t.w;
+    let mut data = vec![0.0f32; channels * hw];
+    for ch in &t.chunks {
+        let blocks = ch.count.div_ceil(4);
+        let raw = read_blocked(ctx, precision, &ch.buffer, blocks * hw * 4)?;
+        let planar = super::conv::from_blocked(&raw, ch.count, t.h, t.w);
+        data[ch.c0 * hw..(ch.c0 + ch.count) * hw].copy_from_slice(&planar);
+    }
+    Ok(FeatureMap {
+        channels,
+        height: t.h,
+        width: t.w,
+        data,
+    })
+}
+
+/// The dispatches of one convolution over possibly chunked input and output tensors.
+#[allow(clippy::too_many_arguments)]
+fn conv_calls(
+    ctx: &GpuContext,
+    convs: &ConvPipelines,
+    weights: &ConvWeights,
+    input: &GpuTensor,
+    output: &GpuTensor,
+    residual: Option<&GpuTensor>,
+    stride: usize,
+    leaky: bool,
+    accumulate: bool,
+    epilogue: bool,
+    calls: &mut Vec<Call>,
+) -> Result<()> {
+    for (oi, oc) in output.chunks.iter().enumerate() {
+        let res = residual.map(|r| &r.chunks[oi].buffer);
+        let n_in = input.chunks.len();
+        for (ii, ic) in input.chunks.iter().enumerate() {
+            // Bias, residual and activation belong to the last input chunk's dispatch.
+            let last = epilogue && ii + 1 == n_in;
+            let args = ConvArgs {
+                input: &ic.buffer,
+                in_channels: (ic.c0, ic.count),
+                in_h: input.h,
+                in_w: input.w,
+                output: &oc.buffer,
+                out_channels: (oc.c0, oc.count),
+                residual: if last { res } else { None },
+                stride,
+                leaky: leaky && last,
+                accumulate: accumulate || ii > 0,
+                epilogue: last,
+            };
+            calls.push(Call::Conv(convs.prepare(ctx, weights, &args)?));
+        }
+    }
+    Ok(())
+}

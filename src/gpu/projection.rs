@@ -1,0 +1,1 @@
+//! GPU twin of the projection stage (in progress).

@@ -1,0 +1,13 @@
+//! fidnet: FIDNet LiDAR semantic segmentation on wgpu (WGSL compute) with a pure-Rust CPU reference.
+pub mod cpu;
+pub mod error;
+pub mod fsutil;
+pub mod gpu;
+pub mod model;
+pub mod npy;
+pub mod projection;
+pub mod scan;
+pub mod sensor;
+pub mod viz;
+
+pub use error::{Error, Result};
