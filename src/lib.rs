@@ -1,10 +1,12 @@
 //! fidnet: FIDNet LiDAR semantic segmentation on wgpu (WGSL compute) with a pure-Rust CPU reference.
+pub mod classes;
 pub mod cpu;
 pub mod error;
 pub mod fsutil;
 pub mod gpu;
 pub mod model;
 pub mod npy;
+pub mod pipeline;
 pub mod projection;
 pub mod scan;
 pub mod sensor;

@@ -25,6 +25,87 @@ struct Cli {
 enum Command {
     /// Project a scan into the 8-channel range image the network reads, and report the counts.
     Project(ProjectArgs),
+    /// Print the architecture, parameter count and dtype found in a weight file.
+    Info(InfoArgs),
+    /// Run the CPU reference and the GPU on the same input and compare them stage by stage.
+    Verify(VerifyArgs),
+    /// Segment a scan: a class for every point.
+    Segment(SegmentArgs),
+}
+
+#[derive(Args)]
+struct InfoArgs {
+    /// A safetensors weight file (or `random`).
+    weights: String,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+enum PrecisionArg {
+    F32,
+    F16,
+}
+
+impl PrecisionArg {
+    fn get(self) -> fidnet::gpu::conv::Precision {
+        match self {
+            PrecisionArg::F32 => fidnet::gpu::conv::Precision::F32,
+            PrecisionArg::F16 => fidnet::gpu::conv::Precision::F16,
+        }
+    }
+}
+
+#[derive(Args)]
+struct VerifyArgs {
+    /// The scan (default: the bundled sample).
+    scan: Option<PathBuf>,
+    /// A safetensors weight file, or `random` (released shapes, seeded).
+    #[arg(long)]
+    weights: String,
+    /// Seed for `--weights random`.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Activation storage precision on the GPU.
+    #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
+    precision: PrecisionArg,
+    /// GPU adapter whose name contains this.
+    #[arg(long)]
+    adapter: Option<String>,
+    #[command(flatten)]
+    sensor: SensorArgs,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+enum AutoDeviceArg {
+    Auto,
+    Gpu,
+    Cpu,
+}
+
+#[derive(Args)]
+struct SegmentArgs {
+    /// The scan.
+    scan: PathBuf,
+    /// A safetensors weight file, or `random` (released shapes, seeded).
+    #[arg(long)]
+    weights: String,
+    /// Seed for `--weights random`.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// auto: a real GPU when there is one, else the CPU reference (a CPU rasteriser such as lavapipe
+    /// is not used unless asked for with `gpu`).
+    #[arg(long, value_enum, default_value_t = AutoDeviceArg::Auto)]
+    device: AutoDeviceArg,
+    /// Activation storage precision on the GPU.
+    #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
+    precision: PrecisionArg,
+    /// Write the logits as .npy (float32, [20, H, W]).
+    #[arg(long)]
+    save_logits: Option<PathBuf>,
+    /// GPU adapter whose name contains this.
+    #[arg(long)]
+    adapter: Option<String>,
+    #[command(flatten)]
+    sensor: SensorArgs,
 }
 
 /// Sensor settings shared by every subcommand.
@@ -247,10 +328,213 @@ fn gpu_project(_scan: &Scan, _sensor: &Sensor, _normals: bool) -> Result<GpuProj
     Err(Error::NoAdapter("TODO".into()))
 }
 
+fn cmd_info(a: &InfoArgs) -> Result<()> {
+    let m = fidnet::model::Model::load_spec(&a.weights, 0)?;
+    println!("weights     {}", a.weights);
+    println!("dtype       {}", m.dtype);
+    println!("parameters  {} trainable", m.net.trainable_params);
+    println!("network     {}", m.net.summary());
+    let macs = m.net.macs(64, 2048);
+    println!(
+        "cost        {:.1} GMAC ({:.1} GFLOP) per 64×2048 frame",
+        macs as f64 / 1e9,
+        2.0 * macs as f64 / 1e9
+    );
+    Ok(())
+}
+
+/// Documented tolerances of `fidnet verify`: a stage passes when max |gpu − cpu| ≤ tol · (1 + max |cpu|).
+fn verify_tolerance(p: PrecisionArg) -> f32 {
+    match p {
+        PrecisionArg::F32 => 1e-4,
+        PrecisionArg::F16 => 5e-2,
+    }
+}
+
+fn cmd_verify(a: &VerifyArgs) -> Result<()> {
+    let sensor = a.sensor.sensor()?;
+    let scan_path = a
+        .scan
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("data/sample/000000.bin"));
+    let scan = a.sensor.read(&scan_path)?;
+    let model = fidnet::model::Model::load_spec(&a.weights, a.seed)?;
+    let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
+    println!("GPU         {}", ctx.describe());
+    println!(
+        "model       {} ({} parameters, {})",
+        a.weights, model.net.trainable_params, model.dtype
+    );
+    println!(
+        "input       {} ({}×{})",
+        scan_path.display(),
+        sensor.height,
+        sensor.width
+    );
+    let tol = verify_tolerance(a.precision);
+    println!("tolerance   max|gpu−cpu| ≤ {tol:e}·(1 + max|cpu|) per stage; labels must agree wherever the CPU's top-2 logit margin exceeds 4× that");
+    let t = Instant::now();
+    let proj = fidnet::projection::project(&scan, &sensor)?;
+    warn_not_projected(&scan_path, &proj.stats);
+    let input = fidnet::projection::build_input(&proj, &sensor, model.net.in_channels == 8);
+    let mut failed = false;
+    let mut row = |name: &str, gpu: &[f32], cpu: &[f32], tol: f32| {
+        let (mut e, mut m, mut rel) = (0.0f32, 0.0f32, 0.0f32);
+        for (g, c) in gpu.iter().zip(cpu) {
+            let d = (g - c).abs();
+            e = e.max(d);
+            m = m.max(c.abs());
+            rel = rel.max(d / c.abs().max(1e-3));
+        }
+        let ok = e <= tol * (1.0 + m);
+        failed |= !ok;
+        println!(
+            "{name:<10} max abs {e:<10.3e} max rel {rel:<10.3e} (max |cpu| {m:<9.3}) {}",
+            if ok { "ok" } else { "FAIL" }
+        );
+    };
+    println!("{:<10} {}", "stage", "comparison");
+    // Input: the GPU projection against the CPU reference (channels 0–4 and the normals).
+    let gpu_in = gpu_project(&scan, &sensor, model.net.in_channels == 8)?;
+    row("input", &gpu_in.1.data, &input.data, 1e-4);
+    let cpu_t = Instant::now();
+    let cpu = fidnet::cpu::forward(&model, &input, true)?;
+    let cpu_ms = cpu_t.elapsed().as_secs_f64() * 1e3;
+    let opts = fidnet::gpu::network::PlanOptions {
+        precision: a.precision.get(),
+        keep_stages: true,
+        ..Default::default()
+    };
+    let gpu_t = Instant::now();
+    let net = fidnet::gpu::network::GpuNetwork::new(
+        &ctx,
+        &model,
+        input.height,
+        input.width,
+        &opts,
+        None,
+    )?;
+    net.upload_input(&input)?;
+    let (labels, _) = net.run(false)?;
+    let gpu_ms = gpu_t.elapsed().as_secs_f64() * 1e3;
+    for (name, fm) in &cpu.stages {
+        let g = net.read_stage(name)?;
+        row(name, &g.data, &fm.data, tol);
+    }
+    let lg = &cpu.logits;
+    let npix = lg.height * lg.width;
+    let lmax = lg.data.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+    let (mut agree, mut decisive, mut decisive_agree) = (0usize, 0usize, 0usize);
+    for p in 0..npix {
+        let (mut b1, mut b2) = (f32::NEG_INFINITY, f32::NEG_INFINITY);
+        for c in 0..lg.channels {
+            let v = lg.data[c * npix + p];
+            if v > b1 {
+                b2 = b1;
+                b1 = v;
+            } else if v > b2 {
+                b2 = v;
+            }
+        }
+        let same = labels[p] == cpu.labels[p];
+        agree += same as usize;
+        if b1 - b2 > 4.0 * tol * (1.0 + lmax) {
+            decisive += 1;
+            decisive_agree += same as usize;
+        }
+    }
+    let ok = decisive == decisive_agree;
+    failed |= !ok;
+    println!(
+        "{:<10} {agree}/{npix} agree ({:.4}%); {decisive_agree}/{decisive} where the margin is decisive {}",
+        "labels",
+        100.0 * agree as f64 / npix as f64,
+        if ok { "ok" } else { "FAIL" }
+    );
+    println!("time        CPU reference {cpu_ms:.0} ms, GPU (plan + run + read-back) {gpu_ms:.0} ms, total {:.1} s", t.elapsed().as_secs_f64());
+    if failed {
+        return Err(Error::InvalidSetting(
+            "verification failed: a stage is outside the tolerance".into(),
+        ));
+    }
+    Ok(())
+}
+
+fn open_pipeline(
+    model: fidnet::model::Model,
+    sensor: Sensor,
+    device: AutoDeviceArg,
+    precision: PrecisionArg,
+    adapter: Option<&str>,
+) -> Result<fidnet::pipeline::Pipeline> {
+    use fidnet::pipeline::Pipeline;
+    match device {
+        AutoDeviceArg::Cpu => Pipeline::cpu(model, sensor),
+        AutoDeviceArg::Gpu => Pipeline::gpu(
+            &fidnet::gpu::GpuContext::new(adapter)?,
+            model,
+            sensor,
+            precision.get(),
+        ),
+        AutoDeviceArg::Auto => match fidnet::gpu::GpuContext::new(adapter) {
+            Ok(ctx) if !ctx.is_cpu_adapter() => Pipeline::gpu(&ctx, model, sensor, precision.get()),
+            _ => Pipeline::cpu(model, sensor),
+        },
+    }
+}
+
+fn cmd_segment(a: &SegmentArgs) -> Result<()> {
+    let sensor = a.sensor.sensor()?;
+    let model = fidnet::model::Model::load_spec(&a.weights, a.seed)?;
+    let pipe = open_pipeline(model, sensor, a.device, a.precision, a.adapter.as_deref())?;
+    match pipe.gpu_context() {
+        Some(ctx) => println!("device     GPU: {}", ctx.describe()),
+        None => println!("device     CPU reference"),
+    }
+    let t = Instant::now();
+    let scan = a.sensor.read(&a.scan)?;
+    let t_read = ms(t);
+    let seg = pipe.segment(&scan, a.save_logits.is_some())?;
+    warn_not_projected(&a.scan, &seg.projection.stats);
+    println!(
+        "scan       {} ({} points)",
+        a.scan.display(),
+        scan.points.len()
+    );
+    let mut counts = [0usize; fidnet::classes::NUM_CLASSES];
+    for &l in &seg.point_labels {
+        if let Some(c) = counts.get_mut(l as usize) {
+            *c += 1;
+        }
+    }
+    println!("classes    points per predicted class:");
+    for (c, n) in counts.iter().enumerate().filter(|(_, n)| **n > 0) {
+        println!("           {:>2} {:<14} {n}", c, fidnet::classes::NAMES[c]);
+    }
+    println!("time       read {t_read:.2} ms");
+    for (name, t) in &seg.times {
+        println!("           {name} {t:.2} ms");
+    }
+    if let (Some(path), Some(l)) = (&a.save_logits, &seg.logits) {
+        fidnet::npy::write_f32(path, &[l.channels, l.height, l.width], &l.data)?;
+        println!(
+            "wrote      {} (float32 [{}, {}, {}])",
+            path.display(),
+            l.channels,
+            l.height,
+            l.width
+        );
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Project(a) => cmd_project(a),
+        Command::Info(a) => cmd_info(a),
+        Command::Verify(a) => cmd_verify(a),
+        Command::Segment(a) => cmd_segment(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -511,6 +511,25 @@ impl Model {
         Self::from_weight_file(&wf)
     }
 
+    /// A model with seeded random weights of `topo`'s shapes (see [`random`]).
+    pub fn random(topo: &random::Topology, seed: u64) -> Result<Model> {
+        let tensors = random::random_state_dict(topo, seed)
+            .into_iter()
+            .map(|(name, shape, data)| (name, weights::RawTensor { shape, data, dtype: "F32".into() }))
+            .collect();
+        let wf = WeightFile { path: format!("random weights (seed {seed})").into(), tensors };
+        Self::from_weight_file(&wf)
+    }
+
+    /// Loads `spec`: a safetensors path, or `random` for seeded random weights of the released shapes.
+    pub fn load_spec(spec: &str, seed: u64) -> Result<Model> {
+        if spec == "random" {
+            Self::random(&random::Topology::released(), seed)
+        } else {
+            Self::load(std::path::Path::new(spec))
+        }
+    }
+
     /// Builds the model from parsed weights.
     pub fn from_weight_file(wf: &WeightFile) -> Result<Model> {
         let net = Network::from_weights(wf)?;

@@ -1,0 +1,50 @@
+// One axis of OpenCV's fixed 7-tap Gaussian ([1, 3.5, 7, 9, 7, 3.5, 1] / 32, BORDER_REFLECT_101):
+// AXIS 0 blurs along rows, AXIS 1 along columns. Taps are summed in order from 0 with exact f32 ops, which
+// is what `projection::gaussian_blur_7` does, so the result is bit-identical.
+
+override AXIS: u32 = 0u;
+
+@group(0) @binding(1) var<storage, read> src: array<f32>;
+@group(0) @binding(2) var<storage, read_write> dst: array<f32>;
+
+fn reflect101(i: i32, n: i32) -> i32 {
+    if (n == 1) {
+        return 0;
+    }
+    let period = 2 * n - 2;
+    var j = i % period;
+    if (j < 0) {
+        j += period;
+    }
+    if (j >= n) {
+        j = period - j;
+    }
+    return j;
+}
+
+fn at(y: i32, x: i32, d: i32) -> f32 {
+    let w = i32(params.width);
+    if (AXIS == 0u) {
+        return src[y * w + reflect101(x + d, w)];
+    }
+    return src[reflect101(y + d, i32(params.height)) * w + x];
+}
+
+@compute @workgroup_size(256)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let p = linear_id(gid, nwg);
+    if (p >= params.n_pixels) {
+        return;
+    }
+    let y = i32(p / params.width);
+    let x = i32(p % params.width);
+    var s = 0.0;
+    s = add(s, mul(0.03125, at(y, x, -3)));
+    s = add(s, mul(0.109375, at(y, x, -2)));
+    s = add(s, mul(0.21875, at(y, x, -1)));
+    s = add(s, mul(0.28125, at(y, x, 0)));
+    s = add(s, mul(0.21875, at(y, x, 1)));
+    s = add(s, mul(0.109375, at(y, x, 2)));
+    s = add(s, mul(0.03125, at(y, x, 3)));
+    dst[p] = s;
+}
