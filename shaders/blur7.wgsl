@@ -1,6 +1,7 @@
-// One axis of OpenCV's fixed 7-tap Gaussian ([1, 3.5, 7, 9, 7, 3.5, 1] / 32, BORDER_REFLECT_101):
-// AXIS 0 blurs along rows, AXIS 1 along columns. Taps are summed in order from 0 with exact f32 ops, which
-// is what `projection::gaussian_blur_7` does, so the result is bit-identical.
+// One axis of OpenCV's fixed 7-tap Gaussian ([1, 3.5, 7, 9, 7, 3.5, 1] / 32, BORDER_REFLECT_101), in the
+// order of operations of `projection::gaussian_blur_7` (OpenCV's x86-64 AVX2 float path), so the result is
+// bit-identical: AXIS 0 (along rows) sums the taps left to right with fused multiply-adds from 0; AXIS 1
+// (along columns) uses the kernel's symmetry, k3·c first, then fma(k3+t, down_t + up_t, s) for t = 1, 2, 3.
 
 override AXIS: u32 = 0u;
 
@@ -38,13 +39,21 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     }
     let y = i32(p / params.width);
     let x = i32(p % params.width);
-    var s = 0.0;
-    s = add(s, mul(0.03125, at(y, x, -3)));
-    s = add(s, mul(0.109375, at(y, x, -2)));
-    s = add(s, mul(0.21875, at(y, x, -1)));
-    s = add(s, mul(0.28125, at(y, x, 0)));
-    s = add(s, mul(0.21875, at(y, x, 1)));
-    s = add(s, mul(0.109375, at(y, x, 2)));
-    s = add(s, mul(0.03125, at(y, x, 3)));
-    dst[p] = s;
+    if (AXIS == 0u) {
+        var s = 0.0;
+        s = fma_exact(0.03125, at(y, x, -3), s);
+        s = fma_exact(0.109375, at(y, x, -2), s);
+        s = fma_exact(0.21875, at(y, x, -1), s);
+        s = fma_exact(0.28125, at(y, x, 0), s);
+        s = fma_exact(0.21875, at(y, x, 1), s);
+        s = fma_exact(0.109375, at(y, x, 2), s);
+        s = fma_exact(0.03125, at(y, x, 3), s);
+        dst[p] = s;
+    } else {
+        var s = mul(0.28125, at(y, x, 0));
+        s = fma_exact(0.21875, add(at(y, x, 1), at(y, x, -1)), s);
+        s = fma_exact(0.109375, add(at(y, x, 2), at(y, x, -2)), s);
+        s = fma_exact(0.03125, add(at(y, x, 3), at(y, x, -3)), s);
+        dst[p] = s;
+    }
 }

@@ -2,8 +2,8 @@
 //
 // Vulkan lets a driver fuse a*b+c into one fma and, without the NoContraction decoration (naga emits none),
 // apply value-changing algebra such as c - (c - a) -> a. Every rounded result that matters therefore goes
-// through `o()`: an XOR with `params.zero`, a uniform that is 0 at run time but unknown to the compiler, so
-// each + - * below is exactly one IEEE round-to-nearest f32 operation (which Vulkan guarantees for them).
+// through `o()`: an XOR with `params.zero`, a storage-buffer value that is 0 but unknown to the compiler,
+// so each + - * below is exactly one IEEE round-to-nearest f32 operation (which Vulkan guarantees for them).
 // Division and sqrt carry no such guarantee (2.5 ulp / inherited from inversesqrt); `div_cr` and `sqrt_cr`
 // correct the hardware result to the correctly rounded one with an exact residual.
 
@@ -106,4 +106,24 @@ fn sqrt_cr(a: f32) -> f32 {
         break;
     }
     return s;
+}
+
+// Round-to-odd a + b: exact sums stay, an inexact one becomes the neighbour with an odd last bit.
+fn add_odd(a: f32, b: f32) -> f32 {
+    let s = two_sum(a, b);
+    let bits = bitcast<u32>(s.x);
+    if (s.y == 0.0 || (bits & 1u) != 0u) {
+        return s.x;
+    }
+    // s.x is even: step one ulp towards the exact sum (bits order like magnitudes).
+    let grow = (s.y > 0.0) == (s.x > 0.0);
+    return bitcast<f32>(select(bits - 1u, bits + 1u, grow));
+}
+
+// Correctly rounded a·b + c, whatever the driver does with WGSL `fma` (Vulkan allows it to be unfused):
+// Boldo & Melquiond's emulation, RN(th + RO(tl + ul)) with a·b = uh + ul and c + uh = th + tl.
+fn fma_exact(a: f32, b: f32, c: f32) -> f32 {
+    let u = two_prod(a, b);
+    let t = two_sum(c, u.x);
+    return add(t.x, add_odd(t.y, u.y));
 }

@@ -1,8 +1,8 @@
 // Per point: depth, pixel and the first z-buffer pass (FIDNET_SPEC.md §1, `projection::project`).
 //
 // Every quantity is bit-identical to the CPU reference: depth = sqrt((x² + y²) + z²) with exact ops and a
-// correctly rounded sqrt; yaw = -atan2f(y, x) with the Sun/fdlibm algorithm that glibc (≤ 2.40), musl and
-// the BSDs use for atan2f, on exact ops; the column and row come from step tables the CPU built by bisection
+// correctly rounded sqrt; yaw = -atan2f(y, x) with glibc's variant of the Sun fdlibm algorithm (what Rust's
+// f32::atan2 calls on Linux), on exact ops; the column and row come from step tables the CPU built by bisection
 // over the reference's own f32 formulas (column from yaw, row from z/depth), so no GPU asin or floor
 // rounding can move a point to a neighbouring pixel.
 // Then the depth's bits (positive floats order like u32) are folded into the pixel with atomicMax of the

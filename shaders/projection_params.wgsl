@@ -1,5 +1,9 @@
 // Per-frame parameters shared by every projection kernel (`GpuProjector` in src/gpu/projection.rs writes them;
 // the Rust struct `Params` there must match this layout field for field).
+//
+// They live in a read-only storage buffer rather than a uniform buffer on purpose: drivers may specialise a
+// shader on uniform values (lavapipe inlines uniforms that steer control flow), which would constant-fold
+// `zero` and with it the rounding barrier of exact_f32.wgsl. Nobody folds the contents of a storage buffer.
 struct Params {
     height: u32,
     width: u32,
@@ -8,7 +12,7 @@ struct Params {
     row_mode: u32,
     ring0_top: u32,
     remission_scale: f32,
-    // Always 0 at run time; the compiler cannot know that, which is what makes `o()` opaque.
+    // Always 0; the compiler cannot know that, which is what makes `o()` in exact_f32.wgsl opaque.
     zero: u32,
     n_pixels: u32,
     // Step tables in `tables`: `count` pairs (threshold key, value) after `off`; `base` below the first.
@@ -27,7 +31,7 @@ struct Params {
     pad1: u32,
 }
 
-@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 
 // Linear invocation index of a 1-D problem dispatched as a 2-D grid of 256-wide workgroups.
 fn linear_id(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {

@@ -2,11 +2,14 @@
 pub mod classes;
 pub mod cpu;
 pub mod error;
+pub mod eval;
 pub mod fsutil;
 pub mod gpu;
 pub mod model;
 pub mod npy;
+pub mod output;
 pub mod pipeline;
+pub mod postprocess;
 pub mod projection;
 pub mod scan;
 pub mod sensor;

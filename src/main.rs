@@ -324,8 +324,35 @@ type GpuProjectResult = (
     Vec<(&'static str, f64)>,
 );
 
-fn gpu_project(_scan: &Scan, _sensor: &Sensor, _normals: bool) -> Result<GpuProjectResult> {
-    Err(Error::NoAdapter("TODO".into()))
+fn gpu_project(scan: &Scan, sensor: &Sensor, normals: bool) -> Result<GpuProjectResult> {
+    let t = Instant::now();
+    let ctx = fidnet::gpu::GpuContext::new(None)?;
+    let t_dev = ms(t);
+    eprintln!("GPU: {}", ctx.describe());
+    let t = Instant::now();
+    let projector = fidnet::gpu::projection::GpuProjector::new(
+        &ctx,
+        sensor,
+        scan.points.len().max(1) as u32,
+        normals,
+    )?;
+    let t_make = ms(t);
+    let t = Instant::now();
+    let out = projector.run(scan)?;
+    let t_run = ms(t);
+    Ok((
+        out.stats,
+        out.input,
+        out.range,
+        vec![
+            ("device setup", t_dev),
+            ("pipelines + buffers", t_make),
+            (
+                "GPU projection + fill + normals (incl. upload, read-back)",
+                t_run,
+            ),
+        ],
+    ))
 }
 
 fn cmd_info(a: &InfoArgs) -> Result<()> {

@@ -33,7 +33,7 @@ pub struct Segmentation {
 enum Backend {
     Cpu,
     Gpu {
-        ctx: GpuContext,
+        ctx: Box<GpuContext>,
         net: Box<GpuNetwork>,
     },
 }
@@ -85,7 +85,7 @@ impl Pipeline {
             model,
             sensor,
             backend: Backend::Gpu {
-                ctx: ctx.clone(),
+                ctx: Box::new(ctx.clone()),
                 net: Box::new(net),
             },
         })

@@ -23,7 +23,8 @@ fn load(path: &std::path::Path) -> Scan {
 #[test]
 fn shaders_validate_offline() {
     use naga::valid::{Capabilities, ValidationFlags, Validator};
-    for (name, src, consts) in shader_sources() {
+    for k in shader_sources() {
+        let (name, src, consts) = (k.name, k.wgsl, k.constants);
         let module = naga::front::wgsl::parse_str(&src)
             .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(&src)));
         let info = Validator::new(ValidationFlags::all(), Capabilities::empty())
@@ -90,6 +91,7 @@ struct Parity {
     filled: usize,
     normal_max_err: f32,
     normal_within: f64,
+    masked_zero_sign_mismatches: usize,
     label_mismatches: usize,
 }
 
@@ -124,8 +126,8 @@ fn compare(
             r.unproj_mismatches += 1;
         }
     }
-    assert_eq!(out.px, cpu.px, "{name}: px");
-    assert_eq!(out.py, cpu.py, "{name}: py");
+    assert_same(&format!("{name}: px"), &out.px, &cpu.px);
+    assert_same(&format!("{name}: py"), &out.py, &cpu.py);
     for p in 0..n {
         if out.idx[p] != cpu.idx[p] || out.range[p].to_bits() != cpu.range[p].to_bits() {
             r.image_mismatches += 1;
@@ -152,8 +154,12 @@ fn compare(
             for c in 5..8 {
                 let (a, b) = (out.input.channel(c)[p], want.channel(c)[p]);
                 let e = (a - b).abs();
+                if cpu.idx[p] <= 0 {
+                    // Masked: a zero carrying the sign of the normal, as in the reference.
+                    assert_eq!((a, b), (0.0, 0.0), "{name}: masked pixel {p} channel {c}");
+                    r.masked_zero_sign_mismatches += (a.to_bits() != b.to_bits()) as usize;
+                }
                 if !filled {
-                    assert_eq!((a, b), (0.0, 0.0), "{name}: empty pixel {p} channel {c}");
                     continue;
                 }
                 ok &= e <= 1e-4;
@@ -177,17 +183,14 @@ fn compare(
             .zip(&g.labels)
             .filter(|(a, b)| a != b)
             .count();
-        assert_eq!(g.dist, fill.dist, "{name}: fill distances");
-        assert_eq!(
-            bits(&g.nearest),
-            bits(&fill.nearest),
-            "{name}: nearest fill"
+        assert_same(&format!("{name}: fill distances"), &g.dist, &fill.dist);
+        assert_same(
+            &format!("{name}: nearest fill"),
+            &bits(&g.nearest),
+            &bits(&fill.nearest),
         );
-        assert_eq!(
-            bits(&g.blurred),
-            bits(&gaussian_blur_7(&fill.nearest, h, w)),
-            "{name}: blur"
-        );
+        let blur = gaussian_blur_7(&fill.nearest, h, w);
+        assert_same(&format!("{name}: blur"), &bits(&g.blurred), &bits(&blur));
     }
     eprintln!("{name}: {r:?}");
     assert_eq!(r.pixel_mismatches, 0, "{name}: pixels");
@@ -213,6 +216,21 @@ fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
 }
 
+/// Panics with the number of differing entries and the first one (not the whole vectors).
+fn assert_same<T: PartialEq + std::fmt::Debug>(what: &str, gpu: &[T], cpu: &[T]) {
+    assert_eq!(gpu.len(), cpu.len(), "{what}: lengths");
+    let bad = gpu.iter().zip(cpu).filter(|(a, b)| a != b).count();
+    if bad > 0 {
+        let i = gpu.iter().zip(cpu).position(|(a, b)| a != b).unwrap();
+        panic!(
+            "{what}: {bad} of {} differ, first at {i}: GPU {:?} CPU {:?}",
+            gpu.len(),
+            gpu[i],
+            cpu[i]
+        );
+    }
+}
+
 #[test]
 fn sample_frame_matches_cpu() {
     let Some(ctx) = common::gpu() else { return };
@@ -221,19 +239,43 @@ fn sample_frame_matches_cpu() {
     let sensor = Sensor::default();
     let cpu = project(&scan, &sensor).expect("cpu projection");
     let gpu = GpuProjector::new(ctx, &sensor, scan.points.len() as u32, true).expect("projector");
+    let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
     let t0 = Instant::now();
     let out = gpu.run(&scan).expect("gpu run");
-    let first = t0.elapsed();
-    let t1 = Instant::now();
-    let out2 = gpu.run(&scan).expect("gpu run");
-    let second = t1.elapsed();
+    let first = ms(t0);
+    let mut run_ms = f64::INFINITY;
+    let mut out2 = None;
+    for _ in 0..3 {
+        let t = Instant::now();
+        out2 = Some(gpu.run(&scan).expect("gpu run"));
+        run_ms = run_ms.min(ms(t));
+    }
+    let out2 = out2.unwrap();
+    // The passes alone (points already on the device, nothing read back).
+    let mut passes_ms = f64::INFINITY;
+    for _ in 0..3 {
+        let t = Instant::now();
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        gpu.encode(
+            &mut enc,
+            gpu.points_buffer(),
+            None,
+            scan.points.len() as u32,
+        )
+        .expect("encode");
+        ctx.queue.submit(Some(enc.finish()));
+        ctx.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .expect("poll");
+        passes_ms = passes_ms.min(ms(t));
+    }
     eprintln!(
-        "sample frame ({} points, 64×2048): GPU run (upload + all passes + read-back) {:.1} ms first, {:.1} ms second",
+        "sample frame ({} points, 64×2048) on {}: run() (upload + passes + read-back) {first:.1} ms first, \
+         {run_ms:.1} ms best of 3; passes alone {passes_ms:.1} ms best of 3",
         scan.points.len(),
-        first.as_secs_f64() * 1e3,
-        second.as_secs_f64() * 1e3
+        ctx.describe()
     );
-    assert_eq!(out, out2, "two runs differ");
+    assert!(out == out2, "two runs differ");
     let r = compare("sample", &gpu, &out, &cpu, &sensor);
     assert_eq!(r.filled, 99_545);
     assert!(
@@ -416,13 +458,14 @@ fn fill_matches_cpu_on_synthetic_images() {
                 cpu.dist[p]
             );
         }
-        assert_eq!(g.dist, cpu.dist, "{name}: distances");
-        assert_eq!(bits(&g.nearest), bits(&cpu.nearest), "{name}: nearest");
-        assert_eq!(
-            bits(&g.blurred),
-            bits(&gaussian_blur_7(&cpu.nearest, *h, *w)),
-            "{name}: blur"
+        assert_same(&format!("{name}: distances"), &g.dist, &cpu.dist);
+        assert_same(
+            &format!("{name}: nearest"),
+            &bits(&g.nearest),
+            &bits(&cpu.nearest),
         );
+        let blur = gaussian_blur_7(&cpu.nearest, *h, *w);
+        assert_same(&format!("{name}: blur"), &bits(&g.blurred), &bits(&blur));
     }
 }
 
@@ -474,9 +517,150 @@ fn varying_point_counts_under_one_projector() {
             &sensor,
         );
     }
+    // An application-owned point buffer recorded into the application's encoder gives what `run` gives,
+    // right after a larger frame.
+    let mut part = full.clone();
+    part.points.truncate(50_000);
+    let want = gpu.run(&part).expect("gpu run");
+    gpu.run(&full).expect("gpu run");
+    let buf = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("application points"),
+        size: part.points.len() as u64 * 16 + 4096,
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    ctx.queue
+        .write_buffer(&buf, 0, bytemuck::cast_slice(&part.points));
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    gpu.encode(&mut enc, &buf, None, part.points.len() as u32)
+        .expect("encode");
+    ctx.queue.submit(Some(enc.finish()));
+    let pixel: Vec<u32> = ctx
+        .read_buffer(gpu.pixel_buffer(), 0, part.points.len() as u64 * 4)
+        .expect("read");
+    assert_same("encode: pixel", &pixel, &want.pixel);
+    let input: Vec<f32> = ctx
+        .read_buffer(gpu.input_buffer(), 0, want.input.data.len() as u64 * 4)
+        .expect("read");
+    assert_same("encode: input", &bits(&input), &bits(&want.input.data));
     let mut too_many = full.clone();
     too_many
         .points
         .resize(full.points.len() + 1001, [1.0, 0.0, 0.0, 0.0]);
     assert!(gpu.run(&too_many).is_err());
+}
+
+/// A sensor with sizes that are no power of two and another field of view (spherical rows, normals):
+/// the step tables and the fill work for any shape.
+#[test]
+fn odd_sized_sensor_matches_cpu() {
+    let Some(ctx) = common::gpu() else { return };
+    let _lock = common::gpu_lock();
+    let scan = load(&common::sample_scan());
+    let sensor = Sensor {
+        name: "custom".into(),
+        height: 45,
+        width: 1000,
+        fov_up_deg: 4.5,
+        fov_down_deg: -26.0,
+        remission_scale: 0.5,
+        ..Sensor::default()
+    };
+    let cpu = project(&scan, &sensor).expect("cpu projection");
+    let gpu = GpuProjector::new(ctx, &sensor, scan.points.len() as u32, true).expect("projector");
+    let out = gpu.run(&scan).expect("gpu run");
+    compare("45x1000", &gpu, &out, &cpu, &sensor);
+}
+
+/// The organized RELLIS Ouster scan (rows from the storage order; 53,364 all-zero points are left out).
+#[test]
+fn organized_scan_matches_cpu() {
+    let Some(ctx) = common::gpu() else { return };
+    let _lock = common::gpu_lock();
+    let scan = load(&common::shared_data().join("rellis3d_ouster_os1_64_000104.bin"));
+    let sensor = Sensor::preset("os1-64").expect("preset");
+    let cpu = project(&scan, &sensor).expect("cpu projection");
+    assert!(cpu.stats.not_projected >= 53_364);
+    let gpu = GpuProjector::new(ctx, &sensor, scan.points.len() as u32, true).expect("projector");
+    let out = gpu.run(&scan).expect("gpu run");
+    compare("os1-64", &gpu, &out, &cpu, &sensor);
+}
+
+/// Hand-made points for the special cases: exact duplicates (equal depths → lowest index), NaN, ±inf,
+/// the origin, overflowing squares, signed zeros and the other special paths of atan2f, points straight
+/// up and down, subnormal coordinates, and rings outside the image.
+#[test]
+fn edge_case_points_match_cpu() {
+    let Some(ctx) = common::gpu() else { return };
+    let _lock = common::gpu_lock();
+    let sample = load(&common::sample_scan());
+    let mut pts: Vec<[f32; 4]> = sample.points[..3000].to_vec();
+    for i in (0..3000).step_by(7) {
+        pts.push(sample.points[i]);
+    }
+    let specials: [[f32; 4]; 24] = [
+        [f32::NAN, 1.0, 1.0, 0.5],
+        [1.0, f32::INFINITY, 1.0, 0.5],
+        [1.0, 1.0, f32::NEG_INFINITY, 0.5],
+        [0.0, 0.0, 0.0, 0.5],
+        [-0.0, 0.0, -0.0, 0.5],
+        [3e19, 1.0, 1.0, 0.5],
+        [5.0, 0.0, 1.0, 0.2],
+        [5.0, -0.0, 1.0, 0.2],
+        [-5.0, 0.0, 1.0, 0.2],
+        [-5.0, -0.0, 1.0, 0.2],
+        [0.0, 5.0, 1.0, 0.2],
+        [-0.0, -5.0, 1.0, 0.2],
+        [1.0, 0.3, -0.1, 0.2],
+        [1.0, -7.0, 0.4, 0.2],
+        [-5.0, 1e-30, 0.5, 0.2],
+        [1e-25, 5.0, 0.5, 0.2],
+        [-1e-25, -5.0, 0.5, 0.2],
+        [0.0, 0.0, 4.0, 0.2],
+        [0.0, 0.0, -4.0, 0.2],
+        [-5.0, 1e-40, 0.5, 0.2],
+        [7.0, 7.0, 7.0, 0.2],
+        [-7.0, 7.0, -7.0, 0.2],
+        [1e-3, 2e-3, 1e-3, 0.2],
+        [0.05, 0.05, 0.02, 0.2],
+    ];
+    pts.extend_from_slice(&specials);
+    // A near-origin point (r < 0.9, not a seed) and a duplicate of it.
+    pts.push([0.3, 0.2, 0.1, 0.9]);
+    pts.push([0.3, 0.2, 0.1, 0.1]);
+    let scan = Scan {
+        points: pts.clone(),
+        ring: None,
+        source: "edge cases".into(),
+    };
+    let sensor = Sensor::default();
+    let cpu = project(&scan, &sensor).expect("cpu projection");
+    let gpu = GpuProjector::new(ctx, &sensor, pts.len() as u32, true).expect("projector");
+    let out = gpu.run(&scan).expect("gpu run");
+    compare("edge cases", &gpu, &out, &cpu, &sensor);
+
+    // Ring rows, including rings past the image (left out) and both ring orders.
+    let rings: Vec<u16> = (0..pts.len()).map(|i| (i * 7 % 40) as u16).collect();
+    for ring0_top in [false, true] {
+        let sensor = Sensor {
+            ring0_top,
+            ..Sensor::preset("hdl32e").expect("preset")
+        };
+        let scan = Scan {
+            points: pts.clone(),
+            ring: Some(rings.clone()),
+            source: "edge cases with rings".into(),
+        };
+        let cpu = project(&scan, &sensor).expect("cpu projection");
+        assert!(cpu.stats.not_projected > pts.len() / 10);
+        let gpu = GpuProjector::new(ctx, &sensor, pts.len() as u32, true).expect("projector");
+        let out = gpu.run(&scan).expect("gpu run");
+        compare(
+            &format!("rings, ring0_top {ring0_top}"),
+            &gpu,
+            &out,
+            &cpu,
+            &sensor,
+        );
+    }
 }

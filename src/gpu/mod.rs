@@ -5,6 +5,7 @@ mod context;
 pub mod conv;
 pub mod layers;
 pub mod network;
+pub mod postprocess;
 pub mod projection;
 
 pub use context::{list_adapters, wanted_features, GpuContext};

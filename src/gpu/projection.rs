@@ -2,16 +2,25 @@
 //! as WGSL compute passes (`shaders/project_points.wgsl` … `shaders/normals.wgsl`).
 //!
 //! Parity with the CPU reference is exact except for the normal channels: pixels, depths, the z-buffer,
-//! channels 0–4, the hole-filling labels and the blur are bit-identical; the normals are computed in f32
-//! (WGSL has no f64) and agree with the f64 reference to about 1e-6. Two things make that possible:
+//! channels 0–4, the hole-filling labels and distances, the nearest fill and the blur are bit-identical; the
+//! normals are computed in f32 (WGSL has no f64) and agree with the f64 reference to a few 1e-7. This rests
+//! on three things:
 //!
 //! * every rounded f32 operation goes through an opaque identity (`shaders/exact_f32.wgsl`) so that no
-//!   driver can fuse or reassociate it, and division and sqrt are corrected to the correctly rounded result;
+//!   driver can fuse or reassociate it (lavapipe does, without it); division and sqrt are corrected to the
+//!   correctly rounded result, and the blur's fused multiply-adds are emulated exactly;
 //! * the pixel of a point is read from step tables that this module builds on the CPU by bisection over the
-//!   reference's own f32 formulas (column from the yaw, row from z / depth), so the GPU never evaluates
-//!   `asin` or a `floor` near a pixel border itself; the yaw is computed with the fdlibm `atan2f`
-//!   algorithm, which is what glibc (up to 2.40), musl and the BSDs implement (a libm with a different
-//!   `atan2f`, e.g. a correctly rounded one, can put the odd point in the neighbouring column).
+//!   reference's own f32 formulas (column from the yaw, row from z / depth, including its `asinf`), so the
+//!   GPU never evaluates `asin` or a `floor` near a pixel border itself;
+//! * the yaw is computed with glibc's variant of the fdlibm `atan2f` (the 11-term `atanf` polynomial),
+//!   which Rust's `f32::atan2` calls on Linux; it was checked bit for bit against glibc 2.36 on 20 M random
+//!   arguments and on every point of the bundled scans. Under a libm with another `atan2f` (musl and the
+//!   BSDs use a 5-term polynomial, newer glibc releases correctly rounded code) the CPU yaw can differ by
+//!   an ulp (16 % of the sample frame's yaws differ between glibc 2.36 and a correctly rounded atan2f),
+//!   which can move a rare point to the neighbouring column (none of the sample frame's points, in that
+//!   comparison). WGSL's own `atan2` on lavapipe moves 48 of its 124,668 points.
+//!
+//! Not covered: subnormal coordinates that reach the arithmetic (a driver may flush them to zero).
 //!
 //! Usage: create one [`GpuProjector`] per sensor (all buffers and pipelines are made there), then either
 //! [`GpuProjector::encode`] the passes into an application's command encoder and use the buffers it
@@ -46,40 +55,49 @@ const NORMALS_WGSL: &str = include_str!("../../shaders/normals.wgsl");
 /// Invocations per workgroup of the per-point and per-pixel kernels (fixed in their WGSL).
 const WG: u32 = 256;
 
-/// The kernels of this stage as `(name, complete WGSL source, override constants)`: each kernel file is
-/// prefixed with `shaders/projection_params.wgsl` and, where it needs exact arithmetic,
-/// `shaders/exact_f32.wgsl`. Exposed so that tests can validate every specialisation offline with naga.
-pub fn shader_sources() -> Vec<(&'static str, String, Vec<(&'static str, f64)>)> {
-    let with = |exact: bool, body: &str| {
-        if exact {
+/// One kernel of this stage, ready to compile.
+#[derive(Clone, Debug)]
+pub struct KernelSource {
+    /// Kernel name (also the pipeline label).
+    pub name: &'static str,
+    /// Complete WGSL: the kernel file prefixed with `shaders/projection_params.wgsl` and, where it needs
+    /// exact arithmetic, `shaders/exact_f32.wgsl`. The entry point is `main`.
+    pub wgsl: String,
+    /// Override constants the pipeline is created with.
+    pub constants: Vec<(&'static str, f64)>,
+}
+
+/// The kernels of this stage, in dispatch order. Exposed so that tests can validate every specialisation
+/// offline with naga.
+pub fn shader_sources() -> Vec<KernelSource> {
+    let k = |name: &'static str, exact: bool, body: &str, constants: Vec<(&'static str, f64)>| {
+        let wgsl = if exact {
             format!("{PARAMS_WGSL}\n{EXACT_WGSL}\n{body}")
         } else {
             format!("{PARAMS_WGSL}\n{body}")
+        };
+        KernelSource {
+            name,
+            wgsl,
+            constants,
         }
     };
+    let wg = || vec![("WG", WG as f64)];
     vec![
-        ("project_points", with(true, PROJECT_WGSL), vec![]),
-        ("zbuffer_resolve", with(false, RESOLVE_WGSL), vec![]),
-        ("gather_pixels", with(true, GATHER_WGSL), vec![]),
-        (
-            "fill_seeds",
-            with(true, FILL_SEEDS_WGSL),
-            vec![("WG", WG as f64)],
-        ),
-        (
-            "fill_rows",
-            with(false, FILL_ROWS_WGSL),
-            vec![("WG", WG as f64)],
-        ),
-        ("fill_table", with(false, FILL_TABLE_WGSL), vec![]),
-        ("fill_lookup", with(false, FILL_LOOKUP_WGSL), vec![]),
-        ("blur7_rows", with(true, BLUR7_WGSL), vec![("AXIS", 0.0)]),
-        ("blur7_cols", with(true, BLUR7_WGSL), vec![("AXIS", 1.0)]),
-        ("normals", with(true, NORMALS_WGSL), vec![]),
+        k("project_points", true, PROJECT_WGSL, vec![]),
+        k("zbuffer_resolve", false, RESOLVE_WGSL, vec![]),
+        k("gather_pixels", true, GATHER_WGSL, vec![]),
+        k("fill_seeds", true, FILL_SEEDS_WGSL, wg()),
+        k("fill_rows", false, FILL_ROWS_WGSL, wg()),
+        k("fill_table", false, FILL_TABLE_WGSL, vec![]),
+        k("fill_lookup", false, FILL_LOOKUP_WGSL, vec![]),
+        k("blur7_rows", true, BLUR7_WGSL, vec![("AXIS", 0.0)]),
+        k("blur7_cols", true, BLUR7_WGSL, vec![("AXIS", 1.0)]),
+        k("normals", true, NORMALS_WGSL, vec![]),
     ]
 }
 
-/// The uniform block of `shaders/projection_params.wgsl` (same field order and size).
+/// The parameter block of `shaders/projection_params.wgsl` (same field order and size).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
 struct Params {
@@ -407,7 +425,7 @@ impl GpuProjector {
         let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("projection params"),
             size: std::mem::size_of::<Params>() as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
         ctx.queue
@@ -434,9 +452,12 @@ impl GpuProjector {
 
         let sources = shader_sources();
         let make = |name: &str| {
-            let (_, src, consts) = sources.iter().find(|s| s.0 == name).expect("known kernel");
-            let module = ctx.shader(name, src);
-            ctx.pipeline(name, &module, "main", consts)
+            let k = sources
+                .iter()
+                .find(|k| k.name == name)
+                .expect("known kernel");
+            let module = ctx.shader(name, &k.wgsl);
+            ctx.pipeline(name, &module, "main", &k.constants)
         };
         let project = make("project_points");
         let resolve_p = make("zbuffer_resolve");
@@ -592,7 +613,7 @@ impl GpuProjector {
     pub fn labels_buffer(&self) -> Option<&wgpu::Buffer> {
         self.stage.as_ref().map(|s| &s.labels)
     }
-    /// The projector's own point buffer (`capacity` × vec4<f32>), which [`GpuProjector::run`] fills; an
+    /// The projector's own point buffer (`capacity` × `vec4<f32>`), which [`GpuProjector::run`] fills; an
     /// application may write its points here and pass it to [`GpuProjector::encode`].
     pub fn points_buffer(&self) -> &wgpu::Buffer {
         &self.points
@@ -620,13 +641,18 @@ impl GpuProjector {
     }
 
     /// Records the whole stage into `encoder`: clears the z-buffer, projects `n_points` points of
-    /// `points` (vec4<f32> x, y, z, intensity; `rings`: one u32 per point, when the sensor takes rows from
+    /// `points` (`vec4<f32>` x, y, z, intensity; `rings`: one u32 per point, when the sensor takes rows from
     /// rings), and writes the buffers this projector exposes.
     ///
     /// The row mode follows [`RowSource::resolve`]: ring rows when `rings` is given (unless the sensor
     /// forces spherical rows), else the sensor's beam table or the spherical formula. The point count is
     /// uploaded with `Queue::write_buffer`, which takes effect at the next submit, so encode one frame per
-    /// submission. The bind groups for `points`/`rings` are cached until other buffers are passed.
+    /// submission. Both buffers need `STORAGE` usage and at least `n_points` entries; only the first
+    /// `n_points` entries of them and of the per-point outputs are touched. The bind groups for
+    /// `points`/`rings` are cached (holding a handle to them) until other buffers are passed.
+    ///
+    /// Fails when `n_points` exceeds the capacity, a buffer is too small, or the sensor requires ring rows
+    /// (`ProjectionChoice::Ring`) and `rings` is `None`.
     pub fn encode(
         &self,
         encoder: &mut wgpu::CommandEncoder,
