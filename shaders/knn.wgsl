@@ -1,9 +1,9 @@
 // RangeNet++ KNN post-processing (FIDNET_SPEC.md §6.2), one invocation per point.
 // CPU twin: `fidnet::postprocess::knn`; host code: src/gpu/postprocess.rs.
 //
-// The S×S window is scanned k times; each round picks the smallest (distance, window index) key that is
-// larger than the previous round's, which is the CPU's sort order (distance, then window index) without a
-// per-point array of S² entries. Empty pixels (the reference's +inf) are carried as a flag rather than as
+// The S×S window is scanned once in window order, inserting each candidate into a sorted list of the k
+// smallest so far; equal keys keep arrival order, which gives the CPU's order (distance, then window
+// index) and therefore the same k neighbours. Empty pixels (the reference's +inf) are carried as a flag rather than as
 // an infinity, since WGSL lets implementations assume that no infinities occur.
 
 struct Params {
@@ -72,15 +72,13 @@ fn candidate(y: i32, x: i32, kk: u32, u: f32) -> Cand {
     return c;
 }
 
-// (a_empty, a_d, a_i) < (b_empty, b_d, b_i): finite before empty, then distance, then window index.
-fn key_less(ae: bool, ad: f32, ai: u32, be: bool, bd: f32, bi: u32) -> bool {
+// Candidate a sorts strictly before b: finite before empty, then distance. Equal keys keep their
+// order, and candidates arrive in window order, so ties go to the lower window index.
+fn before(ae: bool, ad: f32, be: bool, bd: f32) -> bool {
     if (ae != be) {
         return be;
     }
-    if (!ae && ad != bd) {
-        return ad < bd;
-    }
-    return ai < bi;
+    return !ae && ad < bd;
 }
 
 @compute @workgroup_size(256)
@@ -99,34 +97,41 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let x = i32(pix % params.width);
     let cells = params.search * params.search;
     let k = min(params.k, MAX_K);
+    // The k smallest so far, sorted (insertion into a list of at most k entries).
+    var sd: array<f32, MAX_K>;
+    var se: array<bool, MAX_K>;
+    var sl: array<u32, MAX_K>;
+    var cnt = 0u;
+    for (var kk = 0u; kk < cells; kk++) {
+        let c = candidate(y, x, kk, u);
+        if (cnt == k && !before(c.empty, c.d, se[k - 1u], sd[k - 1u])) {
+            continue;
+        }
+        // The slot to fill: the next free one, or the last (whose entry drops out).
+        var j = cnt;
+        if (cnt < k) {
+            cnt++;
+        } else {
+            j = k - 1u;
+        }
+        while (j > 0u && before(c.empty, c.d, se[j - 1u], sd[j - 1u])) {
+            sd[j] = sd[j - 1u];
+            se[j] = se[j - 1u];
+            sl[j] = sl[j - 1u];
+            j--;
+        }
+        sd[j] = c.d;
+        se[j] = c.empty;
+        sl[j] = c.lab;
+    }
+    // An empty pixel's +inf distance is always beyond a (finite) cutoff.
     var votes: array<u32, MAX_K>;
-    // Key of the previous round's pick; round 0 takes the overall smallest.
-    var pe = false;
-    var pd = 0.0;
-    var pi = 0u;
-    for (var rnd = 0u; rnd < k; rnd++) {
-        var be = true;
-        var bd = 0.0;
-        var bi = 0xffffffffu;
-        var bl = 0u;
-        for (var kk = 0u; kk < cells; kk++) {
-            let c = candidate(y, x, kk, u);
-            let after_prev = rnd == 0u || key_less(pe, pd, pi, c.empty, c.d, kk);
-            if (after_prev && (bi == 0xffffffffu || key_less(c.empty, c.d, kk, be, bd, bi))) {
-                be = c.empty;
-                bd = c.d;
-                bi = kk;
-                bl = c.lab;
-            }
+    for (var a = 0u; a < k; a++) {
+        var l = sl[a];
+        if (params.use_cutoff != 0u && (se[a] || sd[a] > params.cutoff)) {
+            l = params.classes;
         }
-        pe = be;
-        pd = bd;
-        pi = bi;
-        // An empty pixel's +inf distance is always beyond a (finite) cutoff.
-        if (params.use_cutoff != 0u && (be || bd > params.cutoff)) {
-            bl = params.classes;
-        }
-        votes[rnd] = bl;
+        votes[a] = l;
     }
     // argmax over classes 1..classes−1 of the vote counts, lowest class on ties, 1 when none voted.
     var best = 1u;

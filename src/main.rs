@@ -29,8 +29,10 @@ enum Command {
     Info(InfoArgs),
     /// Run the CPU reference and the GPU on the same input and compare them stage by stage.
     Verify(VerifyArgs),
-    /// Segment a scan: a class for every point.
+    /// Segment scans: a class for every point, written as SemanticKITTI .label files.
     Segment(SegmentArgs),
+    /// Score predictions against ground truth with the semantic-kitti-api protocol.
+    Eval(EvalArgs),
 }
 
 #[derive(Args)]
@@ -83,29 +85,74 @@ enum AutoDeviceArg {
 
 #[derive(Args)]
 struct SegmentArgs {
-    /// The scan.
-    scan: PathBuf,
+    /// Scans: files, folders of scans, or SemanticKITTI sequence folders (…/sequences/08).
+    #[arg(required = true)]
+    scans: Vec<PathBuf>,
     /// A safetensors weight file, or `random` (released shapes, seeded).
-    #[arg(long)]
+    #[arg(long, default_value = "data/demo_w4.safetensors")]
     weights: String,
     /// Seed for `--weights random`.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// auto: a real GPU when there is one, else the CPU reference (a CPU rasteriser such as lavapipe
-    /// is not used unless asked for with `gpu`).
+    /// is used only when asked for with `gpu`).
     #[arg(long, value_enum, default_value_t = AutoDeviceArg::Auto)]
     device: AutoDeviceArg,
     /// Activation storage precision on the GPU.
     #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
     precision: PrecisionArg,
-    /// Write the logits as .npy (float32, [20, H, W]).
+    /// From pixel labels to point labels: nla (default), knn, none.
+    #[arg(long, default_value = "nla")]
+    post: String,
+    /// KNN neighbours.
+    #[arg(long, default_value_t = 5)]
+    knn_k: usize,
+    /// KNN search window (odd).
+    #[arg(long, default_value_t = 5)]
+    knn_search: usize,
+    /// KNN Gaussian sigma.
+    #[arg(long, default_value_t = 1.0)]
+    knn_sigma: f32,
+    /// KNN range cutoff in metres.
+    #[arg(long, default_value_t = 1.0)]
+    knn_cutoff: f32,
+    /// Output folder: NAME.label per scan, or sequences/SS/predictions/NNNNNN.label for sequences.
+    #[arg(long, default_value = "fidnet-out")]
+    out: PathBuf,
+    /// Also write pictures beside each .label: NAME.png (range image by class), NAME_bev.png, and
+    /// NAME_compare.png (prediction / ground truth / disagreement) when ground truth is found.
     #[arg(long)]
-    save_logits: Option<PathBuf>,
+    png: bool,
+    /// Also write NAME.ply, the labelled cloud coloured by class.
+    #[arg(long)]
+    ply: bool,
+    /// Also write NAME_logits.npy (float32, [20, H, W]) beside each .label.
+    #[arg(long)]
+    save_logits: bool,
+    /// Do not evaluate against ground truth found beside the scans.
+    #[arg(long)]
+    no_eval: bool,
     /// GPU adapter whose name contains this.
     #[arg(long)]
     adapter: Option<String>,
     #[command(flatten)]
     sensor: SensorArgs,
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// Ground truth: a .label file, a labels folder, a sequence folder or a dataset root.
+    #[arg(long)]
+    gt: PathBuf,
+    /// Predictions, in the same layout.
+    #[arg(long)]
+    pred: PathBuf,
+    /// The scans (for IoU by distance), in the same layout.
+    #[arg(long)]
+    scans: Option<PathBuf>,
+    /// Also write the report as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 /// Sensor settings shared by every subcommand.
@@ -490,67 +537,248 @@ fn cmd_verify(a: &VerifyArgs) -> Result<()> {
 fn open_pipeline(
     model: fidnet::model::Model,
     sensor: Sensor,
-    device: AutoDeviceArg,
-    precision: PrecisionArg,
-    adapter: Option<&str>,
+    post: fidnet::postprocess::PostProcess,
+    a: &SegmentArgs,
+    capacity: u32,
 ) -> Result<fidnet::pipeline::Pipeline> {
     use fidnet::pipeline::Pipeline;
-    match device {
-        AutoDeviceArg::Cpu => Pipeline::cpu(model, sensor),
-        AutoDeviceArg::Gpu => Pipeline::gpu(
-            &fidnet::gpu::GpuContext::new(adapter)?,
+    let gpu = |ctx: &fidnet::gpu::GpuContext, model, sensor| {
+        Pipeline::gpu(ctx, model, sensor, post, a.precision.get(), capacity)
+    };
+    match a.device {
+        AutoDeviceArg::Cpu => Pipeline::cpu(model, sensor, post),
+        AutoDeviceArg::Gpu => gpu(
+            &fidnet::gpu::GpuContext::new(a.adapter.as_deref())?,
             model,
             sensor,
-            precision.get(),
         ),
-        AutoDeviceArg::Auto => match fidnet::gpu::GpuContext::new(adapter) {
-            Ok(ctx) if !ctx.is_cpu_adapter() => Pipeline::gpu(&ctx, model, sensor, precision.get()),
-            _ => Pipeline::cpu(model, sensor),
+        AutoDeviceArg::Auto => match fidnet::gpu::GpuContext::new(a.adapter.as_deref()) {
+            Ok(ctx) if !ctx.is_cpu_adapter() => gpu(&ctx, model, sensor),
+            _ => Pipeline::cpu(model, sensor, post),
         },
     }
 }
 
+fn post_from(a: &SegmentArgs) -> Result<fidnet::postprocess::PostProcess> {
+    use fidnet::postprocess::{KnnParams, PostProcess};
+    let mut p: PostProcess = a.post.parse()?;
+    if let PostProcess::Knn(_) = p {
+        p = PostProcess::Knn(KnnParams {
+            k: a.knn_k,
+            search: a.knn_search,
+            sigma: a.knn_sigma,
+            cutoff: a.knn_cutoff,
+        });
+    }
+    p.validate()?;
+    Ok(p)
+}
+
+fn with_suffix(label_path: &Path, suffix: &str) -> PathBuf {
+    let stem = label_path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    label_path.with_file_name(format!("{stem}{suffix}"))
+}
+
 fn cmd_segment(a: &SegmentArgs) -> Result<()> {
+    use std::io::IsTerminal;
     let sensor = a.sensor.sensor()?;
+    let post = post_from(a)?;
+    let mut scans = vec![];
+    for s in &a.scans {
+        scans.extend(fidnet::output::list_scans(s)?);
+    }
     let model = fidnet::model::Model::load_spec(&a.weights, a.seed)?;
-    let pipe = open_pipeline(model, sensor, a.device, a.precision, a.adapter.as_deref())?;
+    // Capacity: the largest scan by file size (16 bytes per point is the densest format), at least 200k.
+    let capacity = scans
+        .iter()
+        .filter_map(|p| std::fs::metadata(p).ok())
+        .map(|m| (m.len() / 12 + 1) as u32)
+        .max()
+        .unwrap_or(0)
+        .max(200_000);
+    let pipe = open_pipeline(model, sensor.clone(), post, a, capacity)?;
     match pipe.gpu_context() {
         Some(ctx) => println!("device     GPU: {}", ctx.describe()),
         None => println!("device     CPU reference"),
     }
-    let t = Instant::now();
-    let scan = a.sensor.read(&a.scan)?;
-    let t_read = ms(t);
-    let seg = pipe.segment(&scan, a.save_logits.is_some())?;
-    warn_not_projected(&a.scan, &seg.projection.stats);
     println!(
-        "scan       {} ({} points)",
-        a.scan.display(),
-        scan.points.len()
+        "model      {} ({} parameters, {}), post-processing {}",
+        a.weights,
+        pipe.model().net.trainable_params,
+        pipe.model().dtype,
+        post
     );
-    let mut counts = [0usize; fidnet::classes::NUM_CLASSES];
-    for &l in &seg.point_labels {
-        if let Some(c) = counts.get_mut(l as usize) {
-            *c += 1;
+    let many = scans.len() > 1;
+    let progress = many && std::io::stderr().is_terminal();
+    let mut confusion = fidnet::eval::Confusion::new();
+    let mut evaluated = 0usize;
+    let mut class_totals = [0usize; fidnet::classes::NUM_CLASSES];
+    let t_all = Instant::now();
+    for (i, scan_path) in scans.iter().enumerate() {
+        let t = Instant::now();
+        let scan = a.sensor.read(scan_path)?;
+        let t_read = ms(t);
+        let seg = pipe.segment(&scan, a.save_logits)?;
+        warn_not_projected(scan_path, &seg.projection.stats);
+        let label_path = fidnet::output::label_path(scan_path, &a.out);
+        let gt = if a.no_eval {
+            None
+        } else {
+            fidnet::output::gt_label_for(scan_path)
+        };
+        if let Some(g) = fidnet::output::gt_label_for(scan_path) {
+            let same = |p: &Path| std::fs::canonicalize(p).ok();
+            if same(&g).is_some() && same(&g) == same(&label_path) {
+                return Err(Error::InvalidSetting(format!(
+                    "{}: writing predictions there would replace the ground truth; choose another --out",
+                    label_path.display()
+                )));
+            }
+        }
+        fidnet::output::write_predictions(&label_path, &seg.point_labels)?;
+        let mut counts = [0usize; fidnet::classes::NUM_CLASSES];
+        for &l in &seg.point_labels {
+            if let Some(c) = counts.get_mut(l as usize) {
+                *c += 1;
+            }
+        }
+        for (t, c) in class_totals.iter_mut().zip(counts) {
+            *t += c;
+        }
+        let gt_labels = match &gt {
+            Some(g) => {
+                let raw = fidnet::scan::read_labels(g)?;
+                if raw.len() != scan.points.len() {
+                    return Err(Error::format(
+                        g,
+                        format!(
+                            "has {} labels but {} has {} points",
+                            raw.len(),
+                            scan_path.display(),
+                            scan.points.len()
+                        ),
+                    ));
+                }
+                let pred_raw = fidnet::output::to_original_ids(&seg.point_labels)?;
+                confusion.add(&raw, &pred_raw)?;
+                evaluated += 1;
+                Some(raw)
+            }
+            None => None,
+        };
+        if a.png {
+            let p = &seg.projection;
+            let (h, w) = (p.height, p.width);
+            let rs = fidnet::viz::row_scale_for(h);
+            let filled: Vec<bool> = p.range.iter().map(|&r| r > 0.0).collect();
+            let png = with_suffix(&label_path, ".png");
+            fidnet::viz::write_png_rgb(
+                &png,
+                w,
+                h * rs,
+                &fidnet::viz::label_image_rgb(&seg.pixel_labels, &filled, h, w, rs),
+            )?;
+            let bev = fidnet::viz::bev_rgb(&scan.points, &seg.point_labels, 800, 100.0);
+            fidnet::viz::write_png_rgb(&with_suffix(&label_path, "_bev.png"), 800, 800, &bev)?;
+            if let Some(raw) = &gt_labels {
+                let gt_learning: Vec<u32> = raw
+                    .iter()
+                    .map(|&v| fidnet::eval::learning_class(v))
+                    .collect();
+                let gt_img = fidnet::viz::labels_to_image(&gt_learning, &p.idx);
+                let pred_img = fidnet::viz::labels_to_image(&seg.point_labels, &p.idx);
+                let (rgb, cw, ch) =
+                    fidnet::viz::comparison_rgb(&pred_img, &gt_img, &filled, h, w, rs);
+                fidnet::viz::write_png_rgb(
+                    &with_suffix(&label_path, "_compare.png"),
+                    cw,
+                    ch,
+                    &rgb,
+                )?;
+            }
+        }
+        if a.ply {
+            fidnet::viz::write_ply(
+                &with_suffix(&label_path, ".ply"),
+                &scan.points,
+                &seg.point_labels,
+            )?;
+        }
+        if let Some(l) = &seg.logits {
+            fidnet::npy::write_f32(
+                &with_suffix(&label_path, "_logits.npy"),
+                &[l.channels, l.height, l.width],
+                &l.data,
+            )?;
+        }
+        let total = ms(t);
+        if progress {
+            eprint!(
+                "\r[{}/{}] {} {:.0} ms   ",
+                i + 1,
+                scans.len(),
+                scan_path.display(),
+                total
+            );
+        }
+        if !many {
+            println!(
+                "scan       {} ({} points, {} filled pixels, {} share a pixel)",
+                scan_path.display(),
+                scan.points.len(),
+                seg.projection.stats.filled_pixels,
+                seg.projection.stats.shared
+            );
+            println!("wrote      {}", label_path.display());
+            println!("classes    points per predicted class:");
+            for (c, n) in counts.iter().enumerate().filter(|(_, n)| **n > 0) {
+                println!("           {:>2} {:<14} {n}", c, fidnet::classes::NAMES[c]);
+            }
+            println!("time       read {t_read:.2} ms");
+            for (name, t) in &seg.times {
+                println!("           {name} {t:.2} ms");
+            }
+            println!("           total {total:.2} ms");
+        } else if !progress {
+            println!(
+                "[{}/{}] {} → {} ({} points, {total:.0} ms)",
+                i + 1,
+                scans.len(),
+                scan_path.display(),
+                label_path.display(),
+                scan.points.len()
+            );
         }
     }
-    println!("classes    points per predicted class:");
-    for (c, n) in counts.iter().enumerate().filter(|(_, n)| **n > 0) {
-        println!("           {:>2} {:<14} {n}", c, fidnet::classes::NAMES[c]);
+    if progress {
+        eprintln!();
     }
-    println!("time       read {t_read:.2} ms");
-    for (name, t) in &seg.times {
-        println!("           {name} {t:.2} ms");
-    }
-    if let (Some(path), Some(l)) = (&a.save_logits, &seg.logits) {
-        fidnet::npy::write_f32(path, &[l.channels, l.height, l.width], &l.data)?;
+    if many {
         println!(
-            "wrote      {} (float32 [{}, {}, {}])",
-            path.display(),
-            l.channels,
-            l.height,
-            l.width
+            "{} scans in {:.1} s; points per class:",
+            scans.len(),
+            t_all.elapsed().as_secs_f64()
         );
+        for (c, n) in class_totals.iter().enumerate().filter(|(_, n)| **n > 0) {
+            println!("           {:>2} {:<14} {n}", c, fidnet::classes::NAMES[c]);
+        }
+    }
+    if evaluated > 0 {
+        println!("evaluation against the ground truth beside {evaluated} scan(s) (semantic-kitti-api protocol):");
+        print!("{}", confusion.table());
+    }
+    Ok(())
+}
+
+fn cmd_eval(a: &EvalArgs) -> Result<()> {
+    let report = fidnet::eval::evaluate(&a.gt, &a.pred, a.scans.as_deref())?;
+    print!("{}", report.table());
+    if let Some(path) = &a.json {
+        fidnet::fsutil::write_atomic(path, report.to_json().as_bytes())?;
+        println!("wrote {}", path.display());
     }
     Ok(())
 }
@@ -562,6 +790,7 @@ fn main() -> ExitCode {
         Command::Info(a) => cmd_info(a),
         Command::Verify(a) => cmd_verify(a),
         Command::Segment(a) => cmd_segment(a),
+        Command::Eval(a) => cmd_eval(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -6,10 +6,11 @@ use std::time::Instant;
 use crate::cpu::FeatureMap;
 use crate::error::{Error, Result};
 use crate::gpu::conv::Precision;
-use crate::gpu::network::{GpuNetwork, PlanOptions};
+use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
 use crate::gpu::GpuContext;
 use crate::model::Model;
-use crate::projection::{build_input, project, InputTensor, Projection, NOT_PROJECTED};
+use crate::postprocess::{PostInput, PostProcess};
+use crate::projection::{build_input, project, Projection, NOT_PROJECTED};
 use crate::scan::Scan;
 use crate::sensor::Sensor;
 
@@ -34,7 +35,7 @@ enum Backend {
     Cpu,
     Gpu {
         ctx: Box<GpuContext>,
-        net: Box<GpuNetwork>,
+        seg: Box<Segmenter>,
     },
 }
 
@@ -43,6 +44,7 @@ enum Backend {
 pub struct Pipeline {
     model: Model,
     sensor: Sensor,
+    post: PostProcess,
     backend: Backend,
 }
 
@@ -52,41 +54,40 @@ fn ms(t: Instant) -> f64 {
 
 impl Pipeline {
     /// The CPU reference.
-    pub fn cpu(model: Model, sensor: Sensor) -> Result<Pipeline> {
+    pub fn cpu(model: Model, sensor: Sensor, post: PostProcess) -> Result<Pipeline> {
         sensor.validate()?;
+        post.validate()?;
         Ok(Pipeline {
             model,
             sensor,
+            post,
             backend: Backend::Cpu,
         })
     }
 
-    /// The GPU executor on `ctx`, planned for the sensor's image size.
+    /// The whole pipeline on the GPU `ctx` (projection to post-processing in one submission), for
+    /// scans of up to `capacity` points.
     pub fn gpu(
         ctx: &GpuContext,
         model: Model,
         sensor: Sensor,
+        post: PostProcess,
         precision: Precision,
+        capacity: u32,
     ) -> Result<Pipeline> {
-        sensor.validate()?;
-        let opts = PlanOptions {
+        let opts = SegmenterOptions {
             precision,
-            ..Default::default()
+            post,
+            capacity,
         };
-        let net = GpuNetwork::new(
-            ctx,
-            &model,
-            sensor.height as usize,
-            sensor.width as usize,
-            &opts,
-            None,
-        )?;
+        let seg = Segmenter::new(ctx, &model, &sensor, &opts)?;
         Ok(Pipeline {
             model,
             sensor,
+            post,
             backend: Backend::Gpu {
                 ctx: Box::new(ctx.clone()),
-                net: Box::new(net),
+                seg: Box::new(seg),
             },
         })
     }
@@ -114,65 +115,74 @@ impl Pipeline {
         &self.sensor
     }
 
-    /// Projects, runs the network and labels every projected point with its pixel's class.
+    /// The post-processing method.
+    pub fn post(&self) -> PostProcess {
+        self.post
+    }
+
+    /// Segments one scan: a learning class for every point (post-processed), the pixel classes, the
+    /// projection (computed on the CPU too, for counts and pictures), and the time of each stage.
     pub fn segment(&self, scan: &Scan, want_logits: bool) -> Result<Segmentation> {
         let mut times = vec![];
         let t = Instant::now();
         let projection = project(scan, &self.sensor)?;
-        times.push(("projection".to_string(), ms(t)));
-        let t = Instant::now();
-        let input = build_input(&projection, &self.sensor, self.model.net.in_channels == 8);
-        times.push(("fill + normals".to_string(), ms(t)));
-        if input.channels != self.model.net.in_channels {
-            return Err(Error::InvalidSetting(format!(
-                "the model takes {} input channels; fidnet builds 8 (with normals) or 5",
-                self.model.net.in_channels
-            )));
-        }
-        let (pixel_labels, logits) = self.network(&input, want_logits, &mut times)?;
-        let point_labels = point_labels_from_pixels(&projection, &pixel_labels);
-        Ok(Segmentation {
-            projection,
-            pixel_labels,
-            point_labels,
-            logits,
-            times,
-        })
-    }
-
-    fn network(
-        &self,
-        input: &InputTensor,
-        want_logits: bool,
-        times: &mut Vec<(String, f64)>,
-    ) -> Result<(Vec<u32>, Option<FeatureMap>)> {
+        let t_proj = ms(t);
         match &self.backend {
             Backend::Cpu => {
+                times.push(("projection".to_string(), t_proj));
                 let t = Instant::now();
-                let out = crate::cpu::forward(&self.model, input, false)?;
-                times.push(("network (CPU)".to_string(), ms(t)));
-                Ok((out.labels, want_logits.then_some(out.logits)))
+                let input = build_input(&projection, &self.sensor, self.model.net.in_channels == 8);
+                times.push(("fill + normals".to_string(), ms(t)));
+                if input.channels != self.model.net.in_channels {
+                    return Err(Error::InvalidSetting(format!(
+                        "the model takes {} input channels; fidnet builds 8 (with normals) or 5",
+                        self.model.net.in_channels
+                    )));
+                }
+                let t = Instant::now();
+                let out = crate::cpu::forward(&self.model, &input, false)?;
+                times.push(("network + argmax".to_string(), ms(t)));
+                let t = Instant::now();
+                let point_labels = crate::postprocess::assign(
+                    &self.post,
+                    &PostInput::from(&projection),
+                    &out.labels,
+                    self.model.net.classes,
+                );
+                times.push((format!("post-processing ({})", self.post), ms(t)));
+                Ok(Segmentation {
+                    projection,
+                    pixel_labels: out.labels,
+                    point_labels,
+                    logits: want_logits.then_some(out.logits),
+                    times,
+                })
             }
-            Backend::Gpu { net, .. } => {
+            Backend::Gpu { seg, .. } => {
                 let t = Instant::now();
-                net.upload_input(input)?;
-                let (labels, stage_times) = net.run(true)?;
+                let frame = seg.segment(scan)?;
                 let wall = ms(t);
-                if let Some(st) = stage_times {
+                if let Some(st) = frame.stage_times {
                     for (name, t) in st {
                         times.push((format!("GPU {name}"), t));
                     }
                 }
                 times.push((
-                    "network (GPU, wall incl. upload + read-back)".to_string(),
+                    "GPU frame, wall clock (upload → labels read back)".to_string(),
                     wall,
                 ));
                 let logits = if want_logits {
-                    Some(net.read_logits()?)
+                    Some(seg.network().read_logits()?)
                 } else {
                     None
                 };
-                Ok((labels, logits))
+                Ok(Segmentation {
+                    projection,
+                    pixel_labels: frame.pixel_labels,
+                    point_labels: frame.point_labels,
+                    logits,
+                    times,
+                })
             }
         }
     }

@@ -412,7 +412,11 @@ def load_state_dict(path):
             stripped += 1
         if key in tensors:
             raise CheckpointError(f"tensor '{key}' appears twice (with and without 'module.')")
-        tensors[key], kinds[key] = value.materialize(name, big_endian)
+        try:
+            tensors[key], kinds[key] = value.materialize(name, big_endian)
+        except (MemoryError, ValueError) as e:
+            raise CheckpointError(f"tensor '{name}' cannot be read ({type(e).__name__}: {e})") \
+                from None
     info = {"format": fmt, "wrapper_key": where, "stripped_prefix": stripped,
             "locations": sorted(locations)}
     return tensors, kinds, info

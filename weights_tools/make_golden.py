@@ -150,6 +150,7 @@ def main():
     sd = model.state_dict()
     tensors = float_tensors(sd)
     save_file(tensors, out(f"golden_w{args.width_div}.safetensors"))
+    os.chmod(out(f"golden_w{args.width_div}.safetensors"), 0o644)
     os.makedirs(out("golden_torch"), exist_ok=True)
     torch.save(sd, out(os.path.join("golden_torch", "25")))
 
@@ -168,6 +169,7 @@ def main():
     torch.save(wrapped, out("tiny_wrapped.pth"))
     torch.save(tsd, out("tiny_legacy.pth"), _use_new_zipfile_serialization=False)
     save_file(float_tensors(tsd), out("tiny_reference.safetensors"))
+    os.chmod(out("tiny_reference.safetensors"), 0o644)
 
     top2 = np.sort(logits.reshape(20, -1), axis=0)[-2:]
     meta = {

@@ -7,5 +7,6 @@ pub mod layers;
 pub mod network;
 pub mod postprocess;
 pub mod projection;
+pub mod segmenter;
 
 pub use context::{list_adapters, wanted_features, GpuContext};

@@ -1,0 +1,334 @@
+//! The whole pipeline on the GPU, for applications that own the device: points already on the GPU go
+//! in, a label per point comes out, all recorded into the caller's command encoder (projection → fill
+//! and normals → network → argmax → NLA/KNN) with no CPU round trip. Buffers, pipelines and bind
+//! groups are made once at creation, for point counts up to a capacity chosen then.
+
+use super::conv::Precision;
+use super::network::{GpuNetwork, PlanOptions};
+use super::postprocess::{GpuPostProcess, PostCall};
+use super::projection::GpuProjector;
+use super::GpuContext;
+use crate::error::{Error, Result};
+use crate::model::Model;
+use crate::postprocess::PostProcess;
+use crate::projection::RowSource;
+use crate::scan::Scan;
+use crate::sensor::Sensor;
+
+/// How to build a [`Segmenter`].
+#[derive(Clone, Debug)]
+pub struct SegmenterOptions {
+    /// Activation storage precision of the network.
+    pub precision: Precision,
+    /// Post-processing from pixel labels to point labels.
+    pub post: PostProcess,
+    /// Largest point count of a frame.
+    pub capacity: u32,
+}
+
+impl Default for SegmenterOptions {
+    fn default() -> Self {
+        SegmenterOptions {
+            precision: Precision::F32,
+            post: PostProcess::Nla,
+            capacity: 200_000,
+        }
+    }
+}
+
+/// Labels and intermediate results of one frame read back by [`Segmenter::segment`].
+#[derive(Clone, Debug)]
+pub struct GpuFrame {
+    /// Learning class (0–19) per input point; 0 for points left out of the image.
+    pub point_labels: Vec<u32>,
+    /// Learning class per pixel (the network's argmax), H×W.
+    pub pixel_labels: Vec<u32>,
+    /// GPU time per stage in milliseconds (when the adapter has timestamp queries).
+    pub stage_times: Option<Vec<(String, f64)>>,
+}
+
+/// FIDNet on the GPU from points to labels.
+pub struct Segmenter {
+    ctx: GpuContext,
+    sensor: Sensor,
+    projector: GpuProjector,
+    net: GpuNetwork,
+    post: PostCall,
+    labels: wgpu::Buffer,
+    staging: wgpu::Buffer,
+    capacity: u32,
+    timestamps: Option<(wgpu::QuerySet, wgpu::Buffer, wgpu::Buffer)>,
+    lock: std::sync::Mutex<()>,
+}
+
+impl std::fmt::Debug for Segmenter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Segmenter")
+            .field("sensor", &self.sensor.name)
+            .field("capacity", &self.capacity)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Stage boundaries written as encoder timestamps: before projection, after projection, after the
+/// network, after post-processing.
+const STAGE_STAMPS: u32 = 4;
+
+impl Segmenter {
+    /// Builds the pipeline for `model` and `sensor` on `ctx` (own device, or the application's via
+    /// [`GpuContext::from_device`]).
+    pub fn new(
+        ctx: &GpuContext,
+        model: &Model,
+        sensor: &Sensor,
+        options: &SegmenterOptions,
+    ) -> Result<Segmenter> {
+        sensor.validate()?;
+        if options.capacity == 0 {
+            return Err(Error::InvalidSetting(
+                "segmenter capacity must be at least one point".into(),
+            ));
+        }
+        let with_normals = match model.net.in_channels {
+            8 => true,
+            5 => false,
+            c => {
+                return Err(Error::InvalidSetting(format!(
+                    "the model takes {c} input channels; fidnet builds 8 (with normals) or 5"
+                )))
+            }
+        };
+        let (h, w) = (sensor.height as usize, sensor.width as usize);
+        let projector = GpuProjector::new(ctx, sensor, options.capacity, with_normals)?;
+        let plan = PlanOptions {
+            precision: options.precision,
+            ..Default::default()
+        };
+        let net = GpuNetwork::new(ctx, model, h, w, &plan, Some(projector.input_buffer()))?;
+        let labels = ctx.storage_buffer(
+            "fidnet point labels",
+            options.capacity as u64 * 4,
+            wgpu::BufferUsages::empty(),
+        );
+        let post_kernels = GpuPostProcess::new(ctx, &options.post, h, w, model.net.classes)?;
+        let post = post_kernels.prepare(
+            ctx,
+            projector.pixel_buffer(),
+            projector.unproj_range_buffer(),
+            projector.range_buffer(),
+            net.labels_buffer(),
+            &labels,
+            options.capacity as usize,
+        )?;
+        let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("fidnet segmenter staging"),
+            size: (options.capacity as u64 + (h * w) as u64) * 4,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let timestamps = ctx
+            .features
+            .contains(
+                wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS,
+            )
+            .then(|| {
+                let qs = ctx.device.create_query_set(&wgpu::QuerySetDescriptor {
+                    label: Some("fidnet segmenter timestamps"),
+                    ty: wgpu::QueryType::Timestamp,
+                    count: STAGE_STAMPS,
+                });
+                let resolve = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("fidnet segmenter timestamp resolve"),
+                    size: STAGE_STAMPS as u64 * 8,
+                    usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                    mapped_at_creation: false,
+                });
+                let read = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("fidnet segmenter timestamp read"),
+                    size: STAGE_STAMPS as u64 * 8,
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                });
+                (qs, resolve, read)
+            });
+        Ok(Segmenter {
+            ctx: ctx.clone(),
+            sensor: sensor.clone(),
+            projector,
+            net,
+            post,
+            labels,
+            staging,
+            capacity: options.capacity,
+            timestamps,
+            lock: std::sync::Mutex::new(()),
+        })
+    }
+
+    /// Records one frame into `encoder`: `points` holds `n_points` × (x, y, z, intensity) f32 (as
+    /// `vec4<f32>`), `rings` optionally a u32 ring index per point; `out_labels` receives a u32
+    /// learning class per point (0–19; 0 for points left out of the image).
+    ///
+    /// The point count is written with `Queue::write_buffer`, so submit each frame before recording
+    /// the next. Only `points`, `rings` and `out_labels` come from the caller; everything else is the
+    /// segmenter's own, made at creation.
+    pub fn encode(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        points: &wgpu::Buffer,
+        rings: Option<&wgpu::Buffer>,
+        n_points: u32,
+        out_labels: &wgpu::Buffer,
+    ) -> Result<()> {
+        if n_points > self.capacity {
+            return Err(Error::InvalidSetting(format!(
+                "{n_points} points exceed the segmenter's capacity of {}",
+                self.capacity
+            )));
+        }
+        if out_labels.size() < n_points as u64 * 4 {
+            return Err(Error::InvalidSetting(format!(
+                "the label buffer holds {} bytes, {n_points} labels need {}",
+                out_labels.size(),
+                n_points as u64 * 4
+            )));
+        }
+        self.encode_frame(encoder, points, rings, n_points, false)?;
+        if n_points > 0 {
+            encoder.copy_buffer_to_buffer(&self.labels, 0, out_labels, 0, n_points as u64 * 4);
+        }
+        Ok(())
+    }
+
+    fn encode_frame(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        points: &wgpu::Buffer,
+        rings: Option<&wgpu::Buffer>,
+        n: u32,
+        timed: bool,
+    ) -> Result<()> {
+        let stamps = self.timestamps.as_ref().filter(|_| timed);
+        let stamp = |enc: &mut wgpu::CommandEncoder, i: u32| {
+            if let Some((qs, _, _)) = stamps {
+                enc.write_timestamp(qs, i);
+            }
+        };
+        stamp(encoder, 0);
+        self.projector.encode(encoder, points, rings, n)?;
+        stamp(encoder, 1);
+        self.net.encode(encoder);
+        stamp(encoder, 2);
+        self.post.set_points(&self.ctx.queue, n as usize)?;
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("fidnet post-processing"),
+                timestamp_writes: None,
+            });
+            self.post.encode(&mut pass);
+        }
+        stamp(encoder, 3);
+        Ok(())
+    }
+
+    /// Convenience: uploads `scan`, runs one frame, and reads the labels back.
+    pub fn segment(&self, scan: &Scan) -> Result<GpuFrame> {
+        let _g = self.lock.lock().unwrap_or_else(|p| p.into_inner());
+        let n = scan.points.len();
+        if n > self.capacity as usize {
+            return Err(Error::InvalidSetting(format!(
+                "{}: {n} points exceed the segmenter's capacity of {}",
+                scan.source.display(),
+                self.capacity
+            )));
+        }
+        let q = &self.ctx.queue;
+        if n > 0 {
+            q.write_buffer(
+                self.projector.points_buffer(),
+                0,
+                bytemuck::cast_slice(&scan.points),
+            );
+        }
+        let rings = match RowSource::resolve(scan, &self.sensor)? {
+            RowSource::Ring { rings, .. } => {
+                let r: Vec<u32> = (0..n)
+                    .map(|i| rings.get(i).copied().unwrap_or(0) as u32)
+                    .collect();
+                if n > 0 {
+                    q.write_buffer(self.projector.rings_buffer(), 0, bytemuck::cast_slice(&r));
+                }
+                Some(self.projector.rings_buffer())
+            }
+            _ => None,
+        };
+        let mut enc = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("fidnet frame"),
+            });
+        self.encode_frame(
+            &mut enc,
+            self.projector.points_buffer(),
+            rings,
+            n as u32,
+            true,
+        )?;
+        let hw = (self.sensor.height * self.sensor.width) as u64;
+        let nb = n as u64 * 4;
+        if n > 0 {
+            enc.copy_buffer_to_buffer(&self.labels, 0, &self.staging, 0, nb);
+        }
+        enc.copy_buffer_to_buffer(self.net.labels_buffer(), 0, &self.staging, nb, hw * 4);
+        if let Some((qs, resolve, read)) = &self.timestamps {
+            enc.resolve_query_set(qs, 0..STAGE_STAMPS, resolve, 0);
+            enc.copy_buffer_to_buffer(resolve, 0, read, 0, STAGE_STAMPS as u64 * 8);
+        }
+        q.submit(Some(enc.finish()));
+        let all: Vec<u32> = self.ctx.map_and_read(&self.staging, nb + hw * 4)?;
+        let stage_times = match &self.timestamps {
+            Some((_, _, read)) => {
+                let t: Vec<u64> = self.ctx.map_and_read(read, STAGE_STAMPS as u64 * 8)?;
+                let period = q.get_timestamp_period() as f64 / 1e6;
+                let d = |a: usize, b: usize| t[b].saturating_sub(t[a]) as f64 * period;
+                Some(vec![
+                    ("projection + fill + normals".to_string(), d(0, 1)),
+                    ("network + argmax".to_string(), d(1, 2)),
+                    ("post-processing".to_string(), d(2, 3)),
+                ])
+            }
+            None => None,
+        };
+        Ok(GpuFrame {
+            point_labels: all[..n].to_vec(),
+            pixel_labels: all[n..].to_vec(),
+            stage_times,
+        })
+    }
+
+    /// The network (for logits and stage read-back, memory and FLOP figures).
+    pub fn network(&self) -> &GpuNetwork {
+        &self.net
+    }
+
+    /// The projector (for its buffers).
+    pub fn projector(&self) -> &GpuProjector {
+        &self.projector
+    }
+
+    /// The point capacity.
+    pub fn capacity(&self) -> u32 {
+        self.capacity
+    }
+
+    /// The sensor setting.
+    pub fn sensor(&self) -> &Sensor {
+        &self.sensor
+    }
+
+    /// Bytes of GPU memory the segmenter allocated (network plan + projector + labels).
+    pub fn memory_bytes(&self) -> u64 {
+        self.net.memory_bytes() + self.labels.size() + self.staging.size()
+    }
+}
