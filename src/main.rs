@@ -467,7 +467,7 @@ fn cmd_verify(a: &VerifyArgs) -> Result<()> {
             if ok { "ok" } else { "FAIL" }
         );
     };
-    println!("{:<10} {}", "stage", "comparison");
+    println!("stage      comparison");
     // Input: the GPU projection against the CPU reference (channels 0–4 and the normals).
     let gpu_in = gpu_project(&scan, &sensor, model.net.in_channels == 8)?;
     row("input", &gpu_in.1.data, &input.data, 1e-4);
@@ -499,7 +499,7 @@ fn cmd_verify(a: &VerifyArgs) -> Result<()> {
     let npix = lg.height * lg.width;
     let lmax = lg.data.iter().fold(0.0f32, |a, v| a.max(v.abs()));
     let (mut agree, mut decisive, mut decisive_agree) = (0usize, 0usize, 0usize);
-    for p in 0..npix {
+    for (p, &label) in labels.iter().enumerate().take(npix) {
         let (mut b1, mut b2) = (f32::NEG_INFINITY, f32::NEG_INFINITY);
         for c in 0..lg.channels {
             let v = lg.data[c * npix + p];
@@ -510,7 +510,7 @@ fn cmd_verify(a: &VerifyArgs) -> Result<()> {
                 b2 = v;
             }
         }
-        let same = labels[p] == cpu.labels[p];
+        let same = label == cpu.labels[p];
         agree += same as usize;
         if b1 - b2 > 4.0 * tol * (1.0 + lmax) {
             decisive += 1;

@@ -53,7 +53,7 @@ impl KnnParams {
     /// `cutoff` finite.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::InvalidSetting(format!("KNN post-processing: {m}")));
-        if self.search == 0 || self.search % 2 == 0 {
+        if self.search == 0 || self.search.is_multiple_of(2) {
             return bad(format!(
                 "search window must be odd and ≥ 1, got {}",
                 self.search
@@ -345,7 +345,7 @@ pub fn knn(input: &PostInput<'_>, pred: &[u32], params: &KnnParams, classes: usi
             let u = input.unproj_range[i];
             let (y, x) = ((p / input.width) as isize, (p % input.width) as isize);
             cands.clear();
-            for k in 0..s * s {
+            for (k, &g) in inv_g.iter().enumerate() {
                 let (yy, xx) = (y + (k / s) as isize - half, x + (k % s) as isize - half);
                 let (mut r, lab) = if yy >= 0 && yy < h && xx >= 0 && xx < w {
                     let q = (yy * w + xx) as usize;
@@ -359,7 +359,7 @@ pub fn knn(input: &PostInput<'_>, pred: &[u32], params: &KnnParams, classes: usi
                 if k == centre {
                     r = u;
                 }
-                cands.push(((r - u).abs() * inv_g[k], k, lab));
+                cands.push(((r - u).abs() * g, k, lab));
             }
             // Distance, then window index (distances are ≥ 0 or +∞, never NaN).
             cands.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));

@@ -200,7 +200,7 @@ fn sample_with_known_corruption() {
     let mut seen = 0usize;
     for p in pred.iter_mut() {
         if *p & 0xFFFF == 40 {
-            if seen % 10 == 0 {
+            if seen.is_multiple_of(10) {
                 *p = 48;
             }
             seen += 1;

@@ -13,6 +13,15 @@ const FID_SRC: &str = include_str!("../../shaders/fid_upsample_add.wgsl");
 const ARGMAX_SRC: &str = include_str!("../../shaders/argmax.wgsl");
 const ALIAS_F32: &str = "alias ActVec = vec4<f32>;";
 
+/// (name, WGSL) of the three kernels for `precision`, for offline validation.
+pub fn shader_sources(precision: Precision) -> Vec<(&'static str, String)> {
+    vec![
+        ("pack_input", with_precision(PACK_SRC, precision)),
+        ("fid_upsample_add", with_precision(FID_SRC, precision)),
+        ("argmax", with_precision(ARGMAX_SRC, precision)),
+    ]
+}
+
 /// `src` with its activation type set for `precision` (the f16 variant enables `f16`).
 pub fn with_precision(src: &str, precision: Precision) -> String {
     match precision {

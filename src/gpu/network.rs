@@ -744,19 +744,36 @@ impl GpuNetwork {
 
     /// Records the whole forward pass (one compute pass per stage run) into `encoder`.
     pub fn encode(&self, encoder: &mut wgpu::CommandEncoder) {
-        self.encode_inner(encoder, false);
+        self.encode_stamped(encoder, None);
     }
 
-    fn encode_inner(&self, encoder: &mut wgpu::CommandEncoder, timed: bool) {
+    /// [`GpuNetwork::encode`] with each pass's begin/end timestamps written into `query_set` at
+    /// `base + 2i`, `base + 2i + 1` for pass i of [`GpuNetwork::pass_stages`] (benchmarks).
+    pub fn encode_timed(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        query_set: &wgpu::QuerySet,
+        base: u32,
+    ) {
+        self.encode_stamped(encoder, Some((query_set, base)));
+    }
+
+    /// The stage name of each compute pass, in recording order.
+    pub fn pass_stages(&self) -> Vec<String> {
+        self.passes.iter().map(|p| p.stage.clone()).collect()
+    }
+
+    fn encode_stamped(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        stamps: Option<(&wgpu::QuerySet, u32)>,
+    ) {
         for (i, p) in self.passes.iter().enumerate() {
-            let ts = match (&self.timestamps, timed) {
-                (Some((qs, _, _)), true) => Some(wgpu::ComputePassTimestampWrites {
-                    query_set: qs,
-                    beginning_of_pass_write_index: Some(2 * i as u32),
-                    end_of_pass_write_index: Some(2 * i as u32 + 1),
-                }),
-                _ => None,
-            };
+            let ts = stamps.map(|(qs, base)| wgpu::ComputePassTimestampWrites {
+                query_set: qs,
+                beginning_of_pass_write_index: Some(base + 2 * i as u32),
+                end_of_pass_write_index: Some(base + 2 * i as u32 + 1),
+            });
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some(&p.stage),
                 timestamp_writes: ts,
@@ -777,7 +794,10 @@ impl GpuNetwork {
                 label: Some("fidnet forward"),
             });
         let timed = timed && self.timestamps.is_some();
-        self.encode_inner(&mut enc, timed);
+        match (&self.timestamps, timed) {
+            (Some((qs, _, _)), true) => self.encode_timed(&mut enc, qs, 0),
+            _ => self.encode(&mut enc),
+        }
         let bytes = (self.height * self.width * 4) as u64;
         enc.copy_buffer_to_buffer(&self.labels, 0, &self.labels_staging, 0, bytes);
         if let (true, Some((qs, resolve, staging))) = (timed, &self.timestamps) {

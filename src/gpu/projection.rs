@@ -661,7 +661,29 @@ impl GpuProjector {
         n_points: u32,
     ) -> Result<()> {
         let rows = self.rows_for(rings.is_some())?;
-        self.encode_rows(encoder, points, rings, n_points, rows)
+        self.encode_rows(encoder, points, rings, n_points, rows, None)
+    }
+
+    /// [`GpuProjector::encode`] with pass timestamps written into `query_set` at `base ..= base + 3`:
+    /// begin/end of the projection pass, then begin/end of the fill + normals pass (benchmarks).
+    pub fn encode_timed(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        points: &wgpu::Buffer,
+        rings: Option<&wgpu::Buffer>,
+        n_points: u32,
+        query_set: &wgpu::QuerySet,
+        base: u32,
+    ) -> Result<()> {
+        let rows = self.rows_for(rings.is_some())?;
+        self.encode_rows(
+            encoder,
+            points,
+            rings,
+            n_points,
+            rows,
+            Some((query_set, base)),
+        )
     }
 
     fn encode_rows(
@@ -671,6 +693,7 @@ impl GpuProjector {
         rings: Option<&wgpu::Buffer>,
         n_points: u32,
         rows: GpuRows,
+        stamps: Option<(&wgpu::QuerySet, u32)>,
     ) -> Result<()> {
         if n_points > self.capacity {
             return Err(Error::InvalidSetting(format!(
@@ -748,23 +771,40 @@ impl GpuProjector {
         encoder.clear_buffer(&self.zidx, 0, None);
         let pts = grid(n_points);
         let pixels = grid(self.height * self.width);
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-            label: Some("fidnet projection"),
-            timestamp_writes: None,
-        });
-        let mut dispatch = |p: &wgpu::ComputePipeline, bg: &wgpu::BindGroup, g: (u32, u32)| {
+        let writes = |k: u32| {
+            stamps.map(|(qs, base)| wgpu::ComputePassTimestampWrites {
+                query_set: qs,
+                beginning_of_pass_write_index: Some(base + 2 * k),
+                end_of_pass_write_index: Some(base + 2 * k + 1),
+            })
+        };
+        let dispatch = |pass: &mut wgpu::ComputePass<'_>,
+                        p: &wgpu::ComputePipeline,
+                        bg: &wgpu::BindGroup,
+                        g: (u32, u32)| {
             pass.set_pipeline(p);
             pass.set_bind_group(0, bg, &[]);
             pass.dispatch_workgroups(g.0, g.1, 1);
         };
-        dispatch(&self.project, &fb.project, pts);
-        dispatch(&self.resolve.0, &self.resolve.1, pts);
-        dispatch(&self.gather, &fb.gather, pixels);
+        {
+            // Projection and z-buffer, then (a second pass, timed apart) fill + blur + normals.
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("fidnet projection"),
+                timestamp_writes: writes(0),
+            });
+            dispatch(&mut pass, &self.project, &fb.project, pts);
+            dispatch(&mut pass, &self.resolve.0, &self.resolve.1, pts);
+            dispatch(&mut pass, &self.gather, &fb.gather, pixels);
+        }
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("fidnet fill + normals"),
+            timestamp_writes: writes(1),
+        });
         if let Some(st) = &self.stage {
             for (p, bg, g) in &st.passes {
-                dispatch(p, bg, *g);
+                dispatch(&mut pass, p, bg, *g);
             }
-            dispatch(&st.normals.0, &st.normals.1, st.normals.2);
+            dispatch(&mut pass, &st.normals.0, &st.normals.1, st.normals.2);
         }
         Ok(())
     }
@@ -807,7 +847,14 @@ impl GpuProjector {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("fidnet projection"),
             });
-        self.encode_rows(&mut enc, &self.points, Some(&self.rings), n as u32, rows)?;
+        self.encode_rows(
+            &mut enc,
+            &self.points,
+            Some(&self.rings),
+            n as u32,
+            rows,
+            None,
+        )?;
 
         let hw = (self.height * self.width) as u64;
         let c = self.channels() as u64;

@@ -515,9 +515,21 @@ impl Model {
     pub fn random(topo: &random::Topology, seed: u64) -> Result<Model> {
         let tensors = random::random_state_dict(topo, seed)
             .into_iter()
-            .map(|(name, shape, data)| (name, weights::RawTensor { shape, data, dtype: "F32".into() }))
+            .map(|(name, shape, data)| {
+                (
+                    name,
+                    weights::RawTensor {
+                        shape,
+                        data,
+                        dtype: "F32".into(),
+                    },
+                )
+            })
             .collect();
-        let wf = WeightFile { path: format!("random weights (seed {seed})").into(), tensors };
+        let wf = WeightFile {
+            path: format!("random weights (seed {seed})").into(),
+            tensors,
+        };
         Self::from_weight_file(&wf)
     }
 
