@@ -33,6 +33,8 @@ enum Command {
     Segment(SegmentArgs),
     /// Score predictions against ground truth with the semantic-kitti-api protocol.
     Eval(EvalArgs),
+    /// Time the whole pipeline (scan in → labels out) per stage on a GPU or the CPU reference.
+    Bench(BenchArgs),
 }
 
 #[derive(Args)]
@@ -135,6 +137,41 @@ struct SegmentArgs {
     /// GPU adapter whose name contains this.
     #[arg(long)]
     adapter: Option<String>,
+    #[command(flatten)]
+    sensor: SensorArgs,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// The scan (default: the bundled sample).
+    scan: Option<PathBuf>,
+    /// Weights: a safetensors file, or `random` (the released shapes, seeded).
+    #[arg(long, default_value = "random")]
+    weights: String,
+    /// Activation storage precision on the GPU.
+    #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
+    precision: PrecisionArg,
+    /// Post-processing: nla, knn, none.
+    #[arg(long, default_value = "nla")]
+    post: String,
+    /// Measured iterations.
+    #[arg(long, default_value_t = 20)]
+    iters: usize,
+    /// Warm-up iterations.
+    #[arg(long, default_value_t = 3)]
+    warmup: usize,
+    /// GPU adapter whose name contains this.
+    #[arg(long)]
+    adapter: Option<String>,
+    /// List the adapters wgpu finds and exit.
+    #[arg(long)]
+    list_adapters: bool,
+    /// Benchmark the CPU reference instead.
+    #[arg(long)]
+    cpu: bool,
+    /// Also write the report as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
     #[command(flatten)]
     sensor: SensorArgs,
 }
@@ -773,6 +810,44 @@ fn cmd_segment(a: &SegmentArgs) -> Result<()> {
     Ok(())
 }
 
+fn cmd_bench(a: &BenchArgs) -> Result<()> {
+    if a.list_adapters {
+        for i in fidnet::gpu::list_adapters() {
+            println!(
+                "{} ({:?}, {:?}, driver {} {})",
+                i.name, i.device_type, i.backend, i.driver, i.driver_info
+            );
+        }
+        return Ok(());
+    }
+    let sensor = a.sensor.sensor()?;
+    let post: fidnet::postprocess::PostProcess = a.post.parse()?;
+    let scan_path = a
+        .scan
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("data/sample/000000.bin"));
+    let scan = a.sensor.read(&scan_path)?;
+    let model = fidnet::model::Model::load_spec(&a.weights, 0)?;
+    let report = if a.cpu {
+        fidnet::bench::bench_cpu(&model, &sensor, &scan, post, a.iters, a.warmup)?
+    } else {
+        let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
+        let opts = fidnet::gpu::segmenter::SegmenterOptions {
+            precision: a.precision.get(),
+            post,
+            capacity: scan.points.len().max(1) as u32,
+        };
+        fidnet::bench::bench_gpu(&ctx, &model, &sensor, &scan, &opts, a.iters, a.warmup)?
+    };
+    println!("scan       {} · weights {}", scan_path.display(), a.weights);
+    print!("{}", report.table());
+    if let Some(path) = &a.json {
+        fidnet::fsutil::write_atomic(path, report.to_json().as_bytes())?;
+        println!("wrote      {}", path.display());
+    }
+    Ok(())
+}
+
 fn cmd_eval(a: &EvalArgs) -> Result<()> {
     let report = fidnet::eval::evaluate(&a.gt, &a.pred, a.scans.as_deref())?;
     print!("{}", report.table());
@@ -791,6 +866,7 @@ fn main() -> ExitCode {
         Command::Verify(a) => cmd_verify(a),
         Command::Segment(a) => cmd_segment(a),
         Command::Eval(a) => cmd_eval(a),
+        Command::Bench(a) => cmd_bench(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

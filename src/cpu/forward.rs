@@ -30,6 +30,8 @@ pub struct CpuForward {
     pub logits: FeatureMap,
     /// Argmax class per pixel (lowest index wins ties), H×W.
     pub labels: Vec<u32>,
+    /// Milliseconds per stage (`stem`, `layer1` … `layer4`, `head`, `argmax`), in execution order.
+    pub times: Vec<(String, f64)>,
 }
 
 /// Runs the network on `input`. With `keep_stages`, the stage outputs are returned too.
@@ -53,7 +55,9 @@ pub fn forward(model: &Model, input: &InputTensor, keep_stages: bool) -> Result<
     let mut values: Vec<Option<Vec<f32>>> = vec![None; net.tensors.len()];
     values[INPUT] = Some(input.data.clone());
     let mut stages = vec![];
+    let mut times: Vec<(String, f64)> = vec![];
     for (i, (c, p)) in net.convs.iter().zip(&model.params).enumerate() {
+        let t = std::time::Instant::now();
         let (oh, ow) = shapes[c.output];
         let (ih, iw) = shapes[c.inputs[0]];
         let concat: Vec<f32>;
@@ -127,11 +131,19 @@ pub fn forward(model: &Model, input: &InputTensor, keep_stages: bool) -> Result<
                 values[t] = None;
             }
         }
+        let stage = crate::model::stage_of(&c.name);
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        match times.last_mut() {
+            Some(e) if e.0 == stage => e.1 += ms,
+            _ => times.push((stage, ms)),
+        }
     }
     let lt = net.logits();
     let (h, w) = shapes[lt];
     let logits = values[lt].take().expect("logits computed");
+    let t = std::time::Instant::now();
     let labels = argmax_channels(&logits, net.classes, h * w);
+    times.push(("argmax".to_string(), t.elapsed().as_secs_f64() * 1e3));
     Ok(CpuForward {
         stages,
         logits: FeatureMap {
@@ -141,5 +153,6 @@ pub fn forward(model: &Model, input: &InputTensor, keep_stages: bool) -> Result<
             data: logits,
         },
         labels,
+        times,
     })
 }

@@ -146,16 +146,7 @@ impl Step {
     }
 }
 
-/// `stem`, `layer1` … `layer4` or `head` for a state_dict prefix.
-pub fn stage_of(conv_name: &str) -> String {
-    if let Some(rest) = conv_name.strip_prefix("backend.layer") {
-        format!("layer{}", rest.chars().next().unwrap_or('?'))
-    } else if conv_name.starts_with("backend.") {
-        "stem".into()
-    } else {
-        "head".into()
-    }
-}
+pub use crate::model::stage_of;
 
 /// Per-stage GPU times from timestamp queries, in milliseconds, in execution order (a stage that
 /// appears in several passes is summed).

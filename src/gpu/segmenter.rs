@@ -58,7 +58,17 @@ pub struct Segmenter {
     staging: wgpu::Buffer,
     capacity: u32,
     timestamps: Option<(wgpu::QuerySet, wgpu::Buffer, wgpu::Buffer)>,
+    bench: Option<BenchStamps>,
+    upload: wgpu::Buffer,
     lock: std::sync::Mutex<()>,
+}
+
+/// Query set and buffers for [`Segmenter::timed_frame`]: every stage's begin and end.
+struct BenchStamps {
+    set: wgpu::QuerySet,
+    resolve: wgpu::Buffer,
+    read: wgpu::Buffer,
+    count: u32,
 }
 
 impl std::fmt::Debug for Segmenter {
@@ -151,7 +161,43 @@ impl Segmenter {
                 });
                 (qs, resolve, read)
             });
+        let inside_encoders =
+            wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
+        let bench = ctx.features.contains(inside_encoders).then(|| {
+            // upload (2) + projection and fill passes (4) + network passes + post (2) + download (2)
+            let count = 2 + 4 + 2 * net.pass_stages().len() as u32 + 2 + 2;
+            BenchStamps {
+                set: ctx.device.create_query_set(&wgpu::QuerySetDescriptor {
+                    label: Some("fidnet bench timestamps"),
+                    ty: wgpu::QueryType::Timestamp,
+                    count,
+                }),
+                resolve: ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("fidnet bench resolve"),
+                    size: count as u64 * 8,
+                    usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                    mapped_at_creation: false,
+                }),
+                read: ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("fidnet bench read"),
+                    size: count as u64 * 8,
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                }),
+                count,
+            }
+        });
+        // Points are staged here and copied into the projector inside the frame, so the benchmark can
+        // time the upload on the GPU too.
+        let upload = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("fidnet upload"),
+            size: options.capacity as u64 * 16,
+            usage: wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
         Ok(Segmenter {
+            bench,
+            upload,
             ctx: ctx.clone(),
             sensor: sensor.clone(),
             projector,
@@ -307,6 +353,116 @@ impl Segmenter {
         })
     }
 
+    /// One frame for benchmarks: the points are written to a staging buffer, copied to the projector,
+    /// and every stage is timestamped (upload, projection, fill + normals, each network pass, post-
+    /// processing, download). Returns the labels and (stage, GPU milliseconds) in execution order, or
+    /// no times when the adapter lacks `TIMESTAMP_QUERY_INSIDE_ENCODERS`.
+    pub fn timed_frame(&self, scan: &Scan) -> Result<(Vec<u32>, Vec<(String, f64)>)> {
+        let _g = self.lock.lock().unwrap_or_else(|p| p.into_inner());
+        let n = scan.points.len();
+        if n > self.capacity as usize {
+            return Err(Error::InvalidSetting(format!(
+                "{}: {n} points exceed the segmenter's capacity of {}",
+                scan.source.display(),
+                self.capacity
+            )));
+        }
+        let q = &self.ctx.queue;
+        let bytes = n as u64 * 16;
+        if n > 0 {
+            q.write_buffer(&self.upload, 0, bytemuck::cast_slice(&scan.points));
+        }
+        let rings = match RowSource::resolve(scan, &self.sensor)? {
+            RowSource::Ring { rings, .. } => {
+                let r: Vec<u32> = (0..n)
+                    .map(|i| rings.get(i).copied().unwrap_or(0) as u32)
+                    .collect();
+                if n > 0 {
+                    q.write_buffer(self.projector.rings_buffer(), 0, bytemuck::cast_slice(&r));
+                }
+                Some(self.projector.rings_buffer())
+            }
+            _ => None,
+        };
+        let mut enc = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("fidnet timed frame"),
+            });
+        let b = self.bench.as_ref();
+        let stamp = |enc: &mut wgpu::CommandEncoder, i: u32| {
+            if let Some(b) = b {
+                enc.write_timestamp(&b.set, i);
+            }
+        };
+        stamp(&mut enc, 0);
+        if n > 0 {
+            enc.copy_buffer_to_buffer(&self.upload, 0, self.projector.points_buffer(), 0, bytes);
+        }
+        stamp(&mut enc, 1);
+        let points = self.projector.points_buffer();
+        match b {
+            Some(b) => self
+                .projector
+                .encode_timed(&mut enc, points, rings, n as u32, &b.set, 2)?,
+            None => self.projector.encode(&mut enc, points, rings, n as u32)?,
+        }
+        let passes = self.net.pass_stages();
+        match b {
+            Some(b) => self.net.encode_timed(&mut enc, &b.set, 6),
+            None => self.net.encode(&mut enc),
+        }
+        let post0 = 6 + 2 * passes.len() as u32;
+        self.post.set_points(q, n)?;
+        {
+            let ts = b.map(|b| wgpu::ComputePassTimestampWrites {
+                query_set: &b.set,
+                beginning_of_pass_write_index: Some(post0),
+                end_of_pass_write_index: Some(post0 + 1),
+            });
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("fidnet post-processing"),
+                timestamp_writes: ts,
+            });
+            self.post.encode(&mut pass);
+        }
+        stamp(&mut enc, post0 + 2);
+        if n > 0 {
+            enc.copy_buffer_to_buffer(&self.labels, 0, &self.staging, 0, n as u64 * 4);
+        }
+        stamp(&mut enc, post0 + 3);
+        if let Some(b) = b {
+            enc.resolve_query_set(&b.set, 0..b.count, &b.resolve, 0);
+            enc.copy_buffer_to_buffer(&b.resolve, 0, &b.read, 0, b.count as u64 * 8);
+        }
+        q.submit(Some(enc.finish()));
+        let labels: Vec<u32> = if n > 0 {
+            self.ctx.map_and_read(&self.staging, n as u64 * 4)?
+        } else {
+            vec![]
+        };
+        let mut times = vec![];
+        if let Some(b) = b {
+            let t: Vec<u64> = self.ctx.map_and_read(&b.read, b.count as u64 * 8)?;
+            let period = q.get_timestamp_period() as f64 / 1e6;
+            let d = |i: u32| t[i as usize + 1].saturating_sub(t[i as usize]) as f64 * period;
+            times.push(("upload".to_string(), d(0)));
+            times.push(("projection".to_string(), d(2)));
+            times.push(("fill + normals".to_string(), d(4)));
+            for (i, stage) in passes.iter().enumerate() {
+                let ms = d(6 + 2 * i as u32);
+                match times.iter_mut().find(|(s, _)| s == stage) {
+                    Some(e) => e.1 += ms,
+                    None => times.push((stage.clone(), ms)),
+                }
+            }
+            times.push(("post-processing".to_string(), d(post0)));
+            times.push(("download".to_string(), d(post0 + 2)));
+        }
+        Ok((labels, times))
+    }
+
     /// The network (for logits and stage read-back, memory and FLOP figures).
     pub fn network(&self) -> &GpuNetwork {
         &self.net
@@ -329,6 +485,6 @@ impl Segmenter {
 
     /// Bytes of GPU memory the segmenter allocated (network plan + projector + labels).
     pub fn memory_bytes(&self) -> u64 {
-        self.net.memory_bytes() + self.labels.size() + self.staging.size()
+        self.net.memory_bytes() + self.labels.size() + self.staging.size() + self.upload.size()
     }
 }

@@ -13,6 +13,17 @@ pub mod weights;
 use crate::error::{Error, Result};
 use weights::WeightFile;
 
+/// `stem`, `layer1` … `layer4` or `head` for a layer's state_dict prefix (timing tables).
+pub fn stage_of(conv_name: &str) -> String {
+    if let Some(rest) = conv_name.strip_prefix("backend.layer") {
+        format!("layer{}", rest.chars().next().unwrap_or('?'))
+    } else if conv_name.starts_with("backend.") {
+        "stem".into()
+    } else {
+        "head".into()
+    }
+}
+
 /// Index of a tensor in [`Network::tensors`].
 pub type TensorId = usize;
 

@@ -1,0 +1,342 @@
+//! `fidnet bench`: times the whole pipeline, scan in → labels out, on a GPU (per-stage timestamps) or
+//! on the CPU reference, and reports median / min / max per stage, GFLOP/s from the known operation
+//! counts, and the GPU memory the pipeline allocated.
+
+use std::time::Instant;
+
+use crate::error::Result;
+use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
+use crate::gpu::GpuContext;
+use crate::model::Model;
+use crate::postprocess::{PostInput, PostProcess};
+use crate::scan::Scan;
+use crate::sensor::Sensor;
+
+/// Timing of one stage over the measured iterations.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StageStat {
+    /// Stage name.
+    pub name: String,
+    /// Median milliseconds.
+    pub median_ms: f64,
+    /// Fastest.
+    pub min_ms: f64,
+    /// Slowest.
+    pub max_ms: f64,
+    /// Floating-point operations of the stage per frame (convolutions; 0 for the others).
+    pub flops: u64,
+}
+
+/// A benchmark result.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BenchReport {
+    /// `gpu` or `cpu`.
+    pub kind: String,
+    /// Adapter name (or the CPU), driver and backend.
+    pub device: String,
+    /// `f32` / `f16` (GPU activations) or `f32` (CPU).
+    pub precision: String,
+    /// Post-processing method.
+    pub post: String,
+    /// Image size.
+    pub height: usize,
+    /// Image size.
+    pub width: usize,
+    /// Points in the scan.
+    pub points: usize,
+    /// Measured iterations.
+    pub iters: usize,
+    /// Warm-up iterations (not measured).
+    pub warmup: usize,
+    /// Per-stage timing (GPU timestamps, or CPU wall clock per stage).
+    pub stages: Vec<StageStat>,
+    /// Whole frame by wall clock, scan in → labels out: (median, min, max) ms.
+    pub frame_ms: (f64, f64, f64),
+    /// FLOPs of one frame (convolutions).
+    pub frame_flops: u64,
+    /// Bytes the pipeline allocated on the GPU (its own accounting of every buffer it made).
+    pub gpu_memory_bytes: Option<u64>,
+    /// Bytes the driver allocator reports in use after the run (all of the device), when available.
+    pub allocator_bytes: Option<u64>,
+}
+
+fn stats(v: &mut [f64]) -> (f64, f64, f64) {
+    v.sort_by(|a, b| a.total_cmp(b));
+    if v.is_empty() {
+        return (0.0, 0.0, 0.0);
+    }
+    let n = v.len();
+    let med = if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    };
+    (med, v[0], v[n - 1])
+}
+
+fn collect(
+    names: &[String],
+    samples: &[Vec<(String, f64)>],
+    flops: &[(String, u64)],
+) -> Vec<StageStat> {
+    names
+        .iter()
+        .map(|name| {
+            let mut v: Vec<f64> = samples
+                .iter()
+                .filter_map(|s| s.iter().find(|(n, _)| n == name).map(|x| x.1))
+                .collect();
+            let (median_ms, min_ms, max_ms) = stats(&mut v);
+            let flops = flops
+                .iter()
+                .find(|(n, _)| n == name)
+                .map(|x| x.1)
+                .unwrap_or(0);
+            StageStat {
+                name: name.clone(),
+                median_ms,
+                min_ms,
+                max_ms,
+                flops,
+            }
+        })
+        .collect()
+}
+
+/// Benchmarks the GPU pipeline (projection to post-processing) on `ctx`.
+pub fn bench_gpu(
+    ctx: &GpuContext,
+    model: &Model,
+    sensor: &Sensor,
+    scan: &Scan,
+    options: &SegmenterOptions,
+    iters: usize,
+    warmup: usize,
+) -> Result<BenchReport> {
+    let seg = Segmenter::new(ctx, model, sensor, options)?;
+    let mut samples = vec![];
+    let mut walls = vec![];
+    for i in 0..warmup + iters.max(1) {
+        let t = Instant::now();
+        let (_, times) = seg.timed_frame(scan)?;
+        let wall = t.elapsed().as_secs_f64() * 1e3;
+        if i >= warmup {
+            samples.push(times);
+            walls.push(wall);
+        }
+    }
+    let names: Vec<String> = samples
+        .first()
+        .map(|s| s.iter().map(|x| x.0.clone()).collect())
+        .unwrap_or_default();
+    let flops = seg.network().stage_flops().to_vec();
+    let frame_flops = flops.iter().map(|x| x.1).sum();
+    let info = ctx.describe();
+    Ok(BenchReport {
+        kind: "gpu".into(),
+        device: info,
+        precision: format!("{:?}", options.precision).to_lowercase(),
+        post: options.post.to_string(),
+        height: sensor.height as usize,
+        width: sensor.width as usize,
+        points: scan.points.len(),
+        iters: iters.max(1),
+        warmup,
+        stages: collect(&names, &samples, &flops),
+        frame_ms: stats(&mut walls),
+        frame_flops,
+        gpu_memory_bytes: Some(seg.memory_bytes()),
+        allocator_bytes: ctx
+            .device
+            .generate_allocator_report()
+            .map(|r| r.total_allocated_bytes),
+    })
+}
+
+/// Benchmarks the CPU reference the same way (wall clock per stage).
+pub fn bench_cpu(
+    model: &Model,
+    sensor: &Sensor,
+    scan: &Scan,
+    post: PostProcess,
+    iters: usize,
+    warmup: usize,
+) -> Result<BenchReport> {
+    let mut samples = vec![];
+    let mut walls = vec![];
+    for i in 0..warmup + iters.max(1) {
+        let t0 = Instant::now();
+        let mut times = vec![];
+        let t = Instant::now();
+        let proj = crate::projection::project(scan, sensor)?;
+        times.push(("projection".to_string(), t.elapsed().as_secs_f64() * 1e3));
+        let t = Instant::now();
+        let input = crate::projection::build_input(&proj, sensor, model.net.in_channels == 8);
+        times.push((
+            "fill + normals".to_string(),
+            t.elapsed().as_secs_f64() * 1e3,
+        ));
+        let out = crate::cpu::forward(model, &input, false)?;
+        times.extend(out.times.iter().cloned());
+        let t = Instant::now();
+        let _labels = crate::postprocess::assign(
+            &post,
+            &PostInput::from(&proj),
+            &out.labels,
+            model.net.classes,
+        );
+        times.push((
+            "post-processing".to_string(),
+            t.elapsed().as_secs_f64() * 1e3,
+        ));
+        if i >= warmup {
+            samples.push(times);
+            walls.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let names: Vec<String> = samples
+        .first()
+        .map(|s| s.iter().map(|x| x.0.clone()).collect())
+        .unwrap_or_default();
+    let shapes = model
+        .net
+        .shapes(sensor.height as usize, sensor.width as usize);
+    let mut flops: Vec<(String, u64)> = vec![];
+    for c in &model.net.convs {
+        let (oh, ow) = shapes[c.output];
+        let f = 2 * (oh * ow * c.cout * c.cin * c.kernel * c.kernel) as u64;
+        let s = crate::model::stage_of(&c.name);
+        match flops.iter_mut().find(|(n, _)| *n == s) {
+            Some(e) => e.1 += f,
+            None => flops.push((s, f)),
+        }
+    }
+    let frame_flops = flops.iter().map(|x| x.1).sum();
+    Ok(BenchReport {
+        kind: "cpu".into(),
+        device: format!("CPU reference, {} threads", rayon::current_num_threads()),
+        precision: "f32".into(),
+        post: post.to_string(),
+        height: sensor.height as usize,
+        width: sensor.width as usize,
+        points: scan.points.len(),
+        iters: iters.max(1),
+        warmup,
+        stages: collect(&names, &samples, &flops),
+        frame_ms: stats(&mut walls),
+        frame_flops,
+        gpu_memory_bytes: None,
+        allocator_bytes: None,
+    })
+}
+
+fn mib(b: u64) -> f64 {
+    b as f64 / (1024.0 * 1024.0)
+}
+
+fn json_str(s: &str) -> String {
+    let mut o = String::from("\"");
+    for c in s.chars() {
+        match c {
+            '"' => o.push_str("\\\""),
+            '\\' => o.push_str("\\\\"),
+            c if (c as u32) < 0x20 => o.push_str(&format!("\\u{:04x}", c as u32)),
+            c => o.push(c),
+        }
+    }
+    o.push('"');
+    o
+}
+
+impl BenchReport {
+    /// A table for people.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        s.push_str(&format!("device     {}\n", self.device));
+        s.push_str(&format!(
+            "frame      {}×{}, {} points, {} precision, post-processing {}, {} iterations after {} warm-up\n",
+            self.height, self.width, self.points, self.precision, self.post, self.iters, self.warmup
+        ));
+        s.push_str(&format!(
+            "{:<18} {:>10} {:>10} {:>10} {:>10}\n",
+            "stage", "median ms", "min ms", "max ms", "GFLOP/s"
+        ));
+        for st in &self.stages {
+            let g = if st.flops > 0 && st.median_ms > 0.0 {
+                format!("{:.1}", st.flops as f64 / st.median_ms / 1e6)
+            } else {
+                "-".into()
+            };
+            s.push_str(&format!(
+                "{:<18} {:>10.3} {:>10.3} {:>10.3} {:>10}\n",
+                st.name, st.median_ms, st.min_ms, st.max_ms, g
+            ));
+        }
+        let sum: f64 = self.stages.iter().map(|x| x.median_ms).sum();
+        s.push_str(&format!("{:<18} {:>10.3}\n", "sum of stages", sum));
+        let (m, lo, hi) = self.frame_ms;
+        s.push_str(&format!(
+            "{:<18} {:>10.3} {:>10.3} {:>10.3} {:>10.1}   ({:.1} frames/s, {:.1} GFLOP per frame)\n",
+            "frame (wall)",
+            m,
+            lo,
+            hi,
+            self.frame_flops as f64 / m / 1e6,
+            1e3 / m,
+            self.frame_flops as f64 / 1e9
+        ));
+        if let Some(b) = self.gpu_memory_bytes {
+            s.push_str(&format!(
+                "GPU memory {:.1} MiB allocated by the pipeline",
+                mib(b)
+            ));
+            if let Some(a) = self.allocator_bytes {
+                s.push_str(&format!(
+                    " ({:.1} MiB in use on the device per its allocator)",
+                    mib(a)
+                ));
+            }
+            s.push('\n');
+        }
+        s
+    }
+
+    /// JSON for machines.
+    pub fn to_json(&self) -> String {
+        let stages: Vec<String> = self
+            .stages
+            .iter()
+            .map(|st| {
+                let g = if st.flops > 0 && st.median_ms > 0.0 { format!("{:.3}", st.flops as f64 / st.median_ms / 1e6) } else { "null".into() };
+                format!(
+                    "{{\"name\": {}, \"median_ms\": {:.6}, \"min_ms\": {:.6}, \"max_ms\": {:.6}, \"flops\": {}, \"gflops\": {g}}}",
+                    json_str(&st.name),
+                    st.median_ms,
+                    st.min_ms,
+                    st.max_ms,
+                    st.flops
+                )
+            })
+            .collect();
+        let opt = |v: Option<u64>| v.map(|b| b.to_string()).unwrap_or_else(|| "null".into());
+        format!(
+            "{{\n  \"kind\": {},\n  \"device\": {},\n  \"precision\": {},\n  \"post\": {},\n  \"height\": {},\n  \"width\": {},\n  \"points\": {},\n  \"iters\": {},\n  \"warmup\": {},\n  \"frame_ms\": {{\"median\": {:.6}, \"min\": {:.6}, \"max\": {:.6}}},\n  \"frame_flops\": {},\n  \"gpu_memory_bytes\": {},\n  \"allocator_bytes\": {},\n  \"stages\": [\n    {}\n  ]\n}}\n",
+            json_str(&self.kind),
+            json_str(&self.device),
+            json_str(&self.precision),
+            json_str(&self.post),
+            self.height,
+            self.width,
+            self.points,
+            self.iters,
+            self.warmup,
+            self.frame_ms.0,
+            self.frame_ms.1,
+            self.frame_ms.2,
+            self.frame_flops,
+            opt(self.gpu_memory_bytes),
+            opt(self.allocator_bytes),
+            stages.join(",\n    ")
+        )
+    }
+}
