@@ -4,7 +4,7 @@
 //! groups are made once at creation, for point counts up to a capacity chosen then.
 
 use super::conv::Precision;
-use super::network::{GpuNetwork, PlanOptions};
+use super::network::{GpuNetwork, PlanOptions, StageTimes};
 use super::postprocess::{GpuPostProcess, PostCall};
 use super::projection::GpuProjector;
 use super::GpuContext;
@@ -357,7 +357,7 @@ impl Segmenter {
     /// and every stage is timestamped (upload, projection, fill + normals, each network pass, post-
     /// processing, download). Returns the labels and (stage, GPU milliseconds) in execution order, or
     /// no times when the adapter lacks `TIMESTAMP_QUERY_INSIDE_ENCODERS`.
-    pub fn timed_frame(&self, scan: &Scan) -> Result<(Vec<u32>, Vec<(String, f64)>)> {
+    pub fn timed_frame(&self, scan: &Scan) -> Result<(Vec<u32>, StageTimes)> {
         let _g = self.lock.lock().unwrap_or_else(|p| p.into_inner());
         let n = scan.points.len();
         if n > self.capacity as usize {
