@@ -8,19 +8,36 @@ pub enum Error {
     /// The file could not be opened, read or written.
     #[error("{}: {source}", path.display())]
     Io {
+        /// The file.
         path: PathBuf,
+        /// What the OS said.
         #[source]
         source: std::io::Error,
     },
     /// The file was read but its contents are not what the format requires.
     #[error("{}: {msg}", path.display())]
-    Format { path: PathBuf, msg: String },
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        msg: String,
+    },
     /// The scan has no point that can be projected (empty, or all points invalid).
     #[error("{}: {msg}", path.display())]
-    UnusableScan { path: PathBuf, msg: String },
+    UnusableScan {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        msg: String,
+    },
     /// A weight file is missing a tensor, has an unexpected one, or a wrong shape or dtype.
     #[error("{}: {msg}", path.display())]
-    Weights { path: PathBuf, msg: String },
+    Weights {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        msg: String,
+    },
     /// A setting (sensor, size, flag combination) is not valid.
     #[error("invalid setting: {0}")]
     InvalidSetting(String),

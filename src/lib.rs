@@ -1,4 +1,5 @@
 //! fidnet: FIDNet LiDAR semantic segmentation on wgpu (WGSL compute) with a pure-Rust CPU reference.
+#![warn(missing_docs)]
 pub mod bench;
 pub mod classes;
 pub mod cpu;

@@ -21,7 +21,10 @@ pub enum RowMode {
     Spherical,
     /// Row from the per-point ring index (from the file, or from the storage order of an organized scan).
     /// `ring0_top`: ring 0 is the top row; otherwise ring 0 is the bottom row.
-    Ring { ring0_top: bool },
+    Ring {
+        /// Ring 0 is the top row.
+        ring0_top: bool,
+    },
     /// Row = index of the nearest elevation in this table (degrees, top row first).
     BeamTable(Vec<f32>),
 }

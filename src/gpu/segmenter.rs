@@ -212,8 +212,9 @@ impl Segmenter {
     }
 
     /// Records one frame into `encoder`: `points` holds `n_points` × (x, y, z, intensity) f32 (as
-    /// `vec4<f32>`), `rings` optionally a u32 ring index per point; `out_labels` receives a u32
-    /// learning class per point (0–19; 0 for points left out of the image).
+    /// `vec4<f32>`, STORAGE usage), `rings` optionally a u32 ring index per point; `out_labels`
+    /// (COPY_DST usage) receives a u32 learning class per point (0–19; 0 for points left out of the
+    /// image).
     ///
     /// The point count is written with `Queue::write_buffer`, so submit each frame before recording
     /// the next. Only `points`, `rings` and `out_labels` come from the caller; everything else is the
@@ -230,6 +231,19 @@ impl Segmenter {
             return Err(Error::InvalidSetting(format!(
                 "{n_points} points exceed the segmenter's capacity of {}",
                 self.capacity
+            )));
+        }
+        if !out_labels.usage().contains(wgpu::BufferUsages::COPY_DST) {
+            return Err(Error::InvalidSetting(
+                "the label buffer needs COPY_DST usage (fidnet copies the labels into it)".into(),
+            ));
+        }
+        if !points.usage().contains(wgpu::BufferUsages::STORAGE)
+            || points.size() < n_points as u64 * 16
+        {
+            return Err(Error::InvalidSetting(format!(
+                "the points buffer needs STORAGE usage and {} bytes for {n_points} points",
+                n_points as u64 * 16
             )));
         }
         if out_labels.size() < n_points as u64 * 4 {

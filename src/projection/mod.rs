@@ -25,7 +25,12 @@ pub enum RowSource {
     /// The spec's spherical formula.
     Spherical,
     /// Ring index per point; `ring0_top` says whether ring 0 is the top row.
-    Ring { rings: Vec<u16>, ring0_top: bool },
+    Ring {
+        /// Ring of each point.
+        rings: Vec<u16>,
+        /// Ring 0 is the top row.
+        ring0_top: bool,
+    },
     /// Nearest elevation in a table (degrees, top first).
     BeamTable(Vec<f32>),
 }
