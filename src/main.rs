@@ -128,9 +128,10 @@ struct SegmentArgs {
     /// Also write NAME.ply, the labelled cloud coloured by class.
     #[arg(long)]
     ply: bool,
-    /// Also write NAME_logits.npy (float32, [20, H, W]) beside each .label.
-    #[arg(long)]
-    save_logits: bool,
+    /// Also write the logits as .npy (float32, [20, H, W]): to FILE for a single scan, otherwise as
+    /// NAME_logits.npy beside each .label.
+    #[arg(long, value_name = "FILE", num_args = 0..=1, default_missing_value = "")]
+    save_logits: Option<PathBuf>,
     /// Do not evaluate against ground truth found beside the scans.
     #[arg(long)]
     no_eval: bool,
@@ -506,8 +507,14 @@ fn cmd_verify(a: &VerifyArgs) -> Result<()> {
     };
     println!("stage      comparison");
     // Input: the GPU projection against the CPU reference (channels 0–4 and the normals).
-    let gpu_in = gpu_project(&scan, &sensor, model.net.in_channels == 8)?;
-    row("input", &gpu_in.1.data, &input.data, 1e-4);
+    let projector = fidnet::gpu::projection::GpuProjector::new(
+        &ctx,
+        &sensor,
+        scan.points.len().max(1) as u32,
+        model.net.in_channels == 8,
+    )?;
+    let gpu_in = projector.run(&scan)?;
+    row("input", &gpu_in.input.data, &input.data, 1e-4);
     let cpu_t = Instant::now();
     let cpu = fidnet::cpu::forward(&model, &input, true)?;
     let cpu_ms = cpu_t.elapsed().as_secs_f64() * 1e3;
@@ -658,7 +665,7 @@ fn cmd_segment(a: &SegmentArgs) -> Result<()> {
         let t = Instant::now();
         let scan = a.sensor.read(scan_path)?;
         let t_read = ms(t);
-        let seg = pipe.segment(&scan, a.save_logits)?;
+        let seg = pipe.segment(&scan, a.save_logits.is_some())?;
         warn_not_projected(scan_path, &seg.projection.stats);
         let label_path = fidnet::output::label_path(scan_path, &a.out);
         let gt = if a.no_eval {
@@ -744,12 +751,22 @@ fn cmd_segment(a: &SegmentArgs) -> Result<()> {
                 &seg.point_labels,
             )?;
         }
-        if let Some(l) = &seg.logits {
-            fidnet::npy::write_f32(
-                &with_suffix(&label_path, "_logits.npy"),
-                &[l.channels, l.height, l.width],
-                &l.data,
-            )?;
+        if let (Some(l), Some(target)) = (&seg.logits, &a.save_logits) {
+            let path = if target.as_os_str().is_empty() || many {
+                with_suffix(&label_path, "_logits.npy")
+            } else {
+                target.clone()
+            };
+            fidnet::npy::write_f32(&path, &[l.channels, l.height, l.width], &l.data)?;
+            if !many {
+                println!(
+                    "wrote      {} (float32 [{}, {}, {}])",
+                    path.display(),
+                    l.channels,
+                    l.height,
+                    l.width
+                );
+            }
         }
         let total = ms(t);
         if progress {

@@ -163,3 +163,214 @@ fn info_prints_the_released_architecture() {
     std::fs::write(&junk, b"definitely not weights").unwrap();
     assert_clean_failure(&["info", junk.to_str().unwrap()], "junk.safetensors");
 }
+
+fn demo_weights() -> String {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("data/demo_w4.safetensors")
+        .to_string_lossy()
+        .into_owned()
+}
+
+#[test]
+fn segment_writes_labels_pictures_and_evaluates_the_demo_model() {
+    let out = common::temp_dir("cli-segment");
+    let scan = common::sample_scan();
+    let logits = out.join("logits.npy");
+    let (code, stdout, err) = fidnet(&[
+        "segment",
+        scan.to_str().unwrap(),
+        "--device",
+        "cpu",
+        "--weights",
+        &demo_weights(),
+        "--out",
+        out.to_str().unwrap(),
+        "--png",
+        "--ply",
+        "--save-logits",
+        logits.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let labels = fidnet::scan::read_labels(&out.join("000000.label")).unwrap();
+    assert_eq!(labels.len(), 124_668);
+    // Original SemanticKITTI ids (learning map inverse), instance 0.
+    assert!(labels
+        .iter()
+        .all(|&l| fidnet::classes::LEARNING_MAP_INV.contains(&(l as u16)) && l >> 16 == 0));
+    for f in [
+        "000000.png",
+        "000000_bev.png",
+        "000000_compare.png",
+        "000000.ply",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let (shape, _) = fidnet::npy::read_f32(&logits).unwrap();
+    assert_eq!(shape, vec![20, 64, 2048]);
+    // The demo model card's figure: ≥ 85 % mean IoU over the classes present in its training frame.
+    let line = stdout
+        .lines()
+        .find(|l| l.contains("present classes"))
+        .expect("evaluation printed");
+    let pct: f64 = line
+        .split("present classes")
+        .nth(1)
+        .unwrap()
+        .trim()
+        .trim_end_matches(|c: char| !c.is_ascii_digit())
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .trim_end_matches('%')
+        .parse()
+        .unwrap();
+    assert!(pct >= 85.0, "{line}");
+    // `fidnet eval` on the written file agrees.
+    let (code, ev, err) = fidnet(&[
+        "eval",
+        "--gt",
+        common::sample_labels().to_str().unwrap(),
+        "--pred",
+        out.join("000000.label").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(ev.contains(&format!("{pct:.2}")), "{ev}");
+}
+
+#[test]
+fn segment_a_sequence_folder_writes_the_official_layout() {
+    let root = common::temp_dir("cli-sequence");
+    let seq = root.join("dataset/sequences/08");
+    std::fs::create_dir_all(seq.join("velodyne")).unwrap();
+    std::fs::create_dir_all(seq.join("labels")).unwrap();
+    let scan = fidnet::scan::read_scan(&common::sample_scan(), None).unwrap();
+    let labels = fidnet::scan::read_labels(&common::sample_labels()).unwrap();
+    // Two frames: the sample and its first 60,000 points.
+    fidnet::scan::write_kitti_bin(&seq.join("velodyne/000000.bin"), &scan.points).unwrap();
+    fidnet::scan::write_labels(&seq.join("labels/000000.label"), &labels).unwrap();
+    fidnet::scan::write_kitti_bin(&seq.join("velodyne/000001.bin"), &scan.points[..60_000])
+        .unwrap();
+    fidnet::scan::write_labels(&seq.join("labels/000001.label"), &labels[..60_000]).unwrap();
+    let out = root.join("out");
+    let (code, stdout, err) = fidnet(&[
+        "segment",
+        seq.to_str().unwrap(),
+        "--device",
+        "cpu",
+        "--weights",
+        &demo_weights(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("2 scans"), "{stdout}");
+    let preds = out.join("sequences/08/predictions");
+    assert_eq!(
+        fidnet::scan::read_labels(&preds.join("000000.label"))
+            .unwrap()
+            .len(),
+        124_668
+    );
+    assert_eq!(
+        fidnet::scan::read_labels(&preds.join("000001.label"))
+            .unwrap()
+            .len(),
+        60_000
+    );
+    let (code, ev, err) = fidnet(&[
+        "eval",
+        "--gt",
+        seq.to_str().unwrap(),
+        "--pred",
+        preds.to_str().unwrap(),
+        "--json",
+        root.join("eval.json").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(ev.contains("mIoU"), "{ev}");
+    assert!(std::fs::read_to_string(root.join("eval.json"))
+        .unwrap()
+        .contains("miou"));
+    // A ground-truth file whose count does not match its scan is an error naming both files.
+    fidnet::scan::write_labels(&seq.join("labels/000001.label"), &labels[..50_000]).unwrap();
+    let (code, _, err) = fidnet(&[
+        "segment",
+        seq.to_str().unwrap(),
+        "--device",
+        "cpu",
+        "--weights",
+        &demo_weights(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("000001.label") && err.contains("000001.bin"),
+        "{err}"
+    );
+    // Predictions written over the ground truth are refused (on a copy, so a bug cannot hurt the sample).
+    let copy = root.join("copy");
+    std::fs::create_dir_all(&copy).unwrap();
+    std::fs::copy(common::sample_scan(), copy.join("000000.bin")).unwrap();
+    std::fs::copy(common::sample_labels(), copy.join("000000.label")).unwrap();
+    let (code, _, err) = fidnet(&[
+        "segment",
+        copy.join("000000.bin").to_str().unwrap(),
+        "--device",
+        "cpu",
+        "--weights",
+        &demo_weights(),
+        "--out",
+        copy.to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0);
+    assert!(err.contains("ground truth"), "{err}");
+    assert_eq!(
+        std::fs::read(copy.join("000000.label")).unwrap(),
+        std::fs::read(common::sample_labels()).unwrap()
+    );
+}
+
+#[test]
+fn segment_refuses_bad_weights_and_settings() {
+    let scan = common::sample_scan();
+    assert_clean_failure(
+        &[
+            "segment",
+            scan.to_str().unwrap(),
+            "--device",
+            "cpu",
+            "--weights",
+            "/nonexistent/w.safetensors",
+        ],
+        "/nonexistent/w.safetensors",
+    );
+    assert_clean_failure(
+        &[
+            "segment",
+            scan.to_str().unwrap(),
+            "--device",
+            "cpu",
+            "--weights",
+            &demo_weights(),
+            "--post",
+            "crf",
+        ],
+        "crf",
+    );
+    assert_clean_failure(
+        &[
+            "segment",
+            scan.to_str().unwrap(),
+            "--device",
+            "cpu",
+            "--weights",
+            &demo_weights(),
+            "--post",
+            "knn",
+            "--knn-search",
+            "4",
+        ],
+        "search",
+    );
+}

@@ -206,7 +206,16 @@ struct Planner<'a> {
 impl Planner<'_> {
     fn buffer(&mut self, size: u64) -> wgpu::Buffer {
         let size = size.max(16).next_multiple_of(16);
-        if let Some(i) = self.free.iter().position(|b| b.size() == size) {
+        // Best fit among the free buffers (kernels bind only the bytes a tensor needs, so a larger
+        // buffer serves a smaller tensor); allocate only when none is large enough.
+        let best = self
+            .free
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| b.size() >= size)
+            .min_by_key(|(_, b)| b.size())
+            .map(|(i, _)| i);
+        if let Some(i) = best {
             return self.free.swap_remove(i);
         }
         self.allocated += size;

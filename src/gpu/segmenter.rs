@@ -48,6 +48,22 @@ pub struct GpuFrame {
 }
 
 /// FIDNet on the GPU from points to labels.
+///
+/// ```no_run
+/// use fidnet::gpu::segmenter::{Segmenter, SegmenterOptions};
+/// # fn main() -> fidnet::Result<()> {
+/// // The application's device and queue (here made by fidnet for brevity).
+/// let app = fidnet::gpu::GpuContext::new(None)?;
+/// let ctx = fidnet::gpu::GpuContext::from_device(app.device.clone(), app.queue.clone());
+/// let model = fidnet::model::Model::load(std::path::Path::new("data/demo_w4.safetensors"))?;
+/// let seg = Segmenter::new(&ctx, &model, &fidnet::sensor::Sensor::default(), &SegmenterOptions::default())?;
+/// // Convenience path: points from the CPU, labels back to the CPU.
+/// let points: Vec<[f32; 4]> = vec![[10.0, 0.5, -1.0, 0.3]; 1000];
+/// let labels = seg.segment_points(&points)?;
+/// assert_eq!(labels.len(), points.len());
+/// // Or record into your own encoder with `seg.encode(&mut encoder, &points_buf, None, n, &labels_buf)`.
+/// # Ok(()) }
+/// ```
 pub struct Segmenter {
     ctx: GpuContext,
     sensor: Sensor,
@@ -475,6 +491,16 @@ impl Segmenter {
             times.push(("download".to_string(), d(post0 + 2)));
         }
         Ok((labels, times))
+    }
+
+    /// Convenience: labels (learning classes) for points x, y, z, intensity given on the CPU.
+    pub fn segment_points(&self, points: &[[f32; 4]]) -> Result<Vec<u32>> {
+        let scan = Scan {
+            points: points.to_vec(),
+            ring: None,
+            source: "points".into(),
+        };
+        Ok(self.segment(&scan)?.point_labels)
     }
 
     /// The network (for logits and stage read-back, memory and FLOP figures).
