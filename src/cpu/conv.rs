@@ -21,9 +21,169 @@ const BAND: usize = 2048;
 /// 2-D convolution, padding `(k−1)/2`, zero borders, dilation 1, groups 1.
 ///
 /// `input` is `[cin][h][w]`, `weight` is OIHW `[cout][cin][k][k]`; returns `[cout][oh][ow]` and
-/// `(oh, ow)`. `bias` is added per output channel.
+/// `(oh, ow)`. `bias` is added per output channel. 3×3 layers run as nine shifted GEMMs per output
+/// row over a zero-padded copy of the input (no im2col buffer); 1×1 layers as one GEMM per band.
 #[allow(clippy::too_many_arguments)]
 pub fn conv2d(
+    input: &[f32],
+    cin: usize,
+    h: usize,
+    w: usize,
+    weight: &[f32],
+    bias: Option<&[f32]>,
+    cout: usize,
+    kernel: usize,
+    stride: usize,
+) -> (Vec<f32>, usize, usize) {
+    if kernel == 3 {
+        conv3x3_shifted(input, cin, h, w, weight, bias, cout, stride)
+    } else if kernel == 1 && stride == 1 {
+        conv1x1(input, cin, h * w, weight, bias, cout, h, w)
+    } else {
+        conv2d_im2col(input, cin, h, w, weight, bias, cout, kernel, stride)
+    }
+}
+
+/// A raw pointer that rayon tasks share to write disjoint parts of one output.
+#[derive(Clone, Copy)]
+struct SharedOut(*mut f32);
+// SAFETY: every task writes a disjoint set of elements (one output row per task).
+unsafe impl Send for SharedOut {}
+unsafe impl Sync for SharedOut {}
+
+/// 3×3 convolution (pad 1, stride 1 or 2): for each output row, nine GEMMs
+/// `out[:, y, :] += W_tap[cout × cin] · in_pad[:, s·y + ky, kx + s·x]` on a zero-padded input copy,
+/// with output rows spread over threads.
+#[allow(clippy::too_many_arguments)]
+fn conv3x3_shifted(
+    input: &[f32],
+    cin: usize,
+    h: usize,
+    w: usize,
+    weight: &[f32],
+    bias: Option<&[f32]>,
+    cout: usize,
+    stride: usize,
+) -> (Vec<f32>, usize, usize) {
+    assert_eq!(input.len(), cin * h * w, "conv2d input size");
+    assert_eq!(weight.len(), cout * cin * 9, "conv2d weight size");
+    let (oh, ow) = (conv_out_size(h, 3, stride), conv_out_size(w, 3, stride));
+    let (ph, pw) = (h + 2, w + 2);
+    // Zero-padded input [cin][h+2][w+2].
+    let mut padded = vec![0.0f32; cin * ph * pw];
+    padded
+        .par_chunks_mut(ph * pw)
+        .enumerate()
+        .for_each(|(c, plane)| {
+            for y in 0..h {
+                plane[(y + 1) * pw + 1..(y + 1) * pw + 1 + w]
+                    .copy_from_slice(&input[(c * h + y) * w..(c * h + y + 1) * w]);
+            }
+        });
+    // Per-tap weight matrices [tap][cout][cin].
+    let mut taps = vec![0.0f32; 9 * cout * cin];
+    for o in 0..cout {
+        for i in 0..cin {
+            for t in 0..9 {
+                taps[(t * cout + o) * cin + i] = weight[(o * cin + i) * 9 + t];
+            }
+        }
+    }
+    let mut output = vec![0.0f32; cout * oh * ow];
+    if let Some(b) = bias {
+        output
+            .par_chunks_mut(oh * ow)
+            .zip(b.par_iter())
+            .for_each(|(plane, &v)| plane.fill(v));
+    }
+    let out = SharedOut(output.as_mut_ptr());
+    (0..oh).into_par_iter().for_each(|y| {
+        let out = out;
+        for t in 0..9 {
+            let (ky, kx) = (t / 3, t % 3);
+            let b0 = (stride * y + ky) * pw + kx;
+            // SAFETY: A = taps[t] [cout × cin] row-major; B = padded starting at row s·y+ky, column kx,
+            // [cin × ow] with row stride ph·pw and column stride `stride` (inside the padded plane since
+            // s·(ow−1) + 2 ≤ w + 1); C = output row y of every channel, [cout × ow] with row stride oh·ow —
+            // row y belongs to this task alone.
+            unsafe {
+                matrixmultiply::sgemm(
+                    cout,
+                    cin,
+                    ow,
+                    1.0,
+                    taps.as_ptr().add(t * cout * cin),
+                    cin as isize,
+                    1,
+                    padded.as_ptr().add(b0),
+                    (ph * pw) as isize,
+                    stride as isize,
+                    1.0,
+                    out.0.add(y * ow),
+                    (oh * ow) as isize,
+                    1,
+                );
+            }
+        }
+    });
+    (output, oh, ow)
+}
+
+/// 1×1 stride-1 convolution: one GEMM `out[cout × P] = W[cout × cin] · in[cin × P]` per band of
+/// pixels, each band written in place (bands run in parallel).
+#[allow(clippy::too_many_arguments)]
+fn conv1x1(
+    input: &[f32],
+    cin: usize,
+    npix: usize,
+    weight: &[f32],
+    bias: Option<&[f32]>,
+    cout: usize,
+    h: usize,
+    w: usize,
+) -> (Vec<f32>, usize, usize) {
+    assert_eq!(input.len(), cin * npix, "conv2d input size");
+    assert_eq!(weight.len(), cout * cin, "conv2d weight size");
+    let mut output = vec![0.0f32; cout * npix];
+    if let Some(b) = bias {
+        output
+            .par_chunks_mut(npix)
+            .zip(b.par_iter())
+            .for_each(|(plane, &v)| plane.fill(v));
+    }
+    let out = SharedOut(output.as_mut_ptr());
+    let band = 1024;
+    (0..npix.div_ceil(band)).into_par_iter().for_each(|i| {
+        let out = out;
+        let p0 = i * band;
+        let np = band.min(npix - p0);
+        // SAFETY: A = weight [cout × cin]; B = input columns p0..p0+np of [cin × npix]; C = output
+        // columns p0..p0+np of [cout × npix] — a column band owned by this task alone.
+        unsafe {
+            matrixmultiply::sgemm(
+                cout,
+                cin,
+                np,
+                1.0,
+                weight.as_ptr(),
+                cin as isize,
+                1,
+                input.as_ptr().add(p0),
+                npix as isize,
+                1,
+                1.0,
+                out.0.add(p0),
+                npix as isize,
+                1,
+            );
+        }
+    });
+    (output, h, w)
+}
+
+/// Convolution as im2col + GEMM over bands of output pixels (1×1 stride-2 shortcuts).
+#[allow(clippy::too_many_arguments)]
+fn conv2d_im2col(
     input: &[f32],
     cin: usize,
     h: usize,
