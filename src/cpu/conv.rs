@@ -51,6 +51,13 @@ struct SharedOut(*mut f32);
 unsafe impl Send for SharedOut {}
 unsafe impl Sync for SharedOut {}
 
+impl SharedOut {
+    /// The pointer (a method, so closures capture the whole `Sync` wrapper, not the raw field).
+    fn ptr(&self) -> *mut f32 {
+        self.0
+    }
+}
+
 /// 3×3 convolution (pad 1, stride 1 or 2): for each output row, nine GEMMs
 /// `out[:, y, :] += W_tap[cout × cin] · in_pad[:, s·y + ky, kx + s·x]` on a zero-padded input copy,
 /// with output rows spread over threads.
@@ -98,7 +105,6 @@ fn conv3x3_shifted(
     }
     let out = SharedOut(output.as_mut_ptr());
     (0..oh).into_par_iter().for_each(|y| {
-        let out = out;
         for t in 0..9 {
             let (ky, kx) = (t / 3, t % 3);
             let b0 = (stride * y + ky) * pw + kx;
@@ -119,7 +125,7 @@ fn conv3x3_shifted(
                     (ph * pw) as isize,
                     stride as isize,
                     1.0,
-                    out.0.add(y * ow),
+                    out.ptr().add(y * ow),
                     (oh * ow) as isize,
                     1,
                 );
@@ -154,7 +160,6 @@ fn conv1x1(
     let out = SharedOut(output.as_mut_ptr());
     let band = 1024;
     (0..npix.div_ceil(band)).into_par_iter().for_each(|i| {
-        let out = out;
         let p0 = i * band;
         let np = band.min(npix - p0);
         // SAFETY: A = weight [cout × cin]; B = input columns p0..p0+np of [cin × npix]; C = output
@@ -172,7 +177,7 @@ fn conv1x1(
                 npix as isize,
                 1,
                 1.0,
-                out.0.add(p0),
+                out.ptr().add(p0),
                 npix as isize,
                 1,
             );
