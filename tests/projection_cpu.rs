@@ -280,3 +280,95 @@ fn ring_and_beam_table_rows_fill_real_32_beam_scans() {
     assert_eq!(p.py[i], 5);
     eprintln!("OS1-64 64×2048: filled {:.3}", frac(&p));
 }
+
+#[test]
+fn normals_of_a_row_ramp_follow_the_prewitt_formula() {
+    // Range growing by 0.5 m per row (a plane in image space): Px = 3·(r(i+1) − r(i−1)) = 3 m,
+    // r_φ = 3/6/(FOV/H), Py = 0, so u = (cφ − sφ·c, 0, sφ + cφ·c) with c = r_φ / R.
+    let (h, w) = (6, 8);
+    let sensor = Sensor::default();
+    let r: Vec<f64> = (0..h * w).map(|p| 10.0 + 0.5 * (p / w) as f64).collect();
+    let n = normals(
+        &r,
+        &vec![true; h * w],
+        h,
+        w,
+        sensor.fov_rad(),
+        sensor.fov_down_rad().abs(),
+    );
+    let (i, j) = (3, 5);
+    let (t, p) = angles(h, w, i, j, &sensor);
+    let c = 3.0 / 6.0 / (sensor.fov_rad() / h as f64) / r[i * w + j];
+    let u = [p.cos() - p.sin() * c, 0.0, p.sin() + p.cos() * c];
+    let v = [
+        t.cos() * u[0] - t.sin() * u[1],
+        t.sin() * u[0] + t.cos() * u[1],
+        u[2],
+    ];
+    let m = v.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+    let e = [(v[1] / m) as f32, (-v[2] / m) as f32, (v[0] / m) as f32];
+    for k in 0..3 {
+        assert!(
+            (n[k][i * w + j] - e[k]).abs() < 1e-6,
+            "ch {k}: {} vs {}",
+            n[k][i * w + j],
+            e[k]
+        );
+    }
+}
+
+#[test]
+fn hole_filling_tie_order_reaches_the_normals() {
+    // One row [5, _, _, _, 7, 8] (holes empty). OpenCV's passes fill [5, 5, 5, 7, 7, 8]: the middle
+    // hole is 2 from both seeds and keeps the left one. The 7-tap blur at the last hole (column 3,
+    // reflect-101) is (1·5 + 3.5·5 + 7·5 + 9·7 + 7·7 + 3.5·8 + 1·7)/32 = 204.5/32 = 6.390625 — with the
+    // tie broken the other way it would be 218.5/32. The normal at column 4 then sees
+    // Py = 3·(8 − 6.390625) (one row: reflect-101 makes Px = 0).
+    let e = -1.0f32;
+    let range = [5.0, e, e, e, 7.0, 8.0];
+    let (h, w) = (1, 6);
+    let fill = fill_nearest(&range, h, w);
+    assert_eq!(fill.nearest, vec![5.0, 5.0, 5.0, 7.0, 7.0, 8.0]);
+    let blurred = fidnet::projection::gaussian_blur_7(&fill.nearest, h, w);
+    assert_eq!(blurred[3], 6.390625);
+    let merged = fidnet::projection::merge_filled(&range, &blurred);
+    let sensor = Sensor::default();
+    let n = normals(
+        &merged,
+        &[true; 6],
+        h,
+        w,
+        sensor.fov_rad(),
+        sensor.fov_down_rad().abs(),
+    );
+    let (t, p) = angles(h, w, 0, 4, &sensor);
+    let r_theta = 3.0 * (8.0 - 6.390625) / 6.0 / (2.0 * std::f64::consts::PI / w as f64);
+    let b = r_theta / (7.0 * p.cos());
+    let u = [p.cos(), b, p.sin()];
+    let v = [
+        t.cos() * u[0] - t.sin() * u[1],
+        t.sin() * u[0] + t.cos() * u[1],
+        u[2],
+    ];
+    let m = v.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+    let expect = [(v[1] / m) as f32, (-v[2] / m) as f32, (v[0] / m) as f32];
+    for k in 0..3 {
+        assert!(
+            (n[k][4] - expect[k]).abs() < 1e-6,
+            "ch {k}: {} vs {}",
+            n[k][4],
+            expect[k]
+        );
+    }
+    // Empty pixels get zero normals through the mask (here: every hole).
+    let mask: Vec<bool> = range.iter().map(|&r| r > 0.0).collect();
+    let n = normals(
+        &merged,
+        &mask,
+        h,
+        w,
+        sensor.fov_rad(),
+        sensor.fov_down_rad().abs(),
+    );
+    assert!((1..4).all(|j| n.iter().all(|c| c[j] == 0.0)));
+}
