@@ -308,6 +308,20 @@ struct ProjectArgs {
     sensor: SensorArgs,
 }
 
+/// The bundled demo weights (the default of `segment`).
+const DEMO_WEIGHTS: &str = "data/demo_w4.safetensors";
+
+/// A bundled file: relative to the working directory when it is there (a checkout), otherwise in the
+/// source tree the binary was built from.
+fn bundled(rel: &str) -> PathBuf {
+    let p = PathBuf::from(rel);
+    if p.exists() {
+        p
+    } else {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
+    }
+}
+
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
@@ -468,7 +482,7 @@ fn cmd_verify(a: &VerifyArgs) -> Result<()> {
     let scan_path = a
         .scan
         .clone()
-        .unwrap_or_else(|| PathBuf::from("data/sample/000000.bin"));
+        .unwrap_or_else(|| bundled("data/sample/000000.bin"));
     let scan = a.sensor.read(&scan_path)?;
     let model = fidnet::model::Model::load_spec(&a.weights, a.seed)?;
     let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
@@ -634,7 +648,12 @@ fn cmd_segment(a: &SegmentArgs) -> Result<()> {
     for s in &a.scans {
         scans.extend(fidnet::output::list_scans(s)?);
     }
-    let model = fidnet::model::Model::load_spec(&a.weights, a.seed)?;
+    let weights = if a.weights == DEMO_WEIGHTS {
+        bundled(DEMO_WEIGHTS).to_string_lossy().into_owned()
+    } else {
+        a.weights.clone()
+    };
+    let model = fidnet::model::Model::load_spec(&weights, a.seed)?;
     // Capacity: the largest scan by file size (16 bytes per point is the densest format), at least 200k.
     let capacity = scans
         .iter()
@@ -842,7 +861,7 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
     let scan_path = a
         .scan
         .clone()
-        .unwrap_or_else(|| PathBuf::from("data/sample/000000.bin"));
+        .unwrap_or_else(|| bundled("data/sample/000000.bin"));
     let scan = a.sensor.read(&scan_path)?;
     let model = fidnet::model::Model::load_spec(&a.weights, 0)?;
     let report = if a.cpu {
