@@ -894,8 +894,39 @@ fn cmd_eval(a: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
+/// Mesa's Vulkan drivers print "error: XDG_RUNTIME_DIR is invalid or not set" on headless machines
+/// although compute needs no display; give them a private runtime directory when there is none, so
+/// that fidnet's own errors are the only ones a user sees.
+fn quiet_headless_vulkan() -> Option<PathBuf> {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_some() {
+        return None;
+    }
+    let dir = std::env::temp_dir().join(format!("fidnet-runtime-{}", std::process::id()));
+    if std::fs::create_dir_all(&dir).is_ok() {
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let _ = std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700));
+        }
+        // Single-threaded here: no other thread reads the environment yet.
+        std::env::set_var("XDG_RUNTIME_DIR", &dir);
+        return Some(dir);
+    }
+    None
+}
+
 fn main() -> ExitCode {
+    // Parse first: --help and usage errors exit here, before anything is created.
     let cli = Cli::parse();
+    let runtime_dir = quiet_headless_vulkan();
+    let code = run(cli);
+    if let Some(dir) = runtime_dir {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+    code
+}
+
+fn run(cli: Cli) -> ExitCode {
     let result = match &cli.command {
         Command::Project(a) => cmd_project(a),
         Command::Info(a) => cmd_info(a),
