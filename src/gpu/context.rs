@@ -20,6 +20,32 @@ pub struct GpuContext {
     pub features: wgpu::Features,
 }
 
+/// A timestamp query set with the buffers to resolve it and read it back.
+#[derive(Debug)]
+pub struct TimestampQueries {
+    /// The query set.
+    pub set: wgpu::QuerySet,
+    resolve: wgpu::Buffer,
+    read: wgpu::Buffer,
+    /// Entries.
+    pub count: u32,
+}
+
+impl TimestampQueries {
+    /// Records the resolve and the copy to the read-back buffer (after the last timestamp).
+    pub fn resolve(&self, encoder: &mut wgpu::CommandEncoder) {
+        encoder.resolve_query_set(&self.set, 0..self.count, &self.resolve, 0);
+        encoder.copy_buffer_to_buffer(&self.resolve, 0, &self.read, 0, self.count as u64 * 8);
+    }
+
+    /// Reads the resolved timestamps back as milliseconds since an arbitrary origin.
+    pub fn read_ms(&self, ctx: &GpuContext) -> Result<Vec<f64>> {
+        let ticks: Vec<u64> = ctx.map_and_read(&self.read, self.count as u64 * 8)?;
+        let period = ctx.queue.get_timestamp_period() as f64 / 1e6;
+        Ok(ticks.iter().map(|&t| t as f64 * period).collect())
+    }
+}
+
 /// Features fidnet uses when the adapter has them; none is required.
 pub fn wanted_features() -> wgpu::Features {
     wgpu::Features::SHADER_F16
@@ -114,6 +140,41 @@ impl GpuContext {
             device,
             queue,
         }
+    }
+
+    /// A timestamp query set of `count` entries, when the device has `features` (pass-level timestamps
+    /// need `TIMESTAMP_QUERY`; encoder-level ones also `TIMESTAMP_QUERY_INSIDE_ENCODERS`).
+    pub fn timestamp_queries(
+        &self,
+        label: &str,
+        count: u32,
+        features: wgpu::Features,
+    ) -> Option<TimestampQueries> {
+        if count == 0
+            || !self
+                .features
+                .contains(features | wgpu::Features::TIMESTAMP_QUERY)
+        {
+            return None;
+        }
+        let buffer = |usage| {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: count as u64 * 8,
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        Some(TimestampQueries {
+            set: self.device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some(label),
+                ty: wgpu::QueryType::Timestamp,
+                count,
+            }),
+            resolve: buffer(wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC),
+            read: buffer(wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST),
+            count,
+        })
     }
 
     /// True when the adapter is a CPU rasteriser (lavapipe, WARP, SwiftShader).

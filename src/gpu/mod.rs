@@ -9,4 +9,4 @@ pub mod postprocess;
 pub mod projection;
 pub mod segmenter;
 
-pub use context::{list_adapters, wanted_features, GpuContext};
+pub use context::{list_adapters, wanted_features, GpuContext, TimestampQueries};

@@ -17,7 +17,7 @@ use wgpu::util::DeviceExt;
 
 use super::conv::{read_blocked, ConvArgs, ConvCall, ConvPipelines, ConvWeights, Precision};
 use super::layers::{FidSource, LayerCall, LayerPipelines};
-use super::GpuContext;
+use super::{GpuContext, TimestampQueries};
 use crate::cpu::FeatureMap;
 use crate::error::{Error, Result};
 use crate::model::{Activation, Model, Network, TensorId, INPUT};
@@ -192,7 +192,7 @@ pub struct GpuNetwork {
     stage_flops: Vec<(String, u64)>,
     activation_bytes: u64,
     weight_bytes: u64,
-    timestamps: Option<(wgpu::QuerySet, wgpu::Buffer, wgpu::Buffer)>,
+    timestamps: Option<TimestampQueries>,
 }
 
 struct Planner<'a> {
@@ -540,29 +540,11 @@ impl GpuNetwork {
         } else {
             vec![]
         };
-        let timestamps = if ctx.features.contains(wgpu::Features::TIMESTAMP_QUERY) {
-            let n = (passes.len() * 2) as u32;
-            let qs = ctx.device.create_query_set(&wgpu::QuerySetDescriptor {
-                label: Some("fidnet stage timestamps"),
-                ty: wgpu::QueryType::Timestamp,
-                count: n,
-            });
-            let resolve = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("timestamp resolve"),
-                size: n as u64 * 8,
-                usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
-                mapped_at_creation: false,
-            });
-            let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("timestamp staging"),
-                size: n as u64 * 8,
-                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
-            Some((qs, resolve, staging))
-        } else {
-            None
-        };
+        let timestamps = ctx.timestamp_queries(
+            "fidnet stage timestamps",
+            (passes.len() * 2) as u32,
+            wgpu::Features::TIMESTAMP_QUERY,
+        );
         Ok(GpuNetwork {
             ctx: ctx.clone(),
             precision,
@@ -793,28 +775,24 @@ impl GpuNetwork {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("fidnet forward"),
             });
-        let timed = timed && self.timestamps.is_some();
-        match (&self.timestamps, timed) {
-            (Some((qs, _, _)), true) => self.encode_timed(&mut enc, qs, 0),
-            _ => self.encode(&mut enc),
+        let stamps = self.timestamps.as_ref().filter(|_| timed);
+        match stamps {
+            Some(ts) => self.encode_timed(&mut enc, &ts.set, 0),
+            None => self.encode(&mut enc),
         }
         let bytes = (self.height * self.width * 4) as u64;
         enc.copy_buffer_to_buffer(&self.labels, 0, &self.labels_staging, 0, bytes);
-        if let (true, Some((qs, resolve, staging))) = (timed, &self.timestamps) {
-            let n = (self.passes.len() * 2) as u32;
-            enc.resolve_query_set(qs, 0..n, resolve, 0);
-            enc.copy_buffer_to_buffer(resolve, 0, staging, 0, n as u64 * 8);
+        if let Some(ts) = stamps {
+            ts.resolve(&mut enc);
         }
         self.ctx.queue.submit(Some(enc.finish()));
         let labels: Vec<u32> = self.ctx.map_and_read(&self.labels_staging, bytes)?;
-        let times = match (timed, &self.timestamps) {
-            (true, Some((_, _, staging))) => {
-                let n = self.passes.len() * 2;
-                let ticks: Vec<u64> = self.ctx.map_and_read(staging, n as u64 * 8)?;
-                let period = self.ctx.queue.get_timestamp_period() as f64;
+        let times = match stamps {
+            Some(ts) => {
+                let t = ts.read_ms(&self.ctx)?;
                 let mut out: StageTimes = vec![];
                 for (i, p) in self.passes.iter().enumerate() {
-                    let ms = ticks[2 * i + 1].saturating_sub(ticks[2 * i]) as f64 * period / 1e6;
+                    let ms = (t[2 * i + 1] - t[2 * i]).max(0.0);
                     match out.iter_mut().find(|(n, _)| *n == p.stage) {
                         Some(e) => e.1 += ms,
                         None => out.push((p.stage.clone(), ms)),
@@ -822,7 +800,7 @@ impl GpuNetwork {
                 }
                 Some(out)
             }
-            _ => None,
+            None => None,
         };
         Ok((labels, times))
     }

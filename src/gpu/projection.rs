@@ -828,11 +828,8 @@ impl GpuProjector {
             queue.write_buffer(&self.points, 0, bytemuck::cast_slice(&scan.points));
         }
         let rows = match &source {
-            RowSource::Ring { rings, .. } => {
-                // A missing ring reads as ring 0, as `rings.get(i)` does in the reference.
-                let r: Vec<u32> = (0..n)
-                    .map(|i| rings.get(i).copied().unwrap_or(0) as u32)
-                    .collect();
+            RowSource::Ring { .. } => {
+                let r = source.ring_u32(n).unwrap_or_default();
                 if n > 0 {
                     queue.write_buffer(&self.rings, 0, bytemuck::cast_slice(&r));
                 }

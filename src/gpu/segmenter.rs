@@ -7,7 +7,7 @@ use super::conv::Precision;
 use super::network::{GpuNetwork, PlanOptions, StageTimes};
 use super::postprocess::{GpuPostProcess, PostCall};
 use super::projection::GpuProjector;
-use super::GpuContext;
+use super::{GpuContext, TimestampQueries};
 use crate::error::{Error, Result};
 use crate::model::Model;
 use crate::postprocess::PostProcess;
@@ -73,18 +73,10 @@ pub struct Segmenter {
     labels: wgpu::Buffer,
     staging: wgpu::Buffer,
     capacity: u32,
-    timestamps: Option<(wgpu::QuerySet, wgpu::Buffer, wgpu::Buffer)>,
-    bench: Option<BenchStamps>,
+    timestamps: Option<TimestampQueries>,
+    bench: Option<TimestampQueries>,
     upload: wgpu::Buffer,
     lock: std::sync::Mutex<()>,
-}
-
-/// Query set and buffers for [`Segmenter::timed_frame`]: every stage's begin and end.
-struct BenchStamps {
-    set: wgpu::QuerySet,
-    resolve: wgpu::Buffer,
-    read: wgpu::Buffer,
-    count: u32,
 }
 
 impl std::fmt::Debug for Segmenter {
@@ -152,57 +144,12 @@ impl Segmenter {
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let timestamps = ctx
-            .features
-            .contains(
-                wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS,
-            )
-            .then(|| {
-                let qs = ctx.device.create_query_set(&wgpu::QuerySetDescriptor {
-                    label: Some("fidnet segmenter timestamps"),
-                    ty: wgpu::QueryType::Timestamp,
-                    count: STAGE_STAMPS,
-                });
-                let resolve = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("fidnet segmenter timestamp resolve"),
-                    size: STAGE_STAMPS as u64 * 8,
-                    usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
-                    mapped_at_creation: false,
-                });
-                let read = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("fidnet segmenter timestamp read"),
-                    size: STAGE_STAMPS as u64 * 8,
-                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                });
-                (qs, resolve, read)
-            });
-        let inside_encoders =
-            wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
-        let bench = ctx.features.contains(inside_encoders).then(|| {
-            // upload (2) + projection and fill passes (4) + network passes + post (2) + download (2)
-            let count = 2 + 4 + 2 * net.pass_stages().len() as u32 + 2 + 2;
-            BenchStamps {
-                set: ctx.device.create_query_set(&wgpu::QuerySetDescriptor {
-                    label: Some("fidnet bench timestamps"),
-                    ty: wgpu::QueryType::Timestamp,
-                    count,
-                }),
-                resolve: ctx.device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("fidnet bench resolve"),
-                    size: count as u64 * 8,
-                    usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
-                    mapped_at_creation: false,
-                }),
-                read: ctx.device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("fidnet bench read"),
-                    size: count as u64 * 8,
-                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                }),
-                count,
-            }
-        });
+        let inside_encoders = wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
+        let timestamps =
+            ctx.timestamp_queries("fidnet segmenter timestamps", STAGE_STAMPS, inside_encoders);
+        // upload (2) + projection and fill passes (4) + network passes + post (2) + download (2)
+        let bench_count = 2 + 4 + 2 * net.pass_stages().len() as u32 + 2 + 2;
+        let bench = ctx.timestamp_queries("fidnet bench timestamps", bench_count, inside_encoders);
         // Points are staged here and copied into the projector inside the frame, so the benchmark can
         // time the upload on the GPU too.
         let upload = ctx.device.create_buffer(&wgpu::BufferDescriptor {
@@ -286,8 +233,8 @@ impl Segmenter {
     ) -> Result<()> {
         let stamps = self.timestamps.as_ref().filter(|_| timed);
         let stamp = |enc: &mut wgpu::CommandEncoder, i: u32| {
-            if let Some((qs, _, _)) = stamps {
-                enc.write_timestamp(qs, i);
+            if let Some(ts) = stamps {
+                enc.write_timestamp(&ts.set, i);
             }
         };
         stamp(encoder, 0);
@@ -307,9 +254,9 @@ impl Segmenter {
         Ok(())
     }
 
-    /// Convenience: uploads `scan`, runs one frame, and reads the labels back.
-    pub fn segment(&self, scan: &Scan) -> Result<GpuFrame> {
-        let _g = self.lock.lock().unwrap_or_else(|p| p.into_inner());
+    /// Writes `scan`'s points into `dst` and, when its rows come from ring indices (from the file or an
+    /// organized layout), the rings into the projector's ring buffer, which it then returns.
+    fn stage_scan(&self, scan: &Scan, dst: &wgpu::Buffer) -> Result<Option<&wgpu::Buffer>> {
         let n = scan.points.len();
         if n > self.capacity as usize {
             return Err(Error::InvalidSetting(format!(
@@ -320,24 +267,25 @@ impl Segmenter {
         }
         let q = &self.ctx.queue;
         if n > 0 {
-            q.write_buffer(
-                self.projector.points_buffer(),
-                0,
-                bytemuck::cast_slice(&scan.points),
-            );
+            q.write_buffer(dst, 0, bytemuck::cast_slice(&scan.points));
         }
-        let rings = match RowSource::resolve(scan, &self.sensor)? {
-            RowSource::Ring { rings, .. } => {
-                let r: Vec<u32> = (0..n)
-                    .map(|i| rings.get(i).copied().unwrap_or(0) as u32)
-                    .collect();
+        Ok(match RowSource::resolve(scan, &self.sensor)?.ring_u32(n) {
+            Some(r) => {
                 if n > 0 {
                     q.write_buffer(self.projector.rings_buffer(), 0, bytemuck::cast_slice(&r));
                 }
                 Some(self.projector.rings_buffer())
             }
-            _ => None,
-        };
+            None => None,
+        })
+    }
+
+    /// Convenience: uploads `scan`, runs one frame, and reads the labels back.
+    pub fn segment(&self, scan: &Scan) -> Result<GpuFrame> {
+        let _g = self.lock.lock().unwrap_or_else(|p| p.into_inner());
+        let n = scan.points.len();
+        let rings = self.stage_scan(scan, self.projector.points_buffer())?;
+        let q = &self.ctx.queue;
         let mut enc = self
             .ctx
             .device
@@ -357,17 +305,15 @@ impl Segmenter {
             enc.copy_buffer_to_buffer(&self.labels, 0, &self.staging, 0, nb);
         }
         enc.copy_buffer_to_buffer(self.net.labels_buffer(), 0, &self.staging, nb, hw * 4);
-        if let Some((qs, resolve, read)) = &self.timestamps {
-            enc.resolve_query_set(qs, 0..STAGE_STAMPS, resolve, 0);
-            enc.copy_buffer_to_buffer(resolve, 0, read, 0, STAGE_STAMPS as u64 * 8);
+        if let Some(ts) = &self.timestamps {
+            ts.resolve(&mut enc);
         }
         q.submit(Some(enc.finish()));
         let all: Vec<u32> = self.ctx.map_and_read(&self.staging, nb + hw * 4)?;
         let stage_times = match &self.timestamps {
-            Some((_, _, read)) => {
-                let t: Vec<u64> = self.ctx.map_and_read(read, STAGE_STAMPS as u64 * 8)?;
-                let period = q.get_timestamp_period() as f64 / 1e6;
-                let d = |a: usize, b: usize| t[b].saturating_sub(t[a]) as f64 * period;
+            Some(ts) => {
+                let t = ts.read_ms(&self.ctx)?;
+                let d = |a: usize, b: usize| (t[b] - t[a]).max(0.0);
                 Some(vec![
                     ("projection + fill + normals".to_string(), d(0, 1)),
                     ("network + argmax".to_string(), d(1, 2)),
@@ -390,30 +336,9 @@ impl Segmenter {
     pub fn timed_frame(&self, scan: &Scan) -> Result<(Vec<u32>, StageTimes)> {
         let _g = self.lock.lock().unwrap_or_else(|p| p.into_inner());
         let n = scan.points.len();
-        if n > self.capacity as usize {
-            return Err(Error::InvalidSetting(format!(
-                "{}: {n} points exceed the segmenter's capacity of {}",
-                scan.source.display(),
-                self.capacity
-            )));
-        }
-        let q = &self.ctx.queue;
         let bytes = n as u64 * 16;
-        if n > 0 {
-            q.write_buffer(&self.upload, 0, bytemuck::cast_slice(&scan.points));
-        }
-        let rings = match RowSource::resolve(scan, &self.sensor)? {
-            RowSource::Ring { rings, .. } => {
-                let r: Vec<u32> = (0..n)
-                    .map(|i| rings.get(i).copied().unwrap_or(0) as u32)
-                    .collect();
-                if n > 0 {
-                    q.write_buffer(self.projector.rings_buffer(), 0, bytemuck::cast_slice(&r));
-                }
-                Some(self.projector.rings_buffer())
-            }
-            _ => None,
-        };
+        let rings = self.stage_scan(scan, &self.upload)?;
+        let q = &self.ctx.queue;
         let mut enc = self
             .ctx
             .device
@@ -463,8 +388,7 @@ impl Segmenter {
         }
         stamp(&mut enc, post0 + 3);
         if let Some(b) = b {
-            enc.resolve_query_set(&b.set, 0..b.count, &b.resolve, 0);
-            enc.copy_buffer_to_buffer(&b.resolve, 0, &b.read, 0, b.count as u64 * 8);
+            b.resolve(&mut enc);
         }
         q.submit(Some(enc.finish()));
         let labels: Vec<u32> = if n > 0 {
@@ -474,9 +398,8 @@ impl Segmenter {
         };
         let mut times = vec![];
         if let Some(b) = b {
-            let t: Vec<u64> = self.ctx.map_and_read(&b.read, b.count as u64 * 8)?;
-            let period = q.get_timestamp_period() as f64 / 1e6;
-            let d = |i: u32| t[i as usize + 1].saturating_sub(t[i as usize]) as f64 * period;
+            let t = b.read_ms(&self.ctx)?;
+            let d = |i: u32| (t[i as usize + 1] - t[i as usize]).max(0.0);
             times.push(("upload".to_string(), d(0)));
             times.push(("projection".to_string(), d(2)));
             times.push(("fill + normals".to_string(), d(4)));

@@ -36,6 +36,19 @@ pub enum RowSource {
 }
 
 impl RowSource {
+    /// The ring index of each of `n` points as u32 (a missing ring reads as 0, as `rings.get(i)` does
+    /// in the projection), when rows come from rings; `None` otherwise.
+    pub fn ring_u32(&self, n: usize) -> Option<Vec<u32>> {
+        match self {
+            RowSource::Ring { rings, .. } => Some(
+                (0..n)
+                    .map(|i| rings.get(i).copied().unwrap_or(0) as u32)
+                    .collect(),
+            ),
+            _ => None,
+        }
+    }
+
     /// Picks the row source for `scan` under `sensor` (see [`ProjectionChoice`]).
     pub fn resolve(scan: &Scan, sensor: &Sensor) -> Result<RowSource> {
         let h = sensor.height as usize;
