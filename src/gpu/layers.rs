@@ -90,26 +90,6 @@ fn uniform(ctx: &GpuContext, words: &[u32]) -> wgpu::Buffer {
         })
 }
 
-fn bind(
-    ctx: &GpuContext,
-    pipeline: &wgpu::ComputePipeline,
-    buffers: &[&wgpu::Buffer],
-) -> wgpu::BindGroup {
-    let entries: Vec<wgpu::BindGroupEntry> = buffers
-        .iter()
-        .enumerate()
-        .map(|(i, b)| wgpu::BindGroupEntry {
-            binding: i as u32,
-            resource: b.as_entire_binding(),
-        })
-        .collect();
-    ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: None,
-        layout: &pipeline.get_bind_group_layout(0),
-        entries: &entries,
-    })
-}
-
 impl LayerPipelines {
     /// Compiles the three kernels for `precision`.
     pub fn new(ctx: &GpuContext, precision: Precision) -> Result<LayerPipelines> {
@@ -138,7 +118,7 @@ impl LayerPipelines {
         let (workgroups, row_len) = grid_for(hw * blocks);
         let u = uniform(ctx, &[hw as u32, channels as u32, blocks as u32, row_len]);
         LayerCall {
-            bind_group: bind(ctx, &self.pack, &[&u, planar, blocked]),
+            bind_group: ctx.bind_buffers("fidnet pack", &self.pack, &[&u, planar, blocked]),
             pipeline: self.pack.clone(),
             workgroups,
             bytes: (hw * channels * 4) as u64
@@ -202,7 +182,11 @@ impl LayerPipelines {
             .map(|s| (s.h * s.w * blocks) as u64 * self.precision.element_bytes())
             .sum();
         LayerCall {
-            bind_group: bind(ctx, &self.fid, &[&u, acc, bias, s(0), s(1), s(2)]),
+            bind_group: ctx.bind_buffers(
+                "fidnet fid",
+                &self.fid,
+                &[&u, acc, bias, s(0), s(1), s(2)],
+            ),
             pipeline: self.fid.clone(),
             workgroups,
             bytes: 2 * (hw * blocks) as u64 * self.precision.element_bytes() + src_bytes,
@@ -221,7 +205,7 @@ impl LayerPipelines {
         let (workgroups, row_len) = grid_for(hw);
         let u = uniform(ctx, &[hw as u32, classes as u32, row_len, 0]);
         LayerCall {
-            bind_group: bind(ctx, &self.argmax, &[&u, logits, labels]),
+            bind_group: ctx.bind_buffers("fidnet argmax", &self.argmax, &[&u, logits, labels]),
             pipeline: self.argmax.clone(),
             workgroups,
             bytes: (hw * classes.div_ceil(4)) as u64 * self.precision.element_bytes()

@@ -62,26 +62,6 @@ pub struct PostCall {
     range_x80: Option<wgpu::Buffer>,
 }
 
-fn bind(
-    ctx: &GpuContext,
-    label: &str,
-    pipeline: &wgpu::ComputePipeline,
-    buffers: &[(u32, &wgpu::Buffer)],
-) -> wgpu::BindGroup {
-    let entries: Vec<wgpu::BindGroupEntry> = buffers
-        .iter()
-        .map(|&(binding, b)| wgpu::BindGroupEntry {
-            binding,
-            resource: b.as_entire_binding(),
-        })
-        .collect();
-    ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: Some(label),
-        layout: &pipeline.get_bind_group_layout(0),
-        entries: &entries,
-    })
-}
-
 /// Refuses a buffer that is not a storage buffer or is smaller than `elems` 4-byte values.
 fn check_buffer(name: &str, b: &wgpu::Buffer, elems: usize) -> Result<()> {
     if !b.usage().contains(wgpu::BufferUsages::STORAGE) {
@@ -225,8 +205,7 @@ impl GpuPostProcess {
                         4 * hw as u64,
                         wgpu::BufferUsages::empty(),
                     );
-                    let bg = bind(
-                        ctx,
+                    let bg = ctx.bind_buffers_at(
                         "fidnet nla x80",
                         x80,
                         &[(0, &uniform), (3, range), (7, &buf)],
@@ -236,8 +215,7 @@ impl GpuPostProcess {
                 });
                 // `none` never reads the ×80 image; the original one stands in for the binding.
                 let range80 = scratch.as_ref().unwrap_or(range);
-                let bg = bind(
-                    ctx,
+                let bg = ctx.bind_buffers_at(
                     "fidnet nla",
                     main,
                     &[
@@ -279,8 +257,7 @@ impl GpuPostProcess {
                     0,
                 ];
                 let uniform = uniform(ctx, "fidnet knn params", &words);
-                let bg = bind(
-                    ctx,
+                let bg = ctx.bind_buffers_at(
                     "fidnet knn",
                     main,
                     &[

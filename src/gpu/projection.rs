@@ -297,27 +297,6 @@ fn grid(n: u32) -> (u32, u32) {
     }
 }
 
-fn bind_group(
-    ctx: &GpuContext,
-    label: &str,
-    pipeline: &wgpu::ComputePipeline,
-    buffers: &[&wgpu::Buffer],
-) -> wgpu::BindGroup {
-    let entries: Vec<wgpu::BindGroupEntry> = buffers
-        .iter()
-        .enumerate()
-        .map(|(i, b)| wgpu::BindGroupEntry {
-            binding: i as u32,
-            resource: b.as_entire_binding(),
-        })
-        .collect();
-    ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: Some(label),
-        layout: &pipeline.get_bind_group_layout(0),
-        entries: &entries,
-    })
-}
-
 impl GpuProjector {
     /// Builds the projector for `sensor` with room for `capacity` points per frame: uploads the step and
     /// angle tables and creates every buffer, pipeline and fixed bind group. `with_normals` selects the
@@ -461,8 +440,7 @@ impl GpuProjector {
         };
         let project = make("project_points");
         let resolve_p = make("zbuffer_resolve");
-        let resolve_bg = bind_group(
-            ctx,
+        let resolve_bg = ctx.bind_buffers(
             "zbuffer_resolve",
             &resolve_p,
             &[&params, &pixel, &unproj, &zdepth, &zidx],
@@ -481,40 +459,35 @@ impl GpuProjector {
             let blurred = storage("blur", hw * 4);
             let pixels = grid(hw as u32);
             let seeds_p = make("fill_seeds");
-            let seeds_bg = bind_group(
-                ctx,
+            let seeds_bg = ctx.bind_buffers(
                 "fill_seeds",
                 &seeds_p,
                 &[&params, &range, &dist, &labels, &vrank, &row_totals],
             );
             let rows_p = make("fill_rows");
-            let rows_bg = bind_group(
-                ctx,
+            let rows_bg = ctx.bind_buffers(
                 "fill_rows",
                 &rows_p,
                 &[&params, &row_totals, &row_offsets, &dist, &labels],
             );
             let table_p = make("fill_table");
-            let table_bg = bind_group(
-                ctx,
+            let table_bg = ctx.bind_buffers(
                 "fill_table",
                 &table_p,
                 &[&params, &range, &vrank, &row_offsets, &dtable],
             );
             let lookup_p = make("fill_lookup");
-            let lookup_bg = bind_group(
-                ctx,
+            let lookup_bg = ctx.bind_buffers(
                 "fill_lookup",
                 &lookup_p,
                 &[&params, &labels, &row_offsets, &dtable, &nearest],
             );
             let br_p = make("blur7_rows");
-            let br_bg = bind_group(ctx, "blur7_rows", &br_p, &[&params, &nearest, &blur_tmp]);
+            let br_bg = ctx.bind_buffers("blur7_rows", &br_p, &[&params, &nearest, &blur_tmp]);
             let bc_p = make("blur7_cols");
-            let bc_bg = bind_group(ctx, "blur7_cols", &bc_p, &[&params, &blur_tmp, &blurred]);
+            let bc_bg = ctx.bind_buffers("blur7_cols", &bc_p, &[&params, &blur_tmp, &blurred]);
             let n_p = make("normals");
-            let n_bg = bind_group(
-                ctx,
+            let n_bg = ctx.bind_buffers(
                 "normals",
                 &n_p,
                 &[&params, &range, &idx, &blurred, &tables_buf, &input],
@@ -735,8 +708,7 @@ impl GpuProjector {
             *frame = Some(FrameBindings {
                 points: points.clone(),
                 rings: rings.cloned(),
-                project: bind_group(
-                    ctx,
+                project: ctx.bind_buffers(
                     "project_points",
                     &self.project,
                     &[
@@ -749,8 +721,7 @@ impl GpuProjector {
                         &self.zdepth,
                     ],
                 ),
-                gather: bind_group(
-                    ctx,
+                gather: ctx.bind_buffers(
                     "gather_pixels",
                     &self.gather,
                     &[
