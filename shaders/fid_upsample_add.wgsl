@@ -24,7 +24,9 @@ struct Params {
     n_sources: u32,
     flags: u32, // 1 = add bias, 2 = LeakyReLU
     row_len: u32,
-    _pad: u32,
+    // The accumulator holds output rows row0 .. row0 + out_h of the full image (the head runs in row
+    // bands); the sources' taps are taken at the full-image row.
+    row0: u32,
     src: array<Source, 3>,
 }
 
@@ -78,8 +80,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let b = i / hw;
     let p = i - b * hw;
-    let oy = p / P.out_w;
-    let ox = p - oy * P.out_w;
+    let oy_band = p / P.out_w;
+    let ox = p - oy_band * P.out_w;
+    let oy = oy_band + P.row0;
     var v = vec4<f32>(acc[i]);
     if P.n_sources > 0u {
         let t = taps(P.src[0], b, oy, ox);

@@ -11,6 +11,7 @@ use crate::error::Result;
 const PACK_SRC: &str = include_str!("../../shaders/pack_input.wgsl");
 const FID_SRC: &str = include_str!("../../shaders/fid_upsample_add.wgsl");
 const ARGMAX_SRC: &str = include_str!("../../shaders/argmax.wgsl");
+const COPY_ROWS_SRC: &str = include_str!("../../shaders/copy_rows.wgsl");
 const ALIAS_F32: &str = "alias ActVec = vec4<f32>;";
 
 /// (name, WGSL) of the three kernels for `precision`, for offline validation.
@@ -19,6 +20,7 @@ pub fn shader_sources(precision: Precision) -> Vec<(&'static str, String)> {
         ("pack_input", with_precision(PACK_SRC, precision)),
         ("fid_upsample_add", with_precision(FID_SRC, precision)),
         ("argmax", with_precision(ARGMAX_SRC, precision)),
+        ("copy_rows", with_precision(COPY_ROWS_SRC, precision)),
     ]
 }
 
@@ -67,7 +69,47 @@ pub struct LayerPipelines {
     pack: wgpu::ComputePipeline,
     fid: wgpu::ComputePipeline,
     argmax: wgpu::ComputePipeline,
+    copy_rows: wgpu::ComputePipeline,
     precision: Precision,
+}
+
+/// One side of [`LayerPipelines::copy_rows`]: a C4HW4 buffer, the channel block where the copied
+/// blocks start in it, its row count and the first row copied.
+#[derive(Clone, Copy)]
+pub struct RowWindow<'a> {
+    /// The buffer.
+    pub buffer: &'a wgpu::Buffer,
+    /// First channel block (within this buffer) copied.
+    pub block0: usize,
+    /// Rows of the tensor held by the buffer.
+    pub height: usize,
+    /// First row copied.
+    pub row0: usize,
+}
+
+/// CPU twin of `copy_rows.wgsl` on planar `[C][H][W]` tensors: rows `src_row0..+rows` of channels
+/// `c0..c0+n` of `src` (`src_h` rows) into rows `dst_row0..` of channels `d0..` of `dst` (`dst_h` rows).
+#[allow(clippy::too_many_arguments)]
+pub fn copy_rows_cpu(
+    src: &[f32],
+    src_h: usize,
+    src_row0: usize,
+    c0: usize,
+    dst: &mut [f32],
+    dst_h: usize,
+    dst_row0: usize,
+    d0: usize,
+    n: usize,
+    rows: usize,
+    w: usize,
+) {
+    for c in 0..n {
+        for y in 0..rows {
+            let s = ((c0 + c) * src_h + src_row0 + y) * w;
+            let d = ((d0 + c) * dst_h + dst_row0 + y) * w;
+            dst[d..d + w].copy_from_slice(&src[s..s + w]);
+        }
+    }
 }
 
 /// A coarse source of [`LayerPipelines::fid_upsample_add`]: its buffer (same channel blocks as the
@@ -101,6 +143,7 @@ impl LayerPipelines {
             pack: make("pack_input", PACK_SRC),
             fid: make("fid_upsample_add", FID_SRC),
             argmax: make("argmax", ARGMAX_SRC),
+            copy_rows: make("copy_rows", COPY_ROWS_SRC),
             precision,
         })
     }
@@ -127,7 +170,8 @@ impl LayerPipelines {
     }
 
     /// `acc ← act(acc + bias + Σ up(src))` over one chunk of `blocks` channel blocks starting at global
-    /// block `block0`, at `out_h × out_w`. At most three sources.
+    /// block `block0`; the accumulator holds rows `row0 .. row0 + out_h` of a `full_h × out_w` image.
+    /// At most three sources.
     #[allow(clippy::too_many_arguments)]
     pub fn fid_upsample_add(
         &self,
@@ -141,6 +185,8 @@ impl LayerPipelines {
         block0: usize,
         add_bias: bool,
         leaky: bool,
+        full_h: usize,
+        row0: usize,
     ) -> LayerCall {
         assert!(sources.len() <= 3, "at most three coarse sources");
         let hw = out_h * out_w;
@@ -154,7 +200,7 @@ impl LayerPipelines {
             sources.len() as u32,
             flags,
             row_len,
-            0,
+            row0 as u32,
         ];
         let scale = |i: usize, o: usize| {
             if o > 1 && i > 1 {
@@ -168,7 +214,7 @@ impl LayerPipelines {
                 Some(s) => words.extend_from_slice(&[
                     s.h as u32,
                     s.w as u32,
-                    scale(s.h, out_h).to_bits(),
+                    scale(s.h, full_h).to_bits(),
                     scale(s.w, out_w).to_bits(),
                 ]),
                 None => words.extend_from_slice(&[1, 1, 0, 0]),
@@ -190,6 +236,46 @@ impl LayerPipelines {
             pipeline: self.fid.clone(),
             workgroups,
             bytes: 2 * (hw * blocks) as u64 * self.precision.element_bytes() + src_bytes,
+        }
+    }
+
+    /// Copies `rows` rows × `blocks` channel blocks of width `w` from `src` to `dst`.
+    pub fn copy_rows(
+        &self,
+        ctx: &GpuContext,
+        src: RowWindow<'_>,
+        dst: RowWindow<'_>,
+        blocks: usize,
+        rows: usize,
+        w: usize,
+    ) -> LayerCall {
+        let (workgroups, row_len) = grid_for(rows * w * blocks);
+        let u = uniform(
+            ctx,
+            &[
+                w as u32,
+                rows as u32,
+                blocks as u32,
+                row_len,
+                src.block0 as u32,
+                src.height as u32,
+                src.row0 as u32,
+                dst.block0 as u32,
+                dst.height as u32,
+                dst.row0 as u32,
+                0,
+                0,
+            ],
+        );
+        LayerCall {
+            bind_group: ctx.bind_buffers(
+                "fidnet copy_rows",
+                &self.copy_rows,
+                &[&u, src.buffer, dst.buffer],
+            ),
+            pipeline: self.copy_rows.clone(),
+            workgroups,
+            bytes: 2 * (rows * w * blocks) as u64 * self.precision.element_bytes(),
         }
     }
 

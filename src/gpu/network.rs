@@ -16,7 +16,7 @@ use std::collections::HashMap;
 use wgpu::util::DeviceExt;
 
 use super::conv::{read_blocked, ConvArgs, ConvCall, ConvPipelines, ConvWeights, Precision};
-use super::layers::{FidSource, LayerCall, LayerPipelines};
+use super::layers::{FidSource, LayerCall, LayerPipelines, RowWindow};
 use super::{GpuContext, TimestampQueries};
 use crate::cpu::FeatureMap;
 use crate::error::{Error, Result};
@@ -72,49 +72,57 @@ struct PassPlan {
 #[derive(Clone, Debug)]
 enum Step {
     Pack,
-    /// An ordinary layer.
+    /// A layer, or one input slice of the head's first layer (`slice` indexes `weights[conv]`), on
+    /// explicit tensors (the head's run on row bands).
     Conv {
         conv: usize,
-    },
-    /// The 1×1 conv of the head's input slice `source` into `target` (the head output or a coarse partial).
-    Slice {
-        conv: usize,
-        source: usize,
-        target: TensorId,
+        slice: usize,
+        input: TensorId,
+        output: TensorId,
+        residual: Option<TensorId>,
+        stride: usize,
+        leaky: bool,
         accumulate: bool,
         epilogue: bool,
     },
-    /// `target ← act(target + bias + Σ up(partials))`.
+    /// `target ← act(target + bias + Σ up(partials))`; `target` holds rows `row0..` of `full_h`.
     FidAdd {
         conv: usize,
         target: TensorId,
         partials: Vec<TensorId>,
         bias: bool,
         leaky: bool,
+        row0: usize,
+        full_h: usize,
+    },
+    /// Rows `src_row0 .. + rows` of `src` into rows `dst_row0 ..` of `dst` (same width and channels).
+    CopyRows {
+        conv: usize,
+        src: TensorId,
+        dst: TensorId,
+        src_row0: usize,
+        dst_row0: usize,
+        rows: usize,
     },
     Argmax,
 }
 
 impl Step {
-    fn reads(&self, net: &Network, slices: &HashMap<(usize, usize), TensorId>) -> Vec<TensorId> {
+    fn reads(&self, net: &Network) -> Vec<TensorId> {
         match self {
             Step::Pack => vec![],
-            Step::Conv { conv } => {
-                let c = &net.convs[*conv];
-                c.inputs.iter().chain(c.residual.iter()).copied().collect()
-            }
-            Step::Slice {
-                conv,
-                source,
-                target,
+            Step::Conv {
+                input,
+                output,
+                residual,
                 accumulate,
                 ..
             } => {
-                let mut r = vec![net.convs[*conv].inputs[*source]];
+                let mut r = vec![*input];
+                r.extend(residual.iter());
                 if *accumulate {
-                    r.push(*target);
+                    r.push(*output);
                 }
-                let _ = slices;
                 r
             }
             Step::FidAdd {
@@ -124,14 +132,16 @@ impl Step {
                 r.push(*target);
                 r
             }
+            Step::CopyRows { src, .. } => vec![*src],
             Step::Argmax => vec![net.logits()],
         }
     }
-    fn writes(&self, net: &Network) -> Option<TensorId> {
+    fn writes(&self) -> Option<TensorId> {
         match self {
             Step::Pack => Some(INPUT),
-            Step::Conv { conv } => Some(net.convs[*conv].output),
-            Step::Slice { target, .. } | Step::FidAdd { target, .. } => Some(*target),
+            Step::Conv { output, .. } => Some(*output),
+            Step::FidAdd { target, .. } => Some(*target),
+            Step::CopyRows { dst, .. } => Some(*dst),
             Step::Argmax => None,
         }
     }
@@ -139,10 +149,26 @@ impl Step {
         match self {
             Step::Pack => "input".into(),
             Step::Argmax => "argmax".into(),
-            Step::Conv { conv } | Step::Slice { conv, .. } | Step::FidAdd { conv, .. } => {
+            Step::Conv { conv, .. } | Step::FidAdd { conv, .. } | Step::CopyRows { conv, .. } => {
                 stage_of(&net.convs[*conv].name)
             }
         }
+    }
+}
+
+/// A whole layer as a [`Step::Conv`].
+fn layer_step(net: &Network, i: usize) -> Step {
+    let c = &net.convs[i];
+    Step::Conv {
+        conv: i,
+        slice: 0,
+        input: c.inputs[0],
+        output: c.output,
+        residual: c.residual,
+        stride: c.stride,
+        leaky: c.activation == Activation::LeakyRelu,
+        accumulate: false,
+        epilogue: true,
     }
 }
 
@@ -352,93 +378,219 @@ impl GpuNetwork {
             }
         }
 
-        // Schedule: every layer in order; head slices right after their source's last other reader.
+        // Schedule: every layer in order. The head (its first layer over [x, x_1, up(x_2), …] and the
+        // 1×1 layers after it) is pixel-local, so it runs in row bands: each band gathers its rows of
+        // the full-resolution sources, accumulates their 1×1 slices, adds the upsampled coarse partials
+        // (convolved at their own resolution as soon as their sources are done) and runs the rest of
+        // the head, then scatters its logits rows. Neither the 1024-channel concatenation nor the
+        // 512-channel head activation ever exists at full size.
         let mut steps = vec![Step::Pack];
-        let mut extra_tensors: Vec<(usize, usize, usize)> = vec![]; // (channels, h, w) of coarse partials
-        let mut head_slices: Vec<(usize, usize)> = vec![]; // (trigger conv index, source index)
-        if let Some(hi) = head {
+        let mut extra: Vec<(usize, usize, usize)> = vec![]; // (channels, h, w) of planner-made tensors
+        let mut chunk_override: HashMap<TensorId, usize> = HashMap::new();
+        let (full_h, full_w) = (height, width);
+        let elem = precision.element_bytes();
+        let head_plan = head.map(|hi| {
             let hc = &net.convs[hi];
+            // The layers after the head's first form a chain of 1×1 stride-1 layers ending in the logits.
+            let mut chain = vec![];
+            let mut prev = hc.output;
+            for (j, c) in net.convs.iter().enumerate().skip(hi + 1) {
+                if c.inputs == [prev] && c.residual.is_none() {
+                    chain.push(j);
+                    prev = c.output;
+                }
+            }
+            let pixel_local = chain.len() == net.convs.len() - hi - 1
+                && prev == net.logits()
+                && chain
+                    .iter()
+                    .all(|&j| net.convs[j].kernel == 1 && net.convs[j].stride == 1);
+            (hi, chain, pixel_local)
+        });
+        if let Some((hi, chain, _)) = &head_plan {
+            if chain.len() != net.convs.len() - hi - 1 {
+                return Err(Error::Gpu(
+                    "unsupported topology: layers after the head that do not form a chain".into(),
+                ));
+            }
+        }
+        // Band height: the largest head tensor band within 32 MiB and the binding limit.
+        let band_rows = match &head_plan {
+            Some((hi, chain, true)) => {
+                let widest = std::iter::once(net.convs[*hi].cout)
+                    .chain(chain.iter().map(|&j| net.convs[j].cout))
+                    .chain(
+                        net.convs[*hi]
+                            .inputs
+                            .iter()
+                            .map(|&t| net.tensors[t].channels),
+                    )
+                    .max()
+                    .unwrap_or(4);
+                let per_row = (widest.div_ceil(4) * full_w) as u64 * elem;
+                let budget = max_binding.min(32 << 20);
+                ((budget / per_row.max(1)) as usize).clamp(1, full_h)
+            }
+            _ => full_h,
+        };
+        let (mut fine, mut coarse): (Vec<usize>, Vec<(usize, TensorId)>) = (vec![], vec![]);
+        let mut triggers: Vec<(usize, usize)> = vec![]; // (conv index after which, coarse source index)
+        if let Some((hi, _, _)) = &head_plan {
+            let hc = &net.convs[*hi];
+            let out_shape = shapes[hc.output];
             for (k, &src) in hc.inputs.iter().enumerate() {
+                if shapes[src] == out_shape {
+                    fine.push(k);
+                    continue;
+                }
+                let id = net.tensors.len() + extra.len();
+                let (sh, sw) = shapes[src];
+                extra.push((hc.cout, sh, sw));
+                // Coarse partials are chunked like the head bands, so that chunks line up.
+                chunk_override.insert(id, 0);
+                coarse.push((k, id));
                 let trigger = net
                     .convs
                     .iter()
                     .enumerate()
                     .filter(|(j, c)| {
-                        *j != hi && (c.inputs.contains(&src) || c.residual == Some(src))
+                        *j != *hi && (c.inputs.contains(&src) || c.residual == Some(src))
                     })
                     .map(|(j, _)| j)
                     .chain(net.convs.iter().position(|c| c.output == src))
                     .max()
                     .unwrap_or(0);
-                head_slices.push((trigger, k));
+                triggers.push((trigger, k));
             }
         }
-        let mut slice_target: HashMap<usize, TensorId> = HashMap::new();
-        let mut fine_order = vec![];
-        let mut coarse = vec![];
-        if let Some(hi) = head {
-            let hc = &net.convs[hi];
-            let out_shape = shapes[hc.output];
-            let mut sorted = head_slices.clone();
-            sorted.sort();
-            for &(_, k) in &sorted {
-                let src = hc.inputs[k];
-                if shapes[src] == out_shape {
-                    fine_order.push(k);
-                    slice_target.insert(k, hc.output);
-                } else {
-                    let id = net.tensors.len() + extra_tensors.len();
-                    let (sh, sw) = shapes[src];
-                    extra_tensors.push((hc.cout, sh, sw));
-                    coarse.push((k, id));
-                    slice_target.insert(k, id);
+        let new_tensor = |extra: &mut Vec<(usize, usize, usize)>, c: usize, h: usize| {
+            extra.push((c, h, full_w));
+            net.tensors.len() + extra.len() - 1
+        };
+        for i in 0..net.convs.len() {
+            let Some((hi, chain, _)) = &head_plan else {
+                steps.push(layer_step(net, i));
+                continue;
+            };
+            if chain.contains(&i) {
+                continue;
+            }
+            if i != *hi {
+                steps.push(layer_step(net, i));
+                for &(trigger, k) in &triggers {
+                    if trigger == i {
+                        let target = coarse.iter().find(|c| c.0 == k).map(|c| c.1).unwrap_or(0);
+                        steps.push(Step::Conv {
+                            conv: *hi,
+                            slice: k,
+                            input: net.convs[*hi].inputs[k],
+                            output: target,
+                            residual: None,
+                            stride: 1,
+                            leaky: false,
+                            accumulate: false,
+                            epilogue: false,
+                        });
+                    }
                 }
+                continue;
             }
-        }
-        for (i, c) in net.convs.iter().enumerate() {
-            if Some(i) == head {
-                let hc = c;
-                let partials: Vec<TensorId> = coarse.iter().map(|&(_, id)| id).collect();
+            let hc = &net.convs[*hi];
+            let act = hc.activation == Activation::LeakyRelu;
+            for r0 in (0..full_h).step_by(band_rows) {
+                let rows = band_rows.min(full_h - r0);
+                let p_band = new_tensor(&mut extra, hc.cout, rows);
+                chunk_override.insert(p_band, 0);
+                for (pos, &k) in fine.iter().enumerate() {
+                    let src = hc.inputs[k];
+                    let band_in = new_tensor(&mut extra, net.tensors[src].channels, rows);
+                    steps.push(Step::CopyRows {
+                        conv: *hi,
+                        src,
+                        dst: band_in,
+                        src_row0: r0,
+                        dst_row0: 0,
+                        rows,
+                    });
+                    let last = coarse.is_empty() && pos + 1 == fine.len();
+                    steps.push(Step::Conv {
+                        conv: *hi,
+                        slice: k,
+                        input: band_in,
+                        output: p_band,
+                        residual: None,
+                        stride: 1,
+                        leaky: last && act,
+                        accumulate: pos > 0,
+                        epilogue: last,
+                    });
+                }
+                let partials: Vec<TensorId> = coarse.iter().map(|c| c.1).collect();
                 let groups: Vec<&[TensorId]> = partials.chunks(3).collect();
                 for (g, part) in groups.iter().enumerate() {
                     let last = g + 1 == groups.len();
                     steps.push(Step::FidAdd {
-                        conv: i,
-                        target: hc.output,
+                        conv: *hi,
+                        target: p_band,
                         partials: part.to_vec(),
                         bias: last,
-                        leaky: last && hc.activation == Activation::LeakyRelu,
+                        leaky: last && act,
+                        row0: r0,
+                        full_h,
                     });
                 }
-                continue;
-            }
-            steps.push(Step::Conv { conv: i });
-            for &(trigger, k) in &head_slices {
-                if trigger == i {
-                    let hi = head.unwrap_or(0);
-                    let fine_pos = fine_order.iter().position(|&f| f == k);
-                    let (accumulate, epilogue) = match fine_pos {
-                        Some(pos) => (pos > 0, coarse.is_empty() && pos + 1 == fine_order.len()),
-                        None => (false, false),
-                    };
-                    steps.push(Step::Slice {
-                        conv: hi,
-                        source: k,
-                        target: slice_target[&k],
-                        accumulate,
-                        epilogue,
+                let mut prev = p_band;
+                for &j in chain {
+                    let c = &net.convs[j];
+                    let out = new_tensor(&mut extra, c.cout, rows);
+                    steps.push(Step::Conv {
+                        conv: j,
+                        slice: 0,
+                        input: prev,
+                        output: out,
+                        residual: None,
+                        stride: 1,
+                        leaky: c.activation == Activation::LeakyRelu,
+                        accumulate: false,
+                        epilogue: true,
                     });
+                    prev = out;
                 }
+                let last_conv = chain.last().copied().unwrap_or(*hi);
+                steps.push(Step::CopyRows {
+                    conv: last_conv,
+                    src: prev,
+                    dst: net.logits(),
+                    src_row0: 0,
+                    dst_row0: r0,
+                    rows,
+                });
             }
         }
         steps.push(Step::Argmax);
+        // Head bands and coarse partials share one channel chunking (that of a full band).
+        let head_chunk = match &head_plan {
+            Some((hi, _, _)) => Some(
+                Planner {
+                    ctx,
+                    precision,
+                    max_binding,
+                    free: vec![],
+                    allocated: 0,
+                }
+                .chunk_channels(net.convs[*hi].cout, band_rows, full_w)?,
+            ),
+            None => None,
+        };
+        for v in chunk_override.values_mut() {
+            *v = head_chunk.unwrap_or(4);
+        }
 
         // Liveness: the last step reading each tensor.
-        let n_tensors = net.tensors.len() + extra_tensors.len();
+        let n_tensors = net.tensors.len() + extra.len();
         let mut last_read = vec![usize::MAX; n_tensors];
-        let no_slices = HashMap::new();
         for (s, step) in steps.iter().enumerate() {
-            for t in step.reads(net, &no_slices) {
+            for t in step.reads(net) {
                 last_read[t] = s;
             }
         }
@@ -463,7 +615,7 @@ impl GpuNetwork {
             if t < net.tensors.len() {
                 (net.tensors[t].channels, shapes[t].0, shapes[t].1)
             } else {
-                extra_tensors[t - net.tensors.len()]
+                extra[t - net.tensors.len()]
             }
         };
         let labels = ctx.storage_buffer(
@@ -481,15 +633,11 @@ impl GpuNetwork {
         let mut stage_flops: Vec<(String, u64)> = vec![];
         for (s, step) in steps.iter().enumerate() {
             // Allocate the written tensor (chunked to the binding limit) if it is not live yet.
-            if let Some(t) = step.writes(net) {
+            if let Some(t) = step.writes() {
                 if live[t].is_none() {
                     let (c, h, w) = info(t);
-                    // Coarse head partials use the head output's chunking so chunks line up.
-                    let chunk = match head {
-                        Some(hi) if t >= net.tensors.len() || t == net.convs[hi].output => {
-                            let (_, oh, ow) = info(net.convs[hi].output);
-                            planner.chunk_channels(c, oh, ow)?
-                        }
+                    let chunk = match chunk_override.get(&t) {
+                        Some(&chunk) => chunk,
                         // The input and the logits are read whole by their kernels (small: 8 and 20 channels).
                         _ if t == INPUT || t == net.logits() => {
                             let m = planner.max_binding;
@@ -517,7 +665,7 @@ impl GpuNetwork {
                 _ => passes.push(PassPlan { stage, calls }),
             }
             // Release tensors whose last reader this was.
-            for t in step.reads(net, &no_slices) {
+            for t in step.reads(net) {
                 if last_read[t] == s && t != INPUT && !pinned(t) {
                     if let Some(buf) = live[t].take() {
                         planner.release(buf);
@@ -599,45 +747,69 @@ impl GpuNetwork {
                     hw,
                 )));
             }
-            Step::Conv { conv } => {
-                let c = &net.convs[*conv];
-                let residual = c.residual.map(get).transpose()?;
-                conv_calls(
-                    ctx,
-                    convs,
-                    &weights[*conv][0],
-                    get(c.inputs[0])?,
-                    get(c.output)?,
-                    residual,
-                    c.stride,
-                    c.activation == Activation::LeakyRelu,
-                    false,
-                    true,
-                    &mut calls,
-                )?;
-            }
-            Step::Slice {
+            Step::Conv {
                 conv,
-                source,
-                target,
+                slice,
+                input,
+                output,
+                residual,
+                stride,
+                leaky,
                 accumulate,
                 epilogue,
             } => {
-                let c = &net.convs[*conv];
-                let leaky = *epilogue && c.activation == Activation::LeakyRelu;
+                let residual = residual.map(get).transpose()?;
                 conv_calls(
                     ctx,
                     convs,
-                    &weights[*conv][*source],
-                    get(c.inputs[*source])?,
-                    get(*target)?,
-                    None,
-                    1,
-                    leaky,
+                    &weights[*conv][*slice],
+                    get(*input)?,
+                    get(*output)?,
+                    residual,
+                    *stride,
+                    *leaky,
                     *accumulate,
                     *epilogue,
                     &mut calls,
                 )?;
+            }
+            Step::CopyRows {
+                src,
+                dst,
+                src_row0,
+                dst_row0,
+                rows,
+                ..
+            } => {
+                let (s, d) = (get(*src)?, get(*dst)?);
+                // Every overlap of a source chunk with a destination chunk (chunk starts are multiples of 4).
+                for sc in &s.chunks {
+                    for dc in &d.chunks {
+                        let lo = sc.c0.max(dc.c0);
+                        let hi = (sc.c0 + sc.count).min(dc.c0 + dc.count);
+                        if lo >= hi {
+                            continue;
+                        }
+                        calls.push(Call::Layer(layers.copy_rows(
+                            ctx,
+                            RowWindow {
+                                buffer: &sc.buffer,
+                                block0: (lo - sc.c0) / 4,
+                                height: s.h,
+                                row0: *src_row0,
+                            },
+                            RowWindow {
+                                buffer: &dc.buffer,
+                                block0: (lo - dc.c0) / 4,
+                                height: d.h,
+                                row0: *dst_row0,
+                            },
+                            (hi - lo).div_ceil(4),
+                            *rows,
+                            s.w,
+                        )));
+                    }
+                }
             }
             Step::FidAdd {
                 conv,
@@ -645,6 +817,8 @@ impl GpuNetwork {
                 partials,
                 bias,
                 leaky,
+                row0,
+                full_h,
             } => {
                 let acc = get(*target)?;
                 let _ = conv;
@@ -673,6 +847,8 @@ impl GpuNetwork {
                         chunk.c0 / 4,
                         *bias,
                         *leaky,
+                        *full_h,
+                        *row0,
                     )));
                 }
             }
