@@ -141,3 +141,53 @@ fn whole_network_in_f16_is_close_to_cpu() {
         3e-2,
     );
 }
+
+#[test]
+fn copy_rows_matches_its_cpu_twin() {
+    use fidnet::gpu::conv::{from_blocked, read_blocked, to_blocked, upload_blocked};
+    use fidnet::gpu::layers::{copy_rows_cpu, LayerPipelines, RowWindow};
+    let Some(ctx) = common::gpu() else { return };
+    let _g = common::gpu_lock();
+    // Source 12 channels × 7 rows × 5 columns; copy channels 4..12 (blocks 1..3), rows 2..5 into a
+    // 8-channel × 4-row destination at row 1.
+    let (c, h, w) = (12, 7, 5);
+    let src: Vec<f32> = (0..c * h * w).map(|i| i as f32 * 0.5 - 3.0).collect();
+    let (dc, dh) = (8, 4);
+    let dst0: Vec<f32> = vec![-7.0; dc * dh * w];
+    let sb = upload_blocked(ctx, "src", Precision::F32, &to_blocked(&src, c, h, w));
+    let db = upload_blocked(ctx, "dst", Precision::F32, &to_blocked(&dst0, dc, dh, w));
+    let layers = LayerPipelines::new(ctx, Precision::F32).unwrap();
+    let call = layers.copy_rows(
+        ctx,
+        RowWindow {
+            buffer: &sb,
+            block0: 1,
+            height: h,
+            row0: 2,
+        },
+        RowWindow {
+            buffer: &db,
+            block0: 0,
+            height: dh,
+            row0: 1,
+        },
+        2,
+        3,
+        w,
+    );
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        call.encode(&mut pass);
+    }
+    ctx.queue.submit(Some(enc.finish()));
+    let got = from_blocked(
+        &read_blocked(ctx, Precision::F32, &db, dc * dh * w).unwrap(),
+        dc,
+        dh,
+        w,
+    );
+    let mut want = dst0.clone();
+    copy_rows_cpu(&src, h, 2, 4, &mut want, dh, 1, 0, 8, 3, w);
+    assert_eq!(got, want);
+}

@@ -221,34 +221,14 @@ pub struct GpuNetwork {
     timestamps: Option<TimestampQueries>,
 }
 
-struct Planner<'a> {
-    ctx: &'a GpuContext,
+/// Channel chunking and the byte count of what the plan allocates.
+struct Planner {
     precision: Precision,
     max_binding: u64,
-    free: Vec<wgpu::Buffer>,
     allocated: u64,
 }
 
-impl Planner<'_> {
-    fn buffer(&mut self, size: u64) -> wgpu::Buffer {
-        let size = size.max(16).next_multiple_of(16);
-        // Best fit among the free buffers (kernels bind only the bytes a tensor needs, so a larger
-        // buffer serves a smaller tensor); allocate only when none is large enough.
-        let best = self
-            .free
-            .iter()
-            .enumerate()
-            .filter(|(_, b)| b.size() >= size)
-            .min_by_key(|(_, b)| b.size())
-            .map(|(i, _)| i);
-        if let Some(i) = best {
-            return self.free.swap_remove(i);
-        }
-        self.allocated += size;
-        self.ctx
-            .storage_buffer("fidnet activation", size, wgpu::BufferUsages::empty())
-    }
-
+impl Planner {
     /// Channels per chunk so that one chunk fits a binding; a multiple of 4.
     fn chunk_channels(&self, channels: usize, h: usize, w: usize) -> Result<usize> {
         let per_block = (h * w) as u64 * self.precision.element_bytes();
@@ -260,26 +240,6 @@ impl Planner<'_> {
             )));
         }
         Ok((blocks * 4).min(channels.div_ceil(4) * 4))
-    }
-
-    fn tensor(&mut self, channels: usize, h: usize, w: usize, chunk: usize) -> GpuTensor {
-        let mut chunks = vec![];
-        let mut c0 = 0;
-        while c0 < channels {
-            let count = chunk.min(channels - c0);
-            let bytes = (count.div_ceil(4) * h * w) as u64 * self.precision.element_bytes();
-            chunks.push(Chunk {
-                buffer: self.buffer(bytes),
-                c0,
-                count,
-            });
-            c0 += count;
-        }
-        GpuTensor { h, w, chunks }
-    }
-
-    fn release(&mut self, t: GpuTensor) {
-        self.free.extend(t.chunks.into_iter().map(|c| c.buffer));
     }
 }
 
@@ -572,10 +532,8 @@ impl GpuNetwork {
         let head_chunk = match &head_plan {
             Some((hi, _, _)) => Some(
                 Planner {
-                    ctx,
                     precision,
                     max_binding,
-                    free: vec![],
                     allocated: 0,
                 }
                 .chunk_channels(net.convs[*hi].cout, band_rows, full_w)?,
@@ -604,10 +562,8 @@ impl GpuNetwork {
         };
 
         let mut planner = Planner {
-            ctx,
             precision,
             max_binding,
-            free: vec![],
             allocated: 0,
         };
         let mut live: Vec<Option<GpuTensor>> = vec![None; n_tensors];
@@ -629,14 +585,18 @@ impl GpuNetwork {
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let mut passes: Vec<PassPlan> = vec![];
-        let mut stage_flops: Vec<(String, u64)> = vec![];
+        // Buffers, planned offline: every tensor chunk lives from the step that first writes it to the
+        // last step that reads it; chunks are placed largest first into the first buffer whose
+        // occupants' lifetimes do not overlap (greedy by size), so buffers are shared across time
+        // without fragmenting into many sizes.
+        let mut first = vec![usize::MAX; n_tensors];
+        let mut chunk_of = vec![0usize; n_tensors];
         for (s, step) in steps.iter().enumerate() {
-            // Allocate the written tensor (chunked to the binding limit) if it is not live yet.
             if let Some(t) = step.writes() {
-                if live[t].is_none() {
+                if first[t] == usize::MAX {
+                    first[t] = s;
                     let (c, h, w) = info(t);
-                    let chunk = match chunk_override.get(&t) {
+                    chunk_of[t] = match chunk_override.get(&t) {
                         Some(&chunk) => chunk,
                         // The input and the logits are read whole by their kernels (small: 8 and 20 channels).
                         _ if t == INPUT || t == net.logits() => {
@@ -648,9 +608,92 @@ impl GpuNetwork {
                         }
                         _ => planner.chunk_channels(c, h, w)?,
                     };
-                    live[t] = Some(planner.tensor(c, h, w, chunk));
                 }
             }
+        }
+        struct Record {
+            tensor: TensorId,
+            c0: usize,
+            count: usize,
+            bytes: u64,
+            start: usize,
+            end: usize,
+        }
+        let mut records = vec![];
+        for t in 0..n_tensors {
+            if first[t] == usize::MAX {
+                continue;
+            }
+            let end = if t == INPUT || pinned(t) {
+                usize::MAX
+            } else if last_read[t] == usize::MAX {
+                first[t]
+            } else {
+                last_read[t].max(first[t])
+            };
+            let (c, h, w) = info(t);
+            let mut c0 = 0;
+            while c0 < c {
+                let count = chunk_of[t].min(c - c0);
+                let bytes = ((count.div_ceil(4) * h * w) as u64 * precision.element_bytes())
+                    .max(16)
+                    .next_multiple_of(256);
+                records.push(Record {
+                    tensor: t,
+                    c0,
+                    count,
+                    bytes,
+                    start: first[t],
+                    end,
+                });
+                c0 += count;
+            }
+        }
+        records.sort_by(|a, b| b.bytes.cmp(&a.bytes).then(a.start.cmp(&b.start)));
+        let mut slots: Vec<(u64, Vec<(usize, usize)>)> = vec![];
+        let mut placed: Vec<(usize, usize)> = vec![]; // (record index, slot)
+        for (ri, r) in records.iter().enumerate() {
+            let free = slots
+                .iter()
+                .position(|(_, spans)| spans.iter().all(|&(s, e)| r.end < s || e < r.start));
+            let slot = match free {
+                Some(i) => i,
+                None => {
+                    slots.push((r.bytes, vec![]));
+                    slots.len() - 1
+                }
+            };
+            slots[slot].1.push((r.start, r.end));
+            placed.push((ri, slot));
+        }
+        let buffers: Vec<wgpu::Buffer> = slots
+            .iter()
+            .map(|(bytes, _)| {
+                planner.allocated += bytes;
+                ctx.storage_buffer("fidnet activation", *bytes, wgpu::BufferUsages::empty())
+            })
+            .collect();
+        for &(ri, slot) in &placed {
+            let r = &records[ri];
+            let (_, h, w) = info(r.tensor);
+            let t = live[r.tensor].get_or_insert_with(|| GpuTensor {
+                h,
+                w,
+                chunks: vec![],
+            });
+            t.chunks.push(Chunk {
+                buffer: buffers[slot].clone(),
+                c0: r.c0,
+                count: r.count,
+            });
+        }
+        for t in live.iter_mut().flatten() {
+            t.chunks.sort_by_key(|c| c.c0);
+        }
+
+        let mut passes: Vec<PassPlan> = vec![];
+        let mut stage_flops: Vec<(String, u64)> = vec![];
+        for step in &steps {
             let calls = Self::plan_step(
                 ctx, net, step, &live, &weights, &head_bias, &convs, &layers, &input, &labels, hw,
             )?;
@@ -663,14 +706,6 @@ impl GpuNetwork {
             match passes.last_mut() {
                 Some(p) if p.stage == stage => p.calls.extend(calls),
                 _ => passes.push(PassPlan { stage, calls }),
-            }
-            // Release tensors whose last reader this was.
-            for t in step.reads(net) {
-                if last_read[t] == s && t != INPUT && !pinned(t) {
-                    if let Some(buf) = live[t].take() {
-                        planner.release(buf);
-                    }
-                }
             }
         }
         let logits = live[net.logits()]
