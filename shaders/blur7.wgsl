@@ -8,21 +8,6 @@ override AXIS: u32 = 0u;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 
-fn reflect101(i: i32, n: i32) -> i32 {
-    if (n == 1) {
-        return 0;
-    }
-    let period = 2 * n - 2;
-    var j = i % period;
-    if (j < 0) {
-        j += period;
-    }
-    if (j >= n) {
-        j = period - j;
-    }
-    return j;
-}
-
 fn at(y: i32, x: i32, d: i32) -> f32 {
     let w = i32(params.width);
     if (AXIS == 0u) {

@@ -17,21 +17,6 @@
 @group(0) @binding(4) var<storage, read> tables: array<u32>;
 @group(0) @binding(5) var<storage, read_write> input: array<f32>;
 
-fn reflect101(i: i32, n: i32) -> i32 {
-    if (n == 1) {
-        return 0;
-    }
-    let period = 2 * n - 2;
-    var j = i % period;
-    if (j < 0) {
-        j += period;
-    }
-    if (j >= n) {
-        j = period - j;
-    }
-    return j;
-}
-
 fn merged(y: i32, x: i32) -> f32 {
     let q = u32(reflect101(y, i32(params.height))) * params.width + u32(reflect101(x, i32(params.width)));
     let r = range_img[q];

@@ -37,3 +37,20 @@ struct Params {
 fn linear_id(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.x + gid.y * nwg.x * 256u;
 }
+
+// OpenCV BORDER_REFLECT_101 index (gfedcb|abcdefgh|gfedcba); a length-1 axis maps to 0. CPU twin:
+// `fidnet::projection::reflect101`. Used by the blur and the Prewitt taps of the normals.
+fn reflect101(i: i32, n: i32) -> i32 {
+    if (n == 1) {
+        return 0;
+    }
+    let period = 2 * n - 2;
+    var j = i % period;
+    if (j < 0) {
+        j += period;
+    }
+    if (j >= n) {
+        j = period - j;
+    }
+    return j;
+}

@@ -198,19 +198,12 @@ pub fn bench_cpu(
         .first()
         .map(|s| s.iter().map(|x| x.0.clone()).collect())
         .unwrap_or_default();
-    let shapes = model
+    let flops: Vec<(String, u64)> = model
         .net
-        .shapes(sensor.height as usize, sensor.width as usize);
-    let mut flops: Vec<(String, u64)> = vec![];
-    for c in &model.net.convs {
-        let (oh, ow) = shapes[c.output];
-        let f = 2 * (oh * ow * c.cout * c.cin * c.kernel * c.kernel) as u64;
-        let s = crate::model::stage_of(&c.name);
-        match flops.iter_mut().find(|(n, _)| *n == s) {
-            Some(e) => e.1 += f,
-            None => flops.push((s, f)),
-        }
-    }
+        .stage_macs(sensor.height as usize, sensor.width as usize)
+        .into_iter()
+        .map(|(s, m)| (s, 2 * m))
+        .collect();
     let frame_flops = flops.iter().map(|x| x.1).sum();
     Ok(BenchReport {
         kind: "cpu".into(),

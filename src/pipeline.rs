@@ -92,11 +92,6 @@ impl Pipeline {
         })
     }
 
-    /// True when the network runs on a GPU.
-    pub fn is_gpu(&self) -> bool {
-        matches!(self.backend, Backend::Gpu { .. })
-    }
-
     /// The GPU context, when on a GPU.
     pub fn gpu_context(&self) -> Option<&GpuContext> {
         match &self.backend {
@@ -121,15 +116,14 @@ impl Pipeline {
     }
 
     /// Segments one scan: a learning class for every point (post-processed), the pixel classes, the
-    /// projection (computed on the CPU too, for counts and pictures), and the time of each stage.
+    /// projection (for counts and pictures; on a GPU as the GPU computed it), and the time of each stage.
     pub fn segment(&self, scan: &Scan, want_logits: bool) -> Result<Segmentation> {
         let mut times = vec![];
-        let t = Instant::now();
-        let projection = project(scan, &self.sensor)?;
-        let t_proj = ms(t);
         match &self.backend {
             Backend::Cpu => {
-                times.push(("projection".to_string(), t_proj));
+                let t = Instant::now();
+                let projection = project(scan, &self.sensor)?;
+                times.push(("projection".to_string(), ms(t)));
                 let t = Instant::now();
                 let input = build_input(&projection, &self.sensor, self.model.net.in_channels == 8);
                 times.push(("fill + normals".to_string(), ms(t)));
@@ -162,6 +156,7 @@ impl Pipeline {
                 let t = Instant::now();
                 let frame = seg.segment(scan)?;
                 let wall = ms(t);
+                crate::projection::ensure_usable(scan, frame.projection.stats.filled_pixels)?;
                 if let Some(st) = frame.stage_times {
                     for (name, t) in st {
                         times.push((format!("GPU {name}"), t));
@@ -177,7 +172,7 @@ impl Pipeline {
                     None
                 };
                 Ok(Segmentation {
-                    projection,
+                    projection: frame.projection,
                     pixel_labels: frame.pixel_labels,
                     point_labels: frame.point_labels,
                     logits,

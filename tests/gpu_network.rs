@@ -191,3 +191,104 @@ fn copy_rows_matches_its_cpu_twin() {
     copy_rows_cpu(&src, h, 2, 4, &mut want, dh, 1, 0, 8, 3, w);
     assert_eq!(got, want);
 }
+
+#[test]
+fn segmenter_returns_the_cpu_projection_and_the_cpu_labels() {
+    use fidnet::gpu::segmenter::{Segmenter, SegmenterOptions};
+    let Some(ctx) = common::gpu() else { return };
+    let _g = common::gpu_lock();
+    let scan = fidnet::scan::read_scan(&common::sample_scan(), None).unwrap();
+    let sensor = Sensor {
+        width: 256,
+        ..Sensor::default()
+    };
+    let m = model(&Topology::narrow(8), 21, "F32");
+    let seg = Segmenter::new(
+        ctx,
+        &m,
+        &sensor,
+        &SegmenterOptions {
+            capacity: scan.points.len() as u32,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let frame = seg.segment(&scan).unwrap();
+    // The projection read back from the GPU is the CPU's, field for field.
+    let cpu = project(&scan, &sensor).unwrap();
+    assert_eq!(frame.projection, cpu);
+    // Pixel labels are the CPU network's wherever its top-2 margin is decisive, and the point labels
+    // are NLA (the default) of the GPU's pixel labels over that projection.
+    let out = fidnet::cpu::forward(&m, &build_input(&cpu, &sensor, true), false).unwrap();
+    let lg = &out.logits;
+    let npix = lg.height * lg.width;
+    let lmax = lg.data.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+    for p in 0..npix {
+        let mut v: Vec<f32> = (0..lg.channels).map(|c| lg.data[c * npix + p]).collect();
+        v.sort_by(|a, b| b.partial_cmp(a).unwrap());
+        if v[0] - v[1] > 1e-3 * (1.0 + lmax) {
+            assert_eq!(frame.pixel_labels[p], out.labels[p], "pixel {p}");
+        }
+    }
+    let post =
+        fidnet::postprocess::assign(&Default::default(), &(&cpu).into(), &frame.pixel_labels, 20);
+    let differ = frame
+        .point_labels
+        .iter()
+        .zip(&post)
+        .filter(|(a, b)| a != b)
+        .count();
+    assert_eq!(differ, 0, "{differ} point labels differ");
+}
+
+#[test]
+fn pack_input_and_argmax_match_their_cpu_twins() {
+    use fidnet::gpu::conv::{read_blocked, to_blocked, upload_blocked};
+    use fidnet::gpu::layers::LayerPipelines;
+    let Some(ctx) = common::gpu() else { return };
+    let _g = common::gpu_lock();
+    let layers = LayerPipelines::new(ctx, Precision::F32).unwrap();
+    // pack_input: 5 planar channels (padded to 8 with zeros) of 3×7 pixels.
+    let (c, hw) = (5, 21);
+    let planar: Vec<f32> = (0..c * hw).map(|i| i as f32 - 40.5).collect();
+    let src = upload_blocked(ctx, "planar", Precision::F32, &planar);
+    let dst = ctx.storage_buffer("blocked", (2 * hw * 16) as u64, wgpu::BufferUsages::empty());
+    let pack = layers.pack_input(ctx, &src, &dst, c, hw);
+    // argmax over 20 classes with ties: pixel p has its maximum 3.0 at classes p % 20 and (p + 7) % 20
+    // (the lower index must win), everything else below.
+    let classes = 20;
+    let mut logits = vec![0.0f32; classes * hw];
+    for p in 0..hw {
+        for k in 0..classes {
+            logits[k * hw + p] = -(((k * 7 + p) % 11) as f32);
+        }
+        logits[(p % 20) * hw + p] = 3.0;
+        logits[((p + 7) % 20) * hw + p] = 3.0;
+    }
+    let lbuf = upload_blocked(
+        ctx,
+        "logits",
+        Precision::F32,
+        &to_blocked(&logits, classes, 1, hw),
+    );
+    let labels = ctx.storage_buffer("labels", (hw * 4) as u64, wgpu::BufferUsages::empty());
+    let argmax = layers.argmax(ctx, &lbuf, &labels, classes, hw);
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        pack.encode(&mut pass);
+        argmax.encode(&mut pass);
+    }
+    ctx.queue.submit(Some(enc.finish()));
+    assert_eq!(
+        read_blocked(ctx, Precision::F32, &dst, 2 * hw * 4).unwrap(),
+        to_blocked(&planar, c, 1, hw)
+    );
+    let got: Vec<u32> = ctx.read_buffer(&labels, 0, (hw * 4) as u64).unwrap();
+    let want = fidnet::cpu::conv::argmax_channels(&logits, classes, hw);
+    assert_eq!(got, want);
+    assert!(want
+        .iter()
+        .enumerate()
+        .all(|(p, &l)| l as usize == (p % 20).min((p + 7) % 20)));
+}

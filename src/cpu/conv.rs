@@ -35,10 +35,20 @@ pub fn conv2d(
     kernel: usize,
     stride: usize,
 ) -> (Vec<f32>, usize, usize) {
+    // The GEMMs below index raw pointers from these sizes: check them once, here.
+    assert_eq!(input.len(), cin * h * w, "conv2d input size");
+    assert_eq!(
+        weight.len(),
+        cout * cin * kernel * kernel,
+        "conv2d weight size"
+    );
+    if let Some(b) = bias {
+        assert_eq!(b.len(), cout, "conv2d bias size");
+    }
     if kernel == 3 {
         conv3x3_shifted(input, cin, h, w, weight, bias, cout, stride)
     } else if kernel == 1 && stride == 1 {
-        conv1x1(input, cin, h * w, weight, bias, cout, h, w)
+        conv1x1(input, cin, h, w, weight, bias, cout)
     } else {
         conv2d_im2col(input, cin, h, w, weight, bias, cout, kernel, stride)
     }
@@ -72,8 +82,6 @@ fn conv3x3_shifted(
     cout: usize,
     stride: usize,
 ) -> (Vec<f32>, usize, usize) {
-    assert_eq!(input.len(), cin * h * w, "conv2d input size");
-    assert_eq!(weight.len(), cout * cin * 9, "conv2d weight size");
     let (oh, ow) = (conv_out_size(h, 3, stride), conv_out_size(w, 3, stride));
     let (ph, pw) = (h + 2, w + 2);
     // Zero-padded input [cin][h+2][w+2].
@@ -141,15 +149,13 @@ fn conv3x3_shifted(
 fn conv1x1(
     input: &[f32],
     cin: usize,
-    npix: usize,
+    h: usize,
+    w: usize,
     weight: &[f32],
     bias: Option<&[f32]>,
     cout: usize,
-    h: usize,
-    w: usize,
 ) -> (Vec<f32>, usize, usize) {
-    assert_eq!(input.len(), cin * npix, "conv2d input size");
-    assert_eq!(weight.len(), cout * cin, "conv2d weight size");
+    let npix = h * w;
     let mut output = vec![0.0f32; cout * npix];
     if let Some(b) = bias {
         output
@@ -199,12 +205,6 @@ fn conv2d_im2col(
     kernel: usize,
     stride: usize,
 ) -> (Vec<f32>, usize, usize) {
-    assert_eq!(input.len(), cin * h * w, "conv2d input size");
-    assert_eq!(
-        weight.len(),
-        cout * cin * kernel * kernel,
-        "conv2d weight size"
-    );
     let (oh, ow) = (
         conv_out_size(h, kernel, stride),
         conv_out_size(w, kernel, stride),

@@ -14,7 +14,7 @@ const ARGMAX_SRC: &str = include_str!("../../shaders/argmax.wgsl");
 const COPY_ROWS_SRC: &str = include_str!("../../shaders/copy_rows.wgsl");
 const ALIAS_F32: &str = "alias ActVec = vec4<f32>;";
 
-/// (name, WGSL) of the three kernels for `precision`, for offline validation.
+/// (name, WGSL) of the four kernels for `precision`, for offline validation.
 pub fn shader_sources(precision: Precision) -> Vec<(&'static str, String)> {
     vec![
         ("pack_input", with_precision(PACK_SRC, precision)),
@@ -50,8 +50,6 @@ pub struct LayerCall {
     pipeline: wgpu::ComputePipeline,
     bind_group: wgpu::BindGroup,
     workgroups: [u32; 3],
-    /// Bytes read and written (for bandwidth reports).
-    pub bytes: u64,
 }
 
 impl LayerCall {
@@ -63,14 +61,13 @@ impl LayerCall {
     }
 }
 
-/// The three pipelines for one precision.
+/// The four pipelines for one precision.
 #[derive(Debug)]
 pub struct LayerPipelines {
     pack: wgpu::ComputePipeline,
     fid: wgpu::ComputePipeline,
     argmax: wgpu::ComputePipeline,
     copy_rows: wgpu::ComputePipeline,
-    precision: Precision,
 }
 
 /// One side of [`LayerPipelines::copy_rows`]: a C4HW4 buffer, the channel block where the copied
@@ -133,7 +130,7 @@ fn uniform(ctx: &GpuContext, words: &[u32]) -> wgpu::Buffer {
 }
 
 impl LayerPipelines {
-    /// Compiles the three kernels for `precision`.
+    /// Compiles the four kernels for `precision`.
     pub fn new(ctx: &GpuContext, precision: Precision) -> Result<LayerPipelines> {
         let make = |name: &str, src: &str| {
             let m = ctx.shader(name, &with_precision(src, precision));
@@ -144,7 +141,6 @@ impl LayerPipelines {
             fid: make("fid_upsample_add", FID_SRC),
             argmax: make("argmax", ARGMAX_SRC),
             copy_rows: make("copy_rows", COPY_ROWS_SRC),
-            precision,
         })
     }
 
@@ -164,8 +160,6 @@ impl LayerPipelines {
             bind_group: ctx.bind_buffers("fidnet pack", &self.pack, &[&u, planar, blocked]),
             pipeline: self.pack.clone(),
             workgroups,
-            bytes: (hw * channels * 4) as u64
-                + (hw * blocks) as u64 * self.precision.element_bytes(),
         }
     }
 
@@ -223,10 +217,6 @@ impl LayerPipelines {
         let u = uniform(ctx, &words);
         // Unused source slots are bound to the accumulator's bias buffer (never read: n_sources).
         let s = |k: usize| sources.get(k).map(|s| s.buffer).unwrap_or(bias);
-        let src_bytes: u64 = sources
-            .iter()
-            .map(|s| (s.h * s.w * blocks) as u64 * self.precision.element_bytes())
-            .sum();
         LayerCall {
             bind_group: ctx.bind_buffers(
                 "fidnet fid",
@@ -235,7 +225,6 @@ impl LayerPipelines {
             ),
             pipeline: self.fid.clone(),
             workgroups,
-            bytes: 2 * (hw * blocks) as u64 * self.precision.element_bytes() + src_bytes,
         }
     }
 
@@ -275,7 +264,6 @@ impl LayerPipelines {
             ),
             pipeline: self.copy_rows.clone(),
             workgroups,
-            bytes: 2 * (rows * w * blocks) as u64 * self.precision.element_bytes(),
         }
     }
 
@@ -294,8 +282,6 @@ impl LayerPipelines {
             bind_group: ctx.bind_buffers("fidnet argmax", &self.argmax, &[&u, logits, labels]),
             pipeline: self.argmax.clone(),
             workgroups,
-            bytes: (hw * classes.div_ceil(4)) as u64 * self.precision.element_bytes()
-                + hw as u64 * 4,
         }
     }
 }

@@ -11,7 +11,7 @@ use super::{GpuContext, TimestampQueries};
 use crate::error::{Error, Result};
 use crate::model::Model;
 use crate::postprocess::PostProcess;
-use crate::projection::RowSource;
+use crate::projection::{Projection, RowSource};
 use crate::scan::Scan;
 use crate::sensor::Sensor;
 
@@ -45,6 +45,8 @@ pub struct GpuFrame {
     pub pixel_labels: Vec<u32>,
     /// GPU time per stage in milliseconds (when the adapter has timestamp queries).
     pub stage_times: Option<Vec<(String, f64)>>,
+    /// The projection as the GPU computed it (range and idx images, per-point pixels and ranges).
+    pub projection: Projection,
 }
 
 /// FIDNet on the GPU from points to labels.
@@ -140,7 +142,8 @@ impl Segmenter {
         )?;
         let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("fidnet segmenter staging"),
-            size: (options.capacity as u64 + (h * w) as u64) * 4,
+            // Point labels, pixels, ranges (per point); pixel labels, range and idx images.
+            size: 3 * (options.capacity as u64 + (h * w) as u64) * 4,
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
@@ -301,15 +304,41 @@ impl Segmenter {
         )?;
         let hw = (self.sensor.height * self.sensor.width) as u64;
         let nb = n as u64 * 4;
-        if n > 0 {
-            enc.copy_buffer_to_buffer(&self.labels, 0, &self.staging, 0, nb);
+        // One read-back: labels, pixels and ranges per point, then the label, range and idx images.
+        let pr = &self.projector;
+        let parts: [(&wgpu::Buffer, u64); 6] = [
+            (&self.labels, nb),
+            (pr.pixel_buffer(), nb),
+            (pr.unproj_range_buffer(), nb),
+            (self.net.labels_buffer(), hw * 4),
+            (pr.range_buffer(), hw * 4),
+            (pr.idx_buffer(), hw * 4),
+        ];
+        let mut offset = 0;
+        for (buf, bytes) in parts {
+            if bytes > 0 {
+                enc.copy_buffer_to_buffer(buf, 0, &self.staging, offset, bytes);
+            }
+            offset += bytes;
         }
-        enc.copy_buffer_to_buffer(self.net.labels_buffer(), 0, &self.staging, nb, hw * 4);
         if let Some(ts) = &self.timestamps {
             ts.resolve(&mut enc);
         }
         q.submit(Some(enc.finish()));
-        let all: Vec<u32> = self.ctx.map_and_read(&self.staging, nb + hw * 4)?;
+        let all: Vec<u32> = self.ctx.map_and_read(&self.staging, offset)?;
+        let (n, hw) = (n, hw as usize);
+        let floats = |a: &[u32]| a.iter().map(|&b| f32::from_bits(b)).collect::<Vec<f32>>();
+        let projection = Projection::from_images(
+            scan,
+            &self.sensor,
+            floats(&all[3 * n + hw..3 * n + 2 * hw]),
+            all[3 * n + 2 * hw..3 * n + 3 * hw]
+                .iter()
+                .map(|&b| b as i32)
+                .collect(),
+            &all[n..2 * n],
+            floats(&all[2 * n..3 * n]),
+        );
         let stage_times = match &self.timestamps {
             Some(ts) => {
                 let t = ts.read_ms(&self.ctx)?;
@@ -324,8 +353,9 @@ impl Segmenter {
         };
         Ok(GpuFrame {
             point_labels: all[..n].to_vec(),
-            pixel_labels: all[n..].to_vec(),
+            pixel_labels: all[3 * n..3 * n + hw].to_vec(),
             stage_times,
+            projection,
         })
     }
 

@@ -398,14 +398,23 @@ impl Network {
 
     /// Multiply-accumulates of one forward pass at `h × w` (convolutions only).
     pub fn macs(&self, h: usize, w: usize) -> u64 {
+        self.stage_macs(h, w).iter().map(|s| s.1).sum()
+    }
+
+    /// Multiply-accumulates per stage ([`stage_of`]) at `h × w`, in execution order.
+    pub fn stage_macs(&self, h: usize, w: usize) -> Vec<(String, u64)> {
         let s = self.shapes(h, w);
-        self.convs
-            .iter()
-            .map(|c| {
-                let (oh, ow) = s[c.output];
-                (oh * ow * c.cout * c.cin * c.kernel * c.kernel) as u64
-            })
-            .sum()
+        let mut out: Vec<(String, u64)> = vec![];
+        for c in &self.convs {
+            let (oh, ow) = s[c.output];
+            let macs = (oh * ow * c.cout * c.cin * c.kernel * c.kernel) as u64;
+            let stage = stage_of(&c.name);
+            match out.iter_mut().find(|(n, _)| *n == stage) {
+                Some(e) => e.1 += macs,
+                None => out.push((stage, macs)),
+            }
+        }
+        out
     }
 
     /// A one-paragraph summary (for `fidnet info`).

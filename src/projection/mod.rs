@@ -131,6 +131,57 @@ pub struct Projection {
 }
 
 impl Projection {
+    /// Rebuilds the projection of `scan` from what the GPU projector computed (range and idx images,
+    /// per-point pixel `py·W + px` or [`NOT_PROJECTED`], per-point range), so that a GPU run need not
+    /// project the scan again on the CPU for its counts and pictures.
+    pub fn from_images(
+        scan: &Scan,
+        sensor: &Sensor,
+        range: Vec<f32>,
+        idx: Vec<i32>,
+        pixel: &[u32],
+        unproj_range: Vec<f32>,
+    ) -> Projection {
+        let (h, w) = (sensor.height as usize, sensor.width as usize);
+        let split = |p: u32| {
+            if p == NOT_PROJECTED {
+                (NOT_PROJECTED, NOT_PROJECTED)
+            } else {
+                (p % w as u32, p / w as u32)
+            }
+        };
+        let (px, py): (Vec<u32>, Vec<u32>) = pixel.iter().map(|&p| split(p)).unzip();
+        let winner = |i: i32| scan.points.get(i as usize).filter(|_| i >= 0);
+        let xyz = idx
+            .iter()
+            .map(|&i| winner(i).map_or([-1.0; 3], |p| [p[0], p[1], p[2]]))
+            .collect();
+        let remission = idx
+            .iter()
+            .map(|&i| winner(i).map_or(-1.0, |p| p[3] * sensor.remission_scale))
+            .collect();
+        let not_projected = px.iter().filter(|&&x| x == NOT_PROJECTED).count();
+        let filled = idx.iter().filter(|&&i| i >= 0).count();
+        let points = scan.points.len();
+        Projection {
+            height: h,
+            width: w,
+            range,
+            xyz,
+            remission,
+            idx,
+            px,
+            py,
+            unproj_range,
+            stats: ProjectionStats {
+                points,
+                not_projected,
+                filled_pixels: filled,
+                shared: (points - not_projected).saturating_sub(filled),
+            },
+        }
+    }
+
     /// `proj_mask = proj_idx > 0` (the pixel holding point #0 counts as empty — the reference's quirk).
     pub fn mask(&self) -> Vec<bool> {
         self.idx.iter().map(|&i| i > 0).collect()
@@ -184,6 +235,17 @@ pub fn beam_table_row(z: f32, depth: f32, table: &[f32]) -> u32 {
         }
     }
     best as u32
+}
+
+/// The error for a scan of which no point reached the image (`filled` pixels), on CPU and GPU alike.
+pub fn ensure_usable(scan: &Scan, filled: usize) -> Result<()> {
+    if filled == 0 {
+        return Err(Error::UnusableScan {
+            path: scan.source.clone(),
+            msg: format!("none of its {} points can be projected", scan.points.len()),
+        });
+    }
+    Ok(())
 }
 
 /// Projects a scan into the range image (`LaserScan.do_range_projection`).
@@ -259,12 +321,7 @@ pub fn project(scan: &Scan, sensor: &Sensor) -> Result<Projection> {
             filled += 1;
         }
     }
-    if filled == 0 {
-        return Err(Error::UnusableScan {
-            path: scan.source.clone(),
-            msg: format!("none of its {n} points can be projected"),
-        });
-    }
+    ensure_usable(scan, filled)?;
     let projected = n - not_projected;
     Ok(Projection {
         height: h,
