@@ -47,6 +47,48 @@ pub enum Error {
     /// A wgpu call failed (device lost, validation error, out of memory, mapping failed).
     #[error("GPU error: {0}")]
     Gpu(String),
+    /// The adapter lacks a feature or limit the requested path needs.
+    #[error("{adapter}: missing {feature} (needed for {needed_for})")]
+    MissingFeature {
+        /// The adapter (name and backend).
+        adapter: String,
+        /// The feature or limit.
+        feature: String,
+        /// What asked for it.
+        needed_for: String,
+    },
+    /// wgpu reported an error (validation, out of memory, internal) while doing `context`.
+    #[error("GPU error while {context}: {source}")]
+    Wgpu {
+        /// What fidnet was doing.
+        context: String,
+        /// wgpu's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync + 'static>,
+    },
+    /// A tensor, buffer or array has a different shape than the operation needs.
+    #[error("{what}: expected {expected}, found {found}")]
+    ShapeMismatch {
+        /// Which value.
+        what: String,
+        /// The shape required.
+        expected: String,
+        /// The shape given.
+        found: String,
+    },
+    /// A resource limit of fidnet's own (file size, model width, flag range) was exceeded.
+    #[error("{what}: {found} exceeds the limit of {limit}")]
+    Limit {
+        /// What was measured (names the file or flag).
+        what: String,
+        /// The limit, with its unit.
+        limit: String,
+        /// The value found, with its unit.
+        found: String,
+    },
+    /// An internal invariant of fidnet failed: a bug, never the user's input.
+    #[error("internal error (please report): {0}")]
+    Internal(String),
 }
 
 /// Result with the crate's [`Error`].
@@ -58,6 +100,24 @@ impl Error {
         Error::Io {
             path: path.to_path_buf(),
             source,
+        }
+    }
+    /// A wgpu error with what fidnet was doing.
+    pub fn wgpu(
+        context: impl Into<String>,
+        source: impl std::error::Error + Send + Sync + 'static,
+    ) -> Self {
+        Error::Wgpu {
+            context: context.into(),
+            source: Box::new(source),
+        }
+    }
+    /// A shape mismatch on `what`.
+    pub fn shape(what: impl Into<String>, expected: impl ToString, found: impl ToString) -> Self {
+        Error::ShapeMismatch {
+            what: what.into(),
+            expected: expected.to_string(),
+            found: found.to_string(),
         }
     }
     /// A format error on `path`.
