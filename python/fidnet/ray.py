@@ -246,7 +246,7 @@ def label_dataset(
     ctx.enable_progress_bars = progress
     local = [s for s in scans if not _is_uri(s)]
     remote = [s for s in scans if _is_uri(s)]
-    parts = []
+    parts: List[Any] = []
     if local:
         parts.append(
             ray.data.from_items([{"path": s, "data": b""} for s in local], override_num_blocks=len(local))

@@ -200,7 +200,11 @@ fn scan_from_array(py: Python<'_>, points: &Bound<'_, PyAny>) -> PyResult<Scan> 
                         .unwrap_or_default();
                     return Err(py_err(
                         py,
-                        Error::shape(ARRAY_SOURCE, "an (N, 3), (N, 4) or (N, 5) array", fmt_shape(&shape)),
+                        Error::shape(
+                            ARRAY_SOURCE,
+                            "an (N, 3), (N, 4) or (N, 5) array",
+                            fmt_shape(&shape),
+                        ),
                     ));
                 }
             }
@@ -212,7 +216,11 @@ fn scan_from_array(py: Python<'_>, points: &Bound<'_, PyAny>) -> PyResult<Scan> 
     if !(3..=5).contains(&cols) {
         return Err(py_err(
             py,
-            Error::shape(ARRAY_SOURCE, "an (N, 3), (N, 4) or (N, 5) array", fmt_shape(&[n, cols])),
+            Error::shape(
+                ARRAY_SOURCE,
+                "an (N, 3), (N, 4) or (N, 5) array",
+                fmt_shape(&[n, cols]),
+            ),
         ));
     }
     let points: Vec<[f32; 4]> = match (cols, ro.as_slice()) {
@@ -262,7 +270,10 @@ fn fmt_shape(shape: &[usize]) -> String {
         [n] => format!("({n},)"),
         s => format!(
             "({})",
-            s.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")
+            s.iter()
+                .map(|d| d.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
         ),
     }
 }
@@ -302,7 +313,10 @@ fn labels_from_array(py: Python<'_>, labels: &Bound<'_, PyAny>, what: &str) -> P
             let ndim: usize = a.getattr("ndim")?.extract()?;
             if ndim != 1 {
                 let shape: Vec<usize> = a.getattr("shape")?.extract()?;
-                return Err(py_err(py, Error::shape(what, "an (N,) array", fmt_shape(&shape))));
+                return Err(py_err(
+                    py,
+                    Error::shape(what, "an (N,) array", fmt_shape(&shape)),
+                ));
             }
             let kind: String = a.getattr("dtype")?.getattr("kind")?.extract()?;
             if kind != "u" && kind != "i" && kind != "b" {
@@ -338,7 +352,24 @@ fn u32_array(py: Python<'_>, v: Vec<u32>) -> Bound<'_, PyArray1<u32>> {
 // ---------------------------------------------------------------------------------------------
 // Segmenter
 
-/// A model and sensor set up once on a device, reused for every scan (see `fidnet/__init__.pyi`).
+/// One model on one device, set up once and reused for every scan (thread-safe).
+///
+/// Segmenter(weights=None, device="auto", precision="f32", sensor="hdl64", post="nla", *, height=None,
+/// width=None, fov_up=None, fov_down=None, remission_scale=None, projection="auto", format=None,
+/// knn_k=5, knn_search=5, knn_sigma=1.0, knn_cutoff=1.0, adapter=None, capacity=200000, seed=0)
+///
+/// The parameters are the flags of `fidnet segment`, with the same defaults. weights: a safetensors
+/// file, "random" (released shapes, seeded by seed), or None for the bundled demo model. device:
+/// "auto" (a real GPU when there is one, else the CPU reference; a CPU rasteriser such as lavapipe only
+/// when asked for), "gpu" or "cpu"; adapter: a GPU whose name contains this. precision: GPU activation
+/// storage, "f32" or "f16". sensor: a preset (hdl64, hdl32e, vlp32c, os1-64) that height, width,
+/// fov_up, fov_down (degrees) and remission_scale override; projection: "auto", "spherical" or "ring".
+/// post: "nla", "knn" (knn_k, knn_search, knn_sigma, knn_cutoff) or "none". format: the scan format
+/// for segment_file instead of guessing from the extension. capacity: points a GPU segmenter is sized
+/// for (grown automatically for larger scans).
+///
+/// Raises SettingError (a bad setting), FileError or WeightsError (the weights), GpuUnavailableError
+/// (device="gpu" without a usable adapter), GpuError.
 #[pyclass(module = "fidnet", frozen, name = "Segmenter")]
 struct PySegmenter {
     /// The pipeline and its point capacity (GPU; `u32::MAX` on the CPU); replaced when a scan
@@ -375,7 +406,11 @@ fn gpu_pipeline(
 
 impl PySegmenter {
     fn pipeline(&self) -> Arc<Pipeline> {
-        self.pipe.read().unwrap_or_else(|e| e.into_inner()).0.clone()
+        self.pipe
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .0
+            .clone()
     }
 
     /// The pipeline for a scan of `n` points: on a GPU whose segmenter holds fewer points, a new one
@@ -584,9 +619,11 @@ impl PySegmenter {
         let l = seg
             .logits
             .ok_or_else(|| py_err(py, Error::Internal("logits were not returned".into())))?;
-        Ok(Array3::from_shape_vec((l.channels, l.height, l.width), l.data)
-            .map_err(|e| py_err(py, Error::Internal(e.to_string())))?
-            .into_pyarray(py))
+        Ok(
+            Array3::from_shape_vec((l.channels, l.height, l.width), l.data)
+                .map_err(|e| py_err(py, Error::Internal(e.to_string())))?
+                .into_pyarray(py),
+        )
     }
 
     /// The network's input for one scan (CPU reference): a `(C, H, W)` float32 array, C = 8 (x/50,
@@ -738,9 +775,7 @@ fn parse_scan<'py>(
 /// Reads a `.label` file: `(N,)` uint32, one value per point (`instance << 16 | semantic id`).
 #[pyfunction]
 fn read_label<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyArray1<u32>>> {
-    let v = py
-        .detach(|| fidnet::scan::read_labels(&path))
-        .or_py(py)?;
+    let v = py.detach(|| fidnet::scan::read_labels(&path)).or_py(py)?;
     Ok(u32_array(py, v))
 }
 
@@ -749,7 +784,12 @@ fn read_label<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyArra
 /// (converted with the learning-map inverse, as `fidnet segment` does).
 #[pyfunction]
 #[pyo3(signature = (path, labels, *, learning=false))]
-fn write_label(py: Python<'_>, path: PathBuf, labels: &Bound<'_, PyAny>, learning: bool) -> PyResult<()> {
+fn write_label(
+    py: Python<'_>,
+    path: PathBuf,
+    labels: &Bound<'_, PyAny>,
+    learning: bool,
+) -> PyResult<()> {
     let v = labels_from_array(py, labels, "labels")?;
     py.detach(|| {
         if learning {
@@ -856,7 +896,10 @@ fn _label_one(
 
 /// Learning class (0–19) of each `.label` value (`learning_map[value & 0xFFFF]`).
 #[pyfunction]
-fn to_learning<'py>(py: Python<'py>, labels: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray1<u32>>> {
+fn to_learning<'py>(
+    py: Python<'py>,
+    labels: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray1<u32>>> {
     let v = labels_from_array(py, labels, "labels")?;
     let out: Vec<u32> = v.iter().map(|&l| fidnet::eval::learning_class(l)).collect();
     Ok(u32_array(py, out))
@@ -864,7 +907,10 @@ fn to_learning<'py>(py: Python<'py>, labels: &Bound<'py, PyAny>) -> PyResult<Bou
 
 /// SemanticKITTI id of each learning class (the learning-map inverse); a class above 19 is an error.
 #[pyfunction]
-fn to_original<'py>(py: Python<'py>, learning: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray1<u32>>> {
+fn to_original<'py>(
+    py: Python<'py>,
+    learning: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray1<u32>>> {
     let v = labels_from_array(py, learning, "learning")?;
     let out = fidnet::output::to_original_ids(&v).or_py(py)?;
     Ok(u32_array(py, out))
@@ -887,9 +933,15 @@ fn _fidnet(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(to_original, m)?)?;
     m.add(
         "CLASS_NAMES",
-        fidnet::classes::NAMES.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
+        fidnet::classes::NAMES
+            .iter()
+            .map(|s| s.to_string())
+            .collect::<Vec<_>>(),
     )?;
-    m.add("LEARNING_MAP_INV", fidnet::classes::LEARNING_MAP_INV.to_vec())?;
+    m.add(
+        "LEARNING_MAP_INV",
+        fidnet::classes::LEARNING_MAP_INV.to_vec(),
+    )?;
     m.add("SENSOR_PRESETS", PRESET_NAMES.to_vec())?;
     m.add("SCAN_FORMATS", ScanFormat::NAMES.to_vec())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

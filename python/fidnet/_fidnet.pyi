@@ -1,0 +1,17 @@
+"""The native module (PyO3); use the re-exports in :mod:`fidnet` (see ``fidnet/__init__.pyi``)."""
+
+import os
+from pathlib import Path
+from typing import Any, Optional, Tuple, Union
+
+from . import Segmenter
+
+def _label_one(
+    segmenter: Segmenter, scan: Union[str, os.PathLike[str]], out: Union[str, os.PathLike[str]], data: Optional[bytes] = None
+) -> Tuple[Path, int]:
+    """Reads (or parses ``data``), segments and writes the ``.label`` of one scan as ``fidnet segment
+    --out OUT`` does; returns (label path, points)."""
+
+def _evaluate_paths(gt: str, pred: str, scans: Optional[str] = None) -> Tuple[str, str]: ...
+def _evaluate_arrays(gt: Any, pred: Any) -> Tuple[str, str]: ...
+def __getattr__(name: str) -> Any: ...
