@@ -69,7 +69,7 @@ def evaluate(gt: Any, pred: Any, scans: Optional[PathLike] = None) -> Dict[str, 
     ``labelled_points``, ``iou`` (class name → IoU), ``tp``/``fp``/``fn`` and ``confusion``; plus
     ``"table"``, the text ``fidnet eval`` prints.
     """
-    if isinstance(gt, (str, bytes, _os.PathLike)) and isinstance(pred, (str, bytes, _os.PathLike)):
+    if isinstance(gt, (str, _os.PathLike)) and isinstance(pred, (str, _os.PathLike)):
         js, table = _fidnet._evaluate_paths(_os.fspath(gt), _os.fspath(pred), None if scans is None else _os.fspath(scans))
     else:
         if scans is not None:

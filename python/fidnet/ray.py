@@ -11,9 +11,10 @@ or from a shell: ``python -m fidnet.ray dataset/sequences out --num-actors 2 --d
 
 The scans are listed on the driver exactly as ``fidnet segment`` lists them (a file, a folder of scans,
 a SemanticKITTI sequence folder ``…/sequences/08`` or a dataset root holding ``sequences/``; or a list
-of those, or of URIs such as ``s3://bucket/seq/velodyne/000000.bin`` that Ray Data can read); each row
-of the Ray dataset is one scan. ``map_batches`` runs an actor pool (``num_actors`` actors, each with
-``num_gpus_per_actor`` GPUs and ``num_cpus_per_actor`` CPUs); every actor builds its Segmenter once in
+of those, or URIs such as ``s3://bucket/sequences/08/`` read through pyarrow's file systems, as Ray
+Data reads them); each row of the Ray dataset is one scan, read by the actor that labels it.
+``map_batches`` runs an actor pool (``num_actors`` actors, each with ``num_gpus_per_actor`` GPUs and
+``num_cpus_per_actor`` CPUs); every actor builds its Segmenter once in
 ``__init__``, then reads, segments and writes each scan of its batches without holding the GIL. The
 ``.label`` files are written atomically (temporary file + rename) in the layout of ``fidnet segment
 --out``: ``OUT/NAME.label``, or ``OUT/sequences/SS/predictions/NAME.label`` for scans of a sequence;
@@ -100,22 +101,57 @@ class Summary:
 
 
 def _is_uri(p: str) -> bool:
-    return "://" in p and not p.startswith("file://")
+    return "://" in p
+
+
+#: Extensions of scan files (as ``fidnet segment`` recognises them in folders).
+_SCAN_EXTENSIONS = (".pcd.bin", ".bin", ".pcd", ".ply")
+
+
+def _remote_scans(uri: str) -> List[str]:
+    """A URI's scans: the file itself, or the scan files below a folder (recursively, sorted), read
+    with pyarrow's file systems (``s3://``, ``gs://``, ``hdfs://``, ``file://``…, as Ray Data does)."""
+    import pyarrow.fs as pafs
+
+    fs, path = pafs.FileSystem.from_uri(uri)
+    scheme = uri[: uri.index("://") + 3]
+    info = fs.get_file_info(path)
+    if info.type == pafs.FileType.NotFound:
+        raise fidnet.FileError(f"{uri}: No such file or directory")
+    if info.type == pafs.FileType.File:
+        return [uri]
+    found = fs.get_file_info(pafs.FileSelector(path, recursive=True))
+    scans = sorted(
+        i.path
+        for i in found
+        if i.type == pafs.FileType.File
+        and not i.base_name.startswith(".")
+        and i.base_name.lower().endswith(_SCAN_EXTENSIONS)
+    )
+    if not scans:
+        raise fidnet.FormatError(f"{uri}: no scans found (looked for .bin, .pcd.bin, .pcd and .ply files)")
+    return [scheme + p if scheme != "file://" or p.startswith("/") else scheme + "/" + p for p in scans]
+
+
+def _read_remote(uri: str) -> bytes:
+    import pyarrow.fs as pafs
+
+    fs, path = pafs.FileSystem.from_uri(uri)
+    with fs.open_input_stream(path) as f:
+        return f.read()
 
 
 def list_inputs(inputs: Union[PathOrUri, Iterable[PathOrUri]]) -> List[str]:
-    """The scans named by ``inputs`` in processing order (local paths are expanded as ``fidnet
-    segment`` expands them; URIs are kept for Ray Data to read)."""
+    """The scans named by ``inputs`` in processing order: local paths expanded as ``fidnet segment``
+    expands them (file, folder, sequence folder, dataset root), URIs as :func:`_remote_scans` does."""
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
     scans: List[str] = []
     for item in inputs:
         p = os.fspath(item)
         if _is_uri(p):
-            scans.append(p)
+            scans.extend(_remote_scans(p))
         else:
-            if p.startswith("file://"):
-                p = p[len("file://"):]
             scans.extend(os.fspath(s) for s in fidnet.list_scans(p))
     return scans
 
@@ -134,20 +170,19 @@ class _LabelActor:
 
     def __call__(self, batch: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
         rows: Dict[str, list] = {k: [] for k in ("path", "label", "points", "error", "message", "seconds", "pid")}
-        datas = batch.get("data")
-        for i, path in enumerate(batch["path"]):
+        for path in batch["path"]:
             path = str(path)
-            data = None
-            if datas is not None:
-                d = datas[i]
-                data = bytes(d) if d is not None and len(d) > 0 else None
             t = time.perf_counter()
             label, points, error, message = "", 0, "", ""
             try:
+                # Local files are read by fidnet itself; URIs through pyarrow, then parsed by fidnet.
+                data = _read_remote(path) if _is_uri(path) else None
                 label_path, points = fidnet._fidnet._label_one(self.segmenter, path, self.output, data)
                 label = os.fspath(label_path)
             except fidnet.Error as e:
                 error, message = type(e).__name__, str(e)
+            except OSError as e:  # reading a URI
+                error, message = "FileError", f"{path}: {e}"
             rows["path"].append(path)
             rows["label"].append(label)
             rows["points"].append(points)
@@ -244,20 +279,9 @@ def label_dataset(
 
     ctx = ray.data.DataContext.get_current()
     ctx.enable_progress_bars = progress
-    local = [s for s in scans if not _is_uri(s)]
-    remote = [s for s in scans if _is_uri(s)]
-    parts: List[Any] = []
-    if local:
-        parts.append(
-            ray.data.from_items([{"path": s, "data": b""} for s in local], override_num_blocks=len(local))
-        )
-    if remote:
-        parts.append(
-            ray.data.read_binary_files(remote, include_paths=True).map(
-                lambda r: {"path": r["path"], "data": r["bytes"]}
-            )
-        )
-    ds = parts[0] if len(parts) == 1 else parts[0].union(*parts[1:])
+    # One row per scan, one block per scan: the actors read the files themselves (no scan bytes
+    # travel through the object store), and any actor can take any scan.
+    ds = ray.data.from_items([{"path": s} for s in scans], override_num_blocks=len(scans))
     # Ray Data restarts a dead actor and reruns its unfinished batches by default (max_restarts=-1,
     # max_task_retries=-1); ray_remote_args may override that.
     labelled = ds.map_batches(

@@ -322,3 +322,16 @@ def test_error_hierarchy():
         assert issubclass(cls, ValueError) and issubclass(cls, fidnet.Error)
     assert issubclass(fidnet.GpuUnavailableError, fidnet.GpuError)
     assert issubclass(fidnet.GpuError, RuntimeError) and issubclass(fidnet.InternalError, RuntimeError)
+
+
+def test_docstrings_and_stubs():
+    public = [getattr(fidnet, n) for n in fidnet.__all__ if callable(getattr(fidnet, n))]
+    missing = [f.__name__ for f in public if not (f.__doc__ or "").strip()]
+    assert not missing, f"no docstring: {missing}"
+    for name in ("segment", "segment_file", "logits", "project"):
+        assert getattr(fidnet.Segmenter, name).__doc__.strip()
+    pkg = Path(fidnet.__file__).parent
+    assert (pkg / "__init__.pyi").is_file() and (pkg / "py.typed").is_file()
+    stub = (pkg / "__init__.pyi").read_text()
+    for n in fidnet.__all__:
+        assert n in stub, f"{n} missing from __init__.pyi"

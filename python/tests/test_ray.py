@@ -267,3 +267,14 @@ def test_module_cli(cluster, sequence, cli_out, tmp_path):
         name = scan.name.replace(".bin", ".label")
         assert (out / "sequences" / "00" / "predictions" / name).read_bytes() == \
             (cli_out / "sequences" / "00" / "predictions" / name).read_bytes()
+
+
+def test_uris(cluster, sequence, cli_out, tmp_path):
+    """URIs go through pyarrow's file systems (file:// here; s3://, gs://… the same way)."""
+    out = tmp_path / "uri"
+    s = fidnet.ray.label_dataset(sequence.as_uri(), out, num_actors=2, device="cpu", width=SEQ_WIDTH)
+    n = len(os.listdir(sequence / "velodyne"))
+    assert s.scans == n and s.labelled == n and not s.failures
+    assert tree(out) == tree(cli_out)
+    with pytest.raises(fidnet.FileError, match="missing.bin: No such file or directory"):
+        fidnet.ray.label_dataset([(sequence / "velodyne" / "missing.bin").as_uri()], out, device="cpu")
