@@ -40,7 +40,7 @@ rm -f "$PY_DIR"/fidnet/_fidnet*.so   # a stale `maturin develop` build would sha
 
 cd "$REPO"
 # The pytest script, not `python -m pytest`: the working directory must not come first on sys.path.
-PYTEST=("$VENV/bin/pytest" -q -p no:cacheprovider -rs)
+PYTEST=("$VENV/bin/pytest" -q -p no:cacheprovider -rsP)
 
 step "pytest python/tests/test_api.py"
 "${PYTEST[@]}" python/tests/test_api.py
