@@ -105,7 +105,7 @@ fn main() -> fidnet::Result<()> {
         }
     };
     println!("device {}", ctx.describe());
-    // The layers that carry the cost (FIDNET_SPEC §3.3): head 1×1s, stem 1×1, layer1 3×3s.
+    // The layers that carry the cost (docs/reference.md §3.3): head 1×1s, stem 1×1, layer1 3×3s.
     conv_bench(&ctx, iters, 64, w, 1024, 512, 1, 1)?;
     conv_bench(&ctx, iters, 64, w, 512, 128, 1, 1)?;
     conv_bench(&ctx, iters, 64, w, 512, 128, 3, 1)?;

@@ -1,5 +1,5 @@
 // Per pixel: the winning point's range and index images and the input channels 0–4
-// (x/50, y/50, z/3, remission·scale, range/80; empty pixels keep the −1-derived values, FIDNET_SPEC.md §2.1).
+// (x/50, y/50, z/3, remission·scale, range/80; empty pixels keep the −1-derived values, docs/reference.md §2.1).
 // Divisions are correctly rounded, so the channels equal the CPU's bit for bit.
 
 @group(0) @binding(1) var<storage, read> points: array<vec4<f32>>;

@@ -1,4 +1,4 @@
-// RangeNet++ KNN post-processing (FIDNET_SPEC.md §6.2), one invocation per point.
+// RangeNet++ KNN post-processing (docs/reference.md §6.2), one invocation per point.
 // CPU twin: `fidnet::postprocess::knn`; host code: src/gpu/postprocess.rs.
 //
 // The S×S window is scanned once in window order, inserting each candidate into a sorted list of the k

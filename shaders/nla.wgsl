@@ -1,4 +1,4 @@
-// Nearest label assignment (FIDNET_SPEC.md §6.1), one invocation per point, and the "none" mode (§6.0).
+// Nearest label assignment (docs/reference.md §6.1), one invocation per point, and the "none" mode (§6.0).
 // CPU twin: `fidnet::postprocess::{nla, none}`; host code: src/gpu/postprocess.rs.
 //
 // Entry points:

@@ -1,4 +1,4 @@
-// Surface normals, input channels 5–7 (FIDNET_SPEC.md §2.3, `projection::normals`), in f32.
+// Surface normals, input channels 5–7 (docs/reference.md §2.3, `projection::normals`), in f32.
 //
 // R = r where r > 0.1, else the blurred nearest fill (the merge). Prewitt derivatives with reflect-101
 // borders: Px = Σ columns of (row+1 − row−1), Py = Σ rows of (col+1 − col−1). Ranges are tens of metres and

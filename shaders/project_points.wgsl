@@ -1,4 +1,4 @@
-// Per point: depth, pixel and the first z-buffer pass (FIDNET_SPEC.md §1, `projection::project`).
+// Per point: depth, pixel and the first z-buffer pass (docs/reference.md §1, `projection::project`).
 //
 // Every quantity is bit-identical to the CPU reference: depth = sqrt((x² + y²) + z²) with exact ops and a
 // correctly rounded sqrt; yaw = -atan2f(y, x) with glibc's variant of the Sun fdlibm algorithm (what Rust's

@@ -8,7 +8,7 @@ use crate::error::Result;
 use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
 use crate::gpu::GpuContext;
 use crate::model::Model;
-use crate::postprocess::{PostInput, PostProcess};
+use crate::postprocess::PostProcess;
 use crate::scan::Scan;
 use crate::sensor::Sensor;
 
@@ -166,29 +166,8 @@ pub fn bench_cpu(
     let mut walls = vec![];
     for i in 0..warmup + iters.max(1) {
         let t0 = Instant::now();
-        let mut times = vec![];
-        let t = Instant::now();
-        let proj = crate::projection::project(scan, sensor)?;
-        times.push(("projection".to_string(), t.elapsed().as_secs_f64() * 1e3));
-        let t = Instant::now();
-        let input = crate::projection::build_input(&proj, sensor, model.net.in_channels == 8);
-        times.push((
-            "fill + normals".to_string(),
-            t.elapsed().as_secs_f64() * 1e3,
-        ));
-        let out = crate::cpu::forward(model, &input, false)?;
-        times.extend(out.times.iter().cloned());
-        let t = Instant::now();
-        let _labels = crate::postprocess::assign(
-            &post,
-            &PostInput::from(&proj),
-            &out.labels,
-            model.net.classes,
-        );
-        times.push((
-            "post-processing".to_string(),
-            t.elapsed().as_secs_f64() * 1e3,
-        ));
+        let frame = crate::pipeline::run_cpu(model, sensor, &post, scan, false)?;
+        let times = frame.times;
         if i >= warmup {
             samples.push(times);
             walls.push(t0.elapsed().as_secs_f64() * 1e3);

@@ -1,4 +1,4 @@
-//! Evaluation with the semantic-kitti-api protocol (`FIDNET_SPEC.md` §7; `evaluate_semantics.py` and
+//! Evaluation with the semantic-kitti-api protocol (`docs/reference.md` §7; `evaluate_semantics.py` and
 //! `auxiliary/np_ioueval.py`), reproduced exactly:
 //!
 //! * ground truth and predictions are read as 32-bit integers, masked to the low 16 bits and mapped

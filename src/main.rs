@@ -7,8 +7,9 @@ use std::time::Instant;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use fidnet::error::{Error, Result};
+use fidnet::postprocess::{KnnParams, PostProcess};
 use fidnet::scan::{read_scan, Scan, ScanFormat};
-use fidnet::sensor::{ProjectionChoice, Sensor, PRESET_NAMES};
+use fidnet::sensor::{ProjectionChoice, Sensor};
 
 #[derive(Parser)]
 #[command(
@@ -62,7 +63,7 @@ impl PrecisionArg {
 struct VerifyArgs {
     /// The scan (default: the bundled sample).
     scan: Option<PathBuf>,
-    /// A safetensors weight file, or `random` (released shapes, seeded).
+    /// A safetensors weight file, `demo` (the embedded demo model) or `random` (released shapes, seeded).
     #[arg(long)]
     weights: String,
     /// Seed for `--weights random`.
@@ -90,8 +91,8 @@ struct SegmentArgs {
     /// Scans: files, folders of scans, or SemanticKITTI sequence folders (…/sequences/08).
     #[arg(required = true)]
     scans: Vec<PathBuf>,
-    /// A safetensors weight file, or `random` (released shapes, seeded).
-    #[arg(long, default_value = "data/demo_w4.safetensors")]
+    /// A safetensors weight file, `demo` (the embedded demo model) or `random` (released shapes, seeded).
+    #[arg(long, default_value = fidnet::model::DEMO_NAME)]
     weights: String,
     /// Seed for `--weights random`.
     #[arg(long, default_value_t = 0)]
@@ -103,9 +104,9 @@ struct SegmentArgs {
     /// Activation storage precision on the GPU.
     #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
     precision: PrecisionArg,
-    /// From pixel labels to point labels: nla (default), knn, none.
-    #[arg(long, default_value = "nla")]
-    post: String,
+    /// From pixel labels to point labels.
+    #[arg(long, value_enum, default_value_t = PostArg::Nla)]
+    post: PostArg,
     /// KNN neighbours.
     #[arg(long, default_value_t = 5)]
     knn_k: usize,
@@ -146,15 +147,15 @@ struct SegmentArgs {
 struct BenchArgs {
     /// The scan (default: the bundled sample).
     scan: Option<PathBuf>,
-    /// Weights: a safetensors file, or `random` (the released shapes, seeded).
+    /// Weights: a safetensors file, `demo` (the embedded demo model) or `random` (the released shapes, seeded).
     #[arg(long, default_value = "random")]
     weights: String,
     /// Activation storage precision on the GPU.
     #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
     precision: PrecisionArg,
-    /// Post-processing: nla, knn, none.
-    #[arg(long, default_value = "nla")]
-    post: String,
+    /// From pixel labels to point labels (KNN with its default parameters).
+    #[arg(long, value_enum, default_value_t = PostArg::Nla)]
+    post: PostArg,
     /// Measured iterations.
     #[arg(long, default_value_t = 20)]
     iters: usize,
@@ -196,9 +197,9 @@ struct EvalArgs {
 /// Sensor settings shared by every subcommand.
 #[derive(Args, Clone)]
 struct SensorArgs {
-    /// Sensor preset: hdl64 (default, SemanticKITTI), hdl32e, vlp32c, os1-64.
-    #[arg(long, default_value = "hdl64")]
-    sensor: String,
+    /// Sensor preset (hdl64: SemanticKITTI's HDL-64E; sources in the library's `sensor` module).
+    #[arg(long, value_enum, default_value_t = SensorPresetArg::Hdl64)]
+    sensor: SensorPresetArg,
     /// Image rows (overrides the preset).
     #[arg(long)]
     height: Option<u32>,
@@ -217,9 +218,72 @@ struct SensorArgs {
     /// Row assignment: auto (ring indices or organized layout when present), spherical, ring.
     #[arg(long, value_enum, default_value_t = ProjectionArg::Auto)]
     projection: ProjectionArg,
-    /// Scan format, instead of guessing from the extension: bin, nuscenes, pcd, ply.
-    #[arg(long)]
-    format: Option<String>,
+    /// Scan format, instead of guessing from the extension.
+    #[arg(long, value_enum)]
+    format: Option<FormatArg>,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum SensorPresetArg {
+    Hdl64,
+    Hdl32e,
+    Vlp32c,
+    #[value(name = "os1-64")]
+    Os1_64,
+}
+
+impl SensorPresetArg {
+    fn name(self) -> &'static str {
+        match self {
+            SensorPresetArg::Hdl64 => "hdl64",
+            SensorPresetArg::Hdl32e => "hdl32e",
+            SensorPresetArg::Vlp32c => "vlp32c",
+            SensorPresetArg::Os1_64 => "os1-64",
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum PostArg {
+    /// Nearest label assignment (the authors' default).
+    Nla,
+    /// RangeNet++ KNN vote (see the --knn-* flags of segment).
+    Knn,
+    /// Each point takes its pixel's label.
+    None,
+}
+
+impl PostArg {
+    fn get(self, knn: KnnParams) -> PostProcess {
+        match self {
+            PostArg::Nla => PostProcess::Nla,
+            PostArg::Knn => PostProcess::Knn(knn),
+            PostArg::None => PostProcess::None,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum FormatArg {
+    /// KITTI / SemanticKITTI: N×4 float32 (x, y, z, intensity).
+    Bin,
+    /// nuScenes .pcd.bin: N×5 float32 (x, y, z, intensity, ring).
+    Nuscenes,
+    /// PCD, ascii or binary.
+    Pcd,
+    /// PLY, ascii or binary little-endian.
+    Ply,
+}
+
+impl FormatArg {
+    fn get(self) -> ScanFormat {
+        match self {
+            FormatArg::Bin => ScanFormat::KittiBin,
+            FormatArg::Nuscenes => ScanFormat::NuScenesBin,
+            FormatArg::Pcd => ScanFormat::Pcd,
+            FormatArg::Ply => ScanFormat::Ply,
+        }
+    }
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -237,13 +301,7 @@ enum DeviceArg {
 
 impl SensorArgs {
     fn sensor(&self) -> Result<Sensor> {
-        let mut s = Sensor::preset(&self.sensor).map_err(|_| {
-            Error::InvalidSetting(format!(
-                "unknown sensor '{}' (presets: {})",
-                self.sensor,
-                PRESET_NAMES.join(", ")
-            ))
-        })?;
+        let mut s = Sensor::preset(self.sensor.name())?;
         let custom = self.height.is_some() || self.fov_up.is_some() || self.fov_down.is_some();
         if let Some(h) = self.height {
             s.height = h;
@@ -279,12 +337,7 @@ impl SensorArgs {
     }
 
     fn read(&self, path: &Path) -> Result<Scan> {
-        let format = self
-            .format
-            .as_deref()
-            .map(ScanFormat::from_name)
-            .transpose()?;
-        read_scan(path, format)
+        read_scan(path, self.format.map(FormatArg::get))
     }
 }
 
@@ -308,17 +361,23 @@ struct ProjectArgs {
     sensor: SensorArgs,
 }
 
-/// The bundled demo weights (the default of `segment`).
-const DEMO_WEIGHTS: &str = "data/demo_w4.safetensors";
+/// The bundled sample, relative to the working directory (a checkout of the repository).
+const SAMPLE_SCAN: &str = "data/sample/000000.bin";
 
-/// A bundled file: relative to the working directory when it is there (a checkout), otherwise in the
-/// source tree the binary was built from.
-fn bundled(rel: &str) -> PathBuf {
-    let p = PathBuf::from(rel);
-    if p.exists() {
-        p
+/// The scan given, or the bundled sample when the working directory is a checkout. The binary never
+/// looks in the tree it was built from: an installed binary runs where that tree does not exist.
+fn scan_or_sample(scan: &Option<PathBuf>) -> Result<PathBuf> {
+    if let Some(p) = scan {
+        return Ok(p.clone());
+    }
+    let p = PathBuf::from(SAMPLE_SCAN);
+    if p.is_file() {
+        Ok(p)
     } else {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
+        Err(Error::InvalidSetting(format!(
+            "no scan given and the bundled sample ({SAMPLE_SCAN}) is not under the working directory; \
+             name a scan"
+        )))
     }
 }
 
@@ -479,10 +538,7 @@ fn verify_tolerance(p: PrecisionArg) -> f32 {
 
 fn cmd_verify(a: &VerifyArgs) -> Result<()> {
     let sensor = a.sensor.sensor()?;
-    let scan_path = a
-        .scan
-        .clone()
-        .unwrap_or_else(|| bundled("data/sample/000000.bin"));
+    let scan_path = scan_or_sample(&a.scan)?;
     let scan = a.sensor.read(&scan_path)?;
     let model = fidnet::model::Model::load_spec(&a.weights, a.seed)?;
     let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
@@ -500,9 +556,11 @@ fn cmd_verify(a: &VerifyArgs) -> Result<()> {
     let tol = verify_tolerance(a.precision);
     println!("tolerance   max|gpu−cpu| ≤ {tol:e}·(1 + max|cpu|) per stage; labels must agree wherever the CPU's top-2 logit margin exceeds 4× that");
     let t = Instant::now();
-    let proj = fidnet::projection::project(&scan, &sensor)?;
-    warn_not_projected(&scan_path, &proj.stats);
-    let input = fidnet::projection::build_input(&proj, &sensor, model.net.in_channels == 8);
+    let cpu_t = Instant::now();
+    let frame = fidnet::pipeline::run_cpu(&model, &sensor, &PostProcess::None, &scan, true)?;
+    let cpu_ms = cpu_t.elapsed().as_secs_f64() * 1e3;
+    warn_not_projected(&scan_path, &frame.projection.stats);
+    let (input, cpu) = (&frame.input, &frame.forward);
     let mut failed = false;
     let mut row = |name: &str, gpu: &[f32], cpu: &[f32], tol: f32| {
         let (mut e, mut m, mut rel) = (0.0f32, 0.0f32, 0.0f32);
@@ -525,13 +583,10 @@ fn cmd_verify(a: &VerifyArgs) -> Result<()> {
         &ctx,
         &sensor,
         scan.points.len().max(1) as u32,
-        model.net.in_channels == 8,
+        model.net.wants_normals(),
     )?;
     let gpu_in = projector.run(&scan)?;
     row("input", &gpu_in.input.data, &input.data, 1e-4);
-    let cpu_t = Instant::now();
-    let cpu = fidnet::cpu::forward(&model, &input, true)?;
-    let cpu_ms = cpu_t.elapsed().as_secs_f64() * 1e3;
     let opts = fidnet::gpu::network::PlanOptions {
         precision: a.precision.get(),
         keep_stages: true,
@@ -546,7 +601,7 @@ fn cmd_verify(a: &VerifyArgs) -> Result<()> {
         &opts,
         None,
     )?;
-    net.upload_input(&input)?;
+    net.upload_input(input)?;
     let (labels, _) = net.run(false)?;
     let gpu_ms = gpu_t.elapsed().as_secs_f64() * 1e3;
     for (name, fm) in &cpu.stages {
@@ -617,17 +672,13 @@ fn open_pipeline(
     }
 }
 
-fn post_from(a: &SegmentArgs) -> Result<fidnet::postprocess::PostProcess> {
-    use fidnet::postprocess::{KnnParams, PostProcess};
-    let mut p: PostProcess = a.post.parse()?;
-    if let PostProcess::Knn(_) = p {
-        p = PostProcess::Knn(KnnParams {
-            k: a.knn_k,
-            search: a.knn_search,
-            sigma: a.knn_sigma,
-            cutoff: a.knn_cutoff,
-        });
-    }
+fn post_from(a: &SegmentArgs) -> Result<PostProcess> {
+    let p = a.post.get(KnnParams {
+        k: a.knn_k,
+        search: a.knn_search,
+        sigma: a.knn_sigma,
+        cutoff: a.knn_cutoff,
+    });
     p.validate()?;
     Ok(p)
 }
@@ -648,12 +699,7 @@ fn cmd_segment(a: &SegmentArgs) -> Result<()> {
     for s in &a.scans {
         scans.extend(fidnet::output::list_scans(s)?);
     }
-    let weights = if a.weights == DEMO_WEIGHTS {
-        bundled(DEMO_WEIGHTS).to_string_lossy().into_owned()
-    } else {
-        a.weights.clone()
-    };
-    let model = fidnet::model::Model::load_spec(&weights, a.seed)?;
+    let model = fidnet::model::Model::load_spec(&a.weights, a.seed)?;
     // Capacity: the largest scan by file size (16 bytes per point is the densest format), at least 200k.
     let capacity = scans
         .iter()
@@ -857,11 +903,8 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
         return Ok(());
     }
     let sensor = a.sensor.sensor()?;
-    let post: fidnet::postprocess::PostProcess = a.post.parse()?;
-    let scan_path = a
-        .scan
-        .clone()
-        .unwrap_or_else(|| bundled("data/sample/000000.bin"));
+    let post = a.post.get(KnnParams::default());
+    let scan_path = scan_or_sample(&a.scan)?;
     let scan = a.sensor.read(&scan_path)?;
     let model = fidnet::model::Model::load_spec(&a.weights, 0)?;
     let report = if a.cpu {

@@ -1,4 +1,4 @@
-//! Where predictions go and how they are written (`FIDNET_SPEC.md` §5): one `.label` per scan, one
+//! Where predictions go and how they are written (`docs/reference.md` §5): one `.label` per scan, one
 //! little-endian u32 per input point in original order, `(instance << 16) | original_id` with instance
 //! 0. Scans of a SemanticKITTI sequence (`…/sequences/SS/velodyne/NNNNNN.bin`) get
 //! `OUT/sequences/SS/predictions/NNNNNN.label`, the layout the official `evaluate_semantics.py` reads.

@@ -3,14 +3,14 @@
 
 use std::time::Instant;
 
-use crate::cpu::FeatureMap;
-use crate::error::{Error, Result};
+use crate::cpu::{CpuForward, FeatureMap};
+use crate::error::Result;
 use crate::gpu::conv::Precision;
 use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
 use crate::gpu::GpuContext;
 use crate::model::Model;
 use crate::postprocess::{PostInput, PostProcess};
-use crate::projection::{build_input, project, Projection, NOT_PROJECTED};
+use crate::projection::{build_input, project, InputTensor, Projection, NOT_PROJECTED};
 use crate::scan::Scan;
 use crate::sensor::Sensor;
 
@@ -121,35 +121,13 @@ impl Pipeline {
         let mut times = vec![];
         match &self.backend {
             Backend::Cpu => {
-                let t = Instant::now();
-                let projection = project(scan, &self.sensor)?;
-                times.push(("projection".to_string(), ms(t)));
-                let t = Instant::now();
-                let input = build_input(&projection, &self.sensor, self.model.net.in_channels == 8);
-                times.push(("fill + normals".to_string(), ms(t)));
-                if input.channels != self.model.net.in_channels {
-                    return Err(Error::InvalidSetting(format!(
-                        "the model takes {} input channels; fidnet builds 8 (with normals) or 5",
-                        self.model.net.in_channels
-                    )));
-                }
-                let t = Instant::now();
-                let out = crate::cpu::forward(&self.model, &input, false)?;
-                times.push(("network + argmax".to_string(), ms(t)));
-                let t = Instant::now();
-                let point_labels = crate::postprocess::assign(
-                    &self.post,
-                    &PostInput::from(&projection),
-                    &out.labels,
-                    self.model.net.classes,
-                );
-                times.push((format!("post-processing ({})", self.post), ms(t)));
+                let frame = run_cpu(&self.model, &self.sensor, &self.post, scan, false)?;
                 Ok(Segmentation {
-                    projection,
-                    pixel_labels: out.labels,
-                    point_labels,
-                    logits: want_logits.then_some(out.logits),
-                    times,
+                    projection: frame.projection,
+                    pixel_labels: frame.forward.labels,
+                    point_labels: frame.point_labels,
+                    logits: want_logits.then_some(frame.forward.logits),
+                    times: frame.times,
                 })
             }
             Backend::Gpu { seg, .. } => {
@@ -183,7 +161,57 @@ impl Pipeline {
     }
 }
 
-/// Each point takes its pixel's class (spec §6.0, no post-processing); points left out get 0.
+/// Everything the CPU path computes for one scan.
+#[derive(Clone, Debug)]
+pub struct CpuFrame {
+    /// The projection.
+    pub projection: Projection,
+    /// The network input built from it.
+    pub input: InputTensor,
+    /// The network's output (logits, pixel labels, per-stage times, stage outputs when kept).
+    pub forward: CpuForward,
+    /// Learning class per input point after post-processing.
+    pub point_labels: Vec<u32>,
+    /// (stage, milliseconds): projection, fill + normals, the network's stages, post-processing.
+    pub times: Vec<(String, f64)>,
+}
+
+/// The one CPU orchestration (used by `segment`, `bench --cpu` and `verify`): projection → input
+/// tensor → network → post-processing, each stage timed. `keep_stages` keeps the stage outputs.
+pub fn run_cpu(
+    model: &Model,
+    sensor: &Sensor,
+    post: &PostProcess,
+    scan: &Scan,
+    keep_stages: bool,
+) -> Result<CpuFrame> {
+    let mut times = vec![];
+    let t = Instant::now();
+    let projection = project(scan, sensor)?;
+    times.push(("projection".to_string(), ms(t)));
+    let t = Instant::now();
+    let input = build_input(&projection, sensor, model.net.wants_normals());
+    times.push(("fill + normals".to_string(), ms(t)));
+    let forward = crate::cpu::forward(model, &input, keep_stages)?;
+    times.extend(forward.times.iter().cloned());
+    let t = Instant::now();
+    let point_labels = crate::postprocess::assign(
+        post,
+        &PostInput::from(&projection),
+        &forward.labels,
+        model.net.classes,
+    );
+    times.push((format!("post-processing ({post})"), ms(t)));
+    Ok(CpuFrame {
+        projection,
+        input,
+        forward,
+        point_labels,
+        times,
+    })
+}
+
+/// Each point takes its pixel's class (reference §6.0, no post-processing); points left out get 0.
 pub fn point_labels_from_pixels(p: &Projection, pixel_labels: &[u32]) -> Vec<u32> {
     p.px.iter()
         .zip(&p.py)

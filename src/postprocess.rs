@@ -1,4 +1,4 @@
-//! Post-processing: from a label per pixel to a label per point (`FIDNET_SPEC.md` §6), CPU reference.
+//! Post-processing: from a label per pixel to a label per point (`docs/reference.md` §6), CPU reference.
 //!
 //! * [`PostProcess::None`] — each point takes its pixel's label (§6.0).
 //! * [`PostProcess::Nla`] — nearest label assignment, the authors' default (§6.1): a point that lost its

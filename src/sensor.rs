@@ -3,12 +3,12 @@
 //!
 //! | preset   | H×W     | fov up / down     | rows from                         | remission scale | source |
 //! |----------|---------|-------------------|-----------------------------------|-----------------|--------|
-//! | `hdl64`  | 64×2048 | +3.0° / −25.0°    | elevation (spherical, the spec)   | ×1 (KITTI 0..1) | FIDNet / RangeNet++ defaults (`FIDNET_SPEC.md` §1) |
+//! | `hdl64`  | 64×2048 | +3.0° / −25.0°    | elevation (spherical, the spec)   | ×1 (KITTI 0..1) | FIDNet / RangeNet++ defaults (`docs/reference.md` §1) |
 //! | `hdl32e` | 32×1024 | +10.67° / −30.67° | ring index (ring 0 = bottom beam) | ×1/255          | Velodyne HDL-32E datasheet; nuScenes stores intensity 0..255 and ring 0..31 bottom-up (checked on the bundled nuScenes sweep: ring 0 at −30.6°, ring 31 at +10.7°) |
 //! | `vlp32c` | 32×2048 | +15.0° / −25.0°   | nearest beam of the VLP-32C table | ×1/255          | Velodyne VLP-32C user manual beam table (the 32 elevation peaks of the RELLIS-3D VLP-32C scan match it within 0.1°) |
 //! | `os1-64` | 64×2048 | +17.0° / −16.5°   | beam of an organized scan         | ×87 (≈1/0.0115) | Ouster OS1-64 (gen1, 33.2° vertical FOV); RELLIS-3D stores 64×2048 column-major with intensity 0..0.0115 |
 //!
-//! Rows: the spec's spherical formula spreads the FOV evenly over H rows; real 32-beam sensors do not space
+//! Rows: the reference's spherical formula spreads the FOV evenly over H rows; real 32-beam sensors do not space
 //! their beams evenly, so their presets take the row from the ring index the file carries, from the storage
 //! order of an organized scan, or from a table of beam elevations. Columns always come from the azimuth.
 
@@ -35,7 +35,7 @@ pub enum ProjectionChoice {
     /// Ring rows when the scan has ring indices or is organized, else the preset's rows.
     #[default]
     Auto,
-    /// Always the spec's spherical formula.
+    /// Always the reference's spherical formula.
     Spherical,
     /// Require ring indices (from the file or the organized layout).
     Ring,

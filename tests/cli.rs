@@ -374,3 +374,56 @@ fn segment_refuses_bad_weights_and_settings() {
         "search",
     );
 }
+
+/// Runs the binary with `dir` as its working directory (no `data/` folder there).
+fn fidnet_in(dir: &std::path::Path, args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_fidnet"))
+        .current_dir(dir)
+        .args(args)
+        .output()
+        .expect("run fidnet");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn segment_outside_a_checkout_uses_the_embedded_demo_model() {
+    // A directory with only a copy of the scan: the default weights must come from the binary itself,
+    // and give exactly what the demo weight file gives.
+    let dir = common::temp_dir("cli-installed");
+    std::fs::copy(common::sample_scan(), dir.join("scan.bin")).unwrap();
+    let (code, out, err) = fidnet_in(
+        &dir,
+        &[
+            "segment", "scan.bin", "--device", "cpu", "--out", "embedded",
+        ],
+    );
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("model      demo"), "{out}");
+    let (code, _, err) = fidnet_in(
+        &dir,
+        &[
+            "segment",
+            "scan.bin",
+            "--device",
+            "cpu",
+            "--weights",
+            &demo_weights(),
+            "--out",
+            "file",
+        ],
+    );
+    assert_eq!(code, 0, "{err}");
+    let embedded = fidnet::scan::read_labels(&dir.join("embedded/scan.label")).unwrap();
+    let file = fidnet::scan::read_labels(&dir.join("file/scan.label")).unwrap();
+    assert_eq!(embedded.len(), 124_668);
+    assert_eq!(embedded, file);
+    // No scan given and no bundled sample under the working directory: a clear error, not a path of
+    // the build machine.
+    let (code, _, err) = fidnet_in(&dir, &["bench", "--cpu", "--iters", "1"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("name a scan"), "{err}");
+}

@@ -10,7 +10,6 @@ mod embed;
 
 use std::process::Command;
 
-#[test]
 fn embedding_example_labels_equal_fidnet_segment() {
     if common::gpu().is_none() {
         return;
@@ -57,3 +56,11 @@ fn embedding_example_labels_equal_fidnet_segment() {
         cli.len()
     );
 }
+
+test_main!(
+    cpu: [
+    ],
+    gpu: [
+        embedding_example_labels_equal_fidnet_segment,
+    ],
+);

@@ -1,4 +1,4 @@
-//! The semantic-kitti-api evaluation protocol (`FIDNET_SPEC.md` §7): hand-computed confusion matrices,
+//! The semantic-kitti-api evaluation protocol (`docs/reference.md` §7): hand-computed confusion matrices,
 //! the sample against itself and against a known corruption, distance bins, folder pairing and errors.
 
 mod common;

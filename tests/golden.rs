@@ -117,7 +117,6 @@ fn check(what: &str, logits: &[f32], labels: &[u32], reference: &[f32], npix: us
     assert_eq!(labels.len(), npix, "{what}: label count");
 }
 
-#[test]
 fn fixtures_are_consistent() {
     let m = golden_model();
     let input = golden_input();
@@ -143,7 +142,6 @@ fn fixtures_are_consistent() {
     );
 }
 
-#[test]
 fn cpu_forward_matches_pytorch() {
     let m = golden_model();
     let input = golden_input();
@@ -171,7 +169,6 @@ fn cpu_forward_matches_pytorch() {
     );
 }
 
-#[test]
 fn gpu_forward_matches_pytorch() {
     let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
@@ -266,7 +263,6 @@ fn assert_same_tensors(a: &WeightFile, b: &WeightFile) {
     }
 }
 
-#[test]
 fn converted_torch_checkpoint_loads_as_the_fixture() {
     let Some(py) = python() else { return };
     let dir = common::temp_dir("golden-convert");
@@ -334,3 +330,14 @@ fn converted_torch_checkpoint_loads_as_the_fixture() {
     assert!(!bad.exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+test_main!(
+    cpu: [
+        fixtures_are_consistent,
+        cpu_forward_matches_pytorch,
+        converted_torch_checkpoint_loads_as_the_fixture,
+    ],
+    gpu: [
+        gpu_forward_matches_pytorch,
+    ],
+);

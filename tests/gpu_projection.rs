@@ -481,7 +481,7 @@ fn ring_and_beam_table_sensors_match_cpu() {
         ),
         ("rellis3d_velodyne_vlp32c_000104.bin", "vlp32c"),
     ] {
-        let scan = load(&common::shared_data().join(file));
+        let scan = load(&common::test_data().join(file));
         let sensor = Sensor::preset(preset).expect("preset");
         let cpu = project(&scan, &sensor).expect("cpu projection");
         let gpu =
@@ -577,7 +577,7 @@ fn odd_sized_sensor_matches_cpu() {
 fn organized_scan_matches_cpu() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
-    let scan = load(&common::shared_data().join("rellis3d_ouster_os1_64_000104.bin"));
+    let scan = load(&common::test_data().join("rellis3d_ouster_os1_64_000104.bin"));
     let sensor = Sensor::preset("os1-64").expect("preset");
     let cpu = project(&scan, &sensor).expect("cpu projection");
     assert!(cpu.stats.not_projected >= 53_364);

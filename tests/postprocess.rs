@@ -1,4 +1,4 @@
-//! Post-processing (FIDNET_SPEC.md §6): hand-made NLA and KNN cases worked out by hand, then the GPU
+//! Post-processing (docs/reference.md §6): hand-made NLA and KNN cases worked out by hand, then the GPU
 //! kernels against the CPU reference on the real sample frame (synthetic and random-network predictions).
 
 mod common;

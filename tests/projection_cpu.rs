@@ -1,4 +1,4 @@
-//! CPU reference of projection, hole filling, normals and the input tensor, against the spec's counts,
+//! CPU reference of projection, hole filling, normals and the input tensor, against the reference's counts,
 //! the authors' pipeline run with NumPy + OpenCV (`weights_tools/reference_input.py`), and values
 //! derived by hand.
 
@@ -220,7 +220,7 @@ fn a_scan_without_usable_points_is_an_error() {
 
 #[test]
 fn ring_and_beam_table_rows_fill_real_32_beam_scans() {
-    let data = common::shared_data();
+    let data = common::test_data();
     // nuScenes HDL-32E: ring rows (ring 0 = bottom) vs the spherical formula over the same FOV.
     let nus = read_scan(
         &data.join("nuscenes_hdl32e_LIDAR_TOP_1532402927647951.pcd.bin"),
@@ -268,7 +268,7 @@ fn ring_and_beam_table_rows_fill_real_32_beam_scans() {
         frac(&table),
         frac(&uniform)
     );
-    // The README measured 31.8% for a uniform projection; the table must do much better.
+    // tests/data/README.md: a uniform projection fills 31.8%; the beam table must do much better.
     assert!(frac(&table) > 0.5 && frac(&uniform) < 0.33);
     // Ouster OS1-64: organized column-major, point i is beam i % 64; all-zero points are left out.
     let os = read_scan(&data.join("rellis3d_ouster_os1_64_000104.bin"), None).unwrap();

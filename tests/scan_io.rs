@@ -1,5 +1,5 @@
-//! Scan readers and `.label` I/O on the real scans in `shared/data` (see its README.txt for where each
-//! file comes from and the numbers asserted here). PCD and PLY files are written by the tests themselves
+//! Scan readers and `.label` I/O on the real scans in `tests/data/` and `data/sample/` (their README.md
+//! says where each file comes from and lists the numbers asserted here). PCD and PLY files are written by the tests themselves
 //! from those real scans and must read back exactly.
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -15,40 +15,22 @@ use fidnet::Error;
 // Helpers
 // ---------------------------------------------------------------------------------------------------
 
-const KITTI: &str = "semantickitti_seq00_000000";
 const OUSTER: &str = "rellis3d_ouster_os1_64_000104";
 const VLP32C: &str = "rellis3d_velodyne_vlp32c_000104.bin";
 const NUSCENES: &str = "nuscenes_hdl32e_LIDAR_TOP_1532402927647951.pcd.bin";
 
-/// `$CARGO_MANIFEST_DIR/../shared/data`: the shared data folder beside the repository.
-fn shared_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data")
-}
-
-/// A file from the shared data folder; fails with a clear message when it is missing.
-fn shared(name: &str) -> PathBuf {
-    let p = shared_dir().join(name);
-    assert!(
-        p.is_file(),
-        "real test scan {} is missing (expected the shared data folder beside the repository)",
-        p.display()
-    );
+/// A real scan from `tests/data/` (part of the repository).
+fn real(name: &str) -> PathBuf {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(name);
+    assert!(p.is_file(), "real test scan {} is missing", p.display());
     p
 }
 
-/// The SemanticKITTI frame with extension `ext`: from the shared folder, else from `data/sample/`.
+/// The bundled SemanticKITTI frame (`data/sample/000000.{ext}`).
 fn kitti(ext: &str) -> PathBuf {
-    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let candidates = [
-        shared_dir().join(format!("{KITTI}.{ext}")),
-        manifest.join(format!("data/sample/{KITTI}.{ext}")),
-        manifest.join(format!("data/sample/000000.{ext}")),
-    ];
-    candidates
-        .iter()
-        .find(|p| p.is_file())
-        .cloned()
-        .unwrap_or_else(|| panic!("SemanticKITTI frame not found; looked at {candidates:?}"))
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("data/sample/000000.{ext}"))
 }
 
 /// A fresh, empty folder under the system temp dir, removed on drop.
@@ -144,7 +126,7 @@ fn kitti_scan() -> Scan {
 }
 
 fn nuscenes_scan() -> Scan {
-    read_scan(&shared(NUSCENES), None).unwrap()
+    read_scan(&real(NUSCENES), None).unwrap()
 }
 
 /// The first `n` points of the SemanticKITTI frame.
@@ -230,7 +212,7 @@ fn semantickitti_labels_match_readme() {
 
 #[test]
 fn ouster_bin_and_labels_match_readme() {
-    let scan = read_scan(&shared(&format!("{OUSTER}.bin")), None).unwrap();
+    let scan = read_scan(&real(&format!("{OUSTER}.bin")), None).unwrap();
     assert_eq!(scan.points.len(), 131072);
     assert_eq!(scan.points.len(), 64 * 2048);
     // README's "all-zero (no return)" points: x = y = z = 0; 7266 of them also have intensity 0.
@@ -243,7 +225,7 @@ fn ouster_bin_and_labels_match_readme() {
     let (_, ihi) = min_max(&scan.points, 3);
     assert!(ihi > 0.0115 && ihi < 0.0116, "intensity max {ihi}");
 
-    let labels = read_labels(&shared(&format!("{OUSTER}.label"))).unwrap();
+    let labels = read_labels(&real(&format!("{OUSTER}.label"))).unwrap();
     assert_eq!(labels.len(), 131072);
     let sem = counts(labels.iter().map(|&l| semantic(l)));
     let expected: BTreeMap<u16, usize> = [
@@ -266,7 +248,7 @@ fn ouster_bin_and_labels_match_readme() {
 
 #[test]
 fn vlp32c_bin_matches_readme() {
-    let scan = read_scan(&shared(VLP32C), None).unwrap();
+    let scan = read_scan(&real(VLP32C), None).unwrap();
     assert_eq!(scan.points.len(), 37334);
     let (xlo, xhi) = min_max(&scan.points, 0);
     assert_near(xlo, -109.829, "x min");
@@ -279,7 +261,7 @@ fn vlp32c_bin_matches_readme() {
 
 #[test]
 fn nuscenes_pcd_bin_has_rings() {
-    let path = shared(NUSCENES);
+    let path = real(NUSCENES);
     assert_eq!(ScanFormat::from_path(&path), Some(ScanFormat::NuScenesBin));
     let scan = read_scan(&path, None).unwrap();
     assert_eq!(scan.points.len(), 34688);
@@ -295,7 +277,7 @@ fn nuscenes_pcd_bin_has_rings() {
 
 #[test]
 fn read_scan_bytes_matches_read_scan() {
-    for path in [kitti("bin"), shared(NUSCENES)] {
+    for path in [kitti("bin"), real(NUSCENES)] {
         let bytes = std::fs::read(&path).unwrap();
         let a = read_scan(&path, None).unwrap();
         let b = read_scan_bytes(&bytes, None, &path).unwrap();
@@ -574,7 +556,7 @@ fn bin_size_not_multiple_of_16() {
 fn nuscenes_size_not_multiple_of_20() {
     let dir = TempDir::new("nus-size");
     let path = dir.path("cut.pcd.bin");
-    let b = std::fs::read(shared(NUSCENES)).unwrap();
+    let b = std::fs::read(real(NUSCENES)).unwrap();
     std::fs::write(&path, &b[..20 * 100 + 16]).unwrap();
     let msg = format_error(read_scan(&path, None), &path);
     assert_contains(&msg, &["2016", "multiple of 20 bytes"]);
@@ -582,7 +564,7 @@ fn nuscenes_size_not_multiple_of_20() {
 
 #[test]
 fn nuscenes_bad_ring_names_the_point() {
-    let real = std::fs::read(shared(NUSCENES)).unwrap();
+    let real = std::fs::read(real(NUSCENES)).unwrap();
     let path = Path::new("bad_ring.pcd.bin");
     for bad in [-1.0f32, 0.5, f32::NAN, 70000.0, f32::INFINITY] {
         let mut b = real[..20 * 100].to_vec();
@@ -951,7 +933,7 @@ fn corrupted_inputs_never_panic() {
         (nuscenes_ply_binary(&small_nus), "f.ply"),
         (bin_bytes(&pts), "f.bin"),
         (
-            std::fs::read(shared(NUSCENES)).unwrap()[..240].to_vec(),
+            std::fs::read(real(NUSCENES)).unwrap()[..240].to_vec(),
             "f.pcd.bin",
         ),
     ];

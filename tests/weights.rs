@@ -1,4 +1,4 @@
-//! Weight files: key names and shapes from the spec, dtypes, prefix stripping, BN folding, and every
+//! Weight files: key names and shapes from the reference (docs/reference.md), dtypes, prefix stripping, BN folding, and every
 //! error case naming the tensor.
 
 use std::path::Path;
@@ -29,7 +29,7 @@ fn released_shapes_have_the_specs_parameter_count_and_layers() {
     assert_eq!(m.net.in_channels, 8);
     assert_eq!(m.net.classes, 20);
     assert_eq!(m.net.convs.len(), 4 + 2 * 16 + 4 + 3);
-    // ≈338 GMAC at 64×2048 (spec §3.3).
+    // ≈338 GMAC at 64×2048 (reference §3.3).
     let gmac = m.net.macs(64, 2048) as f64 / 1e9;
     assert!((gmac - 338.5).abs() < 0.5, "{gmac}");
     // The head's first layer reads [x, x_1, x_2, x_3, x_4] = 512 + 4·128 channels.
@@ -73,7 +73,7 @@ fn five_channel_and_narrow_models_load_from_their_shapes() {
             .channels,
         128
     );
-    // 5-channel released shape: 6,054,420 parameters (spec §3.1).
+    // 5-channel released shape: 6,054,420 parameters (reference §3.1).
     let mut five = Topology::released();
     five.in_channels = 5;
     assert_eq!(

@@ -8,7 +8,7 @@ archive's top folder is called) or the legacy format (magic number, protocol, sy
 then the raw storages). A dict wrapping the state_dict under `state_dict`, `model`, `net`,
 `model_state_dict` or `state` is accepted too, and a DataParallel `module.` prefix is stripped.
 
-The output has the state_dict's key names (`FIDNET_SPEC.md` section 4.2) in f32 (or f16), in the
+The output has the state_dict's key names (`docs/reference.md` section 4.2) in f32 (or f16), in the
 state_dict's order. The 42 `num_batches_tracked` counters (int64, unused at inference) are dropped.
 The keys and shapes are checked against `ResNet34_point` + `SemanticHead` (input channels, widths,
 block counts and classes are read from the shapes), so that a wrong file is refused here, by name.

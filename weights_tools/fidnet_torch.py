@@ -1,6 +1,6 @@
 """A PyTorch twin of the authors' released FIDNet model (`network/ResNet.py`: `ResNet_34_point` +
 `SemanticHead`, wrapped in `Final_Model`), with the authors' module names, so that `state_dict()`
-has exactly the keys, shapes and order of `FIDNET_SPEC.md` section 4.2 (260 entries for the released
+has exactly the keys, shapes and order of `docs/reference.md` section 4.2 (260 entries for the released
 configuration, 6,054,612 trainable parameters) and the forward pass is section 3:
 
 * stem: four 1x1 conv (with bias) + BatchNorm + LeakyReLU, 8 -> 64 -> 128 -> 256 -> 512 (`x`);

@@ -1,6 +1,6 @@
 """The authors' input pipeline (FIDNet `laserscan.py` + `Dataset_semanticKITTI.fill_spherical` /
 `calculate_normal` / `prepare_input_label_semantic`), transcribed with NumPy and OpenCV as
-`FIDNET_SPEC.md` §1-2 describes it, to make an independent golden input tensor for the Rust tests.
+`docs/reference.md` §1-2 describes it, to make an independent golden input tensor for the Rust tests.
 
     python3 weights_tools/reference_input.py SCAN.bin OUT.npy [--rows R0 R1]
 
@@ -60,7 +60,7 @@ def fill_spherical(range_image):
     valid = range_image[range_image > 0.1]
     nearest = valid[labels.reshape(-1) - 1].reshape(height, width)
     blurred = cv2.GaussianBlur(nearest, (7, 7), 0)
-    # The reference promotes to float64 here (f32 x int64 in its arithmetic), spec §2.2 step 5.
+    # The reference promotes to float64 here (f32 x int64 in its arithmetic), reference §2.2 step 5.
     merged = np.where(range_image > 0.1, range_image, blurred).astype(np.float64)
     return merged, labels, nearest, blurred
 

@@ -344,7 +344,7 @@ class WithTorch(Tmp):
         arch = {"in_channels": 8, "stem": [64, 128, 256, 512], "widths": [128] * 4,
                 "blocks": [3, 4, 6, 3], "head": [512, 128], "classes": 20}
         self.assertEqual(floats, list(convert.expected_shapes(arch).items()))
-        # A few shapes straight from FIDNET_SPEC.md section 4.2.
+        # A few shapes straight from docs/reference.md section 4.2.
         self.assertEqual(tuple(sd["backend.layer1.0.conv1.weight"].shape), (128, 512, 3, 3))
         self.assertEqual(tuple(sd["backend.layer1.0.downsample.0.weight"].shape), (128, 512, 1, 1))
         self.assertEqual(tuple(sd["semantic_head.conv_1.weight"].shape), (512, 1024, 1, 1))

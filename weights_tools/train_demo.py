@@ -1,5 +1,5 @@
 """Train the demo weights: a narrow FIDNet of the released topology, trained on the bundled sample frame
-with the authors' recipe (FIDNET_SPEC.md section 8), so that `fidnet segment` shows real labels on the
+with the authors' recipe (docs/reference.md section 8), so that `fidnet segment` shows real labels on the
 bundled scan. It is a demonstration of the pipeline, overfitted to one frame, NOT the paper's model.
 
     python3 weights_tools/train_demo.py data/sample/000000.bin data/sample/000000.label \

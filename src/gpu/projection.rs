@@ -562,7 +562,7 @@ impl GpuProjector {
             5
         }
     }
-    /// The input tensor, planar f32 `[C][H][W]` in the spec's channel order.
+    /// The input tensor, planar f32 `[C][H][W]` in the reference's channel order.
     pub fn input_buffer(&self) -> &wgpu::Buffer {
         &self.input
     }

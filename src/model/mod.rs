@@ -1,5 +1,5 @@
 //! The one description of the network that both executors walk, built from a weight file's keys and
-//! shapes (`FIDNET_SPEC.md` §3–4): FIDNet's `ResNet34_point` backbone, the FID concatenation and the head.
+//! shapes (`docs/reference.md` §3–4): FIDNet's `ResNet34_point` backbone, the FID concatenation and the head.
 //!
 //! Every layer is a [`Conv`] node: a convolution over the channel concatenation of its inputs (each
 //! bilinearly upsampled, `align_corners=True`, to the output's resolution when it is coarser), with
@@ -11,6 +11,7 @@ pub mod random;
 pub mod weights;
 
 use crate::error::{Error, Result};
+use crate::projection::{CHANNELS_WITHOUT_NORMALS, CHANNELS_WITH_NORMALS};
 use weights::WeightFile;
 
 /// `stem`, `layer1` … `layer4` or `head` for a layer's state_dict prefix (timing tables).
@@ -74,6 +75,11 @@ pub struct Conv {
     /// Activation applied last.
     pub activation: Activation,
 }
+
+/// The name that selects the embedded demo model in [`Model::load_spec`].
+pub const DEMO_NAME: &str = "demo";
+/// The demo weights' bytes (narrow FIDNet trained on the bundled sample; `data/demo_w4.md`).
+const DEMO_WEIGHTS: &[u8] = include_bytes!("../../data/demo_w4.safetensors");
 
 /// Folded parameters of one [`Conv`]: OIHW weight and bias, shared bit for bit by both executors.
 #[derive(Clone, Debug, PartialEq)]
@@ -202,6 +208,11 @@ impl Builder<'_> {
 }
 
 impl Network {
+    /// Whether the input the model takes includes the normals (8 channels rather than 5).
+    pub fn wants_normals(&self) -> bool {
+        self.in_channels == CHANNELS_WITH_NORMALS
+    }
+
     /// Builds the `ResNet34_point` + `SemanticHead` description from a weight file: input channels,
     /// widths and block counts come from the tensors' shapes and keys; every key must be used and
     /// every expected key present with the expected shape.
@@ -214,6 +225,15 @@ impl Network {
             });
         }
         let in_channels = in_shape[1];
+        if ![CHANNELS_WITH_NORMALS, CHANNELS_WITHOUT_NORMALS].contains(&in_channels) {
+            return Err(Error::Weights {
+                path: wf.path.clone(),
+                msg: format!(
+                    "the model takes {in_channels} input channels; fidnet builds \
+                     {CHANNELS_WITH_NORMALS} (with normals) or {CHANNELS_WITHOUT_NORMALS}"
+                ),
+            });
+        }
         let mut b = Builder {
             wf,
             net: Network {
@@ -553,12 +573,20 @@ impl Model {
         Self::from_weight_file(&wf)
     }
 
-    /// Loads `spec`: a safetensors path, or `random` for seeded random weights of the released shapes.
+    /// The bundled demo model (`data/demo_w4.safetensors`, see `data/demo_w4.md`), embedded in the
+    /// library so that an installed binary needs no file beside it.
+    pub fn demo() -> Result<Model> {
+        let wf = WeightFile::from_bytes(DEMO_WEIGHTS, std::path::Path::new(DEMO_NAME))?;
+        Self::from_weight_file(&wf)
+    }
+
+    /// Loads `spec`: `demo` (the embedded demo model), `random` (seeded random weights of the
+    /// released shapes), or a safetensors path.
     pub fn load_spec(spec: &str, seed: u64) -> Result<Model> {
-        if spec == "random" {
-            Self::random(&random::Topology::released(), seed)
-        } else {
-            Self::load(std::path::Path::new(spec))
+        match spec {
+            DEMO_NAME => Self::demo(),
+            "random" => Self::random(&random::Topology::released(), seed),
+            _ => Self::load(std::path::Path::new(spec)),
         }
     }
 

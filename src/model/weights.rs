@@ -1,4 +1,4 @@
-//! Weight files: safetensors with the authors' state_dict key names (`FIDNET_SPEC.md` §4.2), in f32,
+//! Weight files: safetensors with the authors' state_dict key names (`docs/reference.md` §4.2), in f32,
 //! f16, bf16 or f64. A leading `module.` (DataParallel) is stripped; `num_batches_tracked` is ignored.
 
 use std::collections::BTreeMap;

@@ -1,4 +1,4 @@
-//! Range-image hole filling before the normals (`Dataset_semanticKITTI.fill_spherical`, spec §2.2):
+//! Range-image hole filling before the normals (`Dataset_semanticKITTI.fill_spherical`, reference §2.2):
 //! OpenCV's labelled L1 distance transform (5×5 chamfer, two sequential passes, scan-order ties), depth
 //! lookup through the row-major list of valid ranges, a 7-tap table Gaussian, then the merge.
 

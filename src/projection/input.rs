@@ -1,4 +1,4 @@
-//! The network's input tensor (`prepare_input_label_semantic`, spec §2.1): x/50, y/50, z/3, remission,
+//! The network's input tensor (`prepare_input_label_semantic`, reference §2.1): x/50, y/50, z/3, remission,
 //! range/80, then the three normals. Empty pixels keep the −1-derived values; only normals are masked.
 
 use super::{fill_nearest, gaussian_blur_7, merge_filled, normals, Projection};
@@ -6,6 +6,20 @@ use crate::sensor::Sensor;
 
 /// Divisors of channels 0–4 (x, y, z, remission, range).
 pub const INPUT_SCALES: [f32; 5] = [50.0, 50.0, 3.0, 1.0, 80.0];
+
+/// Channels of the input with normals: x, y, z, remission, range, then the three normal components.
+pub const CHANNELS_WITH_NORMALS: usize = 8;
+/// Channels of the input without normals (x, y, z, remission, range).
+pub const CHANNELS_WITHOUT_NORMALS: usize = 5;
+
+/// Input channels fidnet builds with or without normals.
+pub fn input_channels(with_normals: bool) -> usize {
+    if with_normals {
+        CHANNELS_WITH_NORMALS
+    } else {
+        CHANNELS_WITHOUT_NORMALS
+    }
+}
 
 /// A `[C, H, W]` f32 tensor in C order (C = 8 with normals, 5 without).
 #[derive(Clone, Debug, PartialEq)]
@@ -32,7 +46,7 @@ impl InputTensor {
 pub fn build_input(proj: &Projection, sensor: &Sensor, with_normals: bool) -> InputTensor {
     let (h, w) = (proj.height, proj.width);
     let n = h * w;
-    let channels = if with_normals { 8 } else { 5 };
+    let channels = input_channels(with_normals);
     let mut data = vec![0.0f32; channels * n];
     for p in 0..n {
         let xyz = proj.xyz[p];

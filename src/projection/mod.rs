@@ -1,4 +1,4 @@
-//! CPU reference of the projection stage (`FIDNET_SPEC.md` §1–2): spherical projection with a z-buffer
+//! CPU reference of the projection stage (`docs/reference.md` §1–2): spherical projection with a z-buffer
 //! (closest point wins a pixel), hole filling, normals and the network's input tensor.
 //!
 //! Everything here follows the authors' NumPy/OpenCV code, quirks included; the GPU twins live in
@@ -9,7 +9,10 @@ mod input;
 mod normals;
 
 pub use fill::{fill_nearest, gaussian_blur_7, merge_filled, FillResult};
-pub use input::{build_input, InputTensor, INPUT_SCALES};
+pub use input::{
+    build_input, input_channels, InputTensor, CHANNELS_WITHOUT_NORMALS, CHANNELS_WITH_NORMALS,
+    INPUT_SCALES,
+};
 pub use normals::{normals, pixel_angles, reflect101};
 
 use crate::error::{Error, Result};
@@ -22,7 +25,7 @@ pub const NOT_PROJECTED: u32 = u32::MAX;
 /// Where each point's row comes from, resolved for one scan.
 #[derive(Clone, Debug, PartialEq)]
 pub enum RowSource {
-    /// The spec's spherical formula.
+    /// The reference's spherical formula (docs/reference.md §1).
     Spherical,
     /// Ring index per point; `ring0_top` says whether ring 0 is the top row.
     Ring {
@@ -202,7 +205,7 @@ pub fn column_of(x: f32, y: f32, width: usize) -> u32 {
     clamp_index((u * width as f32).floor(), width)
 }
 
-/// Row of a point from its elevation with the spec's spherical formula.
+/// Row of a point from its elevation with the reference's spherical formula.
 #[inline]
 pub fn spherical_row(z: f32, depth: f32, fov_down_abs: f32, fov: f32, height: usize) -> u32 {
     let pitch = (z / depth).asin();

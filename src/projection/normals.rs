@@ -1,4 +1,4 @@
-//! Surface normals from the filled range image (`Dataset_semanticKITTI.calculate_normal`, spec §2.3):
+//! Surface normals from the filled range image (`Dataset_semanticKITTI.calculate_normal`, reference §2.3):
 //! Prewitt derivatives (/6, `BORDER_REFLECT_101`), the Rφ·Rθ rotation, L∞ normalisation, the
 //! (n1, −n2, n0) order, masked. Computed in f64 as the reference does; the result is cast to f32.
 

@@ -2,13 +2,16 @@
 #![allow(dead_code)]
 
 use std::path::PathBuf;
+use std::process::ExitCode;
 use std::sync::OnceLock;
+
+use libtest_mimic::Trial;
 
 use fidnet::gpu::GpuContext;
 
-/// `shared/data` beside the repository (the real scans).
-pub fn shared_data() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data")
+/// `tests/data/`: the real scans the tests read (attribution and the facts asserted in its README.md).
+pub fn test_data() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data")
 }
 
 /// The bundled SemanticKITTI sample scan.
@@ -22,24 +25,95 @@ pub fn sample_labels() -> PathBuf {
 }
 
 /// One device for the whole test binary (many concurrent devices on lavapipe are unreliable and
-/// oversubscribe its threads). `None` when there is no adapter, unless `FIDNET_REQUIRE_GPU=1`, which
-/// turns a missing adapter into a failure.
+/// oversubscribe its threads), or why there is none.
+fn probe_gpu() -> &'static Result<GpuContext, String> {
+    static CTX: OnceLock<Result<GpuContext, String>> = OnceLock::new();
+    CTX.get_or_init(|| GpuContext::new(None).map_err(|e| e.to_string()))
+}
+
+fn gpu_required() -> bool {
+    std::env::var("FIDNET_REQUIRE_GPU").as_deref() == Ok("1")
+}
+
+/// The test binary's GPU context. GPU tests are registered with [`test_main!`], which reports them as
+/// ignored (skipped) when there is no adapter, so a test body only runs where this is `Some`.
 pub fn gpu() -> Option<&'static GpuContext> {
-    static CTX: OnceLock<Option<GpuContext>> = OnceLock::new();
-    CTX.get_or_init(|| match GpuContext::new(None) {
-        Ok(c) => {
-            eprintln!("GPU tests on {}", c.describe());
-            Some(c)
-        }
-        Err(e) => {
-            if std::env::var("FIDNET_REQUIRE_GPU").as_deref() == Ok("1") {
-                panic!("FIDNET_REQUIRE_GPU=1 but no GPU: {e}");
+    probe_gpu().as_ref().ok()
+}
+
+/// The harness of every test binary (`harness = false`): CPU tests always run; GPU tests run when
+/// wgpu finds an adapter, are reported as ignored with the reason when it finds none, and fail when
+/// `FIDNET_REQUIRE_GPU=1` asks for an adapter that is not there.
+pub fn run_tests(cpu: Vec<(&'static str, fn())>, gpu_tests: Vec<(&'static str, fn())>) -> ExitCode {
+    let args = libtest_mimic::Arguments::from_args();
+    quiet_headless_vulkan();
+    let gpu_state = if gpu_tests.is_empty() {
+        &Ok(()) as &Result<(), String>
+    } else {
+        static STATE: OnceLock<Result<(), String>> = OnceLock::new();
+        STATE.get_or_init(|| match probe_gpu() {
+            Ok(c) => {
+                eprintln!("GPU tests on {}", c.describe());
+                Ok(())
             }
-            eprintln!("skipping GPU test: {e}");
-            None
+            Err(e) => Err(e.clone()),
+        })
+    };
+    let skip = gpu_state.is_err() && !gpu_required();
+    if let Err(e) = gpu_state {
+        if skip {
+            eprintln!(
+                "SKIPPED {} GPU test(s), reported as ignored: no GPU adapter ({e}); \
+                 FIDNET_REQUIRE_GPU=1 turns this into a failure",
+                gpu_tests.len()
+            );
         }
-    })
-    .as_ref()
+    }
+    let mut trials: Vec<Trial> = cpu
+        .into_iter()
+        .map(|(name, f)| {
+            Trial::test(name, move || {
+                f();
+                Ok(())
+            })
+        })
+        .collect();
+    trials.extend(gpu_tests.into_iter().map(|(name, f)| {
+        Trial::test(name, move || match gpu_state {
+            Ok(()) => {
+                f();
+                Ok(())
+            }
+            Err(e) => Err(format!("no GPU adapter: {e}").into()),
+        })
+        .with_kind("gpu")
+        .with_ignored_flag(skip)
+    }));
+    libtest_mimic::run(&args, trials).exit_code()
+}
+
+/// Mesa's Vulkan drivers print an error on machines without `XDG_RUNTIME_DIR` although compute needs
+/// no display; give them a private one (single-threaded here: no test runs yet).
+fn quiet_headless_vulkan() {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        let dir = std::env::temp_dir().join(format!("fidnet-test-runtime-{}", std::process::id()));
+        if std::fs::create_dir_all(&dir).is_ok() {
+            std::env::set_var("XDG_RUNTIME_DIR", &dir);
+        }
+    }
+}
+
+/// `fn main` of a test binary: `test_main!(cpu: [a, b], gpu: [c]);` registers the named functions.
+#[macro_export]
+macro_rules! test_main {
+    (cpu: [$($c:ident),* $(,)?], gpu: [$($g:ident),* $(,)?] $(,)?) => {
+        fn main() -> std::process::ExitCode {
+            common::run_tests(
+                vec![$((stringify!($c), $c as fn())),*],
+                vec![$((stringify!($g), $g as fn())),*],
+            )
+        }
+    };
 }
 
 /// Serialises GPU tests within one binary (lavapipe uses every core; parallel tests only thrash).
