@@ -86,6 +86,41 @@ pub enum Error {
         /// The value found, with its unit.
         found: String,
     },
+    /// The network produced non-finite values (NaN or infinity) for a scan: its labels would be
+    /// meaningless, so none are written.
+    #[error("{}: the network's output has non-finite values (first non-finite stage: {stage}); no labels written", path.display())]
+    NonFinite {
+        /// The scan.
+        path: PathBuf,
+        /// The first stage (stem, layer1 … layer4, logits) whose output is not finite.
+        stage: String,
+    },
+    /// An output would be written over one of the run's inputs (a scan, ground truth, weights).
+    #[error("{}: refusing to write there: it is the {kind} {}", output.display(), input.display())]
+    OutputIsInput {
+        /// The output path asked for.
+        output: PathBuf,
+        /// What the input is (scan, ground truth, weights, input).
+        kind: String,
+        /// The input it resolves to (after following links).
+        input: PathBuf,
+    },
+    /// Several inputs of one run would write the same output file.
+    #[error("{}: {} inputs would write this output: {}; rename them or segment them separately", output.display(), inputs.len(), inputs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "))]
+    OutputCollision {
+        /// The shared output path.
+        output: PathBuf,
+        /// The inputs that map to it.
+        inputs: Vec<PathBuf>,
+    },
+    /// Some scans of a run failed (each was reported when it failed; the others were written).
+    #[error("{failed} of {total} scans failed (listed above)")]
+    BatchFailed {
+        /// Scans that failed.
+        failed: usize,
+        /// Scans in the run.
+        total: usize,
+    },
     /// An internal invariant of fidnet failed: a bug, never the user's input.
     #[error("internal error (please report): {0}")]
     Internal(String),

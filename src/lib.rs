@@ -1,5 +1,6 @@
 //! fidnet: FIDNet LiDAR semantic segmentation on wgpu (WGSL compute) with a pure-Rust CPU reference.
 #![warn(missing_docs)]
+pub mod batch;
 pub mod bench;
 pub mod classes;
 pub mod cpu;
@@ -7,6 +8,7 @@ pub mod error;
 pub mod eval;
 pub mod fsutil;
 pub mod gpu;
+pub mod limits;
 pub mod model;
 pub mod npy;
 pub mod output;

@@ -54,6 +54,15 @@ pub fn label_path(scan: &Path, out_root: &Path) -> PathBuf {
     }
 }
 
+/// A file beside `label_path` with `suffix` instead of `.label`: `NAME.label` → `NAME{suffix}`.
+pub fn sibling(label_path: &Path, suffix: &str) -> PathBuf {
+    let stem = label_path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    label_path.with_file_name(format!("{stem}{suffix}"))
+}
+
 /// Converts learning classes 0–19 to `.label` values (original ids via `learning_map_inv`, instance 0);
 /// a class above 19 is an error.
 pub fn to_original_ids(learning_labels: &[u32]) -> Result<Vec<u32>> {

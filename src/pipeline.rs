@@ -132,7 +132,8 @@ impl Pipeline {
             }
             Backend::Gpu { seg, .. } => {
                 let t = Instant::now();
-                let frame = seg.segment(scan)?;
+                // The GPU kernels read raw intensities; give them the values the CPU projects.
+                let frame = seg.segment(&scan.with_usable_intensities())?;
                 let wall = ms(t);
                 crate::projection::ensure_usable(scan, frame.projection.stats.filled_pixels)?;
                 if let Some(st) = frame.stage_times {
@@ -193,6 +194,9 @@ pub fn run_cpu(
     let input = build_input(&projection, sensor, model.net.wants_normals());
     times.push(("fill + normals".to_string(), ms(t)));
     let forward = crate::cpu::forward(model, &input, keep_stages)?;
+    if !all_finite(&forward.logits.data) {
+        return Err(non_finite(model, &input, scan));
+    }
     times.extend(forward.times.iter().cloned());
     let t = Instant::now();
     let point_labels = crate::postprocess::assign(
@@ -209,6 +213,29 @@ pub fn run_cpu(
         point_labels,
         times,
     })
+}
+
+fn all_finite(v: &[f32]) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+/// The error for a scan whose logits are not finite, naming the first stage (of the CPU reference,
+/// run again with its stage outputs kept: this is the error path only) whose output is not.
+pub fn non_finite(model: &Model, input: &InputTensor, scan: &Scan) -> crate::Error {
+    let stage = match crate::cpu::forward(model, input, true) {
+        Ok(f) => f
+            .stages
+            .iter()
+            .find(|(_, fm)| !all_finite(&fm.data))
+            .map(|(name, _)| name.clone())
+            .unwrap_or_else(|| "logits".into()),
+        Err(e) => return e,
+    };
+    let input_ok = all_finite(&input.data);
+    crate::Error::NonFinite {
+        path: scan.source.clone(),
+        stage: if input_ok { stage } else { "input".into() },
+    }
 }
 
 /// Each point takes its pixel's class (reference §6.0, no post-processing); points left out get 0.

@@ -53,9 +53,10 @@ impl KnnParams {
     /// `cutoff` finite.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::InvalidSetting(format!("KNN post-processing: {m}")));
-        if self.search == 0 || self.search.is_multiple_of(2) {
+        let max = crate::limits::MAX_KNN_SEARCH;
+        if self.search == 0 || self.search.is_multiple_of(2) || self.search > max {
             return bad(format!(
-                "search window must be odd and ≥ 1, got {}",
+                "search window must be odd and in 1..={max}, got {}",
                 self.search
             ));
         }
@@ -69,8 +70,11 @@ impl KnnParams {
         if !(self.sigma > 0.0 && self.sigma.is_finite()) {
             return bad(format!("sigma must be > 0, got {}", self.sigma));
         }
-        if !self.cutoff.is_finite() {
-            return bad(format!("cutoff must be finite, got {}", self.cutoff));
+        if !(self.cutoff.is_finite() && self.cutoff >= 0.0) {
+            return bad(format!(
+                "cutoff must be finite and ≥ 0 (0 disables it), got {}",
+                self.cutoff
+            ));
         }
         Ok(())
     }

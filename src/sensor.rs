@@ -139,21 +139,31 @@ impl Sensor {
 
     /// Checks that the settings can be projected.
     pub fn validate(&self) -> Result<()> {
-        if self.height == 0 || self.width == 0 || self.height > 4096 || self.width > 65536 {
-            return Err(Error::InvalidSetting(format!(
-                "image size {}×{} out of range (1..=4096 rows, 1..=65536 columns)",
-                self.height, self.width
-            )));
+        use crate::limits::{MAX_FOV_DEG, MAX_HEIGHT, MAX_PIXELS, MAX_REMISSION_SCALE, MAX_WIDTH};
+        let bad = |m: String| Err(Error::InvalidSetting(m));
+        let (h, w) = (self.height, self.width);
+        if h == 0 || w == 0 || h > MAX_HEIGHT || w > MAX_WIDTH || h as u64 * w as u64 > MAX_PIXELS {
+            return bad(format!(
+                "image size {h}×{w} out of range (1..={MAX_HEIGHT} rows, 1..={MAX_WIDTH} columns, \
+                 at most {MAX_PIXELS} pixels)"
+            ));
         }
-        if !(self.fov_up_deg.is_finite() && self.fov_down_deg.is_finite()) {
-            return Err(Error::InvalidSetting("field of view must be finite".into()));
+        let (up, down) = (self.fov_up_deg, self.fov_down_deg);
+        let in_range = |v: f32| v.is_finite() && v.abs() <= MAX_FOV_DEG;
+        if !(in_range(up) && in_range(down)) {
+            return bad(format!(
+                "field of view {up:+}°/{down:+}°: both edges must lie within ±{MAX_FOV_DEG}°"
+            ));
         }
-        if self.fov_up_deg.abs() + self.fov_down_deg.abs() <= 0.0 {
-            return Err(Error::InvalidSetting("field of view is empty".into()));
+        if up <= down {
+            return bad(format!(
+                "field of view: --fov-up ({up:+}°) must be above --fov-down ({down:+}°)"
+            ));
         }
-        if !self.remission_scale.is_finite() {
-            return Err(Error::InvalidSetting(
-                "remission scale must be finite".into(),
+        let scale = self.remission_scale;
+        if !(scale.is_finite() && scale > 0.0 && scale <= MAX_REMISSION_SCALE) {
+            return bad(format!(
+                "remission scale {scale} out of range (> 0, at most {MAX_REMISSION_SCALE})"
             ));
         }
         if let RowMode::BeamTable(t) = &self.rows {

@@ -394,7 +394,40 @@ impl Network {
             .filter(|(k, _)| !k.ends_with("running_mean") && !k.ends_with("running_var"))
             .map(|(_, t)| t.data.len())
             .sum();
+        b.net.check_limits(&wf.path)?;
         Ok(b.net)
+    }
+
+    /// Refuses a network the executors cannot run or fidnet cannot label with
+    /// ([`crate::limits`]): too wide, too deep, or another class count than SemanticKITTI's 20.
+    fn check_limits(&self, path: &std::path::Path) -> Result<()> {
+        use crate::limits::{MAX_CHANNELS, MAX_CONVS, MODEL_CLASSES};
+        let refuse = |msg: String| {
+            Err(Error::Weights {
+                path: path.to_path_buf(),
+                msg,
+            })
+        };
+        if let Some(t) = self.tensors.iter().find(|t| t.channels > MAX_CHANNELS) {
+            return refuse(format!(
+                "feature map '{}' has {} channels, more than fidnet runs ({MAX_CHANNELS})",
+                t.name, t.channels
+            ));
+        }
+        if self.convs.len() > MAX_CONVS {
+            return refuse(format!(
+                "{} convolutions, more than fidnet runs ({MAX_CONVS})",
+                self.convs.len()
+            ));
+        }
+        if self.classes != MODEL_CLASSES {
+            return refuse(format!(
+                "the model outputs {} classes; fidnet labels with SemanticKITTI's {MODEL_CLASSES} \
+                 (tensor 'semantic_head.semantic_output.weight')",
+                self.classes
+            ));
+        }
+        Ok(())
     }
 
     /// The logits tensor.
@@ -480,6 +513,26 @@ impl Network {
 /// Folds each layer's BatchNorm into its weight and bias (in f64, rounded once to f32):
 /// `W' = W·γ/√(var+ε)`, `b' = (b − mean)·γ/√(var+ε) + β`.
 pub fn fold_params(net: &Network, wf: &WeightFile) -> Result<Vec<ConvParams>> {
+    let params = fold_all(net, wf)?;
+    for (c, p) in net.convs.iter().zip(&params) {
+        if p.weight.iter().chain(&p.bias).any(|v| !v.is_finite()) {
+            let how = match &c.bn {
+                Some(bn) => format!("folding BatchNorm '{bn}' into it gives"),
+                None => "its weights contain".to_string(),
+            };
+            return Err(Error::Weights {
+                path: wf.path.clone(),
+                msg: format!(
+                    "convolution '{}': {how} non-finite values (NaN, infinite, or beyond f32's range)",
+                    c.name
+                ),
+            });
+        }
+    }
+    Ok(params)
+}
+
+fn fold_all(net: &Network, wf: &WeightFile) -> Result<Vec<ConvParams>> {
     net.convs
         .iter()
         .map(|c| {

@@ -1,6 +1,7 @@
 //! Weight files: safetensors with the authors' state_dict key names (`docs/reference.md` §4.2), in f32,
 //! f16, bf16 or f64. A leading `module.` (DataParallel) is stripped; `num_batches_tracked` is ignored.
 
+use crate::limits::{MAX_WEIGHT_BYTES, MAX_WEIGHT_HEADER_BYTES};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -26,10 +27,37 @@ pub struct WeightFile {
     pub tensors: BTreeMap<String, RawTensor>,
 }
 
+/// Reads the 8-byte header length of a safetensors file and checks it against the file size before
+/// the rest is read, so that a lying header is refused at once.
+fn check_header_length(path: &Path, file_len: u64) -> Result<()> {
+    let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut n = [0u8; 8];
+    std::io::Read::read_exact(&mut f, &mut n).map_err(|_| Error::Weights {
+        path: path.to_path_buf(),
+        msg: format!(
+            "not a valid safetensors file: {file_len} bytes, shorter than its 8-byte header length"
+        ),
+    })?;
+    let n = u64::from_le_bytes(n);
+    if n > MAX_WEIGHT_HEADER_BYTES || n > file_len - 8 {
+        return Err(Error::Weights {
+            path: path.to_path_buf(),
+            msg: format!(
+                "not a valid safetensors file: header length {n} bytes, but the file has {} bytes after it \
+                 (limit {MAX_WEIGHT_HEADER_BYTES})",
+                file_len - 8
+            ),
+        });
+    }
+    Ok(())
+}
+
 impl WeightFile {
     /// Reads a safetensors file.
     pub fn load(path: &Path) -> Result<WeightFile> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let len = crate::fsutil::check_input(path, MAX_WEIGHT_BYTES, "weight")?;
+        check_header_length(path, len)?;
+        let bytes = crate::fsutil::read_input(path, MAX_WEIGHT_BYTES, "weight")?;
         Self::from_bytes(&bytes, path)
     }
 

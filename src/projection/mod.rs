@@ -161,7 +161,7 @@ impl Projection {
             .collect();
         let remission = idx
             .iter()
-            .map(|&i| winner(i).map_or(-1.0, |p| p[3] * sensor.remission_scale))
+            .map(|&i| winner(i).map_or(-1.0, |p| remission_of(p[3], sensor)))
             .collect();
         let not_projected = px.iter().filter(|&&x| x == NOT_PROJECTED).count();
         let filled = idx.iter().filter(|&&i| i >= 0).count();
@@ -203,6 +203,16 @@ pub fn column_of(x: f32, y: f32, width: usize) -> u32 {
     let yaw = -y.atan2(x);
     let u = 0.5 * (yaw / std::f32::consts::PI + 1.0);
     clamp_index((u * width as f32).floor(), width)
+}
+
+/// Scaled remission of a point's raw intensity; 0 for an intensity that is no measurement
+/// ([`crate::scan::usable_intensity`]), as the GPU path gets it from [`Scan::with_usable_intensities`].
+fn remission_of(intensity: f32, sensor: &Sensor) -> f32 {
+    if crate::scan::usable_intensity(intensity) {
+        intensity * sensor.remission_scale
+    } else {
+        0.0
+    }
 }
 
 /// Row of a point from its elevation with the reference's spherical formula.
@@ -320,7 +330,7 @@ pub fn project(scan: &Scan, sensor: &Sensor) -> Result<Projection> {
             let p = scan.points[i as usize];
             range[pix] = unproj_range[i as usize];
             xyz[pix] = [p[0], p[1], p[2]];
-            remission[pix] = p[3] * sensor.remission_scale;
+            remission[pix] = remission_of(p[3], sensor);
             filled += 1;
         }
     }

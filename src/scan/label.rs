@@ -8,7 +8,7 @@ use crate::error::{Error, Result};
 /// Reads a `.label` file: one little-endian u32 per point, in point order. A size that is not a multiple
 /// of 4 bytes is an [`Error::Format`]; every error names the file.
 pub fn read_labels(path: &Path) -> Result<Vec<u32>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::fsutil::read_input(path, crate::limits::MAX_LABEL_BYTES, "label")?;
     read_labels_bytes(&bytes, path)
 }
 

@@ -26,6 +26,36 @@ pub struct Scan {
     pub source: PathBuf,
 }
 
+/// Whether an intensity is taken as a measurement (finite, |v| ≤ [`crate::limits::MAX_ABS_INTENSITY`]);
+/// the projection uses 0 for any other value, on the CPU and the GPU alike.
+pub fn usable_intensity(v: f32) -> bool {
+    v.is_finite() && v.abs() <= crate::limits::MAX_ABS_INTENSITY
+}
+
+impl Scan {
+    /// Points whose intensity is not [`usable_intensity`] (they are projected with intensity 0).
+    pub fn bad_intensities(&self) -> usize {
+        self.points
+            .iter()
+            .filter(|p| !usable_intensity(p[3]))
+            .count()
+    }
+
+    /// The scan with every unusable intensity replaced by 0 (borrowed when there is none).
+    pub fn with_usable_intensities(&self) -> std::borrow::Cow<'_, Scan> {
+        if self.bad_intensities() == 0 {
+            return std::borrow::Cow::Borrowed(self);
+        }
+        let mut s = self.clone();
+        for p in &mut s.points {
+            if !usable_intensity(p[3]) {
+                p[3] = 0.0;
+            }
+        }
+        std::borrow::Cow::Owned(s)
+    }
+}
+
 /// The file formats fidnet reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ScanFormat {
@@ -84,7 +114,7 @@ impl ScanFormat {
 pub fn read_scan(path: &Path, format: Option<ScanFormat>) -> Result<Scan> {
     // Decide the format before touching the file, so a bad name fails fast and clearly.
     let format = resolve_format(path, format)?;
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::fsutil::read_input(path, crate::limits::MAX_SCAN_BYTES, "scan")?;
     read_scan_bytes(&bytes, Some(format), path)
 }
 
@@ -103,6 +133,13 @@ pub fn read_scan_bytes(bytes: &[u8], format: Option<ScanFormat>, source: &Path) 
     };
     if scan.points.is_empty() {
         return Err(no_points(source, "the scan"));
+    }
+    if scan.points.len() > crate::limits::MAX_SCAN_POINTS {
+        return Err(Error::Limit {
+            what: format!("{}: points in the scan", source.display()),
+            limit: crate::limits::MAX_SCAN_POINTS.to_string(),
+            found: scan.points.len().to_string(),
+        });
     }
     Ok(scan)
 }

@@ -1,0 +1,371 @@
+//! The command line: every subcommand's arguments, and the conversions of closed choices to the
+//! library's types.
+
+use std::path::{Path, PathBuf};
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use fidnet::error::Result;
+use fidnet::postprocess::{KnnParams, PostProcess};
+use fidnet::scan::{read_scan, Scan, ScanFormat};
+use fidnet::sensor::{ProjectionChoice, Sensor};
+
+#[derive(Parser)]
+#[command(
+    name = "fidnet",
+    version,
+    about = "FIDNet LiDAR semantic segmentation on any GPU (wgpu) or the CPU"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Project a scan into the 8-channel range image the network reads, and report the counts.
+    Project(ProjectArgs),
+    /// Print the architecture, parameter count and dtype found in a weight file.
+    Info(InfoArgs),
+    /// Run the CPU reference and the GPU on the same input and compare them stage by stage.
+    Verify(VerifyArgs),
+    /// Segment scans: a class for every point, written as SemanticKITTI .label files.
+    Segment(SegmentArgs),
+    /// Score predictions against ground truth with the semantic-kitti-api protocol.
+    Eval(EvalArgs),
+    /// Time the whole pipeline (scan in → labels out) per stage on a GPU or the CPU reference.
+    Bench(BenchArgs),
+}
+
+#[derive(Args)]
+pub struct InfoArgs {
+    /// A safetensors weight file (or `random`).
+    pub weights: String,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+pub enum PrecisionArg {
+    F32,
+    F16,
+}
+
+impl PrecisionArg {
+    pub fn get(self) -> fidnet::gpu::conv::Precision {
+        match self {
+            PrecisionArg::F32 => fidnet::gpu::conv::Precision::F32,
+            PrecisionArg::F16 => fidnet::gpu::conv::Precision::F16,
+        }
+    }
+}
+
+#[derive(Args)]
+pub struct VerifyArgs {
+    /// The scan (default: the bundled sample).
+    pub scan: Option<PathBuf>,
+    /// A safetensors weight file, `demo` (the embedded demo model) or `random` (released shapes, seeded).
+    #[arg(long)]
+    pub weights: String,
+    /// Seed for `--weights random`.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Activation storage precision on the GPU.
+    #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
+    pub precision: PrecisionArg,
+    /// GPU adapter whose name contains this.
+    #[arg(long)]
+    pub adapter: Option<String>,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+pub enum AutoDeviceArg {
+    Auto,
+    Gpu,
+    Cpu,
+}
+
+#[derive(Args)]
+pub struct SegmentArgs {
+    /// Scans: files, folders of scans, or SemanticKITTI sequence folders (…/sequences/08).
+    #[arg(required = true)]
+    pub scans: Vec<PathBuf>,
+    /// A safetensors weight file, `demo` (the embedded demo model) or `random` (released shapes, seeded).
+    #[arg(long, default_value = fidnet::model::DEMO_NAME)]
+    pub weights: String,
+    /// Seed for `--weights random`.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// auto: a real GPU when there is one, else the CPU reference (a CPU rasteriser such as lavapipe
+    /// is used only when asked for with `gpu`).
+    #[arg(long, value_enum, default_value_t = AutoDeviceArg::Auto)]
+    pub device: AutoDeviceArg,
+    /// Activation storage precision on the GPU.
+    #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
+    pub precision: PrecisionArg,
+    /// From pixel labels to point labels.
+    #[arg(long, value_enum, default_value_t = PostArg::Nla)]
+    pub post: PostArg,
+    /// KNN neighbours (1..=search²).
+    #[arg(long, default_value_t = 5)]
+    pub knn_k: usize,
+    /// KNN search window (odd, 1..=15).
+    #[arg(long, default_value_t = 5)]
+    pub knn_search: usize,
+    /// KNN Gaussian sigma (> 0).
+    #[arg(long, default_value_t = 1.0)]
+    pub knn_sigma: f32,
+    /// KNN range cutoff in metres (≥ 0; 0 disables it).
+    #[arg(long, default_value_t = 1.0)]
+    pub knn_cutoff: f32,
+    /// Output folder: NAME.label per scan, or sequences/SS/predictions/NNNNNN.label for sequences.
+    #[arg(long, default_value = "fidnet-out")]
+    pub out: PathBuf,
+    /// Also write pictures beside each .label: NAME.png (range image by class), NAME_bev.png, and
+    /// NAME_compare.png (prediction / ground truth / disagreement) when ground truth is found.
+    #[arg(long)]
+    pub png: bool,
+    /// Also write NAME.ply, the labelled cloud coloured by class.
+    #[arg(long)]
+    pub ply: bool,
+    /// Also write the logits as .npy (float32, [20, H, W]): to FILE for a single scan, otherwise as
+    /// NAME_logits.npy beside each .label.
+    #[arg(long, value_name = "FILE", num_args = 0..=1, default_missing_value = "")]
+    pub save_logits: Option<PathBuf>,
+    /// Do not evaluate against ground truth found beside the scans.
+    #[arg(long)]
+    pub no_eval: bool,
+    /// Stop at the first scan that fails (by default a failing scan is reported and skipped, and the
+    /// run exits non-zero at the end with a summary).
+    #[arg(long)]
+    pub fail_fast: bool,
+    /// GPU adapter whose name contains this.
+    #[arg(long)]
+    pub adapter: Option<String>,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+}
+
+#[derive(Args)]
+pub struct BenchArgs {
+    /// The scan (default: the bundled sample).
+    pub scan: Option<PathBuf>,
+    /// Weights: a safetensors file, `demo` (the embedded demo model) or `random` (the released shapes, seeded).
+    #[arg(long, default_value = "random")]
+    pub weights: String,
+    /// Activation storage precision on the GPU.
+    #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
+    pub precision: PrecisionArg,
+    /// From pixel labels to point labels (KNN with its default parameters).
+    #[arg(long, value_enum, default_value_t = PostArg::Nla)]
+    pub post: PostArg,
+    /// Measured iterations (1..=100000).
+    #[arg(long, default_value_t = 20, value_parser = iterations(1))]
+    pub iters: usize,
+    /// Warm-up iterations (0..=100000).
+    #[arg(long, default_value_t = 3, value_parser = iterations(0))]
+    pub warmup: usize,
+    /// GPU adapter whose name contains this.
+    #[arg(long)]
+    pub adapter: Option<String>,
+    /// List the adapters wgpu finds and exit.
+    #[arg(long)]
+    pub list_adapters: bool,
+    /// Benchmark the CPU reference instead.
+    #[arg(long)]
+    pub cpu: bool,
+    /// Also write the report as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+}
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Ground truth: a .label file, a labels folder, a sequence folder or a dataset root.
+    #[arg(long)]
+    pub gt: PathBuf,
+    /// Predictions, in the same layout.
+    #[arg(long)]
+    pub pred: PathBuf,
+    /// The scans (for IoU by distance), in the same layout.
+    #[arg(long)]
+    pub scans: Option<PathBuf>,
+    /// Also write the report as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// Sensor settings shared by every subcommand.
+#[derive(Args, Clone)]
+pub struct SensorArgs {
+    /// Sensor preset (hdl64: SemanticKITTI's HDL-64E; sources in the library's `sensor` module).
+    #[arg(long, value_enum, default_value_t = SensorPresetArg::Hdl64)]
+    pub sensor: SensorPresetArg,
+    /// Image rows (overrides the preset).
+    #[arg(long)]
+    pub height: Option<u32>,
+    /// Image columns (overrides the preset).
+    #[arg(long)]
+    pub width: Option<u32>,
+    /// Upper edge of the vertical FOV in degrees (overrides the preset).
+    #[arg(long, allow_hyphen_values = true)]
+    pub fov_up: Option<f32>,
+    /// Lower edge of the vertical FOV in degrees, e.g. -25 (overrides the preset).
+    #[arg(long, allow_hyphen_values = true)]
+    pub fov_down: Option<f32>,
+    /// Factor bringing the file's intensity to 0..1 (overrides the preset).
+    #[arg(long)]
+    pub remission_scale: Option<f32>,
+    /// Row assignment: auto (ring indices or organized layout when present), spherical, ring.
+    #[arg(long, value_enum, default_value_t = ProjectionArg::Auto)]
+    pub projection: ProjectionArg,
+    /// Scan format, instead of guessing from the extension.
+    #[arg(long, value_enum)]
+    pub format: Option<FormatArg>,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum SensorPresetArg {
+    Hdl64,
+    Hdl32e,
+    Vlp32c,
+    #[value(name = "os1-64")]
+    Os1_64,
+}
+
+impl SensorPresetArg {
+    pub fn name(self) -> &'static str {
+        match self {
+            SensorPresetArg::Hdl64 => "hdl64",
+            SensorPresetArg::Hdl32e => "hdl32e",
+            SensorPresetArg::Vlp32c => "vlp32c",
+            SensorPresetArg::Os1_64 => "os1-64",
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum PostArg {
+    /// Nearest label assignment (the authors' default).
+    Nla,
+    /// RangeNet++ KNN vote (see the --knn-* flags of segment).
+    Knn,
+    /// Each point takes its pixel's label.
+    None,
+}
+
+impl PostArg {
+    pub fn get(self, knn: KnnParams) -> PostProcess {
+        match self {
+            PostArg::Nla => PostProcess::Nla,
+            PostArg::Knn => PostProcess::Knn(knn),
+            PostArg::None => PostProcess::None,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum FormatArg {
+    /// KITTI / SemanticKITTI: N×4 float32 (x, y, z, intensity).
+    Bin,
+    /// nuScenes .pcd.bin: N×5 float32 (x, y, z, intensity, ring).
+    Nuscenes,
+    /// PCD, ascii or binary.
+    Pcd,
+    /// PLY, ascii or binary little-endian.
+    Ply,
+}
+
+impl FormatArg {
+    pub fn get(self) -> ScanFormat {
+        match self {
+            FormatArg::Bin => ScanFormat::KittiBin,
+            FormatArg::Nuscenes => ScanFormat::NuScenesBin,
+            FormatArg::Pcd => ScanFormat::Pcd,
+            FormatArg::Ply => ScanFormat::Ply,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum ProjectionArg {
+    Auto,
+    Spherical,
+    Ring,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum DeviceArg {
+    Cpu,
+    Gpu,
+}
+
+impl SensorArgs {
+    pub fn sensor(&self) -> Result<Sensor> {
+        let mut s = Sensor::preset(self.sensor.name())?;
+        let custom = self.height.is_some() || self.fov_up.is_some() || self.fov_down.is_some();
+        if let Some(h) = self.height {
+            s.height = h;
+        }
+        if let Some(w) = self.width {
+            s.width = w;
+        }
+        if let Some(v) = self.fov_up {
+            s.fov_up_deg = v;
+        }
+        if let Some(v) = self.fov_down {
+            s.fov_down_deg = v;
+        }
+        if let Some(v) = self.remission_scale {
+            s.remission_scale = v;
+        }
+        if custom {
+            // A beam table or organized layout belongs to the preset's geometry; a custom one is spherical.
+            if let fidnet::sensor::RowMode::BeamTable(t) = &s.rows {
+                if t.len() != s.height as usize {
+                    s.rows = fidnet::sensor::RowMode::Spherical;
+                }
+            }
+            s.name = format!("{} (custom)", s.name);
+        }
+        s.projection = match self.projection {
+            ProjectionArg::Auto => ProjectionChoice::Auto,
+            ProjectionArg::Spherical => ProjectionChoice::Spherical,
+            ProjectionArg::Ring => ProjectionChoice::Ring,
+        };
+        s.validate()?;
+        Ok(s)
+    }
+
+    pub fn read(&self, path: &Path) -> Result<Scan> {
+        read_scan(path, self.format.map(FormatArg::get))
+    }
+}
+
+#[derive(Args)]
+pub struct ProjectArgs {
+    /// The scan (.bin, .pcd.bin, .pcd, .ply).
+    pub scan: PathBuf,
+    /// Write the input tensor as .npy (float32, C order, shape [C, H, W]).
+    #[arg(long)]
+    pub save_input: Option<PathBuf>,
+    /// Write a PNG of the range image.
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+    /// Where to compute it.
+    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
+    pub device: DeviceArg,
+    /// Build the 5-channel input (no normals).
+    #[arg(long)]
+    pub no_normals: bool,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+}
+
+/// A count of iterations from `min` to [`fidnet::limits::MAX_BENCH_ITERS`].
+fn iterations(min: u64) -> clap::builder::RangedU64ValueParser<usize> {
+    clap::builder::RangedU64ValueParser::<usize>::new()
+        .range(min..=fidnet::limits::MAX_BENCH_ITERS as u64)
+}

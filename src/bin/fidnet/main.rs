@@ -1,0 +1,189 @@
+//! `fidnet`: the command-line front end. Thin: parsing and printing only; the work is in the library.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use clap::Parser;
+
+use fidnet::error::{Error, Result};
+use fidnet::postprocess::KnnParams;
+use fidnet::scan::Scan;
+
+mod args;
+mod project;
+mod segment;
+mod verify;
+
+use args::*;
+
+/// The bundled sample, relative to the working directory (a checkout of the repository).
+const SAMPLE_SCAN: &str = "data/sample/000000.bin";
+
+/// The scan given, or the bundled sample when the working directory is a checkout. The binary never
+/// looks in the tree it was built from: an installed binary runs where that tree does not exist.
+fn scan_or_sample(scan: &Option<PathBuf>) -> Result<PathBuf> {
+    if let Some(p) = scan {
+        return Ok(p.clone());
+    }
+    let p = PathBuf::from(SAMPLE_SCAN);
+    if p.is_file() {
+        Ok(p)
+    } else {
+        Err(Error::InvalidSetting(format!(
+            "no scan given and the bundled sample ({SAMPLE_SCAN}) is not under the working directory; \
+             name a scan"
+        )))
+    }
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+fn warn_bad_intensities(scan: &Scan) {
+    let bad = scan.bad_intensities();
+    if bad > 0 {
+        eprintln!(
+            "warning: {}: {bad} of {} points have a non-finite or out-of-range intensity (|v| > {:e}); \
+             they are projected with intensity 0",
+            scan.source.display(),
+            scan.points.len(),
+            fidnet::limits::MAX_ABS_INTENSITY
+        );
+    }
+}
+
+fn warn_not_projected(path: &Path, stats: &fidnet::projection::ProjectionStats) {
+    if stats.not_projected > 0 {
+        eprintln!(
+            "warning: {}: {} of {} points left out of the image (NaN/infinite coordinates, at the origin, \
+             or ring outside the image); they get label 0",
+            path.display(),
+            stats.not_projected,
+            stats.points
+        );
+    }
+}
+
+fn cmd_info(a: &InfoArgs) -> Result<()> {
+    let m = fidnet::model::Model::load_spec(&a.weights, 0)?;
+    println!("weights     {}", a.weights);
+    println!("dtype       {}", m.dtype);
+    println!("parameters  {} trainable", m.net.trainable_params);
+    println!("network     {}", m.net.summary());
+    let macs = m.net.macs(64, 2048);
+    println!(
+        "cost        {:.1} GMAC ({:.1} GFLOP) per 64×2048 frame",
+        macs as f64 / 1e9,
+        2.0 * macs as f64 / 1e9
+    );
+    Ok(())
+}
+
+fn cmd_bench(a: &BenchArgs) -> Result<()> {
+    if a.list_adapters {
+        for i in fidnet::gpu::list_adapters() {
+            println!(
+                "{} ({:?}, {:?}, driver {} {})",
+                i.name, i.device_type, i.backend, i.driver, i.driver_info
+            );
+        }
+        return Ok(());
+    }
+    let sensor = a.sensor.sensor()?;
+    let post = a.post.get(KnnParams::default());
+    let scan_path = scan_or_sample(&a.scan)?;
+    if let Some(json) = &a.json {
+        let weights = PathBuf::from(&a.weights);
+        fidnet::batch::check_single_output(json, &[scan_path.clone(), weights])?;
+    }
+    let scan = a.sensor.read(&scan_path)?;
+    let model = fidnet::model::Model::load_spec(&a.weights, 0)?;
+    let report = if a.cpu {
+        fidnet::bench::bench_cpu(&model, &sensor, &scan, post, a.iters, a.warmup)?
+    } else {
+        let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
+        let opts = fidnet::gpu::segmenter::SegmenterOptions {
+            precision: a.precision.get(),
+            post,
+            capacity: scan.points.len().max(1) as u32,
+        };
+        fidnet::bench::bench_gpu(&ctx, &model, &sensor, &scan, &opts, a.iters, a.warmup)?
+    };
+    println!("scan       {} · weights {}", scan_path.display(), a.weights);
+    print!("{}", report.table());
+    if let Some(path) = &a.json {
+        fidnet::fsutil::write_atomic(path, report.to_json().as_bytes())?;
+        println!("wrote      {}", path.display());
+    }
+    Ok(())
+}
+
+fn cmd_eval(a: &EvalArgs) -> Result<()> {
+    if let Some(json) = &a.json {
+        let inputs: Vec<PathBuf> = [Some(&a.gt), Some(&a.pred), a.scans.as_ref()]
+            .into_iter()
+            .flatten()
+            .cloned()
+            .collect();
+        fidnet::batch::check_single_output(json, &inputs)?;
+    }
+    let report = fidnet::eval::evaluate(&a.gt, &a.pred, a.scans.as_deref())?;
+    print!("{}", report.table());
+    if let Some(path) = &a.json {
+        fidnet::fsutil::write_atomic(path, report.to_json().as_bytes())?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// Mesa's Vulkan drivers print "error: XDG_RUNTIME_DIR is invalid or not set" on headless machines
+/// although compute needs no display; give them a private runtime directory when there is none, so
+/// that fidnet's own errors are the only ones a user sees.
+fn quiet_headless_vulkan() -> Option<PathBuf> {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_some() {
+        return None;
+    }
+    let dir = std::env::temp_dir().join(format!("fidnet-runtime-{}", std::process::id()));
+    if std::fs::create_dir_all(&dir).is_ok() {
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let _ = std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700));
+        }
+        // Single-threaded here: no other thread reads the environment yet.
+        std::env::set_var("XDG_RUNTIME_DIR", &dir);
+        return Some(dir);
+    }
+    None
+}
+
+fn main() -> ExitCode {
+    // Parse first: --help and usage errors exit here, before anything is created.
+    let cli = Cli::parse();
+    let runtime_dir = quiet_headless_vulkan();
+    let code = run(cli);
+    if let Some(dir) = runtime_dir {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+    code
+}
+
+fn run(cli: Cli) -> ExitCode {
+    let result = match &cli.command {
+        Command::Project(a) => project::cmd_project(a),
+        Command::Info(a) => cmd_info(a),
+        Command::Verify(a) => verify::cmd_verify(a),
+        Command::Segment(a) => segment::cmd_segment(a),
+        Command::Eval(a) => cmd_eval(a),
+        Command::Bench(a) => cmd_bench(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

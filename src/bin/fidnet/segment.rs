@@ -1,0 +1,370 @@
+//! `fidnet segment`: a class for every point of every scan, written as `.label` files. The outputs
+//! of the whole run are planned and checked first (no output over an input, no two scans writing one
+//! file); then a scan that fails is reported and skipped, and the run ends non-zero with a summary
+//! (`--fail-fast` stops at the first failure instead).
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use fidnet::batch::{OutputKinds, ScanJob};
+use fidnet::classes::{NAMES, NUM_CLASSES};
+use fidnet::error::{Error, Result};
+use fidnet::eval::Confusion;
+use fidnet::output::sibling;
+use fidnet::pipeline::{Pipeline, Segmentation};
+use fidnet::postprocess::{KnnParams, PostProcess};
+use fidnet::scan::Scan;
+use fidnet::sensor::Sensor;
+
+use crate::args::{AutoDeviceArg, SegmentArgs};
+use crate::{ms, warn_bad_intensities, warn_not_projected};
+
+pub fn cmd_segment(a: &SegmentArgs) -> Result<()> {
+    let sensor = a.sensor.sensor()?;
+    let post = post_from(a)?;
+    let mut scans = vec![];
+    for s in &a.scans {
+        scans.extend(fidnet::output::list_scans(s)?);
+    }
+    let kinds = output_kinds(a);
+    let jobs = fidnet::batch::plan(&scans, &a.out, &kinds, &weight_files(&a.weights))?;
+    remove_stale_temps(&jobs);
+    let model = fidnet::model::Model::load_spec(&a.weights, a.seed)?;
+    let pipe = open_pipeline(model, sensor, post, a, capacity(&scans))?;
+    print_header(&pipe, a);
+    let mut run = Run::new(jobs.len());
+    for (i, job) in jobs.iter().enumerate() {
+        let t = Instant::now();
+        match segment_one(&pipe, a, &kinds, job, run.total == 1) {
+            Ok(done) => run.add(done),
+            Err(e) if run.total == 1 || a.fail_fast => return Err(e),
+            Err(e) => {
+                eprintln!("error: {e}");
+                run.failed.push(job.scan.clone());
+            }
+        }
+        run.progress(i, job, ms(t));
+    }
+    run.finish()
+}
+
+fn output_kinds(a: &SegmentArgs) -> OutputKinds {
+    OutputKinds {
+        pictures: a.png,
+        ply: a.ply,
+        logits: a
+            .save_logits
+            .as_ref()
+            .map(|p| (!p.as_os_str().is_empty()).then(|| p.clone())),
+    }
+}
+
+/// The weight file the run reads (none for the embedded `demo` and for `random`).
+fn weight_files(weights: &str) -> Vec<PathBuf> {
+    match weights {
+        fidnet::model::DEMO_NAME | "random" => vec![],
+        w => vec![PathBuf::from(w)],
+    }
+}
+
+/// Removes what interrupted runs of fidnet left in the output folders (its own temporary files).
+fn remove_stale_temps(jobs: &[ScanJob]) {
+    let mut dirs: Vec<&Path> = jobs.iter().filter_map(|j| j.label.parent()).collect();
+    dirs.sort();
+    dirs.dedup();
+    let removed: usize = dirs
+        .iter()
+        .map(|d| fidnet::fsutil::remove_stale_temps(d))
+        .sum();
+    if removed > 0 {
+        eprintln!("note: removed {removed} temporary file(s) left by an interrupted run");
+    }
+}
+
+/// GPU buffer capacity: the largest scan by file size (12 bytes a point is the densest format),
+/// at least 200,000 points, at most the scan limit.
+fn capacity(scans: &[PathBuf]) -> u32 {
+    scans
+        .iter()
+        .filter_map(|p| std::fs::metadata(p).ok())
+        .map(|m| m.len() / 12 + 1)
+        .max()
+        .unwrap_or(0)
+        .clamp(200_000, fidnet::limits::MAX_SCAN_POINTS as u64) as u32
+}
+
+fn print_header(pipe: &Pipeline, a: &SegmentArgs) {
+    match pipe.gpu_context() {
+        Some(ctx) => println!("device     GPU: {}", ctx.describe()),
+        None => println!("device     CPU reference"),
+    }
+    println!(
+        "model      {} ({} parameters, {}), post-processing {}",
+        a.weights,
+        pipe.model().net.trainable_params,
+        pipe.model().dtype,
+        pipe.post()
+    );
+}
+
+fn open_pipeline(
+    model: fidnet::model::Model,
+    sensor: Sensor,
+    post: PostProcess,
+    a: &SegmentArgs,
+    capacity: u32,
+) -> Result<Pipeline> {
+    let gpu = |ctx: &fidnet::gpu::GpuContext, model, sensor| {
+        Pipeline::gpu(ctx, model, sensor, post, a.precision.get(), capacity)
+    };
+    match a.device {
+        AutoDeviceArg::Cpu => Pipeline::cpu(model, sensor, post),
+        AutoDeviceArg::Gpu => gpu(
+            &fidnet::gpu::GpuContext::new(a.adapter.as_deref())?,
+            model,
+            sensor,
+        ),
+        AutoDeviceArg::Auto => match fidnet::gpu::GpuContext::new(a.adapter.as_deref()) {
+            Ok(ctx) if !ctx.is_cpu_adapter() => gpu(&ctx, model, sensor),
+            _ => Pipeline::cpu(model, sensor, post),
+        },
+    }
+}
+
+fn post_from(a: &SegmentArgs) -> Result<PostProcess> {
+    let p = a.post.get(KnnParams {
+        k: a.knn_k,
+        search: a.knn_search,
+        sigma: a.knn_sigma,
+        cutoff: a.knn_cutoff,
+    });
+    p.validate()?;
+    Ok(p)
+}
+
+/// What one scan contributed to the run.
+struct ScanDone {
+    counts: [usize; NUM_CLASSES],
+    /// Ground truth and prediction (original ids), when ground truth was found.
+    eval: Option<(Vec<u32>, Vec<u32>)>,
+}
+
+/// Reads, segments and writes one scan. Nothing is written unless the scan and its ground truth are
+/// usable; each output is written atomically.
+fn segment_one(
+    pipe: &Pipeline,
+    a: &SegmentArgs,
+    kinds: &OutputKinds,
+    job: &ScanJob,
+    single: bool,
+) -> Result<ScanDone> {
+    let t = Instant::now();
+    let scan = a.sensor.read(&job.scan)?;
+    let t_read = ms(t);
+    warn_bad_intensities(&scan);
+    let seg = pipe.segment(&scan, kinds.logits.is_some())?;
+    warn_not_projected(&job.scan, &seg.projection.stats);
+    let gt = match (&job.gt, a.no_eval) {
+        (Some(g), false) => Some(read_gt(g, &scan)?),
+        _ => None,
+    };
+    fidnet::output::write_predictions(&job.label, &seg.point_labels)?;
+    if kinds.pictures {
+        write_pictures(&job.label, &scan, &seg, gt.as_deref())?;
+    }
+    if kinds.ply {
+        fidnet::viz::write_ply(
+            &sibling(&job.label, ".ply"),
+            &scan.points,
+            &seg.point_labels,
+        )?;
+    }
+    if let (Some(l), Some(path)) = (&seg.logits, &job.logits) {
+        fidnet::npy::write_f32(path, &[l.channels, l.height, l.width], &l.data)?;
+    }
+    let counts = class_counts(&seg.point_labels);
+    if single {
+        print_single(job, &scan, &seg, &counts, t_read, ms(t));
+    }
+    let eval = match gt {
+        Some(raw) => Some((raw, fidnet::output::to_original_ids(&seg.point_labels)?)),
+        None => None,
+    };
+    Ok(ScanDone { counts, eval })
+}
+
+fn read_gt(path: &Path, scan: &Scan) -> Result<Vec<u32>> {
+    let raw = fidnet::scan::read_labels(path)?;
+    if raw.len() != scan.points.len() {
+        return Err(Error::format(
+            path,
+            format!(
+                "has {} labels but {} has {} points",
+                raw.len(),
+                scan.source.display(),
+                scan.points.len()
+            ),
+        ));
+    }
+    Ok(raw)
+}
+
+fn class_counts(labels: &[u32]) -> [usize; NUM_CLASSES] {
+    let mut counts = [0usize; NUM_CLASSES];
+    for &l in labels {
+        if let Some(c) = counts.get_mut(l as usize) {
+            *c += 1;
+        }
+    }
+    counts
+}
+
+/// NAME.png (range image by class), NAME_bev.png, and NAME_compare.png when there is ground truth.
+fn write_pictures(label: &Path, scan: &Scan, seg: &Segmentation, gt: Option<&[u32]>) -> Result<()> {
+    let p = &seg.projection;
+    let (h, w) = (p.height, p.width);
+    let rs = fidnet::viz::row_scale_for(h);
+    let filled: Vec<bool> = p.range.iter().map(|&r| r > 0.0).collect();
+    let img = fidnet::viz::label_image_rgb(&seg.pixel_labels, &filled, h, w, rs);
+    fidnet::viz::write_png_rgb(&sibling(label, ".png"), w, h * rs, &img)?;
+    let bev = fidnet::viz::bev_rgb(&scan.points, &seg.point_labels, 800, 100.0);
+    fidnet::viz::write_png_rgb(&sibling(label, "_bev.png"), 800, 800, &bev)?;
+    if let Some(raw) = gt {
+        let gt_learning: Vec<u32> = raw
+            .iter()
+            .map(|&v| fidnet::eval::learning_class(v))
+            .collect();
+        let gt_img = fidnet::viz::labels_to_image(&gt_learning, &p.idx);
+        let pred_img = fidnet::viz::labels_to_image(&seg.point_labels, &p.idx);
+        let (rgb, cw, ch) = fidnet::viz::comparison_rgb(&pred_img, &gt_img, &filled, h, w, rs);
+        fidnet::viz::write_png_rgb(&sibling(label, "_compare.png"), cw, ch, &rgb)?;
+    }
+    Ok(())
+}
+
+fn print_counts(counts: &[usize]) {
+    for (c, n) in counts.iter().enumerate().filter(|(_, n)| **n > 0) {
+        println!("           {:>2} {:<14} {n}", c, NAMES[c]);
+    }
+}
+
+fn print_single(
+    job: &ScanJob,
+    scan: &Scan,
+    seg: &Segmentation,
+    counts: &[usize],
+    t_read: f64,
+    total: f64,
+) {
+    let st = &seg.projection.stats;
+    println!(
+        "scan       {} ({} points, {} filled pixels, {} share a pixel)",
+        job.scan.display(),
+        scan.points.len(),
+        st.filled_pixels,
+        st.shared
+    );
+    println!("wrote      {}", job.label.display());
+    if let Some(l) = &job.logits {
+        println!(
+            "wrote      {} (float32 logits [classes, H, W])",
+            l.display()
+        );
+    }
+    println!("classes    points per predicted class:");
+    print_counts(counts);
+    println!("time       read {t_read:.2} ms");
+    for (name, t) in &seg.times {
+        println!("           {name} {t:.2} ms");
+    }
+    println!("           total {total:.2} ms");
+}
+
+/// The run's totals, its progress line and its closing summary.
+struct Run {
+    total: usize,
+    done: usize,
+    failed: Vec<PathBuf>,
+    class_totals: [usize; NUM_CLASSES],
+    confusion: Confusion,
+    evaluated: usize,
+    progress_line: bool,
+    started: Instant,
+}
+
+impl Run {
+    fn new(total: usize) -> Run {
+        Run {
+            total,
+            done: 0,
+            failed: vec![],
+            class_totals: [0; NUM_CLASSES],
+            confusion: Confusion::new(),
+            evaluated: 0,
+            progress_line: total > 1 && std::io::stderr().is_terminal(),
+            started: Instant::now(),
+        }
+    }
+
+    fn add(&mut self, d: ScanDone) {
+        self.done += 1;
+        for (t, c) in self.class_totals.iter_mut().zip(d.counts) {
+            *t += c;
+        }
+        if let Some((gt, pred)) = d.eval {
+            // Sizes were checked when the ground truth was read.
+            if self.confusion.add(&gt, &pred).is_ok() {
+                self.evaluated += 1;
+            }
+        }
+    }
+
+    fn progress(&self, i: usize, job: &ScanJob, total_ms: f64) {
+        if self.total == 1 {
+            return;
+        }
+        let (n, scan) = (i + 1, job.scan.display());
+        if self.progress_line {
+            eprint!("\r[{n}/{}] {scan} {total_ms:.0} ms   ", self.total);
+        } else {
+            println!(
+                "[{n}/{}] {scan} → {} ({total_ms:.0} ms)",
+                self.total,
+                job.label.display()
+            );
+        }
+    }
+
+    fn finish(self) -> Result<()> {
+        if self.progress_line {
+            eprintln!();
+        }
+        if self.total > 1 {
+            let secs = self.started.elapsed().as_secs_f64();
+            println!(
+                "{} of {} scans in {secs:.1} s; points per class:",
+                self.done, self.total
+            );
+            print_counts(&self.class_totals);
+        }
+        if self.evaluated > 0 {
+            println!(
+                "evaluation against the ground truth beside {} scan(s) (semantic-kitti-api protocol):",
+                self.evaluated
+            );
+            print!("{}", self.confusion.table());
+        }
+        if self.failed.is_empty() {
+            return Ok(());
+        }
+        eprintln!("{} of {} scans failed:", self.failed.len(), self.total);
+        for f in &self.failed {
+            eprintln!("  {}", f.display());
+        }
+        Err(Error::BatchFailed {
+            failed: self.failed.len(),
+            total: self.total,
+        })
+    }
+}

@@ -1,0 +1,42 @@
+//! Every resource limit fidnet enforces on what a user's file or flag can ask for, in one place, so
+//! that the README and `--help` can state them and a hostile input meets a clear error instead of
+//! an unbounded allocation, a hang or a silent wrong result.
+//!
+//! The bounds derive from what the executors can run: a scan's points must fit one GPU storage
+//! binding (16 bytes a point within WebGPU's default 128 MiB), and a model's widest activation
+//! must fit the CPU reference's memory at 64×2048 (2048 channels × 131,072 pixels × 4 bytes = 1 GiB).
+
+/// Largest scan file read (bytes): PCD ascii at ~60 bytes a point for [`MAX_SCAN_POINTS`].
+pub const MAX_SCAN_BYTES: u64 = 256 << 20;
+/// Most points in one scan (a 128-beam sensor gives ~260,000 a sweep).
+pub const MAX_SCAN_POINTS: usize = 4_000_000;
+/// Largest `.label` file read: one u32 per point.
+pub const MAX_LABEL_BYTES: u64 = 4 * MAX_SCAN_POINTS as u64;
+/// Largest weight file read (the released model is 24 MB in f32).
+pub const MAX_WEIGHT_BYTES: u64 = 1 << 30;
+/// Largest safetensors JSON header (the format's own limit is 100 MB).
+pub const MAX_WEIGHT_HEADER_BYTES: u64 = 100_000_000;
+/// Widest feature map of a model, in channels (the released model's widest is 1024, its FID
+/// concatenation).
+pub const MAX_CHANNELS: usize = 2048;
+/// Most convolutions in a model (the released model has 57).
+pub const MAX_CONVS: usize = 512;
+/// Classes a model must output: fidnet writes SemanticKITTI labels through the 20-class learning map.
+pub const MODEL_CLASSES: usize = crate::classes::NUM_CLASSES;
+/// Largest |intensity| taken as a measurement; larger or non-finite values are replaced by 0 and
+/// counted in a warning (16-bit intensity sensors report at most 65,535).
+pub const MAX_ABS_INTENSITY: f32 = 1e6;
+/// Image rows and columns accepted for the range image.
+pub const MAX_HEIGHT: u32 = 1024;
+/// See [`MAX_HEIGHT`].
+pub const MAX_WIDTH: u32 = 16384;
+/// Most pixels of the range image (e.g. 128×16384, 16 times a 64×2048 frame).
+pub const MAX_PIXELS: u64 = 1 << 21;
+/// Vertical field-of-view edges must lie in ±[`MAX_FOV_DEG`] degrees.
+pub const MAX_FOV_DEG: f32 = 90.0;
+/// Largest KNN search window (odd; RangeNet++ uses 5 and its GPU cost grows with its square).
+pub const MAX_KNN_SEARCH: usize = 15;
+/// Largest remission scale (a file's intensities are multiplied by it).
+pub const MAX_REMISSION_SCALE: f32 = 1e6;
+/// Most measured iterations of `fidnet bench`.
+pub const MAX_BENCH_ITERS: usize = 100_000;
