@@ -1,4 +1,4 @@
-//! Where predictions go and how they are written (`FIDNET_SPEC.md` §5): one `.label` per scan, one
+//! Where predictions go and how they are written (`docs/reference.md` §5): one `.label` per scan, one
 //! little-endian u32 per input point in original order, `(instance << 16) | original_id` with instance
 //! 0. Scans of a SemanticKITTI sequence (`…/sequences/SS/velodyne/NNNNNN.bin`) get
 //! `OUT/sequences/SS/predictions/NNNNNN.label`, the layout the official `evaluate_semantics.py` reads.
@@ -52,6 +52,15 @@ pub fn label_path(scan: &Path, out_root: &Path) -> PathBuf {
             .join(file),
         None => out_root.join(file),
     }
+}
+
+/// A file beside `label_path` with `suffix` instead of `.label`: `NAME.label` → `NAME{suffix}`.
+pub fn sibling(label_path: &Path, suffix: &str) -> PathBuf {
+    let stem = label_path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    label_path.with_file_name(format!("{stem}{suffix}"))
 }
 
 /// Converts learning classes 0–19 to `.label` values (original ids via `learning_map_inv`, instance 0);

@@ -3,14 +3,14 @@
 
 use std::time::Instant;
 
-use crate::cpu::FeatureMap;
-use crate::error::{Error, Result};
+use crate::cpu::{CpuForward, FeatureMap};
+use crate::error::Result;
 use crate::gpu::conv::Precision;
 use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
 use crate::gpu::GpuContext;
 use crate::model::Model;
 use crate::postprocess::{PostInput, PostProcess};
-use crate::projection::{build_input, project, Projection, NOT_PROJECTED};
+use crate::projection::{build_input, project, InputTensor, Projection, NOT_PROJECTED};
 use crate::scan::Scan;
 use crate::sensor::Sensor;
 
@@ -121,40 +121,19 @@ impl Pipeline {
         let mut times = vec![];
         match &self.backend {
             Backend::Cpu => {
-                let t = Instant::now();
-                let projection = project(scan, &self.sensor)?;
-                times.push(("projection".to_string(), ms(t)));
-                let t = Instant::now();
-                let input = build_input(&projection, &self.sensor, self.model.net.in_channels == 8);
-                times.push(("fill + normals".to_string(), ms(t)));
-                if input.channels != self.model.net.in_channels {
-                    return Err(Error::InvalidSetting(format!(
-                        "the model takes {} input channels; fidnet builds 8 (with normals) or 5",
-                        self.model.net.in_channels
-                    )));
-                }
-                let t = Instant::now();
-                let out = crate::cpu::forward(&self.model, &input, false)?;
-                times.push(("network + argmax".to_string(), ms(t)));
-                let t = Instant::now();
-                let point_labels = crate::postprocess::assign(
-                    &self.post,
-                    &PostInput::from(&projection),
-                    &out.labels,
-                    self.model.net.classes,
-                );
-                times.push((format!("post-processing ({})", self.post), ms(t)));
+                let frame = run_cpu(&self.model, &self.sensor, &self.post, scan, false)?;
                 Ok(Segmentation {
-                    projection,
-                    pixel_labels: out.labels,
-                    point_labels,
-                    logits: want_logits.then_some(out.logits),
-                    times,
+                    projection: frame.projection,
+                    pixel_labels: frame.forward.labels,
+                    point_labels: frame.point_labels,
+                    logits: want_logits.then_some(frame.forward.logits),
+                    times: frame.times,
                 })
             }
             Backend::Gpu { seg, .. } => {
                 let t = Instant::now();
-                let frame = seg.segment(scan)?;
+                // The GPU kernels read raw intensities; give them the values the CPU projects.
+                let frame = seg.segment(&scan.with_usable_intensities())?;
                 let wall = ms(t);
                 crate::projection::ensure_usable(scan, frame.projection.stats.filled_pixels)?;
                 if let Some(st) = frame.stage_times {
@@ -183,7 +162,83 @@ impl Pipeline {
     }
 }
 
-/// Each point takes its pixel's class (spec §6.0, no post-processing); points left out get 0.
+/// Everything the CPU path computes for one scan.
+#[derive(Clone, Debug)]
+pub struct CpuFrame {
+    /// The projection.
+    pub projection: Projection,
+    /// The network input built from it.
+    pub input: InputTensor,
+    /// The network's output (logits, pixel labels, per-stage times, stage outputs when kept).
+    pub forward: CpuForward,
+    /// Learning class per input point after post-processing.
+    pub point_labels: Vec<u32>,
+    /// (stage, milliseconds): projection, fill + normals, the network's stages, post-processing.
+    pub times: Vec<(String, f64)>,
+}
+
+/// The one CPU orchestration (used by `segment`, `bench --cpu` and `verify`): projection → input
+/// tensor → network → post-processing, each stage timed. `keep_stages` keeps the stage outputs.
+pub fn run_cpu(
+    model: &Model,
+    sensor: &Sensor,
+    post: &PostProcess,
+    scan: &Scan,
+    keep_stages: bool,
+) -> Result<CpuFrame> {
+    let mut times = vec![];
+    let t = Instant::now();
+    let projection = project(scan, sensor)?;
+    times.push(("projection".to_string(), ms(t)));
+    let t = Instant::now();
+    let input = build_input(&projection, sensor, model.net.wants_normals());
+    times.push(("fill + normals".to_string(), ms(t)));
+    let forward = crate::cpu::forward(model, &input, keep_stages)?;
+    if !all_finite(&forward.logits.data) {
+        return Err(non_finite(model, &input, scan));
+    }
+    times.extend(forward.times.iter().cloned());
+    let t = Instant::now();
+    let point_labels = crate::postprocess::assign(
+        post,
+        &PostInput::from(&projection),
+        &forward.labels,
+        model.net.classes,
+    );
+    times.push((format!("post-processing ({post})"), ms(t)));
+    Ok(CpuFrame {
+        projection,
+        input,
+        forward,
+        point_labels,
+        times,
+    })
+}
+
+fn all_finite(v: &[f32]) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+/// The error for a scan whose logits are not finite, naming the first stage (of the CPU reference,
+/// run again with its stage outputs kept: this is the error path only) whose output is not.
+pub fn non_finite(model: &Model, input: &InputTensor, scan: &Scan) -> crate::Error {
+    let stage = match crate::cpu::forward(model, input, true) {
+        Ok(f) => f
+            .stages
+            .iter()
+            .find(|(_, fm)| !all_finite(&fm.data))
+            .map(|(name, _)| name.clone())
+            .unwrap_or_else(|| "logits".into()),
+        Err(e) => return e,
+    };
+    let input_ok = all_finite(&input.data);
+    crate::Error::NonFinite {
+        path: scan.source.clone(),
+        stage: if input_ok { stage } else { "input".into() },
+    }
+}
+
+/// Each point takes its pixel's class (reference §6.0, no post-processing); points left out get 0.
 pub fn point_labels_from_pixels(p: &Projection, pixel_labels: &[u32]) -> Vec<u32> {
     p.px.iter()
         .zip(&p.py)
