@@ -20,6 +20,8 @@ from ._errors import (
     GpuUnavailableError as GpuUnavailableError,
     InternalError as InternalError,
     LimitError as LimitError,
+    NonFiniteError as NonFiniteError,
+    OutputError as OutputError,
     ScanError as ScanError,
     SettingError as SettingError,
     ShapeError as ShapeError,

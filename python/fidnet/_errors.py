@@ -41,6 +41,16 @@ class LimitError(Error, ValueError):
     """A resource limit of fidnet's own (file size, model width, flag range) was exceeded."""
 
 
+class NonFiniteError(Error, ValueError):
+    """The network's output has non-finite values for a scan (the message names the first stage); no
+    labels are returned or written."""
+
+
+class OutputError(Error, ValueError):
+    """A run's outputs were refused before any work: an output would replace an input (a scan, its
+    ground truth, the weights), or two scans would write the same file."""
+
+
 class GpuError(Error, RuntimeError):
     """A GPU operation failed (device lost, validation error, out of memory)."""
 
@@ -62,6 +72,8 @@ __all__ = [
     "SettingError",
     "ShapeError",
     "LimitError",
+    "NonFiniteError",
+    "OutputError",
     "GpuError",
     "GpuUnavailableError",
     "InternalError",

@@ -2,7 +2,7 @@
 
 import os
 from pathlib import Path
-from typing import Any, Optional, Tuple, Union
+from typing import Any, List, Optional, Tuple, Union
 
 from . import Segmenter
 
@@ -12,6 +12,8 @@ def _label_one(
     """Reads (or parses ``data``), segments and writes the ``.label`` of one scan as ``fidnet segment
     --out OUT`` does; returns (label path, points)."""
 
+def _plan(scans: List[str], out: str, weights: Optional[str] = None) -> List[Path]: ...
+def _remove_stale_temps(dirs: List[str]) -> int: ...
 def _evaluate_paths(gt: str, pred: str, scans: Optional[str] = None) -> Tuple[str, str]: ...
 def _evaluate_arrays(gt: Any, pred: Any) -> Tuple[str, str]: ...
 def __getattr__(name: str) -> Any: ...

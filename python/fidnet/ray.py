@@ -33,7 +33,6 @@ import argparse
 import dataclasses
 import json
 import os
-import re
 import sys
 import time
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Union
@@ -43,10 +42,6 @@ import numpy as np
 import fidnet
 
 PathOrUri = Union[str, "os.PathLike[str]"]
-
-#: Names of the temporary files fidnet's atomic writes use: ``.NAME.label.PID.tmp``.
-_TMP_LABEL = re.compile(r"^\..+\.label\.\d+\.tmp$")
-
 
 @dataclasses.dataclass
 class Failure:
@@ -79,7 +74,7 @@ class Summary:
     actor_pids: List[int]
     """Process ids of the actors that labelled scans (a restarted actor shows up with a new one)."""
     removed_temporaries: int = 0
-    """Temporary files left by killed actors and removed."""
+    """Temporary files of interrupted writes (e.g. by a killed actor) found and removed."""
 
     @property
     def scans_per_second(self) -> float:
@@ -201,23 +196,6 @@ class _LabelActor:
         }
 
 
-def _remove_temporaries(dirs: Iterable[str]) -> int:
-    removed = 0
-    for d in set(dirs):
-        try:
-            names = os.listdir(d)
-        except OSError:
-            continue
-        for n in names:
-            if _TMP_LABEL.match(n):
-                try:
-                    os.remove(os.path.join(d, n))
-                    removed += 1
-                except OSError:
-                    pass
-    return removed
-
-
 def label_dataset(
     inputs: Union[PathOrUri, Iterable[PathOrUri]],
     output: PathOrUri,
@@ -247,7 +225,9 @@ def label_dataset(
 
     Uses the running Ray cluster (``ray.init`` is called with no arguments when none is). Settings are
     checked on the driver first, so a bad sensor or weight file raises its :class:`fidnet.Error` before
-    any actor starts. Returns a :class:`Summary`; failed scans are in ``Summary.failures``.
+    any actor starts, and the outputs are planned as ``fidnet segment`` plans them (:class:`fidnet.OutputError`
+when one would replace an input or two scans would write the same file). Returns a :class:`Summary`;
+failed scans are in ``Summary.failures``.
     """
     import ray
 
@@ -262,6 +242,10 @@ def label_dataset(
 
     t0 = time.perf_counter()
     scans = list_inputs(inputs)
+    # As `fidnet segment`: every output planned before any work (no output over an input, no two
+    # scans writing one file), and temporaries of interrupted runs removed.
+    label_dirs = sorted({os.path.dirname(os.fspath(p)) for p in fidnet._fidnet._plan(scans, output, weights)})
+    removed = fidnet._fidnet._remove_stale_temps(label_dirs)
     if not ray.is_initialized():
         ray.init()
     resources = ray.cluster_resources()
@@ -307,8 +291,8 @@ def label_dataset(
         pid = int(r["pid"])
         if pid not in pids:
             pids.append(pid)
-    dirs = {os.path.dirname(os.fspath(fidnet.label_path(s, output))) for s in scans}
-    removed = _remove_temporaries(dirs)
+    # A killed actor may have left the temporary file of the write it was in.
+    removed += fidnet._fidnet._remove_stale_temps(label_dirs)
     return Summary(
         scans=len(scans),
         labelled=len(labels),

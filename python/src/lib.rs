@@ -14,6 +14,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyType};
 
+use fidnet::batch::OutputKinds;
 use fidnet::error::Error;
 use fidnet::gpu::conv::Precision;
 use fidnet::gpu::GpuContext;
@@ -22,8 +23,6 @@ use fidnet::pipeline::Pipeline;
 use fidnet::postprocess::{KnnParams, PostProcess};
 use fidnet::scan::{Scan, ScanFormat};
 use fidnet::sensor::{ProjectionChoice, RowMode, Sensor, PRESET_NAMES};
-
-mod demo;
 
 // ---------------------------------------------------------------------------------------------
 // Errors
@@ -41,6 +40,8 @@ fn error_class(e: &Error) -> &'static str {
         Error::Gpu(_) | Error::Wgpu { .. } => "GpuError",
         Error::ShapeMismatch { .. } => "ShapeError",
         Error::Limit { .. } => "LimitError",
+        Error::NonFinite { .. } => "NonFiniteError",
+        Error::OutputIsInput { .. } | Error::OutputCollision { .. } => "OutputError",
         Error::Internal(_) => "InternalError",
         _ => "Error",
     }
@@ -74,7 +75,8 @@ impl<T> OrPy<T> for fidnet::Result<T> {
 // ---------------------------------------------------------------------------------------------
 // Settings, as the CLI reads them
 
-/// The CLI's sensor flags (`--sensor`, `--height`, … `--projection`), resolved the same way.
+/// The CLI's sensor flags (`--sensor`, `--height`, … `--projection`), resolved the same way
+/// (`fidnet`'s `SensorArgs::sensor`).
 struct SensorOptions {
     sensor: String,
     height: Option<u32>,
@@ -87,13 +89,7 @@ struct SensorOptions {
 
 impl SensorOptions {
     fn build(&self) -> fidnet::Result<Sensor> {
-        let mut s = Sensor::preset(&self.sensor).map_err(|_| {
-            Error::InvalidSetting(format!(
-                "unknown sensor '{}' (presets: {})",
-                self.sensor,
-                PRESET_NAMES.join(", ")
-            ))
-        })?;
+        let mut s = Sensor::preset(&self.sensor)?;
         let custom = self.height.is_some() || self.fov_up.is_some() || self.fov_down.is_some();
         if let Some(h) = self.height {
             s.height = h;
@@ -385,7 +381,7 @@ struct PySegmenter {
 /// shapes with seeded random weights, anything else a safetensors file.
 fn load_model(weights: Option<&Path>, seed: u64) -> fidnet::Result<(Model, String)> {
     match weights {
-        None => Ok((demo::demo_model()?, "demo".to_string())),
+        None => Ok((Model::demo()?, fidnet::model::DEMO_NAME.to_string())),
         Some(p) => {
             let spec = p.to_string_lossy().into_owned();
             Ok((Model::load_spec(&spec, seed)?, spec))
@@ -642,7 +638,7 @@ impl PySegmenter {
                 Ok(fidnet::projection::build_input(
                     &p,
                     pipe.sensor(),
-                    pipe.model().net.in_channels == 8,
+                    pipe.model().net.wants_normals(),
                 ))
             })
             .or_py(py)?;
@@ -859,7 +855,7 @@ fn gt_label_for(scan: PathBuf) -> Option<PathBuf> {
 
 /// Segments `scan` (a path) and writes its `.label` under `out` exactly as `fidnet segment` does
 /// (learning-map inverse, atomic write, folders created); returns (label path, points). Used by
-/// `fidnet.ray`; the GIL is released for all of it.
+/// `fidnet.ray` after [`_plan`]; the GIL is released for all of it.
 #[pyfunction]
 #[pyo3(signature = (segmenter, scan, out, data=None))]
 fn _label_one(
@@ -879,19 +875,41 @@ fn _label_one(
         let pipe = seg.pipeline_for(s.points.len())?;
         let result = pipe.segment(&s, false)?;
         let label = fidnet::output::label_path(&scan, &out);
-        if let Some(g) = fidnet::output::gt_label_for(&scan) {
-            let same = |p: &Path| std::fs::canonicalize(p).ok();
-            if same(&g).is_some() && same(&g) == same(&label) {
-                return Err(Error::InvalidSetting(format!(
-                    "{}: writing predictions there would replace the ground truth; choose another --out",
-                    label.display()
-                )));
-            }
-        }
         fidnet::output::write_predictions(&label, &result.point_labels)?;
         Ok((label, s.points.len()))
     })
     .or_py(py)
+}
+
+/// Plans the `.label` outputs of `scans` under `out` as `fidnet segment` does before any work: no two
+/// scans writing one file, no output over an input (a scan, its ground truth, the weight file);
+/// returns the label paths.
+#[pyfunction]
+#[pyo3(signature = (scans, out, weights=None))]
+fn _plan(
+    py: Python<'_>,
+    scans: Vec<PathBuf>,
+    out: PathBuf,
+    weights: Option<PathBuf>,
+) -> PyResult<Vec<PathBuf>> {
+    let other: Vec<PathBuf> = weights
+        .into_iter()
+        .filter(|w| w.as_os_str() != "random" && w.as_os_str() != fidnet::model::DEMO_NAME)
+        .collect();
+    py.detach(|| fidnet::batch::plan(&scans, &out, &OutputKinds::default(), &other))
+        .or_py(py)
+        .map(|jobs| jobs.into_iter().map(|j| j.label).collect())
+}
+
+/// Removes the temporary files interrupted fidnet writes (of processes no longer running) left in
+/// `dirs`; returns how many.
+#[pyfunction]
+fn _remove_stale_temps(py: Python<'_>, dirs: Vec<PathBuf>) -> usize {
+    py.detach(|| {
+        dirs.iter()
+            .map(|d| fidnet::fsutil::remove_stale_temps(d))
+            .sum()
+    })
 }
 
 /// Learning class (0–19) of each `.label` value (`learning_map[value & 0xFFFF]`).
@@ -929,6 +947,8 @@ fn _fidnet(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(label_path, m)?)?;
     m.add_function(wrap_pyfunction!(gt_label_for, m)?)?;
     m.add_function(wrap_pyfunction!(_label_one, m)?)?;
+    m.add_function(wrap_pyfunction!(_plan, m)?)?;
+    m.add_function(wrap_pyfunction!(_remove_stale_temps, m)?)?;
     m.add_function(wrap_pyfunction!(to_learning, m)?)?;
     m.add_function(wrap_pyfunction!(to_original, m)?)?;
     m.add(

@@ -233,20 +233,14 @@ CLI_CASES = [
      lambda d: ["project", d / "trunc.bin"]),
     ("empty scan", lambda d: fidnet.read_scan(d / "empty.bin"), fidnet.ScanError,
      lambda d: ["project", d / "empty.bin"]),
-    ("unknown format", lambda d: fidnet.read_scan(SAMPLE, format="xyz"), fidnet.SettingError,
-     lambda d: ["project", SAMPLE, "--format", "xyz"]),
     ("segment_file missing", lambda d: fidnet.Segmenter(device="cpu", width=64).segment_file(d / "missing.bin"),
      fidnet.FileError, lambda d: ["segment", d / "missing.bin", "--device", "cpu", "--no-eval", "--out", d / "o"]),
     ("segment_file truncated", lambda d: fidnet.Segmenter(device="cpu", width=64).segment_file(d / "trunc.bin"),
      fidnet.FormatError, lambda d: ["segment", d / "trunc.bin", "--device", "cpu", "--no-eval", "--out", d / "o"]),
     ("all points invalid", lambda d: fidnet.Segmenter(device="cpu", width=64).segment_file(d / "nan.bin"),
      fidnet.ScanError, lambda d: ["segment", d / "nan.bin", "--device", "cpu", "--no-eval", "--out", d / "o", "--width", "64"]),
-    ("unknown sensor", lambda d: fidnet.Segmenter(sensor="foo"), fidnet.SettingError,
-     lambda d: ["segment", SAMPLE, "--sensor", "foo", "--no-eval", "--out", d / "o"]),
     ("image size", lambda d: fidnet.Segmenter(width=0, device="cpu"), fidnet.SettingError,
      lambda d: ["segment", SAMPLE, "--width", "0", "--no-eval", "--out", d / "o"]),
-    ("unknown post", lambda d: fidnet.Segmenter(post="foo"), fidnet.SettingError,
-     lambda d: ["segment", SAMPLE, "--post", "foo", "--no-eval", "--out", d / "o"]),
     ("knn search even", lambda d: fidnet.Segmenter(post="knn", knn_search=4, device="cpu"), fidnet.SettingError,
      lambda d: ["segment", SAMPLE, "--post", "knn", "--knn-search", "4", "--no-eval", "--out", d / "o"]),
     ("missing weights", lambda d: fidnet.Segmenter(d / "none.safetensors", device="cpu"), fidnet.FileError,
@@ -274,7 +268,15 @@ def test_error_same_as_cli(name, call, exc, cli_args, bad_files, cli):
     assert str(info.value) == expected
 
 
+# Values the CLI's argument parser (clap) rejects before fidnet sees them raise the library's
+# SettingError with the library's message.
 PY_CASES = [
+    ("unknown format", lambda s: fidnet.read_scan(SAMPLE, format="xyz"), fidnet.SettingError,
+     "invalid setting: unknown scan format 'xyz' (known: bin, nuscenes, pcd, ply)"),
+    ("unknown sensor", lambda s: fidnet.Segmenter(sensor="foo"), fidnet.SettingError,
+     "invalid setting: unknown sensor 'foo' (known: hdl64, hdl32e, vlp32c, os1-64)"),
+    ("unknown post", lambda s: fidnet.Segmenter(post="foo"), fidnet.SettingError,
+     "invalid setting: unknown post-processing 'foo' (expected nla, knn or none)"),
     ("points 1-D", lambda s: s.segment(np.zeros(12, np.float32)), fidnet.ShapeError,
      "points: expected an (N, 3), (N, 4) or (N, 5) array, found (12,)"),
     ("points 2 columns", lambda s: s.segment(np.zeros((7, 2), np.float32)), fidnet.ShapeError,

@@ -245,6 +245,17 @@ def test_failed_scan_is_recorded(cluster, tmp_path, cli):
         assert (out / f"{name}.label").read_bytes() == (ref / f"{name}.label").read_bytes()
 
 
+def test_outputs_planned_before_actors(cluster, tmp_path, cli):
+    d = tmp_path / "sample"
+    d.mkdir()
+    for f in ("000000.bin", "000000.label"):
+        (d / f).write_bytes((SAMPLE.parent / f).read_bytes())
+    with pytest.raises(fidnet.OutputError) as info:
+        fidnet.ray.label_dataset(d, d, device="cpu", width=SEQ_WIDTH)
+    assert str(info.value) == cli_error(cli("segment", d, "--out", d, "--device", "cpu", check=False))
+    assert (d / "000000.label").read_bytes() == (SAMPLE.parent / "000000.label").read_bytes()
+
+
 def test_settings_checked_before_actors(cluster, tmp_path):
     with pytest.raises(fidnet.SettingError, match="unknown sensor 'nope'"):
         fidnet.ray.label_dataset(SAMPLE, tmp_path, sensor="nope")
