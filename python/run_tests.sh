@@ -51,6 +51,8 @@ if ! command -v ip >/dev/null && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/
 fi
 ns=(unshare -n)
 [ "$(id -u)" = 0 ] || ns=(unshare -rn)
-FIDNET_REQUIRE_RAY=1 "${ns[@]}" sh -c 'ip link set lo up && exec "$@"' sh "${PYTEST[@]}" python/tests/test_ray.py
+# -s: the tests' figures as they come (-rP would also dump Ray Data's captured debug logs).
+FIDNET_REQUIRE_RAY=1 "${ns[@]}" sh -c 'ip link set lo up && exec "$@"' sh \
+    "$VENV/bin/pytest" -q -p no:cacheprovider -rs -s python/tests/test_ray.py
 
 step "python tests passed"
