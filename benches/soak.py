@@ -121,6 +121,7 @@ def soak(args, scans, sizes, device, width, height, tmp):
          "bad_labels": bad, "temp_files_left": temps}
     vals = [v for v in rss.values() if v]
     r["rss_growth_start_to_end"] = round(rss["end"] / rss["start"] - 1, 4) if len(vals) == 3 else None
+    print(json.dumps(r), flush=True)
     return r
 
 
@@ -151,7 +152,8 @@ def main():
     ap.add_argument("--kill-frames", type=int, default=200, help="frames in the kill-trial folder")
     ap.add_argument("--kill-window", type=float, default=4.0, help="kill within this many seconds")
     ap.add_argument("--fidnet", default=os.path.join(ROOT, "target/release/fidnet"))
-    ap.add_argument("--gpu", action="store_true", help="also soak on the GPU (lavapipe) at 16x512")
+    ap.add_argument("--gpu-frames", type=int, default=0,
+                    help="also soak on the GPU (lavapipe) at 16x512 over this many of the frames")
     ap.add_argument("--json")
     args = ap.parse_args()
     tmp = tempfile.mkdtemp(prefix="fidnet-soak-")
@@ -160,8 +162,10 @@ def main():
         scans = os.path.join(tmp, "scans")
         sizes = make_frames(scans, args.frames, 1)
         report = {"soak": [soak(args, scans, sizes, "cpu", 512, None, tmp)]}
-        if args.gpu:
-            report["soak"].append(soak(args, scans, sizes, "gpu", 512, 16, tmp))
+        if args.gpu_frames:
+            gpu_scans = os.path.join(tmp, "gpu-scans")
+            gpu_sizes = make_frames(gpu_scans, args.gpu_frames, 3)
+            report["soak"].append(soak(args, gpu_scans, gpu_sizes, "gpu", 512, 16, tmp))
         kill_scans = os.path.join(tmp, "kill-scans")
         kill_sizes = make_frames(kill_scans, args.kill_frames, 2)
         report["kills"] = kill_trials(args, kill_scans, kill_sizes, tmp, rng)
