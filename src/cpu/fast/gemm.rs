@@ -1,0 +1,230 @@
+//! The GEMM under every fast layer: `C[m × n] = Σ_s A_s[m × k_s] · B_s[k_s × n]`, then a fused
+//! epilogue (bias, an addend such as the residual, LeakyReLU) applied to each register block before it
+//! is stored. A is row-major activations (pixels × channels, any row stride), B weights pre-packed at
+//! load into panels of [`NR`] output channels, `[k][NR]` each, so the microkernel reads them in order.
+//!
+//! The microkernel keeps an `MR × NR` block of C in registers over the whole K (K ≤ a few thousand:
+//! A's rows stay in L1/L2 for one tile, the B panel in L2), so C is written once, already finished.
+//! An AVX-512 kernel (`std::arch`, chosen at run time) and a portable one share the driver.
+
+use super::simd::{avx512, V16};
+
+/// Output channels per packed panel (two zmm registers).
+pub const NR: usize = 32;
+/// Rows of C per microkernel call: 12 × 2 accumulators + 2 B vectors + 1 broadcast fit in 32 zmm.
+pub const MR: usize = 12;
+
+/// `n` rounded up to a whole number of panels.
+pub fn pad_n(n: usize) -> usize {
+    n.div_ceil(NR) * NR
+}
+
+/// Weights packed for the microkernel: `n / NR` panels, each `[k][NR]`.
+#[derive(Clone)]
+pub struct PackedB {
+    /// Rows (the reduction length).
+    pub k: usize,
+    /// Columns, a multiple of [`NR`].
+    pub n: usize,
+    data: Vec<V16>,
+}
+
+impl PackedB {
+    /// Packs `w(k, n)` (the weight of input row k for output column n) for `k` rows and `n` columns;
+    /// columns beyond `n` up to the next panel are zero.
+    pub fn new(k: usize, n: usize, w: impl Fn(usize, usize) -> f32) -> PackedB {
+        let np = pad_n(n);
+        let mut data = vec![V16::zero(); k * np / 16];
+        let flat = super::simd::bytemuck_f32(&mut data);
+        for j in 0..np / NR {
+            for kk in 0..k {
+                for c in 0..NR {
+                    let col = j * NR + c;
+                    if col < n {
+                        flat[(j * k + kk) * NR + c] = w(kk, col);
+                    }
+                }
+            }
+        }
+        PackedB { k, n: np, data }
+    }
+
+    /// Panel `j`.
+    #[inline(always)]
+    fn panel(&self, j: usize) -> *const f32 {
+        // SAFETY: j < n / NR at every call; the panel lies inside `data`.
+        unsafe { (self.data.as_ptr() as *const f32).add(j * self.k * NR) }
+    }
+
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        self.data.len() * 64
+    }
+}
+
+/// One K segment: row `r` of A starts at `a + r·lda`; B is the packed weight slice for it.
+#[derive(Clone, Copy)]
+pub struct Seg<'a> {
+    /// First row of A.
+    pub a: *const f32,
+    /// Row stride of A in floats.
+    pub lda: usize,
+    /// Packed weights (`b.k` columns of A are read).
+    pub b: &'a PackedB,
+}
+
+/// What happens to a finished block of C before it is stored.
+#[derive(Clone, Copy)]
+pub struct Epilogue {
+    /// Per-column bias (`n` floats), if any.
+    pub bias: Option<*const f32>,
+    /// A matrix added to C (`addend + r·ld + col`), e.g. the residual, if any.
+    pub addend: Option<(*const f32, usize)>,
+    /// LeakyReLU slope, if the layer has one.
+    pub leaky: Option<f32>,
+}
+
+impl Epilogue {
+    /// Store the sums as they are.
+    pub const NONE: Epilogue = Epilogue {
+        bias: None,
+        addend: None,
+        leaky: None,
+    };
+}
+
+/// `C[m × n] = epilogue(Σ_s A_s · B_s)` with C's rows `ldc` floats apart. All segments must share
+/// one `n`.
+///
+/// # Safety
+/// Every A row `r < m` of each segment must be readable for `b.k` floats, C writable for `m` rows of
+/// `n` floats, and the epilogue's pointers valid for the same block.
+pub unsafe fn gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilogue) {
+    let n = segs[0].b.n;
+    debug_assert!(segs.iter().all(|s| s.b.n == n));
+    let fast = avx512();
+    for j in 0..n / NR {
+        let mut r0 = 0;
+        while r0 < m {
+            let rows = MR.min(m - r0);
+            let blk = Block {
+                r0,
+                j,
+                c: c.add(r0 * ldc + j * NR),
+                ldc,
+            };
+            if fast {
+                #[cfg(target_arch = "x86_64")]
+                avx512_dispatch(rows, segs, &blk, epi);
+            } else {
+                portable_dispatch(rows, segs, &blk, epi);
+            }
+            r0 += rows;
+        }
+    }
+}
+
+/// Where one microkernel call reads and writes.
+struct Block {
+    r0: usize,
+    j: usize,
+    c: *mut f32,
+    ldc: usize,
+}
+
+macro_rules! by_rows {
+    ($rows:expr, $f:ident, $($arg:expr),*) => {
+        match $rows {
+            1 => $f::<1>($($arg),*), 2 => $f::<2>($($arg),*), 3 => $f::<3>($($arg),*),
+            4 => $f::<4>($($arg),*), 5 => $f::<5>($($arg),*), 6 => $f::<6>($($arg),*),
+            7 => $f::<7>($($arg),*), 8 => $f::<8>($($arg),*), 9 => $f::<9>($($arg),*),
+            10 => $f::<10>($($arg),*), 11 => $f::<11>($($arg),*), _ => $f::<12>($($arg),*),
+        }
+    };
+}
+
+#[cfg(target_arch = "x86_64")]
+unsafe fn avx512_dispatch(rows: usize, segs: &[Seg], blk: &Block, epi: &Epilogue) {
+    by_rows!(rows, kernel_avx512, segs, blk, epi)
+}
+
+unsafe fn portable_dispatch(rows: usize, segs: &[Seg], blk: &Block, epi: &Epilogue) {
+    by_rows!(rows, kernel_portable, segs, blk, epi)
+}
+
+/// The AVX-512 microkernel: `R` rows × 32 columns accumulated in 2R zmm registers, A broadcast
+/// from memory (folded into the FMA), the B panel streamed in order.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn kernel_avx512<const R: usize>(segs: &[Seg], blk: &Block, epi: &Epilogue) {
+    use std::arch::x86_64::*;
+    let mut acc = [[_mm512_setzero_ps(); 2]; R];
+    for s in segs {
+        let a = s.a.add(blk.r0 * s.lda);
+        let mut b = s.b.panel(blk.j);
+        for kk in 0..s.b.k {
+            let b0 = _mm512_loadu_ps(b);
+            let b1 = _mm512_loadu_ps(b.add(16));
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let av = _mm512_set1_ps(*a.add(r * s.lda + kk));
+                acc[0] = _mm512_fmadd_ps(av, b0, acc[0]);
+                acc[1] = _mm512_fmadd_ps(av, b1, acc[1]);
+            }
+            b = b.add(NR);
+        }
+    }
+    let col = blk.j * NR;
+    for (r, acc) in acc.iter().enumerate() {
+        for (h, &v) in acc.iter().enumerate() {
+            let mut v = v;
+            if let Some(bias) = epi.bias {
+                v = _mm512_add_ps(v, _mm512_loadu_ps(bias.add(col + 16 * h)));
+            }
+            if let Some((add, ld)) = epi.addend {
+                v = _mm512_add_ps(
+                    v,
+                    _mm512_loadu_ps(add.add((blk.r0 + r) * ld + col + 16 * h)),
+                );
+            }
+            if let Some(slope) = epi.leaky {
+                v = _mm512_max_ps(v, _mm512_mul_ps(v, _mm512_set1_ps(slope)));
+            }
+            _mm512_storeu_ps(blk.c.add(r * blk.ldc + 16 * h), v);
+        }
+    }
+}
+
+/// The portable microkernel: the same blocking on [`V16`] (LLVM vectorises it for the baseline ISA).
+unsafe fn kernel_portable<const R: usize>(segs: &[Seg], blk: &Block, epi: &Epilogue) {
+    let mut acc = [[V16::zero(); 2]; R];
+    for s in segs {
+        let a = s.a.add(blk.r0 * s.lda);
+        let mut b = s.b.panel(blk.j);
+        for kk in 0..s.b.k {
+            let b0 = V16::load(b);
+            let b1 = V16::load(b.add(16));
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let av = *a.add(r * s.lda + kk);
+                acc[0] = acc[0] + b0 * av;
+                acc[1] = acc[1] + b1 * av;
+            }
+            b = b.add(NR);
+        }
+    }
+    let col = blk.j * NR;
+    for (r, acc) in acc.iter().enumerate() {
+        for (h, &v) in acc.iter().enumerate() {
+            let mut v = v;
+            if let Some(bias) = epi.bias {
+                v = v + V16::load(bias.add(col + 16 * h));
+            }
+            if let Some((add, ld)) = epi.addend {
+                v = v + V16::load(add.add((blk.r0 + r) * ld + col + 16 * h));
+            }
+            if let Some(slope) = epi.leaky {
+                v = v.leaky(slope);
+            }
+            v.store(blk.c.add(r * blk.ldc + 16 * h));
+        }
+    }
+}

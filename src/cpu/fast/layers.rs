@@ -1,0 +1,483 @@
+//! The three kinds of fast layer, each with its weights prepared at load:
+//! - [`Chain`]: consecutive 1×1 stride-1 convolutions run tile by tile (a tile of pixels goes through
+//!   every link while it is in L2; only the last link's output reaches memory). A link may read several
+//!   inputs: those at its resolution are K segments of one GEMM, coarser ones are convolved at their own
+//!   resolution and bilinearly upsampled into the epilogue's addend (exact: both are linear, and the
+//!   bilinear weights sum to 1) — the FID head without its 1024-channel concatenation;
+//! - [`Strided`]: any other kernel/stride (the stride-2 3×3 and 1×1 layers) as a GEMM over an
+//!   im2col tile;
+//! - [`Wino`]: 3×3 stride-1 layers with Winograd.
+
+use rayon::prelude::*;
+
+use super::gemm::{gemm, pad_n, Epilogue, PackedB, Seg};
+use super::simd::{multiversion, with_scratch, SendConst, SendPtr, V16};
+use super::tensor::{Pool, Tensor};
+use super::winograd::{self, Nhwc, TileEpilogue, TileRun, WinoTile};
+use crate::model::TensorId;
+
+/// Pixels per GEMM tile: 10 microkernel row blocks; with 512 channels a tile of A is 240 KiB.
+pub const TILE_PX: usize = 120;
+
+/// Feature maps by tensor id (None before they are computed and after their last use).
+pub type Values = [Option<Tensor>];
+
+fn get(values: &Values, t: TensorId) -> &Tensor {
+    values[t].as_ref().expect("input computed before use")
+}
+
+/// Bias padded with zeros to `n` floats.
+pub fn padded_bias(bias: &[f32], n: usize) -> Vec<f32> {
+    let mut b = bias.to_vec();
+    b.resize(n, 0.0);
+    b
+}
+
+/// One 1×1 convolution of a chain.
+#[derive(Debug)]
+pub struct Link {
+    /// Index in `Network::convs`.
+    pub conv: usize,
+    /// Inputs at the output's resolution with their weight slices (the first link may have several).
+    pub sources: Vec<(TensorId, PackedB)>,
+    /// Coarser inputs with their weight slices.
+    pub coarse: Vec<(TensorId, PackedB)>,
+    /// Bias, `cs_out` floats.
+    pub bias: Vec<f32>,
+    /// Real output channels.
+    pub channels: usize,
+    /// Output floats per pixel.
+    pub cs_out: usize,
+    /// Residual added before the activation.
+    pub residual: Option<TensorId>,
+    /// LeakyReLU slope.
+    pub leaky: Option<f32>,
+}
+
+impl std::fmt::Debug for PackedB {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "PackedB({}×{})", self.k, self.n)
+    }
+}
+
+/// Packs the columns `k0..k0+cin` of an OIHW 1×1 weight `[cout][cin_total]` as K rows (`k_rows ≥
+/// cin`, the extra rows zero: they meet the input's channel padding).
+pub fn pack_1x1(
+    w: &[f32],
+    cout: usize,
+    cin_total: usize,
+    k0: usize,
+    cin: usize,
+    k_rows: usize,
+) -> PackedB {
+    PackedB::new(k_rows, cout, |k, o| {
+        if k < cin {
+            w[o * cin_total + k0 + k]
+        } else {
+            0.0
+        }
+    })
+}
+
+/// Consecutive 1×1 stride-1 convolutions, run tile by tile.
+#[derive(Debug)]
+pub struct Chain {
+    /// The links in order; link i+1 reads link i's output only.
+    pub links: Vec<Link>,
+}
+
+/// Bilinear source coordinates per output index, as PyTorch's `align_corners=True`.
+fn coords(input: usize, out: usize) -> Vec<(usize, usize, f32)> {
+    (0..out)
+        .map(|o| {
+            if out <= 1 || input <= 1 {
+                return (0, 0, 0.0);
+            }
+            let src = o as f32 * ((input - 1) as f32 / (out - 1) as f32);
+            let i0 = (src.floor() as usize).min(input - 1);
+            (i0, (i0 + 1).min(input - 1), src - i0 as f32)
+        })
+        .collect()
+}
+
+/// `dst[q] (+)= bilinear(p at pixel p0+q of an oh×ow grid)` for `len` pixels of `p.cs` floats.
+struct Upsample<'a> {
+    ys: &'a [(usize, usize, f32)],
+    xs: &'a [(usize, usize, f32)],
+    ow: usize,
+}
+
+multiversion! {
+    /// One tile of the head's addend: the coarse partial `p` upsampled at pixels `p0..p0+len`.
+    unsafe fn upsample_tile(p: &Nhwc, u: &Upsample, p0: usize, len: usize, dst: *mut f32, first: bool) {
+        let cs = p.cs;
+        for q in 0..len {
+            let (y, x) = ((p0 + q) / u.ow, (p0 + q) % u.ow);
+            let ((y0, y1, ly), (x0, x1, lx)) = (u.ys[y], u.xs[x]);
+            let at = |yy: usize, xx: usize| p.p.add((yy * p.w + xx) * cs);
+            let (r00, r01, r10, r11) = (at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1));
+            for c0 in (0..cs).step_by(16) {
+                // PyTorch's order: h0λ·(w0λ·v00 + w1λ·v01) + h1λ·(w0λ·v10 + w1λ·v11).
+                let top = V16::load(r00.add(c0)) * (1.0 - lx) + V16::load(r01.add(c0)) * lx;
+                let bot = V16::load(r10.add(c0)) * (1.0 - lx) + V16::load(r11.add(c0)) * lx;
+                let mut v = top * (1.0 - ly) + bot * ly;
+                let d = dst.add(q * cs + c0);
+                if !first {
+                    v = v + V16::load(d);
+                }
+                v.store(d);
+            }
+        }
+    }
+}
+
+/// `y = x · B` over all pixels of `x` (no bias): a coarse input's share of a head layer.
+fn gemm_whole(x: &Tensor, b: &PackedB, pool: &Pool) -> Tensor {
+    let mut y = pool.tensor(x.h, x.w, b.n, b.n);
+    let (np, cs, n) = (x.h * x.w, x.cs, b.n);
+    let (xp, yp) = (SendConst(x.ptr()), SendPtr(y.view().p));
+    (0..np.div_ceil(TILE_PX)).into_par_iter().for_each(|i| {
+        let (p0, len) = (i * TILE_PX, TILE_PX.min(np - i * TILE_PX));
+        let seg = Seg {
+            a: unsafe { xp.get().add(p0 * cs) },
+            lda: cs,
+            b,
+        };
+        // SAFETY: rows p0..p0+len of x and y exist; this task alone writes those rows of y.
+        unsafe { gemm(len, &[seg], yp.get().add(p0 * n), n, &Epilogue::NONE) };
+    });
+    y
+}
+
+impl Chain {
+    /// Runs the chain; returns the last link's output.
+    pub fn run(&self, values: &Values, pool: &Pool) -> Tensor {
+        let l0 = &self.links[0];
+        let first = get(values, l0.sources[0].0);
+        let (oh, ow) = (first.h, first.w);
+        let mut partials: Vec<Tensor> = l0
+            .coarse
+            .iter()
+            .map(|(t, b)| gemm_whole(get(values, *t), b, pool))
+            .collect();
+        let tables: Vec<_> = partials
+            .iter()
+            .map(|p| (coords(p.h, oh), coords(p.w, ow)))
+            .collect();
+        let views: Vec<Nhwc> = partials.iter_mut().map(|p| p.view()).collect();
+        let last = self.links.last().expect("a chain has a link");
+        let mut out = pool.tensor(oh, ow, last.channels, last.cs_out);
+        let op = SendPtr(out.view().p);
+        let np = oh * ow;
+        let addend_len = if l0.coarse.is_empty() {
+            0
+        } else {
+            TILE_PX * l0.cs_out
+        };
+        let inter: usize = self.links[..self.links.len() - 1]
+            .iter()
+            .map(|l| TILE_PX * l.cs_out)
+            .sum();
+        (0..np.div_ceil(TILE_PX)).into_par_iter().for_each(|i| {
+            let (p0, len) = (i * TILE_PX, TILE_PX.min(np - i * TILE_PX));
+            with_scratch(addend_len + inter, |s| {
+                let (addend, mut rest) = s.split_at_mut(addend_len);
+                for (k, ((_, _), v)) in l0.coarse.iter().zip(&views).enumerate() {
+                    let (ys, xs) = &tables[k];
+                    let u = Upsample { ys, xs, ow };
+                    // SAFETY: `addend` holds TILE_PX·cs_out floats; v is a live partial.
+                    unsafe { upsample_tile(v, &u, p0, len, addend.as_mut_ptr(), k == 0) };
+                }
+                let mut prev: Option<(*const f32, usize)> = None;
+                for (li, l) in self.links.iter().enumerate() {
+                    let is_last = li + 1 == self.links.len();
+                    let (c, ldc) = if is_last {
+                        (unsafe { op.get().add(p0 * l.cs_out) }, l.cs_out)
+                    } else {
+                        let (buf, r) = std::mem::take(&mut rest).split_at_mut(TILE_PX * l.cs_out);
+                        rest = r;
+                        (buf.as_mut_ptr(), l.cs_out)
+                    };
+                    let segs: Vec<Seg> = match prev {
+                        None => l
+                            .sources
+                            .iter()
+                            .map(|(t, b)| {
+                                let x = get(values, *t);
+                                Seg {
+                                    a: unsafe { x.ptr().add(p0 * x.cs) },
+                                    lda: x.cs,
+                                    b,
+                                }
+                            })
+                            .collect(),
+                        Some((a, lda)) => vec![Seg {
+                            a,
+                            lda,
+                            b: &l.sources[0].1,
+                        }],
+                    };
+                    let addend = if li == 0 && !l.coarse.is_empty() {
+                        Some((addend.as_ptr(), l.cs_out))
+                    } else {
+                        l.residual.map(|r| {
+                            let r = get(values, r);
+                            (unsafe { r.ptr().add(p0 * r.cs) }, r.cs)
+                        })
+                    };
+                    let epi = Epilogue {
+                        bias: Some(l.bias.as_ptr()),
+                        addend,
+                        leaky: l.leaky,
+                    };
+                    // SAFETY: A rows p0..p0+len exist in every source (same resolution); C is this
+                    // task's scratch or its own rows of `out`; the addend has len rows.
+                    unsafe { gemm(len, &segs, c, ldc, &epi) };
+                    prev = Some((c as *const f32, ldc));
+                }
+            });
+        });
+        for p in partials {
+            pool.give(p);
+        }
+        out
+    }
+}
+
+/// A convolution of any kernel and stride as a GEMM over im2col tiles.
+#[derive(Debug)]
+pub struct Strided {
+    /// Index in `Network::convs`.
+    pub conv: usize,
+    /// Input.
+    pub src: TensorId,
+    /// Kernel side (padding `(k−1)/2`).
+    pub kernel: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Weights, K = k²·cs_in rows ordered (tap, channel).
+    pub w: PackedB,
+    /// Bias, `cs_out` floats.
+    pub bias: Vec<f32>,
+    /// Real output channels.
+    pub channels: usize,
+    /// Residual.
+    pub residual: Option<TensorId>,
+    /// LeakyReLU slope.
+    pub leaky: Option<f32>,
+}
+
+impl Strided {
+    /// Packs an OIHW weight for input tensors of `cs_in` floats per pixel.
+    pub fn pack(w: &[f32], cout: usize, cin: usize, k: usize, cs_in: usize) -> PackedB {
+        PackedB::new(k * k * cs_in, cout, |row, o| {
+            let (tap, ci) = (row / cs_in, row % cs_in);
+            if ci < cin {
+                w[(o * cin + ci) * k * k + tap]
+            } else {
+                0.0
+            }
+        })
+    }
+
+    /// Runs the layer on output size `oh × ow`.
+    pub fn run(&self, values: &Values, oh: usize, ow: usize, pool: &Pool) -> Tensor {
+        let x = get(values, self.src);
+        let n = self.w.n;
+        let mut out = pool.tensor(oh, ow, self.channels, n);
+        let op = SendPtr(out.view().p);
+        let (np, kk) = (oh * ow, self.w.k);
+        let res = self.residual.map(|r| SendConst(get(values, r).ptr()));
+        (0..np.div_ceil(TILE_PX)).into_par_iter().for_each(|i| {
+            let (p0, len) = (i * TILE_PX, TILE_PX.min(np - i * TILE_PX));
+            with_scratch(TILE_PX * kk, |cols| {
+                self.im2col(x, p0, len, ow, cols);
+                let seg = Seg {
+                    a: cols.as_ptr(),
+                    lda: kk,
+                    b: &self.w,
+                };
+                let addend = res.map(|r| (unsafe { r.get().add(p0 * n) }, n));
+                let epi = Epilogue {
+                    bias: Some(self.bias.as_ptr()),
+                    addend,
+                    leaky: self.leaky,
+                };
+                // SAFETY: `cols` holds len rows of kk floats; rows p0..p0+len of out are this task's.
+                unsafe { gemm(len, &[seg], op.get().add(p0 * n), n, &epi) };
+            });
+        });
+        out
+    }
+
+    /// Rows `p0..p0+len` of the im2col matrix: per output pixel, the k² input pixels' channels.
+    fn im2col(&self, x: &Tensor, p0: usize, len: usize, ow: usize, cols: &mut [f32]) {
+        let (k, s, cs) = (self.kernel, self.stride, x.cs);
+        let pad = (k - 1) / 2;
+        let src = x.as_slice();
+        for q in 0..len {
+            let (oy, ox) = ((p0 + q) / ow, (p0 + q) % ow);
+            for tap in 0..k * k {
+                let dst = &mut cols[(q * k * k + tap) * cs..(q * k * k + tap + 1) * cs];
+                let iy = (oy * s + tap / k).wrapping_sub(pad);
+                let ix = (ox * s + tap % k).wrapping_sub(pad);
+                if iy < x.h && ix < x.w {
+                    dst.copy_from_slice(&src[(iy * x.w + ix) * cs..(iy * x.w + ix + 1) * cs]);
+                } else {
+                    dst.fill(0.0);
+                }
+            }
+        }
+    }
+}
+
+/// Which Winograd variant a 3×3 stride-1 layer uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WinoKind {
+    /// F(2×2, 3×3).
+    F2,
+    /// F(4×4, 3×3).
+    F4,
+    /// F(6×6, 3×3).
+    F6,
+}
+
+impl WinoKind {
+    /// (output tile side, input tile side).
+    pub fn sides(self) -> (usize, usize) {
+        match self {
+            WinoKind::F2 => (winograd::F2::M, winograd::F2::N),
+            WinoKind::F4 => (winograd::F4::M, winograd::F4::N),
+            WinoKind::F6 => (winograd::F6::M, winograd::F6::N),
+        }
+    }
+}
+
+/// A 3×3 stride-1 convolution with Winograd.
+#[derive(Debug)]
+pub struct Wino {
+    /// Index in `Network::convs`.
+    pub conv: usize,
+    /// Input.
+    pub src: TensorId,
+    /// Variant.
+    pub kind: WinoKind,
+    /// Transformed weights, one K = cs_in × N = cs_out matrix per transform point ξ.
+    pub u: Vec<PackedB>,
+    /// Bias, `cs_out` floats.
+    pub bias: Vec<f32>,
+    /// Real output channels.
+    pub channels: usize,
+    /// Residual.
+    pub residual: Option<TensorId>,
+    /// LeakyReLU slope.
+    pub leaky: Option<f32>,
+    /// Tiles per run (one task's working set: N²·tiles·(cs_in + cs_out) floats).
+    pub tiles: usize,
+}
+
+impl Wino {
+    /// Transforms an OIHW 3×3 weight once: `U_ξ[ci][o] = (G g_{o,ci} Gᵀ)[ξ]`.
+    pub fn pack(kind: WinoKind, w: &[f32], cout: usize, cin: usize, cs_in: usize) -> Vec<PackedB> {
+        let u: Vec<Vec<f64>> = (0..cout * cin)
+            .map(|oc| {
+                let g = &w[oc * 9..oc * 9 + 9];
+                match kind {
+                    WinoKind::F2 => winograd::transform_kernel::<winograd::F2>(g),
+                    WinoKind::F4 => winograd::transform_kernel::<winograd::F4>(g),
+                    WinoKind::F6 => winograd::transform_kernel::<winograd::F6>(g),
+                }
+            })
+            .collect();
+        let n = kind.sides().1;
+        (0..n * n)
+            .map(|xi| {
+                PackedB::new(cs_in, cout, |ci, o| {
+                    if ci < cin {
+                        u[o * cin + ci][xi] as f32
+                    } else {
+                        0.0
+                    }
+                })
+            })
+            .collect()
+    }
+
+    /// Runs the layer (output size = input size).
+    pub fn run(&self, values: &Values, pool: &Pool) -> Tensor {
+        let x = get(values, self.src);
+        let (m, n) = self.kind.sides();
+        let (cs_in, cs_out) = (x.cs, self.u[0].n);
+        let mut out = pool.tensor(x.h, x.w, self.channels, cs_out);
+        let yv = out.view();
+        let xv = Nhwc {
+            p: x.ptr() as *mut f32,
+            h: x.h,
+            w: x.w,
+            cs: cs_in,
+        };
+        let (th, tw) = (x.h.div_ceil(m), x.w.div_ceil(m));
+        let runs: Vec<TileRun> = (0..th)
+            .flat_map(|ty| {
+                (0..tw).step_by(self.tiles).map(move |tx0| TileRun {
+                    ty,
+                    tx0,
+                    nt: self.tiles.min(tw - tx0),
+                })
+            })
+            .collect();
+        let epi = TileEpilogue {
+            bias: self.bias.as_ptr(),
+            residual: self.residual.map(|r| get(values, r).ptr()),
+            leaky: self.leaky,
+        };
+        runs.par_iter().for_each(|run| {
+            let (vl, ml) = (n * n * run.nt * cs_in, n * n * run.nt * cs_out);
+            with_scratch(vl + ml, |s| {
+                let (v, mb) = s.split_at_mut(vl);
+                // SAFETY: v and mb hold N²·nt·cs floats each; x is live and read-only; the output
+                // pixels of this run's tiles are written by this task alone.
+                unsafe {
+                    self.input(&xv, run, v.as_mut_ptr());
+                    for (xi, u) in self.u.iter().enumerate() {
+                        let seg = Seg {
+                            a: v.as_ptr().add(xi * run.nt * cs_in),
+                            lda: cs_in,
+                            b: u,
+                        };
+                        gemm(
+                            run.nt,
+                            &[seg],
+                            mb.as_mut_ptr().add(xi * run.nt * cs_out),
+                            cs_out,
+                            &Epilogue::NONE,
+                        );
+                    }
+                    self.output(mb.as_ptr(), run, &yv, &epi);
+                }
+            });
+        });
+        out
+    }
+
+    unsafe fn input(&self, x: &Nhwc, run: &TileRun, v: *mut f32) {
+        match self.kind {
+            WinoKind::F2 => winograd::input_f2(x, run, v),
+            WinoKind::F4 => winograd::input_f4(x, run, v),
+            WinoKind::F6 => winograd::input_f6(x, run, v),
+        }
+    }
+
+    unsafe fn output(&self, mb: *const f32, run: &TileRun, y: &Nhwc, e: &TileEpilogue) {
+        match self.kind {
+            WinoKind::F2 => winograd::output_f2(mb, run, y, e),
+            WinoKind::F4 => winograd::output_f4(mb, run, y, e),
+            WinoKind::F6 => winograd::output_f6(mb, run, y, e),
+        }
+    }
+}
+
+/// Floats per pixel of a conv output with `c` channels.
+pub fn cs_of(c: usize) -> usize {
+    pad_n(c)
+}

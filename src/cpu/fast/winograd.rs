@@ -1,0 +1,396 @@
+//! Winograd minimal filtering F(m×m, 3×3): a 3×3 stride-1 convolution as `(m+2)²` independent GEMMs
+//! in the transformed domain, `Y = Aᵀ [ (G g Gᵀ) ⊙ (Bᵀ d B) ] A` per `m×m` output tile.
+//!
+//! Weights are transformed once at load (in f64, rounded once). The input and output transforms run
+//! on 16 channels at a time ([`V16`]) straight from and to the NHWC tensors, so they are vector code
+//! with no layout change; the output transform also adds the bias and the residual and applies the
+//! LeakyReLU, so a layer's output is written once, finished.
+
+use super::simd::{multiversion, V16};
+
+/// `Bᵀ`, `G`, `Aᵀ` of one Winograd variant (row-major, in f64) and its 1-D transforms.
+pub trait WinoTile {
+    /// Output tile side.
+    const M: usize;
+    /// Input tile side (`M + 2`).
+    const N: usize;
+    /// `Bᵀ`, N×N.
+    const BT: &'static [f64];
+    /// `G`, N×3.
+    const G: &'static [f64];
+    /// `Aᵀ`, M×N.
+    const AT: &'static [f64];
+
+    /// `o[i] = Σ_k Bᵀ[i][k] d[k]` for i < N. The default is the dense product with zero terms skipped
+    /// (the constants fold once the loops are unrolled); variants may write a shorter sequence.
+    #[inline(always)]
+    fn input_1d(d: &[V16; 8], o: &mut [V16; 8]) {
+        dense::<8>(Self::BT, Self::N, Self::N, d, o)
+    }
+
+    /// `o[i] = Σ_k Aᵀ[i][k] m[k]` for i < M.
+    #[inline(always)]
+    fn output_1d(m: &[V16; 8], o: &mut [V16; 8]) {
+        dense::<8>(Self::AT, Self::M, Self::N, m, o)
+    }
+}
+
+#[inline(always)]
+fn dense<const L: usize>(mat: &[f64], rows: usize, cols: usize, x: &[V16; L], o: &mut [V16; L]) {
+    for i in 0..rows {
+        let mut acc: Option<V16> = None;
+        for k in 0..cols {
+            let c = mat[i * cols + k] as f32;
+            if c == 0.0 {
+                continue;
+            }
+            let t = if c == 1.0 { x[k] } else { x[k] * c };
+            acc = Some(match acc {
+                None => t,
+                Some(a) => a + t,
+            });
+        }
+        o[i] = acc.unwrap_or_default();
+    }
+}
+
+/// F(2×2, 3×3): 16 products per 4 outputs (2.25× fewer multiplications than direct).
+pub struct F2;
+/// F(4×4, 3×3): 36 products per 16 outputs (4×).
+pub struct F4;
+/// F(6×6, 3×3): 64 products per 36 outputs (5.06×), larger rounding error.
+pub struct F6;
+
+impl WinoTile for F2 {
+    const M: usize = 2;
+    const N: usize = 4;
+    #[rustfmt::skip]
+    const BT: &'static [f64] = &[
+        1.0, 0.0, -1.0, 0.0,
+        0.0, 1.0, 1.0, 0.0,
+        0.0, -1.0, 1.0, 0.0,
+        0.0, 1.0, 0.0, -1.0,
+    ];
+    #[rustfmt::skip]
+    const G: &'static [f64] = &[
+        1.0, 0.0, 0.0,
+        0.5, 0.5, 0.5,
+        0.5, -0.5, 0.5,
+        0.0, 0.0, 1.0,
+    ];
+    #[rustfmt::skip]
+    const AT: &'static [f64] = &[
+        1.0, 1.0, 1.0, 0.0,
+        0.0, 1.0, -1.0, -1.0,
+    ];
+}
+
+impl WinoTile for F4 {
+    const M: usize = 4;
+    const N: usize = 6;
+    #[rustfmt::skip]
+    const BT: &'static [f64] = &[
+        4.0, 0.0, -5.0, 0.0, 1.0, 0.0,
+        0.0, -4.0, -4.0, 1.0, 1.0, 0.0,
+        0.0, 4.0, -4.0, -1.0, 1.0, 0.0,
+        0.0, -2.0, -1.0, 2.0, 1.0, 0.0,
+        0.0, 2.0, -1.0, -2.0, 1.0, 0.0,
+        0.0, 4.0, 0.0, -5.0, 0.0, 1.0,
+    ];
+    #[rustfmt::skip]
+    const G: &'static [f64] = &[
+        1.0 / 4.0, 0.0, 0.0,
+        -1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0,
+        -1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0,
+        1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0,
+        1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0,
+        0.0, 0.0, 1.0,
+    ];
+    #[rustfmt::skip]
+    const AT: &'static [f64] = &[
+        1.0, 1.0, 1.0, 1.0, 1.0, 0.0,
+        0.0, 1.0, -1.0, 2.0, -2.0, 0.0,
+        0.0, 1.0, 1.0, 4.0, 4.0, 0.0,
+        0.0, 1.0, -1.0, 8.0, -8.0, 1.0,
+    ];
+
+    /// `Bᵀ d` with the shared sums factored out (12 adds, 6 scalings instead of 20 + 14).
+    #[inline(always)]
+    fn input_1d(d: &[V16; 8], o: &mut [V16; 8]) {
+        o[0] = d[0] * 4.0 - d[2] * 5.0 + d[4];
+        o[1] = (d[3] + d[4]) - (d[1] + d[2]) * 4.0;
+        o[2] = (d[4] - d[3]) + (d[1] - d[2]) * 4.0;
+        o[3] = (d[4] - d[2]) + (d[3] - d[1]) * 2.0;
+        o[4] = (d[4] - d[2]) + (d[1] - d[3]) * 2.0;
+        o[5] = d[1] * 4.0 - d[3] * 5.0 + d[5];
+    }
+
+    /// `Aᵀ m` with the symmetric pairs shared.
+    #[inline(always)]
+    fn output_1d(m: &[V16; 8], o: &mut [V16; 8]) {
+        let (a, b) = (m[1] + m[2], m[1] - m[2]);
+        let (c, d) = (m[3] + m[4], m[3] - m[4]);
+        o[0] = m[0] + a + c;
+        o[1] = b + d * 2.0;
+        o[2] = a + c * 4.0;
+        o[3] = b + d * 8.0 + m[5];
+    }
+}
+
+impl WinoTile for F6 {
+    const M: usize = 6;
+    const N: usize = 8;
+    #[rustfmt::skip]
+    const BT: &'static [f64] = &[
+        1.0, 0.0, -21.0 / 4.0, 0.0, 21.0 / 4.0, 0.0, -1.0, 0.0,
+        0.0, 1.0, 1.0, -17.0 / 4.0, -17.0 / 4.0, 1.0, 1.0, 0.0,
+        0.0, -1.0, 1.0, 17.0 / 4.0, -17.0 / 4.0, -1.0, 1.0, 0.0,
+        0.0, 0.5, 0.25, -2.5, -1.25, 2.0, 1.0, 0.0,
+        0.0, -0.5, 0.25, 2.5, -1.25, -2.0, 1.0, 0.0,
+        0.0, 2.0, 4.0, -2.5, -5.0, 0.5, 1.0, 0.0,
+        0.0, -2.0, 4.0, 2.5, -5.0, -0.5, 1.0, 0.0,
+        0.0, -1.0, 0.0, 21.0 / 4.0, 0.0, -21.0 / 4.0, 0.0, 1.0,
+    ];
+    #[rustfmt::skip]
+    const G: &'static [f64] = &[
+        1.0, 0.0, 0.0,
+        -2.0 / 9.0, -2.0 / 9.0, -2.0 / 9.0,
+        -2.0 / 9.0, 2.0 / 9.0, -2.0 / 9.0,
+        1.0 / 90.0, 1.0 / 45.0, 2.0 / 45.0,
+        1.0 / 90.0, -1.0 / 45.0, 2.0 / 45.0,
+        32.0 / 45.0, 16.0 / 45.0, 8.0 / 45.0,
+        32.0 / 45.0, -16.0 / 45.0, 8.0 / 45.0,
+        0.0, 0.0, 1.0,
+    ];
+    #[rustfmt::skip]
+    const AT: &'static [f64] = &[
+        1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0,
+        0.0, 1.0, -1.0, 2.0, -2.0, 0.5, -0.5, 0.0,
+        0.0, 1.0, 1.0, 4.0, 4.0, 0.25, 0.25, 0.0,
+        0.0, 1.0, -1.0, 8.0, -8.0, 0.125, -0.125, 0.0,
+        0.0, 1.0, 1.0, 16.0, 16.0, 1.0 / 16.0, 1.0 / 16.0, 0.0,
+        0.0, 1.0, -1.0, 32.0, -32.0, 1.0 / 32.0, -1.0 / 32.0, 1.0,
+    ];
+}
+
+/// `G g Gᵀ` (N×N, row-major) of one 3×3 kernel `g`, in f64.
+pub fn transform_kernel<W: WinoTile>(g: &[f32]) -> Vec<f64> {
+    let n = W::N;
+    let mut t = vec![0.0f64; n * 3];
+    for i in 0..n {
+        for j in 0..3 {
+            t[i * 3 + j] = (0..3).map(|k| W::G[i * 3 + k] * g[k * 3 + j] as f64).sum();
+        }
+    }
+    let mut u = vec![0.0f64; n * n];
+    for i in 0..n {
+        for j in 0..n {
+            u[i * n + j] = (0..3).map(|k| t[i * 3 + k] * W::G[j * 3 + k]).sum();
+        }
+    }
+    u
+}
+
+/// A run of `nt` tiles along tile row `ty`, starting at tile column `tx0`.
+#[derive(Clone, Copy, Debug)]
+pub struct TileRun {
+    /// Tile row.
+    pub ty: usize,
+    /// First tile column.
+    pub tx0: usize,
+    /// Tiles.
+    pub nt: usize,
+}
+
+/// An NHWC tensor seen through a raw pointer: `h × w` pixels of `cs` floats (cs a multiple of 16).
+#[derive(Clone, Copy, Debug)]
+pub struct Nhwc {
+    /// First float.
+    pub p: *mut f32,
+    /// Rows.
+    pub h: usize,
+    /// Columns.
+    pub w: usize,
+    /// Floats per pixel.
+    pub cs: usize,
+}
+
+// SAFETY: a view is shared by tasks that read it, or write disjoint pixels of it (see each use).
+unsafe impl Send for Nhwc {}
+unsafe impl Sync for Nhwc {}
+
+/// What the output transform adds before it stores.
+#[derive(Clone, Copy, Debug)]
+pub struct TileEpilogue {
+    /// Bias, `cs` floats.
+    pub bias: *const f32,
+    /// Residual tensor of the output's shape, if any.
+    pub residual: Option<*const f32>,
+    /// LeakyReLU slope, if any.
+    pub leaky: Option<f32>,
+}
+
+// SAFETY: bias and residual are only read.
+unsafe impl Send for TileEpilogue {}
+unsafe impl Sync for TileEpilogue {}
+
+/// `V[ξ][t][c] = (Bᵀ d_t B)[ξ]` for the tiles of `run` (ξ planes `nt·cs` floats apart); pixels
+/// outside the image read as zero (the convolution's padding).
+#[inline(always)]
+unsafe fn input_tiles<W: WinoTile>(x: &Nhwc, run: &TileRun, v: *mut f32) {
+    let (m, n, cs) = (W::M, W::N, x.cs);
+    let plane = run.nt * cs;
+    for t in 0..run.nt {
+        let oy = (run.ty * m) as isize - 1;
+        let ox = ((run.tx0 + t) * m) as isize - 1;
+        for c0 in (0..cs).step_by(16) {
+            let mut d = [V16::zero(); 64];
+            for i in 0..n {
+                let iy = oy + i as isize;
+                if iy < 0 || iy >= x.h as isize {
+                    continue;
+                }
+                let row = x.p.add(iy as usize * x.w * cs + c0);
+                for j in 0..n {
+                    let ix = ox + j as isize;
+                    if ix >= 0 && ix < x.w as isize {
+                        d[i * 8 + j] = V16::load(row.add(ix as usize * cs));
+                    }
+                }
+            }
+            let mut tmp = [V16::zero(); 64];
+            let (mut col, mut o) = ([V16::zero(); 8], [V16::zero(); 8]);
+            for j in 0..n {
+                for k in 0..n {
+                    col[k] = d[k * 8 + j];
+                }
+                W::input_1d(&col, &mut o);
+                for i in 0..n {
+                    tmp[i * 8 + j] = o[i];
+                }
+            }
+            for i in 0..n {
+                col[..n].copy_from_slice(&tmp[i * 8..i * 8 + n]);
+                W::input_1d(&col, &mut o);
+                for (j, oj) in o.iter().enumerate().take(n) {
+                    oj.store(v.add((i * n + j) * plane + t * cs + c0));
+                }
+            }
+        }
+    }
+}
+
+/// `y = epilogue(Aᵀ M_t A)` for the tiles of `run`, from `M[ξ][t][c]` (ξ planes `nt·cs` apart);
+/// the parts of edge tiles outside the image are not stored.
+#[inline(always)]
+unsafe fn output_tiles<W: WinoTile>(mb: *const f32, run: &TileRun, y: &Nhwc, e: &TileEpilogue) {
+    let (m, n, cs) = (W::M, W::N, y.cs);
+    let plane = run.nt * cs;
+    for t in 0..run.nt {
+        let (oy, ox) = (run.ty * m, (run.tx0 + t) * m);
+        for c0 in (0..cs).step_by(16) {
+            let mut tmp = [V16::zero(); 64];
+            let (mut col, mut o) = ([V16::zero(); 8], [V16::zero(); 8]);
+            for j in 0..n {
+                for (k, ck) in col.iter_mut().enumerate().take(n) {
+                    *ck = V16::load(mb.add((k * n + j) * plane + t * cs + c0));
+                }
+                W::output_1d(&col, &mut o);
+                for i in 0..m {
+                    tmp[i * 8 + j] = o[i];
+                }
+            }
+            let bias = V16::load(e.bias.add(c0));
+            for i in 0..m.min(y.h - oy) {
+                col[..n].copy_from_slice(&tmp[i * 8..i * 8 + n]);
+                W::output_1d(&col, &mut o);
+                for (j, &oj) in o.iter().enumerate().take(m.min(y.w - ox)) {
+                    let at = ((oy + i) * y.w + ox + j) * cs + c0;
+                    let mut v = oj + bias;
+                    if let Some(r) = e.residual {
+                        v = v + V16::load(r.add(at));
+                    }
+                    if let Some(s) = e.leaky {
+                        v = v.leaky(s);
+                    }
+                    v.store(y.p.add(at));
+                }
+            }
+        }
+    }
+}
+
+macro_rules! variant_entry_points {
+    ($w:ty, $inp:ident, $out:ident) => {
+        multiversion! {
+            /// The input transform of one tile run (see `input_tiles`).
+            ///
+            /// # Safety
+            /// `x` must describe a live tensor and `v` hold `N²·nt·cs` floats.
+            pub unsafe fn $inp(x: &Nhwc, run: &TileRun, v: *mut f32) {
+                input_tiles::<$w>(x, run, v)
+            }
+        }
+        multiversion! {
+            /// The output transform of one tile run (see `output_tiles`).
+            ///
+            /// # Safety
+            /// `mb` must hold `N²·nt·cs` floats; `y` (and the residual) describe live tensors of
+            /// which this run's pixels are written by nobody else meanwhile.
+            pub unsafe fn $out(mb: *const f32, run: &TileRun, y: &Nhwc, e: &TileEpilogue) {
+                output_tiles::<$w>(mb, run, y, e)
+            }
+        }
+    };
+}
+
+variant_entry_points!(F2, input_f2, output_f2);
+variant_entry_points!(F4, input_f4, output_f4);
+variant_entry_points!(F6, input_f6, output_f6);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `Aᵀ [(G g) ⊙ (Bᵀ d)] = correlation of d with g`, in 1-D, for each variant.
+    fn check_1d<W: WinoTile>() {
+        let (m, n) = (W::M, W::N);
+        let d: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin() + 0.1).collect();
+        let g = [0.3, -0.7, 1.1];
+        let gg: Vec<f64> = (0..n)
+            .map(|i| (0..3).map(|k| W::G[i * 3 + k] * g[k]).sum())
+            .collect();
+        let bd: Vec<f64> = (0..n)
+            .map(|i| (0..n).map(|k| W::BT[i * n + k] * d[k]).sum())
+            .collect();
+        for i in 0..m {
+            let y: f64 = (0..n).map(|k| W::AT[i * n + k] * gg[k] * bd[k]).sum();
+            let want: f64 = (0..3).map(|k| d[i + k] * g[k]).sum();
+            assert!((y - want).abs() < 1e-9, "{} output {i}: {y} vs {want}", m);
+        }
+    }
+
+    #[test]
+    fn matrices_compute_a_correlation() {
+        check_1d::<F2>();
+        check_1d::<F4>();
+        check_1d::<F6>();
+    }
+
+    /// The hand-factored F4 1-D transforms equal the dense products of their matrices.
+    #[test]
+    fn f4_factored_equals_dense() {
+        let x: [V16; 8] = std::array::from_fn(|i| V16::splat((i as f32 * 0.77).cos()));
+        let (mut a, mut b) = ([V16::zero(); 8], [V16::zero(); 8]);
+        F4::input_1d(&x, &mut a);
+        dense::<8>(F4::BT, 6, 6, &x, &mut b);
+        for i in 0..6 {
+            assert!((a[i].0[0] - b[i].0[0]).abs() < 1e-5);
+        }
+        F4::output_1d(&x, &mut a);
+        dense::<8>(F4::AT, 4, 6, &x, &mut b);
+        for i in 0..4 {
+            assert!((a[i].0[0] - b[i].0[0]).abs() < 1e-5);
+        }
+    }
+}

@@ -1,0 +1,239 @@
+//! The fast CPU executor against the reference: every layer of the released model alone at a small
+//! size (with a relative error bound per algorithm), whole networks (released shapes with random
+//! weights, the golden fixture), and labels.
+//!
+//! Bounds, as max |fast − ref| / max |ref| over a layer's output: GEMM layers 1e-5 (only the
+//! summation order differs), Winograd F(2×2) 1e-5, F(4×4) 1e-4, F(6×6) 3e-4. Measured on the
+//! released shapes (12×22, K up to 512): GEMM ≤ 1.1e-6, F2 ≤ 9.4e-7, F4 ≤ 9.3e-6, F6 ≤ 2.1e-5 —
+//! F(6×6)'s constants (21/4, 1/90) amplify rounding about 2× over F(4×4).
+
+use fidnet::cpu::conv::{add_inplace, conv2d, leaky_relu_inplace, upsample_bilinear_align_corners};
+use fidnet::cpu::fast::layers::WinoKind;
+use fidnet::cpu::fast::{run_conv, FastCpuNetwork, FastOptions};
+use fidnet::cpu::FeatureMap;
+use fidnet::model::random::Topology;
+use fidnet::model::{Activation, Model};
+use fidnet::projection::InputTensor;
+
+fn released() -> Model {
+    Model::random(&Topology::released(), 7).expect("random model")
+}
+
+/// Deterministic values in [−1, 1).
+fn noise(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..n)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+        })
+        .collect()
+}
+
+fn map(c: usize, h: usize, w: usize, seed: u64) -> FeatureMap {
+    FeatureMap {
+        channels: c,
+        height: h,
+        width: w,
+        data: noise(c * h * w, seed),
+    }
+}
+
+/// The reference's computation of one layer (as `cpu::forward` does it).
+fn reference_layer(
+    model: &Model,
+    i: usize,
+    inputs: &[&FeatureMap],
+    res: Option<&FeatureMap>,
+) -> Vec<f32> {
+    let (c, p) = (&model.net.convs[i], &model.params[i]);
+    let (oh, ow) = (inputs[0].height, inputs[0].width);
+    let mut x = vec![];
+    for f in inputs {
+        if (f.height, f.width) == (oh, ow) {
+            x.extend_from_slice(&f.data);
+        } else {
+            x.extend(upsample_bilinear_align_corners(
+                &f.data, f.channels, f.height, f.width, oh, ow,
+            ));
+        }
+    }
+    let (mut y, _, _) = conv2d(
+        &x,
+        c.cin,
+        oh,
+        ow,
+        &p.weight,
+        Some(&p.bias),
+        c.cout,
+        c.kernel,
+        c.stride,
+    );
+    if let Some(r) = res {
+        add_inplace(&mut y, &r.data);
+    }
+    if c.activation == Activation::LeakyRelu {
+        leaky_relu_inplace(&mut y);
+    }
+    y
+}
+
+fn rel_err(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let m = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    a.iter()
+        .zip(b)
+        .fold(0.0f32, |e, (x, y)| e.max((x - y).abs()))
+        / m.max(1e-30)
+}
+
+/// Runs every distinct layer shape of the released model at 12×20 (odd tile edges on purpose:
+/// 12×20 is not a multiple of 6-pixel tiles) with `wino`, checking `bound(algorithm)`.
+fn every_layer(wino: Option<WinoKind>, bound_3x3: f32) {
+    let model = released();
+    let net = &model.net;
+    let opts = FastOptions {
+        winograd: wino,
+        ..FastOptions::default()
+    };
+    let (h, w) = (12usize, 22usize);
+    let mut seen = std::collections::BTreeSet::new();
+    let scale = |t: usize| -> usize {
+        // Inputs of the head come at 1/1, 1/2, 1/4, 1/8 (layer2–4); everything else at the layer's size.
+        net.tensors[t]
+            .name
+            .strip_prefix("layer")
+            .and_then(|r| r.split('.').next()?.parse::<usize>().ok())
+            .map(|l| 1 << (l - 1))
+            .unwrap_or(1)
+    };
+    for (i, c) in net.convs.iter().enumerate() {
+        let key = (
+            c.cin,
+            c.cout,
+            c.kernel,
+            c.stride,
+            c.residual.is_some(),
+            c.inputs.len(),
+        );
+        if !seen.insert(key) {
+            continue;
+        }
+        let multi = c.inputs.len() > 1;
+        let inputs: Vec<FeatureMap> = c
+            .inputs
+            .iter()
+            .enumerate()
+            .map(|(k, &t)| {
+                let s = if multi { scale(t) } else { 1 };
+                map(
+                    net.tensors[t].channels,
+                    h.div_ceil(s),
+                    w.div_ceil(s),
+                    100 * i as u64 + k as u64,
+                )
+            })
+            .collect();
+        let refs: Vec<&FeatureMap> = inputs.iter().collect();
+        let k = fidnet::cpu::conv::conv_out_size;
+        let res = c.residual.map(|_| {
+            map(
+                c.cout,
+                k(h, c.kernel, c.stride),
+                k(w, c.kernel, c.stride),
+                999,
+            )
+        });
+        let fast = run_conv(&model, i, &refs, res.as_ref(), opts).expect("fast layer");
+        let want = reference_layer(&model, i, &refs, res.as_ref());
+        let e = rel_err(&fast.data, &want);
+        let winograd = c.kernel == 3 && c.stride == 1 && wino.is_some();
+        let bound = if winograd { bound_3x3 } else { 1e-5 };
+        println!("{:<32} {key:?} rel err {e:.2e} (bound {bound:.0e})", c.name);
+        assert!(e <= bound, "{}: relative error {e} > {bound}", c.name);
+    }
+}
+
+#[test]
+fn every_layer_shape_winograd_f4() {
+    every_layer(Some(WinoKind::F4), 1e-4);
+}
+
+#[test]
+fn every_layer_shape_winograd_f2() {
+    every_layer(Some(WinoKind::F2), 1e-5);
+}
+
+#[test]
+fn every_layer_shape_winograd_f6() {
+    every_layer(Some(WinoKind::F6), 3e-4);
+}
+
+#[test]
+fn every_layer_shape_im2col() {
+    every_layer(None, 1e-5);
+}
+
+/// The whole released network (random weights) at 24×80: stage outputs close, labels equal wherever
+/// the reference's top-2 margin is not within rounding.
+#[test]
+fn released_network_matches_reference() {
+    let model = released();
+    let (h, w) = (24, 80);
+    let input = InputTensor {
+        channels: 8,
+        height: h,
+        width: w,
+        data: noise(8 * h * w, 3),
+    };
+    let reference = fidnet::cpu::forward(&model, &input, true).unwrap();
+    let fast = FastCpuNetwork::new(&model)
+        .unwrap()
+        .forward(&input, true)
+        .unwrap();
+    assert_eq!(fast.stages.len(), reference.stages.len());
+    for ((n, a), (_, b)) in fast.stages.iter().zip(&reference.stages) {
+        let e = rel_err(&a.data, &b.data);
+        println!("{n:<8} rel err {e:.2e}");
+        assert!(e < 1e-4, "{n}: {e}");
+    }
+    let same = fast
+        .labels
+        .iter()
+        .zip(&reference.labels)
+        .filter(|(a, b)| a == b)
+        .count();
+    println!("labels {same}/{} equal", fast.labels.len());
+    assert!(same as f64 >= 0.999 * fast.labels.len() as f64);
+}
+
+/// The golden fixture: the fast executor's labels equal the reference's.
+#[test]
+fn golden_labels_equal() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    let model = Model::load(&dir.join("golden_w8.safetensors")).unwrap();
+    let (shape, data) = fidnet::npy::read_f32(&dir.join("golden_input.npy")).unwrap();
+    let input = InputTensor {
+        channels: shape[0],
+        height: shape[1],
+        width: shape[2],
+        data,
+    };
+    let reference = fidnet::cpu::forward(&model, &input, false).unwrap();
+    for wino in [WinoKind::F4, WinoKind::F2] {
+        let opts = FastOptions {
+            winograd: Some(wino),
+            ..FastOptions::default()
+        };
+        let fast = FastCpuNetwork::with_options(&model, opts)
+            .unwrap()
+            .forward(&input, false)
+            .unwrap();
+        let e = rel_err(&fast.logits.data, &reference.logits.data);
+        println!("{wino:?}: logits rel err {e:.2e}");
+        assert!(e < 1e-4);
+        assert_eq!(fast.labels, reference.labels, "{wino:?} labels");
+    }
+}
