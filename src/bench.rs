@@ -4,6 +4,8 @@
 
 use std::time::Instant;
 
+use crate::cpu::fast::{FastCpuNetwork, LayerStat};
+use crate::cpu::CpuExecutor;
 use crate::error::Result;
 use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
 use crate::gpu::GpuContext;
@@ -58,6 +60,10 @@ pub struct BenchReport {
     pub gpu_memory_bytes: Option<u64>,
     /// Bytes the driver allocator reports in use after the run (all of the device), when available.
     pub allocator_bytes: Option<u64>,
+    /// Per-layer times of the fast CPU executor for 1 and 2 threads (empty otherwise).
+    pub layers: Vec<LayerRow>,
+    /// Peak resident memory of the process (`VmHWM`), when known.
+    pub peak_rss_bytes: Option<u64>,
 }
 
 fn stats(v: &mut [f64]) -> (f64, f64, f64) {
@@ -150,10 +156,12 @@ pub fn bench_gpu(
             .device
             .generate_allocator_report()
             .map(|r| r.total_allocated_bytes),
+        layers: vec![],
+        peak_rss_bytes: peak_rss_bytes(),
     })
 }
 
-/// Benchmarks the CPU reference the same way (wall clock per stage).
+/// Benchmarks the fast CPU executor (the default of `bench --cpu`); see [`bench_cpu_with`].
 pub fn bench_cpu(
     model: &Model,
     sensor: &Sensor,
@@ -162,8 +170,29 @@ pub fn bench_cpu(
     iters: usize,
     warmup: usize,
 ) -> Result<BenchReport> {
+    bench_cpu_with(model, sensor, scan, post, iters, warmup, CpuExecutor::Fast)
+}
+
+/// Benchmarks a CPU executor the same way as the GPU (wall clock per stage), then, for the fast one,
+/// times every layer with 1 and 2 threads; reports the process's peak resident memory.
+pub fn bench_cpu_with(
+    model: &Model,
+    sensor: &Sensor,
+    scan: &Scan,
+    post: PostProcess,
+    iters: usize,
+    warmup: usize,
+    executor: CpuExecutor,
+) -> Result<BenchReport> {
+    let t = Instant::now();
+    let fast = match executor {
+        CpuExecutor::Fast => Some(FastCpuNetwork::new(model)?),
+        CpuExecutor::Reference => None,
+    };
+    let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
     let mut samples = vec![];
     let mut walls = vec![];
+    let mut last_input = None;
     for i in 0..warmup + iters.max(1) {
         let t0 = Instant::now();
         let mut times = vec![];
@@ -176,7 +205,10 @@ pub fn bench_cpu(
             "fill + normals".to_string(),
             t.elapsed().as_secs_f64() * 1e3,
         ));
-        let out = crate::cpu::forward(model, &input, false)?;
+        let out = match &fast {
+            Some(f) => f.forward(&input, false)?,
+            None => crate::cpu::forward(model, &input, false)?,
+        };
         times.extend(out.times.iter().cloned());
         let t = Instant::now();
         let _labels = crate::postprocess::assign(
@@ -193,6 +225,7 @@ pub fn bench_cpu(
             samples.push(times);
             walls.push(t0.elapsed().as_secs_f64() * 1e3);
         }
+        last_input = Some(input);
     }
     let names: Vec<String> = samples
         .first()
@@ -205,9 +238,25 @@ pub fn bench_cpu(
         .map(|(s, m)| (s, 2 * m))
         .collect();
     let frame_flops = flops.iter().map(|x| x.1).sum();
+    let layers = match (&fast, &last_input) {
+        (Some(f), Some(input)) => layer_profile(f, input, &[1, 2], iters.clamp(1, 3))?,
+        _ => vec![],
+    };
+    let name = match executor {
+        CpuExecutor::Fast => "CPU fast executor",
+        CpuExecutor::Reference => "CPU reference",
+    };
     Ok(BenchReport {
         kind: "cpu".into(),
-        device: format!("CPU reference, {} threads", rayon::current_num_threads()),
+        device: format!(
+            "{name}, {} threads, {} kernels (weights prepared in {prepare_ms:.0} ms)",
+            rayon::current_num_threads(),
+            if crate::cpu::fast::simd::avx512() {
+                "AVX-512"
+            } else {
+                "portable"
+            }
+        ),
         precision: "f32".into(),
         post: post.to_string(),
         height: sensor.height as usize,
@@ -220,7 +269,54 @@ pub fn bench_cpu(
         frame_flops,
         gpu_memory_bytes: None,
         allocator_bytes: None,
+        layers,
+        peak_rss_bytes: peak_rss_bytes(),
     })
+}
+
+/// Per-layer time of the fast executor, best of `iters` runs, for each thread count.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LayerRow {
+    /// Threads of the rayon pool.
+    pub threads: usize,
+    /// The step's statistics (time = the fastest run).
+    pub stat: LayerStat,
+}
+
+fn layer_profile(
+    net: &FastCpuNetwork,
+    input: &crate::projection::InputTensor,
+    threads: &[usize],
+    iters: usize,
+) -> Result<Vec<LayerRow>> {
+    let mut rows = vec![];
+    for &n in threads {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .map_err(|e| crate::error::Error::InvalidSetting(format!("thread pool: {e}")))?;
+        let mut best: Vec<LayerStat> = vec![];
+        for _ in 0..iters {
+            let (_, stats) = pool.install(|| net.forward_profiled(input, false))?;
+            if best.is_empty() {
+                best = stats;
+            } else {
+                for (b, s) in best.iter_mut().zip(stats) {
+                    b.ms = b.ms.min(s.ms);
+                }
+            }
+        }
+        rows.extend(best.into_iter().map(|stat| LayerRow { threads: n, stat }));
+    }
+    Ok(rows)
+}
+
+/// The process's peak resident set (`VmHWM` in `/proc/self/status`), where the system reports it.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
 }
 
 fn mib(b: u64) -> f64 {
@@ -291,11 +387,78 @@ impl BenchReport {
             }
             s.push('\n');
         }
+        if let Some(b) = self.peak_rss_bytes {
+            s.push_str(&format!(
+                "peak RSS   {:.1} MiB (VmHWM of the process)\n",
+                mib(b)
+            ));
+        }
+        s.push_str(&self.layer_table());
+        s
+    }
+
+    /// The per-layer table (fast CPU executor): time, effective GFLOP/s counted with the direct
+    /// convolution's FLOPs, and the multiplications the kernels actually do.
+    fn layer_table(&self) -> String {
+        let mut s = String::new();
+        for threads in [1, 2] {
+            let rows: Vec<&LayerStat> = self
+                .layers
+                .iter()
+                .filter(|r| r.threads == threads)
+                .map(|r| &r.stat)
+                .collect();
+            if rows.is_empty() {
+                continue;
+            }
+            s.push_str(&format!(
+                "\nper layer, {threads} thread(s), best of runs\n{:<58} {:<14} {:>9} {:>9} {:>10} {:>10}\n",
+                "layer", "algorithm", "ms", "GFLOP/s", "GMAC dir.", "GMAC done"
+            ));
+            for r in &rows {
+                s.push_str(&format!(
+                    "{:<58} {:<14} {:>9.2} {:>9.1} {:>10.3} {:>10.3}\n",
+                    r.name,
+                    r.algo,
+                    r.ms,
+                    2.0 * r.direct_macs as f64 / r.ms / 1e6,
+                    r.direct_macs as f64 / 1e9,
+                    r.done_macs as f64 / 1e9
+                ));
+            }
+            let ms: f64 = rows.iter().map(|r| r.ms).sum();
+            let dir: u64 = rows.iter().map(|r| r.direct_macs).sum();
+            let done: u64 = rows.iter().map(|r| r.done_macs).sum();
+            s.push_str(&format!(
+                "{:<58} {:<14} {:>9.2} {:>9.1} {:>10.3} {:>10.3}\n",
+                "all layers",
+                "",
+                ms,
+                2.0 * dir as f64 / ms / 1e6,
+                dir as f64 / 1e9,
+                done as f64 / 1e9
+            ));
+        }
         s
     }
 
     /// JSON for machines.
     pub fn to_json(&self) -> String {
+        let layers: Vec<String> = self
+            .layers
+            .iter()
+            .map(|r| {
+                format!(
+                    "{{\"threads\": {}, \"name\": {}, \"algo\": {}, \"ms\": {:.6}, \"direct_macs\": {}, \"done_macs\": {}}}",
+                    r.threads,
+                    json_str(&r.stat.name),
+                    json_str(&r.stat.algo),
+                    r.stat.ms,
+                    r.stat.direct_macs,
+                    r.stat.done_macs
+                )
+            })
+            .collect();
         let stages: Vec<String> = self
             .stages
             .iter()
@@ -313,7 +476,7 @@ impl BenchReport {
             .collect();
         let opt = |v: Option<u64>| v.map(|b| b.to_string()).unwrap_or_else(|| "null".into());
         format!(
-            "{{\n  \"kind\": {},\n  \"device\": {},\n  \"precision\": {},\n  \"post\": {},\n  \"height\": {},\n  \"width\": {},\n  \"points\": {},\n  \"iters\": {},\n  \"warmup\": {},\n  \"frame_ms\": {{\"median\": {:.6}, \"min\": {:.6}, \"max\": {:.6}}},\n  \"frame_flops\": {},\n  \"gpu_memory_bytes\": {},\n  \"allocator_bytes\": {},\n  \"stages\": [\n    {}\n  ]\n}}\n",
+            "{{\n  \"kind\": {},\n  \"device\": {},\n  \"precision\": {},\n  \"post\": {},\n  \"height\": {},\n  \"width\": {},\n  \"points\": {},\n  \"iters\": {},\n  \"warmup\": {},\n  \"frame_ms\": {{\"median\": {:.6}, \"min\": {:.6}, \"max\": {:.6}}},\n  \"frame_flops\": {},\n  \"gpu_memory_bytes\": {},\n  \"allocator_bytes\": {},\n  \"peak_rss_bytes\": {},\n  \"layers\": [\n    {}\n  ],\n  \"stages\": [\n    {}\n  ]\n}}\n",
             json_str(&self.kind),
             json_str(&self.device),
             json_str(&self.precision),
@@ -329,6 +492,8 @@ impl BenchReport {
             self.frame_flops,
             opt(self.gpu_memory_bytes),
             opt(self.allocator_bytes),
+            opt(self.peak_rss_bytes),
+            layers.join(",\n    "),
             stages.join(",\n    ")
         )
     }

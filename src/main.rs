@@ -49,6 +49,21 @@ enum PrecisionArg {
     F16,
 }
 
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+enum CpuExecutorArg {
+    Fast,
+    Reference,
+}
+
+impl CpuExecutorArg {
+    fn get(self) -> fidnet::cpu::CpuExecutor {
+        match self {
+            CpuExecutorArg::Fast => fidnet::cpu::CpuExecutor::Fast,
+            CpuExecutorArg::Reference => fidnet::cpu::CpuExecutor::Reference,
+        }
+    }
+}
+
 impl PrecisionArg {
     fn get(self) -> fidnet::gpu::conv::Precision {
         match self {
@@ -167,9 +182,12 @@ struct BenchArgs {
     /// List the adapters wgpu finds and exit.
     #[arg(long)]
     list_adapters: bool,
-    /// Benchmark the CPU reference instead.
+    /// Benchmark the CPU instead.
     #[arg(long)]
     cpu: bool,
+    /// CPU executor for --cpu: fast (default) or reference.
+    #[arg(long, value_enum, default_value_t = CpuExecutorArg::Fast)]
+    cpu_executor: CpuExecutorArg,
     /// Also write the report as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -865,7 +883,8 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
     let scan = a.sensor.read(&scan_path)?;
     let model = fidnet::model::Model::load_spec(&a.weights, 0)?;
     let report = if a.cpu {
-        fidnet::bench::bench_cpu(&model, &sensor, &scan, post, a.iters, a.warmup)?
+        let ex = a.cpu_executor.get();
+        fidnet::bench::bench_cpu_with(&model, &sensor, &scan, post, a.iters, a.warmup, ex)?
     } else {
         let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
         let opts = fidnet::gpu::segmenter::SegmenterOptions {

@@ -49,6 +49,27 @@ impl PackedB {
         PackedB { k, n: np, data }
     }
 
+    /// Zeros of `k` rows and `n` columns (padded to whole panels), to be filled with [`Self::at`].
+    pub fn zeroed(k: usize, n: usize) -> PackedB {
+        let np = pad_n(n);
+        PackedB {
+            k,
+            n: np,
+            data: vec![V16::zero(); k * np / 16],
+        }
+    }
+
+    /// Offset of element (row `k`, column `col`) from [`Self::base`].
+    #[inline(always)]
+    pub fn at(&self, k: usize, col: usize) -> usize {
+        ((col / NR) * self.k + k) * NR + col % NR
+    }
+
+    /// First float, for filling in place (with [`Self::at`]).
+    pub fn base(&mut self) -> *mut f32 {
+        self.data.as_mut_ptr() as *mut f32
+    }
+
     /// Panel `j`.
     #[inline(always)]
     fn panel(&self, j: usize) -> *const f32 {
@@ -96,6 +117,10 @@ impl Epilogue {
 /// `C[m × n] = epilogue(Σ_s A_s · B_s)` with C's rows `ldc` floats apart. All segments must share
 /// one `n`.
 ///
+/// Each microkernel call reduces one segment (one K loop, so the accumulators stay in registers);
+/// the segments after the first resume from the partial sums in C, still in L1, and only the last
+/// one applies the epilogue.
+///
 /// # Safety
 /// Every A row `r < m` of each segment must be readable for `b.k` floats, C writable for `m` rows of
 /// `n` floats, and the epilogue's pointers valid for the same block.
@@ -107,29 +132,54 @@ pub unsafe fn gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilog
         let mut r0 = 0;
         while r0 < m {
             let rows = MR.min(m - r0);
-            let blk = Block {
-                r0,
-                j,
-                c: c.add(r0 * ldc + j * NR),
-                ldc,
-            };
-            if fast {
-                #[cfg(target_arch = "x86_64")]
-                avx512_dispatch(rows, segs, &blk, epi);
-            } else {
-                portable_dispatch(rows, segs, &blk, epi);
+            for (si, s) in segs.iter().enumerate() {
+                let call = Call {
+                    a: s.a.add(r0 * s.lda),
+                    lda: s.lda,
+                    b: s.b.panel(j),
+                    k: s.b.k,
+                    c: c.add(r0 * ldc + j * NR),
+                    ldc,
+                    resume: si > 0,
+                };
+                let epi = if si + 1 == segs.len() {
+                    Some(Placed {
+                        e: epi,
+                        r0,
+                        col: j * NR,
+                    })
+                } else {
+                    None
+                };
+                if fast {
+                    #[cfg(target_arch = "x86_64")]
+                    avx512_dispatch(rows, &call, epi.as_ref());
+                } else {
+                    portable_dispatch(rows, &call, epi.as_ref());
+                }
             }
             r0 += rows;
         }
     }
 }
 
-/// Where one microkernel call reads and writes.
-struct Block {
-    r0: usize,
-    j: usize,
+/// One microkernel call: `C[R × NR] (+)= A[R × k] · B_panel[k × NR]`.
+struct Call {
+    a: *const f32,
+    lda: usize,
+    b: *const f32,
+    k: usize,
     c: *mut f32,
     ldc: usize,
+    /// Start from the partial sums in C instead of zero.
+    resume: bool,
+}
+
+/// The epilogue with the block's place in the whole matrix (row r0 of the addend, column col).
+struct Placed<'a> {
+    e: &'a Epilogue,
+    r0: usize,
+    col: usize,
 }
 
 macro_rules! by_rows {
@@ -144,87 +194,115 @@ macro_rules! by_rows {
 }
 
 #[cfg(target_arch = "x86_64")]
-unsafe fn avx512_dispatch(rows: usize, segs: &[Seg], blk: &Block, epi: &Epilogue) {
-    by_rows!(rows, kernel_avx512, segs, blk, epi)
+unsafe fn avx512_dispatch(rows: usize, call: &Call, epi: Option<&Placed>) {
+    by_rows!(rows, kernel_avx512, call, epi)
 }
 
-unsafe fn portable_dispatch(rows: usize, segs: &[Seg], blk: &Block, epi: &Epilogue) {
-    by_rows!(rows, kernel_portable, segs, blk, epi)
+unsafe fn portable_dispatch(rows: usize, call: &Call, epi: Option<&Placed>) {
+    by_rows!(rows, kernel_portable, call, epi)
 }
 
-/// The AVX-512 microkernel: `R` rows × 32 columns accumulated in 2R zmm registers, A broadcast
-/// from memory (folded into the FMA), the B panel streamed in order.
+/// The AVX-512 microkernel: `R` rows × 32 columns accumulated in 2R zmm registers over one K loop,
+/// A broadcast from memory, the B panel streamed in order.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn kernel_avx512<const R: usize>(segs: &[Seg], blk: &Block, epi: &Epilogue) {
+unsafe fn kernel_avx512<const R: usize>(call: &Call, epi: Option<&Placed>) {
     use std::arch::x86_64::*;
+    let (a, lda, c, ldc) = (call.a, call.lda, call.c, call.ldc);
     let mut acc = [[_mm512_setzero_ps(); 2]; R];
-    for s in segs {
-        let a = s.a.add(blk.r0 * s.lda);
-        let mut b = s.b.panel(blk.j);
-        for kk in 0..s.b.k {
-            let b0 = _mm512_loadu_ps(b);
-            let b1 = _mm512_loadu_ps(b.add(16));
-            for (r, acc) in acc.iter_mut().enumerate() {
-                let av = _mm512_set1_ps(*a.add(r * s.lda + kk));
-                acc[0] = _mm512_fmadd_ps(av, b0, acc[0]);
-                acc[1] = _mm512_fmadd_ps(av, b1, acc[1]);
-            }
-            b = b.add(NR);
+    if call.resume {
+        for (r, acc) in acc.iter_mut().enumerate() {
+            acc[0] = _mm512_loadu_ps(c.add(r * ldc));
+            acc[1] = _mm512_loadu_ps(c.add(r * ldc + 16));
         }
     }
-    let col = blk.j * NR;
+    let mut b = call.b;
+    for kk in 0..call.k {
+        let b0 = _mm512_loadu_ps(b);
+        let b1 = _mm512_loadu_ps(b.add(16));
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let av = _mm512_set1_ps(*a.add(r * lda + kk));
+            acc[0] = _mm512_fmadd_ps(av, b0, acc[0]);
+            acc[1] = _mm512_fmadd_ps(av, b1, acc[1]);
+        }
+        b = b.add(NR);
+    }
+    // Store the raw sums first: a plain, fully unrolled store loop keeps `acc` in registers
+    // during the K loop (an epilogue reading `acc` by index made LLVM mirror it on the stack).
     for (r, acc) in acc.iter().enumerate() {
-        for (h, &v) in acc.iter().enumerate() {
-            let mut v = v;
-            if let Some(bias) = epi.bias {
-                v = _mm512_add_ps(v, _mm512_loadu_ps(bias.add(col + 16 * h)));
+        _mm512_storeu_ps(c.add(r * ldc), acc[0]);
+        _mm512_storeu_ps(c.add(r * ldc + 16), acc[1]);
+    }
+    if let Some(p) = epi {
+        epilogue_avx512(R, c, ldc, p);
+    }
+}
+
+/// Applies the epilogue to an `rows × NR` block of C (just written, in L1).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn epilogue_avx512(rows: usize, c: *mut f32, ldc: usize, p: &Placed) {
+    use std::arch::x86_64::*;
+    for r in 0..rows {
+        for h in 0..2 {
+            let col = p.col + 16 * h;
+            let at = c.add(r * ldc + 16 * h);
+            let mut v = _mm512_loadu_ps(at);
+            if let Some(bias) = p.e.bias {
+                v = _mm512_add_ps(v, _mm512_loadu_ps(bias.add(col)));
             }
-            if let Some((add, ld)) = epi.addend {
-                v = _mm512_add_ps(
-                    v,
-                    _mm512_loadu_ps(add.add((blk.r0 + r) * ld + col + 16 * h)),
-                );
+            if let Some((add, ld)) = p.e.addend {
+                v = _mm512_add_ps(v, _mm512_loadu_ps(add.add((p.r0 + r) * ld + col)));
             }
-            if let Some(slope) = epi.leaky {
+            if let Some(slope) = p.e.leaky {
                 v = _mm512_max_ps(v, _mm512_mul_ps(v, _mm512_set1_ps(slope)));
             }
-            _mm512_storeu_ps(blk.c.add(r * blk.ldc + 16 * h), v);
+            _mm512_storeu_ps(at, v);
         }
     }
 }
 
 /// The portable microkernel: the same blocking on [`V16`] (LLVM vectorises it for the baseline ISA).
-unsafe fn kernel_portable<const R: usize>(segs: &[Seg], blk: &Block, epi: &Epilogue) {
+unsafe fn kernel_portable<const R: usize>(call: &Call, epi: Option<&Placed>) {
+    let (a, lda, c, ldc) = (call.a, call.lda, call.c, call.ldc);
     let mut acc = [[V16::zero(); 2]; R];
-    for s in segs {
-        let a = s.a.add(blk.r0 * s.lda);
-        let mut b = s.b.panel(blk.j);
-        for kk in 0..s.b.k {
-            let b0 = V16::load(b);
-            let b1 = V16::load(b.add(16));
-            for (r, acc) in acc.iter_mut().enumerate() {
-                let av = *a.add(r * s.lda + kk);
-                acc[0] = acc[0] + b0 * av;
-                acc[1] = acc[1] + b1 * av;
-            }
-            b = b.add(NR);
+    if call.resume {
+        for (r, acc) in acc.iter_mut().enumerate() {
+            acc[0] = V16::load(c.add(r * ldc));
+            acc[1] = V16::load(c.add(r * ldc + 16));
         }
     }
-    let col = blk.j * NR;
+    let mut b = call.b;
+    for kk in 0..call.k {
+        let b0 = V16::load(b);
+        let b1 = V16::load(b.add(16));
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let av = *a.add(r * lda + kk);
+            acc[0] = acc[0] + b0 * av;
+            acc[1] = acc[1] + b1 * av;
+        }
+        b = b.add(NR);
+    }
     for (r, acc) in acc.iter().enumerate() {
-        for (h, &v) in acc.iter().enumerate() {
-            let mut v = v;
-            if let Some(bias) = epi.bias {
-                v = v + V16::load(bias.add(col + 16 * h));
+        acc[0].store(c.add(r * ldc));
+        acc[1].store(c.add(r * ldc + 16));
+    }
+    let Some(p) = epi else { return };
+    for r in 0..R {
+        for h in 0..2 {
+            let col = p.col + 16 * h;
+            let at = c.add(r * ldc + 16 * h);
+            let mut v = V16::load(at);
+            if let Some(bias) = p.e.bias {
+                v = v + V16::load(bias.add(col));
             }
-            if let Some((add, ld)) = epi.addend {
-                v = v + V16::load(add.add((blk.r0 + r) * ld + col + 16 * h));
+            if let Some((add, ld)) = p.e.addend {
+                v = v + V16::load(add.add((p.r0 + r) * ld + col));
             }
-            if let Some(slope) = epi.leaky {
+            if let Some(slope) = p.e.leaky {
                 v = v.leaky(slope);
             }
-            v.store(blk.c.add(r * blk.ldc + 16 * h));
+            v.store(at);
         }
     }
 }

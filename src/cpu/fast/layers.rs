@@ -379,28 +379,28 @@ pub struct Wino {
 impl Wino {
     /// Transforms an OIHW 3×3 weight once: `U_ξ[ci][o] = (G g_{o,ci} Gᵀ)[ξ]`.
     pub fn pack(kind: WinoKind, w: &[f32], cout: usize, cin: usize, cs_in: usize) -> Vec<PackedB> {
-        let u: Vec<Vec<f64>> = (0..cout * cin)
-            .map(|oc| {
-                let g = &w[oc * 9..oc * 9 + 9];
-                match kind {
+        let n = kind.sides().1;
+        let mut u: Vec<PackedB> = (0..n * n).map(|_| PackedB::zeroed(cs_in, cout)).collect();
+        let bases: Vec<SendPtr> = u.iter_mut().map(|b| SendPtr(b.base())).collect();
+        let layout = &u[0];
+        // One task per output channel transforms its kernels and writes each ξ straight into its
+        // place in the packed panels (no intermediate copy: preparation is part of every command).
+        (0..cout).into_par_iter().for_each(|o| {
+            for ci in 0..cin {
+                let g = &w[(o * cin + ci) * 9..(o * cin + ci) * 9 + 9];
+                let t = match kind {
                     WinoKind::F2 => winograd::transform_kernel::<winograd::F2>(g),
                     WinoKind::F4 => winograd::transform_kernel::<winograd::F4>(g),
                     WinoKind::F6 => winograd::transform_kernel::<winograd::F6>(g),
+                };
+                let at = layout.at(ci, o);
+                for (b, &v) in bases.iter().zip(&t) {
+                    // SAFETY: `at` is inside every ξ's buffer (same shape); (ci, o) is this task's.
+                    unsafe { *b.get().add(at) = v as f32 };
                 }
-            })
-            .collect();
-        let n = kind.sides().1;
-        (0..n * n)
-            .map(|xi| {
-                PackedB::new(cs_in, cout, |ci, o| {
-                    if ci < cin {
-                        u[o * cin + ci][xi] as f32
-                    } else {
-                        0.0
-                    }
-                })
-            })
-            .collect()
+            }
+        });
+        u
     }
 
     /// Runs the layer (output size = input size).

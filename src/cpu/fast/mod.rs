@@ -20,6 +20,8 @@ pub mod winograd;
 
 use std::time::Instant;
 
+use rayon::prelude::*;
+
 use crate::cpu::conv::{argmax_channels, LEAKY_SLOPE};
 use crate::cpu::{CpuForward, FeatureMap};
 use crate::error::{Error, Result};
@@ -102,8 +104,7 @@ impl FastCpuNetwork {
     /// Prepares `model`: plans the steps and packs every weight.
     pub fn with_options(model: &Model, options: FastOptions) -> Result<FastCpuNetwork> {
         let net = &model.net;
-        let mut cs: Vec<usize> = net.tensors.iter().map(|t| cs_of(t.channels)).collect();
-        cs[INPUT] = net.in_channels.div_ceil(16) * 16;
+        let cs = tensor_cs(net);
         let scale = scales(net);
         let mut readers = vec![0usize; net.tensors.len()];
         for c in &net.convs {
@@ -112,37 +113,48 @@ impl FastCpuNetwork {
             }
         }
         let is_stage = |t: TensorId| net.stages.iter().any(|s| s.tensor == t);
-        let mut steps = vec![];
-        let mut i = 0;
-        while i < net.convs.len() {
-            let c = &net.convs[i];
-            if c.kernel == 1 && c.stride == 1 {
-                let mut links = vec![Self::link(model, i, &cs, &scale)];
-                while i + 1 < net.convs.len() {
-                    let (a, b) = (&net.convs[i], &net.convs[i + 1]);
-                    let fusable = b.kernel == 1
-                        && b.stride == 1
-                        && b.inputs == [a.output]
-                        && readers[a.output] == 1
-                        && !is_stage(a.output);
-                    if !fusable {
-                        break;
-                    }
-                    i += 1;
-                    links.push(Self::link(model, i, &cs, &scale));
-                }
-                steps.push(Step::Chain(Chain { links }));
-            } else {
-                if c.inputs.len() != 1 {
-                    return Err(Error::InvalidSetting(format!(
-                        "the fast CPU executor concatenates inputs only for 1×1 layers; '{}' is {}×{} with {} inputs",
-                        c.name, c.kernel, c.kernel, c.inputs.len()
-                    )));
-                }
-                steps.push(Self::spatial(model, i, &cs, options));
+        // Group the layers into steps (a 1×1 layer joins the previous one's chain when it alone
+        // reads that output), then pack every step's weights in parallel.
+        let mut groups: Vec<Vec<usize>> = vec![];
+        for (i, c) in net.convs.iter().enumerate() {
+            let pointwise = c.kernel == 1 && c.stride == 1;
+            if !pointwise && c.inputs.len() != 1 {
+                return Err(Error::InvalidSetting(format!(
+                    "the fast CPU executor concatenates inputs only for 1×1 layers; '{}' is {}×{} with {} inputs",
+                    c.name, c.kernel, c.kernel, c.inputs.len()
+                )));
             }
-            i += 1;
+            let joins = pointwise
+                && i > 0
+                && groups.last().is_some_and(|g| {
+                    let a = &net.convs[i - 1];
+                    a.kernel == 1
+                        && a.stride == 1
+                        && g.last() == Some(&(i - 1))
+                        && c.inputs == [a.output]
+                        && readers[a.output] == 1
+                        && !is_stage(a.output)
+                });
+            match groups.last_mut() {
+                Some(g) if joins => g.push(i),
+                _ => groups.push(vec![i]),
+            }
         }
+        let steps: Vec<Step> = groups
+            .par_iter()
+            .map(|g| {
+                let c = &net.convs[g[0]];
+                if c.kernel == 1 && c.stride == 1 {
+                    let links = g
+                        .iter()
+                        .map(|&i| Self::link(model, i, &cs, &scale))
+                        .collect();
+                    Step::Chain(Chain { links })
+                } else {
+                    Self::spatial(model, g[0], &cs, options)
+                }
+            })
+            .collect();
         Ok(FastCpuNetwork {
             net: net.clone(),
             steps,
@@ -405,9 +417,79 @@ impl FastCpuNetwork {
     }
 }
 
-/// Runs layer `i` of `model` alone with the fast kernels on planar inputs (one per `Conv::inputs`,
-/// coarse ones at their own size) and an optional residual — what the tests compare with the
+/// Floats per pixel of every tensor: conv outputs padded to whole GEMM panels, the input to 16.
+fn tensor_cs(net: &Network) -> Vec<usize> {
+    let mut cs: Vec<usize> = net.tensors.iter().map(|t| cs_of(t.channels)).collect();
+    cs[INPUT] = net.in_channels.div_ceil(16) * 16;
+    cs
+}
+
+/// One layer of a model prepared alone with the fast kernels — what the tests compare with the
 /// reference layer by layer, and what the kernel benches time.
+#[derive(Debug)]
+pub struct SingleLayer {
+    net: FastCpuNetwork,
+    step: Step,
+    conv: usize,
+}
+
+impl SingleLayer {
+    /// Prepares layer `i` of `model` (its weights only).
+    pub fn new(model: &Model, i: usize, options: FastOptions) -> Result<SingleLayer> {
+        let net = &model.net;
+        let cs = tensor_cs(net);
+        let c = &net.convs[i];
+        let step = if c.kernel == 1 && c.stride == 1 {
+            Step::Chain(Chain {
+                links: vec![FastCpuNetwork::link(model, i, &cs, &scales(net))],
+            })
+        } else {
+            FastCpuNetwork::spatial(model, i, &cs, options)
+        };
+        let shell = FastCpuNetwork {
+            net: net.clone(),
+            steps: vec![],
+            cs,
+            pool: Pool::default(),
+            options,
+        };
+        Ok(SingleLayer {
+            net: shell,
+            step,
+            conv: i,
+        })
+    }
+
+    /// Runs it on planar inputs (one per `Conv::inputs`, coarse ones at their own size) and an
+    /// optional residual.
+    pub fn run(&self, inputs: &[&FeatureMap], residual: Option<&FeatureMap>) -> FeatureMap {
+        let p = &self.net;
+        let c = &p.net.convs[self.conv];
+        let mut values: Vec<Option<Tensor>> = (0..p.net.tensors.len()).map(|_| None).collect();
+        let planar = |f: &FeatureMap, t: TensorId| {
+            from_planar(&f.data, f.channels, f.height, f.width, p.cs[t], &p.pool)
+        };
+        for (&t, f) in c.inputs.iter().zip(inputs) {
+            values[t] = Some(planar(f, t));
+        }
+        if let (Some(r), Some(f)) = (c.residual, residual) {
+            values[r] = Some(planar(f, r));
+        }
+        let (h, w) = (inputs[0].height, inputs[0].width);
+        let k = crate::cpu::conv::conv_out_size;
+        let shape = (k(h, c.kernel, c.stride), k(w, c.kernel, c.stride));
+        let shapes = vec![shape; p.net.tensors.len()];
+        let out = p.run_step(&self.step, &values, &shapes);
+        for v in values.into_iter().flatten() {
+            p.pool.give(v);
+        }
+        let fm = out.to_planar();
+        p.pool.give(out);
+        fm
+    }
+}
+
+/// [`SingleLayer`] prepared and run once.
 pub fn run_conv(
     model: &Model,
     i: usize,
@@ -415,29 +497,5 @@ pub fn run_conv(
     residual: Option<&FeatureMap>,
     options: FastOptions,
 ) -> Result<FeatureMap> {
-    let prepared = FastCpuNetwork::with_options(model, options)?;
-    let net = &model.net;
-    let c = &net.convs[i];
-    let step = if c.kernel == 1 && c.stride == 1 {
-        Step::Chain(Chain {
-            links: vec![FastCpuNetwork::link(model, i, &prepared.cs, &scales(net))],
-        })
-    } else {
-        FastCpuNetwork::spatial(model, i, &prepared.cs, options)
-    };
-    let pool = &prepared.pool;
-    let mut values: Vec<Option<Tensor>> = (0..net.tensors.len()).map(|_| None).collect();
-    let planar = |f: &FeatureMap, t: TensorId| {
-        from_planar(&f.data, f.channels, f.height, f.width, prepared.cs[t], pool)
-    };
-    for (&t, f) in c.inputs.iter().zip(inputs) {
-        values[t] = Some(planar(f, t));
-    }
-    if let (Some(r), Some(f)) = (c.residual, residual) {
-        values[r] = Some(planar(f, r));
-    }
-    let (h, w) = (inputs[0].height, inputs[0].width);
-    let k = crate::cpu::conv::conv_out_size;
-    let shapes = vec![(k(h, c.kernel, c.stride), k(w, c.kernel, c.stride)); net.tensors.len()];
-    Ok(prepared.run_step(&step, &values, &shapes).to_planar())
+    Ok(SingleLayer::new(model, i, options)?.run(inputs, residual))
 }

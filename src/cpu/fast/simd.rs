@@ -102,10 +102,15 @@ pub fn avx512() -> bool {
     }
 }
 
-/// `FIDNET_CPU_PORTABLE=1` forces the portable kernels (to test and time the fallback here).
+static PORTABLE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Forces the portable kernels on or off (to test and time the fallback on an AVX-512 machine).
+pub fn force_portable_kernels(on: bool) {
+    PORTABLE.store(on, std::sync::atomic::Ordering::Relaxed);
+}
+
 fn force_portable() -> bool {
-    static F: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *F.get_or_init(|| std::env::var_os("FIDNET_CPU_PORTABLE").is_some_and(|v| v == "1"))
+    PORTABLE.load(std::sync::atomic::Ordering::Relaxed)
 }
 
 /// Defines `pub fn $name(args)` that runs `$body` compiled for AVX-512 when the CPU has it and as

@@ -173,16 +173,16 @@ impl WinoTile for F6 {
     ];
 }
 
-/// `G g Gᵀ` (N×N, row-major) of one 3×3 kernel `g`, in f64.
-pub fn transform_kernel<W: WinoTile>(g: &[f32]) -> Vec<f64> {
+/// `G g Gᵀ` (N×N, row-major, first N² of 64) of one 3×3 kernel `g`, in f64.
+pub fn transform_kernel<W: WinoTile>(g: &[f32]) -> [f64; 64] {
     let n = W::N;
-    let mut t = vec![0.0f64; n * 3];
+    let mut t = [0.0f64; 24];
     for i in 0..n {
         for j in 0..3 {
             t[i * 3 + j] = (0..3).map(|k| W::G[i * 3 + k] * g[k * 3 + j] as f64).sum();
         }
     }
-    let mut u = vec![0.0f64; n * n];
+    let mut u = [0.0f64; 64];
     for i in 0..n {
         for j in 0..n {
             u[i * n + j] = (0..3).map(|k| t[i * 3 + k] * W::G[j * 3 + k]).sum();
@@ -244,33 +244,31 @@ unsafe fn input_tiles<W: WinoTile>(x: &Nhwc, run: &TileRun, v: *mut f32) {
         let oy = (run.ty * m) as isize - 1;
         let ox = ((run.tx0 + t) * m) as isize - 1;
         for c0 in (0..cs).step_by(16) {
-            let mut d = [V16::zero(); 64];
-            for i in 0..n {
-                let iy = oy + i as isize;
-                if iy < 0 || iy >= x.h as isize {
-                    continue;
-                }
-                let row = x.p.add(iy as usize * x.w * cs + c0);
-                for j in 0..n {
-                    let ix = ox + j as isize;
-                    if ix >= 0 && ix < x.w as isize {
-                        d[i * 8 + j] = V16::load(row.add(ix as usize * cs));
-                    }
-                }
-            }
-            let mut tmp = [V16::zero(); 64];
+            // Column pass straight from the tensor (out-of-image pixels read as zero), into an
+            // uninitialised tile: zero-filling 4 KiB per tile was a visible memset in profiles.
+            let mut tmp = std::mem::MaybeUninit::<[V16; 64]>::uninit();
+            let tp = tmp.as_mut_ptr() as *mut V16;
             let (mut col, mut o) = ([V16::zero(); 8], [V16::zero(); 8]);
             for j in 0..n {
-                for k in 0..n {
-                    col[k] = d[k * 8 + j];
+                let ix = ox + j as isize;
+                let col_ok = ix >= 0 && ix < x.w as isize;
+                for (k, ck) in col.iter_mut().enumerate().take(n) {
+                    let iy = oy + k as isize;
+                    *ck = if col_ok && iy >= 0 && iy < x.h as isize {
+                        V16::load(x.p.add((iy as usize * x.w + ix as usize) * cs + c0))
+                    } else {
+                        V16::zero()
+                    };
                 }
                 W::input_1d(&col, &mut o);
-                for i in 0..n {
-                    tmp[i * 8 + j] = o[i];
+                for (i, &oi) in o.iter().enumerate().take(n) {
+                    tp.add(i * 8 + j).write(oi);
                 }
             }
             for i in 0..n {
-                col[..n].copy_from_slice(&tmp[i * 8..i * 8 + n]);
+                for (k, ck) in col.iter_mut().enumerate().take(n) {
+                    *ck = tp.add(i * 8 + k).read();
+                }
                 W::input_1d(&col, &mut o);
                 for (j, oj) in o.iter().enumerate().take(n) {
                     oj.store(v.add((i * n + j) * plane + t * cs + c0));
@@ -289,20 +287,23 @@ unsafe fn output_tiles<W: WinoTile>(mb: *const f32, run: &TileRun, y: &Nhwc, e: 
     for t in 0..run.nt {
         let (oy, ox) = (run.ty * m, (run.tx0 + t) * m);
         for c0 in (0..cs).step_by(16) {
-            let mut tmp = [V16::zero(); 64];
+            let mut tmp = std::mem::MaybeUninit::<[V16; 64]>::uninit();
+            let tp = tmp.as_mut_ptr() as *mut V16;
             let (mut col, mut o) = ([V16::zero(); 8], [V16::zero(); 8]);
             for j in 0..n {
                 for (k, ck) in col.iter_mut().enumerate().take(n) {
                     *ck = V16::load(mb.add((k * n + j) * plane + t * cs + c0));
                 }
                 W::output_1d(&col, &mut o);
-                for i in 0..m {
-                    tmp[i * 8 + j] = o[i];
+                for (i, &oi) in o.iter().enumerate().take(m) {
+                    tp.add(i * 8 + j).write(oi);
                 }
             }
             let bias = V16::load(e.bias.add(c0));
             for i in 0..m.min(y.h - oy) {
-                col[..n].copy_from_slice(&tmp[i * 8..i * 8 + n]);
+                for (k, ck) in col.iter_mut().enumerate().take(n) {
+                    *ck = tp.add(i * 8 + k).read();
+                }
                 W::output_1d(&col, &mut o);
                 for (j, &oj) in o.iter().enumerate().take(m.min(y.w - ox)) {
                     let at = ((oy + i) * y.w + ox + j) * cs + c0;

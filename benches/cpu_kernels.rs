@@ -1,0 +1,241 @@
+//! `cargo bench --bench cpu_kernels`: the fast CPU executor's kernels on the released layer shapes,
+//! single-threaded, timed by the thread's CPU time (so other processes on a shared machine change
+//! the figures little), best of `FIDNET_BENCH_ITERS` (default 5) runs.
+//!
+//! - GEMM `[P × K] · [K × N]` with P = 7680 pixels: the fast executor's microkernel (AVX-512 and the
+//!   portable fallback, tiles of 120 rows, bias + LeakyReLU fused), `matrixmultiply::sgemm` and the
+//!   `gemm` crate on the whole matrix;
+//! - whole 3×3 layers at 64×512: Winograd F(2×2), F(4×4), F(6×6) and im2col GEMM, effective GFLOP/s
+//!   counted with the direct convolution's FLOPs.
+
+use fidnet::cpu::fast::gemm::{gemm, Epilogue, PackedB, Seg};
+use fidnet::cpu::fast::layers::WinoKind;
+use fidnet::cpu::fast::{FastOptions, SingleLayer};
+use fidnet::cpu::FeatureMap;
+use fidnet::model::random::Topology;
+use fidnet::model::Model;
+
+fn iters() -> usize {
+    std::env::var("FIDNET_BENCH_ITERS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(5)
+}
+
+/// CPU seconds of this thread.
+fn thread_cpu() -> f64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: a valid out-pointer for clock_gettime.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
+/// Best thread-CPU milliseconds of `iters()` runs of `f` (after one warm-up).
+fn best(mut f: impl FnMut()) -> f64 {
+    f();
+    (0..iters())
+        .map(|_| {
+            let t = thread_cpu();
+            f();
+            (thread_cpu() - t) * 1e3
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+fn noise(n: usize) -> Vec<f32> {
+    (0..n)
+        .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
+        .collect()
+}
+
+fn gemm_shapes(p: usize) {
+    println!("GEMM [P × K]·[K × N], P = {p}, 1 thread, GFLOP/s (thread CPU time)");
+    println!(
+        "{:<26} {:>10} {:>10} {:>14} {:>10}",
+        "K × N (layer)", "fast", "portable", "matrixmultiply", "gemm"
+    );
+    for (k, n, what) in [
+        (64, 128, "stem conv2"),
+        (128, 256, "stem conv3"),
+        (256, 512, "stem conv4"),
+        (512, 128, "layer1.0 downsample"),
+        (512, 512, "head conv_1 (x slice)"),
+        (512, 128, "head conv_2"),
+        (128, 128, "Winograd ξ GEMM"),
+        (128, 32, "logits (20 → 32)"),
+    ] {
+        let a = noise(p * k);
+        let w = noise(k * n);
+        let packed = PackedB::new(k, n, |kk, o| w[kk * n + o]);
+        let bias = vec![0.1f32; packed.n];
+        let mut c = vec![0.0f32; p * packed.n];
+        let flops = 2.0 * (p * k * n) as f64;
+        let epi = Epilogue {
+            bias: Some(bias.as_ptr()),
+            addend: None,
+            leaky: Some(0.01),
+        };
+        let mut ours = || {
+            for p0 in (0..p).step_by(120) {
+                let seg = Seg {
+                    a: a[p0 * k..].as_ptr(),
+                    lda: k,
+                    b: &packed,
+                };
+                // SAFETY: rows p0..p0+120 of a and c exist (p is a multiple of 120).
+                unsafe { gemm(120, &[seg], c[p0 * packed.n..].as_mut_ptr(), packed.n, &epi) };
+            }
+        };
+        let fast = best(&mut ours);
+        fidnet::cpu::fast::simd::force_portable_kernels(true);
+        let portable = best(&mut ours);
+        fidnet::cpu::fast::simd::force_portable_kernels(false);
+        let mut c2 = vec![0.0f32; p * n];
+        let mm = best(|| unsafe {
+            matrixmultiply::sgemm(
+                p,
+                k,
+                n,
+                1.0,
+                a.as_ptr(),
+                k as isize,
+                1,
+                w.as_ptr(),
+                n as isize,
+                1,
+                0.0,
+                c2.as_mut_ptr(),
+                n as isize,
+                1,
+            )
+        });
+        let gc = best(|| unsafe {
+            gemm::gemm(
+                p,
+                n,
+                k,
+                c2.as_mut_ptr(),
+                1,
+                n as isize,
+                false,
+                a.as_ptr(),
+                1,
+                k as isize,
+                w.as_ptr(),
+                1,
+                n as isize,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            )
+        });
+        let g = |ms: f64| flops / ms / 1e6;
+        println!(
+            "{:<26} {:>10.1} {:>10.1} {:>14.1} {:>10.1}",
+            format!("{k} × {n} ({what})"),
+            g(fast),
+            g(portable),
+            g(mm),
+            g(gc)
+        );
+    }
+}
+
+fn winograd_layers(h: usize, w: usize) {
+    let model = Model::random(&Topology::released(), 1).expect("model");
+    println!(
+        "\n3×3 layers at {h}×{w}, 1 thread, effective GFLOP/s (direct FLOPs / thread CPU time)"
+    );
+    println!(
+        "{:<28} {:>9} {:>9} {:>9} {:>9}",
+        "layer", "F2", "F4", "F6", "im2col"
+    );
+    for name in [
+        "backend.layer1.0.conv1",
+        "backend.layer1.1.conv1",
+        "backend.layer1.0.conv2",
+    ] {
+        let i = model
+            .net
+            .convs
+            .iter()
+            .position(|c| c.name == name)
+            .expect("layer");
+        let c = &model.net.convs[i];
+        let x = FeatureMap {
+            channels: c.cin,
+            height: h,
+            width: w,
+            data: noise(c.cin * h * w),
+        };
+        let res = c.residual.map(|_| FeatureMap {
+            channels: c.cout,
+            height: h,
+            width: w,
+            data: noise(c.cout * h * w),
+        });
+        let flops = 2.0 * (h * w * c.cin * c.cout * 9) as f64;
+        let mut row = vec![];
+        for wino in [
+            Some(WinoKind::F2),
+            Some(WinoKind::F4),
+            Some(WinoKind::F6),
+            None,
+        ] {
+            let opts = FastOptions {
+                winograd: wino,
+                ..FastOptions::default()
+            };
+            let layer = SingleLayer::new(&model, i, opts).expect("layer");
+            let ms = best(|| {
+                layer.run(&[&x], res.as_ref());
+            });
+            row.push(flops / ms / 1e6);
+        }
+        println!(
+            "{:<28} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+            name, row[0], row[1], row[2], row[3]
+        );
+    }
+}
+
+/// Wall time of packing and transforming every weight of the released model (2 threads).
+fn prepare() {
+    let model = Model::random(&Topology::released(), 1).expect("model");
+    let ms = (0..3)
+        .map(|_| {
+            let t = std::time::Instant::now();
+            let net = fidnet::cpu::FastCpuNetwork::new(&model).expect("prepare");
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            println!(
+                "prepared {:.1} MiB of packed weights",
+                net.weight_bytes() as f64 / 1048576.0
+            );
+            ms
+        })
+        .fold(f64::INFINITY, f64::min);
+    println!(
+        "weight preparation (released model, {} threads): {ms:.1} ms\n",
+        rayon::current_num_threads()
+    );
+}
+
+fn main() {
+    prepare();
+    // One thread: the figures are per core, and the CPU-time clock is the calling thread's.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .use_current_thread()
+        .build()
+        .expect("pool");
+    pool.install(|| {
+        gemm_shapes(7680);
+        winograd_layers(64, 512);
+    });
+}
