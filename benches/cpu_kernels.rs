@@ -226,7 +226,62 @@ fn prepare() {
     );
 }
 
+/// F(4×4) with different tile runs per task (the working set `36·tiles·(cs_in + cs_out)` floats).
+fn winograd_tiles(h: usize, w: usize) {
+    let model = Model::random(&Topology::released(), 1).expect("model");
+    println!("\nF(4×4) tiles per task at {h}×{w}, 1 thread, effective GFLOP/s");
+    let sizes = [12, 24, 48, 96];
+    println!(
+        "{:<28} {}",
+        "layer",
+        sizes.map(|t| format!("{t:>9}")).join("")
+    );
+    for name in ["backend.layer1.0.conv1", "backend.layer1.1.conv1"] {
+        let i = model
+            .net
+            .convs
+            .iter()
+            .position(|c| c.name == name)
+            .expect("layer");
+        let c = &model.net.convs[i];
+        let x = FeatureMap {
+            channels: c.cin,
+            height: h,
+            width: w,
+            data: noise(c.cin * h * w),
+        };
+        let flops = 2.0 * (h * w * c.cin * c.cout * 9) as f64;
+        let row: Vec<String> = sizes
+            .iter()
+            .map(|&t| {
+                let opts = FastOptions {
+                    winograd: Some(WinoKind::F4),
+                    wino_tiles: t,
+                };
+                let layer = SingleLayer::new(&model, i, opts).expect("layer");
+                format!(
+                    "{:>9.1}",
+                    flops
+                        / best(|| {
+                            layer.run(&[&x], None);
+                        })
+                        / 1e6
+                )
+            })
+            .collect();
+        println!("{:<28} {}", name, row.join(""));
+    }
+}
+
 fn main() {
+    if std::env::var_os("FIDNET_BENCH_ONLY_TILES").is_some() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .use_current_thread()
+            .build()
+            .expect("pool");
+        return pool.install(|| winograd_tiles(64, 512));
+    }
     prepare();
     // One thread: the figures are per core, and the CPU-time clock is the calling thread's.
     let pool = rayon::ThreadPoolBuilder::new()
@@ -237,5 +292,6 @@ fn main() {
     pool.install(|| {
         gemm_shapes(7680);
         winograd_layers(64, 512);
+        winograd_tiles(64, 512);
     });
 }

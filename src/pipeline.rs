@@ -134,7 +134,7 @@ impl Pipeline {
                     )));
                 }
                 let t = Instant::now();
-                let out = crate::cpu::forward(&self.model, &input, false)?;
+                let out = crate::cpu::run(crate::cpu::CpuExecutor::Fast, &self.model, &input)?;
                 times.push(("network + argmax".to_string(), ms(t)));
                 let t = Instant::now();
                 let point_labels = crate::postprocess::assign(

@@ -218,6 +218,10 @@ unsafe fn kernel_avx512<const R: usize>(call: &Call, epi: Option<&Placed>) {
     }
     let mut b = call.b;
     for kk in 0..call.k {
+        // The B panel is read once per row block; the first block of a tile finds it in L3, so
+        // fetch 8 rows (1 KiB) ahead.
+        _mm_prefetch::<_MM_HINT_T0>(b.add(8 * NR) as *const i8);
+        _mm_prefetch::<_MM_HINT_T0>(b.add(8 * NR + 16) as *const i8);
         let b0 = _mm512_loadu_ps(b);
         let b1 = _mm512_loadu_ps(b.add(16));
         for (r, acc) in acc.iter_mut().enumerate() {

@@ -100,32 +100,31 @@ fn coords(input: usize, out: usize) -> Vec<(usize, usize, f32)> {
         .collect()
 }
 
-/// `dst[q] (+)= bilinear(p at pixel p0+q of an oh×ow grid)` for `len` pixels of `p.cs` floats.
+/// Where one coarse partial is read for each output row and column.
 struct Upsample<'a> {
+    p: Nhwc,
     ys: &'a [(usize, usize, f32)],
     xs: &'a [(usize, usize, f32)],
-    ow: usize,
 }
 
 multiversion! {
-    /// One tile of the head's addend: the coarse partial `p` upsampled at pixels `p0..p0+len`.
-    unsafe fn upsample_tile(p: &Nhwc, u: &Upsample, p0: usize, len: usize, dst: *mut f32, first: bool) {
-        let cs = p.cs;
+    /// One tile of the head's addend: `dst[q] = Σ_s bilinear(partial_s)` at output pixels
+    /// `p0..p0+len` of a grid `ow` wide, all sources in one pass (each output vector written once).
+    unsafe fn upsample_tile(srcs: &[Upsample], ow: usize, p0: usize, len: usize, cs: usize, dst: *mut f32) {
         for q in 0..len {
-            let (y, x) = ((p0 + q) / u.ow, (p0 + q) % u.ow);
-            let ((y0, y1, ly), (x0, x1, lx)) = (u.ys[y], u.xs[x]);
-            let at = |yy: usize, xx: usize| p.p.add((yy * p.w + xx) * cs);
-            let (r00, r01, r10, r11) = (at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1));
+            let (y, x) = ((p0 + q) / ow, (p0 + q) % ow);
             for c0 in (0..cs).step_by(16) {
-                // PyTorch's order: h0λ·(w0λ·v00 + w1λ·v01) + h1λ·(w0λ·v10 + w1λ·v11).
-                let top = V16::load(r00.add(c0)) * (1.0 - lx) + V16::load(r01.add(c0)) * lx;
-                let bot = V16::load(r10.add(c0)) * (1.0 - lx) + V16::load(r11.add(c0)) * lx;
-                let mut v = top * (1.0 - ly) + bot * ly;
-                let d = dst.add(q * cs + c0);
-                if !first {
-                    v = v + V16::load(d);
+                let mut acc = V16::zero();
+                for (si, u) in srcs.iter().enumerate() {
+                    let ((y0, y1, ly), (x0, x1, lx)) = (u.ys[y], u.xs[x]);
+                    let at = |yy: usize, xx: usize| V16::load(u.p.p.add((yy * u.p.w + xx) * cs + c0));
+                    // PyTorch's order: h0λ·(w0λ·v00 + w1λ·v01) + h1λ·(w0λ·v10 + w1λ·v11).
+                    let top = at(y0, x0) * (1.0 - lx) + at(y0, x1) * lx;
+                    let bot = at(y1, x0) * (1.0 - lx) + at(y1, x1) * lx;
+                    let v = top * (1.0 - ly) + bot * ly;
+                    acc = if si == 0 { v } else { acc + v };
                 }
-                v.store(d);
+                acc.store(dst.add(q * cs + c0));
             }
         }
     }
@@ -164,7 +163,15 @@ impl Chain {
             .iter()
             .map(|p| (coords(p.h, oh), coords(p.w, ow)))
             .collect();
-        let views: Vec<Nhwc> = partials.iter_mut().map(|p| p.view()).collect();
+        let srcs: Vec<Upsample> = partials
+            .iter_mut()
+            .zip(&tables)
+            .map(|(p, (ys, xs))| Upsample {
+                p: p.view(),
+                ys,
+                xs,
+            })
+            .collect();
         let last = self.links.last().expect("a chain has a link");
         let mut out = pool.tensor(oh, ow, last.channels, last.cs_out);
         let op = SendPtr(out.view().p);
@@ -182,11 +189,9 @@ impl Chain {
             let (p0, len) = (i * TILE_PX, TILE_PX.min(np - i * TILE_PX));
             with_scratch(addend_len + inter, |s| {
                 let (addend, mut rest) = s.split_at_mut(addend_len);
-                for (k, ((_, _), v)) in l0.coarse.iter().zip(&views).enumerate() {
-                    let (ys, xs) = &tables[k];
-                    let u = Upsample { ys, xs, ow };
-                    // SAFETY: `addend` holds TILE_PX·cs_out floats; v is a live partial.
-                    unsafe { upsample_tile(v, &u, p0, len, addend.as_mut_ptr(), k == 0) };
+                if !srcs.is_empty() {
+                    // SAFETY: `addend` holds TILE_PX·cs_out floats; the partials are live.
+                    unsafe { upsample_tile(&srcs, ow, p0, len, l0.cs_out, addend.as_mut_ptr()) };
                 }
                 let mut prev: Option<(*const f32, usize)> = None;
                 for (li, l) in self.links.iter().enumerate() {
