@@ -237,3 +237,41 @@ fn golden_labels_equal() {
         assert_eq!(fast.labels, reference.labels, "{wino:?} labels");
     }
 }
+
+/// The bundled sample frame at 64×2048 with random weights of the released shapes and with the demo
+/// weights: max relative logit error and label agreement, fast vs reference (slow: the reference
+/// takes seconds; `cargo test --release --test cpu_fast -- --ignored --nocapture`).
+#[test]
+#[ignore]
+fn sample_frame_fast_vs_reference() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let scan = fidnet::scan::read_scan(&root.join("data/sample/000000.bin"), None).unwrap();
+    let sensor = fidnet::sensor::Sensor::default();
+    let input = fidnet::projection::build_input(
+        &fidnet::projection::project(&scan, &sensor).unwrap(),
+        &sensor,
+        true,
+    );
+    let demo = Model::load(&root.join("data/demo_w4.safetensors")).unwrap();
+    for (what, model) in [("random (released shapes)", released()), ("demo_w4", demo)] {
+        let reference = fidnet::cpu::forward(&model, &input, false).unwrap();
+        let fast = FastCpuNetwork::new(&model)
+            .unwrap()
+            .forward(&input, false)
+            .unwrap();
+        let e = rel_err(&fast.logits.data, &reference.logits.data);
+        let same = fast
+            .labels
+            .iter()
+            .zip(&reference.labels)
+            .filter(|(a, b)| a == b)
+            .count();
+        let n = fast.labels.len();
+        println!(
+            "{what}: max |Δlogit| / max |logit| = {e:.2e}; labels {same}/{n} equal ({:.4} %)",
+            100.0 * same as f64 / n as f64
+        );
+        assert!(e < 1e-4, "{what}: {e}");
+        assert!(same as f64 >= 0.999 * n as f64, "{what}: {same}/{n}");
+    }
+}

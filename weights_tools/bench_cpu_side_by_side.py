@@ -25,8 +25,11 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 
 import torch
+
+warnings.filterwarnings("ignore", category=DeprecationWarning)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from fidnet_torch import FIDNet  # noqa: E402
@@ -41,16 +44,16 @@ def load():
 
 
 def run_timed(cmd, env):
-    """Wall seconds and peak RSS (bytes) of one child process."""
-    t = time.perf_counter()
-    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, ru = os.wait4(p.pid, 0)
-    wall = time.perf_counter() - t
-    err = p.stderr.read().decode()
-    p.stderr.close()
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed: {err}")
-    return wall, ru.ru_maxrss * 1024
+    """(wall s, CPU s = user + sys, peak RSS bytes) of one child process, measured by GNU time
+    (not by `wait4` here: a child forked from this process, which holds torch and ONNX Runtime,
+    would report this process's resident set as its own peak)."""
+    with tempfile.NamedTemporaryFile("r", suffix=".time") as tf:
+        full = ["/usr/bin/time", "-f", "%e %U %S %M", "-o", tf.name] + cmd
+        p = subprocess.run(full, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        if p.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed: {p.stderr.decode()}")
+        wall, user, sys_, rss_kib = tf.read().split()[-4:]
+    return float(wall), float(user) + float(sys_), int(rss_kib) * 1024
 
 
 def fidnet_bench(binary, executor, h, w, env, iters):
@@ -61,7 +64,8 @@ def fidnet_bench(binary, executor, h, w, env, iters):
                "--height", str(h), "--width", str(w), "--iters", str(iters), "--warmup", "1",
                "--json", out, SCAN]
         run_timed(cmd, env)
-        rep = json.load(open(out))
+        with open(out) as f:
+            rep = json.load(f)
     net = sum(s["min_ms"] for s in rep["stages"] if s["name"] in NET_STAGES)
     return net, rep["frame_ms"]["min"], rep.get("peak_rss_bytes")
 
@@ -74,13 +78,15 @@ def torch_and_ort(h, w, threads, iters):
     x = torch.randn(1, 8, h, w)
 
     def best(f):
+        """(min wall ms, min process CPU ms) over the runs."""
         f()
-        ts = []
+        ts, cs = [], []
         for _ in range(iters):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             f()
             ts.append(time.perf_counter() - t)
-        return min(ts) * 1e3
+            cs.append(time.process_time() - c)
+        return min(ts) * 1e3, min(cs) * 1e3
 
     with torch.no_grad():
         pt = best(lambda: model(x))
@@ -125,25 +131,32 @@ def main():
                 if rss:
                     best[f"fidnet {ex} bench peak RSS MiB"] = rss / 2**20
             pt, ox, versions = torch_and_ort(h, w, args.threads, args.iters)
-            keep("PyTorch forward", pt)
-            keep("ORT forward", ox)
+            keep("PyTorch forward", pt[0])
+            keep("PyTorch forward, process CPU", pt[1])
+            keep("ORT forward", ox[0])
+            keep("ORT forward, process CPU", ox[1])
             if (h, w) == (64, 2048):
                 with tempfile.TemporaryDirectory() as d:
                     cmd = [args.fidnet, "segment", SCAN, "--device", "cpu", "--weights", "random",
                            "--no-eval", "--out", d]
                     for _ in range(args.iters):
-                        wall, rss = run_timed(cmd, env)
+                        wall, cpu, rss = run_timed(cmd, env)
                         keep("fidnet segment --device cpu (whole command)", wall * 1e3)
+                        keep("fidnet segment, CPU (user + sys)", cpu * 1e3)
                         best["segment peak RSS MiB"] = rss / 2**20
         print(f"\n{h}x{w} ({versions})")
         for k, v in best.items():
             unit = "" if "MiB" in k else " ms"
-            print(f"  {k:<48} {v:10.1f}{unit}")
+            print(f"  {k:<52} {v:10.1f}{unit}")
         ort_ms = best["ORT forward"]
         for k in ("fidnet fast network", "fidnet fast frame", "fidnet reference network",
                   "fidnet segment --device cpu (whole command)", "PyTorch forward"):
             if k in best:
-                print(f"  ratio {k} / ORT forward{'':<14} {best[k] / ort_ms:10.2f}")
+                print(f"  ratio {k + ' / ORT forward':<46} {best[k] / ort_ms:10.2f}")
+        seg_cpu = best.get("fidnet segment, CPU (user + sys)")
+        if seg_cpu:
+            r = seg_cpu / best["ORT forward, process CPU"]
+            print(f"  ratio {'segment CPU time / ORT forward CPU time':<46} {r:10.2f}")
         results.append({"height": h, "width": w, "versions": versions, "ms": best})
     print(f"\nload after {load()}")
     if args.json:

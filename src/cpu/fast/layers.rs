@@ -188,64 +188,79 @@ impl Chain {
         (0..np.div_ceil(TILE_PX)).into_par_iter().for_each(|i| {
             let (p0, len) = (i * TILE_PX, TILE_PX.min(np - i * TILE_PX));
             with_scratch(addend_len + inter, |s| {
-                let (addend, mut rest) = s.split_at_mut(addend_len);
+                let (addend, rest) = s.split_at_mut(addend_len);
                 if !srcs.is_empty() {
                     // SAFETY: `addend` holds TILE_PX·cs_out floats; the partials are live.
                     unsafe { upsample_tile(&srcs, ow, p0, len, l0.cs_out, addend.as_mut_ptr()) };
                 }
-                let mut prev: Option<(*const f32, usize)> = None;
-                for (li, l) in self.links.iter().enumerate() {
-                    let is_last = li + 1 == self.links.len();
-                    let (c, ldc) = if is_last {
-                        (unsafe { op.get().add(p0 * l.cs_out) }, l.cs_out)
-                    } else {
-                        let (buf, r) = std::mem::take(&mut rest).split_at_mut(TILE_PX * l.cs_out);
-                        rest = r;
-                        (buf.as_mut_ptr(), l.cs_out)
-                    };
-                    let segs: Vec<Seg> = match prev {
-                        None => l
-                            .sources
-                            .iter()
-                            .map(|(t, b)| {
-                                let x = get(values, *t);
-                                Seg {
-                                    a: unsafe { x.ptr().add(p0 * x.cs) },
-                                    lda: x.cs,
-                                    b,
-                                }
-                            })
-                            .collect(),
-                        Some((a, lda)) => vec![Seg {
-                            a,
-                            lda,
-                            b: &l.sources[0].1,
-                        }],
-                    };
-                    let addend = if li == 0 && !l.coarse.is_empty() {
-                        Some((addend.as_ptr(), l.cs_out))
-                    } else {
-                        l.residual.map(|r| {
-                            let r = get(values, r);
-                            (unsafe { r.ptr().add(p0 * r.cs) }, r.cs)
-                        })
-                    };
-                    let epi = Epilogue {
-                        bias: Some(l.bias.as_ptr()),
-                        addend,
-                        leaky: l.leaky,
-                    };
-                    // SAFETY: A rows p0..p0+len exist in every source (same resolution); C is this
-                    // task's scratch or its own rows of `out`; the addend has len rows.
-                    unsafe { gemm(len, &segs, c, ldc, &epi) };
-                    prev = Some((c as *const f32, ldc));
-                }
+                let addend = (!srcs.is_empty()).then_some(addend.as_ptr());
+                self.tile(values, p0, len, addend, rest, op);
             });
         });
         for p in partials {
             pool.give(p);
         }
         out
+    }
+}
+
+impl Chain {
+    /// Pixels `p0..p0+len` through every link: link i writes its scratch slice of `rest`, the last
+    /// link the output tensor at `out`. `addend`, when given, is link 0's upsampled coarse share.
+    fn tile(
+        &self,
+        values: &Values,
+        p0: usize,
+        len: usize,
+        addend: Option<*const f32>,
+        mut rest: &mut [f32],
+        out: SendPtr,
+    ) {
+        let mut prev: Option<(*const f32, usize)> = None;
+        for (li, l) in self.links.iter().enumerate() {
+            let c = if li + 1 == self.links.len() {
+                // SAFETY: rows p0..p0+len of the output exist.
+                unsafe { out.get().add(p0 * l.cs_out) }
+            } else {
+                let (buf, r) = std::mem::take(&mut rest).split_at_mut(TILE_PX * l.cs_out);
+                rest = r;
+                buf.as_mut_ptr()
+            };
+            let segs: Vec<Seg> = match prev {
+                None => l
+                    .sources
+                    .iter()
+                    .map(|(t, b)| {
+                        let x = get(values, *t);
+                        // SAFETY: same resolution as the output, so row p0 exists.
+                        let a = unsafe { x.ptr().add(p0 * x.cs) };
+                        Seg { a, lda: x.cs, b }
+                    })
+                    .collect(),
+                Some((a, lda)) => vec![Seg {
+                    a,
+                    lda,
+                    b: &l.sources[0].1,
+                }],
+            };
+            let addend = match (li, addend) {
+                (0, Some(a)) => Some((a, l.cs_out)),
+                _ => l.residual.map(|r| {
+                    let r = get(values, r);
+                    // SAFETY: the residual has the output's shape.
+                    (unsafe { r.ptr().add(p0 * r.cs) }, r.cs)
+                }),
+            };
+            let epi = Epilogue {
+                bias: Some(l.bias.as_ptr()),
+                addend,
+                leaky: l.leaky,
+            };
+            // SAFETY: A rows p0..p0+len exist in every source; C is this task's scratch or its own
+            // rows of the output; the addend has len rows.
+            unsafe { gemm(len, &segs, c, l.cs_out, &epi) };
+            prev = Some((c as *const f32, l.cs_out));
+        }
     }
 }
 

@@ -124,6 +124,13 @@ impl FastCpuNetwork {
                     c.name, c.kernel, c.kernel, c.inputs.len()
                 )));
             }
+            let coarse = c.inputs.iter().any(|&t| scale[t] != scale[c.output]);
+            if coarse && c.residual.is_some() {
+                return Err(Error::InvalidSetting(format!(
+                    "the fast CPU executor has no residual for layers with coarser inputs ('{}')",
+                    c.name
+                )));
+            }
             let joins = pointwise
                 && i > 0
                 && groups.last().is_some_and(|g| {
