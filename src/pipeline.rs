@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use crate::cpu::{CpuForward, FeatureMap};
+use crate::cpu::{CpuExecutor, CpuForward, FeatureMap, PreparedCpu};
 use crate::error::Result;
 use crate::gpu::conv::Precision;
 use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
@@ -32,7 +32,7 @@ pub struct Segmentation {
 /// Where the network runs.
 #[derive(Debug)]
 enum Backend {
-    Cpu,
+    Cpu(Box<PreparedCpu>),
     Gpu {
         ctx: Box<GpuContext>,
         seg: Box<Segmenter>,
@@ -53,16 +53,35 @@ fn ms(t: Instant) -> f64 {
 }
 
 impl Pipeline {
-    /// The CPU reference.
+    /// On the CPU with the fast executor (the default of `segment --device cpu`).
     pub fn cpu(model: Model, sensor: Sensor, post: PostProcess) -> Result<Pipeline> {
+        Self::cpu_with(model, sensor, post, CpuExecutor::Fast)
+    }
+
+    /// On the CPU with the executor chosen.
+    pub fn cpu_with(
+        model: Model,
+        sensor: Sensor,
+        post: PostProcess,
+        executor: CpuExecutor,
+    ) -> Result<Pipeline> {
         sensor.validate()?;
         post.validate()?;
+        let prepared = PreparedCpu::new(executor, &model)?;
         Ok(Pipeline {
             model,
             sensor,
             post,
-            backend: Backend::Cpu,
+            backend: Backend::Cpu(Box::new(prepared)),
         })
+    }
+
+    /// The CPU executor, when on the CPU.
+    pub fn cpu_executor(&self) -> Option<CpuExecutor> {
+        match &self.backend {
+            Backend::Cpu(c) => Some(c.executor()),
+            Backend::Gpu { .. } => None,
+        }
     }
 
     /// The whole pipeline on the GPU `ctx` (projection to post-processing in one submission), for
@@ -96,7 +115,7 @@ impl Pipeline {
     pub fn gpu_context(&self) -> Option<&GpuContext> {
         match &self.backend {
             Backend::Gpu { ctx, .. } => Some(ctx),
-            Backend::Cpu => None,
+            Backend::Cpu(_) => None,
         }
     }
 
@@ -120,8 +139,8 @@ impl Pipeline {
     pub fn segment(&self, scan: &Scan, want_logits: bool) -> Result<Segmentation> {
         let mut times = vec![];
         match &self.backend {
-            Backend::Cpu => {
-                let frame = run_cpu(&self.model, &self.sensor, &self.post, scan, false)?;
+            Backend::Cpu(cpu) => {
+                let frame = run_cpu(&self.model, cpu, &self.sensor, &self.post, scan, false)?;
                 Ok(Segmentation {
                     projection: frame.projection,
                     pixel_labels: frame.forward.labels,
@@ -178,9 +197,11 @@ pub struct CpuFrame {
 }
 
 /// The one CPU orchestration (used by `segment`, `bench --cpu` and `verify`): projection → input
-/// tensor → network → post-processing, each stage timed. `keep_stages` keeps the stage outputs.
+/// tensor → network (on the prepared executor `cpu`) → post-processing, each stage timed.
+/// `keep_stages` keeps the stage outputs.
 pub fn run_cpu(
     model: &Model,
+    cpu: &PreparedCpu,
     sensor: &Sensor,
     post: &PostProcess,
     scan: &Scan,
@@ -193,7 +214,7 @@ pub fn run_cpu(
     let t = Instant::now();
     let input = build_input(&projection, sensor, model.net.wants_normals());
     times.push(("fill + normals".to_string(), ms(t)));
-    let forward = crate::cpu::forward(model, &input, keep_stages)?;
+    let forward = cpu.forward(model, &input, keep_stages)?;
     if !all_finite(&forward.logits.data) {
         return Err(non_finite(model, &input, scan));
     }

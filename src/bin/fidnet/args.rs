@@ -79,6 +79,23 @@ pub struct VerifyArgs {
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+pub enum CpuExecutorArg {
+    /// Winograd, blocked layouts, fused epilogues.
+    Fast,
+    /// The plain direct convolution that `verify` and the golden tests compare against.
+    Reference,
+}
+
+impl CpuExecutorArg {
+    pub fn get(self) -> fidnet::cpu::CpuExecutor {
+        match self {
+            CpuExecutorArg::Fast => fidnet::cpu::CpuExecutor::Fast,
+            CpuExecutorArg::Reference => fidnet::cpu::CpuExecutor::Reference,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
 pub enum AutoDeviceArg {
     Auto,
     Gpu,
@@ -135,6 +152,9 @@ pub struct SegmentArgs {
     /// Do not evaluate against ground truth found beside the scans.
     #[arg(long)]
     pub no_eval: bool,
+    /// The CPU executor when the network runs on the CPU.
+    #[arg(long, value_enum, default_value_t = CpuExecutorArg::Fast)]
+    pub cpu_executor: CpuExecutorArg,
     /// Stop at the first scan that fails (by default a failing scan is reported and skipped, and the
     /// run exits non-zero at the end with a summary).
     #[arg(long)]
@@ -171,9 +191,12 @@ pub struct BenchArgs {
     /// List the adapters wgpu finds and exit.
     #[arg(long)]
     pub list_adapters: bool,
-    /// Benchmark the CPU reference instead.
+    /// Benchmark the CPU instead.
     #[arg(long)]
     pub cpu: bool,
+    /// CPU executor for --cpu.
+    #[arg(long, value_enum, default_value_t = CpuExecutorArg::Fast)]
+    pub cpu_executor: CpuExecutorArg,
     /// Also write the report as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,

@@ -101,7 +101,8 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
     let scan = a.sensor.read(&scan_path)?;
     let model = fidnet::model::Model::load_spec(&a.weights, 0)?;
     let report = if a.cpu {
-        fidnet::bench::bench_cpu(&model, &sensor, &scan, post, a.iters, a.warmup)?
+        let ex = a.cpu_executor.get();
+        fidnet::bench::bench_cpu_with(&model, &sensor, &scan, post, a.iters, a.warmup, ex)?
     } else {
         let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
         let opts = fidnet::gpu::segmenter::SegmenterOptions {

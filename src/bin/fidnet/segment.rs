@@ -97,7 +97,14 @@ fn capacity(scans: &[PathBuf]) -> u32 {
 fn print_header(pipe: &Pipeline, a: &SegmentArgs) {
     match pipe.gpu_context() {
         Some(ctx) => println!("device     GPU: {}", ctx.describe()),
-        None => println!("device     CPU reference"),
+        None => println!(
+            "device     CPU ({} executor, {} threads)",
+            match pipe.cpu_executor() {
+                Some(fidnet::cpu::CpuExecutor::Reference) => "reference",
+                _ => "fast",
+            },
+            rayon::current_num_threads()
+        ),
     }
     println!(
         "model      {} ({} parameters, {}), post-processing {}",
@@ -119,7 +126,7 @@ fn open_pipeline(
         Pipeline::gpu(ctx, model, sensor, post, a.precision.get(), capacity)
     };
     match a.device {
-        AutoDeviceArg::Cpu => Pipeline::cpu(model, sensor, post),
+        AutoDeviceArg::Cpu => Pipeline::cpu_with(model, sensor, post, a.cpu_executor.get()),
         AutoDeviceArg::Gpu => gpu(
             &fidnet::gpu::GpuContext::new(a.adapter.as_deref())?,
             model,
@@ -127,7 +134,7 @@ fn open_pipeline(
         ),
         AutoDeviceArg::Auto => match fidnet::gpu::GpuContext::new(a.adapter.as_deref()) {
             Ok(ctx) if !ctx.is_cpu_adapter() => gpu(&ctx, model, sensor),
-            _ => Pipeline::cpu(model, sensor, post),
+            _ => Pipeline::cpu_with(model, sensor, post, a.cpu_executor.get()),
         },
     }
 }

@@ -38,7 +38,10 @@ pub fn cmd_verify(a: &VerifyArgs) -> Result<()> {
     println!("tolerance   max|gpu−cpu| ≤ {tol:e}·(1 + max|cpu|) per stage; labels must agree wherever the CPU's top-2 logit margin exceeds 4× that");
     let t = Instant::now();
     let cpu_t = Instant::now();
-    let frame = fidnet::pipeline::run_cpu(&model, &sensor, &PostProcess::None, &scan, true)?;
+    // Against the reference executor: the plain direct convolution.
+    let reference = fidnet::cpu::PreparedCpu::Reference;
+    let frame =
+        fidnet::pipeline::run_cpu(&model, &reference, &sensor, &PostProcess::None, &scan, true)?;
     let cpu_ms = cpu_t.elapsed().as_secs_f64() * 1e3;
     warn_not_projected(&scan_path, &frame.projection.stats);
     let (input, cpu) = (&frame.input, &frame.forward);

@@ -1,0 +1,312 @@
+//! The GEMM under every fast layer: `C[m × n] = Σ_s A_s[m × k_s] · B_s[k_s × n]`, then a fused
+//! epilogue (bias, an addend such as the residual, LeakyReLU) applied to each register block before it
+//! is stored. A is row-major activations (pixels × channels, any row stride), B weights pre-packed at
+//! load into panels of [`NR`] output channels, `[k][NR]` each, so the microkernel reads them in order.
+//!
+//! The microkernel keeps an `MR × NR` block of C in registers over the whole K (K ≤ a few thousand:
+//! A's rows stay in L1/L2 for one tile, the B panel in L2), so C is written once, already finished.
+//! An AVX-512 kernel (`std::arch`, chosen at run time) and a portable one share the driver.
+
+use super::simd::{avx512, V16};
+
+/// Output channels per packed panel (two zmm registers).
+pub const NR: usize = 32;
+/// Rows of C per microkernel call: 12 × 2 accumulators + 2 B vectors + 1 broadcast fit in 32 zmm.
+pub const MR: usize = 12;
+
+/// `n` rounded up to a whole number of panels.
+pub fn pad_n(n: usize) -> usize {
+    n.div_ceil(NR) * NR
+}
+
+/// Weights packed for the microkernel: `n / NR` panels, each `[k][NR]`.
+#[derive(Clone)]
+pub struct PackedB {
+    /// Rows (the reduction length).
+    pub k: usize,
+    /// Columns, a multiple of [`NR`].
+    pub n: usize,
+    data: Vec<V16>,
+}
+
+impl PackedB {
+    /// Packs `w(k, n)` (the weight of input row k for output column n) for `k` rows and `n` columns;
+    /// columns beyond `n` up to the next panel are zero.
+    pub fn new(k: usize, n: usize, w: impl Fn(usize, usize) -> f32) -> PackedB {
+        let np = pad_n(n);
+        let mut data = vec![V16::zero(); k * np / 16];
+        let flat = super::simd::bytemuck_f32(&mut data);
+        for j in 0..np / NR {
+            for kk in 0..k {
+                for c in 0..NR {
+                    let col = j * NR + c;
+                    if col < n {
+                        flat[(j * k + kk) * NR + c] = w(kk, col);
+                    }
+                }
+            }
+        }
+        PackedB { k, n: np, data }
+    }
+
+    /// Zeros of `k` rows and `n` columns (padded to whole panels), to be filled with [`Self::at`].
+    pub fn zeroed(k: usize, n: usize) -> PackedB {
+        let np = pad_n(n);
+        PackedB {
+            k,
+            n: np,
+            data: vec![V16::zero(); k * np / 16],
+        }
+    }
+
+    /// Offset of element (row `k`, column `col`) from [`Self::base`].
+    #[inline(always)]
+    pub fn at(&self, k: usize, col: usize) -> usize {
+        ((col / NR) * self.k + k) * NR + col % NR
+    }
+
+    /// First float, for filling in place (with [`Self::at`]).
+    pub fn base(&mut self) -> *mut f32 {
+        self.data.as_mut_ptr() as *mut f32
+    }
+
+    /// Panel `j`.
+    #[inline(always)]
+    fn panel(&self, j: usize) -> *const f32 {
+        // SAFETY: j < n / NR at every call; the panel lies inside `data`.
+        unsafe { (self.data.as_ptr() as *const f32).add(j * self.k * NR) }
+    }
+
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        self.data.len() * 64
+    }
+}
+
+/// One K segment: row `r` of A starts at `a + r·lda`; B is the packed weight slice for it.
+#[derive(Clone, Copy)]
+pub struct Seg<'a> {
+    /// First row of A.
+    pub a: *const f32,
+    /// Row stride of A in floats.
+    pub lda: usize,
+    /// Packed weights (`b.k` columns of A are read).
+    pub b: &'a PackedB,
+}
+
+/// What happens to a finished block of C before it is stored.
+#[derive(Clone, Copy)]
+pub struct Epilogue {
+    /// Per-column bias (`n` floats), if any.
+    pub bias: Option<*const f32>,
+    /// A matrix added to C (`addend + r·ld + col`), e.g. the residual, if any.
+    pub addend: Option<(*const f32, usize)>,
+    /// LeakyReLU slope, if the layer has one.
+    pub leaky: Option<f32>,
+}
+
+impl Epilogue {
+    /// Store the sums as they are.
+    pub const NONE: Epilogue = Epilogue {
+        bias: None,
+        addend: None,
+        leaky: None,
+    };
+}
+
+/// `C[m × n] = epilogue(Σ_s A_s · B_s)` with C's rows `ldc` floats apart. All segments must share
+/// one `n`.
+///
+/// Each microkernel call reduces one segment (one K loop, so the accumulators stay in registers);
+/// the segments after the first resume from the partial sums in C, still in L1, and only the last
+/// one applies the epilogue.
+///
+/// # Safety
+/// Every A row `r < m` of each segment must be readable for `b.k` floats, C writable for `m` rows of
+/// `n` floats, and the epilogue's pointers valid for the same block.
+pub unsafe fn gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilogue) {
+    let n = segs[0].b.n;
+    debug_assert!(segs.iter().all(|s| s.b.n == n));
+    let fast = avx512();
+    for j in 0..n / NR {
+        let mut r0 = 0;
+        while r0 < m {
+            let rows = MR.min(m - r0);
+            for (si, s) in segs.iter().enumerate() {
+                let call = Call {
+                    a: s.a.add(r0 * s.lda),
+                    lda: s.lda,
+                    b: s.b.panel(j),
+                    k: s.b.k,
+                    c: c.add(r0 * ldc + j * NR),
+                    ldc,
+                    resume: si > 0,
+                };
+                let epi = if si + 1 == segs.len() {
+                    Some(Placed {
+                        e: epi,
+                        r0,
+                        col: j * NR,
+                    })
+                } else {
+                    None
+                };
+                if fast {
+                    #[cfg(target_arch = "x86_64")]
+                    avx512_dispatch(rows, &call, epi.as_ref());
+                } else {
+                    portable_dispatch(rows, &call, epi.as_ref());
+                }
+            }
+            r0 += rows;
+        }
+    }
+}
+
+/// One microkernel call: `C[R × NR] (+)= A[R × k] · B_panel[k × NR]`.
+struct Call {
+    a: *const f32,
+    lda: usize,
+    b: *const f32,
+    k: usize,
+    c: *mut f32,
+    ldc: usize,
+    /// Start from the partial sums in C instead of zero.
+    resume: bool,
+}
+
+/// The epilogue with the block's place in the whole matrix (row r0 of the addend, column col).
+struct Placed<'a> {
+    e: &'a Epilogue,
+    r0: usize,
+    col: usize,
+}
+
+macro_rules! by_rows {
+    ($rows:expr, $f:ident, $($arg:expr),*) => {
+        match $rows {
+            1 => $f::<1>($($arg),*), 2 => $f::<2>($($arg),*), 3 => $f::<3>($($arg),*),
+            4 => $f::<4>($($arg),*), 5 => $f::<5>($($arg),*), 6 => $f::<6>($($arg),*),
+            7 => $f::<7>($($arg),*), 8 => $f::<8>($($arg),*), 9 => $f::<9>($($arg),*),
+            10 => $f::<10>($($arg),*), 11 => $f::<11>($($arg),*), _ => $f::<12>($($arg),*),
+        }
+    };
+}
+
+#[cfg(target_arch = "x86_64")]
+unsafe fn avx512_dispatch(rows: usize, call: &Call, epi: Option<&Placed>) {
+    by_rows!(rows, kernel_avx512, call, epi)
+}
+
+unsafe fn portable_dispatch(rows: usize, call: &Call, epi: Option<&Placed>) {
+    by_rows!(rows, kernel_portable, call, epi)
+}
+
+/// The AVX-512 microkernel: `R` rows × 32 columns accumulated in 2R zmm registers over one K loop,
+/// A broadcast from memory, the B panel streamed in order.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn kernel_avx512<const R: usize>(call: &Call, epi: Option<&Placed>) {
+    use std::arch::x86_64::*;
+    let (a, lda, c, ldc) = (call.a, call.lda, call.c, call.ldc);
+    let mut acc = [[_mm512_setzero_ps(); 2]; R];
+    if call.resume {
+        for (r, acc) in acc.iter_mut().enumerate() {
+            acc[0] = _mm512_loadu_ps(c.add(r * ldc));
+            acc[1] = _mm512_loadu_ps(c.add(r * ldc + 16));
+        }
+    }
+    let mut b = call.b;
+    for kk in 0..call.k {
+        // The B panel is read once per row block; the first block of a tile finds it in L3, so
+        // fetch 8 rows (1 KiB) ahead.
+        _mm_prefetch::<_MM_HINT_T0>(b.add(8 * NR) as *const i8);
+        _mm_prefetch::<_MM_HINT_T0>(b.add(8 * NR + 16) as *const i8);
+        let b0 = _mm512_loadu_ps(b);
+        let b1 = _mm512_loadu_ps(b.add(16));
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let av = _mm512_set1_ps(*a.add(r * lda + kk));
+            acc[0] = _mm512_fmadd_ps(av, b0, acc[0]);
+            acc[1] = _mm512_fmadd_ps(av, b1, acc[1]);
+        }
+        b = b.add(NR);
+    }
+    // Store the raw sums first: a plain, fully unrolled store loop keeps `acc` in registers
+    // during the K loop (an epilogue reading `acc` by index made LLVM mirror it on the stack).
+    for (r, acc) in acc.iter().enumerate() {
+        _mm512_storeu_ps(c.add(r * ldc), acc[0]);
+        _mm512_storeu_ps(c.add(r * ldc + 16), acc[1]);
+    }
+    if let Some(p) = epi {
+        epilogue_avx512(R, c, ldc, p);
+    }
+}
+
+/// Applies the epilogue to an `rows × NR` block of C (just written, in L1).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn epilogue_avx512(rows: usize, c: *mut f32, ldc: usize, p: &Placed) {
+    use std::arch::x86_64::*;
+    for r in 0..rows {
+        for h in 0..2 {
+            let col = p.col + 16 * h;
+            let at = c.add(r * ldc + 16 * h);
+            let mut v = _mm512_loadu_ps(at);
+            if let Some(bias) = p.e.bias {
+                v = _mm512_add_ps(v, _mm512_loadu_ps(bias.add(col)));
+            }
+            if let Some((add, ld)) = p.e.addend {
+                v = _mm512_add_ps(v, _mm512_loadu_ps(add.add((p.r0 + r) * ld + col)));
+            }
+            if let Some(slope) = p.e.leaky {
+                v = _mm512_max_ps(v, _mm512_mul_ps(v, _mm512_set1_ps(slope)));
+            }
+            _mm512_storeu_ps(at, v);
+        }
+    }
+}
+
+/// The portable microkernel: the same blocking on [`V16`] (LLVM vectorises it for the baseline ISA).
+unsafe fn kernel_portable<const R: usize>(call: &Call, epi: Option<&Placed>) {
+    let (a, lda, c, ldc) = (call.a, call.lda, call.c, call.ldc);
+    let mut acc = [[V16::zero(); 2]; R];
+    if call.resume {
+        for (r, acc) in acc.iter_mut().enumerate() {
+            acc[0] = V16::load(c.add(r * ldc));
+            acc[1] = V16::load(c.add(r * ldc + 16));
+        }
+    }
+    let mut b = call.b;
+    for kk in 0..call.k {
+        let b0 = V16::load(b);
+        let b1 = V16::load(b.add(16));
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let av = *a.add(r * lda + kk);
+            acc[0] = acc[0] + b0 * av;
+            acc[1] = acc[1] + b1 * av;
+        }
+        b = b.add(NR);
+    }
+    for (r, acc) in acc.iter().enumerate() {
+        acc[0].store(c.add(r * ldc));
+        acc[1].store(c.add(r * ldc + 16));
+    }
+    let Some(p) = epi else { return };
+    for r in 0..R {
+        for h in 0..2 {
+            let col = p.col + 16 * h;
+            let at = c.add(r * ldc + 16 * h);
+            let mut v = V16::load(at);
+            if let Some(bias) = p.e.bias {
+                v = v + V16::load(bias.add(col));
+            }
+            if let Some((add, ld)) = p.e.addend {
+                v = v + V16::load(add.add((p.r0 + r) * ld + col));
+            }
+            if let Some(slope) = p.e.leaky {
+                v = v.leaky(slope);
+            }
+            v.store(at);
+        }
+    }
+}
