@@ -169,6 +169,11 @@ pub fn encode_safetensors(
     tensors: &[(String, Vec<usize>, Vec<f32>)],
     dtype: &str,
 ) -> std::result::Result<Vec<u8>, String> {
+    // safetensors' serializer indexes names by position and panics on a repeated one.
+    let mut names = std::collections::BTreeSet::new();
+    if let Some(t) = tensors.iter().find(|t| !names.insert(t.0.as_str())) {
+        return Err(format!("tensor '{}' appears twice", t.0));
+    }
     let (dt, bufs): (safetensors::Dtype, Vec<Vec<u8>>) = match dtype {
         "F32" => (
             safetensors::Dtype::F32,

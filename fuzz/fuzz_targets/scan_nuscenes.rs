@@ -1,0 +1,10 @@
+//! `read_scan_bytes` as NuScenesBin.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+
+mod common;
+
+fuzz_target!(|data: &[u8]| {
+    common::check_scan(data, fidnet::scan::ScanFormat::NuScenesBin, "fuzz.pcd.bin");
+});
