@@ -473,7 +473,13 @@ fn seeds_cli() -> Vec<Seed> {
         &["info", "demo"],
     ];
     v.iter()
-        .map(|args| (format!("{}.argv", args[0]), args.join("\0").into_bytes()))
+        .enumerate()
+        .map(|(i, args)| {
+            (
+                format!("{i}_{}.argv", args[0]),
+                args.join("\0").into_bytes(),
+            )
+        })
         .collect()
 }
 
@@ -1006,8 +1012,9 @@ fn edit_safetensors(rng: &mut Rng, b: &mut Vec<u8>) {
                 .collect();
             if !hits.is_empty() {
                 let s = *rng.pick(&hits);
+                let d = *rng.pick(DTYPES);
                 if let Some(l) = json[s..].find('"') {
-                    json.replace_range(s..s + l, *rng.pick(DTYPES));
+                    json.replace_range(s..s + l, d);
                 }
             }
         }
@@ -1019,8 +1026,9 @@ fn edit_safetensors(rng: &mut Rng, b: &mut Vec<u8>) {
                 .collect();
             if !hits.is_empty() {
                 let s = *rng.pick(&hits);
+                let shape = *rng.pick(SHAPES);
                 if let Some(l) = json[s..].find(']') {
-                    json.replace_range(s..s + l + 1, *rng.pick(SHAPES));
+                    json.replace_range(s..s + l + 1, shape);
                 }
             }
         }
