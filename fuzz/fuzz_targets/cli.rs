@@ -15,8 +15,21 @@ mod bin {
 
     /// Parses `args` as the binary would and, when clap accepts them, builds the sensor settings.
     pub fn check(args: &[&std::ffi::OsStr]) {
+        use clap::{CommandFactory, FromArgMatches};
+        // Built once (with clap's debug assertions on the definitions), then cloned per input:
+        // `Cli::try_parse_from` would rebuild and re-check the whole command every time.
+        static COMMAND: std::sync::OnceLock<clap::Command> = std::sync::OnceLock::new();
+        let command = COMMAND.get_or_init(|| {
+            let mut c = Cli::command();
+            c.build();
+            c
+        });
         let argv = std::iter::once(std::ffi::OsStr::new("fidnet")).chain(args.iter().copied());
-        match Cli::try_parse_from(argv) {
+        let parsed = command
+            .clone()
+            .try_get_matches_from(argv)
+            .and_then(|m| Cli::from_arg_matches(&m));
+        match parsed {
             Ok(cli) => {
                 let sensor = match &cli.command {
                     Command::Project(a) => Some(&a.sensor),
