@@ -5,7 +5,8 @@
 use std::path::PathBuf;
 
 fn main() {
-    let main_rs = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap()).join("../src/main.rs");
+    let main_rs =
+        PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap()).join("../src/main.rs");
     println!("cargo:rerun-if-changed={}", main_rs.display());
     let text = std::fs::read_to_string(&main_rs).expect("read ../src/main.rs");
     let body: String = text
