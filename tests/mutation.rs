@@ -379,7 +379,8 @@ fn tiny_tensors(seed: u64) -> Tensors {
         widths: [1, 2, 1, 1],
         blocks: [1, 2, 1, 1],
         head: [2, 1],
-        classes: 3,
+        // fidnet labels with SemanticKITTI's 20 classes; other counts are refused at load.
+        classes: 20,
     };
     random_state_dict(&topo, seed)
 }

@@ -1,4 +1,4 @@
-//! The binary's argument handling: the clap `Cli` of `src/main.rs` (compiled here from the same
+//! The binary's argument handling: the clap `Cli` of `src/bin/fidnet/args.rs` (compiled here from the same
 //! source, see build.rs), then for a command line clap accepts the sensor settings the command would
 //! build, and the library's string parsers the flags use. No command is run (they read files and
 //! open GPUs); the input is a NUL-separated argument vector.
