@@ -5,6 +5,8 @@ mod context;
 pub mod conv;
 pub mod layers;
 pub mod network;
+pub mod placement;
+pub mod plan;
 pub mod postprocess;
 pub mod projection;
 pub mod segmenter;
