@@ -145,7 +145,7 @@ fn whole_network_in_f16_is_close_to_cpu() {
 #[test]
 fn copy_rows_matches_its_cpu_twin() {
     use fidnet::gpu::conv::{from_blocked, read_blocked, to_blocked, upload_blocked};
-    use fidnet::gpu::layers::{copy_rows_cpu, LayerPipelines, RowWindow};
+    use fidnet::gpu::layers::{copy_rows_cpu, LayerPipelines, PlanarRows, RowWindow};
     let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
     // Source 12 channels × 7 rows × 5 columns; copy channels 4..12 (blocks 1..3), rows 2..5 into a
@@ -188,7 +188,19 @@ fn copy_rows_matches_its_cpu_twin() {
         w,
     );
     let mut want = dst0.clone();
-    copy_rows_cpu(&src, h, 2, 4, &mut want, dh, 1, 0, 8, 3, w);
+    let from = PlanarRows {
+        data: &src[..],
+        height: h,
+        c0: 4,
+        row0: 2,
+    };
+    let to = PlanarRows {
+        data: &mut want[..],
+        height: dh,
+        c0: 0,
+        row0: 1,
+    };
+    copy_rows_cpu(from, to, 8, 3, w);
     assert_eq!(got, want);
 }
 

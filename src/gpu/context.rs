@@ -3,6 +3,7 @@
 
 use std::sync::Arc;
 
+use super::kernels::PipelineCache;
 use crate::error::{Error, Result};
 
 /// A device and queue with what fidnet needs to know about them.
@@ -18,6 +19,54 @@ pub struct GpuContext {
     pub limits: wgpu::Limits,
     /// The device's features (f16, timestamps).
     pub features: wgpu::Features,
+    /// Pipelines compiled on this device ([`GpuContext::kernel`]).
+    pub(crate) cache: Arc<PipelineCache>,
+}
+
+/// A byte range of a buffer, bound as one storage binding (tensors share buffers at offsets).
+#[derive(Clone, Copy, Debug)]
+pub struct Region<'a> {
+    /// The buffer.
+    pub buffer: &'a wgpu::Buffer,
+    /// First byte (a multiple of `min_storage_buffer_offset_alignment`).
+    pub offset: u64,
+    /// Bytes bound.
+    pub size: u64,
+}
+
+impl<'a> Region<'a> {
+    /// All of `buffer`.
+    pub fn whole(buffer: &'a wgpu::Buffer) -> Self {
+        Region {
+            buffer,
+            offset: 0,
+            size: buffer.size(),
+        }
+    }
+
+    /// The first `size` bytes of `buffer`.
+    pub fn prefix(buffer: &'a wgpu::Buffer, size: u64) -> Self {
+        Region {
+            buffer,
+            offset: 0,
+            size,
+        }
+    }
+
+    /// As a bind-group resource.
+    pub fn resource(&self) -> wgpu::BindingResource<'a> {
+        wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+            buffer: self.buffer,
+            offset: self.offset,
+            size: wgpu::BufferSize::new(self.size),
+        })
+    }
+}
+
+impl<'a> From<&'a wgpu::Buffer> for Region<'a> {
+    fn from(buffer: &'a wgpu::Buffer) -> Self {
+        Region::whole(buffer)
+    }
 }
 
 /// A timestamp query set with the buffers to resolve it and read it back.
@@ -127,6 +176,7 @@ impl GpuContext {
             features: device.features(),
             device,
             queue,
+            cache: PipelineCache::new(),
         })
     }
 
@@ -139,6 +189,7 @@ impl GpuContext {
             adapter_info: None,
             device,
             queue,
+            cache: PipelineCache::new(),
         }
     }
 
@@ -238,6 +289,40 @@ impl GpuContext {
             layout: &pipeline.get_bind_group_layout(0),
             entries: &entries,
         })
+    }
+
+    /// A bind group for group 0 of `pipeline` with `regions` at bindings 0, 1, 2, … (a kernel's
+    /// named bindings in declaration order).
+    pub fn bind_regions(
+        &self,
+        label: &str,
+        pipeline: &wgpu::ComputePipeline,
+        regions: &[Region<'_>],
+    ) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry> = regions
+            .iter()
+            .enumerate()
+            .map(|(i, r)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: r.resource(),
+            })
+            .collect();
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(label),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &entries,
+        })
+    }
+
+    /// A uniform buffer holding `params`.
+    pub fn uniform<T: bytemuck::Pod>(&self, label: &str, params: &T) -> wgpu::Buffer {
+        use wgpu::util::DeviceExt;
+        self.device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: bytemuck::bytes_of(params),
+                usage: wgpu::BufferUsages::UNIFORM,
+            })
     }
 
     /// A compute pipeline with an automatically derived layout.

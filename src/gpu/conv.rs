@@ -23,17 +23,12 @@ use wgpu::util::DeviceExt;
 
 use crate::cpu::conv::conv_out_size;
 use crate::error::{Error, Result};
-use crate::gpu::GpuContext;
+use crate::gpu::kernels::Kernel;
+use crate::gpu::{GpuContext, Region};
 
-/// The WGSL source (f32 variant); see [`shader_source`] for the f16 one.
-const SHADER: &str = include_str!("../../shaders/conv.wgsl");
-
-/// The f32 activation alias line the f16 variant replaces.
-const ALIAS_F32: &str = "alias ActVec = vec4<f32>;";
-
-/// Output pixels per workgroup tile (must match `BM` in the shader).
+/// Output pixels per workgroup tile (generated into the shader as `BM`).
 pub const TILE_PIXELS: usize = 128;
-/// Output channels per workgroup tile (32 channel blocks; must match `BNB` in the shader).
+/// Output channels per workgroup tile (generated into the shader as `BNB`, in channel blocks).
 pub const TILE_CHANNELS: usize = 128;
 
 /// How activations are stored on the GPU.
@@ -60,24 +55,21 @@ impl Precision {
 /// The WGSL source of the conv kernel for `precision` (the f16 variant enables `f16` and stores
 /// activations as `vec4<f16>`).
 pub fn shader_source(precision: Precision) -> String {
-    match precision {
-        Precision::F32 => SHADER.to_string(),
-        Precision::F16 => {
-            assert!(
-                SHADER.contains(ALIAS_F32),
-                "conv.wgsl lost its ActVec alias"
-            );
-            format!(
-                "enable f16;\n{}",
-                SHADER.replace(ALIAS_F32, "alias ActVec = vec4<f16>;")
-            )
-        }
-    }
+    conv_kernel(1, 1, precision, false).source()
 }
 
 /// The override constants of the specialisation for `kernel` × `stride`.
 pub fn specialisation(kernel: usize, stride: usize) -> [(&'static str, f64); 2] {
     [("KSIZE", kernel as f64), ("STRIDE", stride as f64)]
+}
+
+fn conv_kernel(size: usize, stride: usize, precision: Precision, checked: bool) -> Kernel {
+    Kernel::Conv {
+        size: size as u8,
+        stride: stride as u8,
+        precision,
+        checked,
+    }
 }
 
 /// Planar `[C][H][W]` → C4HW4 (`[⌈C/4⌉][H][W][4]`, zero channels appended up to a multiple of 4).
@@ -148,11 +140,22 @@ pub fn read_blocked(
     buffer: &wgpu::Buffer,
     floats: usize,
 ) -> Result<Vec<f32>> {
+    read_blocked_at(ctx, precision, buffer, 0, floats)
+}
+
+/// [`read_blocked`] from byte `offset` of `buffer`.
+pub fn read_blocked_at(
+    ctx: &GpuContext,
+    precision: Precision,
+    buffer: &wgpu::Buffer,
+    offset: u64,
+    floats: usize,
+) -> Result<Vec<f32>> {
     match precision {
-        Precision::F32 => ctx.read_buffer::<f32>(buffer, 0, floats as u64 * 4),
+        Precision::F32 => ctx.read_buffer::<f32>(buffer, offset, floats as u64 * 4),
         Precision::F16 => {
             let h: Vec<half::f16> =
-                ctx.read_buffer(buffer, 0, (floats as u64 * 2).next_multiple_of(4))?;
+                ctx.read_buffer(buffer, offset, (floats as u64 * 2).next_multiple_of(4))?;
             Ok(h[..floats].iter().map(|v| v.to_f32()).collect())
         }
     }
@@ -164,6 +167,7 @@ pub fn read_blocked(
 pub struct ConvPipelines {
     precision: Precision,
     layout: wgpu::BindGroupLayout,
+    max_binding: u64,
     /// Indexed by [`pipeline_index`].
     pipelines: Vec<wgpu::ComputePipeline>,
 }
@@ -197,15 +201,6 @@ const FLAG_LEAKY: u32 = 8;
 
 fn pipeline_index(kernel: usize, stride: usize) -> usize {
     usize::from(kernel == 3) * 2 + usize::from(stride == 2)
-}
-
-/// The first `size` bytes of `buffer` as a binding.
-fn range(buffer: &wgpu::Buffer, size: u64) -> wgpu::BindingResource<'_> {
-    wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-        buffer,
-        offset: 0,
-        size: wgpu::BufferSize::new(size),
-    })
 }
 
 fn invalid(msg: impl Into<String>) -> Error {
@@ -406,94 +401,33 @@ impl ConvPipelines {
 
     fn build(ctx: &GpuContext, precision: Precision, checked: bool) -> Result<Self> {
         if precision == Precision::F16 && !ctx.features.contains(wgpu::Features::SHADER_F16) {
-            return Err(Error::NoAdapter(
-                "f16 convolution needs SHADER_F16, which this device lacks".into(),
-            ));
+            return Err(Error::MissingFeature {
+                adapter: ctx.describe(),
+                feature: "SHADER_F16".into(),
+                needed_for: "f16 convolution (use --precision f32)".into(),
+            });
         }
         let lim = &ctx.limits;
         if lim.max_compute_invocations_per_workgroup < 256
             || lim.max_compute_workgroup_storage_size < 16384
         {
-            return Err(Error::NoAdapter(
-                "conv needs 256 invocations and 16 KiB workgroup memory per workgroup".into(),
-            ));
+            return Err(Error::MissingFeature {
+                adapter: ctx.describe(),
+                feature: "256 invocations and 16 KiB workgroup memory per workgroup".into(),
+                needed_for: "the conv kernel".into(),
+            });
         }
-        let device = &ctx.device;
-        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let source = shader_source(precision);
-        let desc = wgpu::ShaderModuleDescriptor {
-            label: Some("conv.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(source.into()),
-        };
-        let module = if checked {
-            device.create_shader_module(desc)
-        } else {
-            // SAFETY: see `new` — all accesses are in bounds and all loops terminate by construction.
-            unsafe {
-                device.create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked())
-            }
-        };
-        let storage = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
-            binding,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer {
-                ty: wgpu::BufferBindingType::Storage { read_only },
-                has_dynamic_offset: false,
-                min_binding_size: None,
-            },
-            count: None,
-        };
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("conv"),
-            entries: &[
-                wgpu::BindGroupLayoutEntry {
-                    binding: 0,
-                    visibility: wgpu::ShaderStages::COMPUTE,
-                    ty: wgpu::BindingType::Buffer {
-                        ty: wgpu::BufferBindingType::Uniform,
-                        has_dynamic_offset: false,
-                        min_binding_size: wgpu::BufferSize::new(
-                            std::mem::size_of::<Params>() as u64
-                        ),
-                    },
-                    count: None,
-                },
-                storage(1, true),
-                storage(2, true),
-                storage(3, true),
-                storage(4, true),
-                storage(5, false),
-            ],
-        });
-        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("conv"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let mut pipelines = Vec::with_capacity(4);
-        for (kernel, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
-            debug_assert_eq!(pipelines.len(), pipeline_index(kernel, stride));
-            let constants = specialisation(kernel, stride);
-            pipelines.push(
-                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                    label: Some(&format!("conv k{kernel} s{stride} {precision:?}")),
-                    layout: Some(&pipeline_layout),
-                    module: &module,
-                    entry_point: Some("main"),
-                    compilation_options: wgpu::PipelineCompilationOptions {
-                        constants: &constants,
-                        zero_initialize_workgroup_memory: false,
-                    },
-                    cache: None,
-                }),
-            );
-        }
-        if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(Error::Gpu(format!("conv pipelines: {e}")));
-        }
+        let pipelines = [(1, 1), (1, 2), (3, 1), (3, 2)]
+            .into_iter()
+            .map(|(k, s)| {
+                debug_assert_eq!(pipeline_index(k, s), usize::from(k == 3) * 2 + (s - 1));
+                ctx.kernel(conv_kernel(k, s, precision, checked))
+            })
+            .collect::<Result<Vec<_>>>()?;
         Ok(ConvPipelines {
             precision,
-            layout,
+            layout: pipelines[0].get_bind_group_layout(0),
+            max_binding: lim.max_storage_buffer_binding_size,
             pipelines,
         })
     }
@@ -517,15 +451,56 @@ impl ConvPipelines {
         weights: &ConvWeights,
         args: &ConvArgs,
     ) -> Result<ConvCall> {
+        let at = ConvRegions {
+            input: Region::whole(args.input),
+            output: Region::whole(args.output),
+            residual: args.residual.map(Region::whole),
+        };
+        self.prepare_in(ctx, weights, &ConvSpec::of(args), at)
+    }
+
+    /// [`ConvPipelines::prepare`] on buffer regions (tensor chunks inside shared buffers).
+    pub fn prepare_in(
+        &self,
+        ctx: &GpuContext,
+        weights: &ConvWeights,
+        spec: &ConvSpec,
+        at: ConvRegions<'_>,
+    ) -> Result<ConvCall> {
+        let dims = self.dims(weights, spec)?;
+        self.check_regions(&dims, &at)?;
+        let grid = dims.grid(ctx.limits.max_compute_workgroups_per_dimension as usize)?;
+        let params = dims.params(spec, weights, &grid);
+        let uniform = ctx.uniform("conv params", &params);
+        let bind_group = self.bind_group(ctx, &uniform, weights, &dims, &at)?;
+        Ok(ConvCall {
+            pipeline: self.pipelines[pipeline_index(weights.kernel, spec.stride)].clone(),
+            bind_group,
+            _uniform: uniform,
+            groups: [grid.n_tiles as u32, grid.y as u32, grid.z as u32],
+            flops: Self::flops(
+                dims.oh,
+                dims.ow,
+                spec.out_channels.1,
+                spec.in_channels.1,
+                weights.kernel,
+            ),
+            out_h: dims.oh,
+            out_w: dims.ow,
+        })
+    }
+
+    /// Checks `spec` against `weights` and works out the sizes.
+    fn dims(&self, weights: &ConvWeights, spec: &ConvSpec) -> Result<ConvDims> {
         if weights.precision != self.precision {
             return Err(invalid("weights were uploaded for another precision"));
         }
-        let (k, s) = (weights.kernel, args.stride);
+        let (k, s) = (weights.kernel, spec.stride);
         if s != 1 && s != 2 {
             return Err(invalid(format!("stride {s} (only 1 and 2)")));
         }
-        let (ci0, cin_n) = args.in_channels;
-        let (co0, cout_n) = args.out_channels;
+        let (ci0, cin_n) = spec.in_channels;
+        let (co0, cout_n) = spec.out_channels;
         if cin_n == 0
             || ci0 % 4 != 0
             || ci0 + cin_n > weights.cin
@@ -542,141 +517,283 @@ impl ConvPipelines {
                 weights.cout
             )));
         }
-        if args.in_h == 0 || args.in_w == 0 {
+        if spec.in_h == 0 || spec.in_w == 0 {
             return Err(invalid("empty input"));
         }
-        if args.input == args.output || args.residual == Some(args.output) {
-            return Err(invalid(
-                "the output buffer cannot also be the input or residual (use accumulate for out += conv)",
-            ));
-        }
-        if !args.epilogue && (args.residual.is_some() || args.leaky) {
+        if !spec.epilogue && (spec.residual || spec.leaky) {
             return Err(invalid(
                 "residual and leaky are part of the epilogue; set epilogue",
             ));
         }
         let (oh, ow) = (
-            conv_out_size(args.in_h, k, s),
-            conv_out_size(args.in_w, k, s),
+            conv_out_size(spec.in_h, k, s),
+            conv_out_size(spec.in_w, k, s),
         );
-        let (ihw, ohw) = (args.in_h * args.in_w, oh * ow);
         let (in_blocks, out_blocks) = (cin_n.div_ceil(4), cout_n.div_ceil(4));
         let elem = self.precision.element_bytes();
-        let in_bytes = (in_blocks * ihw) as u64 * elem;
-        let out_bytes = (out_blocks * ohw) as u64 * elem;
-        let max_binding = ctx.limits.max_storage_buffer_binding_size;
-        let check = |what: &str, buf: &wgpu::Buffer, need: u64| -> Result<()> {
-            if buf.size() < need {
-                return Err(invalid(format!(
-                    "{what} buffer has {} bytes, needs {need}",
-                    buf.size()
-                )));
+        Ok(ConvDims {
+            oh,
+            ow,
+            in_blocks,
+            out_blocks,
+            in_bytes: (in_blocks * spec.in_h * spec.in_w) as u64 * elem,
+            out_bytes: (out_blocks * oh * ow) as u64 * elem,
+        })
+    }
+
+    /// Checks that the regions hold what the dispatch binds and fit one binding each.
+    fn check_regions(&self, dims: &ConvDims, at: &ConvRegions<'_>) -> Result<()> {
+        if at.input.buffer == at.output.buffer
+            || at.residual.map(|r| r.buffer) == Some(at.output.buffer)
+        {
+            return Err(invalid(
+                "the output buffer cannot also be the input or residual (use accumulate for out += conv)",
+            ));
+        }
+        let elem = self.precision.element_bytes();
+        let check = |what: &str, r: &Region<'_>, need: u64| -> Result<()> {
+            if r.size < need || r.offset + need > r.buffer.size() {
+                return Err(Error::shape(
+                    format!("conv {what} buffer region"),
+                    format!("{need} bytes"),
+                    format!(
+                        "{} bytes",
+                        r.size.min(r.buffer.size().saturating_sub(r.offset))
+                    ),
+                ));
             }
-            if need > max_binding || need / elem > u64::from(u32::MAX) {
+            if need > self.max_binding || need / elem > u64::from(u32::MAX) {
                 return Err(invalid(format!(
-                    "{what} needs a {need}-byte binding, over the device's {max_binding}: split it into channel chunks"
+                    "{what} needs a {need}-byte binding, over the device's {}: split it into channel chunks",
+                    self.max_binding
                 )));
             }
             Ok(())
         };
-        check("input", args.input, in_bytes)?;
-        check("output", args.output, out_bytes)?;
-        if let Some(r) = args.residual {
-            check("residual", r, out_bytes)?;
+        check("input", &at.input, dims.in_bytes)?;
+        check("output", &at.output, dims.out_bytes)?;
+        if let Some(r) = &at.residual {
+            check("residual", r, dims.out_bytes)?;
         }
-        let max_dim = ctx.limits.max_compute_workgroups_per_dimension as usize;
-        let m_tiles = ohw.div_ceil(TILE_PIXELS);
-        let n_tiles = out_blocks.div_ceil(TILE_CHANNELS / 4);
-        let grid_y = m_tiles.min(max_dim);
-        let grid_z = m_tiles.div_ceil(grid_y);
-        if n_tiles > max_dim || grid_z > max_dim {
-            return Err(invalid("output too large for the dispatch grid"));
-        }
-        let pairs = in_blocks.div_ceil(2);
-        let mut flags = 0;
-        if args.accumulate {
-            flags |= FLAG_ACCUMULATE;
-        }
-        if args.epilogue {
-            flags |= FLAG_EPILOGUE;
-            if args.residual.is_some() {
-                flags |= FLAG_RESIDUAL;
-            }
-            if args.leaky {
-                flags |= FLAG_LEAKY;
-            }
-        }
-        let params = Params {
-            in_h: args.in_h as u32,
-            in_w: args.in_w as u32,
-            out_h: oh as u32,
-            out_w: ow as u32,
-            in_blocks: in_blocks as u32,
-            in_block0: (ci0 / 4) as u32,
-            w_blocks: weights.cin.div_ceil(4) as u32,
-            w_cols: weights.cout.div_ceil(4) as u32,
-            out_block0: (co0 / 4) as u32,
-            out_blocks: out_blocks as u32,
-            m_tiles: m_tiles as u32,
-            grid_y: grid_y as u32,
-            flags,
-            k_steps: (k * k * pairs) as u32,
-            pairs: pairs as u32,
-            _pad: 0,
-        };
-        let device = &ctx.device;
-        let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("conv params"),
-            contents: bytemuck::bytes_of(&params),
-            usage: wgpu::BufferUsages::UNIFORM,
-        });
+        Ok(())
+    }
+
+    fn bind_group(
+        &self,
+        ctx: &GpuContext,
+        uniform: &wgpu::Buffer,
+        weights: &ConvWeights,
+        dims: &ConvDims,
+        at: &ConvRegions<'_>,
+    ) -> Result<wgpu::BindGroup> {
         // Without a residual the slot still needs a buffer: the input (read-only too) stands in.
-        let (res_buf, res_size) = match args.residual {
-            Some(r) => (r, out_bytes),
-            None => (args.input, in_bytes),
+        let residual = match &at.residual {
+            Some(r) => sized(r, dims.out_bytes),
+            None => sized(&at.input, dims.in_bytes),
         };
-        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        let entry = |binding: u32, resource| wgpu::BindGroupEntry { binding, resource };
+        let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let bind_group = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("conv"),
             layout: &self.layout,
             entries: &[
-                wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: uniform.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 1,
-                    resource: range(args.input, in_bytes),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 2,
-                    resource: weights.weights.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 3,
-                    resource: weights.bias.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 4,
-                    resource: range(res_buf, res_size),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 5,
-                    resource: range(args.output, out_bytes),
-                },
+                entry(binding::PARAMS, uniform.as_entire_binding()),
+                entry(binding::INPUT, sized(&at.input, dims.in_bytes)),
+                entry(binding::WEIGHTS, weights.weights.as_entire_binding()),
+                entry(binding::BIAS, weights.bias.as_entire_binding()),
+                entry(binding::RESIDUAL, residual),
+                entry(binding::OUTPUT, sized(&at.output, dims.out_bytes)),
             ],
         });
         if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(Error::Gpu(format!("conv bind group: {e}")));
+            return Err(Error::wgpu("creating a conv bind group", e));
         }
-        Ok(ConvCall {
-            pipeline: self.pipelines[pipeline_index(k, s)].clone(),
-            bind_group,
-            _uniform: uniform,
-            groups: [n_tiles as u32, grid_y as u32, grid_z as u32],
-            flops: Self::flops(oh, ow, cout_n, cin_n, k),
-            out_h: oh,
-            out_w: ow,
+        Ok(bind_group)
+    }
+}
+
+/// `r` cut to `size` bytes, as a binding.
+fn sized<'a>(r: &Region<'a>, size: u64) -> wgpu::BindingResource<'a> {
+    Region { size, ..*r }.resource()
+}
+
+/// The named bindings of `conv.wgsl` (`P`, `inp`, `wts`, `bias`, `res`, `outp`).
+pub mod binding {
+    /// `P`: the uniform [`super::ConvPipelines`] parameters.
+    pub const PARAMS: u32 = 0;
+    /// `inp`: the input chunk.
+    pub const INPUT: u32 = 1;
+    /// `wts`: the packed weights.
+    pub const WEIGHTS: u32 = 2;
+    /// `bias`: the bias.
+    pub const BIAS: u32 = 3;
+    /// `res`: the residual (the input when there is none).
+    pub const RESIDUAL: u32 = 4;
+    /// `outp`: the output chunk.
+    pub const OUTPUT: u32 = 5;
+    /// Names in binding order, as declared in the shader.
+    pub const NAMES: [&str; 6] = ["P", "inp", "wts", "bias", "res", "outp"];
+}
+
+/// The conv kernels' pipeline layout (uniform parameters, four read-only and one read-write storage
+/// binding); one for all specialisations so that a bind group fits each.
+pub(crate) fn pipeline_layout(device: &wgpu::Device) -> wgpu::PipelineLayout {
+    let storage = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    };
+    let params = wgpu::BindGroupLayoutEntry {
+        binding: binding::PARAMS,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Uniform,
+            has_dynamic_offset: false,
+            min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<Params>() as u64),
+        },
+        count: None,
+    };
+    let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("conv"),
+        entries: &[
+            params,
+            storage(binding::INPUT, true),
+            storage(binding::WEIGHTS, true),
+            storage(binding::BIAS, true),
+            storage(binding::RESIDUAL, true),
+            storage(binding::OUTPUT, false),
+        ],
+    });
+    device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some("conv"),
+        bind_group_layouts: &[Some(&layout)],
+        immediate_size: 0,
+    })
+}
+
+/// What one conv dispatch computes, apart from where its tensors lie (see [`ConvArgs`]).
+#[derive(Clone, Copy, Debug)]
+pub struct ConvSpec {
+    /// `(first, count)` input channels of the chunk.
+    pub in_channels: (usize, usize),
+    /// Input height.
+    pub in_h: usize,
+    /// Input width.
+    pub in_w: usize,
+    /// `(first, count)` output channels of the chunk.
+    pub out_channels: (usize, usize),
+    /// A residual is added in the epilogue.
+    pub residual: bool,
+    /// 1 or 2.
+    pub stride: usize,
+    /// LeakyReLU(0.01) as the last step of the epilogue.
+    pub leaky: bool,
+    /// `output += result`.
+    pub accumulate: bool,
+    /// Bias, then residual and leaky.
+    pub epilogue: bool,
+}
+
+impl ConvSpec {
+    fn of(a: &ConvArgs<'_>) -> ConvSpec {
+        ConvSpec {
+            in_channels: a.in_channels,
+            in_h: a.in_h,
+            in_w: a.in_w,
+            out_channels: a.out_channels,
+            residual: a.residual.is_some(),
+            stride: a.stride,
+            leaky: a.leaky,
+            accumulate: a.accumulate,
+            epilogue: a.epilogue,
+        }
+    }
+}
+
+/// Where one conv dispatch's tensors lie; the residual must be present exactly when
+/// [`ConvSpec::residual`] is set.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvRegions<'a> {
+    /// The input chunk.
+    pub input: Region<'a>,
+    /// The output chunk.
+    pub output: Region<'a>,
+    /// The residual chunk, laid out like the output.
+    pub residual: Option<Region<'a>>,
+}
+
+/// Sizes of one validated dispatch.
+struct ConvDims {
+    oh: usize,
+    ow: usize,
+    in_blocks: usize,
+    out_blocks: usize,
+    in_bytes: u64,
+    out_bytes: u64,
+}
+
+/// The workgroup grid: channel tiles × (pixel tiles folded into y and z).
+struct Grid {
+    m_tiles: usize,
+    n_tiles: usize,
+    y: usize,
+    z: usize,
+}
+
+impl ConvDims {
+    fn grid(&self, max_dim: usize) -> Result<Grid> {
+        let m_tiles = (self.oh * self.ow).div_ceil(TILE_PIXELS);
+        let n_tiles = self.out_blocks.div_ceil(TILE_CHANNELS / 4);
+        let y = m_tiles.min(max_dim);
+        let z = m_tiles.div_ceil(y);
+        if n_tiles > max_dim || z > max_dim {
+            return Err(invalid("output too large for the dispatch grid"));
+        }
+        Ok(Grid {
+            m_tiles,
+            n_tiles,
+            y,
+            z,
         })
+    }
+
+    fn params(&self, spec: &ConvSpec, weights: &ConvWeights, grid: &Grid) -> Params {
+        let mut flags = 0;
+        if spec.accumulate {
+            flags |= FLAG_ACCUMULATE;
+        }
+        if spec.epilogue {
+            flags |= FLAG_EPILOGUE;
+            if spec.residual {
+                flags |= FLAG_RESIDUAL;
+            }
+            if spec.leaky {
+                flags |= FLAG_LEAKY;
+            }
+        }
+        let pairs = self.in_blocks.div_ceil(2);
+        Params {
+            in_h: spec.in_h as u32,
+            in_w: spec.in_w as u32,
+            out_h: self.oh as u32,
+            out_w: self.ow as u32,
+            in_blocks: self.in_blocks as u32,
+            in_block0: (spec.in_channels.0 / 4) as u32,
+            w_blocks: weights.cin.div_ceil(4) as u32,
+            w_cols: weights.cout.div_ceil(4) as u32,
+            out_block0: (spec.out_channels.0 / 4) as u32,
+            out_blocks: self.out_blocks as u32,
+            m_tiles: grid.m_tiles as u32,
+            grid_y: grid.y as u32,
+            flags,
+            k_steps: (weights.kernel * weights.kernel * pairs) as u32,
+            pairs: pairs as u32,
+            _pad: 0,
+        }
     }
 }

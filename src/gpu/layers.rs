@@ -2,37 +2,30 @@
 //! head's upsample-and-add epilogue, and the argmax. Pipelines are made once; each call's bind group
 //! and uniform are made at plan time, so a frame only records dispatches.
 
-use wgpu::util::DeviceExt;
+use bytemuck::{Pod, Zeroable};
 
 use super::conv::Precision;
-use super::GpuContext;
+use super::kernels::Kernel;
+use super::plan::FID_SOURCES;
+use super::{GpuContext, Region};
 use crate::error::Result;
-
-const PACK_SRC: &str = include_str!("../../shaders/pack_input.wgsl");
-const FID_SRC: &str = include_str!("../../shaders/fid_upsample_add.wgsl");
-const ARGMAX_SRC: &str = include_str!("../../shaders/argmax.wgsl");
-const COPY_ROWS_SRC: &str = include_str!("../../shaders/copy_rows.wgsl");
-const ALIAS_F32: &str = "alias ActVec = vec4<f32>;";
 
 /// (name, WGSL) of the four kernels for `precision`, for offline validation.
 pub fn shader_sources(precision: Precision) -> Vec<(&'static str, String)> {
-    vec![
-        ("pack_input", with_precision(PACK_SRC, precision)),
-        ("fid_upsample_add", with_precision(FID_SRC, precision)),
-        ("argmax", with_precision(ARGMAX_SRC, precision)),
-        ("copy_rows", with_precision(COPY_ROWS_SRC, precision)),
+    [
+        Kernel::PackInput(precision),
+        Kernel::FidUpsampleAdd(precision),
+        Kernel::Argmax(precision),
+        Kernel::CopyRows(precision),
     ]
+    .into_iter()
+    .map(|k| (k.name(), k.source()))
+    .collect()
 }
 
 /// `src` with its activation type set for `precision` (the f16 variant enables `f16`).
 pub fn with_precision(src: &str, precision: Precision) -> String {
-    match precision {
-        Precision::F32 => src.to_string(),
-        Precision::F16 => format!(
-            "enable f16;\n{}",
-            src.replace(ALIAS_F32, "alias ActVec = vec4<f16>;")
-        ),
-    }
+    super::kernels::with_precision(src, precision)
 }
 
 /// Workgroups of 256 for `n` invocations as a 2-D grid within 65535 per dimension; returns the grid
@@ -84,204 +77,320 @@ pub struct RowWindow<'a> {
     pub row0: usize,
 }
 
-/// CPU twin of `copy_rows.wgsl` on planar `[C][H][W]` tensors: rows `src_row0..+rows` of channels
-/// `c0..c0+n` of `src` (`src_h` rows) into rows `dst_row0..` of channels `d0..` of `dst` (`dst_h` rows).
-#[allow(clippy::too_many_arguments)]
-pub fn copy_rows_cpu(
-    src: &[f32],
-    src_h: usize,
-    src_row0: usize,
-    c0: usize,
-    dst: &mut [f32],
-    dst_h: usize,
-    dst_row0: usize,
-    d0: usize,
-    n: usize,
-    rows: usize,
-    w: usize,
-) {
-    for c in 0..n {
-        for y in 0..rows {
-            let s = ((c0 + c) * src_h + src_row0 + y) * w;
-            let d = ((d0 + c) * dst_h + dst_row0 + y) * w;
-            dst[d..d + w].copy_from_slice(&src[s..s + w]);
+/// [`RowWindow`] on a [`Region`] (a tensor chunk inside a shared buffer).
+#[derive(Clone, Copy)]
+pub struct RegionWindow<'a> {
+    /// The chunk.
+    pub region: Region<'a>,
+    /// First channel block (within the chunk) copied.
+    pub block0: usize,
+    /// Rows of the tensor held by the chunk.
+    pub height: usize,
+    /// First row copied.
+    pub row0: usize,
+}
+
+impl<'a> From<RowWindow<'a>> for RegionWindow<'a> {
+    fn from(w: RowWindow<'a>) -> Self {
+        RegionWindow {
+            region: Region::whole(w.buffer),
+            block0: w.block0,
+            height: w.height,
+            row0: w.row0,
         }
     }
 }
 
-/// A coarse source of [`LayerPipelines::fid_upsample_add`]: its buffer (same channel blocks as the
+/// One side of [`copy_rows_cpu`]: a planar `[C][H][W]` tensor of `height` rows, from channel `c0`
+/// and row `row0`.
+pub struct PlanarRows<T> {
+    /// The tensor.
+    pub data: T,
+    /// Its rows.
+    pub height: usize,
+    /// First channel copied.
+    pub c0: usize,
+    /// First row copied.
+    pub row0: usize,
+}
+
+/// CPU twin of `copy_rows.wgsl` on planar tensors: `rows` rows of `channels` channels of width `w`.
+pub fn copy_rows_cpu(
+    src: PlanarRows<&[f32]>,
+    dst: PlanarRows<&mut [f32]>,
+    channels: usize,
+    rows: usize,
+    w: usize,
+) {
+    for c in 0..channels {
+        for y in 0..rows {
+            let s = ((src.c0 + c) * src.height + src.row0 + y) * w;
+            let d = ((dst.c0 + c) * dst.height + dst.row0 + y) * w;
+            dst.data[d..d + w].copy_from_slice(&src.data[s..s + w]);
+        }
+    }
+}
+
+/// A coarse source of [`LayerPipelines::fid_upsample_add`]: its chunk (same channel blocks as the
 /// accumulator chunk) and size.
 pub struct FidSource<'a> {
     /// C4HW4 partial sum at the coarse resolution.
-    pub buffer: &'a wgpu::Buffer,
+    pub region: Region<'a>,
     /// Rows.
     pub h: usize,
     /// Columns.
     pub w: usize,
 }
 
-fn uniform(ctx: &GpuContext, words: &[u32]) -> wgpu::Buffer {
-    ctx.device
-        .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("fidnet layer params"),
-            contents: bytemuck::cast_slice(words),
-            usage: wgpu::BufferUsages::UNIFORM,
-        })
+/// [`LayerPipelines::fid_upsample_add`]: `acc ← act(acc + bias + Σ up(src))` over one chunk of
+/// `blocks` channel blocks starting at global block `block0`; the accumulator holds rows
+/// `row0 .. row0 + out_h` of a `full_h × out_w` image.
+pub struct FidAdd<'a> {
+    /// The accumulator chunk.
+    pub acc: Region<'a>,
+    /// The layer's bias (`⌈cout/4⌉` vec4 f32).
+    pub bias: &'a wgpu::Buffer,
+    /// At most [`FID_SOURCES`] coarse partials.
+    pub sources: &'a [FidSource<'a>],
+    /// Rows of the accumulator.
+    pub out_h: usize,
+    /// Columns of the accumulator (and the image).
+    pub out_w: usize,
+    /// Channel blocks of the chunk.
+    pub blocks: usize,
+    /// The chunk's first channel block in the layer.
+    pub block0: usize,
+    /// Add the bias.
+    pub add_bias: bool,
+    /// LeakyReLU after adding.
+    pub leaky: bool,
+    /// Rows of the full image.
+    pub full_h: usize,
+    /// The accumulator's first image row.
+    pub row0: usize,
+}
+
+/// `Params` of `pack_input.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct PackParams {
+    hw: u32,
+    channels: u32,
+    blocks: u32,
+    row_len: u32,
+}
+
+/// `Source` of `fid_upsample_add.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct FidSourceParams {
+    h: u32,
+    w: u32,
+    scale_y: f32,
+    scale_x: f32,
+}
+
+/// `Params` of `fid_upsample_add.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct FidParams {
+    out_h: u32,
+    out_w: u32,
+    blocks: u32,
+    block0: u32,
+    n_sources: u32,
+    flags: u32,
+    row_len: u32,
+    row0: u32,
+    src: [FidSourceParams; FID_SOURCES],
+}
+
+/// `Params` of `copy_rows.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct CopyRowsParams {
+    w: u32,
+    rows: u32,
+    blocks: u32,
+    row_len: u32,
+    src_block0: u32,
+    src_h: u32,
+    src_row0: u32,
+    dst_block0: u32,
+    dst_h: u32,
+    dst_row0: u32,
+    _pad: [u32; 2],
+}
+
+/// `Params` of `argmax.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct ArgmaxParams {
+    hw: u32,
+    classes: u32,
+    row_len: u32,
+    _pad: u32,
+}
+
+const FID_FLAG_BIAS: u32 = 1;
+const FID_FLAG_LEAKY: u32 = 2;
+
+/// Bilinear source step of an align-corners upsample from `i` to `o` samples.
+fn align_corners_scale(i: usize, o: usize) -> f32 {
+    if o > 1 && i > 1 {
+        (i - 1) as f32 / (o - 1) as f32
+    } else {
+        0.0
+    }
 }
 
 impl LayerPipelines {
     /// Compiles the four kernels for `precision`.
     pub fn new(ctx: &GpuContext, precision: Precision) -> Result<LayerPipelines> {
-        let make = |name: &str, src: &str| {
-            let m = ctx.shader(name, &with_precision(src, precision));
-            ctx.pipeline(name, &m, "main", &[])
-        };
         Ok(LayerPipelines {
-            pack: make("pack_input", PACK_SRC),
-            fid: make("fid_upsample_add", FID_SRC),
-            argmax: make("argmax", ARGMAX_SRC),
-            copy_rows: make("copy_rows", COPY_ROWS_SRC),
+            pack: ctx.kernel(Kernel::PackInput(precision))?,
+            fid: ctx.kernel(Kernel::FidUpsampleAdd(precision))?,
+            argmax: ctx.kernel(Kernel::Argmax(precision))?,
+            copy_rows: ctx.kernel(Kernel::CopyRows(precision))?,
         })
     }
 
+    fn call(
+        ctx: &GpuContext,
+        label: &str,
+        pipeline: &wgpu::ComputePipeline,
+        params: &wgpu::Buffer,
+        storage: &[Region<'_>],
+        workgroups: [u32; 3],
+    ) -> LayerCall {
+        let mut regions = vec![Region::whole(params)];
+        regions.extend_from_slice(storage);
+        LayerCall {
+            bind_group: ctx.bind_regions(label, pipeline, &regions),
+            pipeline: pipeline.clone(),
+            workgroups,
+        }
+    }
+
     /// Planar `[channels][h·w]` f32 → C4HW4 blocks `[0, ⌈channels/4⌉)` of `blocked`.
-    pub fn pack_input(
+    pub fn pack_input<'a>(
         &self,
         ctx: &GpuContext,
-        planar: &wgpu::Buffer,
-        blocked: &wgpu::Buffer,
+        planar: impl Into<Region<'a>>,
+        blocked: impl Into<Region<'a>>,
         channels: usize,
         hw: usize,
     ) -> LayerCall {
         let blocks = channels.div_ceil(4);
         let (workgroups, row_len) = grid_for(hw * blocks);
-        let u = uniform(ctx, &[hw as u32, channels as u32, blocks as u32, row_len]);
-        LayerCall {
-            bind_group: ctx.bind_buffers("fidnet pack", &self.pack, &[&u, planar, blocked]),
-            pipeline: self.pack.clone(),
-            workgroups,
-        }
+        let params = PackParams {
+            hw: hw as u32,
+            channels: channels as u32,
+            blocks: blocks as u32,
+            row_len,
+        };
+        let u = ctx.uniform("fidnet pack params", &params);
+        let storage = [planar.into(), blocked.into()];
+        Self::call(ctx, "fidnet pack", &self.pack, &u, &storage, workgroups)
     }
 
-    /// `acc ← act(acc + bias + Σ up(src))` over one chunk of `blocks` channel blocks starting at global
-    /// block `block0`; the accumulator holds rows `row0 .. row0 + out_h` of a `full_h × out_w` image.
-    /// At most three sources.
-    #[allow(clippy::too_many_arguments)]
-    pub fn fid_upsample_add(
-        &self,
-        ctx: &GpuContext,
-        acc: &wgpu::Buffer,
-        bias: &wgpu::Buffer,
-        sources: &[FidSource<'_>],
-        out_h: usize,
-        out_w: usize,
-        blocks: usize,
-        block0: usize,
-        add_bias: bool,
-        leaky: bool,
-        full_h: usize,
-        row0: usize,
-    ) -> LayerCall {
-        assert!(sources.len() <= 3, "at most three coarse sources");
-        let hw = out_h * out_w;
-        let (workgroups, row_len) = grid_for(hw * blocks);
-        let flags = add_bias as u32 | (leaky as u32) << 1;
-        let mut words = vec![
-            out_h as u32,
-            out_w as u32,
-            blocks as u32,
-            block0 as u32,
-            sources.len() as u32,
+    /// See [`FidAdd`].
+    pub fn fid_upsample_add(&self, ctx: &GpuContext, a: &FidAdd<'_>) -> LayerCall {
+        assert!(
+            a.sources.len() <= FID_SOURCES,
+            "at most three coarse sources"
+        );
+        let (workgroups, row_len) = grid_for(a.out_h * a.out_w * a.blocks);
+        let unused = FidSourceParams {
+            h: 1,
+            w: 1,
+            scale_y: 0.0,
+            scale_x: 0.0,
+        };
+        let mut src = [unused; FID_SOURCES];
+        for (p, s) in src.iter_mut().zip(a.sources) {
+            *p = FidSourceParams {
+                h: s.h as u32,
+                w: s.w as u32,
+                scale_y: align_corners_scale(s.h, a.full_h),
+                scale_x: align_corners_scale(s.w, a.out_w),
+            };
+        }
+        let flags =
+            if a.add_bias { FID_FLAG_BIAS } else { 0 } | if a.leaky { FID_FLAG_LEAKY } else { 0 };
+        let params = FidParams {
+            out_h: a.out_h as u32,
+            out_w: a.out_w as u32,
+            blocks: a.blocks as u32,
+            block0: a.block0 as u32,
+            n_sources: a.sources.len() as u32,
             flags,
             row_len,
-            row0 as u32,
-        ];
-        let scale = |i: usize, o: usize| {
-            if o > 1 && i > 1 {
-                (i - 1) as f32 / (o - 1) as f32
-            } else {
-                0.0
-            }
+            row0: a.row0 as u32,
+            src,
         };
-        for k in 0..3 {
-            match sources.get(k) {
-                Some(s) => words.extend_from_slice(&[
-                    s.h as u32,
-                    s.w as u32,
-                    scale(s.h, full_h).to_bits(),
-                    scale(s.w, out_w).to_bits(),
-                ]),
-                None => words.extend_from_slice(&[1, 1, 0, 0]),
-            }
-        }
-        let u = uniform(ctx, &words);
-        // Unused source slots are bound to the accumulator's bias buffer (never read: n_sources).
-        let s = |k: usize| sources.get(k).map(|s| s.buffer).unwrap_or(bias);
-        LayerCall {
-            bind_group: ctx.bind_buffers(
-                "fidnet fid",
-                &self.fid,
-                &[&u, acc, bias, s(0), s(1), s(2)],
-            ),
-            pipeline: self.fid.clone(),
-            workgroups,
-        }
+        let u = ctx.uniform("fidnet fid params", &params);
+        // Unused source slots are bound to the bias buffer (never read: n_sources).
+        let s = |k: usize| a.sources.get(k).map_or(Region::whole(a.bias), |s| s.region);
+        let storage = [a.acc, Region::whole(a.bias), s(0), s(1), s(2)];
+        Self::call(ctx, "fidnet fid", &self.fid, &u, &storage, workgroups)
     }
 
     /// Copies `rows` rows × `blocks` channel blocks of width `w` from `src` to `dst`.
-    pub fn copy_rows(
+    pub fn copy_rows<'a>(
         &self,
         ctx: &GpuContext,
-        src: RowWindow<'_>,
-        dst: RowWindow<'_>,
+        src: impl Into<RegionWindow<'a>>,
+        dst: impl Into<RegionWindow<'a>>,
         blocks: usize,
         rows: usize,
         w: usize,
     ) -> LayerCall {
+        let (src, dst) = (src.into(), dst.into());
         let (workgroups, row_len) = grid_for(rows * w * blocks);
-        let u = uniform(
+        let params = CopyRowsParams {
+            w: w as u32,
+            rows: rows as u32,
+            blocks: blocks as u32,
+            row_len,
+            src_block0: src.block0 as u32,
+            src_h: src.height as u32,
+            src_row0: src.row0 as u32,
+            dst_block0: dst.block0 as u32,
+            dst_h: dst.height as u32,
+            dst_row0: dst.row0 as u32,
+            _pad: [0; 2],
+        };
+        let u = ctx.uniform("fidnet copy_rows params", &params);
+        let storage = [src.region, dst.region];
+        Self::call(
             ctx,
-            &[
-                w as u32,
-                rows as u32,
-                blocks as u32,
-                row_len,
-                src.block0 as u32,
-                src.height as u32,
-                src.row0 as u32,
-                dst.block0 as u32,
-                dst.height as u32,
-                dst.row0 as u32,
-                0,
-                0,
-            ],
-        );
-        LayerCall {
-            bind_group: ctx.bind_buffers(
-                "fidnet copy_rows",
-                &self.copy_rows,
-                &[&u, src.buffer, dst.buffer],
-            ),
-            pipeline: self.copy_rows.clone(),
+            "fidnet copy_rows",
+            &self.copy_rows,
+            &u,
+            &storage,
             workgroups,
-        }
+        )
     }
 
     /// Per-pixel argmax of a C4HW4 logits buffer into u32 labels.
-    pub fn argmax(
+    pub fn argmax<'a>(
         &self,
         ctx: &GpuContext,
-        logits: &wgpu::Buffer,
-        labels: &wgpu::Buffer,
+        logits: impl Into<Region<'a>>,
+        labels: impl Into<Region<'a>>,
         classes: usize,
         hw: usize,
     ) -> LayerCall {
         let (workgroups, row_len) = grid_for(hw);
-        let u = uniform(ctx, &[hw as u32, classes as u32, row_len, 0]);
-        LayerCall {
-            bind_group: ctx.bind_buffers("fidnet argmax", &self.argmax, &[&u, logits, labels]),
-            pipeline: self.argmax.clone(),
-            workgroups,
-        }
+        let params = ArgmaxParams {
+            hw: hw as u32,
+            classes: classes as u32,
+            row_len,
+            _pad: 0,
+        };
+        let u = ctx.uniform("fidnet argmax params", &params);
+        let storage = [logits.into(), labels.into()];
+        Self::call(ctx, "fidnet argmax", &self.argmax, &u, &storage, workgroups)
     }
 }

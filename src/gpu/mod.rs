@@ -3,6 +3,7 @@
 
 mod context;
 pub mod conv;
+pub mod kernels;
 pub mod layers;
 pub mod network;
 pub mod placement;
@@ -11,4 +12,4 @@ pub mod postprocess;
 pub mod projection;
 pub mod segmenter;
 
-pub use context::{list_adapters, wanted_features, GpuContext, TimestampQueries};
+pub use context::{list_adapters, wanted_features, GpuContext, Region, TimestampQueries};

@@ -38,22 +38,11 @@ use crate::projection::{
 use crate::scan::Scan;
 use crate::sensor::{ProjectionChoice, RowMode, Sensor};
 
+use super::kernels::{Kernel, WORKGROUP};
 use super::GpuContext;
 
-const PARAMS_WGSL: &str = include_str!("../../shaders/projection_params.wgsl");
-const EXACT_WGSL: &str = include_str!("../../shaders/exact_f32.wgsl");
-const PROJECT_WGSL: &str = include_str!("../../shaders/project_points.wgsl");
-const RESOLVE_WGSL: &str = include_str!("../../shaders/zbuffer_resolve.wgsl");
-const GATHER_WGSL: &str = include_str!("../../shaders/gather_pixels.wgsl");
-const FILL_SEEDS_WGSL: &str = include_str!("../../shaders/fill_seeds.wgsl");
-const FILL_ROWS_WGSL: &str = include_str!("../../shaders/fill_rows.wgsl");
-const FILL_TABLE_WGSL: &str = include_str!("../../shaders/fill_table.wgsl");
-const FILL_LOOKUP_WGSL: &str = include_str!("../../shaders/fill_lookup.wgsl");
-const BLUR7_WGSL: &str = include_str!("../../shaders/blur7.wgsl");
-const NORMALS_WGSL: &str = include_str!("../../shaders/normals.wgsl");
-
-/// Invocations per workgroup of the per-point and per-pixel kernels (fixed in their WGSL).
-const WG: u32 = 256;
+/// Invocations per workgroup of the per-point and per-pixel kernels.
+const WG: u32 = WORKGROUP;
 
 /// One kernel of this stage, ready to compile.
 #[derive(Clone, Debug)]
@@ -70,31 +59,14 @@ pub struct KernelSource {
 /// The kernels of this stage, in dispatch order. Exposed so that tests can validate every specialisation
 /// offline with naga.
 pub fn shader_sources() -> Vec<KernelSource> {
-    let k = |name: &'static str, exact: bool, body: &str, constants: Vec<(&'static str, f64)>| {
-        let wgsl = if exact {
-            format!("{PARAMS_WGSL}\n{EXACT_WGSL}\n{body}")
-        } else {
-            format!("{PARAMS_WGSL}\n{body}")
-        };
-        KernelSource {
-            name,
-            wgsl,
-            constants,
-        }
-    };
-    let wg = || vec![("WG", WG as f64)];
-    vec![
-        k("project_points", true, PROJECT_WGSL, vec![]),
-        k("zbuffer_resolve", false, RESOLVE_WGSL, vec![]),
-        k("gather_pixels", true, GATHER_WGSL, vec![]),
-        k("fill_seeds", true, FILL_SEEDS_WGSL, wg()),
-        k("fill_rows", false, FILL_ROWS_WGSL, wg()),
-        k("fill_table", false, FILL_TABLE_WGSL, vec![]),
-        k("fill_lookup", false, FILL_LOOKUP_WGSL, vec![]),
-        k("blur7_rows", true, BLUR7_WGSL, vec![("AXIS", 0.0)]),
-        k("blur7_cols", true, BLUR7_WGSL, vec![("AXIS", 1.0)]),
-        k("normals", true, NORMALS_WGSL, vec![]),
-    ]
+    Kernel::projection()
+        .into_iter()
+        .map(|k| KernelSource {
+            name: k.name(),
+            wgsl: k.source(),
+            constants: k.constants(),
+        })
+        .collect()
 }
 
 /// The parameter block of `shaders/projection_params.wgsl` (same field order and size).
@@ -242,8 +214,8 @@ struct NormalStage {
     labels: wgpu::Buffer,
     nearest: wgpu::Buffer,
     blurred: wgpu::Buffer,
-    passes: Vec<(wgpu::ComputePipeline, wgpu::BindGroup, (u32, u32))>,
-    normals: (wgpu::ComputePipeline, wgpu::BindGroup, (u32, u32)),
+    passes: Vec<Dispatch>,
+    normals: Dispatch,
 }
 
 /// Bind groups that reference the caller's point (and ring) buffers, kept until those change.
@@ -266,20 +238,9 @@ pub struct GpuProjector {
     base_params: Params,
     spherical_rows: StepTable,
     beam_rows: Option<StepTable>,
-    params: wgpu::Buffer,
-    points: wgpu::Buffer,
-    rings: wgpu::Buffer,
-    pixel: wgpu::Buffer,
-    unproj: wgpu::Buffer,
-    zdepth: wgpu::Buffer,
-    zidx: wgpu::Buffer,
-    range: wgpu::Buffer,
-    idx: wgpu::Buffer,
-    input: wgpu::Buffer,
-    tables: wgpu::Buffer,
-    staging: wgpu::Buffer,
+    b: Buffers,
     project: wgpu::ComputePipeline,
-    resolve: (wgpu::ComputePipeline, wgpu::BindGroup),
+    resolve: Dispatch,
     gather: wgpu::ComputePipeline,
     stage: Option<NormalStage>,
     frame: Mutex<Option<FrameBindings>>,
@@ -297,6 +258,284 @@ fn grid(n: u32) -> (u32, u32) {
     }
 }
 
+/// The step and angle tables of one sensor, packed into one u32 buffer, and where each lies.
+struct Tables {
+    words: Vec<u32>,
+    col: StepTable,
+    spherical_rows: StepTable,
+    beam_rows: Option<StepTable>,
+    theta_off: u32,
+    phi_off: u32,
+}
+
+impl Tables {
+    /// Step tables built from the reference's own f32 formulas (so that every pixel border is exact),
+    /// then the sines and cosines of the pixel angles.
+    fn build(sensor: &Sensor) -> Tables {
+        let (hu, wu) = (sensor.height as usize, sensor.width as usize);
+        let fov = sensor.fov_rad() as f32;
+        let fov_down_abs = sensor.fov_down_rad().abs() as f32;
+        let mut words = vec![];
+        let col = push_table(
+            &mut words,
+            step_breakpoints(-4.0, 4.0, |yaw| {
+                let c = column_of_yaw(yaw, wu);
+                (c, c)
+            }),
+        );
+        let spherical_rows = push_table(
+            &mut words,
+            step_breakpoints(-1.0, 1.0, |s| {
+                let r = spherical_row(s, 1.0, fov_down_abs, fov, hu);
+                (r, r)
+            }),
+        );
+        let beam_rows = match &sensor.rows {
+            RowMode::BeamTable(t) => Some(push_table(&mut words, beam_breakpoints(t))),
+            _ => None,
+        };
+        let (theta, phi) = pixel_angles(hu, wu, sensor.fov_rad(), sensor.fov_down_rad().abs());
+        let mut angles = |a: &[f64]| {
+            let off = words.len() as u32;
+            for a in a {
+                words.extend([(a.sin() as f32).to_bits(), (a.cos() as f32).to_bits()]);
+            }
+            off
+        };
+        let (theta_off, phi_off) = (angles(&theta), angles(&phi));
+        Tables {
+            words,
+            col,
+            spherical_rows,
+            beam_rows,
+            theta_off,
+            phi_off,
+        }
+    }
+
+    /// The frame-independent parameters.
+    fn base_params(&self, sensor: &Sensor) -> Params {
+        let (h, w) = (sensor.height, sensor.width);
+        let d_phi = sensor.fov_rad() / h as f64;
+        let d_theta = 2.0 * std::f64::consts::PI / w as f64;
+        Params {
+            height: h,
+            width: w,
+            ring0_top: sensor.ring0_top as u32,
+            remission_scale: sensor.remission_scale,
+            n_pixels: h * w,
+            col_off: self.col.off,
+            col_count: self.col.count,
+            col_base: self.col.base,
+            theta_off: self.theta_off,
+            phi_off: self.phi_off,
+            k_phi: (1.0 / (6.0 * d_phi)) as f32,
+            k_theta: (1.0 / (6.0 * d_theta)) as f32,
+            ..Params::default()
+        }
+    }
+}
+
+fn push_table(tables: &mut Vec<u32>, (base, pts): (u32, Vec<[u32; 2]>)) -> StepTable {
+    let t = StepTable {
+        off: tables.len() as u32,
+        count: pts.len() as u32,
+        base,
+    };
+    tables.extend(pts.iter().flatten());
+    t
+}
+
+/// The beam table's rows as a step function of `z / depth`: the nearest entry's rank among the
+/// sorted elevations is monotone in the elevation.
+fn beam_breakpoints(t: &[f32]) -> (u32, Vec<[u32; 2]>) {
+    let mut sorted: Vec<f32> = t.to_vec();
+    sorted.sort_by(f32::total_cmp);
+    sorted.dedup();
+    let rank = |row: u32| sorted.partition_point(|&e| e.total_cmp(&t[row as usize]).is_lt()) as u32;
+    step_breakpoints(-1.0, 1.0, |s| {
+        let r = beam_table_row(s, 1.0, t);
+        (rank(r), r)
+    })
+}
+
+/// Sizes of the stage's buffers.
+#[derive(Clone, Copy)]
+struct Sizes {
+    /// Points per frame.
+    cap: u64,
+    /// Pixels.
+    hw: u64,
+    /// Input channels (8 or 5).
+    channels: u64,
+}
+
+/// The stage's buffers (the hole filling's are in [`NormalStage`]).
+struct Buffers {
+    params: wgpu::Buffer,
+    tables: wgpu::Buffer,
+    points: wgpu::Buffer,
+    rings: wgpu::Buffer,
+    pixel: wgpu::Buffer,
+    unproj: wgpu::Buffer,
+    zdepth: wgpu::Buffer,
+    zidx: wgpu::Buffer,
+    range: wgpu::Buffer,
+    idx: wgpu::Buffer,
+    input: wgpu::Buffer,
+    staging: wgpu::Buffer,
+}
+
+impl Buffers {
+    fn new(ctx: &GpuContext, tables: &[u32], base: &Params, n: Sizes) -> Buffers {
+        let storage =
+            |label: &str, bytes: u64| ctx.storage_buffer(label, bytes, wgpu::BufferUsages::empty());
+        let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("projection params"),
+            size: std::mem::size_of::<Params>() as u64,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        ctx.queue.write_buffer(&params, 0, bytemuck::bytes_of(base));
+        let tables_buf = storage("projection tables", tables.len() as u64 * 4);
+        ctx.queue
+            .write_buffer(&tables_buf, 0, bytemuck::cast_slice(tables));
+        let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("projection readback"),
+            size: n.cap * 8 + n.hw * 8 + n.channels * n.hw * 4,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        Buffers {
+            params,
+            tables: tables_buf,
+            points: storage("projection points", n.cap * 16),
+            rings: storage("projection rings", n.cap * 4),
+            pixel: storage("projection pixel", n.cap * 4),
+            unproj: storage("projection unproj_range", n.cap * 4),
+            zdepth: storage("projection zbuffer depth", n.hw * 4),
+            zidx: storage("projection zbuffer index", n.hw * 4),
+            range: storage("projection range", n.hw * 4),
+            idx: storage("projection idx", n.hw * 4),
+            input: storage("projection input", n.channels * n.hw * 4),
+            staging,
+        }
+    }
+}
+
+/// A prepared dispatch of one kernel.
+struct Dispatch {
+    pipeline: wgpu::ComputePipeline,
+    bind_group: wgpu::BindGroup,
+    groups: (u32, u32),
+}
+
+impl Dispatch {
+    /// `kernel` with `buffers` at its bindings 0, 1, … (the order its WGSL declares them).
+    fn new(
+        ctx: &GpuContext,
+        kernel: Kernel,
+        buffers: &[&wgpu::Buffer],
+        groups: (u32, u32),
+    ) -> Result<Dispatch> {
+        let pipeline = ctx.kernel(kernel)?;
+        Ok(Dispatch {
+            bind_group: ctx.bind_buffers(kernel.name(), &pipeline, buffers),
+            pipeline,
+            groups,
+        })
+    }
+
+    fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
+        encode_dispatch(pass, &self.pipeline, &self.bind_group, self.groups);
+    }
+}
+
+fn encode_dispatch(
+    pass: &mut wgpu::ComputePass<'_>,
+    pipeline: &wgpu::ComputePipeline,
+    bind_group: &wgpu::BindGroup,
+    groups: (u32, u32),
+) {
+    pass.set_pipeline(pipeline);
+    pass.set_bind_group(0, bind_group, &[]);
+    pass.dispatch_workgroups(groups.0, groups.1, 1);
+}
+
+impl NormalStage {
+    /// The hole filling (seeds, rows, table, lookup), the 7×7 blur and the normals on `b`.
+    fn new(ctx: &GpuContext, b: &Buffers, h: u32, hw: u64) -> Result<NormalStage> {
+        let storage =
+            |label: &str, bytes: u64| ctx.storage_buffer(label, bytes, wgpu::BufferUsages::empty());
+        let dist = storage("fill dist", hw * 4);
+        let labels = storage("fill labels", hw * 4);
+        let vrank = storage("fill valid rank", hw * 4);
+        let row_totals = storage("fill row totals", h as u64 * 8);
+        let row_offsets = storage("fill row offsets", (h as u64 + 1) * 8);
+        let dtable = storage("fill depth table", hw * 4);
+        let nearest = storage("fill nearest", hw * 4);
+        let blur_tmp = storage("blur rows", hw * 4);
+        let blurred = storage("blur", hw * 4);
+        let px = grid(hw as u32);
+        let d = |k: Kernel, bufs: &[&wgpu::Buffer], g: (u32, u32)| Dispatch::new(ctx, k, bufs, g);
+        let passes = vec![
+            d(
+                Kernel::FillSeeds,
+                &[&b.params, &b.range, &dist, &labels, &vrank, &row_totals],
+                (h, 1),
+            )?,
+            d(
+                Kernel::FillRows,
+                &[&b.params, &row_totals, &row_offsets, &dist, &labels],
+                (1, 1),
+            )?,
+            d(
+                Kernel::FillTable,
+                &[&b.params, &b.range, &vrank, &row_offsets, &dtable],
+                px,
+            )?,
+            d(
+                Kernel::FillLookup,
+                &[&b.params, &labels, &row_offsets, &dtable, &nearest],
+                px,
+            )?,
+            d(Kernel::Blur7Rows, &[&b.params, &nearest, &blur_tmp], px)?,
+            d(Kernel::Blur7Cols, &[&b.params, &blur_tmp, &blurred], px)?,
+        ];
+        let normals = d(
+            Kernel::Normals,
+            &[&b.params, &b.range, &b.idx, &blurred, &b.tables, &b.input],
+            px,
+        )?;
+        Ok(NormalStage {
+            dist,
+            labels,
+            nearest,
+            blurred,
+            passes,
+            normals,
+        })
+    }
+}
+
+/// Fails when a buffer of the stage would exceed one storage binding.
+fn check_bindings(ctx: &GpuContext, n: Sizes) -> Result<()> {
+    let max_binding = ctx.limits.max_storage_buffer_binding_size;
+    for (what, bytes) in [
+        ("input tensor", n.channels * n.hw * 4),
+        ("point buffer", n.cap * 16),
+    ] {
+        if bytes > max_binding {
+            return Err(Error::Limit {
+                what: format!("GPU projection: the {what}"),
+                limit: format!("{max_binding} bytes (the device's storage binding limit)"),
+                found: format!("{bytes} bytes"),
+            });
+        }
+    }
+    Ok(())
+}
+
 impl GpuProjector {
     /// Builds the projector for `sensor` with room for `capacity` points per frame: uploads the step and
     /// angle tables and creates every buffer, pipeline and fixed bind group. `with_normals` selects the
@@ -309,233 +548,39 @@ impl GpuProjector {
     ) -> Result<GpuProjector> {
         sensor.validate()?;
         let (h, w) = (sensor.height, sensor.width);
-        let hw = h as u64 * w as u64;
-        let channels: u64 = if with_normals { 8 } else { 5 };
-        let cap = capacity.max(1) as u64;
-        let max_binding = ctx.limits.max_storage_buffer_binding_size;
-        for (what, bytes) in [
-            ("input tensor", channels * hw * 4),
-            ("point buffer", cap * 16),
-        ] {
-            if bytes > max_binding {
-                return Err(Error::InvalidSetting(format!(
-                    "GPU projection: the {what} needs {bytes} bytes, over the device's {max_binding}-byte \
-                     storage binding limit"
-                )));
-            }
-        }
-
-        // Step tables, built from the reference's own f32 formulas so that every pixel border is exact.
-        let (hu, wu) = (h as usize, w as usize);
-        let fov = sensor.fov_rad() as f32;
-        let fov_down_abs = sensor.fov_down_rad().abs() as f32;
-        let mut tables: Vec<u32> = Vec::new();
-        fn push_table(tables: &mut Vec<u32>, (base, pts): (u32, Vec<[u32; 2]>)) -> StepTable {
-            let t = StepTable {
-                off: tables.len() as u32,
-                count: pts.len() as u32,
-                base,
-            };
-            tables.extend(pts.iter().flatten());
-            t
-        }
-        let col = push_table(
-            &mut tables,
-            step_breakpoints(-4.0, 4.0, |yaw| {
-                let c = column_of_yaw(yaw, wu);
-                (c, c)
-            }),
-        );
-        let spherical_rows = push_table(
-            &mut tables,
-            step_breakpoints(-1.0, 1.0, |s| {
-                let r = spherical_row(s, 1.0, fov_down_abs, fov, hu);
-                (r, r)
-            }),
-        );
-        let beam_rows = match &sensor.rows {
-            RowMode::BeamTable(t) => {
-                // The nearest entry's rank among the sorted elevations is monotone in the elevation.
-                let mut sorted: Vec<f32> = t.clone();
-                sorted.sort_by(f32::total_cmp);
-                sorted.dedup();
-                let rank = |row: u32| {
-                    sorted.partition_point(|&e| e.total_cmp(&t[row as usize]).is_lt()) as u32
-                };
-                Some(push_table(
-                    &mut tables,
-                    step_breakpoints(-1.0, 1.0, |s| {
-                        let r = beam_table_row(s, 1.0, t);
-                        (rank(r), r)
-                    }),
-                ))
-            }
-            _ => None,
+        let sizes = Sizes {
+            cap: capacity.max(1) as u64,
+            hw: h as u64 * w as u64,
+            channels: if with_normals { 8 } else { 5 },
         };
-        let (theta, phi) = pixel_angles(hu, wu, sensor.fov_rad(), sensor.fov_down_rad().abs());
-        let theta_off = tables.len() as u32;
-        for a in &theta {
-            tables.extend([(a.sin() as f32).to_bits(), (a.cos() as f32).to_bits()]);
-        }
-        let phi_off = tables.len() as u32;
-        for a in &phi {
-            tables.extend([(a.sin() as f32).to_bits(), (a.cos() as f32).to_bits()]);
-        }
-        let d_phi = sensor.fov_rad() / h as f64;
-        let d_theta = 2.0 * std::f64::consts::PI / w as f64;
-        let base_params = Params {
-            height: h,
-            width: w,
-            ring0_top: sensor.ring0_top as u32,
-            remission_scale: sensor.remission_scale,
-            n_pixels: hw as u32,
-            col_off: col.off,
-            col_count: col.count,
-            col_base: col.base,
-            theta_off,
-            phi_off,
-            k_phi: (1.0 / (6.0 * d_phi)) as f32,
-            k_theta: (1.0 / (6.0 * d_theta)) as f32,
-            ..Params::default()
+        check_bindings(ctx, sizes)?;
+        let tables = Tables::build(sensor);
+        let base_params = tables.base_params(sensor);
+        let b = Buffers::new(ctx, &tables.words, &base_params, sizes);
+        let resolve = Dispatch::new(
+            ctx,
+            Kernel::ZbufferResolve,
+            &[&b.params, &b.pixel, &b.unproj, &b.zdepth, &b.zidx],
+            (0, 0),
+        )?;
+        let stage = match with_normals {
+            true => Some(NormalStage::new(ctx, &b, h, sizes.hw)?),
+            false => None,
         };
-
-        let usage = wgpu::BufferUsages::empty();
-        let storage = |label: &str, bytes: u64| ctx.storage_buffer(label, bytes, usage);
-        let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("projection params"),
-            size: std::mem::size_of::<Params>() as u64,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        ctx.queue
-            .write_buffer(&params, 0, bytemuck::bytes_of(&base_params));
-        let tables_buf = storage("projection tables", tables.len() as u64 * 4);
-        ctx.queue
-            .write_buffer(&tables_buf, 0, bytemuck::cast_slice(&tables));
-        let points = storage("projection points", cap * 16);
-        let rings = storage("projection rings", cap * 4);
-        let pixel = storage("projection pixel", cap * 4);
-        let unproj = storage("projection unproj_range", cap * 4);
-        let zdepth = storage("projection zbuffer depth", hw * 4);
-        let zidx = storage("projection zbuffer index", hw * 4);
-        let range = storage("projection range", hw * 4);
-        let idx = storage("projection idx", hw * 4);
-        let input = storage("projection input", channels * hw * 4);
-        let staging_bytes = cap * 8 + hw * 8 + channels * hw * 4;
-        let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("projection readback"),
-            size: staging_bytes,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-
-        let sources = shader_sources();
-        let make = |name: &str| {
-            let k = sources
-                .iter()
-                .find(|k| k.name == name)
-                .expect("known kernel");
-            let module = ctx.shader(name, &k.wgsl);
-            ctx.pipeline(name, &module, "main", &k.constants)
-        };
-        let project = make("project_points");
-        let resolve_p = make("zbuffer_resolve");
-        let resolve_bg = ctx.bind_buffers(
-            "zbuffer_resolve",
-            &resolve_p,
-            &[&params, &pixel, &unproj, &zdepth, &zidx],
-        );
-        let gather = make("gather_pixels");
-
-        let stage = if with_normals {
-            let dist = storage("fill dist", hw * 4);
-            let labels = storage("fill labels", hw * 4);
-            let vrank = storage("fill valid rank", hw * 4);
-            let row_totals = storage("fill row totals", h as u64 * 8);
-            let row_offsets = storage("fill row offsets", (h as u64 + 1) * 8);
-            let dtable = storage("fill depth table", hw * 4);
-            let nearest = storage("fill nearest", hw * 4);
-            let blur_tmp = storage("blur rows", hw * 4);
-            let blurred = storage("blur", hw * 4);
-            let pixels = grid(hw as u32);
-            let seeds_p = make("fill_seeds");
-            let seeds_bg = ctx.bind_buffers(
-                "fill_seeds",
-                &seeds_p,
-                &[&params, &range, &dist, &labels, &vrank, &row_totals],
-            );
-            let rows_p = make("fill_rows");
-            let rows_bg = ctx.bind_buffers(
-                "fill_rows",
-                &rows_p,
-                &[&params, &row_totals, &row_offsets, &dist, &labels],
-            );
-            let table_p = make("fill_table");
-            let table_bg = ctx.bind_buffers(
-                "fill_table",
-                &table_p,
-                &[&params, &range, &vrank, &row_offsets, &dtable],
-            );
-            let lookup_p = make("fill_lookup");
-            let lookup_bg = ctx.bind_buffers(
-                "fill_lookup",
-                &lookup_p,
-                &[&params, &labels, &row_offsets, &dtable, &nearest],
-            );
-            let br_p = make("blur7_rows");
-            let br_bg = ctx.bind_buffers("blur7_rows", &br_p, &[&params, &nearest, &blur_tmp]);
-            let bc_p = make("blur7_cols");
-            let bc_bg = ctx.bind_buffers("blur7_cols", &bc_p, &[&params, &blur_tmp, &blurred]);
-            let n_p = make("normals");
-            let n_bg = ctx.bind_buffers(
-                "normals",
-                &n_p,
-                &[&params, &range, &idx, &blurred, &tables_buf, &input],
-            );
-            Some(NormalStage {
-                passes: vec![
-                    (seeds_p, seeds_bg, (h, 1)),
-                    (rows_p, rows_bg, (1, 1)),
-                    (table_p, table_bg, pixels),
-                    (lookup_p, lookup_bg, pixels),
-                    (br_p, br_bg, pixels),
-                    (bc_p, bc_bg, pixels),
-                ],
-                normals: (n_p, n_bg, pixels),
-                dist,
-                labels,
-                nearest,
-                blurred,
-            })
-        } else {
-            None
-        };
-
         Ok(GpuProjector {
             ctx: ctx.clone(),
             sensor: sensor.clone(),
             height: h,
             width: w,
-            capacity: cap as u32,
+            capacity: sizes.cap as u32,
             with_normals,
             base_params,
-            spherical_rows,
-            beam_rows,
-            params,
-            points,
-            rings,
-            pixel,
-            unproj,
-            zdepth,
-            zidx,
-            range,
-            idx,
-            input,
-            tables: tables_buf,
-            staging,
-            project,
-            resolve: (resolve_p, resolve_bg),
-            gather,
+            spherical_rows: tables.spherical_rows,
+            beam_rows: tables.beam_rows,
+            project: ctx.kernel(Kernel::ProjectPoints)?,
+            gather: ctx.kernel(Kernel::GatherPixels)?,
+            resolve,
+            b,
             stage,
             frame: Mutex::new(None),
             run_lock: Mutex::new(()),
@@ -564,23 +609,23 @@ impl GpuProjector {
     }
     /// The input tensor, planar f32 `[C][H][W]` in the spec's channel order.
     pub fn input_buffer(&self) -> &wgpu::Buffer {
-        &self.input
+        &self.b.input
     }
     /// Per point (first `n_points` entries valid): `py·W + px` as u32, `u32::MAX` = not projected.
     pub fn pixel_buffer(&self) -> &wgpu::Buffer {
-        &self.pixel
+        &self.b.pixel
     }
     /// Per point: depth as f32, 0 for points left out.
     pub fn unproj_range_buffer(&self) -> &wgpu::Buffer {
-        &self.unproj
+        &self.b.unproj
     }
     /// The range image (f32, −1 where empty).
     pub fn range_buffer(&self) -> &wgpu::Buffer {
-        &self.range
+        &self.b.range
     }
     /// The index image (i32, −1 where empty).
     pub fn idx_buffer(&self) -> &wgpu::Buffer {
-        &self.idx
+        &self.b.idx
     }
     /// The hole-filling labels (u32 per pixel), when built with normals.
     pub fn labels_buffer(&self) -> Option<&wgpu::Buffer> {
@@ -589,11 +634,11 @@ impl GpuProjector {
     /// The projector's own point buffer (`capacity` × `vec4<f32>`), which [`GpuProjector::run`] fills; an
     /// application may write its points here and pass it to [`GpuProjector::encode`].
     pub fn points_buffer(&self) -> &wgpu::Buffer {
-        &self.points
+        &self.b.points
     }
     /// The projector's own ring buffer (`capacity` × u32), the counterpart of [`GpuProjector::points_buffer`].
     pub fn rings_buffer(&self) -> &wgpu::Buffer {
-        &self.rings
+        &self.b.rings
     }
 
     /// Row mode of a frame, following [`RowSource::resolve`] with "rings available" = `has_rings`.
@@ -668,80 +713,25 @@ impl GpuProjector {
         rows: GpuRows,
         stamps: Option<(&wgpu::QuerySet, u32)>,
     ) -> Result<()> {
-        if n_points > self.capacity {
-            return Err(Error::InvalidSetting(format!(
-                "{n_points} points exceed the GPU projector's capacity of {}",
-                self.capacity
-            )));
-        }
-        if points.size() < n_points as u64 * 16
-            || rings.is_some_and(|r| r.size() < n_points as u64 * 4)
-        {
-            return Err(Error::InvalidSetting(format!(
-                "point or ring buffer too small for {n_points} points"
-            )));
-        }
+        self.check_frame(points, rings, n_points)?;
         let rings = if rows == GpuRows::Ring { rings } else { None };
-        let table = match rows {
-            GpuRows::BeamTable => self.beam_rows.unwrap_or(self.spherical_rows),
-            _ => self.spherical_rows,
-        };
-        let params = Params {
-            n_points,
-            row_mode: (rows == GpuRows::Ring) as u32,
-            row_off: table.off,
-            row_count: table.count,
-            row_base: table.base,
-            ..self.base_params
-        };
-        self.ctx
-            .queue
-            .write_buffer(&self.params, 0, bytemuck::bytes_of(&params));
-
+        self.ctx.queue.write_buffer(
+            &self.b.params,
+            0,
+            bytemuck::bytes_of(&self.frame_params(rows, n_points)),
+        );
         let mut frame = self.frame.lock().unwrap_or_else(|p| p.into_inner());
         let stale = frame
             .as_ref()
             .is_none_or(|f| &f.points != points || f.rings.as_ref() != rings);
         if stale {
-            let ctx = &self.ctx;
-            let rings_or_dummy = rings.unwrap_or(&self.rings);
-            *frame = Some(FrameBindings {
-                points: points.clone(),
-                rings: rings.cloned(),
-                project: ctx.bind_buffers(
-                    "project_points",
-                    &self.project,
-                    &[
-                        &self.params,
-                        points,
-                        rings_or_dummy,
-                        &self.tables,
-                        &self.pixel,
-                        &self.unproj,
-                        &self.zdepth,
-                    ],
-                ),
-                gather: ctx.bind_buffers(
-                    "gather_pixels",
-                    &self.gather,
-                    &[
-                        &self.params,
-                        points,
-                        &self.unproj,
-                        &self.zidx,
-                        &self.range,
-                        &self.idx,
-                        &self.input,
-                    ],
-                ),
-            });
+            *frame = Some(self.frame_bindings(points, rings)?);
         }
-        let fb = frame.as_ref().expect("frame bindings just made");
-
-        encoder.clear_buffer(&self.zdepth, 0, None);
-        encoder.clear_buffer(&self.zidx, 0, None);
-        let pts = grid(n_points);
-        let pixels = grid(self.height * self.width);
+        let fb = frame
+            .as_ref()
+            .ok_or_else(|| Error::Internal("frame bindings just made".into()))?;
+        encoder.clear_buffer(&self.b.zdepth, 0, None);
+        encoder.clear_buffer(&self.b.zidx, 0, None);
         let writes = |k: u32| {
             stamps.map(|(qs, base)| wgpu::ComputePassTimestampWrites {
                 query_set: qs,
@@ -749,35 +739,118 @@ impl GpuProjector {
                 end_of_pass_write_index: Some(base + 2 * k + 1),
             })
         };
-        let dispatch = |pass: &mut wgpu::ComputePass<'_>,
-                        p: &wgpu::ComputePipeline,
-                        bg: &wgpu::BindGroup,
-                        g: (u32, u32)| {
-            pass.set_pipeline(p);
-            pass.set_bind_group(0, bg, &[]);
-            pass.dispatch_workgroups(g.0, g.1, 1);
-        };
         {
             // Projection and z-buffer, then (a second pass, timed apart) fill + blur + normals.
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("fidnet projection"),
                 timestamp_writes: writes(0),
             });
-            dispatch(&mut pass, &self.project, &fb.project, pts);
-            dispatch(&mut pass, &self.resolve.0, &self.resolve.1, pts);
-            dispatch(&mut pass, &self.gather, &fb.gather, pixels);
+            let pts = grid(n_points);
+            encode_dispatch(&mut pass, &self.project, &fb.project, pts);
+            encode_dispatch(
+                &mut pass,
+                &self.resolve.pipeline,
+                &self.resolve.bind_group,
+                pts,
+            );
+            encode_dispatch(
+                &mut pass,
+                &self.gather,
+                &fb.gather,
+                grid(self.height * self.width),
+            );
         }
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
             label: Some("fidnet fill + normals"),
             timestamp_writes: writes(1),
         });
         if let Some(st) = &self.stage {
-            for (p, bg, g) in &st.passes {
-                dispatch(&mut pass, p, bg, *g);
-            }
-            dispatch(&mut pass, &st.normals.0, &st.normals.1, st.normals.2);
+            st.passes.iter().for_each(|d| d.encode(&mut pass));
+            st.normals.encode(&mut pass);
         }
         Ok(())
+    }
+
+    /// Fails when `n_points` exceeds the capacity or a buffer is too small for them.
+    fn check_frame(
+        &self,
+        points: &wgpu::Buffer,
+        rings: Option<&wgpu::Buffer>,
+        n_points: u32,
+    ) -> Result<()> {
+        if n_points > self.capacity {
+            return Err(Error::Limit {
+                what: "points of a frame".into(),
+                limit: format!("the GPU projector's capacity of {}", self.capacity),
+                found: n_points.to_string(),
+            });
+        }
+        let n = n_points as u64;
+        if points.size() < n * 16 {
+            return Err(Error::shape(
+                "point buffer (bytes)",
+                format!("≥ {}", n * 16),
+                points.size(),
+            ));
+        }
+        if let Some(r) = rings.filter(|r| r.size() < n * 4) {
+            return Err(Error::shape(
+                "ring buffer (bytes)",
+                format!("≥ {}", n * 4),
+                r.size(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The parameters of a frame of `n_points` with row mode `rows`.
+    fn frame_params(&self, rows: GpuRows, n_points: u32) -> Params {
+        let table = match rows {
+            GpuRows::BeamTable => self.beam_rows.unwrap_or(self.spherical_rows),
+            _ => self.spherical_rows,
+        };
+        Params {
+            n_points,
+            row_mode: (rows == GpuRows::Ring) as u32,
+            row_off: table.off,
+            row_count: table.count,
+            row_base: table.base,
+            ..self.base_params
+        }
+    }
+
+    /// The bind groups of the kernels that read the caller's points (and rings).
+    fn frame_bindings(
+        &self,
+        points: &wgpu::Buffer,
+        rings: Option<&wgpu::Buffer>,
+    ) -> Result<FrameBindings> {
+        let (ctx, b) = (&self.ctx, &self.b);
+        let rings_or_dummy = rings.unwrap_or(&b.rings);
+        Ok(FrameBindings {
+            points: points.clone(),
+            rings: rings.cloned(),
+            project: ctx.bind_buffers(
+                "project_points",
+                &self.project,
+                &[
+                    &b.params,
+                    points,
+                    rings_or_dummy,
+                    &b.tables,
+                    &b.pixel,
+                    &b.unproj,
+                    &b.zdepth,
+                ],
+            ),
+            gather: ctx.bind_buffers(
+                "gather_pixels",
+                &self.gather,
+                &[
+                    &b.params, points, &b.unproj, &b.zidx, &b.range, &b.idx, &b.input,
+                ],
+            ),
+        })
     }
 
     /// Uploads `scan`, runs the stage and reads everything back (the GPU counterpart of
@@ -787,28 +860,13 @@ impl GpuProjector {
         let _guard = self.run_lock.lock().unwrap_or_else(|p| p.into_inner());
         let n = scan.points.len();
         if n > self.capacity as usize {
-            return Err(Error::InvalidSetting(format!(
-                "{}: {n} points exceed the GPU projector's capacity of {}",
-                scan.source.display(),
-                self.capacity
-            )));
+            return Err(Error::Limit {
+                what: format!("{}: points", scan.source.display()),
+                limit: format!("the GPU projector's capacity of {}", self.capacity),
+                found: n.to_string(),
+            });
         }
-        let source = RowSource::resolve(scan, &self.sensor)?;
-        let queue = &self.ctx.queue;
-        if n > 0 {
-            queue.write_buffer(&self.points, 0, bytemuck::cast_slice(&scan.points));
-        }
-        let rows = match &source {
-            RowSource::Ring { .. } => {
-                let r = source.ring_u32(n).unwrap_or_default();
-                if n > 0 {
-                    queue.write_buffer(&self.rings, 0, bytemuck::cast_slice(&r));
-                }
-                GpuRows::Ring
-            }
-            RowSource::Spherical => GpuRows::Spherical,
-            RowSource::BeamTable(_) => GpuRows::BeamTable,
-        };
+        let rows = self.upload_scan(scan)?;
         let mut enc = self
             .ctx
             .device
@@ -817,51 +875,85 @@ impl GpuProjector {
             });
         self.encode_rows(
             &mut enc,
-            &self.points,
-            Some(&self.rings),
+            &self.b.points,
+            Some(&self.b.rings),
             n as u32,
             rows,
             None,
         )?;
+        let (offsets, bytes) = self.copy_outputs(&mut enc, n as u64);
+        self.ctx.queue.submit(Some(enc.finish()));
+        let words: Vec<u32> = self.ctx.map_and_read(&self.b.staging, bytes)?;
+        self.unpack(scan, &words, &offsets)
+    }
 
+    /// Writes the points (and rings) of `scan` into the projector's buffers; returns the row mode.
+    fn upload_scan(&self, scan: &Scan) -> Result<GpuRows> {
+        let n = scan.points.len();
+        let source = RowSource::resolve(scan, &self.sensor)?;
+        let queue = &self.ctx.queue;
+        if n > 0 {
+            queue.write_buffer(&self.b.points, 0, bytemuck::cast_slice(&scan.points));
+        }
+        Ok(match &source {
+            RowSource::Ring { .. } => {
+                let r = source.ring_u32(n).unwrap_or_default();
+                if n > 0 {
+                    queue.write_buffer(&self.b.rings, 0, bytemuck::cast_slice(&r));
+                }
+                GpuRows::Ring
+            }
+            RowSource::Spherical => GpuRows::Spherical,
+            RowSource::BeamTable(_) => GpuRows::BeamTable,
+        })
+    }
+
+    /// Copies pixel, unproj_range, range, idx and the input into the staging buffer; returns their
+    /// word offsets there and the bytes copied.
+    fn copy_outputs(&self, enc: &mut wgpu::CommandEncoder, n: u64) -> ([usize; 5], u64) {
         let hw = (self.height * self.width) as u64;
         let c = self.channels() as u64;
-        let n64 = n as u64;
+        let b = &self.b;
         let mut off = 0u64;
-        let mut offsets = Vec::new();
-        for (buf, bytes) in [
-            (&self.pixel, n64 * 4),
-            (&self.unproj, n64 * 4),
-            (&self.range, hw * 4),
-            (&self.idx, hw * 4),
-            (&self.input, c * hw * 4),
-        ] {
+        let mut offsets = [0; 5];
+        let parts = [
+            (&b.pixel, n * 4),
+            (&b.unproj, n * 4),
+            (&b.range, hw * 4),
+            (&b.idx, hw * 4),
+            (&b.input, c * hw * 4),
+        ];
+        for (k, (buf, bytes)) in parts.into_iter().enumerate() {
             if bytes > 0 {
-                enc.copy_buffer_to_buffer(buf, 0, &self.staging, off, bytes);
+                enc.copy_buffer_to_buffer(buf, 0, &b.staging, off, bytes);
             }
-            offsets.push(off as usize / 4);
+            offsets[k] = off as usize / 4;
             off += bytes;
         }
-        queue.submit(Some(enc.finish()));
-        let words: Vec<u32> = self.ctx.map_and_read(&self.staging, off)?;
-        let (n, hw, c) = (n, hw as usize, c as usize);
+        (offsets, off)
+    }
+
+    /// The read-back words as the stage's output.
+    fn unpack(
+        &self,
+        scan: &Scan,
+        words: &[u32],
+        offsets: &[usize; 5],
+    ) -> Result<GpuProjectionOutput> {
+        let n = scan.points.len();
+        let (hw, c) = ((self.height * self.width) as usize, self.channels());
         let f32s =
             |a: usize, len: usize| bytemuck::cast_slice::<u32, f32>(&words[a..a + len]).to_vec();
         let pixel = words[offsets[0]..offsets[0] + n].to_vec();
-        let unproj_range = f32s(offsets[1], n);
-        let range = f32s(offsets[2], hw);
         let idx: Vec<i32> = bytemuck::cast_slice(&words[offsets[3]..offsets[3] + hw]).to_vec();
-        let input = f32s(offsets[4], c * hw);
-
         let w = self.width;
-        let px = pixel
-            .iter()
-            .map(|&p| if p == NOT_PROJECTED { p } else { p % w })
-            .collect();
-        let py = pixel
-            .iter()
-            .map(|&p| if p == NOT_PROJECTED { p } else { p / w })
-            .collect();
+        let split = |f: fn(u32, u32) -> u32| -> Vec<u32> {
+            pixel
+                .iter()
+                .map(|&p| if p == NOT_PROJECTED { p } else { f(p, w) })
+                .collect()
+        };
+        let (px, py) = (split(|p, w| p % w), split(|p, w| p / w));
         let not_projected = pixel.iter().filter(|&&p| p == NOT_PROJECTED).count();
         let filled = idx.iter().filter(|&&i| i >= 0).count();
         if filled == 0 {
@@ -873,12 +965,12 @@ impl GpuProjector {
         Ok(GpuProjectionOutput {
             height: self.height as usize,
             width: self.width as usize,
-            range,
+            range: f32s(offsets[2], hw),
             idx,
             pixel,
             px,
             py,
-            unproj_range,
+            unproj_range: f32s(offsets[1], n),
             stats: ProjectionStats {
                 points: n,
                 not_projected,
@@ -889,7 +981,7 @@ impl GpuProjector {
                 channels: c,
                 height: self.height as usize,
                 width: self.width as usize,
-                data: input,
+                data: f32s(offsets[4], c * hw),
             },
         })
     }
@@ -928,8 +1020,8 @@ impl GpuProjector {
             )));
         }
         let queue = &self.ctx.queue;
-        queue.write_buffer(&self.range, 0, bytemuck::cast_slice(range));
-        queue.write_buffer(&self.params, 0, bytemuck::bytes_of(&self.base_params));
+        queue.write_buffer(&self.b.range, 0, bytemuck::cast_slice(range));
+        queue.write_buffer(&self.b.params, 0, bytemuck::bytes_of(&self.base_params));
         let mut enc = self
             .ctx
             .device
@@ -941,11 +1033,7 @@ impl GpuProjector {
                 label: Some("fidnet fill"),
                 timestamp_writes: None,
             });
-            for (p, bg, g) in &st.passes {
-                pass.set_pipeline(p);
-                pass.set_bind_group(0, bg, &[]);
-                pass.dispatch_workgroups(g.0, g.1, 1);
-            }
+            st.passes.iter().for_each(|d| d.encode(&mut pass));
         }
         queue.submit(Some(enc.finish()));
         drop(_guard);

@@ -1,0 +1,369 @@
+//! The closed set of GPU kernels: each [`Kernel`] names its WGSL source (from `shaders/`), the
+//! constants the host shares with it (generated into the source as a prelude, so they are defined
+//! once, here), its override specialisation, entry point and precision. [`GpuContext::kernel`]
+//! compiles each kernel once per device (a pipeline cache on the context).
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use super::conv::{Precision, TILE_CHANNELS, TILE_PIXELS};
+use super::plan::FID_SOURCES;
+use super::postprocess::GPU_MAX_KNN_K;
+use super::GpuContext;
+use crate::error::{Error, Result};
+use crate::projection::NOT_PROJECTED;
+
+const CONV: &str = include_str!("../../shaders/conv.wgsl");
+const PACK_INPUT: &str = include_str!("../../shaders/pack_input.wgsl");
+const FID_UPSAMPLE_ADD: &str = include_str!("../../shaders/fid_upsample_add.wgsl");
+const ARGMAX: &str = include_str!("../../shaders/argmax.wgsl");
+const COPY_ROWS: &str = include_str!("../../shaders/copy_rows.wgsl");
+const PROJECTION_PARAMS: &str = include_str!("../../shaders/projection_params.wgsl");
+const EXACT_F32: &str = include_str!("../../shaders/exact_f32.wgsl");
+const PROJECT_POINTS: &str = include_str!("../../shaders/project_points.wgsl");
+const ZBUFFER_RESOLVE: &str = include_str!("../../shaders/zbuffer_resolve.wgsl");
+const GATHER_PIXELS: &str = include_str!("../../shaders/gather_pixels.wgsl");
+const FILL_SEEDS: &str = include_str!("../../shaders/fill_seeds.wgsl");
+const FILL_ROWS: &str = include_str!("../../shaders/fill_rows.wgsl");
+const FILL_TABLE: &str = include_str!("../../shaders/fill_table.wgsl");
+const FILL_LOOKUP: &str = include_str!("../../shaders/fill_lookup.wgsl");
+const BLUR7: &str = include_str!("../../shaders/blur7.wgsl");
+const NORMALS: &str = include_str!("../../shaders/normals.wgsl");
+const NLA: &str = include_str!("../../shaders/nla.wgsl");
+const KNN: &str = include_str!("../../shaders/knn.wgsl");
+
+/// Invocations per workgroup of every kernel (`@workgroup_size` in each file, the `WG` override of
+/// the fill kernels; checked by `tests/shaders_validate.rs`).
+pub const WORKGROUP: u32 = 256;
+
+/// The f32 activation alias line the f16 variants replace.
+const ALIAS_F32: &str = "alias ActVec = vec4<f32>;";
+
+/// One GPU kernel: a WGSL source, its specialisation and precision.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Kernel {
+    /// `conv.wgsl`: `size`×`size` kernel (1 or 3), stride 1 or 2; `checked` keeps wgpu's runtime
+    /// bounds checks (the default pipeline is created without them, see [`super::conv`]).
+    Conv {
+        /// 1 or 3.
+        size: u8,
+        /// 1 or 2.
+        stride: u8,
+        /// Activation storage.
+        precision: Precision,
+        /// With wgpu's runtime checks.
+        checked: bool,
+    },
+    /// `pack_input.wgsl`.
+    PackInput(Precision),
+    /// `fid_upsample_add.wgsl`.
+    FidUpsampleAdd(Precision),
+    /// `copy_rows.wgsl`.
+    CopyRows(Precision),
+    /// `argmax.wgsl`.
+    Argmax(Precision),
+    /// `project_points.wgsl`.
+    ProjectPoints,
+    /// `zbuffer_resolve.wgsl`.
+    ZbufferResolve,
+    /// `gather_pixels.wgsl`.
+    GatherPixels,
+    /// `fill_seeds.wgsl`.
+    FillSeeds,
+    /// `fill_rows.wgsl`.
+    FillRows,
+    /// `fill_table.wgsl`.
+    FillTable,
+    /// `fill_lookup.wgsl`.
+    FillLookup,
+    /// `blur7.wgsl` along rows.
+    Blur7Rows,
+    /// `blur7.wgsl` along columns.
+    Blur7Cols,
+    /// `normals.wgsl`.
+    Normals,
+    /// `nla.wgsl`, entry `main`.
+    Nla,
+    /// `nla.wgsl`, entry `x80_image`.
+    NlaX80,
+    /// `knn.wgsl`.
+    Knn,
+}
+
+/// `src` with its activation type set for `precision` (the f16 variant enables `f16`).
+pub fn with_precision(src: &str, precision: Precision) -> String {
+    match precision {
+        Precision::F32 => src.to_string(),
+        Precision::F16 => {
+            assert!(src.contains(ALIAS_F32), "kernel lost its ActVec alias");
+            format!(
+                "enable f16;\n{}",
+                src.replace(ALIAS_F32, "alias ActVec = vec4<f16>;")
+            )
+        }
+    }
+}
+
+/// `const NAME: u32 = V;` lines.
+fn prelude(constants: &[(&str, u32)]) -> String {
+    constants
+        .iter()
+        .map(|(n, v)| format!("const {n}: u32 = {v}u;\n"))
+        .collect()
+}
+
+impl Kernel {
+    /// Every kernel the library compiles.
+    pub fn all() -> Vec<Kernel> {
+        let mut out = vec![];
+        for precision in [Precision::F32, Precision::F16] {
+            for (size, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
+                for checked in [false, true] {
+                    out.push(Kernel::Conv {
+                        size,
+                        stride,
+                        precision,
+                        checked,
+                    });
+                }
+            }
+            out.extend([
+                Kernel::PackInput(precision),
+                Kernel::FidUpsampleAdd(precision),
+                Kernel::CopyRows(precision),
+                Kernel::Argmax(precision),
+            ]);
+        }
+        out.extend(Self::projection());
+        out.extend([Kernel::Nla, Kernel::NlaX80, Kernel::Knn]);
+        out
+    }
+
+    /// The projection stage's kernels, in dispatch order.
+    pub fn projection() -> [Kernel; 10] {
+        [
+            Kernel::ProjectPoints,
+            Kernel::ZbufferResolve,
+            Kernel::GatherPixels,
+            Kernel::FillSeeds,
+            Kernel::FillRows,
+            Kernel::FillTable,
+            Kernel::FillLookup,
+            Kernel::Blur7Rows,
+            Kernel::Blur7Cols,
+            Kernel::Normals,
+        ]
+    }
+
+    /// The kernel's name (also its pipeline label).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Kernel::Conv { .. } => "conv",
+            Kernel::PackInput(_) => "pack_input",
+            Kernel::FidUpsampleAdd(_) => "fid_upsample_add",
+            Kernel::CopyRows(_) => "copy_rows",
+            Kernel::Argmax(_) => "argmax",
+            Kernel::ProjectPoints => "project_points",
+            Kernel::ZbufferResolve => "zbuffer_resolve",
+            Kernel::GatherPixels => "gather_pixels",
+            Kernel::FillSeeds => "fill_seeds",
+            Kernel::FillRows => "fill_rows",
+            Kernel::FillTable => "fill_table",
+            Kernel::FillLookup => "fill_lookup",
+            Kernel::Blur7Rows => "blur7_rows",
+            Kernel::Blur7Cols => "blur7_cols",
+            Kernel::Normals => "normals",
+            Kernel::Nla => "nla",
+            Kernel::NlaX80 => "nla x80",
+            Kernel::Knn => "knn",
+        }
+    }
+
+    /// The activation precision of a network kernel.
+    pub fn precision(&self) -> Option<Precision> {
+        match *self {
+            Kernel::Conv { precision, .. }
+            | Kernel::PackInput(precision)
+            | Kernel::FidUpsampleAdd(precision)
+            | Kernel::CopyRows(precision)
+            | Kernel::Argmax(precision) => Some(precision),
+            _ => None,
+        }
+    }
+
+    /// The kernel's file in `shaders/`, and for the projection kernels whether it needs
+    /// `exact_f32.wgsl`.
+    fn body(&self) -> (&'static str, bool) {
+        match self {
+            Kernel::Conv { .. } => (CONV, false),
+            Kernel::PackInput(_) => (PACK_INPUT, false),
+            Kernel::FidUpsampleAdd(_) => (FID_UPSAMPLE_ADD, false),
+            Kernel::CopyRows(_) => (COPY_ROWS, false),
+            Kernel::Argmax(_) => (ARGMAX, false),
+            Kernel::ProjectPoints => (PROJECT_POINTS, true),
+            Kernel::ZbufferResolve => (ZBUFFER_RESOLVE, false),
+            Kernel::GatherPixels => (GATHER_PIXELS, true),
+            Kernel::FillSeeds => (FILL_SEEDS, true),
+            Kernel::FillRows => (FILL_ROWS, false),
+            Kernel::FillTable => (FILL_TABLE, false),
+            Kernel::FillLookup => (FILL_LOOKUP, false),
+            Kernel::Blur7Rows | Kernel::Blur7Cols => (BLUR7, true),
+            Kernel::Normals => (NORMALS, true),
+            Kernel::Nla | Kernel::NlaX80 => (NLA, false),
+            Kernel::Knn => (KNN, false),
+        }
+    }
+
+    /// Constants the host shares with the kernel, generated into its source.
+    pub fn shared_constants(&self) -> Vec<(&'static str, u32)> {
+        match self {
+            Kernel::Conv { .. } => vec![
+                ("BM", TILE_PIXELS as u32),
+                ("BNB", (TILE_CHANNELS / 4) as u32),
+            ],
+            Kernel::FidUpsampleAdd(_) => vec![("FID_SOURCES", FID_SOURCES as u32)],
+            Kernel::Knn => vec![("MAX_K", GPU_MAX_KNN_K as u32)],
+            Kernel::ProjectPoints => vec![("NOT_PROJECTED", NOT_PROJECTED)],
+            _ => vec![],
+        }
+    }
+
+    /// The complete WGSL as compiled.
+    pub fn source(&self) -> String {
+        let (body, exact) = self.body();
+        let shared = prelude(&self.shared_constants());
+        let is_projection = Self::projection().contains(self);
+        let src = match (is_projection, exact) {
+            (true, true) => format!("{PROJECTION_PARAMS}\n{EXACT_F32}\n{shared}{body}"),
+            (true, false) => format!("{PROJECTION_PARAMS}\n{shared}{body}"),
+            (false, _) => format!("{shared}{body}"),
+        };
+        match self.precision() {
+            Some(p) => with_precision(&src, p),
+            None => src,
+        }
+    }
+
+    /// Override constants the pipeline is created with.
+    pub fn constants(&self) -> Vec<(&'static str, f64)> {
+        match self {
+            Kernel::Conv { size, stride, .. } => {
+                vec![("KSIZE", f64::from(*size)), ("STRIDE", f64::from(*stride))]
+            }
+            Kernel::FillSeeds | Kernel::FillRows => vec![("WG", f64::from(WORKGROUP))],
+            Kernel::Blur7Rows => vec![("AXIS", 0.0)],
+            Kernel::Blur7Cols => vec![("AXIS", 1.0)],
+            _ => vec![],
+        }
+    }
+
+    /// The entry point.
+    pub fn entry(&self) -> &'static str {
+        match self {
+            Kernel::NlaX80 => "x80_image",
+            _ => "main",
+        }
+    }
+
+    /// The pipeline label.
+    fn label(&self) -> String {
+        match self {
+            Kernel::Conv {
+                size,
+                stride,
+                precision,
+                checked,
+            } => format!(
+                "conv k{size} s{stride} {precision:?}{}",
+                if *checked { " checked" } else { "" }
+            ),
+            k => match k.precision() {
+                Some(p) => format!("{} {p:?}", k.name()),
+                None => k.name().to_string(),
+            },
+        }
+    }
+}
+
+/// Compiled pipelines by kernel, shared by clones of one [`GpuContext`].
+#[derive(Debug, Default)]
+pub struct PipelineCache {
+    pipelines: Mutex<HashMap<Kernel, wgpu::ComputePipeline>>,
+    conv_layout: Mutex<Option<wgpu::PipelineLayout>>,
+}
+
+impl PipelineCache {
+    /// An empty cache.
+    pub fn new() -> Arc<PipelineCache> {
+        Arc::default()
+    }
+}
+
+impl GpuContext {
+    /// The pipeline of `kernel`, compiled on first use.
+    pub fn kernel(&self, kernel: Kernel) -> Result<wgpu::ComputePipeline> {
+        let mut cache = self
+            .cache
+            .pipelines
+            .lock()
+            .unwrap_or_else(|p| p.into_inner());
+        if let Some(p) = cache.get(&kernel) {
+            return Ok(p.clone());
+        }
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let pipeline = self.compile(kernel);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(Error::wgpu(format!("compiling {}", kernel.label()), e));
+        }
+        cache.insert(kernel, pipeline.clone());
+        Ok(pipeline)
+    }
+
+    fn compile(&self, kernel: Kernel) -> wgpu::ComputePipeline {
+        let label = kernel.label();
+        let desc = wgpu::ShaderModuleDescriptor {
+            label: Some(&label),
+            source: wgpu::ShaderSource::Wgsl(kernel.source().into()),
+        };
+        let (module, layout) = match kernel {
+            Kernel::Conv { checked: false, .. } => (
+                // SAFETY: `conv.wgsl` clamps every storage index into its bound range and every loop
+                // has a uniform finite trip count (see `super::conv::ConvPipelines::new`).
+                unsafe {
+                    self.device
+                        .create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked())
+                },
+                Some(self.conv_layout()),
+            ),
+            Kernel::Conv { .. } => (
+                self.device.create_shader_module(desc),
+                Some(self.conv_layout()),
+            ),
+            _ => (self.device.create_shader_module(desc), None),
+        };
+        let constants = kernel.constants();
+        self.device
+            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(&label),
+                layout: layout.as_ref(),
+                module: &module,
+                entry_point: Some(kernel.entry()),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: &constants,
+                    zero_initialize_workgroup_memory: false,
+                },
+                cache: None,
+            })
+    }
+
+    /// The conv kernels' shared pipeline layout (explicit, so that one bind group fits all four).
+    fn conv_layout(&self) -> wgpu::PipelineLayout {
+        let mut slot = self
+            .cache
+            .conv_layout
+            .lock()
+            .unwrap_or_else(|p| p.into_inner());
+        slot.get_or_insert_with(|| super::conv::pipeline_layout(&self.device))
+            .clone()
+    }
+}
