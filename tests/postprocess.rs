@@ -5,7 +5,7 @@ mod common;
 
 use std::time::Instant;
 
-use fidnet::gpu::postprocess::{run_on_gpu, GpuPostProcess, PostCall};
+use fidnet::gpu::postprocess::{run_on_gpu, GpuPostProcess, PostBuffers, PostCall};
 use fidnet::gpu::GpuContext;
 use fidnet::postprocess::{
     assign, knn, nla, none, range_x80, KnnParams, PostInput, PostProcess, SEMANTIC_KITTI_CLASSES,
@@ -278,9 +278,24 @@ fn gpu_labels(
     );
     let out = ctx.storage_buffer("labels", 4 * n as u64, wgpu::BufferUsages::empty());
     let k = GpuPostProcess::new(ctx, post, h, w, C).unwrap();
-    let call = k.prepare(ctx, &pb, &ub, &rb, &qb, &out, n).unwrap();
+    let call = k
+        .prepare(ctx, &bufs([&pb, &ub, &rb, &qb, &out]), n)
+        .unwrap();
     submit(ctx, &call);
     ctx.read_buffer(&out, 0, 4 * n as u64).unwrap()
+}
+
+/// Pixel, unproj_range, range, pred and out_labels, in that order.
+fn bufs<'a>(
+    [pixel, unproj_range, range, pred, out_labels]: [&'a wgpu::Buffer; 5],
+) -> PostBuffers<'a> {
+    PostBuffers {
+        pixel,
+        unproj_range,
+        range,
+        pred,
+        out_labels,
+    }
 }
 
 fn submit(ctx: &GpuContext, call: &PostCall) {
@@ -404,11 +419,15 @@ fn gpu_refuses_what_it_cannot_do() {
     let k = GpuPostProcess::new(ctx, &PostProcess::Nla, 4, 4, C).unwrap();
     let buf = |size| ctx.storage_buffer("test", size, wgpu::BufferUsages::empty());
     let (small, img, out) = (buf(8), buf(64), buf(8));
-    assert!(k.prepare(ctx, &small, &small, &img, &img, &out, 3).is_err());
     assert!(k
-        .prepare(ctx, &small, &small, &small, &img, &out, 2)
+        .prepare(ctx, &bufs([&small, &small, &img, &img, &out]), 3)
         .is_err());
-    let call = k.prepare(ctx, &small, &small, &img, &img, &out, 2).unwrap();
+    assert!(k
+        .prepare(ctx, &bufs([&small, &small, &small, &img, &out]), 2)
+        .is_err());
+    let call = k
+        .prepare(ctx, &bufs([&small, &small, &img, &img, &out]), 2)
+        .unwrap();
     assert!(call.set_points(&ctx.queue, 3).is_err());
     call.set_points(&ctx.queue, 1).unwrap();
 }
@@ -461,7 +480,9 @@ fn gpu_x80_image_is_bit_exact() {
         let pred = ctx.storage_buffer("pred", 4 * (h * w) as u64, wgpu::BufferUsages::empty());
         let pts = ctx.storage_buffer("pts", 4, wgpu::BufferUsages::empty());
         let out = ctx.storage_buffer("out", 4, wgpu::BufferUsages::empty());
-        let call = k.prepare(ctx, &pts, &pts, &rb, &pred, &out, 0).unwrap();
+        let call = k
+            .prepare(ctx, &bufs([&pts, &pts, &rb, &pred, &out]), 0)
+            .unwrap();
         submit(ctx, &call);
         let got: Vec<f32> = ctx
             .read_buffer(call.range_x80().unwrap(), 0, 4 * (h * w) as u64)
@@ -605,7 +626,9 @@ fn set_points_and_timing() {
     let out = ctx.storage_buffer("labels", 4 * n as u64, wgpu::BufferUsages::empty());
     for post in [PostProcess::Nla, knn_default()] {
         let k = GpuPostProcess::new(ctx, &post, proj.height, proj.width, C).unwrap();
-        let call = k.prepare(ctx, &pb, &ub, &rb, &qb, &out, n).unwrap();
+        let call = k
+            .prepare(ctx, &bufs([&pb, &ub, &rb, &qb, &out]), n)
+            .unwrap();
         assert_eq!(call.capacity(), n);
         ctx.queue
             .write_buffer(&out, 0, bytemuck::cast_slice(&sentinel));

@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use fidnet::gpu::conv::{self, Precision};
+use fidnet::gpu::kernels::{Kernel, WORKGROUP};
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 
 fn shader_files() -> Vec<PathBuf> {
@@ -31,35 +32,113 @@ fn all_rust_sources(dir: &Path, out: &mut String) {
 }
 
 /// A kernel as compiled: (name, source, override constants).
-type Kernel = (String, String, Vec<(&'static str, f64)>);
+type Compiled = (String, String, Vec<(&'static str, f64)>);
 
-/// Every kernel as compiled.
-fn kernels() -> Vec<Kernel> {
-    let mut k = vec![];
-    for ks in fidnet::gpu::projection::shader_sources() {
-        k.push((ks.name.to_string(), ks.wgsl, ks.constants));
+/// Every kernel as compiled: the library's closed set.
+fn kernels() -> Vec<Compiled> {
+    Kernel::all()
+        .into_iter()
+        .map(|k| (format!("{k:?}"), k.source(), k.constants()))
+        .collect()
+}
+
+/// The module of `kernel` with its overrides applied.
+fn specialised(kernel: Kernel) -> naga::Module {
+    let src = kernel.source();
+    let module = naga::front::wgsl::parse_str(&src).unwrap();
+    let caps = if src.contains("enable f16;") {
+        Capabilities::SHADER_FLOAT16
+    } else {
+        Capabilities::empty()
+    };
+    let info = Validator::new(ValidationFlags::all(), caps)
+        .validate(&module)
+        .unwrap();
+    let mut pc = naga::back::PipelineConstants::default();
+    for (k, v) in kernel.constants() {
+        pc.insert(k.to_string(), v);
     }
-    for p in [Precision::F32, Precision::F16] {
-        for (kernel, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
-            k.push((
-                format!("conv {p:?} {kernel}x{kernel}/{stride}"),
-                conv::shader_source(p),
-                conv::specialisation(kernel, stride).to_vec(),
-            ));
+    naga::back::pipeline_constants::process_overrides(&module, &info, None, &pc)
+        .unwrap()
+        .0
+        .into_owned()
+}
+
+/// Constants the host shares with a kernel are generated into its source once, with the host's value:
+/// no shader file defines them itself.
+#[test]
+fn shared_constants_are_defined_once_by_the_host() {
+    let mut seen = 0;
+    for k in Kernel::all() {
+        let src = k.source();
+        for (name, value) in k.shared_constants() {
+            let defs: Vec<&str> = src
+                .lines()
+                .filter(|l| l.trim_start().starts_with(&format!("const {name}:")))
+                .collect();
+            assert_eq!(
+                defs,
+                vec![format!("const {name}: u32 = {value}u;")],
+                "{k:?}: {name}"
+            );
+            seen += 1;
         }
-        for (name, src) in fidnet::gpu::layers::shader_sources(p) {
-            k.push((format!("{name} {p:?}"), src, vec![]));
-        }
     }
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
-    for name in ["nla.wgsl", "knn.wgsl"] {
-        k.push((
-            name.to_string(),
-            std::fs::read_to_string(dir.join(name)).unwrap(),
-            vec![],
-        ));
+    // conv (BM, BNB) ×16, fid_upsample_add ×2, knn, project_points.
+    assert_eq!(seen, 16 * 2 + 2 + 1 + 1);
+    assert_eq!(
+        conv::TILE_CHANNELS / 4,
+        32,
+        "BNB is the conv's 32 output channel blocks per tile"
+    );
+}
+
+/// The host binds every kernel by name; the names are the WGSL's, at the WGSL's binding numbers.
+#[test]
+fn binding_names_match_the_wgsl() {
+    for k in Kernel::all() {
+        let module = naga::front::wgsl::parse_str(&k.source()).unwrap();
+        let mut declared: Vec<(u32, String)> = module
+            .global_variables
+            .iter()
+            .filter_map(|(_, g)| {
+                let b = g.binding.as_ref()?;
+                assert_eq!(b.group, 0, "{k:?}");
+                Some((b.binding, g.name.clone().unwrap_or_default()))
+            })
+            .collect();
+        declared.sort();
+        let numbers: Vec<u32> = declared.iter().map(|d| d.0).collect();
+        let names: Vec<&str> = declared.iter().map(|d| d.1.as_str()).collect();
+        assert_eq!(names, k.bindings(), "{k:?}");
+        assert_eq!(
+            numbers,
+            (0..names.len() as u32).collect::<Vec<_>>(),
+            "{k:?}"
+        );
     }
-    k
+    let fid = Kernel::FidUpsampleAdd(Precision::F32);
+    let sources = fid
+        .bindings()
+        .iter()
+        .filter(|n| n.starts_with("src"))
+        .count();
+    assert_eq!(sources, fidnet::gpu::plan::FID_SOURCES);
+}
+
+/// Every entry point runs `WORKGROUP` invocations, which the host's grids assume.
+#[test]
+fn workgroup_sizes_match_the_host() {
+    for k in Kernel::all() {
+        let module = specialised(k);
+        let ep = module
+            .entry_points
+            .iter()
+            .find(|e| e.name == k.entry())
+            .unwrap_or_else(|| panic!("{k:?}: no entry point {}", k.entry()));
+        let [x, y, z] = ep.workgroup_size;
+        assert_eq!(x * y * z, WORKGROUP, "{k:?}");
+    }
 }
 
 fn validate(name: &str, src: &str, constants: &[(&str, f64)]) {

@@ -44,15 +44,6 @@ impl<'a> Region<'a> {
         }
     }
 
-    /// The first `size` bytes of `buffer`.
-    pub fn prefix(buffer: &'a wgpu::Buffer, size: u64) -> Self {
-        Region {
-            buffer,
-            offset: 0,
-            size,
-        }
-    }
-
     /// As a bind-group resource.
     pub fn resource(&self) -> wgpu::BindingResource<'a> {
         wgpu::BindingResource::Buffer(wgpu::BufferBinding {
@@ -169,7 +160,7 @@ impl GpuContext {
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         }))
-        .map_err(|e| Error::NoAdapter(format!("request_device failed: {e}")))?;
+        .map_err(|e| Error::wgpu("requesting a device", e))?;
         Ok(GpuContext {
             adapter_info: Some(adapter.get_info()),
             limits: device.limits(),
@@ -246,74 +237,6 @@ impl GpuContext {
         }
     }
 
-    /// Creates a shader module from WGSL source.
-    pub fn shader(&self, label: &str, source: &str) -> wgpu::ShaderModule {
-        self.device
-            .create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(label),
-                source: wgpu::ShaderSource::Wgsl(source.into()),
-            })
-    }
-
-    /// A bind group for group 0 of `pipeline` with `buffers` bound whole at bindings 0, 1, 2, …
-    pub fn bind_buffers(
-        &self,
-        label: &str,
-        pipeline: &wgpu::ComputePipeline,
-        buffers: &[&wgpu::Buffer],
-    ) -> wgpu::BindGroup {
-        let at: Vec<(u32, &wgpu::Buffer)> = buffers
-            .iter()
-            .enumerate()
-            .map(|(i, b)| (i as u32, *b))
-            .collect();
-        self.bind_buffers_at(label, pipeline, &at)
-    }
-
-    /// A bind group for group 0 of `pipeline` with each buffer bound whole at the given binding.
-    pub fn bind_buffers_at(
-        &self,
-        label: &str,
-        pipeline: &wgpu::ComputePipeline,
-        buffers: &[(u32, &wgpu::Buffer)],
-    ) -> wgpu::BindGroup {
-        let entries: Vec<wgpu::BindGroupEntry> = buffers
-            .iter()
-            .map(|&(binding, b)| wgpu::BindGroupEntry {
-                binding,
-                resource: b.as_entire_binding(),
-            })
-            .collect();
-        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some(label),
-            layout: &pipeline.get_bind_group_layout(0),
-            entries: &entries,
-        })
-    }
-
-    /// A bind group for group 0 of `pipeline` with `regions` at bindings 0, 1, 2, … (a kernel's
-    /// named bindings in declaration order).
-    pub fn bind_regions(
-        &self,
-        label: &str,
-        pipeline: &wgpu::ComputePipeline,
-        regions: &[Region<'_>],
-    ) -> wgpu::BindGroup {
-        let entries: Vec<wgpu::BindGroupEntry> = regions
-            .iter()
-            .enumerate()
-            .map(|(i, r)| wgpu::BindGroupEntry {
-                binding: i as u32,
-                resource: r.resource(),
-            })
-            .collect();
-        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some(label),
-            layout: &pipeline.get_bind_group_layout(0),
-            entries: &entries,
-        })
-    }
-
     /// A uniform buffer holding `params`.
     pub fn uniform<T: bytemuck::Pod>(&self, label: &str, params: &T) -> wgpu::Buffer {
         use wgpu::util::DeviceExt;
@@ -322,28 +245,6 @@ impl GpuContext {
                 label: Some(label),
                 contents: bytemuck::bytes_of(params),
                 usage: wgpu::BufferUsages::UNIFORM,
-            })
-    }
-
-    /// A compute pipeline with an automatically derived layout.
-    pub fn pipeline(
-        &self,
-        label: &str,
-        module: &wgpu::ShaderModule,
-        entry: &str,
-        constants: &[(&str, f64)],
-    ) -> wgpu::ComputePipeline {
-        self.device
-            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(label),
-                layout: None,
-                module,
-                entry_point: Some(entry),
-                compilation_options: wgpu::PipelineCompilationOptions {
-                    constants,
-                    zero_initialize_workgroup_memory: false,
-                },
-                cache: None,
             })
     }
 
@@ -402,16 +303,20 @@ impl GpuContext {
         });
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| Error::Gpu(format!("poll failed: {e}")))?;
+            .map_err(|e| Error::wgpu("waiting for the device", e))?;
         match status.lock().unwrap_or_else(|p| p.into_inner()).take() {
             Some(Ok(())) => {}
-            Some(Err(e)) => return Err(Error::Gpu(format!("buffer mapping failed: {e}"))),
-            None => return Err(Error::Gpu("buffer mapping did not complete".into())),
+            Some(Err(e)) => return Err(Error::wgpu("mapping a buffer", e)),
+            None => {
+                return Err(Error::Internal(
+                    "buffer mapping did not complete after waiting".into(),
+                ))
+            }
         }
         let data = {
             let view = slice
                 .get_mapped_range()
-                .map_err(|e| Error::Gpu(format!("mapped range: {e:?}")))?;
+                .map_err(|e| Error::wgpu("reading a mapped range", e))?;
             bytemuck::pod_collect_to_vec(&view)
         };
         staging.unmap();

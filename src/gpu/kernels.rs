@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex};
 use super::conv::{Precision, TILE_CHANNELS, TILE_PIXELS};
 use super::plan::FID_SOURCES;
 use super::postprocess::GPU_MAX_KNN_K;
-use super::GpuContext;
+use super::{GpuContext, Region};
 use crate::error::{Error, Result};
 use crate::projection::NOT_PROJECTED;
 
@@ -257,6 +257,79 @@ impl Kernel {
         }
     }
 
+    /// The names of the kernel's bindings (group 0) by binding number, as its WGSL declares them
+    /// (checked by `tests/shaders_validate.rs`); the host binds by these names.
+    pub fn bindings(&self) -> &'static [&'static str] {
+        match self {
+            Kernel::Conv { .. } => &super::conv::binding::NAMES,
+            Kernel::PackInput(_) => &["P", "planar", "blocked"],
+            Kernel::FidUpsampleAdd(_) => &["P", "acc", "bias", "src0", "src1", "src2"],
+            Kernel::CopyRows(_) => &["P", "src", "dst"],
+            Kernel::Argmax(_) => &["P", "logits", "labels"],
+            Kernel::ProjectPoints => &[
+                "params", "points", "rings", "tables", "pixel", "unproj", "zdepth",
+            ],
+            Kernel::ZbufferResolve => &["params", "pixel", "unproj", "zdepth", "zidx"],
+            Kernel::GatherPixels => &[
+                "params",
+                "points",
+                "unproj",
+                "zidx",
+                "range_img",
+                "idx_img",
+                "input",
+            ],
+            Kernel::FillSeeds => &[
+                "params",
+                "range_img",
+                "dist",
+                "labels",
+                "vrank",
+                "row_totals",
+            ],
+            Kernel::FillRows => &["params", "row_totals", "row_offsets", "dist", "labels"],
+            Kernel::FillTable => &["params", "range_img", "vrank", "row_offsets", "dtable"],
+            Kernel::FillLookup => &["params", "labels", "row_offsets", "dtable", "nearest"],
+            Kernel::Blur7Rows | Kernel::Blur7Cols => &["params", "src", "dst"],
+            Kernel::Normals => &[
+                "params",
+                "range_img",
+                "idx_img",
+                "blurred",
+                "tables",
+                "input",
+            ],
+            Kernel::Nla | Kernel::NlaX80 => &[
+                "params",
+                "pixel",
+                "unproj",
+                "range_img",
+                "range80",
+                "pred",
+                "labels",
+                "range80_out",
+            ],
+            Kernel::Knn => &[
+                "params",
+                "pixel",
+                "unproj",
+                "range_img",
+                "pred",
+                "inv_gauss",
+                "labels",
+            ],
+        }
+    }
+
+    /// The binding number of `name`.
+    pub fn binding(&self, name: &str) -> Result<u32> {
+        self.bindings()
+            .iter()
+            .position(|n| *n == name)
+            .map(|i| i as u32)
+            .ok_or_else(|| Error::Internal(format!("{} has no binding named {name}", self.name())))
+    }
+
     /// The entry point.
     pub fn entry(&self) -> &'static str {
         match self {
@@ -317,6 +390,43 @@ impl GpuContext {
         }
         cache.insert(kernel, pipeline.clone());
         Ok(pipeline)
+    }
+
+    /// A bind group for `pipeline` (of `kernel`) with each region at the binding of that name.
+    pub fn bind_named(
+        &self,
+        kernel: Kernel,
+        pipeline: &wgpu::ComputePipeline,
+        named: &[(&str, Region<'_>)],
+    ) -> Result<wgpu::BindGroup> {
+        let entries = named
+            .iter()
+            .map(|(name, r)| {
+                Ok(wgpu::BindGroupEntry {
+                    binding: kernel.binding(name)?,
+                    resource: r.resource(),
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(kernel.name()),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &entries,
+        }))
+    }
+
+    /// [`GpuContext::bind_named`] with whole buffers.
+    pub fn bind_named_buffers(
+        &self,
+        kernel: Kernel,
+        pipeline: &wgpu::ComputePipeline,
+        buffers: &[(&str, &wgpu::Buffer)],
+    ) -> Result<wgpu::BindGroup> {
+        let named: Vec<(&str, Region<'_>)> = buffers
+            .iter()
+            .map(|&(n, b)| (n, Region::whole(b)))
+            .collect();
+        self.bind_named(kernel, pipeline, &named)
     }
 
     fn compile(&self, kernel: Kernel) -> wgpu::ComputePipeline {

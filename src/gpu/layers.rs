@@ -57,6 +57,7 @@ impl LayerCall {
 /// The four pipelines for one precision.
 #[derive(Debug)]
 pub struct LayerPipelines {
+    precision: Precision,
     pack: wgpu::ComputePipeline,
     fid: wgpu::ComputePipeline,
     argmax: wgpu::ComputePipeline,
@@ -248,6 +249,7 @@ impl LayerPipelines {
     /// Compiles the four kernels for `precision`.
     pub fn new(ctx: &GpuContext, precision: Precision) -> Result<LayerPipelines> {
         Ok(LayerPipelines {
+            precision,
             pack: ctx.kernel(Kernel::PackInput(precision))?,
             fid: ctx.kernel(Kernel::FidUpsampleAdd(precision))?,
             argmax: ctx.kernel(Kernel::Argmax(precision))?,
@@ -255,18 +257,22 @@ impl LayerPipelines {
         })
     }
 
+    /// A dispatch of `kernel` with its uniform `P` and the named storage regions.
     fn call(
         ctx: &GpuContext,
-        label: &str,
+        kernel: Kernel,
         pipeline: &wgpu::ComputePipeline,
         params: &wgpu::Buffer,
-        storage: &[Region<'_>],
+        storage: &[(&str, Region<'_>)],
         workgroups: [u32; 3],
     ) -> LayerCall {
-        let mut regions = vec![Region::whole(params)];
-        regions.extend_from_slice(storage);
+        let mut named = vec![("P", Region::whole(params))];
+        named.extend_from_slice(storage);
+        let bind_group = ctx
+            .bind_named(kernel, pipeline, &named)
+            .expect("binding names are those of the kernel (tests/shaders_validate.rs)");
         LayerCall {
-            bind_group: ctx.bind_regions(label, pipeline, &regions),
+            bind_group,
             pipeline: pipeline.clone(),
             workgroups,
         }
@@ -290,8 +296,9 @@ impl LayerPipelines {
             row_len,
         };
         let u = ctx.uniform("fidnet pack params", &params);
-        let storage = [planar.into(), blocked.into()];
-        Self::call(ctx, "fidnet pack", &self.pack, &u, &storage, workgroups)
+        let storage = [("planar", planar.into()), ("blocked", blocked.into())];
+        let kernel = Kernel::PackInput(self.precision);
+        Self::call(ctx, kernel, &self.pack, &u, &storage, workgroups)
     }
 
     /// See [`FidAdd`].
@@ -332,8 +339,15 @@ impl LayerPipelines {
         let u = ctx.uniform("fidnet fid params", &params);
         // Unused source slots are bound to the bias buffer (never read: n_sources).
         let s = |k: usize| a.sources.get(k).map_or(Region::whole(a.bias), |s| s.region);
-        let storage = [a.acc, Region::whole(a.bias), s(0), s(1), s(2)];
-        Self::call(ctx, "fidnet fid", &self.fid, &u, &storage, workgroups)
+        let storage = [
+            ("acc", a.acc),
+            ("bias", Region::whole(a.bias)),
+            ("src0", s(0)),
+            ("src1", s(1)),
+            ("src2", s(2)),
+        ];
+        let kernel = Kernel::FidUpsampleAdd(self.precision);
+        Self::call(ctx, kernel, &self.fid, &u, &storage, workgroups)
     }
 
     /// Copies `rows` rows × `blocks` channel blocks of width `w` from `src` to `dst`.
@@ -362,15 +376,9 @@ impl LayerPipelines {
             _pad: [0; 2],
         };
         let u = ctx.uniform("fidnet copy_rows params", &params);
-        let storage = [src.region, dst.region];
-        Self::call(
-            ctx,
-            "fidnet copy_rows",
-            &self.copy_rows,
-            &u,
-            &storage,
-            workgroups,
-        )
+        let storage = [("src", src.region), ("dst", dst.region)];
+        let kernel = Kernel::CopyRows(self.precision);
+        Self::call(ctx, kernel, &self.copy_rows, &u, &storage, workgroups)
     }
 
     /// Per-pixel argmax of a C4HW4 logits buffer into u32 labels.
@@ -390,7 +398,8 @@ impl LayerPipelines {
             _pad: 0,
         };
         let u = ctx.uniform("fidnet argmax params", &params);
-        let storage = [logits.into(), labels.into()];
-        Self::call(ctx, "fidnet argmax", &self.argmax, &u, &storage, workgroups)
+        let storage = [("logits", logits.into()), ("labels", labels.into())];
+        let kernel = Kernel::Argmax(self.precision);
+        Self::call(ctx, kernel, &self.argmax, &u, &storage, workgroups)
     }
 }

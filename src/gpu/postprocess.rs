@@ -12,18 +12,18 @@
 //! [`GpuPostProcess::prepare`] once per set of buffers (bind groups and the uniform), then per frame
 //! [`PostCall::set_points`] and [`PostCall::encode`]. [`run_on_gpu`] does all of it for data in CPU memory.
 
+use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
 
+use super::kernels::Kernel;
 use super::layers::grid_for;
 use super::GpuContext;
 use crate::error::{Error, Result};
 use crate::postprocess::{inv_gaussian, KnnParams, PostInput, PostProcess};
 use crate::projection::{Projection, NOT_PROJECTED};
 
-const NLA_WGSL: &str = include_str!("../../shaders/nla.wgsl");
-const KNN_WGSL: &str = include_str!("../../shaders/knn.wgsl");
-
-/// Most neighbours the KNN kernel lets one point vote with (`MAX_K` in `shaders/knn.wgsl`).
+/// Most neighbours the KNN kernel lets one point vote with (generated into `shaders/knn.wgsl` as
+/// `MAX_K`).
 pub const GPU_MAX_KNN_K: usize = 64;
 
 /// The kernels of one post-processing method.
@@ -86,6 +86,81 @@ fn to_u32(what: &str, v: usize) -> Result<u32> {
         .ok_or_else(|| Error::InvalidSetting(format!("post-processing: {what} {v} is too large")))
 }
 
+/// The KNN kernel and its (1 − G) table; refuses what the GPU kernel cannot do.
+fn knn_kernels(ctx: &GpuContext, p: &KnnParams, classes: usize) -> Result<Kernels> {
+    if p.k > GPU_MAX_KNN_K {
+        return Err(Error::InvalidSetting(format!(
+            "KNN post-processing on the GPU takes k ≤ {GPU_MAX_KNN_K}, got {}",
+            p.k
+        )));
+    }
+    if classes == 0 {
+        return Err(Error::InvalidSetting(
+            "KNN post-processing needs at least one class".to_string(),
+        ));
+    }
+    to_u32("class count", classes)?;
+    let table = inv_gaussian(p.search, p.sigma);
+    let inv_gauss = ctx
+        .device
+        .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("fidnet knn 1-G"),
+            contents: bytemuck::cast_slice(&table),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
+    Ok(Kernels::Knn {
+        main: ctx.kernel(Kernel::Knn)?,
+        inv_gauss,
+        params: *p,
+    })
+}
+
+/// The caller's buffers one [`PostCall`] binds (see [`GpuPostProcess::prepare`]).
+#[derive(Clone, Copy, Debug)]
+pub struct PostBuffers<'a> {
+    /// u32 per point: `py·W + px`, `u32::MAX` when not projected.
+    pub pixel: &'a wgpu::Buffer,
+    /// f32 depth per point.
+    pub unproj_range: &'a wgpu::Buffer,
+    /// The range image (f32, −1 empty).
+    pub range: &'a wgpu::Buffer,
+    /// The predicted learning class per pixel (u32).
+    pub pred: &'a wgpu::Buffer,
+    /// Receives one u32 label per point; must not alias the inputs.
+    pub out_labels: &'a wgpu::Buffer,
+}
+
+/// `Params` of `nla.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct NlaParams {
+    n_points: u32,
+    width: u32,
+    height: u32,
+    mode: u32,
+    row_len: u32,
+    row_len_pix: u32,
+    n_pixels: u32,
+    zero: u32,
+}
+
+/// `Params` of `knn.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct KnnGpuParams {
+    n_points: u32,
+    width: u32,
+    height: u32,
+    search: u32,
+    k: u32,
+    classes: u32,
+    use_cutoff: u32,
+    cutoff: f32,
+    row_len: u32,
+    zero: u32,
+    _pad: [u32; 2],
+}
+
 impl GpuPostProcess {
     /// Compiles the kernels of `post` for a `height × width` image and `classes` learning classes (used
     /// by KNN: its invalid class is `classes`). Refuses invalid KNN parameters and, on the GPU only,
@@ -105,42 +180,14 @@ impl GpuPostProcess {
         }
         to_u32("pixel count", height * width)?;
         let kernels = match post {
-            PostProcess::None | PostProcess::Nla => {
-                let m = ctx.shader("fidnet nla", NLA_WGSL);
-                Kernels::Nla {
-                    main: ctx.pipeline("fidnet nla", &m, "main", &[]),
-                    x80: matches!(post, PostProcess::Nla)
-                        .then(|| ctx.pipeline("fidnet nla x80", &m, "x80_image", &[])),
-                }
-            }
-            PostProcess::Knn(p) => {
-                if p.k > GPU_MAX_KNN_K {
-                    return Err(Error::InvalidSetting(format!(
-                        "KNN post-processing on the GPU takes k ≤ {GPU_MAX_KNN_K}, got {}",
-                        p.k
-                    )));
-                }
-                if classes == 0 {
-                    return Err(Error::InvalidSetting(
-                        "KNN post-processing needs at least one class".to_string(),
-                    ));
-                }
-                to_u32("class count", classes)?;
-                let m = ctx.shader("fidnet knn", KNN_WGSL);
-                let table = inv_gaussian(p.search, p.sigma);
-                let inv_gauss = ctx
-                    .device
-                    .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                        label: Some("fidnet knn 1-G"),
-                        contents: bytemuck::cast_slice(&table),
-                        usage: wgpu::BufferUsages::STORAGE,
-                    });
-                Kernels::Knn {
-                    main: ctx.pipeline("fidnet knn", &m, "main", &[]),
-                    inv_gauss,
-                    params: *p,
-                }
-            }
+            PostProcess::None | PostProcess::Nla => Kernels::Nla {
+                main: ctx.kernel(Kernel::Nla)?,
+                x80: match post {
+                    PostProcess::Nla => Some(ctx.kernel(Kernel::NlaX80)?),
+                    _ => None,
+                },
+            },
+            PostProcess::Knn(p) => knn_kernels(ctx, p, classes)?,
         };
         Ok(GpuPostProcess {
             post: *post,
@@ -163,133 +210,151 @@ impl GpuPostProcess {
     /// point) need `n_points_capacity` values, `range` (f32, −1 empty) and `pred` (u32 learning class)
     /// H·W, and `out_labels` receives one u32 label per point. All need STORAGE usage; `out_labels` must
     /// not alias the inputs. NLA also allocates its ×80 range image here.
-    #[allow(clippy::too_many_arguments)]
     pub fn prepare(
         &self,
         ctx: &GpuContext,
-        pixel: &wgpu::Buffer,
-        unproj_range: &wgpu::Buffer,
-        range: &wgpu::Buffer,
-        pred: &wgpu::Buffer,
-        out_labels: &wgpu::Buffer,
+        bufs: &PostBuffers<'_>,
         n_points_capacity: usize,
     ) -> Result<PostCall> {
         let hw = self.height * self.width;
         let cap = n_points_capacity;
         to_u32("point capacity", cap)?;
-        check_buffer("pixel", pixel, cap)?;
-        check_buffer("unproj_range", unproj_range, cap)?;
-        check_buffer("out_labels", out_labels, cap)?;
-        check_buffer("range", range, hw)?;
-        check_buffer("pred", pred, hw)?;
-        let (groups, row_len) = grid_for(cap);
-        let (pix_groups, row_len_pix) = grid_for(hw);
-        let (h, w) = (self.height as u32, self.width as u32);
+        check_buffer("pixel", bufs.pixel, cap)?;
+        check_buffer("unproj_range", bufs.unproj_range, cap)?;
+        check_buffer("out_labels", bufs.out_labels, cap)?;
+        check_buffer("range", bufs.range, hw)?;
+        check_buffer("pred", bufs.pred, hw)?;
         match &self.kernels {
-            Kernels::Nla { main, x80 } => {
-                let words = [
-                    cap as u32,
-                    w,
-                    h,
-                    x80.is_some() as u32,
-                    row_len,
-                    row_len_pix,
-                    hw as u32,
-                    0,
-                ];
-                let uniform = uniform(ctx, "fidnet nla params", &words);
-                let mut dispatches = vec![];
-                let scratch = x80.as_ref().map(|x80| {
-                    let buf = ctx.storage_buffer(
-                        "fidnet nla range80",
-                        4 * hw as u64,
-                        wgpu::BufferUsages::empty(),
-                    );
-                    let bg = ctx.bind_buffers_at(
-                        "fidnet nla x80",
-                        x80,
-                        &[(0, &uniform), (3, range), (7, &buf)],
-                    );
-                    dispatches.push((x80.clone(), bg, pix_groups));
-                    buf
-                });
-                // `none` never reads the ×80 image; the original one stands in for the binding.
-                let range80 = scratch.as_ref().unwrap_or(range);
-                let bg = ctx.bind_buffers_at(
-                    "fidnet nla",
-                    main,
-                    &[
-                        (0, &uniform),
-                        (1, pixel),
-                        (2, unproj_range),
-                        (3, range),
-                        (4, range80),
-                        (5, pred),
-                        (6, out_labels),
-                    ],
-                );
-                dispatches.push((main.clone(), bg, groups));
-                Ok(PostCall {
-                    dispatches,
-                    uniform,
-                    capacity: cap,
-                    range_x80: scratch,
-                })
-            }
+            Kernels::Nla { main, x80 } => self.prepare_nla(ctx, bufs, cap, main, x80.as_ref()),
             Kernels::Knn {
                 main,
                 inv_gauss,
                 params,
-            } => {
-                let use_cutoff = params.cutoff > 0.0;
-                let words = [
-                    cap as u32,
-                    w,
-                    h,
-                    params.search as u32,
-                    params.k as u32,
-                    self.classes as u32,
-                    use_cutoff as u32,
-                    params.cutoff.to_bits(),
-                    row_len,
-                    0,
-                    0,
-                    0,
-                ];
-                let uniform = uniform(ctx, "fidnet knn params", &words);
-                let bg = ctx.bind_buffers_at(
-                    "fidnet knn",
-                    main,
-                    &[
-                        (0, &uniform),
-                        (1, pixel),
-                        (2, unproj_range),
-                        (3, range),
-                        (4, pred),
-                        (5, inv_gauss),
-                        (6, out_labels),
-                    ],
-                );
-                Ok(PostCall {
-                    dispatches: vec![(main.clone(), bg, groups)],
-                    uniform,
-                    capacity: cap,
-                    range_x80: None,
-                })
-            }
+            } => self.prepare_knn(ctx, bufs, cap, main, inv_gauss, params),
         }
+    }
+
+    fn prepare_nla(
+        &self,
+        ctx: &GpuContext,
+        b: &PostBuffers<'_>,
+        cap: usize,
+        main: &wgpu::ComputePipeline,
+        x80: Option<&wgpu::ComputePipeline>,
+    ) -> Result<PostCall> {
+        let hw = self.height * self.width;
+        let (groups, row_len) = grid_for(cap);
+        let (pix_groups, row_len_pix) = grid_for(hw);
+        let params = NlaParams {
+            n_points: cap as u32,
+            width: self.width as u32,
+            height: self.height as u32,
+            mode: x80.is_some() as u32,
+            row_len,
+            row_len_pix,
+            n_pixels: hw as u32,
+            zero: 0,
+        };
+        let uniform = uniform(ctx, "fidnet nla params", &params);
+        let mut dispatches = vec![];
+        let scratch = x80.map(|x80| {
+            let buf = ctx.storage_buffer(
+                "fidnet nla range80",
+                4 * hw as u64,
+                wgpu::BufferUsages::empty(),
+            );
+            let bg = ctx.bind_named_buffers(
+                Kernel::NlaX80,
+                x80,
+                &[
+                    ("params", &uniform),
+                    ("range_img", b.range),
+                    ("range80_out", &buf),
+                ],
+            )?;
+            dispatches.push((x80.clone(), bg, pix_groups));
+            Ok(buf)
+        });
+        let scratch = scratch.transpose()?;
+        // `none` never reads the ×80 image; the original one stands in for the binding.
+        let range80 = scratch.as_ref().unwrap_or(b.range);
+        let bg = ctx.bind_named_buffers(
+            Kernel::Nla,
+            main,
+            &[
+                ("params", &uniform),
+                ("pixel", b.pixel),
+                ("unproj", b.unproj_range),
+                ("range_img", b.range),
+                ("range80", range80),
+                ("pred", b.pred),
+                ("labels", b.out_labels),
+            ],
+        )?;
+        dispatches.push((main.clone(), bg, groups));
+        Ok(PostCall {
+            dispatches,
+            uniform,
+            capacity: cap,
+            range_x80: scratch,
+        })
+    }
+
+    fn prepare_knn(
+        &self,
+        ctx: &GpuContext,
+        b: &PostBuffers<'_>,
+        cap: usize,
+        main: &wgpu::ComputePipeline,
+        inv_gauss: &wgpu::Buffer,
+        p: &KnnParams,
+    ) -> Result<PostCall> {
+        let (groups, row_len) = grid_for(cap);
+        let params = KnnGpuParams {
+            n_points: cap as u32,
+            width: self.width as u32,
+            height: self.height as u32,
+            search: p.search as u32,
+            k: p.k as u32,
+            classes: self.classes as u32,
+            use_cutoff: (p.cutoff > 0.0) as u32,
+            cutoff: p.cutoff,
+            row_len,
+            zero: 0,
+            _pad: [0; 2],
+        };
+        let uniform = uniform(ctx, "fidnet knn params", &params);
+        let bg = ctx.bind_named_buffers(
+            Kernel::Knn,
+            main,
+            &[
+                ("params", &uniform),
+                ("pixel", b.pixel),
+                ("unproj", b.unproj_range),
+                ("range_img", b.range),
+                ("pred", b.pred),
+                ("inv_gauss", inv_gauss),
+                ("labels", b.out_labels),
+            ],
+        )?;
+        Ok(PostCall {
+            dispatches: vec![(main.clone(), bg, groups)],
+            uniform,
+            capacity: cap,
+            range_x80: None,
+        })
     }
 }
 
-fn uniform(ctx: &GpuContext, label: &str, words: &[u32]) -> wgpu::Buffer {
+/// A uniform buffer (with COPY_DST: [`PostCall::set_points`] rewrites the point count).
+fn uniform<T: Pod>(ctx: &GpuContext, label: &str, params: &T) -> wgpu::Buffer {
     ctx.device
         .create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some(label),
-            contents: bytemuck::cast_slice(words),
+            contents: bytemuck::bytes_of(params),
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         })
 }
-
 impl PostCall {
     /// Records the dispatches (NLA: the ×80 range image, then the per-point pass; otherwise one pass).
     /// Encode it after the passes that write its inputs; wgpu orders dispatches within a pass.
@@ -382,7 +447,14 @@ pub fn run_on_gpu(
         4 * n as u64,
         wgpu::BufferUsages::empty(),
     );
-    let call = kernels.prepare(ctx, &pixel_b, &unproj_b, &range_b, &pred_b, &out, n)?;
+    let bufs = PostBuffers {
+        pixel: &pixel_b,
+        unproj_range: &unproj_b,
+        range: &range_b,
+        pred: &pred_b,
+        out_labels: &out,
+    };
+    let call = kernels.prepare(ctx, &bufs, n)?;
     let mut enc = ctx
         .device
         .create_command_encoder(&wgpu::CommandEncoderDescriptor {

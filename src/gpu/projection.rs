@@ -431,16 +431,16 @@ struct Dispatch {
 }
 
 impl Dispatch {
-    /// `kernel` with `buffers` at its bindings 0, 1, … (the order its WGSL declares them).
+    /// `kernel` with each buffer bound whole at the binding of that name.
     fn new(
         ctx: &GpuContext,
         kernel: Kernel,
-        buffers: &[&wgpu::Buffer],
+        buffers: &[(&str, &wgpu::Buffer)],
         groups: (u32, u32),
     ) -> Result<Dispatch> {
         let pipeline = ctx.kernel(kernel)?;
         Ok(Dispatch {
-            bind_group: ctx.bind_buffers(kernel.name(), &pipeline, buffers),
+            bind_group: ctx.bind_named_buffers(kernel, &pipeline, buffers)?,
             pipeline,
             groups,
         })
@@ -477,34 +477,77 @@ impl NormalStage {
         let blur_tmp = storage("blur rows", hw * 4);
         let blurred = storage("blur", hw * 4);
         let px = grid(hw as u32);
-        let d = |k: Kernel, bufs: &[&wgpu::Buffer], g: (u32, u32)| Dispatch::new(ctx, k, bufs, g);
+        let d = |k: Kernel, bufs: &[(&str, &wgpu::Buffer)], g: (u32, u32)| {
+            Dispatch::new(ctx, k, bufs, g)
+        };
+        let p = ("params", &b.params);
         let passes = vec![
             d(
                 Kernel::FillSeeds,
-                &[&b.params, &b.range, &dist, &labels, &vrank, &row_totals],
+                &[
+                    p,
+                    ("range_img", &b.range),
+                    ("dist", &dist),
+                    ("labels", &labels),
+                    ("vrank", &vrank),
+                    ("row_totals", &row_totals),
+                ],
                 (h, 1),
             )?,
             d(
                 Kernel::FillRows,
-                &[&b.params, &row_totals, &row_offsets, &dist, &labels],
+                &[
+                    p,
+                    ("row_totals", &row_totals),
+                    ("row_offsets", &row_offsets),
+                    ("dist", &dist),
+                    ("labels", &labels),
+                ],
                 (1, 1),
             )?,
             d(
                 Kernel::FillTable,
-                &[&b.params, &b.range, &vrank, &row_offsets, &dtable],
+                &[
+                    p,
+                    ("range_img", &b.range),
+                    ("vrank", &vrank),
+                    ("row_offsets", &row_offsets),
+                    ("dtable", &dtable),
+                ],
                 px,
             )?,
             d(
                 Kernel::FillLookup,
-                &[&b.params, &labels, &row_offsets, &dtable, &nearest],
+                &[
+                    p,
+                    ("labels", &labels),
+                    ("row_offsets", &row_offsets),
+                    ("dtable", &dtable),
+                    ("nearest", &nearest),
+                ],
                 px,
             )?,
-            d(Kernel::Blur7Rows, &[&b.params, &nearest, &blur_tmp], px)?,
-            d(Kernel::Blur7Cols, &[&b.params, &blur_tmp, &blurred], px)?,
+            d(
+                Kernel::Blur7Rows,
+                &[p, ("src", &nearest), ("dst", &blur_tmp)],
+                px,
+            )?,
+            d(
+                Kernel::Blur7Cols,
+                &[p, ("src", &blur_tmp), ("dst", &blurred)],
+                px,
+            )?,
         ];
         let normals = d(
             Kernel::Normals,
-            &[&b.params, &b.range, &b.idx, &blurred, &b.tables, &b.input],
+            &[
+                p,
+                ("range_img", &b.range),
+                ("idx_img", &b.idx),
+                ("blurred", &blurred),
+                ("tables", &b.tables),
+                ("input", &b.input),
+            ],
             px,
         )?;
         Ok(NormalStage {
@@ -560,7 +603,13 @@ impl GpuProjector {
         let resolve = Dispatch::new(
             ctx,
             Kernel::ZbufferResolve,
-            &[&b.params, &b.pixel, &b.unproj, &b.zdepth, &b.zidx],
+            &[
+                ("params", &b.params),
+                ("pixel", &b.pixel),
+                ("unproj", &b.unproj),
+                ("zdepth", &b.zdepth),
+                ("zidx", &b.zidx),
+            ],
             (0, 0),
         )?;
         let stage = match with_normals {
@@ -830,26 +879,32 @@ impl GpuProjector {
         Ok(FrameBindings {
             points: points.clone(),
             rings: rings.cloned(),
-            project: ctx.bind_buffers(
-                "project_points",
+            project: ctx.bind_named_buffers(
+                Kernel::ProjectPoints,
                 &self.project,
                 &[
-                    &b.params,
-                    points,
-                    rings_or_dummy,
-                    &b.tables,
-                    &b.pixel,
-                    &b.unproj,
-                    &b.zdepth,
+                    ("params", &b.params),
+                    ("points", points),
+                    ("rings", rings_or_dummy),
+                    ("tables", &b.tables),
+                    ("pixel", &b.pixel),
+                    ("unproj", &b.unproj),
+                    ("zdepth", &b.zdepth),
                 ],
-            ),
-            gather: ctx.bind_buffers(
-                "gather_pixels",
+            )?,
+            gather: ctx.bind_named_buffers(
+                Kernel::GatherPixels,
                 &self.gather,
                 &[
-                    &b.params, points, &b.unproj, &b.zidx, &b.range, &b.idx, &b.input,
+                    ("params", &b.params),
+                    ("points", points),
+                    ("unproj", &b.unproj),
+                    ("zidx", &b.zidx),
+                    ("range_img", &b.range),
+                    ("idx_img", &b.idx),
+                    ("input", &b.input),
                 ],
-            ),
+            )?,
         })
     }
 

@@ -5,7 +5,7 @@
 
 use super::conv::Precision;
 use super::network::{GpuNetwork, PlanOptions, StageTimes};
-use super::postprocess::{GpuPostProcess, PostCall};
+use super::postprocess::{GpuPostProcess, PostBuffers, PostCall};
 use super::projection::GpuProjector;
 use super::{GpuContext, TimestampQueries};
 use crate::error::{Error, Result};
@@ -131,15 +131,14 @@ impl Segmenter {
             wgpu::BufferUsages::empty(),
         );
         let post_kernels = GpuPostProcess::new(ctx, &options.post, h, w, model.net.classes)?;
-        let post = post_kernels.prepare(
-            ctx,
-            projector.pixel_buffer(),
-            projector.unproj_range_buffer(),
-            projector.range_buffer(),
-            net.labels_buffer(),
-            &labels,
-            options.capacity as usize,
-        )?;
+        let bufs = PostBuffers {
+            pixel: projector.pixel_buffer(),
+            unproj_range: projector.unproj_range_buffer(),
+            range: projector.range_buffer(),
+            pred: net.labels_buffer(),
+            out_labels: &labels,
+        };
+        let post = post_kernels.prepare(ctx, &bufs, options.capacity as usize)?;
         let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("fidnet segmenter staging"),
             // Point labels, pixels, ranges (per point); pixel labels, range and idx images.
@@ -426,24 +425,34 @@ impl Segmenter {
         } else {
             vec![]
         };
-        let mut times = vec![];
-        if let Some(b) = b {
-            let t = b.read_ms(&self.ctx)?;
-            let d = |i: u32| (t[i as usize + 1] - t[i as usize]).max(0.0);
-            times.push(("upload".to_string(), d(0)));
-            times.push(("projection".to_string(), d(2)));
-            times.push(("fill + normals".to_string(), d(4)));
-            for (i, stage) in passes.iter().enumerate() {
-                let ms = d(6 + 2 * i as u32);
-                match times.iter_mut().find(|(s, _)| s == stage) {
-                    Some(e) => e.1 += ms,
-                    None => times.push((stage.clone(), ms)),
-                }
-            }
-            times.push(("post-processing".to_string(), d(post0)));
-            times.push(("download".to_string(), d(post0 + 2)));
-        }
+        let times = match b {
+            Some(b) => self.stage_times(b, &passes)?,
+            None => vec![],
+        };
         Ok((labels, times))
+    }
+
+    /// The stage times of a [`Segmenter::timed_frame`] from its timestamps: upload, projection, fill +
+    /// normals, the network's `passes` (a stage in several passes summed), post-processing, download.
+    fn stage_times(&self, b: &TimestampQueries, passes: &[String]) -> Result<StageTimes> {
+        let t = b.read_ms(&self.ctx)?;
+        let d = |i: u32| (t[i as usize + 1] - t[i as usize]).max(0.0);
+        let post0 = 6 + 2 * passes.len() as u32;
+        let mut times = vec![
+            ("upload".to_string(), d(0)),
+            ("projection".to_string(), d(2)),
+            ("fill + normals".to_string(), d(4)),
+        ];
+        for (i, stage) in passes.iter().enumerate() {
+            let ms = d(6 + 2 * i as u32);
+            match times.iter_mut().find(|(s, _)| s == stage) {
+                Some(e) => e.1 += ms,
+                None => times.push((stage.clone(), ms)),
+            }
+        }
+        times.push(("post-processing".to_string(), d(post0)));
+        times.push(("download".to_string(), d(post0 + 2)));
+        Ok(times)
     }
 
     /// Convenience: labels (learning classes) for points x, y, z, intensity given on the CPU.
