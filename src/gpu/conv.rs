@@ -19,7 +19,6 @@
 //! once; the 64×2048 image gives 1024 workgroups per layer, several waves on any current GPU.
 
 use bytemuck::{Pod, Zeroable};
-use wgpu::util::DeviceExt;
 
 use crate::cpu::conv::conv_out_size;
 use crate::error::{Error, Result};
@@ -125,12 +124,7 @@ pub fn upload_blocked(
             bytemuck::cast_slice(&h).to_vec()
         }
     };
-    ctx.device
-        .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(label),
-            contents: &bytes,
-            usage,
-        })
+    ctx.buffer_init(label, &bytes, usage)
 }
 
 /// Reads the first `floats` values (f32 or f16, returned as f32) of a C4HW4 buffer back.
@@ -259,20 +253,8 @@ impl ConvWeights {
             b[..cout].copy_from_slice(src);
         }
         let usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
-        let weights = ctx
-            .device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("conv weights"),
-                contents: bytemuck::cast_slice(&packed),
-                usage,
-            });
-        let bias = ctx
-            .device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("conv bias"),
-                contents: bytemuck::cast_slice(&b),
-                usage,
-            });
+        let weights = ctx.buffer_init("conv weights", bytemuck::cast_slice(&packed), usage);
+        let bias = ctx.buffer_init("conv bias", bytemuck::cast_slice(&b), usage);
         Ok(ConvWeights {
             precision,
             cin,

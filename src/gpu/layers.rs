@@ -257,16 +257,25 @@ impl LayerPipelines {
         })
     }
 
-    /// A dispatch of `kernel` with its uniform `P` and the named storage regions.
-    fn call(
+    /// A dispatch of `kernel` (of this precision) with its uniform `P` holding `params` and the
+    /// named storage regions.
+    fn call<T: Pod>(
+        &self,
         ctx: &GpuContext,
-        kernel: Kernel,
-        pipeline: &wgpu::ComputePipeline,
-        params: &wgpu::Buffer,
+        kernel: fn(Precision) -> Kernel,
+        params: &T,
         storage: &[(&str, Region<'_>)],
         workgroups: [u32; 3],
     ) -> LayerCall {
-        let mut named = vec![("P", Region::whole(params))];
+        let kernel = kernel(self.precision);
+        let pipeline = match kernel {
+            Kernel::PackInput(_) => &self.pack,
+            Kernel::FidUpsampleAdd(_) => &self.fid,
+            Kernel::CopyRows(_) => &self.copy_rows,
+            _ => &self.argmax,
+        };
+        let u = ctx.uniform(kernel.name(), params);
+        let mut named = vec![("P", Region::whole(&u))];
         named.extend_from_slice(storage);
         let bind_group = ctx
             .bind_named(kernel, pipeline, &named)
@@ -295,10 +304,8 @@ impl LayerPipelines {
             blocks: blocks as u32,
             row_len,
         };
-        let u = ctx.uniform("fidnet pack params", &params);
         let storage = [("planar", planar.into()), ("blocked", blocked.into())];
-        let kernel = Kernel::PackInput(self.precision);
-        Self::call(ctx, kernel, &self.pack, &u, &storage, workgroups)
+        self.call(ctx, Kernel::PackInput, &params, &storage, workgroups)
     }
 
     /// See [`FidAdd`].
@@ -336,7 +343,6 @@ impl LayerPipelines {
             row0: a.row0 as u32,
             src,
         };
-        let u = ctx.uniform("fidnet fid params", &params);
         // Unused source slots are bound to the bias buffer (never read: n_sources).
         let s = |k: usize| a.sources.get(k).map_or(Region::whole(a.bias), |s| s.region);
         let storage = [
@@ -346,8 +352,7 @@ impl LayerPipelines {
             ("src1", s(1)),
             ("src2", s(2)),
         ];
-        let kernel = Kernel::FidUpsampleAdd(self.precision);
-        Self::call(ctx, kernel, &self.fid, &u, &storage, workgroups)
+        self.call(ctx, Kernel::FidUpsampleAdd, &params, &storage, workgroups)
     }
 
     /// Copies `rows` rows × `blocks` channel blocks of width `w` from `src` to `dst`.
@@ -375,10 +380,8 @@ impl LayerPipelines {
             dst_row0: dst.row0 as u32,
             _pad: [0; 2],
         };
-        let u = ctx.uniform("fidnet copy_rows params", &params);
         let storage = [("src", src.region), ("dst", dst.region)];
-        let kernel = Kernel::CopyRows(self.precision);
-        Self::call(ctx, kernel, &self.copy_rows, &u, &storage, workgroups)
+        self.call(ctx, Kernel::CopyRows, &params, &storage, workgroups)
     }
 
     /// Per-pixel argmax of a C4HW4 logits buffer into u32 labels.
@@ -397,9 +400,7 @@ impl LayerPipelines {
             row_len,
             _pad: 0,
         };
-        let u = ctx.uniform("fidnet argmax params", &params);
         let storage = [("logits", logits.into()), ("labels", labels.into())];
-        let kernel = Kernel::Argmax(self.precision);
-        Self::call(ctx, kernel, &self.argmax, &u, &storage, workgroups)
+        self.call(ctx, Kernel::Argmax, &params, &storage, workgroups)
     }
 }

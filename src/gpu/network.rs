@@ -11,8 +11,6 @@
 //! (contiguous channel-block ranges), and a convolution over a chunked input is one accumulating
 //! dispatch per input chunk. Nothing is allocated per frame.
 
-use wgpu::util::DeviceExt;
-
 use super::conv::{
     read_blocked_at, ConvCall, ConvPipelines, ConvRegions, ConvSpec, ConvWeights, Precision,
 };
@@ -331,12 +329,11 @@ fn input_slice(weight: &[f32], rows: usize, cols: usize, c0: usize, n: usize) ->
 fn padded_bias(ctx: &GpuContext, bias: &[f32], cout: usize) -> wgpu::Buffer {
     let mut b = bias.to_vec();
     b.resize(cout.div_ceil(4) * 4, 0.0);
-    ctx.device
-        .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("fidnet head bias"),
-            contents: bytemuck::cast_slice(&b),
-            usage: wgpu::BufferUsages::STORAGE,
-        })
+    ctx.buffer_init(
+        "fidnet head bias",
+        bytemuck::cast_slice(&b),
+        wgpu::BufferUsages::STORAGE,
+    )
 }
 
 /// Rows from `row0` of channels from `c0` of a chunk of a tensor of `height` rows.
@@ -632,12 +629,7 @@ impl GpuNetwork {
     /// Runs one frame on the uploaded input and returns the labels (H×W); with `timed`, also the
     /// per-stage GPU times (when the adapter has timestamp queries).
     pub fn run(&self, timed: bool) -> Result<(Vec<u32>, Option<StageTimes>)> {
-        let mut enc = self
-            .ctx
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("fidnet forward"),
-            });
+        let mut enc = self.ctx.encoder("fidnet forward");
         let stamps = self.timestamps.as_ref().filter(|_| timed);
         match stamps {
             Some(ts) => self.encode_timed(&mut enc, &ts.set, 0),

@@ -13,7 +13,6 @@
 //! [`PostCall::set_points`] and [`PostCall::encode`]. [`run_on_gpu`] does all of it for data in CPU memory.
 
 use bytemuck::{Pod, Zeroable};
-use wgpu::util::DeviceExt;
 
 use super::kernels::Kernel;
 use super::layers::grid_for;
@@ -101,13 +100,11 @@ fn knn_kernels(ctx: &GpuContext, p: &KnnParams, classes: usize) -> Result<Kernel
     }
     to_u32("class count", classes)?;
     let table = inv_gaussian(p.search, p.sigma);
-    let inv_gauss = ctx
-        .device
-        .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("fidnet knn 1-G"),
-            contents: bytemuck::cast_slice(&table),
-            usage: wgpu::BufferUsages::STORAGE,
-        });
+    let inv_gauss = ctx.buffer_init(
+        "fidnet knn 1-G",
+        bytemuck::cast_slice(&table),
+        wgpu::BufferUsages::STORAGE,
+    );
     Ok(Kernels::Knn {
         main: ctx.kernel(Kernel::Knn)?,
         inv_gauss,
@@ -128,6 +125,19 @@ pub struct PostBuffers<'a> {
     pub pred: &'a wgpu::Buffer,
     /// Receives one u32 label per point; must not alias the inputs.
     pub out_labels: &'a wgpu::Buffer,
+}
+
+impl<'a> PostBuffers<'a> {
+    /// The bindings NLA and KNN share, by name, with the uniform `params`.
+    fn common(&self, params: &'a wgpu::Buffer) -> Vec<(&'static str, &'a wgpu::Buffer)> {
+        vec![
+            ("params", params),
+            ("pixel", self.pixel),
+            ("unproj", self.unproj_range),
+            ("range_img", self.range),
+            ("labels", self.out_labels),
+        ]
+    }
 }
 
 /// `Params` of `nla.wgsl`.
@@ -278,19 +288,9 @@ impl GpuPostProcess {
         let scratch = scratch.transpose()?;
         // `none` never reads the ×80 image; the original one stands in for the binding.
         let range80 = scratch.as_ref().unwrap_or(b.range);
-        let bg = ctx.bind_named_buffers(
-            Kernel::Nla,
-            main,
-            &[
-                ("params", &uniform),
-                ("pixel", b.pixel),
-                ("unproj", b.unproj_range),
-                ("range_img", b.range),
-                ("range80", range80),
-                ("pred", b.pred),
-                ("labels", b.out_labels),
-            ],
-        )?;
+        let mut named = b.common(&uniform);
+        named.extend([("range80", range80), ("pred", b.pred)]);
+        let bg = ctx.bind_named_buffers(Kernel::Nla, main, &named)?;
         dispatches.push((main.clone(), bg, groups));
         Ok(PostCall {
             dispatches,
@@ -324,19 +324,9 @@ impl GpuPostProcess {
             _pad: [0; 2],
         };
         let uniform = uniform(ctx, "fidnet knn params", &params);
-        let bg = ctx.bind_named_buffers(
-            Kernel::Knn,
-            main,
-            &[
-                ("params", &uniform),
-                ("pixel", b.pixel),
-                ("unproj", b.unproj_range),
-                ("range_img", b.range),
-                ("pred", b.pred),
-                ("inv_gauss", inv_gauss),
-                ("labels", b.out_labels),
-            ],
-        )?;
+        let mut named = b.common(&uniform);
+        named.extend([("pred", b.pred), ("inv_gauss", inv_gauss)]);
+        let bg = ctx.bind_named_buffers(Kernel::Knn, main, &named)?;
         Ok(PostCall {
             dispatches: vec![(main.clone(), bg, groups)],
             uniform,
@@ -348,12 +338,8 @@ impl GpuPostProcess {
 
 /// A uniform buffer (with COPY_DST: [`PostCall::set_points`] rewrites the point count).
 fn uniform<T: Pod>(ctx: &GpuContext, label: &str, params: &T) -> wgpu::Buffer {
-    ctx.device
-        .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(label),
-            contents: bytemuck::bytes_of(params),
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-        })
+    let usage = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
+    ctx.buffer_init(label, bytemuck::bytes_of(params), usage)
 }
 impl PostCall {
     /// Records the dispatches (NLA: the ×80 range image, then the per-point pass; otherwise one pass).
@@ -427,14 +413,8 @@ pub fn run_on_gpu(
                 }
             })
             .collect();
-    let upload = |label: &str, bytes: &[u8]| {
-        ctx.device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents: bytes,
-                usage: wgpu::BufferUsages::STORAGE,
-            })
-    };
+    let upload =
+        |label: &str, bytes: &[u8]| ctx.buffer_init(label, bytes, wgpu::BufferUsages::STORAGE);
     let pixel_b = upload("fidnet post pixel", bytemuck::cast_slice(&pixel));
     let unproj_b = upload(
         "fidnet post unproj_range",
@@ -455,18 +435,6 @@ pub fn run_on_gpu(
         out_labels: &out,
     };
     let call = kernels.prepare(ctx, &bufs, n)?;
-    let mut enc = ctx
-        .device
-        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-            label: Some("fidnet post"),
-        });
-    {
-        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-            label: Some("fidnet post"),
-            timestamp_writes: None,
-        });
-        call.encode(&mut pass);
-    }
-    ctx.queue.submit(Some(enc.finish()));
+    ctx.submit_pass("fidnet post", |pass| call.encode(pass));
     ctx.read_buffer(&out, 0, 4 * n as u64)
 }

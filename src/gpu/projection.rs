@@ -922,12 +922,7 @@ impl GpuProjector {
             });
         }
         let rows = self.upload_scan(scan)?;
-        let mut enc = self
-            .ctx
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("fidnet projection"),
-            });
+        let mut enc = self.ctx.encoder("fidnet projection");
         self.encode_rows(
             &mut enc,
             &self.b.points,
@@ -1077,20 +1072,9 @@ impl GpuProjector {
         let queue = &self.ctx.queue;
         queue.write_buffer(&self.b.range, 0, bytemuck::cast_slice(range));
         queue.write_buffer(&self.b.params, 0, bytemuck::bytes_of(&self.base_params));
-        let mut enc = self
-            .ctx
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("fidnet fill"),
-            });
-        {
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("fidnet fill"),
-                timestamp_writes: None,
-            });
-            st.passes.iter().for_each(|d| d.encode(&mut pass));
-        }
-        queue.submit(Some(enc.finish()));
+        self.ctx.submit_pass("fidnet fill", |pass| {
+            st.passes.iter().for_each(|d| d.encode(pass));
+        });
         drop(_guard);
         self.read_fill()
     }

@@ -288,12 +288,7 @@ impl Segmenter {
         let n = scan.points.len();
         let rings = self.stage_scan(scan, self.projector.points_buffer())?;
         let q = &self.ctx.queue;
-        let mut enc = self
-            .ctx
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("fidnet frame"),
-            });
+        let mut enc = self.ctx.encoder("fidnet frame");
         self.encode_frame(
             &mut enc,
             self.projector.points_buffer(),
@@ -368,12 +363,7 @@ impl Segmenter {
         let bytes = n as u64 * 16;
         let rings = self.stage_scan(scan, &self.upload)?;
         let q = &self.ctx.queue;
-        let mut enc = self
-            .ctx
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("fidnet timed frame"),
-            });
+        let mut enc = self.ctx.encoder("fidnet timed frame");
         let b = self.bench.as_ref();
         let stamp = |enc: &mut wgpu::CommandEncoder, i: u32| {
             if let Some(b) = b {
