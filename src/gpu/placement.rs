@@ -185,14 +185,22 @@ impl Placement {
                     found: format!("{size} bytes"),
                 });
             }
-            // The arena that grows least (first on ties); a new one if none can take the chunk.
+            // The arena that grows least (the largest on ties, which keeps the small ones for the
+            // chunks that conflict with it); a new one if none can take the chunk.
             let best = arenas
                 .iter()
                 .enumerate()
                 .filter(|(_, a)| !a.tensors.iter().any(|&t| conflict.contains(&(t, r.tensor))))
                 .map(|(i, a)| (i, a.first_fit(r, size)))
                 .filter(|&(_, off)| off + size <= limits.max_buffer)
-                .min_by_key(|&(i, off)| ((off + size).saturating_sub(arenas[i].size), i));
+                .min_by_key(|&(i, off)| {
+                    let a = &arenas[i];
+                    (
+                        (off + size).saturating_sub(a.size),
+                        std::cmp::Reverse(a.size),
+                        i,
+                    )
+                });
             let (i, offset) = best.unwrap_or_else(|| {
                 arenas.push(Arena::default());
                 (arenas.len() - 1, 0)
