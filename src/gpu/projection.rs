@@ -210,12 +210,40 @@ pub struct GpuProjectionOutput {
 
 /// Buffers, pipelines and bind groups of the hole filling, blur and normals (absent without normals).
 struct NormalStage {
-    dist: wgpu::Buffer,
-    labels: wgpu::Buffer,
-    nearest: wgpu::Buffer,
-    blurred: wgpu::Buffer,
+    f: FillBuffers,
     passes: Vec<Dispatch>,
     normals: Dispatch,
+}
+
+/// The hole filling's and the blur's buffers.
+struct FillBuffers {
+    dist: wgpu::Buffer,
+    labels: wgpu::Buffer,
+    vrank: wgpu::Buffer,
+    row_totals: wgpu::Buffer,
+    row_offsets: wgpu::Buffer,
+    dtable: wgpu::Buffer,
+    nearest: wgpu::Buffer,
+    blur_tmp: wgpu::Buffer,
+    blurred: wgpu::Buffer,
+}
+
+impl FillBuffers {
+    fn new(ctx: &GpuContext, h: u32, hw: u64) -> FillBuffers {
+        let storage =
+            |label: &str, bytes: u64| ctx.storage_buffer(label, bytes, wgpu::BufferUsages::empty());
+        FillBuffers {
+            dist: storage("fill dist", hw * 4),
+            labels: storage("fill labels", hw * 4),
+            vrank: storage("fill valid rank", hw * 4),
+            row_totals: storage("fill row totals", h as u64 * 8),
+            row_offsets: storage("fill row offsets", (h as u64 + 1) * 8),
+            dtable: storage("fill depth table", hw * 4),
+            nearest: storage("fill nearest", hw * 4),
+            blur_tmp: storage("blur rows", hw * 4),
+            blurred: storage("blur", hw * 4),
+        }
+    }
 }
 
 /// Bind groups that reference the caller's point (and ring) buffers, kept until those change.
@@ -465,32 +493,47 @@ fn encode_dispatch(
 impl NormalStage {
     /// The hole filling (seeds, rows, table, lookup), the 7×7 blur and the normals on `b`.
     fn new(ctx: &GpuContext, b: &Buffers, h: u32, hw: u64) -> Result<NormalStage> {
-        let storage =
-            |label: &str, bytes: u64| ctx.storage_buffer(label, bytes, wgpu::BufferUsages::empty());
-        let dist = storage("fill dist", hw * 4);
-        let labels = storage("fill labels", hw * 4);
-        let vrank = storage("fill valid rank", hw * 4);
-        let row_totals = storage("fill row totals", h as u64 * 8);
-        let row_offsets = storage("fill row offsets", (h as u64 + 1) * 8);
-        let dtable = storage("fill depth table", hw * 4);
-        let nearest = storage("fill nearest", hw * 4);
-        let blur_tmp = storage("blur rows", hw * 4);
-        let blurred = storage("blur", hw * 4);
+        let f = FillBuffers::new(ctx, h, hw);
         let px = grid(hw as u32);
+        let passes = Self::fill_passes(ctx, b, &f, h, px)?;
+        let normals = Dispatch::new(
+            ctx,
+            Kernel::Normals,
+            &[
+                ("params", &b.params),
+                ("range_img", &b.range),
+                ("idx_img", &b.idx),
+                ("blurred", &f.blurred),
+                ("tables", &b.tables),
+                ("input", &b.input),
+            ],
+            px,
+        )?;
+        Ok(NormalStage { f, passes, normals })
+    }
+
+    /// Seeds, rows, table and lookup of the hole filling, then the two blur passes.
+    fn fill_passes(
+        ctx: &GpuContext,
+        b: &Buffers,
+        f: &FillBuffers,
+        h: u32,
+        px: (u32, u32),
+    ) -> Result<Vec<Dispatch>> {
         let d = |k: Kernel, bufs: &[(&str, &wgpu::Buffer)], g: (u32, u32)| {
             Dispatch::new(ctx, k, bufs, g)
         };
         let p = ("params", &b.params);
-        let passes = vec![
+        Ok(vec![
             d(
                 Kernel::FillSeeds,
                 &[
                     p,
                     ("range_img", &b.range),
-                    ("dist", &dist),
-                    ("labels", &labels),
-                    ("vrank", &vrank),
-                    ("row_totals", &row_totals),
+                    ("dist", &f.dist),
+                    ("labels", &f.labels),
+                    ("vrank", &f.vrank),
+                    ("row_totals", &f.row_totals),
                 ],
                 (h, 1),
             )?,
@@ -498,10 +541,10 @@ impl NormalStage {
                 Kernel::FillRows,
                 &[
                     p,
-                    ("row_totals", &row_totals),
-                    ("row_offsets", &row_offsets),
-                    ("dist", &dist),
-                    ("labels", &labels),
+                    ("row_totals", &f.row_totals),
+                    ("row_offsets", &f.row_offsets),
+                    ("dist", &f.dist),
+                    ("labels", &f.labels),
                 ],
                 (1, 1),
             )?,
@@ -510,9 +553,9 @@ impl NormalStage {
                 &[
                     p,
                     ("range_img", &b.range),
-                    ("vrank", &vrank),
-                    ("row_offsets", &row_offsets),
-                    ("dtable", &dtable),
+                    ("vrank", &f.vrank),
+                    ("row_offsets", &f.row_offsets),
+                    ("dtable", &f.dtable),
                 ],
                 px,
             )?,
@@ -520,44 +563,24 @@ impl NormalStage {
                 Kernel::FillLookup,
                 &[
                     p,
-                    ("labels", &labels),
-                    ("row_offsets", &row_offsets),
-                    ("dtable", &dtable),
-                    ("nearest", &nearest),
+                    ("labels", &f.labels),
+                    ("row_offsets", &f.row_offsets),
+                    ("dtable", &f.dtable),
+                    ("nearest", &f.nearest),
                 ],
                 px,
             )?,
             d(
                 Kernel::Blur7Rows,
-                &[p, ("src", &nearest), ("dst", &blur_tmp)],
+                &[p, ("src", &f.nearest), ("dst", &f.blur_tmp)],
                 px,
             )?,
             d(
                 Kernel::Blur7Cols,
-                &[p, ("src", &blur_tmp), ("dst", &blurred)],
+                &[p, ("src", &f.blur_tmp), ("dst", &f.blurred)],
                 px,
             )?,
-        ];
-        let normals = d(
-            Kernel::Normals,
-            &[
-                p,
-                ("range_img", &b.range),
-                ("idx_img", &b.idx),
-                ("blurred", &blurred),
-                ("tables", &b.tables),
-                ("input", &b.input),
-            ],
-            px,
-        )?;
-        Ok(NormalStage {
-            dist,
-            labels,
-            nearest,
-            blurred,
-            passes,
-            normals,
-        })
+        ])
     }
 }
 
@@ -678,7 +701,7 @@ impl GpuProjector {
     }
     /// The hole-filling labels (u32 per pixel), when built with normals.
     pub fn labels_buffer(&self) -> Option<&wgpu::Buffer> {
-        self.stage.as_ref().map(|s| &s.labels)
+        self.stage.as_ref().map(|s| &s.f.labels)
     }
     /// The projector's own point buffer (`capacity` × `vec4<f32>`), which [`GpuProjector::run`] fills; an
     /// application may write its points here and pass it to [`GpuProjector::encode`].
@@ -1045,10 +1068,10 @@ impl GpuProjector {
         })?;
         let bytes = (self.height * self.width) as u64 * 4;
         Ok(GpuFillDebug {
-            labels: self.ctx.read_buffer(&st.labels, 0, bytes)?,
-            dist: self.ctx.read_buffer(&st.dist, 0, bytes)?,
-            nearest: self.ctx.read_buffer(&st.nearest, 0, bytes)?,
-            blurred: self.ctx.read_buffer(&st.blurred, 0, bytes)?,
+            labels: self.ctx.read_buffer(&st.f.labels, 0, bytes)?,
+            dist: self.ctx.read_buffer(&st.f.dist, 0, bytes)?,
+            nearest: self.ctx.read_buffer(&st.f.nearest, 0, bytes)?,
+            blurred: self.ctx.read_buffer(&st.f.blurred, 0, bytes)?,
         })
     }
 
