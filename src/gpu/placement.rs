@@ -150,6 +150,65 @@ impl Arena {
     }
 }
 
+/// Offset packing: each chunk (largest first) at the lowest free offset of the arena that grows
+/// least, among the arenas holding no tensor it conflicts with.
+fn pack_offsets(
+    order: &[&Request],
+    conflict: &HashSet<(TensorId, TensorId)>,
+    limits: Limits,
+) -> Vec<Arena> {
+    let mut arenas: Vec<Arena> = vec![];
+    for &r in order {
+        let size = r.bytes.next_multiple_of(limits.alignment);
+        // The arena that grows least (the largest on ties, which keeps the small ones for the
+        // chunks that conflict with it); a new one if none can take the chunk.
+        let best = arenas
+            .iter()
+            .enumerate()
+            .filter(|(_, a)| !a.tensors.iter().any(|&t| conflict.contains(&(t, r.tensor))))
+            .map(|(i, a)| (i, a.first_fit(r, size)))
+            .filter(|&(_, off)| off + size <= limits.max_buffer)
+            .min_by_key(|&(i, off)| {
+                let a = &arenas[i];
+                (
+                    (off + size).saturating_sub(a.size),
+                    std::cmp::Reverse(a.size),
+                    i,
+                )
+            });
+        let (i, offset) = best.unwrap_or_else(|| {
+            arenas.push(Arena::default());
+            (arenas.len() - 1, 0)
+        });
+        let a = &mut arenas[i];
+        a.size = a.size.max(offset + size);
+        a.tensors.insert(r.tensor);
+        a.placed.push((*r, offset, size));
+    }
+    arenas
+}
+
+/// Whole-buffer reuse: each chunk (largest first) alone at offset 0 of the first buffer whose
+/// chunks all live at other times (so no two chunks of a buffer are ever bound together).
+fn reuse_whole(order: &[&Request], limits: Limits) -> Vec<Arena> {
+    let mut arenas: Vec<Arena> = vec![];
+    for &r in order {
+        let size = r.bytes.next_multiple_of(limits.alignment);
+        let free = arenas
+            .iter()
+            .position(|a| a.size >= size && a.placed.iter().all(|(o, _, _)| !o.overlaps(r)));
+        let i = free.unwrap_or_else(|| {
+            arenas.push(Arena::default());
+            arenas.len() - 1
+        });
+        let a = &mut arenas[i];
+        a.size = a.size.max(size);
+        a.tensors.insert(r.tensor);
+        a.placed.push((*r, 0, size));
+    }
+    arenas
+}
+
 impl Placement {
     /// Places every chunk of `plan` (see the module documentation).
     pub fn for_plan(
@@ -175,8 +234,7 @@ impl Placement {
             .collect();
         let mut order: Vec<&Request> = requests.iter().collect();
         order.sort_by(|a, b| b.bytes.cmp(&a.bytes).then(a.start.cmp(&b.start)));
-        let mut arenas: Vec<Arena> = vec![];
-        for r in order {
+        for r in &order {
             let size = r.bytes.next_multiple_of(limits.alignment);
             if size > limits.max_buffer {
                 return Err(Error::Limit {
@@ -185,31 +243,17 @@ impl Placement {
                     found: format!("{size} bytes"),
                 });
             }
-            // The arena that grows least (the largest on ties, which keeps the small ones for the
-            // chunks that conflict with it); a new one if none can take the chunk.
-            let best = arenas
-                .iter()
-                .enumerate()
-                .filter(|(_, a)| !a.tensors.iter().any(|&t| conflict.contains(&(t, r.tensor))))
-                .map(|(i, a)| (i, a.first_fit(r, size)))
-                .filter(|&(_, off)| off + size <= limits.max_buffer)
-                .min_by_key(|&(i, off)| {
-                    let a = &arenas[i];
-                    (
-                        (off + size).saturating_sub(a.size),
-                        std::cmp::Reverse(a.size),
-                        i,
-                    )
-                });
-            let (i, offset) = best.unwrap_or_else(|| {
-                arenas.push(Arena::default());
-                (arenas.len() - 1, 0)
-            });
-            let a = &mut arenas[i];
-            a.size = a.size.max(offset + size);
-            a.tensors.insert(r.tensor);
-            a.placed.push((*r, offset, size));
         }
+        // Offset packing, unless reusing whole buffers (each holding one chunk at a time) needs
+        // less (small images, where conflicts cost more than packing saves).
+        let packed = pack_offsets(&order, &conflict, limits);
+        let whole = reuse_whole(&order, limits);
+        let total = |a: &[Arena]| a.iter().map(|a| a.size).sum::<u64>();
+        let arenas = if total(&whole) < total(&packed) {
+            whole
+        } else {
+            packed
+        };
         let mut chunks = vec![vec![]; n_tensors];
         for (i, a) in arenas.iter().enumerate() {
             for &(r, offset, _) in &a.placed {
@@ -360,6 +404,24 @@ mod tests {
                 "placed {total} vs live peak {peak}"
             );
         }
+    }
+
+    #[test]
+    fn never_more_than_reusing_whole_buffers() {
+        let net = Model::random(&Topology::released(), 1).unwrap().net;
+        let budget = Budget {
+            element_bytes: 16,
+            max_binding: 128 << 20,
+            device_max: 128 << 20,
+        };
+        let plan = Plan::lower(&net, 64, 256, budget).unwrap();
+        let reqs = requests(&plan, &budget, &[plan.logits]).unwrap();
+        let p = Placement::pack(&reqs, &plan.conflicts(), plan.tensors.len(), LIMITS).unwrap();
+        assert_disjoint(&reqs, &p, LIMITS);
+        let mut order: Vec<&Request> = reqs.iter().collect();
+        order.sort_by(|a, b| b.bytes.cmp(&a.bytes).then(a.start.cmp(&b.start)));
+        let whole: u64 = reuse_whole(&order, LIMITS).iter().map(|a| a.size).sum();
+        assert!(p.total_bytes() <= whole);
     }
 
     #[test]
