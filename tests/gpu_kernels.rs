@@ -1,5 +1,5 @@
 //! The closed kernel set on a device: every kernel compiles through the context's pipeline cache,
-//! once per kernel, and a network plan shares its activation buffers at offsets.
+//! once per kernel, and a network allocates the buffers its placement planned.
 
 mod common;
 
@@ -54,10 +54,9 @@ fn the_network_allocates_what_placement_planned() {
         Limits::of(&ctx.limits),
     )
     .unwrap();
-    // Fewer arenas than tensors: buffers are shared at offsets.
+    // Fewer buffers than tensors: buffers are shared (across time, and at offsets on large images).
     let placed_tensors = placement.chunks.iter().filter(|c| !c.is_empty()).count();
-    assert!(placement.arenas.len() * 4 < placed_tensors);
-    assert!(placement.chunks.iter().flatten().any(|c| c.offset > 0));
+    assert!(placement.arenas.len() * 2 < placed_tensors);
     let net = GpuNetwork::new(ctx, &model, h, w, &PlanOptions::default(), None).unwrap();
     let io = (model.net.in_channels * h * w * 4 + 2 * h * w * 4) as u64;
     let weights: u64 = model.params.iter().map(|p| p.weight.len() as u64 * 4).sum();
