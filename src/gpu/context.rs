@@ -3,6 +3,7 @@
 
 use std::sync::Arc;
 
+use super::kernels::PipelineCache;
 use crate::error::{Error, Result};
 
 /// A device and queue with what fidnet needs to know about them.
@@ -18,6 +19,45 @@ pub struct GpuContext {
     pub limits: wgpu::Limits,
     /// The device's features (f16, timestamps).
     pub features: wgpu::Features,
+    /// Pipelines compiled on this device ([`GpuContext::kernel`]).
+    pub(crate) cache: Arc<PipelineCache>,
+}
+
+/// A byte range of a buffer, bound as one storage binding (tensors share buffers at offsets).
+#[derive(Clone, Copy, Debug)]
+pub struct Region<'a> {
+    /// The buffer.
+    pub buffer: &'a wgpu::Buffer,
+    /// First byte (a multiple of `min_storage_buffer_offset_alignment`).
+    pub offset: u64,
+    /// Bytes bound.
+    pub size: u64,
+}
+
+impl<'a> Region<'a> {
+    /// All of `buffer`.
+    pub fn whole(buffer: &'a wgpu::Buffer) -> Self {
+        Region {
+            buffer,
+            offset: 0,
+            size: buffer.size(),
+        }
+    }
+
+    /// As a bind-group resource.
+    pub fn resource(&self) -> wgpu::BindingResource<'a> {
+        wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+            buffer: self.buffer,
+            offset: self.offset,
+            size: wgpu::BufferSize::new(self.size),
+        })
+    }
+}
+
+impl<'a> From<&'a wgpu::Buffer> for Region<'a> {
+    fn from(buffer: &'a wgpu::Buffer) -> Self {
+        Region::whole(buffer)
+    }
 }
 
 /// A timestamp query set with the buffers to resolve it and read it back.
@@ -120,13 +160,14 @@ impl GpuContext {
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         }))
-        .map_err(|e| Error::NoAdapter(format!("request_device failed: {e}")))?;
+        .map_err(|e| Error::wgpu("requesting a device", e))?;
         Ok(GpuContext {
             adapter_info: Some(adapter.get_info()),
             limits: device.limits(),
             features: device.features(),
             device,
             queue,
+            cache: PipelineCache::new(),
         })
     }
 
@@ -139,6 +180,7 @@ impl GpuContext {
             adapter_info: None,
             device,
             queue,
+            cache: PipelineCache::new(),
         }
     }
 
@@ -195,71 +237,48 @@ impl GpuContext {
         }
     }
 
-    /// Creates a shader module from WGSL source.
-    pub fn shader(&self, label: &str, source: &str) -> wgpu::ShaderModule {
+    /// A uniform buffer holding `params`.
+    pub fn uniform<T: bytemuck::Pod>(&self, label: &str, params: &T) -> wgpu::Buffer {
+        self.buffer_init(
+            label,
+            bytemuck::bytes_of(params),
+            wgpu::BufferUsages::UNIFORM,
+        )
+    }
+
+    /// A buffer created holding `contents`.
+    pub fn buffer_init(
+        &self,
+        label: &str,
+        contents: &[u8],
+        usage: wgpu::BufferUsages,
+    ) -> wgpu::Buffer {
+        use wgpu::util::DeviceExt;
         self.device
-            .create_shader_module(wgpu::ShaderModuleDescriptor {
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some(label),
-                source: wgpu::ShaderSource::Wgsl(source.into()),
+                contents,
+                usage,
             })
     }
 
-    /// A bind group for group 0 of `pipeline` with `buffers` bound whole at bindings 0, 1, 2, …
-    pub fn bind_buffers(
-        &self,
-        label: &str,
-        pipeline: &wgpu::ComputePipeline,
-        buffers: &[&wgpu::Buffer],
-    ) -> wgpu::BindGroup {
-        let at: Vec<(u32, &wgpu::Buffer)> = buffers
-            .iter()
-            .enumerate()
-            .map(|(i, b)| (i as u32, *b))
-            .collect();
-        self.bind_buffers_at(label, pipeline, &at)
-    }
-
-    /// A bind group for group 0 of `pipeline` with each buffer bound whole at the given binding.
-    pub fn bind_buffers_at(
-        &self,
-        label: &str,
-        pipeline: &wgpu::ComputePipeline,
-        buffers: &[(u32, &wgpu::Buffer)],
-    ) -> wgpu::BindGroup {
-        let entries: Vec<wgpu::BindGroupEntry> = buffers
-            .iter()
-            .map(|&(binding, b)| wgpu::BindGroupEntry {
-                binding,
-                resource: b.as_entire_binding(),
-            })
-            .collect();
-        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some(label),
-            layout: &pipeline.get_bind_group_layout(0),
-            entries: &entries,
-        })
-    }
-
-    /// A compute pipeline with an automatically derived layout.
-    pub fn pipeline(
-        &self,
-        label: &str,
-        module: &wgpu::ShaderModule,
-        entry: &str,
-        constants: &[(&str, f64)],
-    ) -> wgpu::ComputePipeline {
+    /// A command encoder.
+    pub fn encoder(&self, label: &str) -> wgpu::CommandEncoder {
         self.device
-            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) })
+    }
+
+    /// Records one compute pass with `record` and submits it.
+    pub fn submit_pass(&self, label: &str, record: impl FnOnce(&mut wgpu::ComputePass<'_>)) {
+        let mut enc = self.encoder(label);
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some(label),
-                layout: None,
-                module,
-                entry_point: Some(entry),
-                compilation_options: wgpu::PipelineCompilationOptions {
-                    constants,
-                    zero_initialize_workgroup_memory: false,
-                },
-                cache: None,
-            })
+                timestamp_writes: None,
+            });
+            record(&mut pass);
+        }
+        self.queue.submit(Some(enc.finish()));
     }
 
     /// A storage buffer of `size` bytes (at least 4).
@@ -293,11 +312,7 @@ impl GpuContext {
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let mut enc = self
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("readback"),
-            });
+        let mut enc = self.encoder("readback");
         enc.copy_buffer_to_buffer(buffer, offset, &staging, 0, size);
         self.queue.submit(Some(enc.finish()));
         self.map_and_read(&staging, size)
@@ -317,16 +332,20 @@ impl GpuContext {
         });
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| Error::Gpu(format!("poll failed: {e}")))?;
+            .map_err(|e| Error::wgpu("waiting for the device", e))?;
         match status.lock().unwrap_or_else(|p| p.into_inner()).take() {
             Some(Ok(())) => {}
-            Some(Err(e)) => return Err(Error::Gpu(format!("buffer mapping failed: {e}"))),
-            None => return Err(Error::Gpu("buffer mapping did not complete".into())),
+            Some(Err(e)) => return Err(Error::wgpu("mapping a buffer", e)),
+            None => {
+                return Err(Error::Internal(
+                    "buffer mapping did not complete after waiting".into(),
+                ))
+            }
         }
         let data = {
             let view = slice
                 .get_mapped_range()
-                .map_err(|e| Error::Gpu(format!("mapped range: {e:?}")))?;
+                .map_err(|e| Error::wgpu("reading a mapped range", e))?;
             bytemuck::pod_collect_to_vec(&view)
         };
         staging.unmap();

@@ -3,10 +3,13 @@
 
 mod context;
 pub mod conv;
+pub mod kernels;
 pub mod layers;
 pub mod network;
+pub mod placement;
+pub mod plan;
 pub mod postprocess;
 pub mod projection;
 pub mod segmenter;
 
-pub use context::{list_adapters, wanted_features, GpuContext, TimestampQueries};
+pub use context::{list_adapters, wanted_features, GpuContext, Region, TimestampQueries};
