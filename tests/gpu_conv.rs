@@ -358,7 +358,6 @@ fn cases() -> Vec<Case> {
     v
 }
 
-#[test]
 fn conv_parity_f32() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
@@ -369,7 +368,6 @@ fn conv_parity_f32() {
 }
 
 /// The module without wgpu's runtime checks must compute exactly what the checked one does.
-#[test]
 fn conv_checked_matches_unchecked() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
@@ -389,7 +387,6 @@ fn conv_checked_matches_unchecked() {
 
 /// Grids past `max_compute_workgroups_per_dimension` fold the pixel tiles into y × z; a context whose
 /// limit is lowered to 3 exercises that path (4 pixel tiles → grid y 3, z 2, two idle workgroups).
-#[test]
 fn conv_folded_grid() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
@@ -402,7 +399,6 @@ fn conv_folded_grid() {
     check(&small, &pipes, &c, 99);
 }
 
-#[test]
 fn conv_parity_f16() {
     let Some(ctx) = common::gpu() else { return };
     if !ctx.features.contains(wgpu::Features::SHADER_F16) {
@@ -427,7 +423,6 @@ fn conv_parity_f16() {
     }
 }
 
-#[test]
 fn conv_rejects_bad_args() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
@@ -502,8 +497,6 @@ fn conv_rejects_bad_args() {
 
 /// lavapipe throughput of FIDNet's dominant layer shape (128→128 3×3) on a 64×512 image.
 /// `cargo test --release --test gpu_conv -- --ignored --nocapture conv_throughput`
-#[test]
-#[ignore]
 fn conv_throughput() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
@@ -593,7 +586,6 @@ fn conv_throughput() {
 /// Offline: every specialisation of both variants parses, validates with the capabilities it claims
 /// (none for f32, FLOAT16 for f16), survives override processing and SPIR-V generation, and stays
 /// within WebGPU's default limits. No device needed.
-#[test]
 fn conv_wgsl_validates() {
     use naga::valid::{Capabilities, ValidationFlags, Validator};
     for (p, caps) in [
@@ -639,3 +631,19 @@ fn conv_wgsl_validates() {
         }
     }
 }
+
+test_main!(
+    cpu: [
+        conv_wgsl_validates,
+    ],
+    gpu: [
+        conv_parity_f32,
+        conv_checked_matches_unchecked,
+        conv_folded_grid,
+        conv_parity_f16,
+        conv_rejects_bad_args,
+    ],
+    ignored: [
+        conv_throughput,
+    ],
+);

@@ -11,7 +11,6 @@ use fidnet::gpu::plan::{Budget, Plan};
 use fidnet::model::random::Topology;
 use fidnet::model::Model;
 
-#[test]
 fn every_kernel_compiles_once_through_the_pipeline_cache() {
     let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
@@ -29,7 +28,6 @@ fn every_kernel_compiles_once_through_the_pipeline_cache() {
     assert_eq!(ctx.clone().kernel(k).unwrap(), ctx.kernel(k).unwrap());
 }
 
-#[test]
 fn the_network_allocates_what_placement_planned() {
     let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
@@ -62,3 +60,12 @@ fn the_network_allocates_what_placement_planned() {
     let weights: u64 = model.params.iter().map(|p| p.weight.len() as u64 * 4).sum();
     assert_eq!(net.memory_bytes(), placement.total_bytes() + weights + io);
 }
+
+test_main!(
+    cpu: [
+    ],
+    gpu: [
+        every_kernel_compiles_once_through_the_pipeline_cache,
+        the_network_allocates_what_placement_planned,
+    ],
+);

@@ -92,7 +92,6 @@ fn check(input: &InputTensor, m: &Model, opts: &PlanOptions, tol: f32) {
     assert_eq!(decisive, decisive_agree);
 }
 
-#[test]
 fn whole_network_matches_cpu_on_a_sample_crop() {
     let input = sample_crop(24, 16, 960, 128);
     let m = model(&Topology::narrow(8), 7, "F32");
@@ -107,7 +106,6 @@ fn whole_network_matches_cpu_on_a_sample_crop() {
     );
 }
 
-#[test]
 fn whole_network_matches_cpu_with_tensors_split_into_chunks() {
     // An 8 KiB binding limit splits every feature map into several buffers, as lavapipe's 128 MiB does
     // at 64×2048: exercises accumulating input chunks, output chunks and chunked residuals.
@@ -121,7 +119,6 @@ fn whole_network_matches_cpu_with_tensors_split_into_chunks() {
     check(&input, &m, &opts, 2e-4);
 }
 
-#[test]
 fn whole_network_in_f16_is_close_to_cpu() {
     let Some(ctx) = common::gpu() else { return };
     if !ctx.features.contains(wgpu::Features::SHADER_F16) {
@@ -142,7 +139,6 @@ fn whole_network_in_f16_is_close_to_cpu() {
     );
 }
 
-#[test]
 fn copy_rows_matches_its_cpu_twin() {
     use fidnet::gpu::conv::{from_blocked, read_blocked, to_blocked, upload_blocked};
     use fidnet::gpu::layers::{copy_rows_cpu, LayerPipelines, PlanarRows, RowWindow};
@@ -204,7 +200,6 @@ fn copy_rows_matches_its_cpu_twin() {
     assert_eq!(got, want);
 }
 
-#[test]
 fn segmenter_returns_the_cpu_projection_and_the_cpu_labels() {
     use fidnet::gpu::segmenter::{Segmenter, SegmenterOptions};
     let Some(ctx) = common::gpu() else { return };
@@ -253,7 +248,6 @@ fn segmenter_returns_the_cpu_projection_and_the_cpu_labels() {
     assert_eq!(differ, 0, "{differ} point labels differ");
 }
 
-#[test]
 fn pack_input_and_argmax_match_their_cpu_twins() {
     use fidnet::gpu::conv::{read_blocked, to_blocked, upload_blocked};
     use fidnet::gpu::layers::LayerPipelines;
@@ -304,3 +298,16 @@ fn pack_input_and_argmax_match_their_cpu_twins() {
         .enumerate()
         .all(|(p, &l)| l as usize == (p % 20).min((p + 7) % 20)));
 }
+
+test_main!(
+    cpu: [
+    ],
+    gpu: [
+        whole_network_in_f16_is_close_to_cpu,
+        copy_rows_matches_its_cpu_twin,
+        segmenter_returns_the_cpu_projection_and_the_cpu_labels,
+        pack_input_and_argmax_match_their_cpu_twins,
+        whole_network_matches_cpu_on_a_sample_crop,
+        whole_network_matches_cpu_with_tensors_split_into_chunks,
+    ],
+);

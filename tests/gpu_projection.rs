@@ -20,7 +20,6 @@ fn load(path: &std::path::Path) -> Scan {
 
 /// Every kernel parses, validates and specialises with naga, and stays within the WebGPU default limits
 /// (≤ 256 invocations, ≤ 8 storage buffers, ≤ 16 KiB workgroup memory).
-#[test]
 fn shaders_validate_offline() {
     use naga::valid::{Capabilities, ValidationFlags, Validator};
     for k in shader_sources() {
@@ -67,7 +66,6 @@ fn shaders_validate_offline() {
 }
 
 /// The column formula the GPU's step table is built from equals `projection::column_of`.
-#[test]
 fn column_formula_matches_cpu() {
     let scan = load(&common::sample_scan());
     for w in [2048usize, 1024, 1000, 7] {
@@ -231,7 +229,6 @@ fn assert_same<T: PartialEq + std::fmt::Debug>(what: &str, gpu: &[T], cpu: &[T])
     }
 }
 
-#[test]
 fn sample_frame_matches_cpu() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
@@ -285,7 +282,6 @@ fn sample_frame_matches_cpu() {
     );
 }
 
-#[test]
 fn sample_frame_without_normals() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
@@ -314,7 +310,6 @@ impl Rng {
 }
 
 /// Hole filling and blur on hand-made images: labels, distances, nearest fill and blur equal the CPU's.
-#[test]
 fn fill_matches_cpu_on_synthetic_images() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
@@ -470,7 +465,6 @@ fn fill_matches_cpu_on_synthetic_images() {
 }
 
 /// nuScenes (HDL-32E, ring rows) and RELLIS VLP-32C (beam-table rows): GPU equals CPU.
-#[test]
 fn ring_and_beam_table_sensors_match_cpu() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
@@ -493,7 +487,6 @@ fn ring_and_beam_table_sensors_match_cpu() {
 
 /// One projector, frames of different sizes (capacity larger than n): every frame equals the CPU's, so
 /// no state leaks from a larger frame into a smaller one.
-#[test]
 fn varying_point_counts_under_one_projector() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
@@ -552,7 +545,6 @@ fn varying_point_counts_under_one_projector() {
 
 /// A sensor with sizes that are no power of two and another field of view (spherical rows, normals):
 /// the step tables and the fill work for any shape.
-#[test]
 fn odd_sized_sensor_matches_cpu() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
@@ -573,7 +565,6 @@ fn odd_sized_sensor_matches_cpu() {
 }
 
 /// The organized RELLIS Ouster scan (rows from the storage order; 53,364 all-zero points are left out).
-#[test]
 fn organized_scan_matches_cpu() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
@@ -589,7 +580,6 @@ fn organized_scan_matches_cpu() {
 /// Hand-made points for the special cases: exact duplicates (equal depths → lowest index), NaN, ±inf,
 /// the origin, overflowing squares, signed zeros and the other special paths of atan2f, points straight
 /// up and down, subnormal coordinates, and rings outside the image.
-#[test]
 fn edge_case_points_match_cpu() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
@@ -664,3 +654,20 @@ fn edge_case_points_match_cpu() {
         );
     }
 }
+
+test_main!(
+    cpu: [
+        shaders_validate_offline,
+        column_formula_matches_cpu,
+    ],
+    gpu: [
+        sample_frame_matches_cpu,
+        sample_frame_without_normals,
+        fill_matches_cpu_on_synthetic_images,
+        ring_and_beam_table_sensors_match_cpu,
+        varying_point_counts_under_one_projector,
+        odd_sized_sensor_matches_cpu,
+        organized_scan_matches_cpu,
+        edge_case_points_match_cpu,
+    ],
+);

@@ -239,7 +239,6 @@ fn cases() -> Vec<Case> {
     out
 }
 
-#[test]
 fn hand_made_cases_cpu() {
     for c in cases() {
         let (px, py, u) = c.columns();
@@ -320,7 +319,6 @@ fn pixels_of(w: usize, px: &[u32], py: &[u32]) -> Vec<u32> {
         .collect()
 }
 
-#[test]
 fn hand_made_cases_gpu() {
     let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
@@ -340,7 +338,6 @@ fn hand_made_cases_gpu() {
     }
 }
 
-#[test]
 fn parsing_and_validation() {
     assert_eq!(PostProcess::default(), PostProcess::Nla);
     for (s, want) in [
@@ -400,7 +397,6 @@ fn parsing_and_validation() {
     assert!(PostInput::new(2, 2, &[0.0; 4], &[1], &[1], &[]).is_err());
 }
 
-#[test]
 fn gpu_refuses_what_it_cannot_do() {
     let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
@@ -445,7 +441,6 @@ impl Rng {
 
 /// The GPU's integer ×80 round trip equals the CPU's two f32 operations bit for bit: on the sample
 /// frame's range image and on random finite values of either sign (|r| ≥ 2^-119, where it is exact).
-#[test]
 fn gpu_x80_image_is_bit_exact() {
     let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
@@ -574,7 +569,6 @@ fn compare_on_sample(ctx: &GpuContext, proj: &Projection, pred: &[u32], what: &s
     eprintln!("{what}: {occluded} points differ in depth from their pixel's winner");
 }
 
-#[test]
 fn sample_frame_synthetic_prediction() {
     let Some(ctx) = common::gpu() else { return };
     let (proj, _) = sample();
@@ -583,7 +577,6 @@ fn sample_frame_synthetic_prediction() {
     compare_on_sample(ctx, &proj, &pred, "synthetic prediction");
 }
 
-#[test]
 fn sample_frame_random_network() {
     let Some(ctx) = common::gpu() else { return };
     let (proj, sensor) = sample();
@@ -601,7 +594,6 @@ fn sample_frame_random_network() {
 
 /// Per-frame point counts: with `set_points(n)` only labels 0..n are written; the kernels' own time on
 /// the sample frame (the adapter is lavapipe in CI, so these are CPU-emulation numbers).
-#[test]
 fn set_points_and_timing() {
     let Some(ctx) = common::gpu() else { return };
     let (proj, _) = sample();
@@ -663,7 +655,6 @@ fn set_points_and_timing() {
 }
 
 /// NLA and KNN are the same whether the CPU functions are called directly or through `assign`.
-#[test]
 fn assign_dispatches() {
     let (proj, _) = sample();
     let pred = synthetic_prediction(proj.height, proj.width);
@@ -682,3 +673,19 @@ fn assign_dispatches() {
         fidnet::pipeline::point_labels_from_pixels(&proj, &pred)
     );
 }
+
+test_main!(
+    cpu: [
+        hand_made_cases_cpu,
+        parsing_and_validation,
+        assign_dispatches,
+    ],
+    gpu: [
+        hand_made_cases_gpu,
+        gpu_refuses_what_it_cannot_do,
+        gpu_x80_image_is_bit_exact,
+        sample_frame_synthetic_prediction,
+        sample_frame_random_network,
+        set_points_and_timing,
+    ],
+);

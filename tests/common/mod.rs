@@ -44,7 +44,11 @@ pub fn gpu() -> Option<&'static GpuContext> {
 /// The harness of every test binary (`harness = false`): CPU tests always run; GPU tests run when
 /// wgpu finds an adapter, are reported as ignored with the reason when it finds none, and fail when
 /// `FIDNET_REQUIRE_GPU=1` asks for an adapter that is not there.
-pub fn run_tests(cpu: Vec<(&'static str, fn())>, gpu_tests: Vec<(&'static str, fn())>) -> ExitCode {
+pub fn run_tests(
+    cpu: Vec<(&'static str, fn())>,
+    gpu_tests: Vec<(&'static str, fn())>,
+    opt_in: Vec<(&'static str, fn())>,
+) -> ExitCode {
     let args = libtest_mimic::Arguments::from_args();
     quiet_headless_vulkan();
     let gpu_state = if gpu_tests.is_empty() {
@@ -89,6 +93,14 @@ pub fn run_tests(cpu: Vec<(&'static str, fn())>, gpu_tests: Vec<(&'static str, f
         .with_kind("gpu")
         .with_ignored_flag(skip)
     }));
+    // Long measurements, run only on request (`-- --ignored`), like `#[ignore]`.
+    trials.extend(opt_in.into_iter().map(|(name, f)| {
+        Trial::test(name, move || {
+            f();
+            Ok(())
+        })
+        .with_ignored_flag(true)
+    }));
     libtest_mimic::run(&args, trials).exit_code()
 }
 
@@ -103,14 +115,19 @@ fn quiet_headless_vulkan() {
     }
 }
 
-/// `fn main` of a test binary: `test_main!(cpu: [a, b], gpu: [c]);` registers the named functions.
+/// `fn main` of a test binary: `test_main!(cpu: [a, b], gpu: [c]);` registers the named functions;
+/// `ignored: [d]` adds tests that run only on request (`-- --ignored`).
 #[macro_export]
 macro_rules! test_main {
     (cpu: [$($c:ident),* $(,)?], gpu: [$($g:ident),* $(,)?] $(,)?) => {
+        test_main!(cpu: [$($c),*], gpu: [$($g),*], ignored: []);
+    };
+    (cpu: [$($c:ident),* $(,)?], gpu: [$($g:ident),* $(,)?], ignored: [$($i:ident),* $(,)?] $(,)?) => {
         fn main() -> std::process::ExitCode {
             common::run_tests(
                 vec![$((stringify!($c), $c as fn())),*],
                 vec![$((stringify!($g), $g as fn())),*],
+                vec![$((stringify!($i), $i as fn())),*],
             )
         }
     };
