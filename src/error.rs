@@ -121,6 +121,18 @@ pub enum Error {
         /// Scans in the run.
         total: usize,
     },
+    /// A ROS 2 bag (MCAP) could not be read or written, or one of its messages is unusable (the
+    /// message says which, by index and log time).
+    #[error("{}: {msg}", path.display())]
+    Bag {
+        /// The bag.
+        path: PathBuf,
+        /// What is wrong, naming the message.
+        msg: String,
+    },
+    /// The ROS 2 node's middleware (Zenoh) failed.
+    #[error("ROS 2 node: {0}")]
+    Ros(String),
     /// An internal invariant of fidnet failed: a bug, never the user's input.
     #[error("internal error (please report): {0}")]
     Internal(String),

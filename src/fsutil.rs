@@ -31,7 +31,8 @@ pub fn create_dir_all(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))
 }
 
-fn temp_sibling(path: &Path) -> PathBuf {
+/// The temporary sibling `.NAME.PID.tmp` an atomic write of `path` goes through.
+pub fn temp_sibling(path: &Path) -> PathBuf {
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())

@@ -15,6 +15,7 @@ pub mod output;
 pub mod pipeline;
 pub mod postprocess;
 pub mod projection;
+pub mod ros;
 pub mod scan;
 pub mod sensor;
 pub mod viz;

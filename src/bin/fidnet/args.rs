@@ -35,6 +35,12 @@ pub enum Command {
     Eval(EvalArgs),
     /// Time the whole pipeline (scan in → labels out) per stage on a GPU or the CPU reference.
     Bench(BenchArgs),
+    /// Segment the PointCloud2 messages of a ROS 2 bag (MCAP) into a new bag.
+    #[cfg(feature = "bag")]
+    Bag(crate::bag::BagArgs),
+    /// Run as a ROS 2 node (rmw_zenoh protocol; no ROS installation needed).
+    #[cfg(feature = "ros")]
+    Node(crate::node::NodeArgs),
 }
 
 #[derive(Args)]

@@ -11,6 +11,10 @@ use fidnet::postprocess::KnnParams;
 use fidnet::scan::Scan;
 
 mod args;
+#[cfg(feature = "bag")]
+mod bag;
+#[cfg(feature = "ros")]
+mod node;
 mod project;
 mod segment;
 mod verify;
@@ -178,6 +182,10 @@ fn run(cli: Cli) -> ExitCode {
         Command::Segment(a) => segment::cmd_segment(a),
         Command::Eval(a) => cmd_eval(a),
         Command::Bench(a) => cmd_bench(a),
+        #[cfg(feature = "bag")]
+        Command::Bag(a) => bag::cmd_bag(a),
+        #[cfg(feature = "ros")]
+        Command::Node(a) => node::cmd_node(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

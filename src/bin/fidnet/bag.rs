@@ -1,0 +1,205 @@
+//! `fidnet bag`: segment every PointCloud2 message of a topic in a ROS 2 bag (MCAP) and write a
+//! new bag with the original messages plus the segmentation, visualization and filtered clouds.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use clap::Args;
+
+use fidnet::classes::NAMES;
+use fidnet::error::Result;
+use fidnet::pipeline::Pipeline;
+use fidnet::postprocess::KnnParams;
+use fidnet::ros::bag::{self, BagOptions};
+
+use crate::args::{AutoDeviceArg, PostArg, PrecisionArg, SensorArgs};
+
+#[derive(Args)]
+pub struct BagArgs {
+    /// The input bag (rosbag2 MCAP; zstd/lz4 chunks or none).
+    pub input: PathBuf,
+    /// The sensor_msgs/msg/PointCloud2 topic to segment.
+    #[arg(long)]
+    pub topic: String,
+    /// The output bag (default: INPUT_STEM.fidnet.mcap beside the input).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Namespace of the output topics: NS/output/pointcloud/{segmentation,visualization,filtered}.
+    #[arg(long, default_value = "/fidnet")]
+    pub namespace: String,
+    /// Also write NS/output/pointcloud/filtered: the input's points without these classes (names
+    /// or learning ids, comma-separated, e.g. `road,sidewalk,parking`).
+    #[arg(long)]
+    pub filter: Option<String>,
+    /// Also write NNNNNN.label per scan (SemanticKITTI ids, as `fidnet segment` writes).
+    #[arg(long)]
+    pub labels_dir: Option<PathBuf>,
+    /// Also write NNNNNN_bev.png per scan into this folder: the visualization cloud of the output
+    /// bag seen from above (read back from the written bag).
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+    /// Write the output chunks uncompressed (default zstd).
+    #[arg(long)]
+    pub no_compression: bool,
+    /// A safetensors weight file, `demo` (the embedded demo model) or `random`.
+    #[arg(long, default_value = fidnet::model::DEMO_NAME)]
+    pub weights: String,
+    /// Seed for `--weights random`.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// auto: a real GPU when there is one, else the CPU reference.
+    #[arg(long, value_enum, default_value_t = AutoDeviceArg::Auto)]
+    pub device: AutoDeviceArg,
+    /// Activation storage precision on the GPU.
+    #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
+    pub precision: PrecisionArg,
+    /// From pixel labels to point labels.
+    #[arg(long, value_enum, default_value_t = PostArg::Nla)]
+    pub post: PostArg,
+    /// GPU adapter whose name contains this.
+    #[arg(long)]
+    pub adapter: Option<String>,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+}
+
+/// The pipeline for `device` (shared with `fidnet node`).
+pub fn open_pipeline(
+    weights: &str,
+    seed: u64,
+    sensor: &SensorArgs,
+    post: PostArg,
+    device: AutoDeviceArg,
+    precision: PrecisionArg,
+    adapter: Option<&str>,
+) -> Result<Pipeline> {
+    let sensor = sensor.sensor()?;
+    let post = post.get(KnnParams::default());
+    let model = fidnet::model::Model::load_spec(weights, seed)?;
+    let cap = fidnet::limits::MAX_SCAN_POINTS.min(400_000) as u32;
+    let gpu = |ctx: &fidnet::gpu::GpuContext, model, sensor| {
+        Pipeline::gpu(ctx, model, sensor, post, precision.get(), cap)
+    };
+    match device {
+        AutoDeviceArg::Cpu => Pipeline::cpu(model, sensor, post),
+        AutoDeviceArg::Gpu => gpu(&fidnet::gpu::GpuContext::new(adapter)?, model, sensor),
+        AutoDeviceArg::Auto => match fidnet::gpu::GpuContext::new(adapter) {
+            Ok(ctx) if !ctx.is_cpu_adapter() => gpu(&ctx, model, sensor),
+            _ => Pipeline::cpu(model, sensor, post),
+        },
+    }
+}
+
+pub fn describe(pipe: &Pipeline) -> String {
+    match pipe.gpu_context() {
+        Some(ctx) => format!("GPU: {}", ctx.describe()),
+        None => "CPU reference".into(),
+    }
+}
+
+fn default_out(input: &Path) -> PathBuf {
+    let stem = input
+        .file_name()
+        .map(|n| n.to_string_lossy().trim_end_matches(".mcap").to_string())
+        .unwrap_or_else(|| "bag".into());
+    input.with_file_name(format!("{stem}.fidnet.mcap"))
+}
+
+pub fn cmd_bag(a: &BagArgs) -> Result<()> {
+    let out = a.out.clone().unwrap_or_else(|| default_out(&a.input));
+    let mut opts = BagOptions::new(&a.topic);
+    opts.namespace = a.namespace.clone();
+    opts.filter = a
+        .filter
+        .as_deref()
+        .map(fidnet::ros::parse_classes)
+        .transpose()?;
+    opts.labels_dir = a.labels_dir.clone();
+    if a.no_compression {
+        opts.compression = None;
+    }
+    let pipe = open_pipeline(
+        &a.weights,
+        a.seed,
+        &a.sensor,
+        a.post,
+        a.device,
+        a.precision,
+        a.adapter.as_deref(),
+    )?;
+    println!("device     {}", describe(&pipe));
+    println!("input      {} (topic {})", a.input.display(), a.topic);
+    let total = std::fs::metadata(&a.input).map(|m| m.len()).unwrap_or(0);
+    let tty = std::io::stderr().is_terminal();
+    let t0 = Instant::now();
+    let report = bag::segment_bag(&a.input, &out, &pipe, &opts, &mut |r, _, _| {
+        let line = format!(
+            "[scan {}] message {} · {} points · {:.0} ms (network {:.0} ms)",
+            r.index + 1,
+            r.message,
+            r.points,
+            r.ms,
+            r.segment_ms
+        );
+        if tty {
+            let pct = if total > 0 {
+                format!(" {:.0}%", 100.0 * r.bytes_read as f64 / total as f64)
+            } else {
+                String::new()
+            };
+            eprint!("\r{line}{pct}   ");
+        } else {
+            println!("{line}");
+        }
+    })?;
+    if tty {
+        eprintln!();
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    let n = report.scans.len();
+    let mean = report.scans.iter().map(|s| s.ms).sum::<f64>() / n as f64;
+    println!(
+        "scans      {n} of {} messages segmented in {secs:.1} s ({mean:.0} ms per scan)",
+        report.messages
+    );
+    println!("wrote      {} ({} messages)", out.display(), report.written);
+    for (c, k) in report
+        .class_counts
+        .iter()
+        .enumerate()
+        .filter(|(_, k)| **k > 0)
+    {
+        println!("           {:>2} {:<14} {k}", c, NAMES[c]);
+    }
+    if let Some(kib) = peak_rss_kib() {
+        println!("memory     peak resident {:.0} MiB", kib as f64 / 1024.0);
+    }
+    if let Some(dir) = &a.labels_dir {
+        println!("wrote      {n} .label files in {}", dir.display());
+    }
+    if let Some(dir) = &a.png {
+        fidnet::fsutil::create_dir_all(dir)?;
+        let topic = opts.out_topic(fidnet::ros::topics::VISUALIZATION);
+        let mut i = 0usize;
+        let k = bag::for_each_cloud(&out, &topic, &mut |m, t, cloud| {
+            let rgb = bag::visualization_bev(cloud, 800, 100.0)
+                .map_err(|e| bag::bag_error(&out, m, t, e))?;
+            fidnet::viz::write_png_rgb(&dir.join(format!("{i:06}_bev.png")), 800, 800, &rgb)?;
+            i += 1;
+            Ok(())
+        })?;
+        println!(
+            "wrote      {k} bird's-eye pictures of {topic} in {}",
+            dir.display()
+        );
+    }
+    Ok(())
+}
+
+/// The process's peak resident memory (Linux: VmHWM in /proc/self/status).
+fn peak_rss_kib() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}

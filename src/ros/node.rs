@@ -1,0 +1,448 @@
+//! A ROS 2 node speaking rmw_zenoh's protocol (Jazzy and later) with the pure-Rust `zenoh` crate:
+//! no ROS installation. It subscribes to the input PointCloud2 topic, segments each cloud with one
+//! [`Pipeline`] (one model and, on the GPU, one context for the node's life) and publishes the
+//! segmentation, visualization and (optionally) filtered clouds, plus the processing time and the
+//! adapter as JSON in a `std_msgs/msg/String` on `~/debug/processing`.
+//!
+//! The wire format follows rmw_zenoh's design document: data key expressions
+//! `<domain>/<topic without the leading slash>/<DDS type name>/<RIHS01 type hash>`, CDR payloads,
+//! an attachment per sample (sequence number i64 LE, source timestamp i64 LE, LEB128 length 16,
+//! 16-byte GID), and liveliness tokens `@ros2_lv/<domain>/<zid>/<node id>/<entity id>/<kind>/…`
+//! announcing the node and each publisher and subscription to the ROS graph (`ros2 node list`,
+//! `ros2 topic list`). QoS: sensor data (keep last 5, best effort, volatile): a 5-deep ring
+//! buffer on the input (older clouds are dropped when the node is slower than the sensor) and
+//! congestion control "drop" on the outputs.
+//!
+//! The Zenoh session's endpoints are always explicit (`connect`, `listen`), and multicast
+//! scouting and gossip are off: the node only talks to the endpoints it is given (by default the
+//! rmw_zenoh router on `tcp/127.0.0.1:7447`).
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use zenoh::Wait;
+
+use super::pointcloud2::PointCloud2;
+use super::topics;
+use crate::error::{Error, Result};
+use crate::pipeline::Pipeline;
+
+/// The DDS-mangled type name rmw_zenoh puts in key expressions.
+pub const POINT_CLOUD2_DDS: &str = "sensor_msgs::msg::dds_::PointCloud2_";
+/// `std_msgs/msg/String` mangled.
+pub const STRING_DDS: &str = "std_msgs::msg::dds_::String_";
+/// rmw_zenoh's QoS string for sensor data: best effort (2), volatile (default), keep last 5.
+pub const SENSOR_QOS: &str = "2::,5:,:,:,,";
+/// Default QoS (reliable, volatile, keep last 10), for the diagnostics topic.
+pub const DEFAULT_QOS: &str = "::,10:,:,:,,";
+
+/// How the node is set up.
+#[derive(Clone, Debug)]
+pub struct NodeOptions {
+    /// Node name (its private namespace `~` is `/<name>`).
+    pub name: String,
+    /// ROS domain id (`ROS_DOMAIN_ID`).
+    pub domain_id: u32,
+    /// The input topic (default `~/input/pointcloud`).
+    pub input: Option<String>,
+    /// Learning classes removed on `~/output/pointcloud/filtered`; None: not published.
+    pub filter: Option<Vec<u32>>,
+    /// Zenoh endpoints to connect to (e.g. `tcp/127.0.0.1:7447`, the rmw_zenoh router).
+    pub connect: Vec<String>,
+    /// Zenoh endpoints to listen on (none by default).
+    pub listen: Vec<String>,
+    /// A Zenoh configuration file (JSON5) to start from; endpoints and scouting are still set.
+    pub zenoh_config: Option<PathBuf>,
+    /// Stop after this many clouds (None: run until the process is stopped).
+    pub max_clouds: Option<usize>,
+}
+
+impl NodeOptions {
+    /// Defaults: node `fidnet`, domain 0, the router on `tcp/127.0.0.1:7447`.
+    pub fn new() -> NodeOptions {
+        NodeOptions {
+            name: "fidnet".into(),
+            domain_id: 0,
+            input: None,
+            filter: None,
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            listen: vec![],
+            zenoh_config: None,
+            max_clouds: None,
+        }
+    }
+
+    /// The input topic, resolved.
+    pub fn input_topic(&self) -> String {
+        self.input
+            .clone()
+            .unwrap_or_else(|| topics::private(&self.name, topics::INPUT))
+    }
+}
+
+impl Default for NodeOptions {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// rmw_zenoh's data key expression of `topic` (absolute, e.g. `/fidnet/output/…`).
+pub fn data_key(domain: u32, topic: &str, dds_type: &str, hash: &str) -> String {
+    format!("{domain}/{}/{dds_type}/{hash}", topic.trim_matches('/'))
+}
+
+/// rmw_zenoh's name mangling in liveliness tokens: `/` becomes `%`.
+pub fn mangle(name: &str) -> String {
+    name.replace('/', "%")
+}
+
+/// A liveliness token of an entity (`MP` publisher, `MS` subscription) of node `nid`.
+#[allow(clippy::too_many_arguments)]
+pub fn entity_token(
+    domain: u32,
+    zid: &str,
+    nid: u32,
+    eid: u32,
+    kind: &str,
+    node: &str,
+    topic: &str,
+    dds_type: &str,
+    hash: &str,
+    qos: &str,
+) -> String {
+    format!(
+        "@ros2_lv/{domain}/{zid}/{nid}/{eid}/{kind}/%/%/{node}/{}/{dds_type}/{hash}/{qos}",
+        mangle(topic)
+    )
+}
+
+/// The node's own liveliness token.
+pub fn node_token(domain: u32, zid: &str, nid: u32, node: &str) -> String {
+    format!("@ros2_lv/{domain}/{zid}/{nid}/{nid}/NN/%/%/{node}")
+}
+
+/// The 33-byte attachment rmw_zenoh puts on every sample.
+pub fn attachment(sequence: i64, timestamp_ns: i64, gid: &[u8; 16]) -> Vec<u8> {
+    let mut a = Vec::with_capacity(33);
+    a.extend_from_slice(&sequence.to_le_bytes());
+    a.extend_from_slice(&timestamp_ns.to_le_bytes());
+    a.push(16);
+    a.extend_from_slice(gid);
+    a
+}
+
+/// A GID for an entity: the first 16 bytes of the SHA-256 of its liveliness token (rmw_zenoh uses
+/// a hash of the token too; only uniqueness matters to subscribers).
+pub fn gid_of(token: &str) -> [u8; 16] {
+    use sha2::Digest;
+    let d = sha2::Sha256::digest(token.as_bytes());
+    d[..16].try_into().expect("16 bytes")
+}
+
+/// Nanoseconds since the epoch.
+pub fn now_ns() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as i64)
+        .unwrap_or(0)
+}
+
+/// A `std_msgs/msg/String` in CDR.
+pub fn string_cdr(s: &str) -> Vec<u8> {
+    let mut w = super::cdr::Writer::new(s.len() + 8);
+    w.string(s);
+    w.finish()
+}
+
+/// Decodes a `std_msgs/msg/String`.
+pub fn string_from_cdr(b: &[u8]) -> std::result::Result<String, super::cdr::CdrError> {
+    let mut r = super::cdr::Reader::new(b)?;
+    Ok(r.string("data")?.to_owned())
+}
+
+fn zerr(what: &str, e: impl std::fmt::Display) -> Error {
+    Error::Ros(format!("{what}: {e}"))
+}
+
+/// A Zenoh configuration with explicit endpoints and no multicast scouting or gossip: the session
+/// only talks to `connect` and `listen`.
+pub fn zenoh_config(
+    connect: &[String],
+    listen: &[String],
+    base: Option<&std::path::Path>,
+) -> Result<zenoh::Config> {
+    let mut c = match base {
+        Some(p) => zenoh::Config::from_file(p).map_err(|e| zerr("zenoh config", e))?,
+        None => zenoh::Config::default(),
+    };
+    let json = |v: &[String]| {
+        format!(
+            "[{}]",
+            v.iter()
+                .map(|e| format!("\"{}\"", e.replace('"', "")))
+                .collect::<Vec<_>>()
+                .join(",")
+        )
+    };
+    let set = |c: &mut zenoh::Config, k: &str, v: &str| {
+        c.insert_json5(k, v)
+            .map_err(|e| zerr(&format!("zenoh config {k}"), e))
+    };
+    set(&mut c, "mode", "\"peer\"")?;
+    set(&mut c, "connect/endpoints", &json(connect))?;
+    set(&mut c, "listen/endpoints", &json(listen))?;
+    set(&mut c, "scouting/multicast/enabled", "false")?;
+    set(&mut c, "scouting/gossip/enabled", "false")?;
+    // Keep retrying the router instead of failing when it starts after the node.
+    set(&mut c, "connect/timeout_ms", "-1")?;
+    Ok(c)
+}
+
+/// Opens a Zenoh session (see [`zenoh_config`]).
+pub fn open_session(
+    connect: &[String],
+    listen: &[String],
+    base: Option<&std::path::Path>,
+) -> Result<zenoh::Session> {
+    zenoh::open(zenoh_config(connect, listen, base)?)
+        .wait()
+        .map_err(|e| zerr("opening the Zenoh session", e))
+}
+
+/// What one processed cloud reports.
+#[derive(Clone, Debug)]
+pub struct NodeScan {
+    /// Clouds processed so far (1-based).
+    pub count: usize,
+    /// Points.
+    pub points: usize,
+    /// Receive to last publish, milliseconds.
+    pub ms: f64,
+}
+
+/// A publisher with its rmw_zenoh bookkeeping.
+struct RosPublisher {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    gid: [u8; 16],
+    sequence: i64,
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+impl RosPublisher {
+    fn put(&mut self, data: Vec<u8>) -> Result<()> {
+        self.sequence += 1;
+        self.publisher
+            .put(data)
+            .attachment(attachment(self.sequence, now_ns(), &self.gid))
+            .wait()
+            .map_err(|e| zerr("publish", e))
+    }
+}
+
+/// The rmw_zenoh side of a node: its session, its liveliness, and entity ids.
+pub struct RosNode {
+    /// The Zenoh session.
+    pub session: zenoh::Session,
+    /// Node name.
+    pub name: String,
+    /// Domain.
+    pub domain: u32,
+    zid: String,
+    next_id: u32,
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+impl RosNode {
+    /// Opens the session and announces the node.
+    pub fn new(
+        name: &str,
+        domain: u32,
+        connect: &[String],
+        listen: &[String],
+        base: Option<&std::path::Path>,
+    ) -> Result<RosNode> {
+        let session = open_session(connect, listen, base)?;
+        let zid = session.zid().to_string();
+        let token = session
+            .liveliness()
+            .declare_token(node_token(domain, &zid, 0, name))
+            .wait()
+            .map_err(|e| zerr("liveliness", e))?;
+        Ok(RosNode {
+            session,
+            name: name.into(),
+            domain,
+            zid,
+            next_id: 1,
+            _token: token,
+        })
+    }
+
+    fn token(&mut self, kind: &str, topic: &str, dds: &str, hash: &str, qos: &str) -> String {
+        let eid = self.next_id;
+        self.next_id += 1;
+        entity_token(
+            self.domain,
+            &self.zid,
+            0,
+            eid,
+            kind,
+            &self.name,
+            topic,
+            dds,
+            hash,
+            qos,
+        )
+    }
+
+    fn publisher(&mut self, topic: &str, dds: &str, hash: &str, qos: &str) -> Result<RosPublisher> {
+        let token = self.token("MP", topic, dds, hash, qos);
+        let key = data_key(self.domain, topic, dds, hash);
+        let publisher = self
+            .session
+            .declare_publisher(key.clone())
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .wait()
+            .map_err(|e| zerr(&format!("publisher {key}"), e))?;
+        let t = self
+            .session
+            .liveliness()
+            .declare_token(token.clone())
+            .wait()
+            .map_err(|e| zerr("liveliness", e))?;
+        Ok(RosPublisher {
+            publisher,
+            gid: gid_of(&token),
+            sequence: 0,
+            _token: t,
+        })
+    }
+}
+
+/// Runs the node until `max_clouds` clouds were processed (forever when None). `on_scan` is called
+/// after each cloud; `on_ready` once every publisher and the subscription are declared.
+pub fn run(
+    pipe: &Pipeline,
+    opts: &NodeOptions,
+    on_ready: &mut dyn FnMut(&str),
+    on_scan: &mut dyn FnMut(&NodeScan),
+) -> Result<()> {
+    let hash = super::typehash::point_cloud2();
+    let string_hash = super::typehash::std_string();
+    let mut node = RosNode::new(
+        &opts.name,
+        opts.domain_id,
+        &opts.connect,
+        &opts.listen,
+        opts.zenoh_config.as_deref(),
+    )?;
+    let private = |rel| topics::private(&opts.name, rel);
+    let mut seg = node.publisher(
+        &private(topics::SEGMENTATION),
+        POINT_CLOUD2_DDS,
+        &hash,
+        SENSOR_QOS,
+    )?;
+    let mut vis = node.publisher(
+        &private(topics::VISUALIZATION),
+        POINT_CLOUD2_DDS,
+        &hash,
+        SENSOR_QOS,
+    )?;
+    let mut fil = match &opts.filter {
+        Some(_) => Some(node.publisher(
+            &private(topics::FILTERED),
+            POINT_CLOUD2_DDS,
+            &hash,
+            SENSOR_QOS,
+        )?),
+        None => None,
+    };
+    let mut diag = node.publisher(
+        &private(topics::DIAGNOSTICS),
+        STRING_DDS,
+        &string_hash,
+        DEFAULT_QOS,
+    )?;
+    let input = opts.input_topic();
+    let sub_token = node.token("MS", &input, POINT_CLOUD2_DDS, &hash, SENSOR_QOS);
+    let key = data_key(opts.domain_id, &input, POINT_CLOUD2_DDS, &hash);
+    let sub = node
+        .session
+        .declare_subscriber(key.clone())
+        .with(zenoh::handlers::RingChannel::new(5))
+        .wait()
+        .map_err(|e| zerr(&format!("subscriber {key}"), e))?;
+    let _sub_token = node
+        .session
+        .liveliness()
+        .declare_token(sub_token)
+        .wait()
+        .map_err(|e| zerr("liveliness", e))?;
+    on_ready(&key);
+    let adapter = match pipe.gpu_context() {
+        Some(ctx) => format!("GPU: {}", ctx.describe()),
+        None => "CPU reference".into(),
+    };
+    let mut count = 0usize;
+    while opts.max_clouds.is_none_or(|m| count < m) {
+        let sample = match sub.recv_timeout(Duration::from_millis(500)) {
+            Ok(Some(s)) => s,
+            Ok(None) => continue,
+            Err(e) => return Err(zerr("subscription closed", e)),
+        };
+        let t = Instant::now();
+        let bytes = sample.payload().to_bytes();
+        count += 1;
+        let source = PathBuf::from(format!("{input}#{count}"));
+        let decoded = PointCloud2::from_cdr(&bytes)
+            .map_err(|e| e.to_string())
+            .and_then(|c| c.to_scan(source.clone()).map(|s| (c, s)));
+        let (cloud, scan) = match decoded {
+            Ok(v) => v,
+            Err(e) => {
+                // A bad message is reported and skipped: the node keeps running.
+                eprintln!("warning: {input}: cloud {count} dropped: {e}");
+                diag.put(string_cdr(&format!(
+                    "{{\"cloud\": {count}, \"error\": {:?}}}",
+                    e
+                )))?;
+                continue;
+            }
+        };
+        let t_seg = Instant::now();
+        let s = match pipe.segment(&scan, false) {
+            Ok(s) => s,
+            Err(e) => {
+                eprintln!("warning: {input}: cloud {count}: {e}");
+                continue;
+            }
+        };
+        let seg_ms = t_seg.elapsed().as_secs_f64() * 1e3;
+        for (rel, data) in super::bag::output_messages(&cloud, &scan, &s, opts.filter.as_deref()) {
+            match rel {
+                topics::SEGMENTATION => seg.put(data)?,
+                topics::VISUALIZATION => vis.put(data)?,
+                _ => {
+                    if let Some(f) = fil.as_mut() {
+                        f.put(data)?
+                    }
+                }
+            }
+        }
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        diag.put(string_cdr(&format!(
+            "{{\"cloud\": {count}, \"stamp\": {}.{:09}, \"points\": {}, \"processing_ms\": {ms:.2}, \
+             \"network_ms\": {seg_ms:.2}, \"adapter\": {adapter:?}}}",
+            cloud.header.stamp.sec,
+            cloud.header.stamp.nanosec,
+            scan.points.len()
+        )))?;
+        on_scan(&NodeScan {
+            count,
+            points: scan.points.len(),
+            ms,
+        });
+    }
+    Ok(())
+}
