@@ -193,8 +193,6 @@ pub fn zenoh_config(
     set(&mut c, "listen/endpoints", &json(listen))?;
     set(&mut c, "scouting/multicast/enabled", "false")?;
     set(&mut c, "scouting/gossip/enabled", "false")?;
-    // Keep retrying the router instead of failing when it starts after the node.
-    set(&mut c, "connect/timeout_ms", "-1")?;
     Ok(c)
 }
 
