@@ -152,9 +152,18 @@ impl Pipeline {
             Backend::Gpu { seg, .. } => {
                 let t = Instant::now();
                 // The GPU kernels read raw intensities; give them the values the CPU projects.
-                let frame = seg.segment(&scan.with_usable_intensities())?;
+                let scan = scan.with_usable_intensities();
+                let frame = seg.segment(&scan)?;
                 let wall = ms(t);
-                crate::projection::ensure_usable(scan, frame.projection.stats.filled_pixels)?;
+                crate::projection::ensure_usable(&scan, frame.projection.stats.filled_pixels)?;
+                if frame.non_finite {
+                    let input = build_input(
+                        &frame.projection,
+                        &self.sensor,
+                        self.model.net.wants_normals(),
+                    );
+                    return Err(non_finite(&self.model, &input, &scan));
+                }
                 if let Some(st) = frame.stage_times {
                     for (name, t) in st {
                         times.push((format!("GPU {name}"), t));

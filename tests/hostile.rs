@@ -187,21 +187,52 @@ fn weights_that_overflow_are_errors_not_zero_labels() {
         &["fold.safetensors", "backend.layer2.0.conv1", "non-finite"],
     );
     assert!(err.contains("BatchNorm"), "{err}");
-    let mut t = demo_tensors();
-    // Each layer's folded weights stay finite (≈1e20); their product overflows in the activations.
-    for conv in [
-        "backend.layer3.0.conv1.weight",
-        "backend.layer3.0.conv2.weight",
-    ] {
-        set(&mut t, conv, |_, d| d.iter_mut().for_each(|v| *v *= 1e20));
-    }
-    let huge = write(&dir, "huge.safetensors", &t);
+    let huge = overflowing_weights(&dir);
     assert_refused(
         &[
             "segment",
             s(&common::sample_scan()),
             "--device",
             "cpu",
+            "--width",
+            "512",
+            "--weights",
+            s(&huge),
+            "--out",
+            s(&out),
+        ],
+        &["000000.bin", "non-finite", "layer3", "no labels written"],
+    );
+    assert!(!out.join("000000.label").exists());
+}
+
+/// Demo weights whose folded values are finite (≈1e20 in two consecutive layers of layer3) but whose
+/// product overflows f32 in the activations.
+fn overflowing_weights(dir: &Path) -> PathBuf {
+    let mut t = demo_tensors();
+    for conv in [
+        "backend.layer3.0.conv1.weight",
+        "backend.layer3.0.conv2.weight",
+    ] {
+        set(&mut t, conv, |_, d| d.iter_mut().for_each(|v| *v *= 1e20));
+    }
+    write(dir, "huge.safetensors", &t)
+}
+
+/// On the GPU the argmax flags non-finite logits: the same error as on the CPU, no labels written.
+fn non_finite_logits_on_the_gpu_are_an_error() {
+    let Some(_) = common::gpu() else { return };
+    let _lock = common::gpu_lock();
+    let dir = common::temp_dir("hostile-nonfinite-gpu");
+    let huge = overflowing_weights(&dir);
+    let out = dir.join("out");
+    let scan = common::sample_scan();
+    assert_refused(
+        &[
+            "segment",
+            s(&scan),
+            "--device",
+            "gpu",
             "--width",
             "512",
             "--weights",
@@ -493,5 +524,8 @@ test_main!(
         fifos_are_refused_without_blocking,
         a_batch_keeps_going_past_a_bad_scan,
     ],
-    gpu: [bad_intensities_on_the_gpu_match_the_cpu],
+    gpu: [
+        bad_intensities_on_the_gpu_match_the_cpu,
+        non_finite_logits_on_the_gpu_are_an_error,
+    ],
 );

@@ -163,9 +163,10 @@ impl Io {
             Some(b) => b.clone(),
             None => ctx.storage_buffer("fidnet input", input_bytes, wgpu::BufferUsages::empty()),
         };
+        // H×W labels, then the argmax's non-finite flag word.
         let labels = ctx.storage_buffer(
             "fidnet labels",
-            (hw * 4) as u64,
+            (hw * 4 + 4) as u64,
             wgpu::BufferUsages::empty(),
         );
         let labels_staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
@@ -563,6 +564,13 @@ impl GpuNetwork {
     }
 
     /// The u32 label image (H×W) this network writes.
+    /// Byte offset in [`GpuNetwork::labels_buffer`] of the word the argmax sets to 1 when a logit of
+    /// the frame is not finite (0 otherwise).
+    pub fn non_finite_flag_offset(&self) -> u64 {
+        (self.height * self.width * 4) as u64
+    }
+
+    /// The labels (H×W u32), followed by the non-finite flag word.
     pub fn labels_buffer(&self) -> &wgpu::Buffer {
         &self.io.labels
     }
@@ -610,6 +618,7 @@ impl GpuNetwork {
         encoder: &mut wgpu::CommandEncoder,
         stamps: Option<(&wgpu::QuerySet, u32)>,
     ) {
+        encoder.clear_buffer(&self.io.labels, self.non_finite_flag_offset(), Some(4));
         for (i, p) in self.passes.iter().enumerate() {
             let ts = stamps.map(|(qs, base)| wgpu::ComputePassTimestampWrites {
                 query_set: qs,

@@ -39,6 +39,8 @@ impl Default for SegmenterOptions {
 /// Labels and intermediate results of one frame read back by [`Segmenter::segment`].
 #[derive(Clone, Debug)]
 pub struct GpuFrame {
+    /// Whether a logit of the frame was NaN or infinite (its labels are then meaningless).
+    pub non_finite: bool,
     /// Learning class (0–19) per input point; 0 for points left out of the image.
     pub point_labels: Vec<u32>,
     /// Learning class per pixel (the network's argmax), H×W.
@@ -141,8 +143,9 @@ impl Segmenter {
         let post = post_kernels.prepare(ctx, &bufs, options.capacity as usize)?;
         let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("fidnet segmenter staging"),
-            // Point labels, pixels, ranges (per point); pixel labels, range and idx images.
-            size: 3 * (options.capacity as u64 + (h * w) as u64) * 4,
+            // Point labels, pixels, ranges (per point); pixel labels, range and idx images; the
+            // network's non-finite flag.
+            size: 3 * (options.capacity as u64 + (h * w) as u64) * 4 + 4,
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
@@ -315,6 +318,9 @@ impl Segmenter {
             }
             offset += bytes;
         }
+        let flag_at = self.net.non_finite_flag_offset();
+        enc.copy_buffer_to_buffer(self.net.labels_buffer(), flag_at, &self.staging, offset, 4);
+        offset += 4;
         if let Some(ts) = &self.timestamps {
             ts.resolve(&mut enc);
         }
@@ -346,6 +352,7 @@ impl Segmenter {
             None => None,
         };
         Ok(GpuFrame {
+            non_finite: all[all.len() - 1] != 0,
             point_labels: all[..n].to_vec(),
             pixel_labels: all[3 * n..3 * n + hw].to_vec(),
             stage_times,
