@@ -56,7 +56,8 @@ fn the_network_allocates_what_placement_planned() {
     let placed_tensors = placement.chunks.iter().filter(|c| !c.is_empty()).count();
     assert!(placement.arenas.len() * 2 < placed_tensors);
     let net = GpuNetwork::new(ctx, &model, h, w, &PlanOptions::default(), None).unwrap();
-    let io = (model.net.in_channels * h * w * 4 + 2 * h * w * 4) as u64;
+    // Input, and the labels with their non-finite flag word (and its read-back copy).
+    let io = (model.net.in_channels * h * w * 4 + 2 * (h * w * 4 + 4)) as u64;
     let weights: u64 = model.params.iter().map(|p| p.weight.len() as u64 * 4).sum();
     assert_eq!(net.memory_bytes(), placement.total_bytes() + weights + io);
 }
