@@ -154,15 +154,18 @@ def main():
     ap.add_argument("--fidnet", default=os.path.join(ROOT, "target/release/fidnet"))
     ap.add_argument("--gpu-frames", type=int, default=0,
                     help="also soak on the GPU (lavapipe) at 16x512 over this many of the frames")
+    ap.add_argument("--only-kills", action="store_true", help="run the kill trials alone")
     ap.add_argument("--json")
     args = ap.parse_args()
     tmp = tempfile.mkdtemp(prefix="fidnet-soak-")
     rng = random.Random(7)
     try:
-        scans = os.path.join(tmp, "scans")
-        sizes = make_frames(scans, args.frames, 1)
-        report = {"soak": [soak(args, scans, sizes, "cpu", 512, None, tmp)]}
-        if args.gpu_frames:
+        report = {"soak": []}
+        if not args.only_kills:
+            scans = os.path.join(tmp, "scans")
+            sizes = make_frames(scans, args.frames, 1)
+            report["soak"].append(soak(args, scans, sizes, "cpu", 512, None, tmp))
+        if args.gpu_frames and not args.only_kills:
             gpu_scans = os.path.join(tmp, "gpu-scans")
             gpu_sizes = make_frames(gpu_scans, args.gpu_frames, 3)
             report["soak"].append(soak(args, gpu_scans, gpu_sizes, "gpu", 512, 16, tmp))
