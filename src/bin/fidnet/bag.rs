@@ -172,7 +172,7 @@ pub fn cmd_bag(a: &BagArgs) -> Result<()> {
     {
         println!("           {:>2} {:<14} {k}", c, NAMES[c]);
     }
-    if let Some(kib) = peak_rss_kib() {
+    if let Some(kib) = fidnet::bench::peak_rss_bytes().map(|b| b / 1024) {
         println!("memory     peak resident {:.0} MiB", kib as f64 / 1024.0);
     }
     if let Some(dir) = &a.labels_dir {
@@ -195,11 +195,4 @@ pub fn cmd_bag(a: &BagArgs) -> Result<()> {
         );
     }
     Ok(())
-}
-
-/// The process's peak resident memory (Linux: VmHWM in /proc/self/status).
-fn peak_rss_kib() -> Option<u64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    line.split_whitespace().nth(1)?.parse().ok()
 }
