@@ -7,6 +7,7 @@
 //! A's rows stay in L1/L2 for one tile, the B panel in L2), so C is written once, already finished.
 //! An AVX-512 kernel (`std::arch`, chosen at run time) and a portable one share the driver.
 
+use super::memory::ZeroedBuf;
 use super::simd::{avx512, V16};
 
 /// Output channels per packed panel (two zmm registers).
@@ -26,7 +27,7 @@ pub struct PackedB {
     pub k: usize,
     /// Columns, a multiple of [`NR`].
     pub n: usize,
-    data: Vec<V16>,
+    data: ZeroedBuf,
 }
 
 impl PackedB {
@@ -34,7 +35,7 @@ impl PackedB {
     /// columns beyond `n` up to the next panel are zero.
     pub fn new(k: usize, n: usize, w: impl Fn(usize, usize) -> f32) -> PackedB {
         let np = pad_n(n);
-        let mut data = vec![V16::zero(); k * np / 16];
+        let mut data = ZeroedBuf::new(k * np / 16);
         let flat = super::simd::bytemuck_f32(&mut data);
         for j in 0..np / NR {
             for kk in 0..k {
@@ -55,7 +56,7 @@ impl PackedB {
         PackedB {
             k,
             n: np,
-            data: vec![V16::zero(); k * np / 16],
+            data: ZeroedBuf::new(k * np / 16),
         }
     }
 

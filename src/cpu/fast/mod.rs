@@ -14,6 +14,7 @@
 
 pub mod gemm;
 pub mod layers;
+pub mod memory;
 pub mod simd;
 pub mod tensor;
 pub mod winograd;

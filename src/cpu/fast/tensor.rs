@@ -1,7 +1,8 @@
 //! NHWC feature maps with channels padded to a multiple of 16 floats (one cache line, one zmm), and
 //! the pool that recycles their memory across layers and frames.
 
-use super::simd::{as_f32, bytemuck_f32, SendPtr, V16};
+use super::memory::ZeroedBuf;
+use super::simd::{as_f32, bytemuck_f32, SendPtr};
 use super::winograd::Nhwc;
 use crate::cpu::FeatureMap;
 use rayon::prelude::*;
@@ -18,7 +19,7 @@ pub struct Tensor {
     /// Floats per pixel (a multiple of 16).
     pub cs: usize,
     /// At least `h·w·cs` floats (a pooled buffer may be longer).
-    pub data: Vec<V16>,
+    pub data: ZeroedBuf,
 }
 
 impl Tensor {
@@ -66,7 +67,7 @@ impl Tensor {
 /// on first touch, ~10 ms per 64 MiB).
 #[derive(Debug, Default)]
 pub struct Pool {
-    free: std::sync::Mutex<Vec<Vec<V16>>>,
+    free: std::sync::Mutex<Vec<ZeroedBuf>>,
 }
 
 impl Pool {
@@ -83,7 +84,7 @@ impl Pool {
             .map(|(i, _)| i);
         let data = match best {
             Some(i) => free.swap_remove(i),
-            None => vec![V16::zero(); n],
+            None => ZeroedBuf::new(n),
         };
         Tensor {
             h,
