@@ -338,6 +338,23 @@ impl Kernel {
         }
     }
 
+    /// The runtime checks wgpu compiles into this kernel's module. Two kernels leave some out:
+    /// - `conv.wgsl` (unchecked variant) clamps every storage index into its bound range and every
+    ///   loop has a uniform finite trip count (see `super::conv::ConvPipelines::new`);
+    /// - `argmax.wgsl` keeps its bounds checks but not naga's loop-bounding counter: its loops run
+    ///   ⌈classes / 4⌉ and 4 times, and with that counter lavapipe (Mesa 22.3) kept ~145 KiB per
+    ///   dispatch that it never freed, the whole per-frame growth `benches/soak.py` measured.
+    pub fn runtime_checks(&self) -> wgpu::ShaderRuntimeChecks {
+        match self {
+            Kernel::Conv { checked: false, .. } => wgpu::ShaderRuntimeChecks::unchecked(),
+            Kernel::Argmax(_) => wgpu::ShaderRuntimeChecks {
+                force_loop_bounding: false,
+                ..wgpu::ShaderRuntimeChecks::checked()
+            },
+            _ => wgpu::ShaderRuntimeChecks::checked(),
+        }
+    }
+
     /// The pipeline label.
     fn label(&self) -> String {
         match self {
@@ -435,22 +452,14 @@ impl GpuContext {
             label: Some(&label),
             source: wgpu::ShaderSource::Wgsl(kernel.source().into()),
         };
-        let (module, layout) = match kernel {
-            Kernel::Conv { checked: false, .. } => (
-                // SAFETY: `conv.wgsl` clamps every storage index into its bound range and every loop
-                // has a uniform finite trip count (see `super::conv::ConvPipelines::new`).
-                unsafe {
-                    self.device
-                        .create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked())
-                },
-                Some(self.conv_layout()),
-            ),
-            Kernel::Conv { .. } => (
-                self.device.create_shader_module(desc),
-                Some(self.conv_layout()),
-            ),
-            _ => (self.device.create_shader_module(desc), None),
+        let checks = kernel.runtime_checks();
+        let module = if checks.bounds_checks && checks.force_loop_bounding {
+            self.device.create_shader_module(desc)
+        } else {
+            // SAFETY: `runtime_checks` leaves out only checks whose reasons are stated there.
+            unsafe { self.device.create_shader_module_trusted(desc, checks) }
         };
+        let layout = matches!(kernel, Kernel::Conv { .. }).then(|| self.conv_layout());
         let constants = kernel.constants();
         self.device
             .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
