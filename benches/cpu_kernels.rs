@@ -5,9 +5,11 @@
 //! - GEMM `[P × K] · [K × N]` with P = 7680 pixels: the fast executor's microkernel (AVX-512 and the
 //!   portable fallback, tiles of 120 rows, bias + LeakyReLU fused), `matrixmultiply::sgemm` and the
 //!   `gemm` crate on the whole matrix;
+//! - the same GEMMs in bf16 (f32 sums) with the AVX512-BF16 and AMX kernels, where the CPU has them;
 //! - whole 3×3 layers at 64×512: Winograd F(2×2), F(4×4), F(6×6) and im2col GEMM, effective GFLOP/s
 //!   counted with the direct convolution's FLOPs.
 
+use fidnet::cpu::fast::bf16::Bf16Kernel;
 use fidnet::cpu::fast::gemm::{gemm, Epilogue, PackedB, Seg};
 use fidnet::cpu::fast::layers::WinoKind;
 use fidnet::cpu::fast::{FastOptions, SingleLayer};
@@ -54,8 +56,8 @@ fn noise(n: usize) -> Vec<f32> {
 fn gemm_shapes(p: usize) {
     println!("GEMM [P × K]·[K × N], P = {p}, 1 thread, GFLOP/s (thread CPU time)");
     println!(
-        "{:<26} {:>10} {:>10} {:>14} {:>10}",
-        "K × N (layer)", "fast", "portable", "matrixmultiply", "gemm"
+        "{:<26} {:>10} {:>10} {:>14} {:>10} {:>12} {:>10}",
+        "K × N (layer)", "fast", "portable", "matrixmultiply", "gemm", "AVX512-BF16", "AMX-BF16"
     );
     for (k, n, what) in [
         (64, 128, "stem conv2"),
@@ -78,21 +80,32 @@ fn gemm_shapes(p: usize) {
             addend: None,
             leaky: Some(0.01),
         };
-        let mut ours = || {
+        let mut tiles = |packed: &PackedB| {
             for p0 in (0..p).step_by(120) {
                 let seg = Seg {
                     a: a[p0 * k..].as_ptr(),
                     lda: k,
-                    b: &packed,
+                    b: packed,
                 };
                 // SAFETY: rows p0..p0+120 of a and c exist (p is a multiple of 120).
                 unsafe { gemm(120, &[seg], c[p0 * packed.n..].as_mut_ptr(), packed.n, &epi) };
             }
         };
-        let fast = best(&mut ours);
+        let fast = best(|| tiles(&packed));
         fidnet::cpu::fast::simd::force_portable_kernels(true);
-        let portable = best(&mut ours);
+        let portable = best(|| tiles(&packed));
         fidnet::cpu::fast::simd::force_portable_kernels(false);
+        let bf16: Vec<String> = [Bf16Kernel::Avx512Bf16, Bf16Kernel::Amx]
+            .into_iter()
+            .map(|kernel| {
+                if !kernel.available() {
+                    return "-".to_string();
+                }
+                let mut b = packed.clone();
+                b.to_bf16(kernel);
+                format!("{:.1}", flops / best(|| tiles(&b)) / 1e6)
+            })
+            .collect();
         let mut c2 = vec![0.0f32; p * n];
         let mm = best(|| unsafe {
             matrixmultiply::sgemm(
@@ -137,20 +150,23 @@ fn gemm_shapes(p: usize) {
         });
         let g = |ms: f64| flops / ms / 1e6;
         println!(
-            "{:<26} {:>10.1} {:>10.1} {:>14.1} {:>10.1}",
+            "{:<26} {:>10.1} {:>10.1} {:>14.1} {:>10.1} {:>12} {:>10}",
             format!("{k} × {n} ({what})"),
             g(fast),
             g(portable),
             g(mm),
-            g(gc)
+            g(gc),
+            bf16[0],
+            bf16[1]
         );
     }
 }
 
-fn winograd_layers(h: usize, w: usize) {
+fn winograd_layers(h: usize, w: usize, bf16: Option<Bf16Kernel>) {
     let model = Model::random(&Topology::released(), 1).expect("model");
     println!(
-        "\n3×3 layers at {h}×{w}, 1 thread, effective GFLOP/s (direct FLOPs / thread CPU time)"
+        "\n3×3 layers at {h}×{w}, {}, 1 thread, effective GFLOP/s (direct FLOPs / thread CPU time)",
+        bf16.map_or("f32".to_string(), |k| format!("bf16 on {}", k.name()))
     );
     println!(
         "{:<28} {:>9} {:>9} {:>9} {:>9}",
@@ -190,6 +206,7 @@ fn winograd_layers(h: usize, w: usize) {
         ] {
             let opts = FastOptions {
                 winograd: wino,
+                bf16,
                 ..FastOptions::default()
             };
             let layer = SingleLayer::new(&model, i, opts).expect("layer");
@@ -257,6 +274,7 @@ fn winograd_tiles(h: usize, w: usize) {
                 let opts = FastOptions {
                     winograd: Some(WinoKind::F4),
                     wino_tiles: t,
+                    ..FastOptions::default()
                 };
                 let layer = SingleLayer::new(&model, i, opts).expect("layer");
                 format!(
@@ -274,13 +292,28 @@ fn winograd_tiles(h: usize, w: usize) {
 }
 
 fn main() {
-    if std::env::var_os("FIDNET_BENCH_ONLY_TILES").is_some() {
+    let only = |v: &str| std::env::var_os(v).is_some();
+    if only("FIDNET_BENCH_ONLY_GEMM")
+        || only("FIDNET_BENCH_ONLY_3X3")
+        || only("FIDNET_BENCH_ONLY_TILES")
+    {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(1)
             .use_current_thread()
             .build()
             .expect("pool");
-        return pool.install(|| winograd_tiles(64, 512));
+        return pool.install(|| {
+            if only("FIDNET_BENCH_ONLY_GEMM") {
+                gemm_shapes(7680);
+            }
+            if only("FIDNET_BENCH_ONLY_3X3") {
+                winograd_layers(64, 512, None);
+                winograd_layers(64, 512, Bf16Kernel::best());
+            }
+            if only("FIDNET_BENCH_ONLY_TILES") {
+                winograd_tiles(64, 512);
+            }
+        });
     }
     prepare();
     // One thread: the figures are per core, and the CPU-time clock is the calling thread's.
@@ -291,7 +324,12 @@ fn main() {
         .expect("pool");
     pool.install(|| {
         gemm_shapes(7680);
-        winograd_layers(64, 512);
+        winograd_layers(64, 512, None);
+        for kernel in [Bf16Kernel::Avx512Bf16, Bf16Kernel::Amx] {
+            if kernel.available() {
+                winograd_layers(64, 512, Some(kernel));
+            }
+        }
         winograd_tiles(64, 512);
     });
 }

@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use crate::cpu::fast::{FastCpuNetwork, LayerStat};
-use crate::cpu::{CpuExecutor, PreparedCpu};
+use crate::cpu::{CpuExecutor, CpuSetup, PreparedCpu};
 use crate::error::Result;
 use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
 use crate::gpu::GpuContext;
@@ -36,7 +36,7 @@ pub struct BenchReport {
     pub kind: String,
     /// Adapter name (or the CPU), driver and backend.
     pub device: String,
-    /// `f32` / `f16` (GPU activations) or `f32` (CPU).
+    /// `f32` / `f16` (GPU activations), or `f32` / `bf16 (… kernel, f32 sums)` (CPU).
     pub precision: String,
     /// Post-processing method.
     pub post: String,
@@ -170,10 +170,18 @@ pub fn bench_cpu(
     iters: usize,
     warmup: usize,
 ) -> Result<BenchReport> {
-    bench_cpu_with(model, sensor, scan, post, iters, warmup, CpuExecutor::Fast)
+    bench_cpu_with(
+        model,
+        sensor,
+        scan,
+        post,
+        iters,
+        warmup,
+        CpuSetup::default(),
+    )
 }
 
-/// Benchmarks a CPU executor the same way as the GPU (wall clock per stage), then, for the fast one,
+/// Benchmarks a CPU executor (in the precision of `setup`) the same way as the GPU (wall clock per stage), then, for the fast one,
 /// times every layer with 1 and 2 threads; reports the process's peak resident memory.
 pub fn bench_cpu_with(
     model: &Model,
@@ -182,10 +190,10 @@ pub fn bench_cpu_with(
     post: PostProcess,
     iters: usize,
     warmup: usize,
-    executor: CpuExecutor,
+    setup: CpuSetup,
 ) -> Result<BenchReport> {
     let t = Instant::now();
-    let cpu = PreparedCpu::new(executor, model)?;
+    let cpu = PreparedCpu::with_setup(setup, model)?;
     let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
     let mut samples = vec![];
     let mut walls = vec![];
@@ -214,7 +222,7 @@ pub fn bench_cpu_with(
         (PreparedCpu::Fast(f), Some(input)) => layer_profile(f, input, &[1, 2], iters.clamp(1, 3))?,
         _ => vec![],
     };
-    let name = match executor {
+    let name = match setup.executor {
         CpuExecutor::Fast => "CPU fast executor",
         CpuExecutor::Reference => "CPU reference",
     };
@@ -229,7 +237,7 @@ pub fn bench_cpu_with(
                 "portable"
             }
         ),
-        precision: "f32".into(),
+        precision: cpu.precision().describe(),
         post: post.to_string(),
         height: sensor.height as usize,
         width: sensor.width as usize,

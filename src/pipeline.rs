@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use crate::cpu::{CpuExecutor, CpuForward, FeatureMap, PreparedCpu};
+use crate::cpu::{CpuExecutor, CpuForward, CpuPrecision, CpuSetup, FeatureMap, PreparedCpu};
 use crate::error::Result;
 use crate::gpu::conv::Precision;
 use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
@@ -65,9 +65,23 @@ impl Pipeline {
         post: PostProcess,
         executor: CpuExecutor,
     ) -> Result<Pipeline> {
+        let setup = CpuSetup {
+            executor,
+            ..CpuSetup::default()
+        };
+        Self::cpu_setup(model, sensor, post, setup)
+    }
+
+    /// On the CPU with the executor and precision chosen (bf16 where the CPU lacks it is an error).
+    pub fn cpu_setup(
+        model: Model,
+        sensor: Sensor,
+        post: PostProcess,
+        setup: CpuSetup,
+    ) -> Result<Pipeline> {
         sensor.validate()?;
         post.validate()?;
-        let prepared = PreparedCpu::new(executor, &model)?;
+        let prepared = PreparedCpu::with_setup(setup, &model)?;
         Ok(Pipeline {
             model,
             sensor,
@@ -80,6 +94,14 @@ impl Pipeline {
     pub fn cpu_executor(&self) -> Option<CpuExecutor> {
         match &self.backend {
             Backend::Cpu(c) => Some(c.executor()),
+            Backend::Gpu { .. } => None,
+        }
+    }
+
+    /// The CPU precision, when on the CPU.
+    pub fn cpu_precision(&self) -> Option<CpuPrecision> {
+        match &self.backend {
+            Backend::Cpu(c) => Some(c.precision()),
             Backend::Gpu { .. } => None,
         }
     }

@@ -375,6 +375,47 @@ fn segment_refuses_bad_weights_and_settings() {
     );
 }
 
+/// `--precision` names what the device can do: f16 is GPU storage, bf16 the CPU's matrix units
+/// (asked for explicitly, never a fallback), and a CPU without them is an error.
+#[test]
+fn precision_must_suit_the_device() {
+    let scan = common::sample_scan();
+    let scan = scan.to_str().unwrap();
+    let out = common::temp_dir("cli-precision");
+    let out = out.to_str().unwrap();
+    let segment = |device: &'static str, precision: &'static str| {
+        let args = [
+            "segment",
+            scan,
+            "--device",
+            device,
+            "--precision",
+            precision,
+        ];
+        [&args[..], &["--weights", "demo", "--out", out, "--no-eval"]].concat()
+    };
+    assert_clean_failure(&segment("cpu", "f16"), "f16");
+    assert_clean_failure(&segment("gpu", "bf16"), "bf16");
+    assert_clean_failure(&segment("auto", "bf16"), "--device cpu");
+    let reference = [
+        &segment("cpu", "bf16")[..],
+        &["--cpu-executor", "reference"],
+    ]
+    .concat();
+    match fidnet::cpu::Bf16Kernel::best() {
+        Some(kernel) => {
+            assert_clean_failure(&reference, "reference");
+            let (code, stdout, err) = fidnet(&segment("cpu", "bf16"));
+            assert_eq!(code, 0, "{err}");
+            assert!(stdout.contains(kernel.name()), "{stdout}");
+        }
+        None => {
+            eprintln!("SKIPPED the bf16 run: this CPU has neither AMX-BF16 nor AVX512-BF16");
+            assert_clean_failure(&segment("cpu", "bf16"), "AVX512-BF16");
+        }
+    }
+}
+
 /// Runs the binary with `dir` as its working directory (no `data/` folder there).
 fn fidnet_in(dir: &std::path::Path, args: &[&str]) -> (i32, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_fidnet"))

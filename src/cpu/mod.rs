@@ -7,10 +7,11 @@ pub mod conv;
 pub mod fast;
 pub mod forward;
 
+pub use fast::bf16::Bf16Kernel;
 pub use fast::{FastCpuNetwork, FastOptions};
 pub use forward::{forward, CpuForward, FeatureMap};
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::model::Model;
 use crate::projection::InputTensor;
 
@@ -22,6 +23,47 @@ pub enum CpuExecutor {
     /// [`FastCpuNetwork`].
     #[default]
     Fast,
+}
+
+/// The arithmetic of the CPU executor's GEMMs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum CpuPrecision {
+    /// f32 throughout.
+    #[default]
+    F32,
+    /// bf16 inputs and weights with f32 sums, on this kernel (fast executor only; never chosen
+    /// unless asked for).
+    Bf16(Bf16Kernel),
+}
+
+impl CpuPrecision {
+    /// bf16 on the fastest kernel this CPU has, or the error naming what is missing.
+    pub fn bf16() -> Result<CpuPrecision> {
+        Bf16Kernel::best()
+            .map(CpuPrecision::Bf16)
+            .ok_or_else(|| Error::MissingFeature {
+                adapter: "this CPU".into(),
+                feature: "AMX-BF16 or AVX512-BF16".into(),
+                needed_for: "the bf16 CPU precision".into(),
+            })
+    }
+
+    /// `f32`, `bf16 (AMX-BF16)` …, for reports.
+    pub fn describe(self) -> String {
+        match self {
+            CpuPrecision::F32 => "f32".into(),
+            CpuPrecision::Bf16(k) => format!("bf16 ({} kernel, f32 sums)", k.name()),
+        }
+    }
+}
+
+/// How the network runs on the CPU: the executor and its arithmetic.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct CpuSetup {
+    /// The executor.
+    pub executor: CpuExecutor,
+    /// Its arithmetic (bf16 needs the fast executor).
+    pub precision: CpuPrecision,
 }
 
 /// Runs `model` on `input` with `executor` (for one frame; to run many, prepare a
@@ -44,12 +86,50 @@ pub enum PreparedCpu {
 }
 
 impl PreparedCpu {
-    /// Prepares `executor` for `model`.
+    /// Prepares `executor` for `model` in f32.
     pub fn new(executor: CpuExecutor, model: &Model) -> Result<PreparedCpu> {
-        Ok(match executor {
+        Self::with_setup(
+            CpuSetup {
+                executor,
+                ..CpuSetup::default()
+            },
+            model,
+        )
+    }
+
+    /// Prepares the executor and precision of `setup` for `model`; bf16 on the reference, or on
+    /// a CPU without the kernel, is an error.
+    pub fn with_setup(setup: CpuSetup, model: &Model) -> Result<PreparedCpu> {
+        let bf16 = match setup.precision {
+            CpuPrecision::F32 => None,
+            CpuPrecision::Bf16(k) => Some(k),
+        };
+        Ok(match setup.executor {
+            CpuExecutor::Reference if bf16.is_some() => {
+                return Err(Error::InvalidSetting(
+                    "bf16 runs on the fast CPU executor only; the reference stays f32".into(),
+                ))
+            }
             CpuExecutor::Reference => PreparedCpu::Reference,
-            CpuExecutor::Fast => PreparedCpu::Fast(Box::new(FastCpuNetwork::new(model)?)),
+            CpuExecutor::Fast => {
+                let options = FastOptions {
+                    bf16,
+                    ..FastOptions::default()
+                };
+                PreparedCpu::Fast(Box::new(FastCpuNetwork::with_options(model, options)?))
+            }
         })
+    }
+
+    /// The arithmetic it runs.
+    pub fn precision(&self) -> CpuPrecision {
+        match self {
+            PreparedCpu::Fast(f) => f
+                .options()
+                .bf16
+                .map_or(CpuPrecision::F32, CpuPrecision::Bf16),
+            PreparedCpu::Reference => CpuPrecision::F32,
+        }
     }
 
     /// Which executor this is.

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
-use fidnet::error::Result;
+use fidnet::error::{Error, Result};
 use fidnet::postprocess::{KnnParams, PostProcess};
 use fidnet::scan::{read_scan, Scan, ScanFormat};
 use fidnet::sensor::{ProjectionChoice, Sensor};
@@ -52,14 +52,44 @@ pub struct InfoArgs {
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
 pub enum PrecisionArg {
     F32,
+    /// GPU only: f16 activation storage.
     F16,
+    /// CPU only (fast executor): bf16 inputs and weights, f32 sums, on AMX-BF16 or AVX512-BF16.
+    Bf16,
 }
 
 impl PrecisionArg {
-    pub fn get(self) -> fidnet::gpu::conv::Precision {
+    /// The GPU precision; bf16 is an error there.
+    pub fn gpu(self) -> Result<fidnet::gpu::conv::Precision> {
         match self {
-            PrecisionArg::F32 => fidnet::gpu::conv::Precision::F32,
-            PrecisionArg::F16 => fidnet::gpu::conv::Precision::F16,
+            PrecisionArg::F32 => Ok(fidnet::gpu::conv::Precision::F32),
+            PrecisionArg::F16 => Ok(fidnet::gpu::conv::Precision::F16),
+            PrecisionArg::Bf16 => Err(Error::InvalidSetting(
+                "--precision bf16 runs on the CPU only (--device cpu, or bench --cpu)".into(),
+            )),
+        }
+    }
+
+    /// The CPU precision: bf16 on the CPU's best bf16 kernel (an error where it has none); f16 is
+    /// an error there.
+    pub fn cpu(self) -> Result<fidnet::cpu::CpuPrecision> {
+        match self {
+            PrecisionArg::F32 => Ok(fidnet::cpu::CpuPrecision::F32),
+            PrecisionArg::F16 => Err(Error::InvalidSetting(
+                "--precision f16 is GPU activation storage; on the CPU use f32 or bf16".into(),
+            )),
+            PrecisionArg::Bf16 => fidnet::cpu::CpuPrecision::bf16(),
+        }
+    }
+
+    /// With `--device auto`: bf16 is refused (it would run or fail depending on whether a GPU is
+    /// found); f16 keeps its meaning on a GPU and is moot on the CPU fallback, as before.
+    pub fn check_auto(self) -> Result<()> {
+        match self {
+            PrecisionArg::Bf16 => Err(Error::InvalidSetting(
+                "--precision bf16 runs on the CPU only: add --device cpu".into(),
+            )),
+            _ => Ok(()),
         }
     }
 }
@@ -123,7 +153,8 @@ pub struct SegmentArgs {
     /// is used only when asked for with `gpu`).
     #[arg(long, value_enum, default_value_t = AutoDeviceArg::Auto)]
     pub device: AutoDeviceArg,
-    /// Activation storage precision on the GPU.
+    /// f32; f16 activation storage on the GPU; bf16 GEMMs on the CPU (with --device cpu, where the
+    /// CPU has AMX-BF16 or AVX512-BF16).
     #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
     pub precision: PrecisionArg,
     /// From pixel labels to point labels.
@@ -179,7 +210,8 @@ pub struct BenchArgs {
     /// Weights: a safetensors file, `demo` (the embedded demo model) or `random` (the released shapes, seeded).
     #[arg(long, default_value = "random")]
     pub weights: String,
-    /// Activation storage precision on the GPU.
+    /// f32; f16 activation storage on the GPU; bf16 GEMMs with --cpu (where the CPU has
+    /// AMX-BF16 or AVX512-BF16).
     #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
     pub precision: PrecisionArg,
     /// From pixel labels to point labels (KNN with its default parameters).

@@ -79,15 +79,27 @@ pub fn open_pipeline(
     let model = fidnet::model::Model::load_spec(weights, seed)?;
     let cap = fidnet::limits::MAX_SCAN_POINTS.min(400_000) as u32;
     let gpu = |ctx: &fidnet::gpu::GpuContext, model, sensor| {
-        Pipeline::gpu(ctx, model, sensor, post, precision.get(), cap)
+        Pipeline::gpu(ctx, model, sensor, post, precision.gpu()?, cap)
     };
     match device {
-        AutoDeviceArg::Cpu => Pipeline::cpu(model, sensor, post),
-        AutoDeviceArg::Gpu => gpu(&fidnet::gpu::GpuContext::new(adapter)?, model, sensor),
-        AutoDeviceArg::Auto => match fidnet::gpu::GpuContext::new(adapter) {
-            Ok(ctx) if !ctx.is_cpu_adapter() => gpu(&ctx, model, sensor),
-            _ => Pipeline::cpu(model, sensor, post),
-        },
+        AutoDeviceArg::Cpu => {
+            let setup = fidnet::cpu::CpuSetup {
+                precision: precision.cpu()?,
+                ..Default::default()
+            };
+            Pipeline::cpu_setup(model, sensor, post, setup)
+        }
+        AutoDeviceArg::Gpu => {
+            precision.gpu()?;
+            gpu(&fidnet::gpu::GpuContext::new(adapter)?, model, sensor)
+        }
+        AutoDeviceArg::Auto => {
+            precision.check_auto()?;
+            match fidnet::gpu::GpuContext::new(adapter) {
+                Ok(ctx) if !ctx.is_cpu_adapter() => gpu(&ctx, model, sensor),
+                _ => Pipeline::cpu(model, sensor, post),
+            }
+        }
     }
 }
 

@@ -105,12 +105,16 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
     let scan = a.sensor.read(&scan_path)?;
     let model = fidnet::model::Model::load_spec(&a.weights, 0)?;
     let report = if a.cpu {
-        let ex = a.cpu_executor.get();
-        fidnet::bench::bench_cpu_with(&model, &sensor, &scan, post, a.iters, a.warmup, ex)?
+        let setup = fidnet::cpu::CpuSetup {
+            executor: a.cpu_executor.get(),
+            precision: a.precision.cpu()?,
+        };
+        fidnet::bench::bench_cpu_with(&model, &sensor, &scan, post, a.iters, a.warmup, setup)?
     } else {
+        let precision = a.precision.gpu()?;
         let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
         let opts = fidnet::gpu::segmenter::SegmenterOptions {
-            precision: a.precision.get(),
+            precision,
             post,
             capacity: scan.points.len().max(1) as u32,
         };

@@ -98,12 +98,13 @@ fn print_header(pipe: &Pipeline, a: &SegmentArgs) {
     match pipe.gpu_context() {
         Some(ctx) => println!("device     GPU: {}", ctx.describe()),
         None => println!(
-            "device     CPU ({} executor, {} threads)",
+            "device     CPU ({} executor, {} threads, {})",
             match pipe.cpu_executor() {
                 Some(fidnet::cpu::CpuExecutor::Reference) => "reference",
                 _ => "fast",
             },
-            rayon::current_num_threads()
+            rayon::current_num_threads(),
+            pipe.cpu_precision().unwrap_or_default().describe()
         ),
     }
     println!(
@@ -123,19 +124,28 @@ fn open_pipeline(
     capacity: u32,
 ) -> Result<Pipeline> {
     let gpu = |ctx: &fidnet::gpu::GpuContext, model, sensor| {
-        Pipeline::gpu(ctx, model, sensor, post, a.precision.get(), capacity)
+        Pipeline::gpu(ctx, model, sensor, post, a.precision.gpu()?, capacity)
     };
     match a.device {
-        AutoDeviceArg::Cpu => Pipeline::cpu_with(model, sensor, post, a.cpu_executor.get()),
-        AutoDeviceArg::Gpu => gpu(
-            &fidnet::gpu::GpuContext::new(a.adapter.as_deref())?,
-            model,
-            sensor,
-        ),
-        AutoDeviceArg::Auto => match fidnet::gpu::GpuContext::new(a.adapter.as_deref()) {
-            Ok(ctx) if !ctx.is_cpu_adapter() => gpu(&ctx, model, sensor),
-            _ => Pipeline::cpu_with(model, sensor, post, a.cpu_executor.get()),
-        },
+        AutoDeviceArg::Cpu => {
+            let setup = fidnet::cpu::CpuSetup {
+                executor: a.cpu_executor.get(),
+                precision: a.precision.cpu()?,
+            };
+            Pipeline::cpu_setup(model, sensor, post, setup)
+        }
+        AutoDeviceArg::Gpu => {
+            a.precision.gpu()?;
+            let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
+            gpu(&ctx, model, sensor)
+        }
+        AutoDeviceArg::Auto => {
+            a.precision.check_auto()?;
+            match fidnet::gpu::GpuContext::new(a.adapter.as_deref()) {
+                Ok(ctx) if !ctx.is_cpu_adapter() => gpu(&ctx, model, sensor),
+                _ => Pipeline::cpu_with(model, sensor, post, a.cpu_executor.get()),
+            }
+        }
     }
 }
 

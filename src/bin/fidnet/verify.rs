@@ -11,12 +11,14 @@ use crate::{scan_or_sample, warn_bad_intensities, warn_not_projected};
 /// Documented tolerances of `fidnet verify`: a stage passes when max |gpu − cpu| ≤ tol · (1 + max |cpu|).
 fn verify_tolerance(p: PrecisionArg) -> f32 {
     match p {
-        PrecisionArg::F32 => 1e-4,
+        // bf16 is refused before (verify compares the GPU with the reference).
+        PrecisionArg::F32 | PrecisionArg::Bf16 => 1e-4,
         PrecisionArg::F16 => 5e-2,
     }
 }
 
 pub fn cmd_verify(a: &VerifyArgs) -> Result<()> {
+    a.precision.gpu()?;
     let sensor = a.sensor.sensor()?;
     let scan_path = scan_or_sample(&a.scan)?;
     let scan = a.sensor.read(&scan_path)?;
@@ -72,7 +74,7 @@ pub fn cmd_verify(a: &VerifyArgs) -> Result<()> {
     let gpu_in = projector.run(&scan)?;
     row("input", &gpu_in.input.data, &input.data, 1e-4);
     let opts = fidnet::gpu::network::PlanOptions {
-        precision: a.precision.get(),
+        precision: a.precision.gpu()?,
         keep_stages: true,
         ..Default::default()
     };

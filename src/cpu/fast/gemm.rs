@@ -7,6 +7,7 @@
 //! A's rows stay in L1/L2 for one tile, the B panel in L2), so C is written once, already finished.
 //! An AVX-512 kernel (`std::arch`, chosen at run time) and a portable one share the driver.
 
+use super::bf16::{Bf16Kernel, Bf16Panels};
 use super::simd::{avx512, V16};
 
 /// Output channels per packed panel (two zmm registers).
@@ -27,6 +28,8 @@ pub struct PackedB {
     /// Columns, a multiple of [`NR`].
     pub n: usize,
     data: Vec<V16>,
+    /// The same weights in bf16 pairs, once [`Self::to_bf16`] has replaced the f32 panels.
+    bf16: Option<Bf16Panels>,
 }
 
 impl PackedB {
@@ -46,7 +49,12 @@ impl PackedB {
                 }
             }
         }
-        PackedB { k, n: np, data }
+        PackedB {
+            k,
+            n: np,
+            data,
+            bf16: None,
+        }
     }
 
     /// Zeros of `k` rows and `n` columns (padded to whole panels), to be filled with [`Self::at`].
@@ -56,7 +64,21 @@ impl PackedB {
             k,
             n: np,
             data: vec![V16::zero(); k * np / 16],
+            bf16: None,
         }
+    }
+
+    /// Replaces the f32 panels by bf16 ones for `kernel` (after which [`gemm`] runs in bf16).
+    pub fn to_bf16(&mut self, kernel: Bf16Kernel) {
+        let f32s = super::simd::as_f32(&self.data);
+        let panels = Bf16Panels::new(kernel, self.k, self.n, |k, col| f32s[self.at(k, col)]);
+        self.bf16 = Some(panels);
+        self.data = vec![];
+    }
+
+    /// The bf16 panels, when the weights are bf16.
+    pub fn bf16(&self) -> Option<&Bf16Panels> {
+        self.bf16.as_ref()
     }
 
     /// Offset of element (row `k`, column `col`) from [`Self::base`].
@@ -79,7 +101,7 @@ impl PackedB {
 
     /// Bytes held.
     pub fn bytes(&self) -> usize {
-        self.data.len() * 64
+        self.data.len() * 64 + self.bf16.as_ref().map_or(0, |b| b.bytes())
     }
 }
 
@@ -127,6 +149,9 @@ impl Epilogue {
 pub unsafe fn gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilogue) {
     let n = segs[0].b.n;
     debug_assert!(segs.iter().all(|s| s.b.n == n));
+    if segs[0].b.bf16.is_some() {
+        return super::bf16::gemm(m, segs, c, ldc, epi);
+    }
     let fast = avx512();
     for j in 0..n / NR {
         let mut r0 = 0;
@@ -176,10 +201,10 @@ struct Call {
 }
 
 /// The epilogue with the block's place in the whole matrix (row r0 of the addend, column col).
-struct Placed<'a> {
-    e: &'a Epilogue,
-    r0: usize,
-    col: usize,
+pub(super) struct Placed<'a> {
+    pub e: &'a Epilogue,
+    pub r0: usize,
+    pub col: usize,
 }
 
 macro_rules! by_rows {
@@ -245,13 +270,27 @@ unsafe fn kernel_avx512<const R: usize>(call: &Call, epi: Option<&Placed>) {
 /// Applies the epilogue to an `rows × NR` block of C (just written, in L1).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn epilogue_avx512(rows: usize, c: *mut f32, ldc: usize, p: &Placed) {
+pub(super) unsafe fn epilogue_avx512(rows: usize, c: *mut f32, ldc: usize, p: &Placed) {
+    epilogue_from_avx512(rows, c, ldc, c, ldc, p)
+}
+
+/// Stores `epilogue(src)` for an `rows × NR` block to C (`src` rows `lds` floats apart; it may be
+/// C itself).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+pub(super) unsafe fn epilogue_from_avx512(
+    rows: usize,
+    src: *const f32,
+    lds: usize,
+    c: *mut f32,
+    ldc: usize,
+    p: &Placed,
+) {
     use std::arch::x86_64::*;
     for r in 0..rows {
         for h in 0..2 {
             let col = p.col + 16 * h;
-            let at = c.add(r * ldc + 16 * h);
-            let mut v = _mm512_loadu_ps(at);
+            let mut v = _mm512_loadu_ps(src.add(r * lds + 16 * h));
             if let Some(bias) = p.e.bias {
                 v = _mm512_add_ps(v, _mm512_loadu_ps(bias.add(col)));
             }
@@ -261,7 +300,7 @@ unsafe fn epilogue_avx512(rows: usize, c: *mut f32, ldc: usize, p: &Placed) {
             if let Some(slope) = p.e.leaky {
                 v = _mm512_max_ps(v, _mm512_mul_ps(v, _mm512_set1_ps(slope)));
             }
-            _mm512_storeu_ps(at, v);
+            _mm512_storeu_ps(c.add(r * ldc + 16 * h), v);
         }
     }
 }

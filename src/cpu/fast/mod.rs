@@ -12,6 +12,7 @@
 //! The reference ([`crate::cpu::forward`]) stays the plain direct convolution everything is compared
 //! against.
 
+pub mod bf16;
 pub mod gemm;
 pub mod layers;
 pub mod simd;
@@ -27,6 +28,7 @@ use crate::cpu::{CpuForward, FeatureMap};
 use crate::error::{Error, Result};
 use crate::model::{Activation, Model, Network, TensorId, INPUT};
 use crate::projection::InputTensor;
+use bf16::Bf16Kernel;
 use layers::{cs_of, pack_1x1, padded_bias, Chain, Link, Strided, Wino, WinoKind};
 use tensor::{from_planar, Pool, Tensor};
 
@@ -37,6 +39,9 @@ pub struct FastOptions {
     pub winograd: Option<WinoKind>,
     /// Winograd tiles per task.
     pub wino_tiles: usize,
+    /// Run every GEMM in bf16 (f32 sums) with this kernel; `None` keeps f32. Preparing fails when
+    /// the CPU lacks the kernel.
+    pub bf16: Option<Bf16Kernel>,
 }
 
 impl Default for FastOptions {
@@ -44,6 +49,7 @@ impl Default for FastOptions {
         FastOptions {
             winograd: Some(WinoKind::F4),
             wino_tiles: 48,
+            bf16: None,
         }
     }
 }
@@ -103,6 +109,9 @@ impl FastCpuNetwork {
 
     /// Prepares `model`: plans the steps and packs every weight.
     pub fn with_options(model: &Model, options: FastOptions) -> Result<FastCpuNetwork> {
+        if let Some(k) = options.bf16 {
+            require(k)?;
+        }
         let net = &model.net;
         let cs = tensor_cs(net);
         let scale = scales(net);
@@ -147,7 +156,7 @@ impl FastCpuNetwork {
                 _ => groups.push(vec![i]),
             }
         }
-        let steps: Vec<Step> = groups
+        let mut steps: Vec<Step> = groups
             .par_iter()
             .map(|g| {
                 let c = &net.convs[g[0]];
@@ -162,6 +171,9 @@ impl FastCpuNetwork {
                 }
             })
             .collect();
+        if let Some(k) = options.bf16 {
+            steps.par_iter_mut().for_each(|s| to_bf16(s, k));
+        }
         Ok(FastCpuNetwork {
             net: net.clone(),
             steps,
@@ -424,6 +436,39 @@ impl FastCpuNetwork {
     }
 }
 
+/// The error for a bf16 kernel this CPU cannot run.
+fn require(k: Bf16Kernel) -> Result<()> {
+    if k.available() {
+        return Ok(());
+    }
+    Err(Error::MissingFeature {
+        adapter: "this CPU".into(),
+        feature: k.name().into(),
+        needed_for: "the bf16 CPU precision".into(),
+    })
+}
+
+/// Converts the weights of a step to bf16 panels for `k`, except those applied to the network's
+/// input: its raw ranges and coordinates lose the most to bf16's 8 bits, and the first layer is a
+/// negligible share of the work.
+fn to_bf16(step: &mut Step, k: Bf16Kernel) {
+    let packed: Vec<&mut gemm::PackedB> = match step {
+        Step::Chain(c) => c
+            .links
+            .iter_mut()
+            .flat_map(|l| l.sources.iter_mut().chain(l.coarse.iter_mut()))
+            .filter(|(t, _)| *t != INPUT)
+            .map(|(_, b)| b)
+            .collect(),
+        Step::Strided(s) if s.src != INPUT => vec![&mut s.w],
+        Step::Wino(w) if w.src != INPUT => w.u.iter_mut().collect(),
+        Step::Strided(_) | Step::Wino(_) => vec![],
+    };
+    for b in packed {
+        b.to_bf16(k);
+    }
+}
+
 /// Floats per pixel of every tensor: conv outputs padded to whole GEMM panels, the input to 16.
 fn tensor_cs(net: &Network) -> Vec<usize> {
     let mut cs: Vec<usize> = net.tensors.iter().map(|t| cs_of(t.channels)).collect();
@@ -446,13 +491,17 @@ impl SingleLayer {
         let net = &model.net;
         let cs = tensor_cs(net);
         let c = &net.convs[i];
-        let step = if c.kernel == 1 && c.stride == 1 {
+        let mut step = if c.kernel == 1 && c.stride == 1 {
             Step::Chain(Chain {
                 links: vec![FastCpuNetwork::link(model, i, &cs, &scales(net))],
             })
         } else {
             FastCpuNetwork::spatial(model, i, &cs, options)
         };
+        if let Some(k) = options.bf16 {
+            require(k)?;
+            to_bf16(&mut step, k);
+        }
         let shell = FastCpuNetwork {
             net: net.clone(),
             steps: vec![],
