@@ -244,10 +244,13 @@ fn prepare() {
 }
 
 /// F(4×4) with different tile runs per task (the working set `36·tiles·(cs_in + cs_out)` floats).
-fn winograd_tiles(h: usize, w: usize) {
+fn winograd_tiles(h: usize, w: usize, bf16: Option<Bf16Kernel>) {
     let model = Model::random(&Topology::released(), 1).expect("model");
-    println!("\nF(4×4) tiles per task at {h}×{w}, 1 thread, effective GFLOP/s");
-    let sizes = [12, 24, 48, 96];
+    println!(
+        "\nF(4×4) tiles per task at {h}×{w}, {}, 1 thread, effective GFLOP/s",
+        bf16.map_or("f32".to_string(), |k| format!("bf16 on {}", k.name()))
+    );
+    let sizes = [12, 24, 32, 48, 64, 96];
     println!(
         "{:<28} {}",
         "layer",
@@ -274,7 +277,7 @@ fn winograd_tiles(h: usize, w: usize) {
                 let opts = FastOptions {
                     winograd: Some(WinoKind::F4),
                     wino_tiles: t,
-                    ..FastOptions::default()
+                    bf16,
                 };
                 let layer = SingleLayer::new(&model, i, opts).expect("layer");
                 format!(
@@ -311,7 +314,8 @@ fn main() {
                 winograd_layers(64, 512, Bf16Kernel::best());
             }
             if only("FIDNET_BENCH_ONLY_TILES") {
-                winograd_tiles(64, 512);
+                winograd_tiles(64, 512, None);
+                winograd_tiles(64, 512, Bf16Kernel::best());
             }
         });
     }
@@ -330,6 +334,7 @@ fn main() {
                 winograd_layers(64, 512, Some(kernel));
             }
         }
-        winograd_tiles(64, 512);
+        winograd_tiles(64, 512, None);
+        winograd_tiles(64, 512, Bf16Kernel::best());
     });
 }

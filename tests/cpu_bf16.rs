@@ -46,57 +46,31 @@ fn noise(n: usize, seed: u64) -> Vec<f32> {
 }
 
 /// One GEMM case: `m` rows, K segments of the given lengths, `n` columns, A rows `pad` floats
-/// longer than K (a row stride other than K).
+/// longer than K (a row stride other than K), with or without the epilogue (bias, addend, LeakyReLU).
 struct Case {
     m: usize,
     ks: &'static [usize],
     n: usize,
     pad: usize,
+    epi: bool,
 }
 
+const fn case(m: usize, ks: &'static [usize], n: usize, pad: usize, epi: bool) -> Case {
+    Case { m, ks, n, pad, epi }
+}
+
+/// Row counts around the AMX 16/32-row blocks and the 12-row AVX512-BF16 blocks, K not a
+/// multiple of the 32-deep tile step, N not a multiple of the 32-column panel, several segments.
 const CASES: &[Case] = &[
-    Case {
-        m: 1,
-        ks: &[16],
-        n: 20,
-        pad: 0,
-    },
-    Case {
-        m: 5,
-        ks: &[48],
-        n: 32,
-        pad: 16,
-    },
-    Case {
-        m: 13,
-        ks: &[64],
-        n: 70,
-        pad: 0,
-    },
-    Case {
-        m: 17,
-        ks: &[80],
-        n: 32,
-        pad: 32,
-    },
-    Case {
-        m: 33,
-        ks: &[32, 48],
-        n: 64,
-        pad: 0,
-    },
-    Case {
-        m: 48,
-        ks: &[128],
-        n: 128,
-        pad: 0,
-    },
-    Case {
-        m: 120,
-        ks: &[512, 16, 96],
-        n: 96,
-        pad: 16,
-    },
+    case(1, &[16], 20, 0, true),
+    case(5, &[48], 32, 16, true),
+    case(13, &[64], 70, 0, true),
+    case(17, &[80], 32, 32, true),
+    case(33, &[32, 48], 64, 0, true),
+    case(48, &[128], 128, 0, true),
+    case(120, &[512, 16, 96], 96, 16, true),
+    case(64, &[128], 64, 0, false),
+    case(48, &[96], 32, 0, false),
 ];
 
 /// Runs one case on `kernel` and checks each element against the bound; returns the largest
@@ -120,8 +94,9 @@ fn gemm_case(kernel: Bf16Kernel, c: &Case, seed: u64) -> f64 {
             })
             .collect();
     let np = packed[0].n;
-    let bias: Vec<f32> = noise(np, seed + 7);
-    let addend: Vec<f32> = noise(c.m * np, seed + 8);
+    let keep = if c.epi { 1.0 } else { 0.0 };
+    let bias: Vec<f32> = noise(np, seed + 7).iter().map(|v| v * keep).collect();
+    let addend: Vec<f32> = noise(c.m * np, seed + 8).iter().map(|v| v * keep).collect();
     let mut out = vec![f32::NAN; c.m * np];
     let segs: Vec<Seg> = packed
         .iter()
@@ -132,10 +107,13 @@ fn gemm_case(kernel: Bf16Kernel, c: &Case, seed: u64) -> f64 {
             b,
         })
         .collect();
-    let epi = Epilogue {
-        bias: Some(bias.as_ptr()),
-        addend: Some((addend.as_ptr(), np)),
-        leaky: Some(0.01),
+    let epi = match c.epi {
+        true => Epilogue {
+            bias: Some(bias.as_ptr()),
+            addend: Some((addend.as_ptr(), np)),
+            leaky: Some(0.01),
+        },
+        false => Epilogue::NONE,
     };
     // SAFETY: every A holds m rows of lda floats, out and addend m rows of np, bias np floats.
     unsafe { gemm(c.m, &segs, out.as_mut_ptr(), np, &epi) };
@@ -152,7 +130,7 @@ fn gemm_case(kernel: Bf16Kernel, c: &Case, seed: u64) -> f64 {
             }
             let (b, ad) = (bias[o] as f64, addend[r * np + o] as f64);
             let pre = sum + b + ad;
-            let exact = if pre < 0.0 { 0.01 * pre } else { pre };
+            let exact = if pre < 0.0 && c.epi { 0.01 * pre } else { pre };
             let k_total: usize = c.ks.iter().sum();
             let bound = (2.0 * U + U * U) * mag
                 + (k_total + 1) as f64 * F32_ROUND * (1.0 + 2.0 * U + U * U) * mag

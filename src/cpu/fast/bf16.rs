@@ -15,6 +15,7 @@
 use std::sync::OnceLock;
 
 use super::gemm::{epilogue_from_avx512, Epilogue, Placed, Seg, MR, NR};
+use super::simd::V16;
 
 /// K values per AMX tile step (64 bytes of bf16); weights and activations are padded to it.
 pub const K_STEP: usize = 32;
@@ -113,6 +114,30 @@ pub fn pad_k(k: usize) -> usize {
     k.div_ceil(K_STEP) * K_STEP
 }
 
+/// 32-bit words in 64-byte-aligned storage: a tile row that straddles two cache lines loads at
+/// half speed (plain `Vec<u32>` buffers from the allocator are only 16-byte aligned).
+#[derive(Clone, Default)]
+struct Words(Vec<V16>);
+
+impl Words {
+    fn zeroed(n: usize) -> Words {
+        Words(vec![V16::zero(); n.div_ceil(16)])
+    }
+
+    fn len(&self) -> usize {
+        self.0.len() * 16
+    }
+
+    fn as_mut_slice(&mut self) -> &mut [u32] {
+        // SAFETY: V16 is 64 bytes of plain data; every bit pattern is a valid u32.
+        unsafe { std::slice::from_raw_parts_mut(self.0.as_mut_ptr() as *mut u32, self.len()) }
+    }
+
+    fn as_ptr(&self) -> *const u32 {
+        self.0.as_ptr() as *const u32
+    }
+}
+
 /// Weights in bf16 pairs: `n / NR` panels of `[kp][NR]` words (`kp = pad_k(k) / 2`).
 #[derive(Clone)]
 pub struct Bf16Panels {
@@ -120,7 +145,9 @@ pub struct Bf16Panels {
     pub kernel: Bf16Kernel,
     /// Word rows per panel (K pairs, padded).
     pub kp: usize,
-    data: Vec<u32>,
+    /// Columns (a multiple of [`NR`]).
+    n: usize,
+    data: Words,
 }
 
 /// The bf16 pair word of two f32 (rounded to nearest even), `lo` in the low half.
@@ -133,7 +160,8 @@ impl Bf16Panels {
     /// Packs `w(k, col)` for `k` rows and `n` columns (`n` a multiple of [`NR`]).
     pub fn new(kernel: Bf16Kernel, k: usize, n: usize, w: impl Fn(usize, usize) -> f32) -> Self {
         let kp = pad_k(k) / 2;
-        let mut data = vec![0u32; kp * n];
+        let mut words = Words::zeroed(kp * n);
+        let data = words.as_mut_slice();
         let at = |r: usize| if r < k { Some(r) } else { None };
         for j in 0..n / NR {
             for p in 0..kp {
@@ -143,12 +171,18 @@ impl Bf16Panels {
                 }
             }
         }
-        Bf16Panels { kernel, kp, data }
+        Bf16Panels {
+            kernel,
+            kp,
+            n,
+            data: words,
+        }
     }
 
     /// Panel `j`.
     fn panel(&self, j: usize) -> *const u32 {
-        self.data[j * self.kp * NR..].as_ptr()
+        // SAFETY: j < n / NR, so the panel lies inside the kp·n words.
+        unsafe { self.data.as_ptr().add(j * self.kp * NR) }
     }
 
     /// Bytes held.
@@ -158,7 +192,7 @@ impl Bf16Panels {
 }
 
 thread_local! {
-    static PANEL_A: std::cell::RefCell<Vec<u32>> = const { std::cell::RefCell::new(Vec::new()) };
+    static PANEL_A: std::cell::RefCell<Words> = const { std::cell::RefCell::new(Words(Vec::new())) };
 }
 
 /// Rows of A per AMX block (two 16-row tiles); A panels are padded to it.
@@ -180,8 +214,9 @@ pub unsafe fn gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilog
     PANEL_A.with(|buf| {
         let mut buf = buf.borrow_mut();
         if buf.len() < words {
-            buf.resize(words, 0);
+            *buf = Words::zeroed(words);
         }
+        let buf = buf.as_mut_slice();
         let mut panels = Vec::with_capacity(segs.len());
         let mut off = 0;
         for s in segs {
@@ -264,7 +299,7 @@ mod dp {
     use super::*;
 
     pub unsafe fn gemm(m: usize, panels: &[Panel], c: *mut f32, ldc: usize, epi: &Epilogue) {
-        let n = panels[0].2.data.len() / panels[0].2.kp;
+        let n = panels[0].2.n;
         for j in 0..n / NR {
             let mut r0 = 0;
             while r0 < m {
@@ -384,10 +419,12 @@ mod amx {
     /// Column panels outer, row blocks inner: a weight panel (≤ 32 KiB for K ≤ 512) stays in L1
     /// while every row block of A passes it; A (≤ 120 KiB) is read from L2 once per panel.
     pub unsafe fn gemm(m: usize, panels: &[Panel], c: *mut f32, ldc: usize, epi: &Epilogue) {
-        let n = panels[0].2.data.len() / panels[0].2.kp;
+        let n = panels[0].2.n;
         let cfg = config();
         tiles::load_config(&cfg.0);
-        let mut block = [0f32; AMX_ROWS * NR];
+        let mut block = [V16::zero(); AMX_ROWS * NR / 16];
+        let block = block.as_mut_ptr() as *mut f32;
+        let plain = epi.bias.is_none() && epi.addend.is_none() && epi.leaky.is_none();
         for j in 0..n / NR {
             for r0 in (0..m).step_by(AMX_ROWS) {
                 let rows = AMX_ROWS.min(m - r0);
@@ -400,14 +437,19 @@ mod amx {
                         tiles::step(a0, kp * 4, bs, rows > 16);
                     }
                 }
-                tiles::store_c(block.as_mut_ptr());
+                let at = c.add(r0 * ldc + j * NR);
+                if plain && rows == AMX_ROWS {
+                    // Nothing to add (the Winograd GEMMs): the tiles go straight to C.
+                    tiles::store_c(at, ldc);
+                    continue;
+                }
+                tiles::store_c(block, NR);
                 let placed = Placed {
                     e: epi,
                     r0,
                     col: j * NR,
                 };
-                let at = c.add(r0 * ldc + j * NR);
-                epilogue_from_avx512(rows, block.as_ptr(), NR, at, ldc, &placed);
+                epilogue_from_avx512(rows, block, NR, at, ldc, &placed);
             }
         }
         tiles::release();
@@ -466,18 +508,18 @@ mod amx {
             }
         }
 
-        /// Stores the four C tiles as one 32×32 f32 block (rows of NR floats).
-        pub unsafe fn store_c(block: *mut f32) {
-            let ld = NR * 4;
+        /// Stores the four C tiles as a 32×32 f32 block at `c`, rows `ldc` floats apart.
+        pub unsafe fn store_c(c: *mut f32, ldc: usize) {
+            let ld = ldc * 4;
             asm!(
                 "tilestored [{p0} + {ld}*1], tmm0",
                 "tilestored [{p1} + {ld}*1], tmm1",
                 "tilestored [{p2} + {ld}*1], tmm2",
                 "tilestored [{p3} + {ld}*1], tmm3",
-                p0 = in(reg) block,
-                p1 = in(reg) block.add(16),
-                p2 = in(reg) block.add(16 * NR),
-                p3 = in(reg) block.add(16 * NR + 16),
+                p0 = in(reg) c,
+                p1 = in(reg) c.add(16),
+                p2 = in(reg) c.add(16 * ldc),
+                p3 = in(reg) c.add(16 * ldc + 16),
                 ld = in(reg) ld,
                 options(nostack)
             );
@@ -492,6 +534,6 @@ mod amx {
         pub unsafe fn step(_: *const u32, _: usize, _: *const u32, _: bool) {
             unreachable!("AMX exists on x86_64 only")
         }
-        pub unsafe fn store_c(_: *mut f32) {}
+        pub unsafe fn store_c(_: *mut f32, _: usize) {}
     }
 }
