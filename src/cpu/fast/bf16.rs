@@ -14,7 +14,7 @@
 
 use std::sync::OnceLock;
 
-use super::gemm::{epilogue_from_avx512, Epilogue, Placed, Seg, MR, NR};
+use super::gemm::{epilogue_from_avx512, Epilogue, PackedB, Placed, Seg, MR, NR};
 use super::simd::V16;
 
 /// K values per AMX tile step (64 bytes of bf16); weights and activations are padded to it.
@@ -231,6 +231,28 @@ pub unsafe fn gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilog
             Bf16Kernel::Avx512Bf16 => dp::gemm(m, &panels, c, ldc, epi),
         }
     });
+}
+
+/// `C[m × n] = epilogue(A · B)` with A already in bf16 pairs (`kp` words a row, as
+/// [`Bf16Panels::kp`] of `b`), e.g. written so by the Winograd input transform.
+///
+/// # Safety
+/// As [`gemm`]; A must be readable for `m` rows rounded up to 32 (the AMX kernel computes whole
+/// 32-row blocks and drops the rows past `m`).
+pub unsafe fn gemm_pairs(
+    m: usize,
+    a: *const u32,
+    b: &PackedB,
+    c: *mut f32,
+    ldc: usize,
+    epi: &Epilogue,
+) {
+    let b = b.bf16().expect("bf16 weights");
+    let panels = [(a, b.kp, b)];
+    match b.kernel {
+        Bf16Kernel::Amx => amx::gemm(m, &panels, c, ldc, epi),
+        Bf16Kernel::Avx512Bf16 => dp::gemm(m, &panels, c, ldc, epi),
+    }
 }
 
 /// One segment as the kernels read it: A pairs (`kp` words a row), the weights.

@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use super::gemm::{gemm, pad_n, Epilogue, PackedB, Seg};
 use super::simd::{multiversion, with_scratch, SendConst, SendPtr, V16};
 use super::tensor::{Pool, Tensor};
-use super::winograd::{self, Nhwc, TileEpilogue, TileRun, WinoTile};
+use super::winograd::{self, Bf16V, Nhwc, TileEpilogue, TileRun, WinoTile};
 use crate::model::TensorId;
 
 /// Pixels per GEMM tile: 10 microkernel row blocks; with 512 channels a tile of A is 240 KiB.
@@ -451,33 +451,61 @@ impl Wino {
             residual: self.residual.map(|r| get(values, r).ptr()),
             leaky: self.leaky,
         };
+        // bf16 weights over whole K pairs: the input transform writes V in bf16 straight away.
+        let bf16_v = self.u[0].bf16().is_some_and(|b| 2 * b.kp == cs_in);
         runs.par_iter().for_each(|run| {
-            let (vl, ml) = (n * n * run.nt * cs_in, n * n * run.nt * cs_out);
-            with_scratch(vl + ml, |s| {
+            let rows = n * n * run.nt;
+            // A bf16 V takes half the floats, plus 32 rows of slack: AMX computes whole
+            // 32-row blocks and drops the rows past the last tile.
+            let vl = match bf16_v {
+                true => (rows + 32) * cs_in / 2,
+                false => rows * cs_in,
+            };
+            with_scratch(vl + rows * cs_out, |s| {
                 let (v, mb) = s.split_at_mut(vl);
-                // SAFETY: v and mb hold N²·nt·cs floats each; x is live and read-only; the output
+                // SAFETY: v and mb are sized as above; x is live and read-only; the output
                 // pixels of this run's tiles are written by this task alone.
                 unsafe {
-                    self.input(&xv, run, v.as_mut_ptr());
-                    for (xi, u) in self.u.iter().enumerate() {
-                        let seg = Seg {
-                            a: v.as_ptr().add(xi * run.nt * cs_in),
-                            lda: cs_in,
-                            b: u,
-                        };
-                        gemm(
-                            run.nt,
-                            &[seg],
-                            mb.as_mut_ptr().add(xi * run.nt * cs_out),
-                            cs_out,
-                            &Epilogue::NONE,
-                        );
+                    match bf16_v {
+                        true => self.products_bf16(&xv, run, v, mb),
+                        false => self.products(&xv, run, v, mb),
                     }
                     self.output(mb.as_ptr(), run, &yv, &epi);
                 }
             });
         });
         out
+    }
+
+    /// `M_ξ = V_ξ · U_ξ` for every transform point ξ of one tile run (V in f32).
+    unsafe fn products(&self, x: &Nhwc, run: &TileRun, v: &mut [f32], mb: &mut [f32]) {
+        let (cs_in, cs_out) = (x.cs, self.u[0].n);
+        self.input(x, run, v.as_mut_ptr());
+        for (xi, u) in self.u.iter().enumerate() {
+            let seg = Seg {
+                a: v.as_ptr().add(xi * run.nt * cs_in),
+                lda: cs_in,
+                b: u,
+            };
+            let c = mb.as_mut_ptr().add(xi * run.nt * cs_out);
+            gemm(run.nt, &[seg], c, cs_out, &Epilogue::NONE);
+        }
+    }
+
+    /// [`Self::products`] with V written in bf16 pairs by the input transform.
+    unsafe fn products_bf16(&self, x: &Nhwc, run: &TileRun, v: &mut [f32], mb: &mut [f32]) {
+        let (kp, cs_out) = (x.cs / 2, self.u[0].n);
+        let vb = v.as_mut_ptr() as *mut u16;
+        match self.kind {
+            WinoKind::F2 => winograd::input_f2_bf16(x, run, Bf16V(vb)),
+            WinoKind::F4 => winograd::input_f4_bf16(x, run, Bf16V(vb)),
+            WinoKind::F6 => winograd::input_f6_bf16(x, run, Bf16V(vb)),
+        }
+        for (xi, u) in self.u.iter().enumerate() {
+            let a = (vb as *const u32).add(xi * run.nt * kp);
+            let c = mb.as_mut_ptr().add(xi * run.nt * cs_out);
+            super::bf16::gemm_pairs(run.nt, a, u, c, cs_out, &Epilogue::NONE);
+        }
     }
 
     unsafe fn input(&self, x: &Nhwc, run: &TileRun, v: *mut f32) {

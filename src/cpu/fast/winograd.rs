@@ -234,10 +234,50 @@ pub struct TileEpilogue {
 unsafe impl Send for TileEpilogue {}
 unsafe impl Sync for TileEpilogue {}
 
-/// `V[ξ][t][c] = (Bᵀ d_t B)[ξ]` for the tiles of `run` (ξ planes `nt·cs` floats apart); pixels
+/// Where the input transform writes `V`: element `at` of an f32 or a bf16 buffer (same layout).
+pub trait VOut: Copy {
+    /// Writes 16 channels at element `at`.
+    ///
+    /// # Safety
+    /// Elements `at..at+16` must be writable.
+    unsafe fn put(self, at: usize, v: V16);
+}
+
+impl VOut for *mut f32 {
+    #[inline(always)]
+    unsafe fn put(self, at: usize, v: V16) {
+        v.store(self.add(at))
+    }
+}
+
+/// A bf16 `V` for the bf16 GEMMs (channel pairs are the GEMM's K pairs, so the layout is the f32
+/// one at half the bytes and needs no conversion pass).
+#[derive(Clone, Copy)]
+pub struct Bf16V(pub *mut u16);
+
+impl VOut for Bf16V {
+    /// Rounds to nearest even (`vcvtneps2bf16`; its callers are compiled with AVX512-BF16, which
+    /// every CPU with a bf16 kernel has).
+    #[inline(always)]
+    unsafe fn put(self, at: usize, v: V16) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::*;
+            let h = _mm512_cvtneps_pbh(_mm512_loadu_ps(v.0.as_ptr()));
+            _mm256_storeu_si256(
+                self.0.add(at) as *mut __m256i,
+                std::mem::transmute::<__m256bh, __m256i>(h),
+            );
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("no bf16 kernel outside x86_64 ({at}, {:?})", v.0[0]);
+    }
+}
+
+/// `V[ξ][t][c] = (Bᵀ d_t B)[ξ]` for the tiles of `run` (ξ planes `nt·cs` elements apart); pixels
 /// outside the image read as zero (the convolution's padding).
 #[inline(always)]
-unsafe fn input_tiles<W: WinoTile>(x: &Nhwc, run: &TileRun, v: *mut f32) {
+unsafe fn input_tiles<W: WinoTile>(x: &Nhwc, run: &TileRun, v: impl VOut) {
     let (m, n, cs) = (W::M, W::N, x.cs);
     let plane = run.nt * cs;
     for t in 0..run.nt {
@@ -271,7 +311,7 @@ unsafe fn input_tiles<W: WinoTile>(x: &Nhwc, run: &TileRun, v: *mut f32) {
                 }
                 W::input_1d(&col, &mut o);
                 for (j, oj) in o.iter().enumerate().take(n) {
-                    oj.store(v.add((i * n + j) * plane + t * cs + c0));
+                    v.put((i * n + j) * plane + t * cs + c0, *oj);
                 }
             }
         }
@@ -322,7 +362,7 @@ unsafe fn output_tiles<W: WinoTile>(mb: *const f32, run: &TileRun, y: &Nhwc, e: 
 }
 
 macro_rules! variant_entry_points {
-    ($w:ty, $inp:ident, $out:ident) => {
+    ($w:ty, $inp:ident, $inp_bf16:ident, $out:ident) => {
         multiversion! {
             /// The input transform of one tile run (see `input_tiles`).
             ///
@@ -331,6 +371,18 @@ macro_rules! variant_entry_points {
             pub unsafe fn $inp(x: &Nhwc, run: &TileRun, v: *mut f32) {
                 input_tiles::<$w>(x, run, v)
             }
+        }
+        /// The input transform of one tile run into a bf16 `V` (see `input_tiles`).
+        ///
+        /// # Safety
+        /// `x` must describe a live tensor and `v` hold `N²·nt·cs` bf16; the CPU must have
+        /// AVX512-BF16.
+        #[cfg_attr(
+            target_arch = "x86_64",
+            target_feature(enable = "avx512f,avx512bf16,avx2,fma")
+        )]
+        pub unsafe fn $inp_bf16(x: &Nhwc, run: &TileRun, v: Bf16V) {
+            input_tiles::<$w>(x, run, v)
         }
         multiversion! {
             /// The output transform of one tile run (see `output_tiles`).
@@ -345,9 +397,9 @@ macro_rules! variant_entry_points {
     };
 }
 
-variant_entry_points!(F2, input_f2, output_f2);
-variant_entry_points!(F4, input_f4, output_f4);
-variant_entry_points!(F6, input_f6, output_f6);
+variant_entry_points!(F2, input_f2, input_f2_bf16, output_f2);
+variant_entry_points!(F4, input_f4, input_f4_bf16, output_f4);
+variant_entry_points!(F6, input_f6, input_f6_bf16, output_f6);
 
 #[cfg(test)]
 mod tests {
