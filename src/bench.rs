@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use crate::cpu::fast::{FastCpuNetwork, LayerStat};
-use crate::cpu::{CpuExecutor, CpuSetup, PreparedCpu};
+use crate::cpu::{CpuExecutor, CpuPrecision, CpuSetup, PreparedCpu};
 use crate::error::Result;
 use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
 use crate::gpu::GpuContext;
@@ -229,13 +229,9 @@ pub fn bench_cpu_with(
     Ok(BenchReport {
         kind: "cpu".into(),
         device: format!(
-            "{name}, {} threads, {} kernels (weights prepared in {prepare_ms:.0} ms)",
+            "{name}, {} threads, {} (weights prepared in {prepare_ms:.0} ms)",
             rayon::current_num_threads(),
-            if crate::cpu::fast::simd::avx512() {
-                "AVX-512"
-            } else {
-                "portable"
-            }
+            kernels_of(cpu.precision())
         ),
         precision: cpu.precision().describe(),
         post: post.to_string(),
@@ -252,6 +248,18 @@ pub fn bench_cpu_with(
         layers,
         peak_rss_bytes: peak_rss_bytes(),
     })
+}
+
+/// Which kernels run the network's GEMMs, for the report's device line.
+fn kernels_of(precision: CpuPrecision) -> String {
+    let simd = match crate::cpu::fast::simd::avx512() {
+        true => "AVX-512",
+        false => "portable",
+    };
+    match precision {
+        CpuPrecision::F32 => format!("{simd} kernels"),
+        CpuPrecision::Bf16(k) => format!("{} bf16 GEMMs, {simd} transforms", k.name()),
+    }
 }
 
 /// Per-layer time of the fast executor, best of `iters` runs, for each thread count.

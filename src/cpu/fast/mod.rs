@@ -8,6 +8,8 @@
 //! - stride-2 layers as GEMMs over im2col tiles;
 //! - rayon over pixel tiles or Winograd tile runs, per-thread scratch, and a buffer pool that recycles
 //!   tensor memory across layers and frames.
+//! - optionally ([`FastOptions::bf16`], only when asked for) every GEMM in bf16 with f32 sums on AMX
+//!   or AVX512-BF16 ([`bf16`]), the layers reading the raw input staying f32.
 //!
 //! The reference ([`crate::cpu::forward`]) stays the plain direct convolution everything is compared
 //! against.
