@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use crate::cpu::fast::{FastCpuNetwork, LayerStat};
-use crate::cpu::{CpuExecutor, PreparedCpu};
+use crate::cpu::{CpuExecutor, CpuPrecision, CpuSetup, PreparedCpu};
 use crate::error::Result;
 use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
 use crate::gpu::GpuContext;
@@ -36,7 +36,7 @@ pub struct BenchReport {
     pub kind: String,
     /// Adapter name (or the CPU), driver and backend.
     pub device: String,
-    /// `f32` / `f16` (GPU activations) or `f32` (CPU).
+    /// `f32` / `f16` (GPU activations), or `f32` / `bf16 (… kernel, f32 sums)` (CPU).
     pub precision: String,
     /// Post-processing method.
     pub post: String,
@@ -170,10 +170,18 @@ pub fn bench_cpu(
     iters: usize,
     warmup: usize,
 ) -> Result<BenchReport> {
-    bench_cpu_with(model, sensor, scan, post, iters, warmup, CpuExecutor::Fast)
+    bench_cpu_with(
+        model,
+        sensor,
+        scan,
+        post,
+        iters,
+        warmup,
+        CpuSetup::default(),
+    )
 }
 
-/// Benchmarks a CPU executor the same way as the GPU (wall clock per stage), then, for the fast one,
+/// Benchmarks a CPU executor (in the precision of `setup`) the same way as the GPU (wall clock per stage), then, for the fast one,
 /// times every layer with 1 and 2 threads; reports the process's peak resident memory.
 pub fn bench_cpu_with(
     model: &Model,
@@ -182,10 +190,10 @@ pub fn bench_cpu_with(
     post: PostProcess,
     iters: usize,
     warmup: usize,
-    executor: CpuExecutor,
+    setup: CpuSetup,
 ) -> Result<BenchReport> {
     let t = Instant::now();
-    let cpu = PreparedCpu::new(executor, model)?;
+    let cpu = PreparedCpu::with_setup(setup, model)?;
     let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
     let mut samples = vec![];
     let mut walls = vec![];
@@ -214,22 +222,18 @@ pub fn bench_cpu_with(
         (PreparedCpu::Fast(f), Some(input)) => layer_profile(f, input, &[1, 2], iters.clamp(1, 3))?,
         _ => vec![],
     };
-    let name = match executor {
+    let name = match setup.executor {
         CpuExecutor::Fast => "CPU fast executor",
         CpuExecutor::Reference => "CPU reference",
     };
     Ok(BenchReport {
         kind: "cpu".into(),
         device: format!(
-            "{name}, {} threads, {} kernels (weights prepared in {prepare_ms:.0} ms)",
+            "{name}, {} threads, {} (weights prepared in {prepare_ms:.0} ms)",
             rayon::current_num_threads(),
-            if crate::cpu::fast::simd::avx512() {
-                "AVX-512"
-            } else {
-                "portable"
-            }
+            kernels_of(cpu.precision())
         ),
-        precision: "f32".into(),
+        precision: cpu.precision().describe(),
         post: post.to_string(),
         height: sensor.height as usize,
         width: sensor.width as usize,
@@ -244,6 +248,18 @@ pub fn bench_cpu_with(
         layers,
         peak_rss_bytes: peak_rss_bytes(),
     })
+}
+
+/// Which kernels run the network's GEMMs, for the report's device line.
+fn kernels_of(precision: CpuPrecision) -> String {
+    let simd = match crate::cpu::fast::simd::avx512() {
+        true => "AVX-512",
+        false => "portable",
+    };
+    match precision {
+        CpuPrecision::F32 => format!("{simd} kernels"),
+        CpuPrecision::Bf16(k) => format!("{} bf16 GEMMs, {simd} transforms", k.name()),
+    }
 }
 
 /// Per-layer time of the fast executor, best of `iters` runs, for each thread count.
