@@ -20,6 +20,8 @@
 //! rounding, and Winograd F(4×4) amplifies it about 2× over im2col; the trained demo model on the
 //! bundled scan keeps 99.9% of point labels (see README).
 
+mod common;
+use common::noise;
 use std::path::PathBuf;
 
 use fidnet::cpu::fast::bf16::Bf16Kernel;
@@ -31,19 +33,6 @@ use libtest_mimic::{Arguments, Trial};
 
 const U: f64 = 1.0 / 256.0;
 const F32_ROUND: f64 = 1.0 / 16_777_216.0;
-
-/// Deterministic values in [−1, 1).
-fn noise(n: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    (0..n)
-        .map(|_| {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
-        })
-        .collect()
-}
 
 /// One GEMM case: `m` rows, K segments of the given lengths, `n` columns, A rows `pad` floats
 /// longer than K (a row stride other than K), with or without the epilogue (bias, addend, LeakyReLU).

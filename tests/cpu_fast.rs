@@ -7,6 +7,8 @@
 //! released shapes (12×22, K up to 512): GEMM ≤ 1.1e-6, F2 ≤ 9.4e-7, F4 ≤ 9.3e-6, F6 ≤ 2.1e-5 —
 //! F(6×6)'s constants (21/4, 1/90) amplify rounding about 2× over F(4×4).
 
+mod common;
+use common::noise;
 use fidnet::cpu::conv::{add_inplace, conv2d, leaky_relu_inplace, upsample_bilinear_align_corners};
 use fidnet::cpu::fast::layers::WinoKind;
 use fidnet::cpu::fast::{run_conv, FastCpuNetwork, FastOptions};
@@ -17,19 +19,6 @@ use fidnet::projection::InputTensor;
 
 fn released() -> Model {
     Model::random(&Topology::released(), 7).expect("random model")
-}
-
-/// Deterministic values in [−1, 1).
-fn noise(n: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    (0..n)
-        .map(|_| {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
-        })
-        .collect()
 }
 
 fn map(c: usize, h: usize, w: usize, seed: u64) -> FeatureMap {
