@@ -19,6 +19,15 @@ fn every_kernel_compiles_once_through_the_pipeline_cache() {
         if k.precision() == Some(Precision::F16) && !f16 {
             continue;
         }
+        if let Kernel::ConvCoop { emulated, .. } = k {
+            // The tensor-core kernel needs cooperative matrices, its emulated twin subgroups.
+            let subgroups = ctx
+                .features
+                .contains(wgpu::Features::SUBGROUP | wgpu::Features::SHADER_F16);
+            if !subgroups || (!emulated && fidnet::gpu::coop::availability(ctx).is_err()) {
+                continue;
+            }
+        }
         let first = ctx.kernel(k).unwrap_or_else(|e| panic!("{k:?}: {e}"));
         let again = ctx.kernel(k).unwrap();
         assert_eq!(first, again, "{k:?} compiled twice");

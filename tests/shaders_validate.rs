@@ -42,15 +42,24 @@ fn kernels() -> Vec<Compiled> {
         .collect()
 }
 
+/// Only what the kernel enables or uses: f16 needs SHADER_FLOAT16, subgroup built-ins SUBGROUP,
+/// cooperative matrices COOPERATIVE_MATRIX; nothing else is assumed.
+fn capabilities(src: &str) -> Capabilities {
+    let mut caps = Capabilities::empty();
+    caps.set(Capabilities::SHADER_FLOAT16, src.contains("enable f16;"));
+    caps.set(Capabilities::SUBGROUP, src.contains("@builtin(subgroup_"));
+    caps.set(
+        Capabilities::COOPERATIVE_MATRIX,
+        src.contains("enable wgpu_cooperative_matrix;"),
+    );
+    caps
+}
+
 /// The module of `kernel` with its overrides applied.
 fn specialised(kernel: Kernel) -> naga::Module {
     let src = kernel.source();
     let module = naga::front::wgsl::parse_str(&src).unwrap();
-    let caps = if src.contains("enable f16;") {
-        Capabilities::SHADER_FLOAT16
-    } else {
-        Capabilities::empty()
-    };
+    let caps = capabilities(&src);
     let info = Validator::new(ValidationFlags::all(), caps)
         .validate(&module)
         .unwrap();
@@ -84,8 +93,8 @@ fn shared_constants_are_defined_once_by_the_host() {
             seen += 1;
         }
     }
-    // conv (BM, BNB) ×16, fid_upsample_add ×2, knn, project_points.
-    assert_eq!(seen, 16 * 2 + 2 + 1 + 1);
+    // conv (BM, BNB) ×16, conv_coop (CBM, CBN, CKS) ×24, fid_upsample_add ×2, knn, project_points.
+    assert_eq!(seen, 16 * 2 + 24 * 3 + 2 + 1 + 1);
     assert_eq!(
         conv::TILE_CHANNELS / 4,
         32,
@@ -144,12 +153,7 @@ fn workgroup_sizes_match_the_host() {
 fn validate(name: &str, src: &str, constants: &[(&str, f64)]) {
     let module = naga::front::wgsl::parse_str(src)
         .unwrap_or_else(|e| panic!("{name}: parse error\n{}", e.emit_to_string(src)));
-    // Only what the kernel enables: f16 needs SHADER_FLOAT16, nothing else is assumed.
-    let caps = if src.contains("enable f16;") {
-        Capabilities::SHADER_FLOAT16
-    } else {
-        Capabilities::empty()
-    };
+    let caps = capabilities(src);
     let info = Validator::new(ValidationFlags::all(), caps)
         .validate(&module)
         .unwrap_or_else(|e| panic!("{name}: validation error\n{}", e.emit_to_string(src)));

@@ -19,6 +19,9 @@ pub struct GpuContext {
     pub limits: wgpu::Limits,
     /// The device's features (f16, timestamps).
     pub features: wgpu::Features,
+    /// The adapter's cooperative matrix configurations when the device was opened with
+    /// `EXPERIMENTAL_COOPERATIVE_MATRIX` (else empty); see [`super::coop`].
+    pub cooperative_matrix: Vec<wgpu::CooperativeMatrixProperties>,
     /// Pipelines compiled on this device ([`GpuContext::kernel`]).
     pub(crate) cache: Arc<PipelineCache>,
 }
@@ -86,9 +89,13 @@ impl TimestampQueries {
     }
 }
 
-/// Features fidnet uses when the adapter has them; none is required.
+/// Features fidnet uses when the adapter has them; none is required. Subgroups are for the
+/// tensor-core conv ([`super::coop`]), which also needs the experimental
+/// `EXPERIMENTAL_COOPERATIVE_MATRIX`: [`GpuContext::from_adapter`] adds that one where the adapter
+/// reports it (an application device can request it itself, with `ExperimentalFeatures::enabled`).
 pub fn wanted_features() -> wgpu::Features {
     wgpu::Features::SHADER_F16
+        | wgpu::Features::SUBGROUP
         | wgpu::Features::TIMESTAMP_QUERY
         | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS
         | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES
@@ -150,13 +157,23 @@ impl GpuContext {
 
     /// Opens a device on `adapter` with its limits and the wanted features it has.
     pub fn from_adapter(adapter: &wgpu::Adapter) -> Result<GpuContext> {
-        let features = adapter.features() & wanted_features();
+        let coop_feature = wgpu::Features::EXPERIMENTAL_COOPERATIVE_MATRIX;
+        let coop = adapter.features().contains(coop_feature);
+        let mut features = adapter.features() & wanted_features();
+        features.set(coop_feature, coop);
+        let experimental_features = if coop {
+            // SAFETY: only the conv_coop kernel uses the experimental feature, and it runs only after
+            // its self-check against the plain kernel passed on this adapter (`super::coop`).
+            unsafe { wgpu::ExperimentalFeatures::enabled() }
+        } else {
+            wgpu::ExperimentalFeatures::disabled()
+        };
         let limits = adapter.limits();
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("fidnet"),
             required_features: features,
             required_limits: limits.clone(),
-            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            experimental_features,
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         }))
@@ -165,6 +182,11 @@ impl GpuContext {
             adapter_info: Some(adapter.get_info()),
             limits: device.limits(),
             features: device.features(),
+            cooperative_matrix: if coop {
+                adapter.cooperative_matrix_properties()
+            } else {
+                vec![]
+            },
             device,
             queue,
             cache: PipelineCache::new(),
@@ -178,6 +200,7 @@ impl GpuContext {
             limits: device.limits(),
             features: device.features(),
             adapter_info: None,
+            cooperative_matrix: vec![],
             device,
             queue,
             cache: PipelineCache::new(),

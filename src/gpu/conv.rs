@@ -279,6 +279,16 @@ impl ConvWeights {
     pub fn kernel(&self) -> usize {
         self.kernel
     }
+
+    /// The activation precision these weights were uploaded for.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// The packed weight and bias buffers (shared by every conv kernel on this layout).
+    pub(crate) fn buffers(&self) -> (&wgpu::Buffer, &wgpu::Buffer) {
+        (&self.weights, &self.bias)
+    }
 }
 
 /// OIHW → the packed layout described at [`ConvWeights`] (as f32 values).
@@ -360,6 +370,26 @@ impl ConvCall {
     /// Workgroup grid `[x (channel tiles), y, z (pixel tiles)]`.
     pub fn workgroups(&self) -> [u32; 3] {
         self.groups
+    }
+
+    /// A call of another conv kernel on the same bind-group layout (`super::coop`).
+    pub(crate) fn from_parts(
+        pipeline: wgpu::ComputePipeline,
+        bind_group: wgpu::BindGroup,
+        uniform: wgpu::Buffer,
+        groups: [u32; 3],
+        flops: u64,
+        out_size: (usize, usize),
+    ) -> ConvCall {
+        ConvCall {
+            pipeline,
+            bind_group,
+            _uniform: uniform,
+            groups,
+            flops,
+            out_h: out_size.0,
+            out_w: out_size.1,
+        }
     }
 }
 

@@ -54,6 +54,21 @@ pub enum Kernel {
         /// With wgpu's runtime checks.
         checked: bool,
     },
+    /// `conv_coop.wgsl` on cooperative matrices (see [`super::coop`]): `size`, `stride` and
+    /// `precision` as for `Conv`; `subgroup` is the device's fixed subgroup size (32 or 64); `emulated`
+    /// swaps the fragment operations for plain WGSL (the test twin on devices without them).
+    ConvCoop {
+        /// 1 or 3.
+        size: u8,
+        /// 1 or 2.
+        stride: u8,
+        /// Activation storage.
+        precision: Precision,
+        /// Subgroup size the fragments are assigned for.
+        subgroup: u8,
+        /// Plain WGSL instead of cooperative matrices.
+        emulated: bool,
+    },
     /// `pack_input.wgsl`.
     PackInput(Precision),
     /// `fid_upsample_add.wgsl`.
@@ -127,6 +142,7 @@ impl Kernel {
                     });
                 }
             }
+            out.extend(super::coop::kernels(precision));
             out.extend([
                 Kernel::PackInput(precision),
                 Kernel::FidUpsampleAdd(precision),
@@ -159,6 +175,7 @@ impl Kernel {
     pub fn name(&self) -> &'static str {
         match self {
             Kernel::Conv { .. } => "conv",
+            Kernel::ConvCoop { .. } => "conv_coop",
             Kernel::PackInput(_) => "pack_input",
             Kernel::FidUpsampleAdd(_) => "fid_upsample_add",
             Kernel::CopyRows(_) => "copy_rows",
@@ -183,6 +200,7 @@ impl Kernel {
     pub fn precision(&self) -> Option<Precision> {
         match *self {
             Kernel::Conv { precision, .. }
+            | Kernel::ConvCoop { precision, .. }
             | Kernel::PackInput(precision)
             | Kernel::FidUpsampleAdd(precision)
             | Kernel::CopyRows(precision)
@@ -196,6 +214,7 @@ impl Kernel {
     fn body(&self) -> (&'static str, bool) {
         match self {
             Kernel::Conv { .. } => (CONV, false),
+            Kernel::ConvCoop { .. } => (super::coop::BODY, false),
             Kernel::PackInput(_) => (PACK_INPUT, false),
             Kernel::FidUpsampleAdd(_) => (FID_UPSAMPLE_ADD, false),
             Kernel::CopyRows(_) => (COPY_ROWS, false),
@@ -221,6 +240,7 @@ impl Kernel {
                 ("BM", TILE_PIXELS as u32),
                 ("BNB", (TILE_CHANNELS / 4) as u32),
             ],
+            Kernel::ConvCoop { .. } => super::coop::shared_constants(),
             Kernel::FidUpsampleAdd(_) => vec![("FID_SOURCES", FID_SOURCES as u32)],
             Kernel::Knn => vec![("MAX_K", GPU_MAX_KNN_K as u32)],
             Kernel::ProjectPoints => vec![("NOT_PROJECTED", NOT_PROJECTED)],
@@ -234,6 +254,7 @@ impl Kernel {
         let shared = prelude(&self.shared_constants());
         let is_projection = Self::projection().contains(self);
         let src = match (is_projection, exact) {
+            _ if matches!(self, Kernel::ConvCoop { .. }) => super::coop::compose(self, &shared),
             (true, true) => format!("{PROJECTION_PARAMS}\n{EXACT_F32}\n{shared}{body}"),
             (true, false) => format!("{PROJECTION_PARAMS}\n{shared}{body}"),
             (false, _) => format!("{shared}{body}"),
@@ -250,6 +271,7 @@ impl Kernel {
             Kernel::Conv { size, stride, .. } => {
                 vec![("KSIZE", f64::from(*size)), ("STRIDE", f64::from(*stride))]
             }
+            Kernel::ConvCoop { .. } => super::coop::overrides(self),
             Kernel::FillSeeds | Kernel::FillRows => vec![("WG", f64::from(WORKGROUP))],
             Kernel::Blur7Rows => vec![("AXIS", 0.0)],
             Kernel::Blur7Cols => vec![("AXIS", 1.0)],
@@ -261,7 +283,7 @@ impl Kernel {
     /// (checked by `tests/shaders_validate.rs`); the host binds by these names.
     pub fn bindings(&self) -> &'static [&'static str] {
         match self {
-            Kernel::Conv { .. } => &super::conv::binding::NAMES,
+            Kernel::Conv { .. } | Kernel::ConvCoop { .. } => &super::conv::binding::NAMES,
             Kernel::PackInput(_) => &["P", "planar", "blocked"],
             Kernel::FidUpsampleAdd(_) => &["P", "acc", "bias", "src0", "src1", "src2"],
             Kernel::CopyRows(_) => &["P", "src", "dst"],
@@ -367,6 +389,7 @@ impl Kernel {
                 "conv k{size} s{stride} {precision:?}{}",
                 if *checked { " checked" } else { "" }
             ),
+            Kernel::ConvCoop { .. } => super::coop::label(self),
             k => match k.precision() {
                 Some(p) => format!("{} {p:?}", k.name()),
                 None => k.name().to_string(),
@@ -459,7 +482,8 @@ impl GpuContext {
             // SAFETY: `runtime_checks` leaves out only checks whose reasons are stated there.
             unsafe { self.device.create_shader_module_trusted(desc, checks) }
         };
-        let layout = matches!(kernel, Kernel::Conv { .. }).then(|| self.conv_layout());
+        let layout = matches!(kernel, Kernel::Conv { .. } | Kernel::ConvCoop { .. })
+            .then(|| self.conv_layout());
         let constants = kernel.constants();
         self.device
             .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {

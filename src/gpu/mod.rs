@@ -3,6 +3,7 @@
 
 mod context;
 pub mod conv;
+pub mod coop;
 pub mod kernels;
 pub mod layers;
 pub mod network;

@@ -106,7 +106,7 @@ pub fn run_tests(
 
 /// Mesa's Vulkan drivers print an error on machines without `XDG_RUNTIME_DIR` although compute needs
 /// no display; give them a private one (single-threaded here: no test runs yet).
-fn quiet_headless_vulkan() {
+pub fn quiet_headless_vulkan() {
     if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
         let dir = std::env::temp_dir().join(format!("fidnet-test-runtime-{}", std::process::id()));
         if std::fs::create_dir_all(&dir).is_ok() {

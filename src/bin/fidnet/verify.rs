@@ -12,7 +12,8 @@ use crate::{scan_or_sample, warn_bad_intensities, warn_not_projected};
 fn verify_tolerance(p: PrecisionArg) -> f32 {
     match p {
         PrecisionArg::F32 => 1e-4,
-        PrecisionArg::F16 => 5e-2,
+        // Shared with the cooperative-matrix conv's self-check.
+        PrecisionArg::F16 => fidnet::gpu::coop::F16_TOLERANCE,
     }
 }
 
