@@ -197,6 +197,10 @@ pub struct BenchArgs {
     /// List the adapters wgpu finds and exit.
     #[arg(long)]
     pub list_adapters: bool,
+    /// Run the cooperative-matrix conv's self-check against the plain kernel (per shape class and
+    /// precision), print the results and exit; exits 0 also where cooperative matrices are absent.
+    #[arg(long)]
+    pub self_check: bool,
     /// Benchmark the CPU instead.
     #[arg(long)]
     pub cpu: bool,
