@@ -6,10 +6,10 @@
 
 mod common;
 
-use fidnet::cpu::conv::{add_inplace, conv2d, leaky_relu_inplace};
+use fidnet::cpu::conv::{add_inplace, conv2d, conv3x3_winograd_f2, leaky_relu_inplace};
 use fidnet::gpu::conv::{
     from_blocked, read_blocked, shader_source, specialisation, to_blocked, upload_blocked,
-    ConvArgs, ConvPipelines, ConvWeights, Precision,
+    ConvArgs, ConvPipelines, ConvVariant, ConvWeights, LayerWeights, Precision,
 };
 use fidnet::gpu::GpuContext;
 
@@ -50,6 +50,8 @@ struct Case {
     in_chunks: &'static [usize],
     /// Output channel chunk sizes (empty = one buffer).
     out_chunks: &'static [usize],
+    /// The kernel variant.
+    variant: ConvVariant,
 }
 
 const fn case(
@@ -74,6 +76,7 @@ const fn case(
         leaky: false,
         in_chunks: &[],
         out_chunks: &[],
+        variant: ConvVariant::Direct,
     }
 }
 
@@ -158,8 +161,14 @@ fn ranges(sizes: &[usize], total: usize) -> Vec<(usize, usize)> {
 /// Runs a case on the GPU; returns the output as planar `[cout][oh][ow]`.
 fn run_gpu(ctx: &GpuContext, pipes: &ConvPipelines, c: &Case, d: &Data) -> Vec<f32> {
     let p = pipes.precision();
-    let weights = ConvWeights::upload(ctx, p, &d.weight, d.bias.as_deref(), c.cout, c.cin, c.k)
-        .expect("upload");
+    let layer = LayerWeights {
+        weight_oihw: &d.weight,
+        bias: d.bias.as_deref(),
+        cout: c.cout,
+        cin: c.cin,
+        kernel: c.k,
+    };
+    let weights = ConvWeights::upload_for(ctx, p, c.variant, &layer).expect("upload");
     let (hw, ohw) = (c.h * c.w, d.oh * d.ow);
     let in_ranges = ranges(c.in_chunks, c.cin);
     let out_ranges = ranges(c.out_chunks, c.cout);
@@ -264,8 +273,9 @@ fn check(ctx: &GpuContext, pipes: &ConvPipelines, c: &Case, seed: u64) {
     };
     let tol = abs + rel * scale;
     eprintln!(
-        "{:<34} {:?} cin {:>3} cout {:>3} k{} s{} {:>3}x{:<3} -> {:>3}x{:<3}  max|err| {:.3e} (max|cpu| {:.3}, tol {:.1e})  {:.0} ms",
+        "{:<34} {} {:?} cin {:>3} cout {:>3} k{} s{} {:>3}x{:<3} -> {:>3}x{:<3}  max|err| {:.3e} (max|cpu| {:.3}, tol {:.1e})  {:.0} ms",
         c.name,
+        c.variant.name(),
         p,
         c.cin,
         c.cout,
@@ -420,6 +430,117 @@ fn conv_parity_f16() {
     for (i, name) in pick.iter().enumerate() {
         let c = all.iter().find(|c| c.name == *name).expect("case");
         check(ctx, &pipes, c, 2000 + i as u64);
+    }
+}
+
+/// The Winograd cases: every 3×3 stride-1 case of [`cases`] (tile edges: odd sizes, one-row images,
+/// channel counts that are not multiples of 4, several workgroups in M and N, chunked input and output,
+/// the fused epilogue) with the F(2×2, 3×3) kernel, plus shapes around its 32-tile × 32-channel
+/// workgroup, for `variant`.
+fn winograd_cases(variant: ConvVariant) -> Vec<Case> {
+    let mut v: Vec<Case> = cases()
+        .into_iter()
+        .filter(|c| c.k == 3 && c.s == 1)
+        .collect();
+    v.extend([
+        // Exactly one workgroup: 8×16 pixels = 4×8 = 32 tiles, 32 channels.
+        case("3x3 one wino workgroup 8x16", 8, 32, 3, 1, 8, 16),
+        case("3x3 wino 2x2 image", 4, 4, 3, 1, 2, 2),
+        case("3x3 wino 1x1 image", 5, 9, 3, 1, 1, 1),
+        case("3x3 wino 3x65 odd", 12, 33, 3, 1, 3, 65),
+    ]);
+    for c in &mut v {
+        c.variant = variant;
+    }
+    v
+}
+
+/// The Winograd variants (F(2×2, 3×3) with workgroup memory, and register-resident).
+const WINOGRAD: [ConvVariant; 2] = [ConvVariant::Winograd2, ConvVariant::Winograd2Reg];
+
+/// The GPU Winograd against its CPU twin (`conv3x3_winograd_f2`, same transforms and rounding
+/// points): max |gpu − twin| and max |twin|.
+fn twin_error(ctx: &GpuContext, pipes: &ConvPipelines, c: &Case, seed: u64) -> (f32, f32) {
+    let d = make_data(c, seed, pipes.precision());
+    let gpu = run_gpu(ctx, pipes, c, &d);
+    let mut twin = conv3x3_winograd_f2(
+        &d.input,
+        c.cin,
+        c.h,
+        c.w,
+        &d.weight,
+        d.bias.as_deref(),
+        c.cout,
+    );
+    if let Some(r) = &d.residual {
+        add_inplace(&mut twin, r);
+    }
+    if c.leaky {
+        leaky_relu_inplace(&mut twin);
+    }
+    let (err, scale, _) = compare(&gpu, &twin);
+    (err, scale)
+}
+
+fn winograd_parity_f32() {
+    let Some(ctx) = common::gpu() else { return };
+    let _lock = common::gpu_lock();
+    let pipes = ConvPipelines::new(ctx, Precision::F32).expect("pipelines");
+    let all = WINOGRAD.into_iter().flat_map(winograd_cases);
+    for (i, c) in all.enumerate() {
+        check(ctx, &pipes, &c, 3000 + i as u64);
+        let (err, scale) = twin_error(ctx, &pipes, &c, 3000 + i as u64);
+        eprintln!(
+            "{:<34} vs CPU twin: max|err| {err:.3e} (max|twin| {scale:.3})",
+            c.name
+        );
+        assert!(
+            err <= 1e-5 + 1e-5 * scale,
+            "{}: {err} from the twin",
+            c.name
+        );
+    }
+}
+
+fn winograd_checked_matches_unchecked() {
+    let Some(ctx) = common::gpu() else { return };
+    let _lock = common::gpu_lock();
+    let fast = ConvPipelines::new(ctx, Precision::F32).expect("pipelines");
+    let checked = ConvPipelines::new_checked(ctx, Precision::F32).expect("checked pipelines");
+    for variant in WINOGRAD {
+        let mut c = case("3x3 wino cin13 cout20 9x33", 13, 20, 3, 1, 9, 33);
+        c.variant = variant;
+        let d = make_data(&c, 8, Precision::F32);
+        assert!(run_gpu(ctx, &fast, &c, &d) == run_gpu(ctx, &checked, &c, &d));
+    }
+}
+
+fn winograd_parity_f16() {
+    let Some(ctx) = common::gpu() else { return };
+    if !ctx.features.contains(wgpu::Features::SHADER_F16) {
+        eprintln!("skipping f16 winograd test: adapter has no SHADER_F16");
+        return;
+    }
+    let _lock = common::gpu_lock();
+    let pipes = ConvPipelines::new(ctx, Precision::F16).expect("f16 pipelines");
+    let all = WINOGRAD.into_iter().flat_map(winograd_cases);
+    for (i, c) in all.enumerate().step_by(3) {
+        check(ctx, &pipes, &c, 4000 + i as u64);
+    }
+}
+
+/// The CPU twin itself against the reference direct convolution (no device needed).
+fn winograd_twin_matches_reference() {
+    let mut rng = Rng::new(77);
+    for (cin, cout, h, w) in [(3, 5, 1, 1), (6, 7, 5, 9), (13, 20, 8, 16), (64, 8, 3, 7)] {
+        let x = rng.vec(cin * h * w, 1.0);
+        let wt = rng.vec(cout * cin * 9, 1.0 / ((cin * 9) as f32).sqrt());
+        let b = rng.vec(cout, 0.5);
+        let (direct, _, _) = conv2d(&x, cin, h, w, &wt, Some(&b), cout, 3, 1);
+        let twin = conv3x3_winograd_f2(&x, cin, h, w, &wt, Some(&b), cout);
+        let (err, scale, _) = compare(&twin, &direct);
+        eprintln!("twin {cin}->{cout} {h}x{w}: max|err| {err:.3e} (max|ref| {scale:.3})");
+        assert!(err <= 1e-5 + 1e-5 * scale);
     }
 }
 
@@ -635,8 +756,12 @@ fn conv_wgsl_validates() {
 test_main!(
     cpu: [
         conv_wgsl_validates,
+        winograd_twin_matches_reference,
     ],
     gpu: [
+        winograd_parity_f32,
+        winograd_checked_matches_unchecked,
+        winograd_parity_f16,
         conv_parity_f32,
         conv_checked_matches_unchecked,
         conv_folded_grid,

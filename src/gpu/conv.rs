@@ -29,6 +29,61 @@ use crate::gpu::{GpuContext, Region};
 pub const TILE_PIXELS: usize = 128;
 /// Output channels per workgroup tile (generated into the shader as `BNB`, in channel blocks).
 pub const TILE_CHANNELS: usize = 128;
+/// 2×2 output tiles per workgroup of the Winograd kernel (generated into it as `WT`).
+pub const WINOGRAD_TILES: usize = 32;
+/// Output channels per workgroup of the Winograd kernel (generated into it as `WNB`, in blocks).
+pub const WINOGRAD_CHANNELS: usize = 32;
+/// 2×2 output tiles per workgroup (one per invocation) of the register-resident Winograd kernel
+/// (generated into it as `WRT`).
+pub const WINOGRAD_REG_TILES: usize = 256;
+/// Output channels per invocation of the register-resident Winograd kernel (generated as `WRB`, in
+/// blocks).
+pub const WINOGRAD_REG_CHANNELS: usize = 8;
+
+/// How a layer's convolution is computed: the kernel variants the tuner chooses between
+/// ([`crate::gpu::tune`]). Every variant computes the same function; they differ in speed and rounding.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ConvVariant {
+    /// `conv.wgsl`: implicit GEMM, 128 pixels × 128 channels per workgroup, 8×8 register tile.
+    Direct,
+    /// `conv_winograd.wgsl`: Winograd F(2×2, 3×3), 32 tiles × 32 channels × 16 positions per
+    /// workgroup (3×3 stride 1 only).
+    Winograd2,
+    /// `conv_winograd_reg.wgsl`: Winograd F(2×2, 3×3) without workgroup memory, one tile × 8 channels
+    /// per invocation, weights read uniformly (3×3 stride 1 only).
+    Winograd2Reg,
+}
+
+impl ConvVariant {
+    /// Every variant.
+    pub const ALL: [ConvVariant; 3] = [
+        ConvVariant::Direct,
+        ConvVariant::Winograd2,
+        ConvVariant::Winograd2Reg,
+    ];
+
+    /// The variant's name (tune cache, `bench --json`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ConvVariant::Direct => "direct-128x128",
+            ConvVariant::Winograd2 => "winograd-f2",
+            ConvVariant::Winograd2Reg => "winograd-f2-reg",
+        }
+    }
+
+    /// The variant called `name`.
+    pub fn from_name(name: &str) -> Option<ConvVariant> {
+        Self::ALL.into_iter().find(|v| v.name() == name)
+    }
+
+    /// Whether the variant computes a `kernel`×`kernel` stride-`stride` convolution.
+    pub fn supports(self, kernel: usize, stride: usize) -> bool {
+        match self {
+            ConvVariant::Direct => true,
+            ConvVariant::Winograd2 | ConvVariant::Winograd2Reg => kernel == 3 && stride == 1,
+        }
+    }
+}
 
 /// How activations are stored on the GPU.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -164,6 +219,10 @@ pub struct ConvPipelines {
     max_binding: u64,
     /// Indexed by [`pipeline_index`].
     pipelines: Vec<wgpu::ComputePipeline>,
+    /// [`ConvVariant::Winograd2`].
+    winograd: wgpu::ComputePipeline,
+    /// [`ConvVariant::Winograd2Reg`].
+    winograd_reg: wgpu::ComputePipeline,
 }
 
 /// The uniform block of one dispatch (mirrors `Params` in the shader).
@@ -209,6 +268,7 @@ fn invalid(msg: impl Into<String>) -> Error {
 #[derive(Debug)]
 pub struct ConvWeights {
     precision: Precision,
+    variant: ConvVariant,
     cin: usize,
     cout: usize,
     kernel: usize,
@@ -217,7 +277,8 @@ pub struct ConvWeights {
 }
 
 impl ConvWeights {
-    /// Packs OIHW `weight_oihw` (`[cout][cin][k][k]`) and `bias` (`[cout]`, or none) and uploads them.
+    /// Packs OIHW `weight_oihw` (`[cout][cin][k][k]`) and `bias` (`[cout]`, or none) and uploads them
+    /// for the [`ConvVariant::Direct`] kernel.
     pub fn upload(
         ctx: &GpuContext,
         precision: Precision,
@@ -227,6 +288,36 @@ impl ConvWeights {
         cin: usize,
         kernel: usize,
     ) -> Result<Self> {
+        let layer = LayerWeights {
+            weight_oihw,
+            bias,
+            cout,
+            cin,
+            kernel,
+        };
+        Self::upload_for(ctx, precision, ConvVariant::Direct, &layer)
+    }
+
+    /// [`ConvWeights::upload`] for `variant` (the Winograd variants transform the weights here, once).
+    pub fn upload_for(
+        ctx: &GpuContext,
+        precision: Precision,
+        variant: ConvVariant,
+        layer: &LayerWeights<'_>,
+    ) -> Result<Self> {
+        let LayerWeights {
+            weight_oihw,
+            bias,
+            cout,
+            cin,
+            kernel,
+        } = *layer;
+        if !variant.supports(kernel, 1) {
+            return Err(invalid(format!(
+                "{} does not compute {kernel}×{kernel} kernels",
+                variant.name()
+            )));
+        }
         if kernel != 1 && kernel != 3 {
             return Err(invalid(format!("kernel {kernel} (only 1 and 3)")));
         }
@@ -247,7 +338,12 @@ impl ConvWeights {
                 )));
             }
         }
-        let packed = pack_weights(weight_oihw, cout, cin, kernel);
+        let packed = match variant {
+            ConvVariant::Direct => pack_weights(weight_oihw, cout, cin, kernel),
+            ConvVariant::Winograd2 | ConvVariant::Winograd2Reg => {
+                pack_winograd_weights(weight_oihw, cout, cin)
+            }
+        };
         let mut b = vec![0.0f32; cout.div_ceil(4) * 4];
         if let Some(src) = bias {
             b[..cout].copy_from_slice(src);
@@ -257,6 +353,7 @@ impl ConvWeights {
         let bias = ctx.buffer_init("conv bias", bytemuck::cast_slice(&b), usage);
         Ok(ConvWeights {
             precision,
+            variant,
             cin,
             cout,
             kernel,
@@ -279,6 +376,46 @@ impl ConvWeights {
     pub fn kernel(&self) -> usize {
         self.kernel
     }
+
+    /// The kernel variant the weights are packed for.
+    pub fn variant(&self) -> ConvVariant {
+        self.variant
+    }
+}
+
+/// One layer's weights as the network holds them (OIHW f32), for [`ConvWeights::upload_for`].
+#[derive(Clone, Copy, Debug)]
+pub struct LayerWeights<'a> {
+    /// `[cout][cin][k][k]`.
+    pub weight_oihw: &'a [f32],
+    /// `[cout]`, or none.
+    pub bias: Option<&'a [f32]>,
+    /// Output channels.
+    pub cout: usize,
+    /// Input channels.
+    pub cin: usize,
+    /// Kernel size (1 or 3).
+    pub kernel: usize,
+}
+
+/// OIHW 3×3 → the Winograd F(2×2, 3×3) layout of `conv_winograd.wgsl`: `U = G g Gᵀ` (in f64, rounded
+/// once), row `(f·⌈cin/4⌉ + ci/4)·4 + ci%4` for transform position f < 16, column `co/4`, lane
+/// `co%4`; zero for padding channels.
+pub fn pack_winograd_weights(weight_oihw: &[f32], cout: usize, cin: usize) -> Vec<f32> {
+    use crate::cpu::fast::winograd::{transform_kernel, F2};
+    let (cbw, cols) = (cin.div_ceil(4), cout.div_ceil(4) * 4);
+    let mut packed = vec![0.0f32; 16 * cbw * 4 * cols];
+    for co in 0..cout {
+        for ci in 0..cin {
+            let g = &weight_oihw[(co * cin + ci) * 9..][..9];
+            let u = transform_kernel::<F2>(g);
+            for (f, &v) in u[..16].iter().enumerate() {
+                let row = (f * cbw + ci / 4) * 4 + ci % 4;
+                packed[row * cols + co] = v as f32;
+            }
+        }
+    }
+    packed
 }
 
 /// OIHW → the packed layout described at [`ConvWeights`] (as f32 values).
@@ -406,11 +543,15 @@ impl ConvPipelines {
                 ctx.kernel(conv_kernel(k, s, precision, checked))
             })
             .collect::<Result<Vec<_>>>()?;
+        let winograd = ctx.kernel(Kernel::ConvWinograd { precision, checked })?;
+        let winograd_reg = ctx.kernel(Kernel::ConvWinogradReg { precision, checked })?;
         Ok(ConvPipelines {
             precision,
             layout: pipelines[0].get_bind_group_layout(0),
             max_binding: lim.max_storage_buffer_binding_size,
             pipelines,
+            winograd,
+            winograd_reg,
         })
     }
 
@@ -451,12 +592,28 @@ impl ConvPipelines {
     ) -> Result<ConvCall> {
         let dims = self.dims(weights, spec)?;
         self.check_regions(&dims, &at)?;
-        let grid = dims.grid(ctx.limits.max_compute_workgroups_per_dimension as usize)?;
+        let max_dim = ctx.limits.max_compute_workgroups_per_dimension as usize;
+        let (grid, pipeline) = match weights.variant {
+            ConvVariant::Direct => (
+                dims.grid(max_dim, dims.oh * dims.ow, TILE_PIXELS, TILE_CHANNELS)?,
+                &self.pipelines[pipeline_index(weights.kernel, spec.stride)],
+            ),
+            ConvVariant::Winograd2 => {
+                let tiles = dims.oh.div_ceil(2) * dims.ow.div_ceil(2);
+                let grid = dims.grid(max_dim, tiles, WINOGRAD_TILES, WINOGRAD_CHANNELS)?;
+                (grid, &self.winograd)
+            }
+            ConvVariant::Winograd2Reg => {
+                let tiles = dims.oh.div_ceil(2) * dims.ow.div_ceil(2);
+                let grid = dims.grid(max_dim, tiles, WINOGRAD_REG_TILES, WINOGRAD_REG_CHANNELS)?;
+                (grid, &self.winograd_reg)
+            }
+        };
         let params = dims.params(spec, weights, &grid);
         let uniform = ctx.uniform("conv params", &params);
         let bind_group = self.bind_group(ctx, &uniform, weights, &dims, &at)?;
         Ok(ConvCall {
-            pipeline: self.pipelines[pipeline_index(weights.kernel, spec.stride)].clone(),
+            pipeline: pipeline.clone(),
             bind_group,
             _uniform: uniform,
             groups: [grid.n_tiles as u32, grid.y as u32, grid.z as u32],
@@ -480,6 +637,12 @@ impl ConvPipelines {
         let (k, s) = (weights.kernel, spec.stride);
         if s != 1 && s != 2 {
             return Err(invalid(format!("stride {s} (only 1 and 2)")));
+        }
+        if !weights.variant.supports(k, s) {
+            return Err(invalid(format!(
+                "{} does not compute {k}×{k} stride {s}",
+                weights.variant.name()
+            )));
         }
         let (ci0, cin_n) = spec.in_channels;
         let (co0, cout_n) = spec.out_channels;
@@ -728,9 +891,11 @@ struct Grid {
 }
 
 impl ConvDims {
-    fn grid(&self, max_dim: usize) -> Result<Grid> {
-        let m_tiles = (self.oh * self.ow).div_ceil(TILE_PIXELS);
-        let n_tiles = self.out_blocks.div_ceil(TILE_CHANNELS / 4);
+    /// `m_items` (pixels or Winograd tiles) in workgroups of `per_m`, output channels in workgroups of
+    /// `channels`.
+    fn grid(&self, max_dim: usize, m_items: usize, per_m: usize, channels: usize) -> Result<Grid> {
+        let m_tiles = m_items.div_ceil(per_m);
+        let n_tiles = self.out_blocks.div_ceil(channels / 4);
         let y = m_tiles.min(max_dim);
         let z = m_tiles.div_ceil(y);
         if n_tiles > max_dim || z > max_dim {
@@ -758,7 +923,13 @@ impl ConvDims {
                 flags |= FLAG_LEAKY;
             }
         }
-        let pairs = self.in_blocks.div_ceil(2);
+        let (pairs, k_steps) = match weights.variant {
+            ConvVariant::Direct => {
+                let pairs = self.in_blocks.div_ceil(2);
+                (pairs, weights.kernel * weights.kernel * pairs)
+            }
+            ConvVariant::Winograd2 | ConvVariant::Winograd2Reg => (1, self.in_blocks),
+        };
         Params {
             in_h: spec.in_h as u32,
             in_w: spec.in_w as u32,
@@ -773,7 +944,7 @@ impl ConvDims {
             m_tiles: grid.m_tiles as u32,
             grid_y: grid.y as u32,
             flags,
-            k_steps: (weights.kernel * weights.kernel * pairs) as u32,
+            k_steps: k_steps as u32,
             pairs: pairs as u32,
             _pad: 0,
         }

@@ -6,7 +6,10 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-use super::conv::{Precision, TILE_CHANNELS, TILE_PIXELS};
+use super::conv::{
+    Precision, TILE_CHANNELS, TILE_PIXELS, WINOGRAD_CHANNELS, WINOGRAD_REG_CHANNELS,
+    WINOGRAD_REG_TILES, WINOGRAD_TILES,
+};
 use super::plan::FID_SOURCES;
 use super::postprocess::GPU_MAX_KNN_K;
 use super::{GpuContext, Region};
@@ -14,6 +17,8 @@ use crate::error::{Error, Result};
 use crate::projection::NOT_PROJECTED;
 
 const CONV: &str = include_str!("../../shaders/conv.wgsl");
+const CONV_WINOGRAD: &str = include_str!("../../shaders/conv_winograd.wgsl");
+const CONV_WINOGRAD_REG: &str = include_str!("../../shaders/conv_winograd_reg.wgsl");
 const PACK_INPUT: &str = include_str!("../../shaders/pack_input.wgsl");
 const FID_UPSAMPLE_ADD: &str = include_str!("../../shaders/fid_upsample_add.wgsl");
 const ARGMAX: &str = include_str!("../../shaders/argmax.wgsl");
@@ -49,6 +54,20 @@ pub enum Kernel {
         size: u8,
         /// 1 or 2.
         stride: u8,
+        /// Activation storage.
+        precision: Precision,
+        /// With wgpu's runtime checks.
+        checked: bool,
+    },
+    /// `conv_winograd.wgsl`: 3×3 stride 1 by Winograd F(2×2, 3×3); `checked` as for `Conv`.
+    ConvWinograd {
+        /// Activation storage.
+        precision: Precision,
+        /// With wgpu's runtime checks.
+        checked: bool,
+    },
+    /// `conv_winograd_reg.wgsl`: as `ConvWinograd`, register-resident.
+    ConvWinogradReg {
         /// Activation storage.
         precision: Precision,
         /// With wgpu's runtime checks.
@@ -127,6 +146,10 @@ impl Kernel {
                     });
                 }
             }
+            for checked in [false, true] {
+                out.push(Kernel::ConvWinograd { precision, checked });
+                out.push(Kernel::ConvWinogradReg { precision, checked });
+            }
             out.extend([
                 Kernel::PackInput(precision),
                 Kernel::FidUpsampleAdd(precision),
@@ -159,6 +182,8 @@ impl Kernel {
     pub fn name(&self) -> &'static str {
         match self {
             Kernel::Conv { .. } => "conv",
+            Kernel::ConvWinograd { .. } => "conv_winograd",
+            Kernel::ConvWinogradReg { .. } => "conv_winograd_reg",
             Kernel::PackInput(_) => "pack_input",
             Kernel::FidUpsampleAdd(_) => "fid_upsample_add",
             Kernel::CopyRows(_) => "copy_rows",
@@ -183,6 +208,8 @@ impl Kernel {
     pub fn precision(&self) -> Option<Precision> {
         match *self {
             Kernel::Conv { precision, .. }
+            | Kernel::ConvWinograd { precision, .. }
+            | Kernel::ConvWinogradReg { precision, .. }
             | Kernel::PackInput(precision)
             | Kernel::FidUpsampleAdd(precision)
             | Kernel::CopyRows(precision)
@@ -196,6 +223,8 @@ impl Kernel {
     fn body(&self) -> (&'static str, bool) {
         match self {
             Kernel::Conv { .. } => (CONV, false),
+            Kernel::ConvWinograd { .. } => (CONV_WINOGRAD, false),
+            Kernel::ConvWinogradReg { .. } => (CONV_WINOGRAD_REG, false),
             Kernel::PackInput(_) => (PACK_INPUT, false),
             Kernel::FidUpsampleAdd(_) => (FID_UPSAMPLE_ADD, false),
             Kernel::CopyRows(_) => (COPY_ROWS, false),
@@ -220,6 +249,14 @@ impl Kernel {
             Kernel::Conv { .. } => vec![
                 ("BM", TILE_PIXELS as u32),
                 ("BNB", (TILE_CHANNELS / 4) as u32),
+            ],
+            Kernel::ConvWinograd { .. } => vec![
+                ("WT", WINOGRAD_TILES as u32),
+                ("WNB", (WINOGRAD_CHANNELS / 4) as u32),
+            ],
+            Kernel::ConvWinogradReg { .. } => vec![
+                ("WRT", WINOGRAD_REG_TILES as u32),
+                ("WRB", (WINOGRAD_REG_CHANNELS / 4) as u32),
             ],
             Kernel::FidUpsampleAdd(_) => vec![("FID_SOURCES", FID_SOURCES as u32)],
             Kernel::Knn => vec![("MAX_K", GPU_MAX_KNN_K as u32)],
@@ -261,7 +298,9 @@ impl Kernel {
     /// (checked by `tests/shaders_validate.rs`); the host binds by these names.
     pub fn bindings(&self) -> &'static [&'static str] {
         match self {
-            Kernel::Conv { .. } => &super::conv::binding::NAMES,
+            Kernel::Conv { .. } | Kernel::ConvWinograd { .. } | Kernel::ConvWinogradReg { .. } => {
+                &super::conv::binding::NAMES
+            }
             Kernel::PackInput(_) => &["P", "planar", "blocked"],
             Kernel::FidUpsampleAdd(_) => &["P", "acc", "bias", "src0", "src1", "src2"],
             Kernel::CopyRows(_) => &["P", "src", "dst"],
@@ -350,6 +389,14 @@ impl Kernel {
                 "conv k{size} s{stride} {precision:?}{}",
                 if *checked { " checked" } else { "" }
             ),
+            Kernel::ConvWinograd { precision, checked } => format!(
+                "conv winograd {precision:?}{}",
+                if *checked { " checked" } else { "" }
+            ),
+            Kernel::ConvWinogradReg { precision, checked } => format!(
+                "conv winograd reg {precision:?}{}",
+                if *checked { " checked" } else { "" }
+            ),
             k => match k.precision() {
                 Some(p) => format!("{} {p:?}", k.name()),
                 None => k.name().to_string(),
@@ -436,8 +483,10 @@ impl GpuContext {
             source: wgpu::ShaderSource::Wgsl(kernel.source().into()),
         };
         let (module, layout) = match kernel {
-            Kernel::Conv { checked: false, .. } => (
-                // SAFETY: `conv.wgsl` clamps every storage index into its bound range and every loop
+            Kernel::Conv { checked: false, .. }
+            | Kernel::ConvWinograd { checked: false, .. }
+            | Kernel::ConvWinogradReg { checked: false, .. } => (
+                // SAFETY: `conv.wgsl` and `conv_winograd.wgsl` clamp every storage index into its bound range and every loop
                 // has a uniform finite trip count (see `super::conv::ConvPipelines::new`).
                 unsafe {
                     self.device
@@ -445,7 +494,7 @@ impl GpuContext {
                 },
                 Some(self.conv_layout()),
             ),
-            Kernel::Conv { .. } => (
+            Kernel::Conv { .. } | Kernel::ConvWinograd { .. } | Kernel::ConvWinogradReg { .. } => (
                 self.device.create_shader_module(desc),
                 Some(self.conv_layout()),
             ),
