@@ -377,6 +377,23 @@ fn conv_parity_f32() {
     }
 }
 
+/// The 128-pixel × 64-channel specialisation of `conv.wgsl` on every f32 case and a few f16 ones.
+fn conv_parity_direct64() {
+    let Some(ctx) = common::gpu() else { return };
+    let _lock = common::gpu_lock();
+    for p in [Precision::F32, Precision::F16] {
+        if p == Precision::F16 && !ctx.features.contains(wgpu::Features::SHADER_F16) {
+            continue;
+        }
+        let pipes = ConvPipelines::new(ctx, p).expect("pipelines");
+        let step = if p == Precision::F16 { 4 } else { 1 };
+        for (i, mut c) in cases().into_iter().enumerate().step_by(step) {
+            c.variant = ConvVariant::Direct64;
+            check(ctx, &pipes, &c, 5000 + i as u64);
+        }
+    }
+}
+
 /// The module without wgpu's runtime checks must compute exactly what the checked one does.
 fn conv_checked_matches_unchecked() {
     let Some(ctx) = common::gpu() else { return };
@@ -759,6 +776,7 @@ test_main!(
         winograd_twin_matches_reference,
     ],
     gpu: [
+        conv_parity_direct64,
         winograd_parity_f32,
         winograd_checked_matches_unchecked,
         winograd_parity_f16,

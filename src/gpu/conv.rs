@@ -46,6 +46,8 @@ pub const WINOGRAD_REG_CHANNELS: usize = 8;
 pub enum ConvVariant {
     /// `conv.wgsl`: implicit GEMM, 128 pixels × 128 channels per workgroup, 8×8 register tile.
     Direct,
+    /// `conv.wgsl` specialised to 128 pixels × 64 channels per workgroup, 8×4 register tile.
+    Direct64,
     /// `conv_winograd.wgsl`: Winograd F(2×2, 3×3), 32 tiles × 32 channels × 16 positions per
     /// workgroup (3×3 stride 1 only).
     Winograd2,
@@ -56,8 +58,9 @@ pub enum ConvVariant {
 
 impl ConvVariant {
     /// Every variant.
-    pub const ALL: [ConvVariant; 3] = [
+    pub const ALL: [ConvVariant; 4] = [
         ConvVariant::Direct,
+        ConvVariant::Direct64,
         ConvVariant::Winograd2,
         ConvVariant::Winograd2Reg,
     ];
@@ -66,6 +69,7 @@ impl ConvVariant {
     pub fn name(self) -> &'static str {
         match self {
             ConvVariant::Direct => "direct-128x128",
+            ConvVariant::Direct64 => "direct-128x64",
             ConvVariant::Winograd2 => "winograd-f2",
             ConvVariant::Winograd2Reg => "winograd-f2-reg",
         }
@@ -76,10 +80,19 @@ impl ConvVariant {
         Self::ALL.into_iter().find(|v| v.name() == name)
     }
 
+    /// Output channels per workgroup of a `conv.wgsl` variant (`None` for the others).
+    pub fn tile_channels(self) -> Option<usize> {
+        match self {
+            ConvVariant::Direct => Some(TILE_CHANNELS),
+            ConvVariant::Direct64 => Some(TILE_CHANNELS / 2),
+            ConvVariant::Winograd2 | ConvVariant::Winograd2Reg => None,
+        }
+    }
+
     /// Whether the variant computes a `kernel`×`kernel` stride-`stride` convolution.
     pub fn supports(self, kernel: usize, stride: usize) -> bool {
         match self {
-            ConvVariant::Direct => true,
+            ConvVariant::Direct | ConvVariant::Direct64 => true,
             ConvVariant::Winograd2 | ConvVariant::Winograd2Reg => kernel == 3 && stride == 1,
         }
     }
@@ -123,6 +136,7 @@ fn conv_kernel(size: usize, stride: usize, precision: Precision, checked: bool) 
         stride: stride as u8,
         precision,
         checked,
+        narrow: false,
     }
 }
 
@@ -219,10 +233,9 @@ pub struct ConvPipelines {
     max_binding: u64,
     /// Indexed by [`pipeline_index`].
     pipelines: Vec<wgpu::ComputePipeline>,
-    /// [`ConvVariant::Winograd2`].
-    winograd: wgpu::ComputePipeline,
-    /// [`ConvVariant::Winograd2Reg`].
-    winograd_reg: wgpu::ComputePipeline,
+    /// Whether the modules keep wgpu's runtime checks (the other variants' pipelines are compiled on
+    /// first use, through the context's pipeline cache).
+    checked: bool,
 }
 
 /// The uniform block of one dispatch (mirrors `Params` in the shader).
@@ -339,7 +352,9 @@ impl ConvWeights {
             }
         }
         let packed = match variant {
-            ConvVariant::Direct => pack_weights(weight_oihw, cout, cin, kernel),
+            ConvVariant::Direct | ConvVariant::Direct64 => {
+                pack_weights(weight_oihw, cout, cin, kernel)
+            }
             ConvVariant::Winograd2 | ConvVariant::Winograd2Reg => {
                 pack_winograd_weights(weight_oihw, cout, cin)
             }
@@ -543,15 +558,12 @@ impl ConvPipelines {
                 ctx.kernel(conv_kernel(k, s, precision, checked))
             })
             .collect::<Result<Vec<_>>>()?;
-        let winograd = ctx.kernel(Kernel::ConvWinograd { precision, checked })?;
-        let winograd_reg = ctx.kernel(Kernel::ConvWinogradReg { precision, checked })?;
         Ok(ConvPipelines {
             precision,
             layout: pipelines[0].get_bind_group_layout(0),
             max_binding: lim.max_storage_buffer_binding_size,
             pipelines,
-            winograd,
-            winograd_reg,
+            checked,
         })
     }
 
@@ -593,27 +605,22 @@ impl ConvPipelines {
         let dims = self.dims(weights, spec)?;
         self.check_regions(&dims, &at)?;
         let max_dim = ctx.limits.max_compute_workgroups_per_dimension as usize;
+        let (k, st) = (weights.kernel, spec.stride);
         let (grid, pipeline) = match weights.variant {
             ConvVariant::Direct => (
                 dims.grid(max_dim, dims.oh * dims.ow, TILE_PIXELS, TILE_CHANNELS)?,
-                &self.pipelines[pipeline_index(weights.kernel, spec.stride)],
+                self.pipelines[pipeline_index(k, st)].clone(),
             ),
-            ConvVariant::Winograd2 => {
-                let tiles = dims.oh.div_ceil(2) * dims.ow.div_ceil(2);
-                let grid = dims.grid(max_dim, tiles, WINOGRAD_TILES, WINOGRAD_CHANNELS)?;
-                (grid, &self.winograd)
-            }
-            ConvVariant::Winograd2Reg => {
-                let tiles = dims.oh.div_ceil(2) * dims.ow.div_ceil(2);
-                let grid = dims.grid(max_dim, tiles, WINOGRAD_REG_TILES, WINOGRAD_REG_CHANNELS)?;
-                (grid, &self.winograd_reg)
-            }
+            variant => (
+                dims.variant_grid(max_dim, variant)?,
+                ctx.kernel(self.variant_kernel(variant, k, st))?,
+            ),
         };
         let params = dims.params(spec, weights, &grid);
         let uniform = ctx.uniform("conv params", &params);
         let bind_group = self.bind_group(ctx, &uniform, weights, &dims, &at)?;
         Ok(ConvCall {
-            pipeline: pipeline.clone(),
+            pipeline,
             bind_group,
             _uniform: uniform,
             groups: [grid.n_tiles as u32, grid.y as u32, grid.z as u32],
@@ -627,6 +634,22 @@ impl ConvPipelines {
             out_h: dims.oh,
             out_w: dims.ow,
         })
+    }
+
+    /// The kernel of a variant other than [`ConvVariant::Direct`] for `kernel` × `stride`.
+    fn variant_kernel(&self, variant: ConvVariant, kernel: usize, stride: usize) -> Kernel {
+        let (precision, checked) = (self.precision, self.checked);
+        match variant {
+            ConvVariant::Direct | ConvVariant::Direct64 => Kernel::Conv {
+                size: kernel as u8,
+                stride: stride as u8,
+                precision,
+                checked,
+                narrow: variant == ConvVariant::Direct64,
+            },
+            ConvVariant::Winograd2 => Kernel::ConvWinograd { precision, checked },
+            ConvVariant::Winograd2Reg => Kernel::ConvWinogradReg { precision, checked },
+        }
     }
 
     /// Checks `spec` against `weights` and works out the sizes.
@@ -909,6 +932,21 @@ impl ConvDims {
         })
     }
 
+    /// The grid of a variant other than [`ConvVariant::Direct`].
+    fn variant_grid(&self, max_dim: usize, variant: ConvVariant) -> Result<Grid> {
+        let tiles = self.oh.div_ceil(2) * self.ow.div_ceil(2);
+        match variant {
+            ConvVariant::Direct | ConvVariant::Direct64 => {
+                let channels = variant.tile_channels().unwrap_or(TILE_CHANNELS);
+                self.grid(max_dim, self.oh * self.ow, TILE_PIXELS, channels)
+            }
+            ConvVariant::Winograd2 => self.grid(max_dim, tiles, WINOGRAD_TILES, WINOGRAD_CHANNELS),
+            ConvVariant::Winograd2Reg => {
+                self.grid(max_dim, tiles, WINOGRAD_REG_TILES, WINOGRAD_REG_CHANNELS)
+            }
+        }
+    }
+
     fn params(&self, spec: &ConvSpec, weights: &ConvWeights, grid: &Grid) -> Params {
         let mut flags = 0;
         if spec.accumulate {
@@ -924,7 +962,7 @@ impl ConvDims {
             }
         }
         let (pairs, k_steps) = match weights.variant {
-            ConvVariant::Direct => {
+            ConvVariant::Direct | ConvVariant::Direct64 => {
                 let pairs = self.in_blocks.div_ceil(2);
                 (pairs, weights.kernel * weights.kernel * pairs)
             }

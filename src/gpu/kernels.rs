@@ -58,6 +58,8 @@ pub enum Kernel {
         precision: Precision,
         /// With wgpu's runtime checks.
         checked: bool,
+        /// The 128-pixel × 64-channel tile (`ConvVariant::Direct64`) instead of 128 × 128.
+        narrow: bool,
     },
     /// `conv_winograd.wgsl`: 3×3 stride 1 by Winograd F(2×2, 3×3); `checked` as for `Conv`.
     ConvWinograd {
@@ -137,12 +139,15 @@ impl Kernel {
         let mut out = vec![];
         for precision in [Precision::F32, Precision::F16] {
             for (size, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
-                for checked in [false, true] {
+                for (checked, narrow) in
+                    [(false, false), (true, false), (false, true), (true, true)]
+                {
                     out.push(Kernel::Conv {
                         size,
                         stride,
                         precision,
                         checked,
+                        narrow,
                     });
                 }
             }
@@ -246,9 +251,9 @@ impl Kernel {
     /// Constants the host shares with the kernel, generated into its source.
     pub fn shared_constants(&self) -> Vec<(&'static str, u32)> {
         match self {
-            Kernel::Conv { .. } => vec![
+            Kernel::Conv { narrow, .. } => vec![
                 ("BM", TILE_PIXELS as u32),
-                ("BNB", (TILE_CHANNELS / 4) as u32),
+                ("BNB", (TILE_CHANNELS / if *narrow { 8 } else { 4 }) as u32),
             ],
             Kernel::ConvWinograd { .. } => vec![
                 ("WT", WINOGRAD_TILES as u32),
@@ -385,9 +390,11 @@ impl Kernel {
                 stride,
                 precision,
                 checked,
+                narrow,
             } => format!(
-                "conv k{size} s{stride} {precision:?}{}",
-                if *checked { " checked" } else { "" }
+                "conv k{size} s{stride} {precision:?}{}{}",
+                if *checked { " checked" } else { "" },
+                if *narrow { " 128x64" } else { "" }
             ),
             Kernel::ConvWinograd { precision, checked } => format!(
                 "conv winograd {precision:?}{}",
