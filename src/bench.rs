@@ -64,6 +64,23 @@ pub struct BenchReport {
     pub layers: Vec<LayerRow>,
     /// Peak resident memory of the process (`VmHWM`), when known.
     pub peak_rss_bytes: Option<u64>,
+    /// GPU: the convolution kernel variant of every layer (head input slice), in execution order.
+    pub variants: Vec<VariantRow>,
+}
+
+/// The kernel variant one GPU layer ran with.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VariantRow {
+    /// Layer name.
+    pub layer: String,
+    /// Its stage.
+    pub stage: String,
+    /// Its tune-cache shape key.
+    pub shape: String,
+    /// Variant name.
+    pub variant: String,
+    /// Chosen by `fidnet tune` on this adapter (else the default).
+    pub tuned: bool,
 }
 
 fn stats(v: &mut [f64]) -> (f64, f64, f64) {
@@ -158,6 +175,18 @@ pub fn bench_gpu(
             .map(|r| r.total_allocated_bytes),
         layers: vec![],
         peak_rss_bytes: peak_rss_bytes(),
+        variants: seg
+            .network()
+            .layer_variants()
+            .iter()
+            .map(|v| VariantRow {
+                layer: v.name.clone(),
+                stage: crate::model::stage_of(&v.name),
+                shape: v.shape.key(),
+                variant: v.variant.name().into(),
+                tuned: v.tuned,
+            })
+            .collect(),
     })
 }
 
@@ -243,6 +272,7 @@ pub fn bench_cpu_with(
         allocator_bytes: None,
         layers,
         peak_rss_bytes: peak_rss_bytes(),
+        variants: vec![],
     })
 }
 
@@ -365,8 +395,31 @@ impl BenchReport {
                 mib(b)
             ));
         }
+        s.push_str(&self.variant_table());
         s.push_str(&self.layer_table());
         s
+    }
+
+    /// Per stage, how many layers ran with each kernel variant (GPU).
+    fn variant_table(&self) -> String {
+        let mut rows: Vec<(String, Vec<(String, usize)>)> = vec![];
+        for v in &self.variants {
+            let name = format!("{}{}", v.variant, if v.tuned { "" } else { " (default)" });
+            if rows.last().is_none_or(|r| r.0 != v.stage) {
+                rows.push((v.stage.clone(), vec![]));
+            }
+            let counts = &mut rows.last_mut().expect("pushed").1;
+            match counts.iter_mut().find(|c| c.0 == name) {
+                Some(c) => c.1 += 1,
+                None => counts.push((name, 1)),
+            }
+        }
+        rows.iter()
+            .map(|(stage, counts)| {
+                let c: Vec<String> = counts.iter().map(|(n, k)| format!("{k}× {n}")).collect();
+                format!("kernels    {stage:<8} {}\n", c.join(", "))
+            })
+            .collect()
     }
 
     /// The per-layer table (fast CPU executor): time, effective GFLOP/s counted with the direct
@@ -446,9 +499,23 @@ impl BenchReport {
                 )
             })
             .collect();
+        let variants: Vec<String> = self
+            .variants
+            .iter()
+            .map(|v| {
+                format!(
+                    "{{\"layer\": {}, \"stage\": {}, \"shape\": {}, \"variant\": {}, \"tuned\": {}}}",
+                    json_str(&v.layer),
+                    json_str(&v.stage),
+                    json_str(&v.shape),
+                    json_str(&v.variant),
+                    v.tuned
+                )
+            })
+            .collect();
         let opt = |v: Option<u64>| v.map(|b| b.to_string()).unwrap_or_else(|| "null".into());
         format!(
-            "{{\n  \"kind\": {},\n  \"device\": {},\n  \"precision\": {},\n  \"post\": {},\n  \"height\": {},\n  \"width\": {},\n  \"points\": {},\n  \"iters\": {},\n  \"warmup\": {},\n  \"frame_ms\": {{\"median\": {:.6}, \"min\": {:.6}, \"max\": {:.6}}},\n  \"frame_flops\": {},\n  \"gpu_memory_bytes\": {},\n  \"allocator_bytes\": {},\n  \"peak_rss_bytes\": {},\n  \"layers\": [\n    {}\n  ],\n  \"stages\": [\n    {}\n  ]\n}}\n",
+            "{{\n  \"kind\": {},\n  \"device\": {},\n  \"precision\": {},\n  \"post\": {},\n  \"height\": {},\n  \"width\": {},\n  \"points\": {},\n  \"iters\": {},\n  \"warmup\": {},\n  \"frame_ms\": {{\"median\": {:.6}, \"min\": {:.6}, \"max\": {:.6}}},\n  \"frame_flops\": {},\n  \"gpu_memory_bytes\": {},\n  \"allocator_bytes\": {},\n  \"peak_rss_bytes\": {},\n  \"layers\": [\n    {}\n  ],\n  \"variants\": [\n    {}\n  ],\n  \"stages\": [\n    {}\n  ]\n}}\n",
             json_str(&self.kind),
             json_str(&self.device),
             json_str(&self.precision),
@@ -466,6 +533,7 @@ impl BenchReport {
             opt(self.allocator_bytes),
             opt(self.peak_rss_bytes),
             layers.join(",\n    "),
+            variants.join(",\n    "),
             stages.join(",\n    ")
         )
     }

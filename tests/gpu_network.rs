@@ -4,7 +4,9 @@
 mod common;
 
 use fidnet::gpu::conv::Precision;
-use fidnet::gpu::network::{GpuNetwork, PlanOptions};
+use fidnet::gpu::network::{layer_shapes, GpuNetwork, PlanOptions};
+use fidnet::gpu::tune::TuneTable;
+use fidnet::gpu::GpuContext;
 use fidnet::model::random::{random_state_dict, Topology};
 use fidnet::model::weights::{encode_safetensors, WeightFile};
 use fidnet::model::Model;
@@ -50,6 +52,10 @@ fn errors(gpu: &[f32], cpu: &[f32]) -> (f32, f32) {
 
 fn check(input: &InputTensor, m: &Model, opts: &PlanOptions, tol: f32) {
     let Some(ctx) = common::gpu() else { return };
+    check_on(ctx, input, m, opts, tol);
+}
+
+fn check_on(ctx: &GpuContext, input: &InputTensor, m: &Model, opts: &PlanOptions, tol: f32) {
     let _g = common::gpu_lock();
     let cpu = fidnet::cpu::forward(m, input, true).unwrap();
     let gpu = GpuNetwork::new(ctx, m, input.height, input.width, opts, None).unwrap();
@@ -137,6 +143,69 @@ fn whole_network_in_f16_is_close_to_cpu() {
         },
         3e-2,
     );
+}
+
+/// A context whose tuning gives layer i the (i + offset)-th variant that computes it: every variant
+/// runs somewhere in the network (Winograd on 3×3 stride-1 layers, both direct tiles elsewhere).
+fn tuned_context(
+    ctx: &GpuContext,
+    m: &Model,
+    input: &InputTensor,
+    opts: &PlanOptions,
+    offset: usize,
+) -> GpuContext {
+    let layers = layer_shapes(ctx, m, input.height, input.width, opts).unwrap();
+    let mut table = TuneTable::default();
+    for (i, l) in layers.iter().enumerate() {
+        let vs = l.shape.variants();
+        table.insert(&l.shape, vs[(i + offset) % vs.len()]);
+    }
+    let mut tuned = ctx.clone();
+    tuned.tuning = Some(std::sync::Arc::new(table));
+    tuned
+}
+
+fn whole_network_with_every_variant_matches_cpu() {
+    let Some(ctx) = common::gpu() else { return };
+    let input = sample_crop(24, 16, 960, 128);
+    let m = model(&Topology::narrow(8), 7, "F32");
+    let opts = PlanOptions {
+        keep_stages: true,
+        ..Default::default()
+    };
+    for offset in 0..4 {
+        let tuned = tuned_context(ctx, &m, &input, &opts, offset);
+        {
+            let net = GpuNetwork::new(&tuned, &m, input.height, input.width, &opts, None).unwrap();
+            let used: Vec<&str> = net
+                .layer_variants()
+                .iter()
+                .map(|v| v.variant.name())
+                .collect();
+            eprintln!("variants (offset {offset}): {used:?}");
+            assert!(net.layer_variants().iter().all(|v| v.tuned));
+        }
+        check_on(&tuned, &input, &m, &opts, 2e-4);
+    }
+}
+
+fn whole_network_in_f16_with_every_variant_is_close_to_cpu() {
+    let Some(ctx) = common::gpu() else { return };
+    if !ctx.features.contains(wgpu::Features::SHADER_F16) {
+        eprintln!("skipping: no SHADER_F16");
+        return;
+    }
+    let input = sample_crop(24, 16, 960, 128);
+    let m = model(&Topology::narrow(8), 7, "F16");
+    let opts = PlanOptions {
+        keep_stages: true,
+        precision: Precision::F16,
+        ..Default::default()
+    };
+    for offset in [1, 2] {
+        let tuned = tuned_context(ctx, &m, &input, &opts, offset);
+        check_on(&tuned, &input, &m, &opts, 3e-2);
+    }
 }
 
 fn copy_rows_matches_its_cpu_twin() {
@@ -303,6 +372,8 @@ test_main!(
     cpu: [
     ],
     gpu: [
+        whole_network_with_every_variant_matches_cpu,
+        whole_network_in_f16_with_every_variant_is_close_to_cpu,
         whole_network_in_f16_is_close_to_cpu,
         copy_rows_matches_its_cpu_twin,
         segmenter_returns_the_cpu_projection_and_the_cpu_labels,

@@ -21,6 +21,9 @@ pub struct GpuContext {
     pub features: wgpu::Features,
     /// Pipelines compiled on this device ([`GpuContext::kernel`]).
     pub(crate) cache: Arc<PipelineCache>,
+    /// The kernel variant per layer shape measured on this adapter (`fidnet tune`); `None` uses
+    /// [`super::conv::ConvVariant::Direct`] everywhere.
+    pub tuning: Option<Arc<super::tune::TuneTable>>,
 }
 
 /// A byte range of a buffer, bound as one storage binding (tensors share buffers at offsets).
@@ -168,6 +171,7 @@ impl GpuContext {
             device,
             queue,
             cache: PipelineCache::new(),
+            tuning: None,
         })
     }
 
@@ -181,6 +185,7 @@ impl GpuContext {
             device,
             queue,
             cache: PipelineCache::new(),
+            tuning: None,
         }
     }
 

@@ -11,5 +11,6 @@ pub mod plan;
 pub mod postprocess;
 pub mod projection;
 pub mod segmenter;
+pub mod tune;
 
 pub use context::{list_adapters, wanted_features, GpuContext, Region, TimestampQueries};

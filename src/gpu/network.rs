@@ -12,11 +12,13 @@
 //! dispatch per input chunk. Nothing is allocated per frame.
 
 use super::conv::{
-    read_blocked_at, ConvCall, ConvPipelines, ConvRegions, ConvSpec, ConvWeights, Precision,
+    read_blocked_at, ConvCall, ConvPipelines, ConvRegions, ConvSpec, ConvVariant, ConvWeights,
+    LayerWeights, Precision,
 };
 use super::layers::{FidAdd, FidSource, LayerCall, LayerPipelines, RegionWindow};
 use super::placement::{Limits, Placement};
 use super::plan::{Budget, ConvStep, CopyRowsStep, FidAddStep, Plan, Step};
+use super::tune::LayerShape;
 use super::{GpuContext, Region, TimestampQueries};
 use crate::cpu::FeatureMap;
 use crate::error::{Error, Result};
@@ -133,6 +135,91 @@ pub struct GpuNetwork {
     activation_bytes: u64,
     weight_bytes: u64,
     timestamps: Option<TimestampQueries>,
+    variants: Vec<LayerVariant>,
+}
+
+/// The kernel variant one layer (or head input slice) runs with.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LayerVariant {
+    /// Index into [`Network::convs`].
+    pub conv: usize,
+    /// Input slice (0 unless the head's first layer).
+    pub slice: usize,
+    /// The layer's name (with `[slice]` for a head input slice).
+    pub name: String,
+    /// Its shape as the tuner keys it.
+    pub shape: LayerShape,
+    /// The variant.
+    pub variant: ConvVariant,
+    /// Whether the variant came from the adapter's tuning (else the default).
+    pub tuned: bool,
+}
+
+/// Every layer (input slice) of `plan` once, with its shape (from its first step).
+fn plan_layers(net: &Network, plan: &Plan, precision: Precision) -> Vec<LayerVariant> {
+    let mut out: Vec<LayerVariant> = vec![];
+    for step in &plan.steps {
+        let Step::Conv(c) = step else { continue };
+        if out.iter().any(|v| (v.conv, v.slice) == (c.conv, c.slice)) {
+            continue;
+        }
+        let layer = &net.convs[c.conv];
+        let input = &plan.tensors[c.input];
+        let name = if layer.inputs.len() > 1 {
+            format!("{}[{}]", layer.name, c.slice)
+        } else {
+            layer.name.clone()
+        };
+        out.push(LayerVariant {
+            conv: c.conv,
+            slice: c.slice,
+            name,
+            shape: LayerShape {
+                kernel: layer.kernel,
+                stride: c.stride,
+                cin: input.channels,
+                cout: layer.cout,
+                in_h: input.h,
+                in_w: input.w,
+                precision,
+            },
+            variant: ConvVariant::Direct,
+            tuned: false,
+        });
+    }
+    out
+}
+
+/// [`plan_layers`] with each layer's variant from the context's tuning (the default without one).
+fn choose_variants(
+    ctx: &GpuContext,
+    net: &Network,
+    plan: &Plan,
+    precision: Precision,
+) -> Vec<LayerVariant> {
+    let mut layers = plan_layers(net, plan, precision);
+    for l in &mut layers {
+        let tuned = ctx.tuning.as_ref().and_then(|t| t.choose(&l.shape));
+        if let Some(v) = tuned.filter(|v| v.supports(l.shape.kernel, l.shape.stride)) {
+            l.variant = v;
+            l.tuned = true;
+        }
+    }
+    layers
+}
+
+/// Every convolution shape of `model` planned for `height × width` with `options` on `ctx`'s device
+/// (what `fidnet tune` measures), with the variant each would use now.
+pub fn layer_shapes(
+    ctx: &GpuContext,
+    model: &Model,
+    height: usize,
+    width: usize,
+    options: &PlanOptions,
+) -> Result<Vec<LayerVariant>> {
+    let budget = budget(ctx, options)?;
+    let plan = Plan::lower(&model.net, height, width, budget)?;
+    Ok(choose_variants(ctx, &model.net, &plan, options.precision))
 }
 
 /// The buffers a frame starts and ends in: the planar input, the labels and their read-back copy.
@@ -274,14 +361,20 @@ struct Weights {
 }
 
 impl Weights {
-    fn upload(ctx: &GpuContext, model: &Model, precision: Precision) -> Result<Weights> {
+    /// Uploads every layer (input slice) packed for the variant `choose(conv, slice)` gives it.
+    fn upload(
+        ctx: &GpuContext,
+        model: &Model,
+        precision: Precision,
+        choose: &dyn Fn(usize, usize) -> ConvVariant,
+    ) -> Result<Weights> {
         let net = &model.net;
         let mut w = Weights {
             per_conv: vec![],
             head_bias: ctx.storage_buffer("fidnet head bias", 16, wgpu::BufferUsages::empty()),
             bytes: 0,
         };
-        for (c, p) in net.convs.iter().zip(&model.params) {
+        for (i, (c, p)) in net.convs.iter().zip(&model.params).enumerate() {
             let slices = if c.inputs.len() > 1 {
                 w.head_bias = padded_bias(ctx, &p.bias, c.cout);
                 c.inputs.iter().map(|&t| net.tensors[t].channels).collect()
@@ -290,7 +383,7 @@ impl Weights {
             };
             let mut uploaded = vec![];
             let mut c0 = 0;
-            for n in slices {
+            for (slice, n) in slices.into_iter().enumerate() {
                 let weight = input_slice(
                     &p.weight,
                     c.cout,
@@ -298,14 +391,18 @@ impl Weights {
                     c0,
                     n * c.kernel * c.kernel,
                 );
-                uploaded.push(ConvWeights::upload(
+                let layer = LayerWeights {
+                    weight_oihw: &weight,
+                    bias: Some(&p.bias),
+                    cout: c.cout,
+                    cin: n,
+                    kernel: c.kernel,
+                };
+                uploaded.push(ConvWeights::upload_for(
                     ctx,
                     precision,
-                    &weight,
-                    Some(&p.bias),
-                    c.cout,
-                    n,
-                    c.kernel,
+                    choose(i, slice),
+                    &layer,
                 )?);
                 w.bytes += (weight.len() * 4) as u64;
                 c0 += n * c.kernel * c.kernel;
@@ -522,7 +619,14 @@ impl GpuNetwork {
         let placement = Placement::for_plan(&plan, &budget, &pinned, Limits::of(&ctx.limits))?;
         let io = Io::new(ctx, net, height * width, &budget, input)?;
         let tensors = Tensors::allocate(ctx, &plan, &placement);
-        let weights = Weights::upload(ctx, model, options.precision)?;
+        let variants = choose_variants(ctx, net, &plan, options.precision);
+        let choose = |conv: usize, slice: usize| {
+            variants
+                .iter()
+                .find(|v| (v.conv, v.slice) == (conv, slice))
+                .map_or(ConvVariant::Direct, |v| v.variant)
+        };
+        let weights = Weights::upload(ctx, model, options.precision, &choose)?;
         let recorder = Recorder {
             ctx,
             net,
@@ -555,6 +659,7 @@ impl GpuNetwork {
             activation_bytes: tensors.bytes,
             weight_bytes: weights.bytes,
             timestamps,
+            variants,
         })
     }
 
@@ -686,6 +791,11 @@ impl GpuNetwork {
                 ))
             })?;
         read_tensor(&self.ctx, self.precision, t, *c)
+    }
+
+    /// The kernel variant of every layer (head input slice), in execution order.
+    pub fn layer_variants(&self) -> &[LayerVariant] {
+        &self.variants
     }
 
     /// Floating-point operations per stage of one frame (convolutions).

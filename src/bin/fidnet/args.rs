@@ -35,6 +35,9 @@ pub enum Command {
     Eval(EvalArgs),
     /// Time the whole pipeline (scan in → labels out) per stage on a GPU or the CPU reference.
     Bench(BenchArgs),
+    /// Time every convolution kernel variant on each layer shape of the model on this adapter and
+    /// store the fastest in the tune cache (used by bench, verify and segment).
+    Tune(TuneArgs),
     /// Segment the PointCloud2 messages of a ROS 2 bag (MCAP) into a new bag.
     #[cfg(feature = "bag")]
     Bag(crate::bag::BagArgs),
@@ -64,6 +67,35 @@ impl PrecisionArg {
     }
 }
 
+/// Where the kernel choices come from (shared by the GPU subcommands).
+#[derive(Args, Clone)]
+pub struct TuneFlags {
+    /// The tune cache file (default: $XDG_CACHE_HOME/fidnet/tune.tsv or ~/.cache/fidnet/tune.tsv).
+    #[arg(long)]
+    pub tune_cache: Option<PathBuf>,
+    /// Run `fidnet tune` for this model and size first (and store it in the cache).
+    #[arg(long)]
+    pub tune: bool,
+}
+
+#[derive(Args)]
+pub struct TuneArgs {
+    /// Weights: a safetensors file, `demo` (the embedded demo model) or `random` (the released shapes, seeded).
+    #[arg(long, default_value = "random")]
+    pub weights: String,
+    /// Activation storage precisions to tune (comma-separated).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "f32")]
+    pub precision: Vec<PrecisionArg>,
+    /// GPU adapter whose name contains this.
+    #[arg(long)]
+    pub adapter: Option<String>,
+    /// The tune cache file (default: $XDG_CACHE_HOME/fidnet/tune.tsv or ~/.cache/fidnet/tune.tsv).
+    #[arg(long)]
+    pub tune_cache: Option<PathBuf>,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+}
+
 #[derive(Args)]
 pub struct VerifyArgs {
     /// The scan (default: the bundled sample).
@@ -80,6 +112,8 @@ pub struct VerifyArgs {
     /// GPU adapter whose name contains this.
     #[arg(long)]
     pub adapter: Option<String>,
+    #[command(flatten)]
+    pub tuning: TuneFlags,
     #[command(flatten)]
     pub sensor: SensorArgs,
 }
@@ -206,6 +240,8 @@ pub struct BenchArgs {
     /// Also write the report as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    #[command(flatten)]
+    pub tuning: TuneFlags,
     #[command(flatten)]
     pub sensor: SensorArgs,
 }

@@ -17,6 +17,7 @@ mod bag;
 mod node;
 mod project;
 mod segment;
+mod tune;
 mod verify;
 
 use args::*;
@@ -108,7 +109,9 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
         let ex = a.cpu_executor.get();
         fidnet::bench::bench_cpu_with(&model, &sensor, &scan, post, a.iters, a.warmup, ex)?
     } else {
-        let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
+        let mut ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
+        let size = (sensor.height as usize, sensor.width as usize);
+        tune::apply(&mut ctx, &model, size, a.precision.get(), &a.tuning)?;
         let opts = fidnet::gpu::segmenter::SegmenterOptions {
             precision: a.precision.get(),
             post,
@@ -183,6 +186,7 @@ fn run(cli: Cli) -> ExitCode {
         Command::Segment(a) => segment::cmd_segment(a),
         Command::Eval(a) => cmd_eval(a),
         Command::Bench(a) => cmd_bench(a),
+        Command::Tune(a) => tune::cmd_tune(a),
         #[cfg(feature = "bag")]
         Command::Bag(a) => bag::cmd_bag(a),
         #[cfg(feature = "ros")]

@@ -22,7 +22,9 @@ pub fn cmd_verify(a: &VerifyArgs) -> Result<()> {
     let scan = a.sensor.read(&scan_path)?;
     warn_bad_intensities(&scan);
     let model = fidnet::model::Model::load_spec(&a.weights, a.seed)?;
-    let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
+    let mut ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
+    let size = (sensor.height as usize, sensor.width as usize);
+    crate::tune::apply(&mut ctx, &model, size, a.precision.get(), &a.tuning)?;
     println!("GPU         {}", ctx.describe());
     println!(
         "model       {} ({} parameters, {})",

@@ -1,0 +1,495 @@
+//! Kernel variants chosen per adapter by measurement (`fidnet tune`).
+//!
+//! Every convolution of the planned network has a [`LayerShape`] (kernel, stride, channels, input size,
+//! precision). [`tune`] times every [`ConvVariant`] that computes a shape on a representative slice of
+//! it (a band of rows sized to about [`TUNE_FLOPS`], grown on fast devices, never the whole frame on a
+//! slow one) and keeps the fastest. The choices are stored in a cache file ([`TuneCache`]) keyed by
+//! adapter name, driver, backend and [`KERNEL_SET_VERSION`]; [`GpuNetwork`](super::network::GpuNetwork)
+//! reads them from [`GpuContext::tuning`] and uses [`ConvVariant::Direct`] for every shape without one.
+//!
+//! The file is plain text, one choice per line: `adapter-key TAB shape-key TAB variant TAB ms`, `#`
+//! comments; later lines win.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use super::conv::{
+    activation_bytes, to_blocked, upload_blocked, ConvArgs, ConvPipelines, ConvVariant,
+    ConvWeights, LayerWeights, Precision,
+};
+use super::GpuContext;
+use crate::cpu::conv::conv_out_size;
+use crate::error::{Error, Result};
+
+/// Bumped whenever a kernel variant changes: cache entries of another version are ignored.
+pub const KERNEL_SET_VERSION: u32 = 1;
+
+/// About how many floating-point operations one timed dispatch of a slice does (at least 2 rows).
+pub const TUNE_FLOPS: u64 = 1 << 30;
+
+/// A slice is grown (doubling its rows, up to the whole input) while one dispatch takes less than this.
+const MIN_SLICE_MS: f64 = 20.0;
+
+/// Timed dispatches per measurement aim at about this long.
+const MEASURE_MS: f64 = 60.0;
+
+/// One convolution as the tuner sees it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct LayerShape {
+    /// 1 or 3.
+    pub kernel: usize,
+    /// 1 or 2.
+    pub stride: usize,
+    /// Input channels (of the dispatch: a head input slice has its own).
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Input rows.
+    pub in_h: usize,
+    /// Input columns.
+    pub in_w: usize,
+    /// Activation storage.
+    pub precision: Precision,
+}
+
+impl LayerShape {
+    /// The cache key, e.g. `k3s1 128>128 64x2048 f32`.
+    pub fn key(&self) -> String {
+        format!(
+            "k{}s{} {}>{} {}x{} {}",
+            self.kernel,
+            self.stride,
+            self.cin,
+            self.cout,
+            self.in_h,
+            self.in_w,
+            precision_name(self.precision)
+        )
+    }
+
+    /// The variants that compute this shape.
+    pub fn variants(&self) -> Vec<ConvVariant> {
+        ConvVariant::ALL
+            .into_iter()
+            .filter(|v| v.supports(self.kernel, self.stride))
+            .collect()
+    }
+
+    fn flops_per_row(&self) -> u64 {
+        let ow = conv_out_size(self.in_w, self.kernel, self.stride) as u64;
+        let k2 = (self.kernel * self.kernel) as u64;
+        2 * ow * (self.cout * self.cin) as u64 * k2 / self.stride as u64
+    }
+}
+
+fn precision_name(p: Precision) -> &'static str {
+    match p {
+        Precision::F32 => "f32",
+        Precision::F16 => "f16",
+    }
+}
+
+/// The adapter part of the cache key: name, driver, backend, kernel-set version.
+pub fn adapter_key(ctx: &GpuContext) -> String {
+    let (name, driver, backend) = match &ctx.adapter_info {
+        Some(i) => (
+            i.name.clone(),
+            format!("{} {}", i.driver, i.driver_info),
+            format!("{:?}", i.backend),
+        ),
+        None => ("application device".into(), String::new(), String::new()),
+    };
+    let clean = |s: &str| s.replace(['\t', '\n'], " ");
+    format!(
+        "{} | {} | {} | kernels v{KERNEL_SET_VERSION}",
+        clean(&name),
+        clean(&driver),
+        clean(&backend)
+    )
+}
+
+/// The chosen variant per shape key, for one adapter.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TuneTable {
+    choices: HashMap<String, ConvVariant>,
+}
+
+impl TuneTable {
+    /// The tuned variant of `shape`, if any.
+    pub fn choose(&self, shape: &LayerShape) -> Option<ConvVariant> {
+        self.choices.get(&shape.key()).copied()
+    }
+
+    /// Records `variant` for `shape`.
+    pub fn insert(&mut self, shape: &LayerShape, variant: ConvVariant) {
+        self.choices.insert(shape.key(), variant);
+    }
+
+    /// Whether no shape has a choice.
+    pub fn is_empty(&self) -> bool {
+        self.choices.is_empty()
+    }
+}
+
+/// The cache file: every adapter's choices.
+#[derive(Clone, Debug, Default)]
+pub struct TuneCache {
+    /// `(adapter key, shape key, variant, ms)` in file order.
+    lines: Vec<(String, String, ConvVariant, f64)>,
+}
+
+/// `$XDG_CACHE_HOME/fidnet/tune.tsv`, else `$HOME/.cache/fidnet/tune.tsv`.
+pub fn default_cache_path() -> Option<PathBuf> {
+    let base = std::env::var_os("XDG_CACHE_HOME")
+        .filter(|v| !v.is_empty())
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))?;
+    Some(base.join("fidnet").join("tune.tsv"))
+}
+
+impl TuneCache {
+    /// Reads `path`; a missing file is an empty cache.
+    pub fn load(path: &Path) -> Result<TuneCache> {
+        let text = match std::fs::read_to_string(path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(TuneCache::default()),
+            Err(e) => return Err(Error::io(path, e)),
+        };
+        let mut lines = vec![];
+        for (n, line) in text.lines().enumerate() {
+            if line.trim().is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let bad = |msg: &str| Error::format(path, format!("line {}: {msg}", n + 1));
+            let f: Vec<&str> = line.split('\t').collect();
+            let [adapter, shape, variant, ms] = f[..] else {
+                return Err(bad("expected 4 tab-separated fields"));
+            };
+            // A variant this build does not know (another version) is skipped, not an error.
+            let Some(v) = ConvVariant::from_name(variant) else {
+                continue;
+            };
+            let ms: f64 = ms.parse().map_err(|_| bad("bad milliseconds"))?;
+            lines.push((adapter.to_string(), shape.to_string(), v, ms));
+        }
+        Ok(TuneCache { lines })
+    }
+
+    /// The choices stored for `adapter` (a key from [`adapter_key`]).
+    pub fn table(&self, adapter: &str) -> TuneTable {
+        let mut t = TuneTable::default();
+        for (a, shape, v, _) in &self.lines {
+            if a == adapter {
+                t.choices.insert(shape.clone(), *v);
+            }
+        }
+        t
+    }
+
+    /// Replaces `adapter`'s choice for each tuned shape.
+    pub fn update(&mut self, adapter: &str, results: &[ShapeResult]) {
+        for r in results {
+            let key = r.shape.key();
+            self.lines
+                .retain(|(a, s, _, _)| !(a == adapter && *s == key));
+            self.lines
+                .push((adapter.to_string(), key, r.chosen, r.chosen_ms()));
+        }
+    }
+
+    /// Writes the cache to `path` (atomically, creating its directory).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        }
+        let mut text = String::from(
+            "# fidnet tune cache: adapter | driver | backend | kernel set, layer shape, variant, ms\n",
+        );
+        for (a, s, v, ms) in &self.lines {
+            text.push_str(&format!("{a}\t{s}\t{}\t{ms:.3}\n", v.name()));
+        }
+        crate::fsutil::write_atomic(path, text.as_bytes())
+    }
+}
+
+/// The measurements of one shape.
+#[derive(Clone, Debug)]
+pub struct ShapeResult {
+    /// The shape.
+    pub shape: LayerShape,
+    /// Rows of the slice timed.
+    pub rows: usize,
+    /// Milliseconds per dispatch of the slice, per variant.
+    pub times: Vec<(ConvVariant, f64)>,
+    /// The fastest.
+    pub chosen: ConvVariant,
+}
+
+impl ShapeResult {
+    /// The chosen variant's time.
+    pub fn chosen_ms(&self) -> f64 {
+        self.times
+            .iter()
+            .find(|t| t.0 == self.chosen)
+            .map_or(0.0, |t| t.1)
+    }
+}
+
+/// Times every eligible variant of every distinct shape in `shapes` and picks the fastest of each.
+/// `progress` is called once per shape with its result.
+pub fn tune(
+    ctx: &GpuContext,
+    shapes: &[LayerShape],
+    mut progress: impl FnMut(&ShapeResult),
+) -> Result<Vec<ShapeResult>> {
+    let mut seen = vec![];
+    let mut out = vec![];
+    for s in shapes {
+        if seen.contains(s) {
+            continue;
+        }
+        seen.push(*s);
+        let r = tune_shape(ctx, s)?;
+        progress(&r);
+        out.push(r);
+    }
+    Ok(out)
+}
+
+/// Rows of the first slice of `shape`: about [`TUNE_FLOPS`], at least 2, even, at most the input.
+fn first_rows(shape: &LayerShape) -> usize {
+    let rows = (TUNE_FLOPS / shape.flops_per_row().max(1)) as usize;
+    (rows.max(2).next_multiple_of(2)).min(shape.in_h)
+}
+
+fn tune_shape(ctx: &GpuContext, shape: &LayerShape) -> Result<ShapeResult> {
+    let variants = shape.variants();
+    let mut rows = first_rows(shape);
+    let mut bench = SliceBench::new(ctx, shape, rows)?;
+    // Grow the slice while the device is so fast that one dispatch says little.
+    while rows < shape.in_h && bench.once(ctx, ConvVariant::Direct)? < MIN_SLICE_MS {
+        rows = (rows * 2).min(shape.in_h);
+        bench = SliceBench::new(ctx, shape, rows)?;
+    }
+    let mut times = vec![];
+    for v in variants {
+        times.push((v, bench.measure(ctx, v)?));
+    }
+    let chosen = times
+        .iter()
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map_or(ConvVariant::Direct, |t| t.0);
+    Ok(ShapeResult {
+        shape: *shape,
+        rows,
+        times,
+        chosen,
+    })
+}
+
+/// Random data of one slice of a shape, on the device.
+struct SliceBench {
+    shape: LayerShape,
+    rows: usize,
+    pipes: ConvPipelines,
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+    input: wgpu::Buffer,
+    output: wgpu::Buffer,
+}
+
+impl SliceBench {
+    fn new(ctx: &GpuContext, shape: &LayerShape, rows: usize) -> Result<SliceBench> {
+        let s = shape;
+        let mut seed = 0x9E37_79B9_7F4A_7C15u64;
+        let mut rnd = |n: usize, scale: f32| -> Vec<f32> {
+            (0..n)
+                .map(|_| {
+                    seed ^= seed << 13;
+                    seed ^= seed >> 7;
+                    seed ^= seed << 17;
+                    ((seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * scale
+                })
+                .collect()
+        };
+        let weight = rnd(s.cout * s.cin * s.kernel * s.kernel, 0.1);
+        let bias = rnd(s.cout, 0.1);
+        let x = rnd(s.cin * rows * s.in_w, 1.0);
+        let input = upload_blocked(
+            ctx,
+            "tune input",
+            s.precision,
+            &to_blocked(&x, s.cin, rows, s.in_w),
+        );
+        let (oh, ow) = (
+            conv_out_size(rows, s.kernel, s.stride),
+            conv_out_size(s.in_w, s.kernel, s.stride),
+        );
+        let output = ctx.storage_buffer(
+            "tune output",
+            activation_bytes(s.precision, s.cout, oh, ow),
+            wgpu::BufferUsages::empty(),
+        );
+        Ok(SliceBench {
+            shape: *s,
+            rows,
+            pipes: ConvPipelines::new(ctx, s.precision)?,
+            weight,
+            bias,
+            input,
+            output,
+        })
+    }
+
+    /// Milliseconds of `reps` dispatches of `call` in one pass, waited for.
+    fn run(ctx: &GpuContext, call: &super::conv::ConvCall, reps: usize) -> Result<f64> {
+        let t = Instant::now();
+        ctx.submit_pass("fidnet tune", |pass| {
+            for _ in 0..reps {
+                call.encode(pass);
+            }
+        });
+        ctx.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::wgpu("waiting for a tuning run", e))?;
+        Ok(t.elapsed().as_secs_f64() * 1e3 / reps as f64)
+    }
+
+    fn call(&self, ctx: &GpuContext, v: ConvVariant) -> Result<super::conv::ConvCall> {
+        let s = &self.shape;
+        let layer = LayerWeights {
+            weight_oihw: &self.weight,
+            bias: Some(&self.bias),
+            cout: s.cout,
+            cin: s.cin,
+            kernel: s.kernel,
+        };
+        let w = ConvWeights::upload_for(ctx, s.precision, v, &layer)?;
+        self.pipes.prepare(
+            ctx,
+            &w,
+            &ConvArgs {
+                input: &self.input,
+                in_channels: (0, s.cin),
+                in_h: self.rows,
+                in_w: s.in_w,
+                output: &self.output,
+                out_channels: (0, s.cout),
+                residual: None,
+                stride: s.stride,
+                leaky: true,
+                accumulate: false,
+                epilogue: true,
+            },
+        )
+    }
+
+    /// One dispatch of `v` (after one to compile and warm up).
+    fn once(&self, ctx: &GpuContext, v: ConvVariant) -> Result<f64> {
+        let call = self.call(ctx, v)?;
+        Self::run(ctx, &call, 1)?;
+        Self::run(ctx, &call, 1)
+    }
+
+    /// The best of two measurements of about [`MEASURE_MS`] each, per dispatch.
+    fn measure(&self, ctx: &GpuContext, v: ConvVariant) -> Result<f64> {
+        let call = self.call(ctx, v)?;
+        let first = Self::run(ctx, &call, 1)?;
+        let reps = ((MEASURE_MS / first.max(1e-3)).ceil() as usize).clamp(1, 50);
+        let a = Self::run(ctx, &call, reps)?;
+        if a * reps as f64 > 4.0 * MEASURE_MS {
+            return Ok(a.min(first));
+        }
+        Ok(a.min(Self::run(ctx, &call, reps)?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shape(kernel: usize, cin: usize) -> LayerShape {
+        LayerShape {
+            kernel,
+            stride: 1,
+            cin,
+            cout: 128,
+            in_h: 64,
+            in_w: 2048,
+            precision: Precision::F32,
+        }
+    }
+
+    fn result(s: LayerShape, chosen: ConvVariant) -> ShapeResult {
+        ShapeResult {
+            shape: s,
+            rows: 2,
+            times: vec![(ConvVariant::Direct, 2.0), (chosen, 1.0)],
+            chosen,
+        }
+    }
+
+    #[test]
+    fn cache_round_trips_per_adapter_and_later_entries_win() {
+        let dir = std::env::temp_dir().join(format!("fidnet-tune-test-{}", std::process::id()));
+        let path = dir.join("sub").join("tune.tsv");
+        let (a, b) = (shape(3, 128), shape(1, 512));
+        let mut cache = TuneCache::default();
+        cache.update("gpu A", &[result(a, ConvVariant::Winograd2)]);
+        cache.update("gpu B", &[result(a, ConvVariant::Direct64)]);
+        cache.update(
+            "gpu A",
+            &[
+                result(a, ConvVariant::Winograd2Reg),
+                result(b, ConvVariant::Direct64),
+            ],
+        );
+        cache.save(&path).unwrap();
+        let back = TuneCache::load(&path).unwrap();
+        let ta = back.table("gpu A");
+        assert_eq!(ta.choose(&a), Some(ConvVariant::Winograd2Reg));
+        assert_eq!(ta.choose(&b), Some(ConvVariant::Direct64));
+        assert_eq!(back.table("gpu B").choose(&a), Some(ConvVariant::Direct64));
+        assert_eq!(back.table("gpu B").choose(&b), None);
+        assert!(back.table("gpu C").is_empty());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn cache_skips_unknown_variants_and_rejects_malformed_lines() {
+        let dir = std::env::temp_dir().join(format!("fidnet-tune-bad-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("tune.tsv");
+        std::fs::write(&path, "# c\ngpu\tk3s1 1>1 2x2 f32\tfuture-kernel\t1.0\n").unwrap();
+        assert!(TuneCache::load(&path).unwrap().table("gpu").is_empty());
+        std::fs::write(&path, "gpu\tk3s1 1>1 2x2 f32\n").unwrap();
+        assert!(matches!(TuneCache::load(&path), Err(Error::Format { .. })));
+        assert!(TuneCache::load(&dir.join("missing.tsv"))
+            .unwrap()
+            .lines
+            .is_empty());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn variants_and_slices_follow_the_shape() {
+        let s3 = shape(3, 512);
+        assert_eq!(s3.variants().len(), 4);
+        let s2 = LayerShape { stride: 2, ..s3 };
+        assert_eq!(
+            s2.variants(),
+            vec![ConvVariant::Direct, ConvVariant::Direct64]
+        );
+        // 512→128 3×3 at width 2048 is 2.4 GFLOP a row: the slice is the 2-row minimum.
+        assert_eq!(first_rows(&s3), 2);
+        let small = LayerShape {
+            cin: 8,
+            cout: 64,
+            kernel: 1,
+            ..s3
+        };
+        assert_eq!(first_rows(&small), 64);
+        assert_eq!(s3.key(), "k3s1 512>128 64x2048 f32");
+    }
+}
