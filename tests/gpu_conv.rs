@@ -530,6 +530,15 @@ fn winograd_checked_matches_unchecked() {
         let d = make_data(&c, 8, Precision::F32);
         assert!(run_gpu(ctx, &fast, &c, &d) == run_gpu(ctx, &checked, &c, &d));
     }
+    if !ctx.features.contains(wgpu::Features::SHADER_F16) {
+        return;
+    }
+    let fast = ConvPipelines::new(ctx, Precision::F16).expect("f16 pipelines");
+    let checked = ConvPipelines::new_checked(ctx, Precision::F16).expect("checked f16 pipelines");
+    let mut c = case("3x3 wino f16 cin13 cout20 9x33", 13, 20, 3, 1, 9, 33);
+    c.variant = ConvVariant::Winograd2F16;
+    let d = make_data(&c, 8, Precision::F16);
+    assert!(run_gpu(ctx, &fast, &c, &d) == run_gpu(ctx, &checked, &c, &d));
 }
 
 fn winograd_parity_f16() {
@@ -543,6 +552,20 @@ fn winograd_parity_f16() {
     let all = WINOGRAD.into_iter().flat_map(winograd_cases);
     for (i, c) in all.enumerate().step_by(3) {
         check(ctx, &pipes, &c, 4000 + i as u64);
+    }
+    // f16 arithmetic: every Winograd case, against the reference and the CPU twin.
+    for (i, c) in winograd_cases(ConvVariant::Winograd2F16).iter().enumerate() {
+        check(ctx, &pipes, c, 4500 + i as u64);
+        let (err, scale) = twin_error(ctx, &pipes, c, 4500 + i as u64);
+        eprintln!(
+            "{:<34} f16 arithmetic vs CPU twin: max|err| {err:.3e} (max|twin| {scale:.3})",
+            c.name
+        );
+        assert!(
+            err <= 1e-3 + 1e-2 * scale,
+            "{}: {err} from the twin",
+            c.name
+        );
     }
 }
 

@@ -85,8 +85,9 @@ fn shared_constants_are_defined_once_by_the_host() {
         }
     }
     // conv (BM, BNB) ×32, conv_winograd (WT, WNB) ×4, conv_winograd_reg (WRT, WRB) ×4,
+    // conv_winograd_f16 (WT, WNB) ×2,
     // fid_upsample_add ×2, knn, project_points.
-    assert_eq!(seen, 32 * 2 + 4 * 2 + 4 * 2 + 2 + 1 + 1);
+    assert_eq!(seen, 32 * 2 + 4 * 2 + 4 * 2 + 2 * 2 + 2 + 1 + 1);
     assert_eq!(
         conv::TILE_CHANNELS / 4,
         32,

@@ -54,15 +54,19 @@ pub enum ConvVariant {
     /// `conv_winograd_reg.wgsl`: Winograd F(2×2, 3×3) without workgroup memory, one tile × 8 channels
     /// per invocation, weights read uniformly (3×3 stride 1 only).
     Winograd2Reg,
+    /// `conv_winograd_f16.wgsl`: `Winograd2` with f16 workgroup tiles and f16 products summed into f32
+    /// accumulators, double-buffered (3×3 stride 1, f16 activations only).
+    Winograd2F16,
 }
 
 impl ConvVariant {
     /// Every variant.
-    pub const ALL: [ConvVariant; 4] = [
+    pub const ALL: [ConvVariant; 5] = [
         ConvVariant::Direct,
         ConvVariant::Direct64,
         ConvVariant::Winograd2,
         ConvVariant::Winograd2Reg,
+        ConvVariant::Winograd2F16,
     ];
 
     /// The variant's name (tune cache, `bench --json`).
@@ -72,6 +76,7 @@ impl ConvVariant {
             ConvVariant::Direct64 => "direct-128x64",
             ConvVariant::Winograd2 => "winograd-f2",
             ConvVariant::Winograd2Reg => "winograd-f2-reg",
+            ConvVariant::Winograd2F16 => "winograd-f2-f16",
         }
     }
 
@@ -85,15 +90,22 @@ impl ConvVariant {
         match self {
             ConvVariant::Direct => Some(TILE_CHANNELS),
             ConvVariant::Direct64 => Some(TILE_CHANNELS / 2),
-            ConvVariant::Winograd2 | ConvVariant::Winograd2Reg => None,
+            ConvVariant::Winograd2 | ConvVariant::Winograd2Reg | ConvVariant::Winograd2F16 => None,
         }
+    }
+
+    /// Whether the variant runs with `precision` activations (the f16-arithmetic one needs f16).
+    pub fn supports_precision(self, precision: Precision) -> bool {
+        self != ConvVariant::Winograd2F16 || precision == Precision::F16
     }
 
     /// Whether the variant computes a `kernel`×`kernel` stride-`stride` convolution.
     pub fn supports(self, kernel: usize, stride: usize) -> bool {
         match self {
             ConvVariant::Direct | ConvVariant::Direct64 => true,
-            ConvVariant::Winograd2 | ConvVariant::Winograd2Reg => kernel == 3 && stride == 1,
+            ConvVariant::Winograd2 | ConvVariant::Winograd2Reg | ConvVariant::Winograd2F16 => {
+                kernel == 3 && stride == 1
+            }
         }
     }
 }
@@ -325,9 +337,9 @@ impl ConvWeights {
             cin,
             kernel,
         } = *layer;
-        if !variant.supports(kernel, 1) {
+        if !variant.supports(kernel, 1) || !variant.supports_precision(precision) {
             return Err(invalid(format!(
-                "{} does not compute {kernel}×{kernel} kernels",
+                "{} does not compute {kernel}×{kernel} kernels on {precision:?} activations",
                 variant.name()
             )));
         }
@@ -355,7 +367,7 @@ impl ConvWeights {
             ConvVariant::Direct | ConvVariant::Direct64 => {
                 pack_weights(weight_oihw, cout, cin, kernel)
             }
-            ConvVariant::Winograd2 | ConvVariant::Winograd2Reg => {
+            ConvVariant::Winograd2 | ConvVariant::Winograd2Reg | ConvVariant::Winograd2F16 => {
                 pack_winograd_weights(weight_oihw, cout, cin)
             }
         };
@@ -649,6 +661,7 @@ impl ConvPipelines {
             },
             ConvVariant::Winograd2 => Kernel::ConvWinograd { precision, checked },
             ConvVariant::Winograd2Reg => Kernel::ConvWinogradReg { precision, checked },
+            ConvVariant::Winograd2F16 => Kernel::ConvWinogradF16 { checked },
         }
     }
 
@@ -940,7 +953,9 @@ impl ConvDims {
                 let channels = variant.tile_channels().unwrap_or(TILE_CHANNELS);
                 self.grid(max_dim, self.oh * self.ow, TILE_PIXELS, channels)
             }
-            ConvVariant::Winograd2 => self.grid(max_dim, tiles, WINOGRAD_TILES, WINOGRAD_CHANNELS),
+            ConvVariant::Winograd2 | ConvVariant::Winograd2F16 => {
+                self.grid(max_dim, tiles, WINOGRAD_TILES, WINOGRAD_CHANNELS)
+            }
             ConvVariant::Winograd2Reg => {
                 self.grid(max_dim, tiles, WINOGRAD_REG_TILES, WINOGRAD_REG_CHANNELS)
             }
@@ -966,7 +981,9 @@ impl ConvDims {
                 let pairs = self.in_blocks.div_ceil(2);
                 (pairs, weights.kernel * weights.kernel * pairs)
             }
-            ConvVariant::Winograd2 | ConvVariant::Winograd2Reg => (1, self.in_blocks),
+            ConvVariant::Winograd2 | ConvVariant::Winograd2Reg | ConvVariant::Winograd2F16 => {
+                (1, self.in_blocks)
+            }
         };
         Params {
             in_h: spec.in_h as u32,

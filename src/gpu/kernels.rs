@@ -19,6 +19,7 @@ use crate::projection::NOT_PROJECTED;
 const CONV: &str = include_str!("../../shaders/conv.wgsl");
 const CONV_WINOGRAD: &str = include_str!("../../shaders/conv_winograd.wgsl");
 const CONV_WINOGRAD_REG: &str = include_str!("../../shaders/conv_winograd_reg.wgsl");
+const CONV_WINOGRAD_F16: &str = include_str!("../../shaders/conv_winograd_f16.wgsl");
 const PACK_INPUT: &str = include_str!("../../shaders/pack_input.wgsl");
 const FID_UPSAMPLE_ADD: &str = include_str!("../../shaders/fid_upsample_add.wgsl");
 const ARGMAX: &str = include_str!("../../shaders/argmax.wgsl");
@@ -72,6 +73,11 @@ pub enum Kernel {
     ConvWinogradReg {
         /// Activation storage.
         precision: Precision,
+        /// With wgpu's runtime checks.
+        checked: bool,
+    },
+    /// `conv_winograd_f16.wgsl`: as `ConvWinograd` with f16 arithmetic (f16 activations only).
+    ConvWinogradF16 {
         /// With wgpu's runtime checks.
         checked: bool,
     },
@@ -162,6 +168,9 @@ impl Kernel {
                 Kernel::Argmax(precision),
             ]);
         }
+        for checked in [false, true] {
+            out.push(Kernel::ConvWinogradF16 { checked });
+        }
         out.extend(Self::projection());
         out.extend([Kernel::Nla, Kernel::NlaX80, Kernel::Knn]);
         out
@@ -189,6 +198,7 @@ impl Kernel {
             Kernel::Conv { .. } => "conv",
             Kernel::ConvWinograd { .. } => "conv_winograd",
             Kernel::ConvWinogradReg { .. } => "conv_winograd_reg",
+            Kernel::ConvWinogradF16 { .. } => "conv_winograd_f16",
             Kernel::PackInput(_) => "pack_input",
             Kernel::FidUpsampleAdd(_) => "fid_upsample_add",
             Kernel::CopyRows(_) => "copy_rows",
@@ -212,6 +222,7 @@ impl Kernel {
     /// The activation precision of a network kernel.
     pub fn precision(&self) -> Option<Precision> {
         match *self {
+            Kernel::ConvWinogradF16 { .. } => Some(Precision::F16),
             Kernel::Conv { precision, .. }
             | Kernel::ConvWinograd { precision, .. }
             | Kernel::ConvWinogradReg { precision, .. }
@@ -230,6 +241,7 @@ impl Kernel {
             Kernel::Conv { .. } => (CONV, false),
             Kernel::ConvWinograd { .. } => (CONV_WINOGRAD, false),
             Kernel::ConvWinogradReg { .. } => (CONV_WINOGRAD_REG, false),
+            Kernel::ConvWinogradF16 { .. } => (CONV_WINOGRAD_F16, false),
             Kernel::PackInput(_) => (PACK_INPUT, false),
             Kernel::FidUpsampleAdd(_) => (FID_UPSAMPLE_ADD, false),
             Kernel::CopyRows(_) => (COPY_ROWS, false),
@@ -255,7 +267,7 @@ impl Kernel {
                 ("BM", TILE_PIXELS as u32),
                 ("BNB", (TILE_CHANNELS / if *narrow { 8 } else { 4 }) as u32),
             ],
-            Kernel::ConvWinograd { .. } => vec![
+            Kernel::ConvWinograd { .. } | Kernel::ConvWinogradF16 { .. } => vec![
                 ("WT", WINOGRAD_TILES as u32),
                 ("WNB", (WINOGRAD_CHANNELS / 4) as u32),
             ],
@@ -303,9 +315,10 @@ impl Kernel {
     /// (checked by `tests/shaders_validate.rs`); the host binds by these names.
     pub fn bindings(&self) -> &'static [&'static str] {
         match self {
-            Kernel::Conv { .. } | Kernel::ConvWinograd { .. } | Kernel::ConvWinogradReg { .. } => {
-                &super::conv::binding::NAMES
-            }
+            Kernel::Conv { .. }
+            | Kernel::ConvWinograd { .. }
+            | Kernel::ConvWinogradReg { .. }
+            | Kernel::ConvWinogradF16 { .. } => &super::conv::binding::NAMES,
             Kernel::PackInput(_) => &["P", "planar", "blocked"],
             Kernel::FidUpsampleAdd(_) => &["P", "acc", "bias", "src0", "src1", "src2"],
             Kernel::CopyRows(_) => &["P", "src", "dst"],
@@ -404,6 +417,10 @@ impl Kernel {
                 "conv winograd reg {precision:?}{}",
                 if *checked { " checked" } else { "" }
             ),
+            Kernel::ConvWinogradF16 { checked } => format!(
+                "conv winograd f16-arithmetic{}",
+                if *checked { " checked" } else { "" }
+            ),
             k => match k.precision() {
                 Some(p) => format!("{} {p:?}", k.name()),
                 None => k.name().to_string(),
@@ -492,7 +509,8 @@ impl GpuContext {
         let (module, layout) = match kernel {
             Kernel::Conv { checked: false, .. }
             | Kernel::ConvWinograd { checked: false, .. }
-            | Kernel::ConvWinogradReg { checked: false, .. } => (
+            | Kernel::ConvWinogradReg { checked: false, .. }
+            | Kernel::ConvWinogradF16 { checked: false } => (
                 // SAFETY: `conv.wgsl` and `conv_winograd.wgsl` clamp every storage index into its bound range and every loop
                 // has a uniform finite trip count (see `super::conv::ConvPipelines::new`).
                 unsafe {
@@ -501,7 +519,10 @@ impl GpuContext {
                 },
                 Some(self.conv_layout()),
             ),
-            Kernel::Conv { .. } | Kernel::ConvWinograd { .. } | Kernel::ConvWinogradReg { .. } => (
+            Kernel::Conv { .. }
+            | Kernel::ConvWinograd { .. }
+            | Kernel::ConvWinogradReg { .. }
+            | Kernel::ConvWinogradF16 { .. } => (
                 self.device.create_shader_module(desc),
                 Some(self.conv_layout()),
             ),

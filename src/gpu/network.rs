@@ -200,7 +200,10 @@ fn choose_variants(
     let mut layers = plan_layers(net, plan, precision);
     for l in &mut layers {
         let tuned = ctx.tuning.as_ref().and_then(|t| t.choose(&l.shape));
-        if let Some(v) = tuned.filter(|v| v.supports(l.shape.kernel, l.shape.stride)) {
+        let fits = |v: &ConvVariant| {
+            v.supports(l.shape.kernel, l.shape.stride) && v.supports_precision(precision)
+        };
+        if let Some(v) = tuned.filter(fits) {
             l.variant = v;
             l.tuned = true;
         }

@@ -23,10 +23,18 @@ use crate::cpu::conv::conv_out_size;
 use crate::error::{Error, Result};
 
 /// Bumped whenever a kernel variant changes: cache entries of another version are ignored.
-pub const KERNEL_SET_VERSION: u32 = 1;
+pub const KERNEL_SET_VERSION: u32 = 2;
 
-/// About how many floating-point operations one timed dispatch of a slice does (at least 2 rows).
-pub const TUNE_FLOPS: u64 = 1 << 30;
+/// About how many floating-point operations one timed dispatch of a slice does (at least 2 rows of at
+/// least [`MIN_SLICE_COLS`] columns).
+pub const TUNE_FLOPS: u64 = 1 << 29;
+
+/// The narrowest slice (columns) a wide layer is cut to when two full rows exceed [`TUNE_FLOPS`].
+pub const MIN_SLICE_COLS: usize = 256;
+
+/// Rounds of measurements, the variants interleaved in each (each variant keeps its best), so that a
+/// change of load on a shared device does not favour whichever variant ran first.
+const ROUNDS: usize = 3;
 
 /// A slice is grown (doubling its rows, up to the whole input) while one dispatch takes less than this.
 const MIN_SLICE_MS: f64 = 20.0;
@@ -72,7 +80,9 @@ impl LayerShape {
     pub fn variants(&self) -> Vec<ConvVariant> {
         ConvVariant::ALL
             .into_iter()
-            .filter(|v| v.supports(self.kernel, self.stride))
+            .filter(|v| {
+                v.supports(self.kernel, self.stride) && v.supports_precision(self.precision)
+            })
             .collect()
     }
 
@@ -220,6 +230,8 @@ pub struct ShapeResult {
     pub shape: LayerShape,
     /// Rows of the slice timed.
     pub rows: usize,
+    /// Columns of the slice timed.
+    pub cols: usize,
     /// Milliseconds per dispatch of the slice, per variant.
     pub times: Vec<(ConvVariant, f64)>,
     /// The fastest.
@@ -263,18 +275,36 @@ fn first_rows(shape: &LayerShape) -> usize {
     (rows.max(2).next_multiple_of(2)).min(shape.in_h)
 }
 
+/// Columns of the slice: the input's, unless two rows of it are over twice [`TUNE_FLOPS`] (then about
+/// that budget, a multiple of 128 and at least [`MIN_SLICE_COLS`]).
+fn slice_cols(shape: &LayerShape, rows: usize) -> usize {
+    let flops = shape.flops_per_row() * rows as u64;
+    if flops <= 2 * TUNE_FLOPS {
+        return shape.in_w;
+    }
+    let cols = (shape.in_w as u64 * TUNE_FLOPS / flops) as usize;
+    cols.next_multiple_of(128).clamp(MIN_SLICE_COLS, shape.in_w)
+}
+
 fn tune_shape(ctx: &GpuContext, shape: &LayerShape) -> Result<ShapeResult> {
     let variants = shape.variants();
     let mut rows = first_rows(shape);
-    let mut bench = SliceBench::new(ctx, shape, rows)?;
+    let cols = slice_cols(shape, rows);
+    let mut bench = SliceBench::new(ctx, shape, rows, cols)?;
     // Grow the slice while the device is so fast that one dispatch says little.
     while rows < shape.in_h && bench.once(ctx, ConvVariant::Direct)? < MIN_SLICE_MS {
         rows = (rows * 2).min(shape.in_h);
-        bench = SliceBench::new(ctx, shape, rows)?;
+        bench = SliceBench::new(ctx, shape, rows, cols)?;
     }
-    let mut times = vec![];
-    for v in variants {
-        times.push((v, bench.measure(ctx, v)?));
+    let calls = variants
+        .iter()
+        .map(|&v| bench.call(ctx, v))
+        .collect::<Result<Vec<_>>>()?;
+    let mut times: Vec<(ConvVariant, f64)> = variants.iter().map(|&v| (v, f64::MAX)).collect();
+    for _ in 0..ROUNDS {
+        for (t, call) in times.iter_mut().zip(&calls) {
+            t.1 = t.1.min(SliceBench::measure(ctx, call)?);
+        }
     }
     let chosen = times
         .iter()
@@ -283,6 +313,7 @@ fn tune_shape(ctx: &GpuContext, shape: &LayerShape) -> Result<ShapeResult> {
     Ok(ShapeResult {
         shape: *shape,
         rows,
+        cols,
         times,
         chosen,
     })
@@ -292,6 +323,7 @@ fn tune_shape(ctx: &GpuContext, shape: &LayerShape) -> Result<ShapeResult> {
 struct SliceBench {
     shape: LayerShape,
     rows: usize,
+    cols: usize,
     pipes: ConvPipelines,
     weight: Vec<f32>,
     bias: Vec<f32>,
@@ -300,7 +332,7 @@ struct SliceBench {
 }
 
 impl SliceBench {
-    fn new(ctx: &GpuContext, shape: &LayerShape, rows: usize) -> Result<SliceBench> {
+    fn new(ctx: &GpuContext, shape: &LayerShape, rows: usize, cols: usize) -> Result<SliceBench> {
         let s = shape;
         let mut seed = 0x9E37_79B9_7F4A_7C15u64;
         let mut rnd = |n: usize, scale: f32| -> Vec<f32> {
@@ -315,16 +347,16 @@ impl SliceBench {
         };
         let weight = rnd(s.cout * s.cin * s.kernel * s.kernel, 0.1);
         let bias = rnd(s.cout, 0.1);
-        let x = rnd(s.cin * rows * s.in_w, 1.0);
+        let x = rnd(s.cin * rows * cols, 1.0);
         let input = upload_blocked(
             ctx,
             "tune input",
             s.precision,
-            &to_blocked(&x, s.cin, rows, s.in_w),
+            &to_blocked(&x, s.cin, rows, cols),
         );
         let (oh, ow) = (
             conv_out_size(rows, s.kernel, s.stride),
-            conv_out_size(s.in_w, s.kernel, s.stride),
+            conv_out_size(cols, s.kernel, s.stride),
         );
         let output = ctx.storage_buffer(
             "tune output",
@@ -334,6 +366,7 @@ impl SliceBench {
         Ok(SliceBench {
             shape: *s,
             rows,
+            cols,
             pipes: ConvPipelines::new(ctx, s.precision)?,
             weight,
             bias,
@@ -373,7 +406,7 @@ impl SliceBench {
                 input: &self.input,
                 in_channels: (0, s.cin),
                 in_h: self.rows,
-                in_w: s.in_w,
+                in_w: self.cols,
                 output: &self.output,
                 out_channels: (0, s.cout),
                 residual: None,
@@ -392,16 +425,15 @@ impl SliceBench {
         Self::run(ctx, &call, 1)
     }
 
-    /// The best of two measurements of about [`MEASURE_MS`] each, per dispatch.
-    fn measure(&self, ctx: &GpuContext, v: ConvVariant) -> Result<f64> {
-        let call = self.call(ctx, v)?;
-        let first = Self::run(ctx, &call, 1)?;
-        let reps = ((MEASURE_MS / first.max(1e-3)).ceil() as usize).clamp(1, 50);
-        let a = Self::run(ctx, &call, reps)?;
-        if a * reps as f64 > 4.0 * MEASURE_MS {
-            return Ok(a.min(first));
+    /// Milliseconds per dispatch of `call`: one dispatch, or as many as fill about [`MEASURE_MS`] when
+    /// one is shorter.
+    fn measure(ctx: &GpuContext, call: &super::conv::ConvCall) -> Result<f64> {
+        let first = Self::run(ctx, call, 1)?;
+        let reps = (MEASURE_MS / first.max(1e-3)).ceil() as usize;
+        if reps <= 1 {
+            return Ok(first);
         }
-        Ok(a.min(Self::run(ctx, &call, reps)?))
+        Ok(first.min(Self::run(ctx, call, reps.min(50))?))
     }
 }
 
@@ -425,6 +457,7 @@ mod tests {
         ShapeResult {
             shape: s,
             rows: 2,
+            cols: 256,
             times: vec![(ConvVariant::Direct, 2.0), (chosen, 1.0)],
             chosen,
         }
@@ -476,13 +509,22 @@ mod tests {
     fn variants_and_slices_follow_the_shape() {
         let s3 = shape(3, 512);
         assert_eq!(s3.variants().len(), 4);
+        let s16 = LayerShape {
+            precision: Precision::F16,
+            ..s3
+        };
+        assert_eq!(s16.variants().len(), 5);
         let s2 = LayerShape { stride: 2, ..s3 };
         assert_eq!(
             s2.variants(),
             vec![ConvVariant::Direct, ConvVariant::Direct64]
         );
-        // 512→128 3×3 at width 2048 is 2.4 GFLOP a row: the slice is the 2-row minimum.
+        // 512→128 3×3 at width 2048 is 2.4 GFLOP a row: the slice is the 2-row minimum, cut to 128·k
+        // columns of about TUNE_FLOPS.
         assert_eq!(first_rows(&s3), 2);
+        assert_eq!(slice_cols(&s3, 2), 256);
+        let s128 = LayerShape { cin: 128, ..s3 };
+        assert_eq!((first_rows(&s128), slice_cols(&s128, 2)), (2, 1024));
         let small = LayerShape {
             cin: 8,
             cout: 64,

@@ -45,8 +45,8 @@ fn tune_and_store(ctx: &GpuContext, layers: &[LayerVariant], path: &Path) -> Res
         n.join(" ")
     };
     println!(
-        "{:<26} {:>5}  {:<54} {:<16} layers",
-        "shape", "rows", "ms per dispatch of the slice", "chosen"
+        "{:<26} {:>9}  {:<54} {:<16} layers",
+        "shape", "slice", "ms per dispatch of the slice", "chosen"
     );
     let all: Vec<_> = layers.iter().map(|l| l.shape).collect();
     let results = tune(ctx, &all, |r| {
@@ -56,9 +56,9 @@ fn tune_and_store(ctx: &GpuContext, layers: &[LayerVariant], path: &Path) -> Res
             .map(|(v, ms)| format!("{} {ms:.1}", v.name()))
             .collect();
         println!(
-            "{:<26} {:>5}  {:<54} {:<16} {}",
+            "{:<26} {:>9}  {:<54} {:<16} {}",
             r.shape.key(),
-            r.rows,
+            format!("{}x{}", r.rows, r.cols),
             times.join(", "),
             r.chosen.name(),
             names(r)
@@ -107,12 +107,26 @@ pub fn apply(
     precision: Precision,
     flags: &TuneFlags,
 ) -> Result<()> {
-    let path = cache_path(&flags.tune_cache)?;
+    let path = match cache_path(&flags.tune_cache) {
+        Ok(p) => p,
+        Err(e) if !flags.tune => {
+            eprintln!("note: {e}; using the default kernels");
+            return Ok(());
+        }
+        Err(e) => return Err(e),
+    };
     if flags.tune {
         let layers = shapes(ctx, model, size, precision)?;
         tune_and_store(ctx, &layers, &path)?;
     }
-    let table = TuneCache::load(&path)?.table(&adapter_key(ctx));
+    // A damaged cache is not worth failing a run for: say so and use the defaults.
+    let table = match TuneCache::load(&path) {
+        Ok(c) => c.table(&adapter_key(ctx)),
+        Err(e) => {
+            eprintln!("note: ignoring the tune cache: {e}");
+            Default::default()
+        }
+    };
     ctx.tuning = (!table.is_empty()).then(|| Arc::new(table));
     let layers = shapes(ctx, model, size, precision)?;
     let untuned = layers.iter().filter(|l| !l.tuned).count();
