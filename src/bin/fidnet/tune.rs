@@ -91,8 +91,8 @@ pub fn cmd_tune(a: &TuneArgs) -> Result<()> {
         size.1,
         ctx.describe()
     );
-    for p in &a.precision {
-        let layers = shapes(&ctx, &model, size, p.get())?;
+    for &p in &a.precision {
+        let layers = shapes(&ctx, &model, size, p.gpu()?)?;
         tune_and_store(&ctx, &layers, &path)?;
     }
     Ok(())
