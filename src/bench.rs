@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use crate::cpu::fast::{FastCpuNetwork, LayerStat};
-use crate::cpu::{CpuExecutor, PreparedCpu};
+use crate::cpu::{CpuExecutor, CpuPrecision, CpuSetup, PreparedCpu};
 use crate::error::Result;
 use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
 use crate::gpu::GpuContext;
@@ -36,7 +36,7 @@ pub struct BenchReport {
     pub kind: String,
     /// Adapter name (or the CPU), driver and backend.
     pub device: String,
-    /// `f32` / `f16` (GPU activations) or `f32` (CPU).
+    /// `f32` / `f16` (GPU activations), or `f32` / `bf16 (… kernel, f32 sums)` (CPU).
     pub precision: String,
     /// Post-processing method.
     pub post: String,
@@ -64,6 +64,23 @@ pub struct BenchReport {
     pub layers: Vec<LayerRow>,
     /// Peak resident memory of the process (`VmHWM`), when known.
     pub peak_rss_bytes: Option<u64>,
+    /// GPU: the convolution kernel variant of every layer (head input slice), in execution order.
+    pub variants: Vec<VariantRow>,
+}
+
+/// The kernel variant one GPU layer ran with.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VariantRow {
+    /// Layer name.
+    pub layer: String,
+    /// Its stage.
+    pub stage: String,
+    /// Its tune-cache shape key.
+    pub shape: String,
+    /// Variant name.
+    pub variant: String,
+    /// Chosen by `fidnet tune` on this adapter (else the default).
+    pub tuned: bool,
 }
 
 fn stats(v: &mut [f64]) -> (f64, f64, f64) {
@@ -158,6 +175,18 @@ pub fn bench_gpu(
             .map(|r| r.total_allocated_bytes),
         layers: vec![],
         peak_rss_bytes: peak_rss_bytes(),
+        variants: seg
+            .network()
+            .layer_variants()
+            .iter()
+            .map(|v| VariantRow {
+                layer: v.name.clone(),
+                stage: crate::model::stage_of(&v.name),
+                shape: v.shape.key(),
+                variant: v.variant.name().into(),
+                tuned: v.tuned,
+            })
+            .collect(),
     })
 }
 
@@ -170,10 +199,18 @@ pub fn bench_cpu(
     iters: usize,
     warmup: usize,
 ) -> Result<BenchReport> {
-    bench_cpu_with(model, sensor, scan, post, iters, warmup, CpuExecutor::Fast)
+    bench_cpu_with(
+        model,
+        sensor,
+        scan,
+        post,
+        iters,
+        warmup,
+        CpuSetup::default(),
+    )
 }
 
-/// Benchmarks a CPU executor the same way as the GPU (wall clock per stage), then, for the fast one,
+/// Benchmarks a CPU executor (in the precision of `setup`) the same way as the GPU (wall clock per stage), then, for the fast one,
 /// times every layer with 1 and 2 threads; reports the process's peak resident memory.
 pub fn bench_cpu_with(
     model: &Model,
@@ -182,10 +219,10 @@ pub fn bench_cpu_with(
     post: PostProcess,
     iters: usize,
     warmup: usize,
-    executor: CpuExecutor,
+    setup: CpuSetup,
 ) -> Result<BenchReport> {
     let t = Instant::now();
-    let cpu = PreparedCpu::new(executor, model)?;
+    let cpu = PreparedCpu::with_setup(setup, model)?;
     let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
     let mut samples = vec![];
     let mut walls = vec![];
@@ -214,22 +251,18 @@ pub fn bench_cpu_with(
         (PreparedCpu::Fast(f), Some(input)) => layer_profile(f, input, &[1, 2], iters.clamp(1, 3))?,
         _ => vec![],
     };
-    let name = match executor {
+    let name = match setup.executor {
         CpuExecutor::Fast => "CPU fast executor",
         CpuExecutor::Reference => "CPU reference",
     };
     Ok(BenchReport {
         kind: "cpu".into(),
         device: format!(
-            "{name}, {} threads, {} kernels (weights prepared in {prepare_ms:.0} ms)",
+            "{name}, {} threads, {} (weights prepared in {prepare_ms:.0} ms)",
             rayon::current_num_threads(),
-            if crate::cpu::fast::simd::avx512() {
-                "AVX-512"
-            } else {
-                "portable"
-            }
+            kernels_of(cpu.precision())
         ),
-        precision: "f32".into(),
+        precision: cpu.precision().describe(),
         post: post.to_string(),
         height: sensor.height as usize,
         width: sensor.width as usize,
@@ -243,7 +276,20 @@ pub fn bench_cpu_with(
         allocator_bytes: None,
         layers,
         peak_rss_bytes: peak_rss_bytes(),
+        variants: vec![],
     })
+}
+
+/// Which kernels run the network's GEMMs, for the report's device line.
+fn kernels_of(precision: CpuPrecision) -> String {
+    let simd = match crate::cpu::fast::simd::avx512() {
+        true => "AVX-512",
+        false => "portable",
+    };
+    match precision {
+        CpuPrecision::F32 => format!("{simd} kernels"),
+        CpuPrecision::Bf16(k) => format!("{} bf16 GEMMs, {simd} transforms", k.name()),
+    }
 }
 
 /// Per-layer time of the fast executor, best of `iters` runs, for each thread count.
@@ -365,8 +411,31 @@ impl BenchReport {
                 mib(b)
             ));
         }
+        s.push_str(&self.variant_table());
         s.push_str(&self.layer_table());
         s
+    }
+
+    /// Per stage, how many layers ran with each kernel variant (GPU).
+    fn variant_table(&self) -> String {
+        let mut rows: Vec<(String, Vec<(String, usize)>)> = vec![];
+        for v in &self.variants {
+            let name = format!("{}{}", v.variant, if v.tuned { "" } else { " (default)" });
+            if rows.last().is_none_or(|r| r.0 != v.stage) {
+                rows.push((v.stage.clone(), vec![]));
+            }
+            let counts = &mut rows.last_mut().expect("pushed").1;
+            match counts.iter_mut().find(|c| c.0 == name) {
+                Some(c) => c.1 += 1,
+                None => counts.push((name, 1)),
+            }
+        }
+        rows.iter()
+            .map(|(stage, counts)| {
+                let c: Vec<String> = counts.iter().map(|(n, k)| format!("{k}× {n}")).collect();
+                format!("kernels    {stage:<8} {}\n", c.join(", "))
+            })
+            .collect()
     }
 
     /// The per-layer table (fast CPU executor): time, effective GFLOP/s counted with the direct
@@ -446,9 +515,23 @@ impl BenchReport {
                 )
             })
             .collect();
+        let variants: Vec<String> = self
+            .variants
+            .iter()
+            .map(|v| {
+                format!(
+                    "{{\"layer\": {}, \"stage\": {}, \"shape\": {}, \"variant\": {}, \"tuned\": {}}}",
+                    json_str(&v.layer),
+                    json_str(&v.stage),
+                    json_str(&v.shape),
+                    json_str(&v.variant),
+                    v.tuned
+                )
+            })
+            .collect();
         let opt = |v: Option<u64>| v.map(|b| b.to_string()).unwrap_or_else(|| "null".into());
         format!(
-            "{{\n  \"kind\": {},\n  \"device\": {},\n  \"precision\": {},\n  \"post\": {},\n  \"height\": {},\n  \"width\": {},\n  \"points\": {},\n  \"iters\": {},\n  \"warmup\": {},\n  \"frame_ms\": {{\"median\": {:.6}, \"min\": {:.6}, \"max\": {:.6}}},\n  \"frame_flops\": {},\n  \"gpu_memory_bytes\": {},\n  \"allocator_bytes\": {},\n  \"peak_rss_bytes\": {},\n  \"layers\": [\n    {}\n  ],\n  \"stages\": [\n    {}\n  ]\n}}\n",
+            "{{\n  \"kind\": {},\n  \"device\": {},\n  \"precision\": {},\n  \"post\": {},\n  \"height\": {},\n  \"width\": {},\n  \"points\": {},\n  \"iters\": {},\n  \"warmup\": {},\n  \"frame_ms\": {{\"median\": {:.6}, \"min\": {:.6}, \"max\": {:.6}}},\n  \"frame_flops\": {},\n  \"gpu_memory_bytes\": {},\n  \"allocator_bytes\": {},\n  \"peak_rss_bytes\": {},\n  \"layers\": [\n    {}\n  ],\n  \"variants\": [\n    {}\n  ],\n  \"stages\": [\n    {}\n  ]\n}}\n",
             json_str(&self.kind),
             json_str(&self.device),
             json_str(&self.precision),
@@ -466,6 +549,7 @@ impl BenchReport {
             opt(self.allocator_bytes),
             opt(self.peak_rss_bytes),
             layers.join(",\n    "),
+            variants.join(",\n    "),
             stages.join(",\n    ")
         )
     }

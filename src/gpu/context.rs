@@ -24,6 +24,9 @@ pub struct GpuContext {
     pub cooperative_matrix: Vec<wgpu::CooperativeMatrixProperties>,
     /// Pipelines compiled on this device ([`GpuContext::kernel`]).
     pub(crate) cache: Arc<PipelineCache>,
+    /// The kernel variant per layer shape measured on this adapter (`fidnet tune`); `None` uses
+    /// [`super::conv::ConvVariant::Direct`] everywhere.
+    pub tuning: Option<Arc<super::tune::TuneTable>>,
 }
 
 /// A byte range of a buffer, bound as one storage binding (tensors share buffers at offsets).
@@ -190,6 +193,7 @@ impl GpuContext {
             device,
             queue,
             cache: PipelineCache::new(),
+            tuning: None,
         })
     }
 
@@ -204,6 +208,7 @@ impl GpuContext {
             device,
             queue,
             cache: PipelineCache::new(),
+            tuning: None,
         }
     }
 

@@ -375,6 +375,12 @@ impl ConvCoop {
         if weights.precision() != self.precision {
             return Err(invalid("weights were uploaded for another precision"));
         }
+        if !weights.variant().direct_layout() {
+            return Err(invalid(format!(
+                "weights packed for {}, not the direct layout",
+                weights.variant().name()
+            )));
+        }
         let (k, s) = (weights.kernel(), spec.stride);
         if s != 1 && s != 2 {
             return Err(invalid(format!("stride {s} (only 1 and 2)")));
@@ -715,6 +721,12 @@ pub enum Selected {
 
 /// Self-check results by adapter and precision: the check runs before first use on an adapter only.
 static CHECKED: Mutex<Option<HashMap<(String, Precision), bool>>> = Mutex::new(None);
+
+/// Whether [`crate::gpu::conv::ConvVariant::Coop`] can run on `ctx` with `precision` activations:
+/// cooperative matrices are available and [`select`] chose them (its self-check passed).
+pub fn usable(ctx: &GpuContext, precision: Precision) -> bool {
+    availability(ctx).is_ok() && matches!(select(ctx, precision), Ok(Selected::Coop(_)))
+}
 
 /// Chooses the conv kernel for `ctx`: the cooperative-matrix one where it is available and its
 /// self-check (run once per adapter and precision) passed, else the plain one. A failed self-check

@@ -6,7 +6,10 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-use super::conv::{Precision, TILE_CHANNELS, TILE_PIXELS};
+use super::conv::{
+    Precision, TILE_CHANNELS, TILE_PIXELS, WINOGRAD_CHANNELS, WINOGRAD_REG_CHANNELS,
+    WINOGRAD_REG_TILES, WINOGRAD_TILES,
+};
 use super::plan::FID_SOURCES;
 use super::postprocess::GPU_MAX_KNN_K;
 use super::{GpuContext, Region};
@@ -14,6 +17,9 @@ use crate::error::{Error, Result};
 use crate::projection::NOT_PROJECTED;
 
 const CONV: &str = include_str!("../../shaders/conv.wgsl");
+const CONV_WINOGRAD: &str = include_str!("../../shaders/conv_winograd.wgsl");
+const CONV_WINOGRAD_REG: &str = include_str!("../../shaders/conv_winograd_reg.wgsl");
+const CONV_WINOGRAD_F16: &str = include_str!("../../shaders/conv_winograd_f16.wgsl");
 const PACK_INPUT: &str = include_str!("../../shaders/pack_input.wgsl");
 const FID_UPSAMPLE_ADD: &str = include_str!("../../shaders/fid_upsample_add.wgsl");
 const ARGMAX: &str = include_str!("../../shaders/argmax.wgsl");
@@ -51,6 +57,27 @@ pub enum Kernel {
         stride: u8,
         /// Activation storage.
         precision: Precision,
+        /// With wgpu's runtime checks.
+        checked: bool,
+        /// The 128-pixel × 64-channel tile (`ConvVariant::Direct64`) instead of 128 × 128.
+        narrow: bool,
+    },
+    /// `conv_winograd.wgsl`: 3×3 stride 1 by Winograd F(2×2, 3×3); `checked` as for `Conv`.
+    ConvWinograd {
+        /// Activation storage.
+        precision: Precision,
+        /// With wgpu's runtime checks.
+        checked: bool,
+    },
+    /// `conv_winograd_reg.wgsl`: as `ConvWinograd`, register-resident.
+    ConvWinogradReg {
+        /// Activation storage.
+        precision: Precision,
+        /// With wgpu's runtime checks.
+        checked: bool,
+    },
+    /// `conv_winograd_f16.wgsl`: as `ConvWinograd` with f16 arithmetic (f16 activations only).
+    ConvWinogradF16 {
         /// With wgpu's runtime checks.
         checked: bool,
     },
@@ -133,14 +160,21 @@ impl Kernel {
         let mut out = vec![];
         for precision in [Precision::F32, Precision::F16] {
             for (size, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
-                for checked in [false, true] {
+                for (checked, narrow) in
+                    [(false, false), (true, false), (false, true), (true, true)]
+                {
                     out.push(Kernel::Conv {
                         size,
                         stride,
                         precision,
                         checked,
+                        narrow,
                     });
                 }
+            }
+            for checked in [false, true] {
+                out.push(Kernel::ConvWinograd { precision, checked });
+                out.push(Kernel::ConvWinogradReg { precision, checked });
             }
             out.extend(super::coop::kernels(precision));
             out.extend([
@@ -149,6 +183,9 @@ impl Kernel {
                 Kernel::CopyRows(precision),
                 Kernel::Argmax(precision),
             ]);
+        }
+        for checked in [false, true] {
+            out.push(Kernel::ConvWinogradF16 { checked });
         }
         out.extend(Self::projection());
         out.extend([Kernel::Nla, Kernel::NlaX80, Kernel::Knn]);
@@ -176,6 +213,9 @@ impl Kernel {
         match self {
             Kernel::Conv { .. } => "conv",
             Kernel::ConvCoop { .. } => "conv_coop",
+            Kernel::ConvWinograd { .. } => "conv_winograd",
+            Kernel::ConvWinogradReg { .. } => "conv_winograd_reg",
+            Kernel::ConvWinogradF16 { .. } => "conv_winograd_f16",
             Kernel::PackInput(_) => "pack_input",
             Kernel::FidUpsampleAdd(_) => "fid_upsample_add",
             Kernel::CopyRows(_) => "copy_rows",
@@ -199,7 +239,10 @@ impl Kernel {
     /// The activation precision of a network kernel.
     pub fn precision(&self) -> Option<Precision> {
         match *self {
+            Kernel::ConvWinogradF16 { .. } => Some(Precision::F16),
             Kernel::Conv { precision, .. }
+            | Kernel::ConvWinograd { precision, .. }
+            | Kernel::ConvWinogradReg { precision, .. }
             | Kernel::ConvCoop { precision, .. }
             | Kernel::PackInput(precision)
             | Kernel::FidUpsampleAdd(precision)
@@ -215,6 +258,9 @@ impl Kernel {
         match self {
             Kernel::Conv { .. } => (CONV, false),
             Kernel::ConvCoop { .. } => (super::coop::BODY, false),
+            Kernel::ConvWinograd { .. } => (CONV_WINOGRAD, false),
+            Kernel::ConvWinogradReg { .. } => (CONV_WINOGRAD_REG, false),
+            Kernel::ConvWinogradF16 { .. } => (CONV_WINOGRAD_F16, false),
             Kernel::PackInput(_) => (PACK_INPUT, false),
             Kernel::FidUpsampleAdd(_) => (FID_UPSAMPLE_ADD, false),
             Kernel::CopyRows(_) => (COPY_ROWS, false),
@@ -236,9 +282,17 @@ impl Kernel {
     /// Constants the host shares with the kernel, generated into its source.
     pub fn shared_constants(&self) -> Vec<(&'static str, u32)> {
         match self {
-            Kernel::Conv { .. } => vec![
+            Kernel::Conv { narrow, .. } => vec![
                 ("BM", TILE_PIXELS as u32),
-                ("BNB", (TILE_CHANNELS / 4) as u32),
+                ("BNB", (TILE_CHANNELS / if *narrow { 8 } else { 4 }) as u32),
+            ],
+            Kernel::ConvWinograd { .. } | Kernel::ConvWinogradF16 { .. } => vec![
+                ("WT", WINOGRAD_TILES as u32),
+                ("WNB", (WINOGRAD_CHANNELS / 4) as u32),
+            ],
+            Kernel::ConvWinogradReg { .. } => vec![
+                ("WRT", WINOGRAD_REG_TILES as u32),
+                ("WRB", (WINOGRAD_REG_CHANNELS / 4) as u32),
             ],
             Kernel::ConvCoop { .. } => super::coop::shared_constants(),
             Kernel::FidUpsampleAdd(_) => vec![("FID_SOURCES", FID_SOURCES as u32)],
@@ -283,7 +337,11 @@ impl Kernel {
     /// (checked by `tests/shaders_validate.rs`); the host binds by these names.
     pub fn bindings(&self) -> &'static [&'static str] {
         match self {
-            Kernel::Conv { .. } | Kernel::ConvCoop { .. } => &super::conv::binding::NAMES,
+            Kernel::Conv { .. }
+            | Kernel::ConvCoop { .. }
+            | Kernel::ConvWinograd { .. }
+            | Kernel::ConvWinogradReg { .. }
+            | Kernel::ConvWinogradF16 { .. } => &super::conv::binding::NAMES,
             Kernel::PackInput(_) => &["P", "planar", "blocked"],
             Kernel::FidUpsampleAdd(_) => &["P", "acc", "bias", "src0", "src1", "src2"],
             Kernel::CopyRows(_) => &["P", "src", "dst"],
@@ -361,14 +419,18 @@ impl Kernel {
     }
 
     /// The runtime checks wgpu compiles into this kernel's module. Two kernels leave some out:
-    /// - `conv.wgsl` (unchecked variant) clamps every storage index into its bound range and every
-    ///   loop has a uniform finite trip count (see `super::conv::ConvPipelines::new`);
+    /// - the unchecked convolution variants (`conv.wgsl`, `conv_winograd*.wgsl`) clamp every storage
+    ///   index into its bound range and every loop has a uniform finite trip count (see
+    ///   `super::conv::ConvPipelines::new`);
     /// - `argmax.wgsl` keeps its bounds checks but not naga's loop-bounding counter: its loops run
     ///   ⌈classes / 4⌉ and 4 times, and with that counter lavapipe (Mesa 22.3) kept ~145 KiB per
     ///   dispatch that it never freed, the whole per-frame growth `benches/soak.py` measured.
     pub fn runtime_checks(&self) -> wgpu::ShaderRuntimeChecks {
         match self {
-            Kernel::Conv { checked: false, .. } => wgpu::ShaderRuntimeChecks::unchecked(),
+            Kernel::Conv { checked: false, .. }
+            | Kernel::ConvWinograd { checked: false, .. }
+            | Kernel::ConvWinogradReg { checked: false, .. }
+            | Kernel::ConvWinogradF16 { checked: false } => wgpu::ShaderRuntimeChecks::unchecked(),
             Kernel::Argmax(_) => wgpu::ShaderRuntimeChecks {
                 force_loop_bounding: false,
                 ..wgpu::ShaderRuntimeChecks::checked()
@@ -385,8 +447,22 @@ impl Kernel {
                 stride,
                 precision,
                 checked,
+                narrow,
             } => format!(
-                "conv k{size} s{stride} {precision:?}{}",
+                "conv k{size} s{stride} {precision:?}{}{}",
+                if *checked { " checked" } else { "" },
+                if *narrow { " 128x64" } else { "" }
+            ),
+            Kernel::ConvWinograd { precision, checked } => format!(
+                "conv winograd {precision:?}{}",
+                if *checked { " checked" } else { "" }
+            ),
+            Kernel::ConvWinogradReg { precision, checked } => format!(
+                "conv winograd reg {precision:?}{}",
+                if *checked { " checked" } else { "" }
+            ),
+            Kernel::ConvWinogradF16 { checked } => format!(
+                "conv winograd f16-arithmetic{}",
                 if *checked { " checked" } else { "" }
             ),
             Kernel::ConvCoop { .. } => super::coop::label(self),
@@ -482,8 +558,15 @@ impl GpuContext {
             // SAFETY: `runtime_checks` leaves out only checks whose reasons are stated there.
             unsafe { self.device.create_shader_module_trusted(desc, checks) }
         };
-        let layout = matches!(kernel, Kernel::Conv { .. } | Kernel::ConvCoop { .. })
-            .then(|| self.conv_layout());
+        let layout = matches!(
+            kernel,
+            Kernel::Conv { .. }
+                | Kernel::ConvCoop { .. }
+                | Kernel::ConvWinograd { .. }
+                | Kernel::ConvWinogradReg { .. }
+                | Kernel::ConvWinogradF16 { .. }
+        )
+        .then(|| self.conv_layout());
         let constants = kernel.constants();
         self.device
             .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {

@@ -17,6 +17,7 @@ mod bag;
 mod node;
 mod project;
 mod segment;
+mod tune;
 mod verify;
 
 use args::*;
@@ -108,12 +109,18 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
     let scan = a.sensor.read(&scan_path)?;
     let model = fidnet::model::Model::load_spec(&a.weights, 0)?;
     let report = if a.cpu {
-        let ex = a.cpu_executor.get();
-        fidnet::bench::bench_cpu_with(&model, &sensor, &scan, post, a.iters, a.warmup, ex)?
+        let setup = fidnet::cpu::CpuSetup {
+            executor: a.cpu_executor.get(),
+            precision: a.precision.cpu()?,
+        };
+        fidnet::bench::bench_cpu_with(&model, &sensor, &scan, post, a.iters, a.warmup, setup)?
     } else {
-        let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
+        let precision = a.precision.gpu()?;
+        let mut ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
+        let size = (sensor.height as usize, sensor.width as usize);
+        tune::apply(&mut ctx, &model, size, precision, &a.tuning)?;
         let opts = fidnet::gpu::segmenter::SegmenterOptions {
-            precision: a.precision.get(),
+            precision,
             post,
             capacity: scan.points.len().max(1) as u32,
         };
@@ -222,6 +229,7 @@ fn run(cli: Cli) -> ExitCode {
         Command::Segment(a) => segment::cmd_segment(a),
         Command::Eval(a) => cmd_eval(a),
         Command::Bench(a) => cmd_bench(a),
+        Command::Tune(a) => tune::cmd_tune(a),
         #[cfg(feature = "bag")]
         Command::Bag(a) => bag::cmd_bag(a),
         #[cfg(feature = "ros")]
