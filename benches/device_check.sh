@@ -16,8 +16,9 @@
 # Environment: FIDNET_CHECK_SIZES (default "64x2048 64x512"; the first size is also verify's),
 # FIDNET_CHECK_ITERS (bench iterations, default 20), FIDNET_ADAPTER (adapter name filter).
 #
-# OUT_DIR gets: env.txt (machine, driver, loader), adapters.txt, tune.log and tune.json (when the
-# binary has `fidnet tune`), selfcheck.log (when it has the cooperative-matrix self-check),
+# OUT_DIR gets: env.txt (machine, driver, loader), adapters.txt, tune_HxW.log and tune.tsv (the
+# kernel choices, f32 and f16, at every size, when the binary has `fidnet tune`; verify and bench then
+# use them), selfcheck.log (when it has the cooperative-matrix self-check),
 # verify_{f32,f16}.log, bench_{f32,f16}_HxW.{json,log}, torch_HxW.{json,log}, summary.txt.
 set -u
 out=${1:?usage: device_check.sh OUT_DIR [FIDNET_BINARY]}
@@ -27,6 +28,7 @@ sizes=${FIDNET_CHECK_SIZES:-64x2048 64x512}
 iters=${FIDNET_CHECK_ITERS:-20}
 adapter=()
 [ -n "${FIDNET_ADAPTER:-}" ] && adapter=(--adapter "$FIDNET_ADAPTER")
+tuning=()
 mkdir -p "$out"
 summary=$out/summary.txt
 : >"$summary"
@@ -78,8 +80,11 @@ gpu_checks() {
     local first=${sizes%% *} h w
     step "list adapters" 30 "$out/adapters.txt" "$fidnet" bench --list-adapters || return
     if has_command tune; then
-        step "fidnet tune" 150 "$out/tune.log" "$fidnet" tune "${adapter[@]}" \
-            --height "${first%x*}" --width "${first#*x}" --json "$out/tune.json"
+        for s in $sizes; do
+            step "fidnet tune $s" 120 "$out/tune_$s.log" "$fidnet" tune "${adapter[@]}" \
+                --precision f32,f16 --height "${s%x*}" --width "${s#*x}" --tune-cache "$out/tune.tsv"
+        done
+        tuning=(--tune-cache "$out/tune.tsv")
     else
         note "skipped fidnet tune (this binary has no tune command)"
     fi
@@ -90,13 +95,13 @@ gpu_checks() {
     fi
     for p in f32 f16; do
         step "verify $p ${first}" 90 "$out/verify_$p.log" "$fidnet" verify --weights random \
-            --precision $p --height "${first%x*}" --width "${first#*x}" "${adapter[@]}"
+            --precision $p --height "${first%x*}" --width "${first#*x}" "${adapter[@]}" "${tuning[@]}"
     done
     for s in $sizes; do
         h=${s%x*} w=${s#*x}
         for p in f32 f16; do
             step "bench $p $s" 60 "$out/bench_${p}_$s.log" "$fidnet" bench --precision $p \
-                --height "$h" --width "$w" --iters "$iters" "${adapter[@]}" --json "$out/bench_${p}_$s.json"
+                --height "$h" --width "$w" --iters "$iters" "${adapter[@]}" "${tuning[@]}" --json "$out/bench_${p}_$s.json"
         done
     done
 }
