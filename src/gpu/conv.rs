@@ -29,6 +29,112 @@ use crate::gpu::{GpuContext, Region};
 pub const TILE_PIXELS: usize = 128;
 /// Output channels per workgroup tile (generated into the shader as `BNB`, in channel blocks).
 pub const TILE_CHANNELS: usize = 128;
+/// 2×2 output tiles per workgroup of the Winograd kernel (generated into it as `WT`).
+pub const WINOGRAD_TILES: usize = 32;
+/// Output channels per workgroup of the Winograd kernel (generated into it as `WNB`, in blocks).
+pub const WINOGRAD_CHANNELS: usize = 32;
+/// 2×2 output tiles per workgroup (one per invocation) of the register-resident Winograd kernel
+/// (generated into it as `WRT`).
+pub const WINOGRAD_REG_TILES: usize = 256;
+/// Output channels per invocation of the register-resident Winograd kernel (generated as `WRB`, in
+/// blocks).
+pub const WINOGRAD_REG_CHANNELS: usize = 8;
+
+/// How a layer's convolution is computed: the kernel variants the tuner chooses between
+/// ([`crate::gpu::tune`]). Every variant computes the same function; they differ in speed and rounding.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ConvVariant {
+    /// `conv.wgsl`: implicit GEMM, 128 pixels × 128 channels per workgroup, 8×8 register tile.
+    Direct,
+    /// `conv.wgsl` specialised to 128 pixels × 64 channels per workgroup, 8×4 register tile.
+    Direct64,
+    /// `conv_winograd.wgsl`: Winograd F(2×2, 3×3), 32 tiles × 32 channels × 16 positions per
+    /// workgroup (3×3 stride 1 only).
+    Winograd2,
+    /// `conv_winograd_reg.wgsl`: Winograd F(2×2, 3×3) without workgroup memory, one tile × 8 channels
+    /// per invocation, weights read uniformly (3×3 stride 1 only).
+    Winograd2Reg,
+    /// `conv_winograd_f16.wgsl`: `Winograd2` with f16 workgroup tiles and f16 products summed into f32
+    /// accumulators, double-buffered (3×3 stride 1, f16 activations only).
+    Winograd2F16,
+    /// `conv_coop.wgsl` on cooperative matrices (tensor cores; f16 A/B, f32 sums), with the direct
+    /// weight layout. Only where [`crate::gpu::coop::usable`] says so.
+    Coop,
+}
+
+impl ConvVariant {
+    /// Every variant.
+    pub const ALL: [ConvVariant; 6] = [
+        ConvVariant::Direct,
+        ConvVariant::Direct64,
+        ConvVariant::Winograd2,
+        ConvVariant::Winograd2Reg,
+        ConvVariant::Winograd2F16,
+        ConvVariant::Coop,
+    ];
+
+    /// The variant's name (tune cache, `bench --json`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ConvVariant::Direct => "direct-128x128",
+            ConvVariant::Direct64 => "direct-128x64",
+            ConvVariant::Winograd2 => "winograd-f2",
+            ConvVariant::Winograd2Reg => "winograd-f2-reg",
+            ConvVariant::Winograd2F16 => "winograd-f2-f16",
+            ConvVariant::Coop => "coop-64x64",
+        }
+    }
+
+    /// The variant called `name`.
+    pub fn from_name(name: &str) -> Option<ConvVariant> {
+        Self::ALL.into_iter().find(|v| v.name() == name)
+    }
+
+    /// Output channels per workgroup of a `conv.wgsl` variant (`None` for the others).
+    pub fn tile_channels(self) -> Option<usize> {
+        match self {
+            ConvVariant::Direct => Some(TILE_CHANNELS),
+            ConvVariant::Direct64 => Some(TILE_CHANNELS / 2),
+            ConvVariant::Winograd2
+            | ConvVariant::Winograd2Reg
+            | ConvVariant::Winograd2F16
+            | ConvVariant::Coop => None,
+        }
+    }
+
+    /// Whether the variant runs with `precision` activations: the f16-arithmetic ones (f16 Winograd,
+    /// cooperative matrices with f16 A/B) only with f16, whose tolerance their rounding is within.
+    pub fn supports_precision(self, precision: Precision) -> bool {
+        !matches!(self, ConvVariant::Winograd2F16 | ConvVariant::Coop)
+            || precision == Precision::F16
+    }
+
+    /// Whether the variant computes a `kernel`×`kernel` stride-`stride` convolution.
+    pub fn supports(self, kernel: usize, stride: usize) -> bool {
+        match self {
+            ConvVariant::Direct | ConvVariant::Direct64 | ConvVariant::Coop => true,
+            ConvVariant::Winograd2 | ConvVariant::Winograd2Reg | ConvVariant::Winograd2F16 => {
+                kernel == 3 && stride == 1
+            }
+        }
+    }
+
+    /// Whether the variant runs on `ctx` with `precision` activations: every one but
+    /// [`ConvVariant::Coop`] does where the precision does; that one needs cooperative matrices and a
+    /// passed self-check.
+    pub fn available_on(self, ctx: &GpuContext, precision: Precision) -> bool {
+        self.supports_precision(precision)
+            && (self != ConvVariant::Coop || crate::gpu::coop::usable(ctx, precision))
+    }
+
+    /// Whether the variant reads the direct weight layout of [`pack_weights`].
+    pub fn direct_layout(self) -> bool {
+        matches!(
+            self,
+            ConvVariant::Direct | ConvVariant::Direct64 | ConvVariant::Coop
+        )
+    }
+}
 
 /// How activations are stored on the GPU.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -68,6 +174,7 @@ fn conv_kernel(size: usize, stride: usize, precision: Precision, checked: bool) 
         stride: stride as u8,
         precision,
         checked,
+        narrow: false,
     }
 }
 
@@ -164,6 +271,12 @@ pub struct ConvPipelines {
     max_binding: u64,
     /// Indexed by [`pipeline_index`].
     pipelines: Vec<wgpu::ComputePipeline>,
+    /// Whether the modules keep wgpu's runtime checks (the other variants' pipelines are compiled on
+    /// first use, through the context's pipeline cache).
+    checked: bool,
+    /// The cooperative-matrix kernel, selected (self-checked) on first use of [`ConvVariant::Coop`]:
+    /// the kernel, or why it is not used.
+    coop: std::sync::OnceLock<std::result::Result<crate::gpu::coop::ConvCoop, String>>,
 }
 
 /// The uniform block of one dispatch (mirrors `Params` in the shader).
@@ -209,6 +322,7 @@ fn invalid(msg: impl Into<String>) -> Error {
 #[derive(Debug)]
 pub struct ConvWeights {
     precision: Precision,
+    variant: ConvVariant,
     cin: usize,
     cout: usize,
     kernel: usize,
@@ -217,7 +331,8 @@ pub struct ConvWeights {
 }
 
 impl ConvWeights {
-    /// Packs OIHW `weight_oihw` (`[cout][cin][k][k]`) and `bias` (`[cout]`, or none) and uploads them.
+    /// Packs OIHW `weight_oihw` (`[cout][cin][k][k]`) and `bias` (`[cout]`, or none) and uploads them
+    /// for the [`ConvVariant::Direct`] kernel.
     pub fn upload(
         ctx: &GpuContext,
         precision: Precision,
@@ -227,6 +342,36 @@ impl ConvWeights {
         cin: usize,
         kernel: usize,
     ) -> Result<Self> {
+        let layer = LayerWeights {
+            weight_oihw,
+            bias,
+            cout,
+            cin,
+            kernel,
+        };
+        Self::upload_for(ctx, precision, ConvVariant::Direct, &layer)
+    }
+
+    /// [`ConvWeights::upload`] for `variant` (the Winograd variants transform the weights here, once).
+    pub fn upload_for(
+        ctx: &GpuContext,
+        precision: Precision,
+        variant: ConvVariant,
+        layer: &LayerWeights<'_>,
+    ) -> Result<Self> {
+        let LayerWeights {
+            weight_oihw,
+            bias,
+            cout,
+            cin,
+            kernel,
+        } = *layer;
+        if !variant.supports(kernel, 1) || !variant.supports_precision(precision) {
+            return Err(invalid(format!(
+                "{} does not compute {kernel}×{kernel} kernels on {precision:?} activations",
+                variant.name()
+            )));
+        }
         if kernel != 1 && kernel != 3 {
             return Err(invalid(format!("kernel {kernel} (only 1 and 3)")));
         }
@@ -247,7 +392,11 @@ impl ConvWeights {
                 )));
             }
         }
-        let packed = pack_weights(weight_oihw, cout, cin, kernel);
+        let packed = if variant.direct_layout() {
+            pack_weights(weight_oihw, cout, cin, kernel)
+        } else {
+            pack_winograd_weights(weight_oihw, cout, cin)
+        };
         let mut b = vec![0.0f32; cout.div_ceil(4) * 4];
         if let Some(src) = bias {
             b[..cout].copy_from_slice(src);
@@ -257,6 +406,7 @@ impl ConvWeights {
         let bias = ctx.buffer_init("conv bias", bytemuck::cast_slice(&b), usage);
         Ok(ConvWeights {
             precision,
+            variant,
             cin,
             cout,
             kernel,
@@ -279,6 +429,56 @@ impl ConvWeights {
     pub fn kernel(&self) -> usize {
         self.kernel
     }
+
+    /// The activation precision these weights were uploaded for.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// The packed weight and bias buffers (shared by every conv kernel on this layout).
+    pub(crate) fn buffers(&self) -> (&wgpu::Buffer, &wgpu::Buffer) {
+        (&self.weights, &self.bias)
+    }
+
+    /// The kernel variant the weights are packed for.
+    pub fn variant(&self) -> ConvVariant {
+        self.variant
+    }
+}
+
+/// One layer's weights as the network holds them (OIHW f32), for [`ConvWeights::upload_for`].
+#[derive(Clone, Copy, Debug)]
+pub struct LayerWeights<'a> {
+    /// `[cout][cin][k][k]`.
+    pub weight_oihw: &'a [f32],
+    /// `[cout]`, or none.
+    pub bias: Option<&'a [f32]>,
+    /// Output channels.
+    pub cout: usize,
+    /// Input channels.
+    pub cin: usize,
+    /// Kernel size (1 or 3).
+    pub kernel: usize,
+}
+
+/// OIHW 3×3 → the Winograd F(2×2, 3×3) layout of `conv_winograd.wgsl`: `U = G g Gᵀ` (in f64, rounded
+/// once), row `(f·⌈cin/4⌉ + ci/4)·4 + ci%4` for transform position f < 16, column `co/4`, lane
+/// `co%4`; zero for padding channels.
+pub fn pack_winograd_weights(weight_oihw: &[f32], cout: usize, cin: usize) -> Vec<f32> {
+    use crate::cpu::fast::winograd::{transform_kernel, F2};
+    let (cbw, cols) = (cin.div_ceil(4), cout.div_ceil(4) * 4);
+    let mut packed = vec![0.0f32; 16 * cbw * 4 * cols];
+    for co in 0..cout {
+        for ci in 0..cin {
+            let g = &weight_oihw[(co * cin + ci) * 9..][..9];
+            let u = transform_kernel::<F2>(g);
+            for (f, &v) in u[..16].iter().enumerate() {
+                let row = (f * cbw + ci / 4) * 4 + ci % 4;
+                packed[row * cols + co] = v as f32;
+            }
+        }
+    }
+    packed
 }
 
 /// OIHW → the packed layout described at [`ConvWeights`] (as f32 values).
@@ -361,6 +561,26 @@ impl ConvCall {
     pub fn workgroups(&self) -> [u32; 3] {
         self.groups
     }
+
+    /// A call of another conv kernel on the same bind-group layout (`super::coop`).
+    pub(crate) fn from_parts(
+        pipeline: wgpu::ComputePipeline,
+        bind_group: wgpu::BindGroup,
+        uniform: wgpu::Buffer,
+        groups: [u32; 3],
+        flops: u64,
+        out_size: (usize, usize),
+    ) -> ConvCall {
+        ConvCall {
+            pipeline,
+            bind_group,
+            _uniform: uniform,
+            groups,
+            flops,
+            out_h: out_size.0,
+            out_w: out_size.1,
+        }
+    }
 }
 
 impl ConvPipelines {
@@ -411,6 +631,8 @@ impl ConvPipelines {
             layout: pipelines[0].get_bind_group_layout(0),
             max_binding: lim.max_storage_buffer_binding_size,
             pipelines,
+            checked,
+            coop: std::sync::OnceLock::new(),
         })
     }
 
@@ -449,14 +671,28 @@ impl ConvPipelines {
         spec: &ConvSpec,
         at: ConvRegions<'_>,
     ) -> Result<ConvCall> {
+        if weights.variant == ConvVariant::Coop {
+            return self.coop(ctx)?.prepare_in(ctx, weights, spec, at);
+        }
         let dims = self.dims(weights, spec)?;
         self.check_regions(&dims, &at)?;
-        let grid = dims.grid(ctx.limits.max_compute_workgroups_per_dimension as usize)?;
+        let max_dim = ctx.limits.max_compute_workgroups_per_dimension as usize;
+        let (k, st) = (weights.kernel, spec.stride);
+        let (grid, pipeline) = match weights.variant {
+            ConvVariant::Direct => (
+                dims.grid(max_dim, dims.oh * dims.ow, TILE_PIXELS, TILE_CHANNELS)?,
+                self.pipelines[pipeline_index(k, st)].clone(),
+            ),
+            variant => (
+                dims.variant_grid(max_dim, variant)?,
+                ctx.kernel(self.variant_kernel(variant, k, st)?)?,
+            ),
+        };
         let params = dims.params(spec, weights, &grid);
         let uniform = ctx.uniform("conv params", &params);
         let bind_group = self.bind_group(ctx, &uniform, weights, &dims, &at)?;
         Ok(ConvCall {
-            pipeline: self.pipelines[pipeline_index(weights.kernel, spec.stride)].clone(),
+            pipeline,
             bind_group,
             _uniform: uniform,
             groups: [grid.n_tiles as u32, grid.y as u32, grid.z as u32],
@@ -472,6 +708,37 @@ impl ConvPipelines {
         })
     }
 
+    /// The cooperative-matrix kernel for these pipelines' precision (selected once).
+    fn coop(&self, ctx: &GpuContext) -> Result<&crate::gpu::coop::ConvCoop> {
+        use crate::gpu::coop::{select, Selected};
+        let chosen = self.coop.get_or_init(|| match select(ctx, self.precision) {
+            Ok(Selected::Coop(c)) => Ok(c),
+            Ok(Selected::Plain(why)) => Err(why),
+            Err(e) => Err(e.to_string()),
+        });
+        chosen
+            .as_ref()
+            .map_err(|why| invalid(format!("the coop-64x64 variant is not usable here: {why}")))
+    }
+
+    /// The kernel of a variant other than [`ConvVariant::Direct`] for `kernel` × `stride`.
+    fn variant_kernel(&self, variant: ConvVariant, kernel: usize, stride: usize) -> Result<Kernel> {
+        let (precision, checked) = (self.precision, self.checked);
+        Ok(match variant {
+            ConvVariant::Direct | ConvVariant::Direct64 => Kernel::Conv {
+                size: kernel as u8,
+                stride: stride as u8,
+                precision,
+                checked,
+                narrow: variant == ConvVariant::Direct64,
+            },
+            ConvVariant::Winograd2 => Kernel::ConvWinograd { precision, checked },
+            ConvVariant::Winograd2Reg => Kernel::ConvWinogradReg { precision, checked },
+            ConvVariant::Winograd2F16 => Kernel::ConvWinogradF16 { checked },
+            ConvVariant::Coop => return Err(invalid("coop weights go to ConvCoop")),
+        })
+    }
+
     /// Checks `spec` against `weights` and works out the sizes.
     fn dims(&self, weights: &ConvWeights, spec: &ConvSpec) -> Result<ConvDims> {
         if weights.precision != self.precision {
@@ -480,6 +747,12 @@ impl ConvPipelines {
         let (k, s) = (weights.kernel, spec.stride);
         if s != 1 && s != 2 {
             return Err(invalid(format!("stride {s} (only 1 and 2)")));
+        }
+        if !weights.variant.supports(k, s) {
+            return Err(invalid(format!(
+                "{} does not compute {k}×{k} stride {s}",
+                weights.variant.name()
+            )));
         }
         let (ci0, cin_n) = spec.in_channels;
         let (co0, cout_n) = spec.out_channels;
@@ -728,9 +1001,11 @@ struct Grid {
 }
 
 impl ConvDims {
-    fn grid(&self, max_dim: usize) -> Result<Grid> {
-        let m_tiles = (self.oh * self.ow).div_ceil(TILE_PIXELS);
-        let n_tiles = self.out_blocks.div_ceil(TILE_CHANNELS / 4);
+    /// `m_items` (pixels or Winograd tiles) in workgroups of `per_m`, output channels in workgroups of
+    /// `channels`.
+    fn grid(&self, max_dim: usize, m_items: usize, per_m: usize, channels: usize) -> Result<Grid> {
+        let m_tiles = m_items.div_ceil(per_m);
+        let n_tiles = self.out_blocks.div_ceil(channels / 4);
         let y = m_tiles.min(max_dim);
         let z = m_tiles.div_ceil(y);
         if n_tiles > max_dim || z > max_dim {
@@ -742,6 +1017,24 @@ impl ConvDims {
             y,
             z,
         })
+    }
+
+    /// The grid of a variant other than [`ConvVariant::Direct`].
+    fn variant_grid(&self, max_dim: usize, variant: ConvVariant) -> Result<Grid> {
+        let tiles = self.oh.div_ceil(2) * self.ow.div_ceil(2);
+        match variant {
+            ConvVariant::Direct | ConvVariant::Direct64 => {
+                let channels = variant.tile_channels().unwrap_or(TILE_CHANNELS);
+                self.grid(max_dim, self.oh * self.ow, TILE_PIXELS, channels)
+            }
+            ConvVariant::Winograd2 | ConvVariant::Winograd2F16 => {
+                self.grid(max_dim, tiles, WINOGRAD_TILES, WINOGRAD_CHANNELS)
+            }
+            ConvVariant::Winograd2Reg => {
+                self.grid(max_dim, tiles, WINOGRAD_REG_TILES, WINOGRAD_REG_CHANNELS)
+            }
+            ConvVariant::Coop => Err(invalid("coop weights go to ConvCoop")),
+        }
     }
 
     fn params(&self, spec: &ConvSpec, weights: &ConvWeights, grid: &Grid) -> Params {
@@ -758,7 +1051,12 @@ impl ConvDims {
                 flags |= FLAG_LEAKY;
             }
         }
-        let pairs = self.in_blocks.div_ceil(2);
+        let (pairs, k_steps) = if weights.variant.direct_layout() {
+            let pairs = self.in_blocks.div_ceil(2);
+            (pairs, weights.kernel * weights.kernel * pairs)
+        } else {
+            (1, self.in_blocks)
+        };
         Params {
             in_h: spec.in_h as u32,
             in_w: spec.in_w as u32,
@@ -773,7 +1071,7 @@ impl ConvDims {
             m_tiles: grid.m_tiles as u32,
             grid_y: grid.y as u32,
             flags,
-            k_steps: (weights.kernel * weights.kernel * pairs) as u32,
+            k_steps: k_steps as u32,
             pairs: pairs as u32,
             _pad: 0,
         }

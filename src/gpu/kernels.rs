@@ -6,7 +6,10 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-use super::conv::{Precision, TILE_CHANNELS, TILE_PIXELS};
+use super::conv::{
+    Precision, TILE_CHANNELS, TILE_PIXELS, WINOGRAD_CHANNELS, WINOGRAD_REG_CHANNELS,
+    WINOGRAD_REG_TILES, WINOGRAD_TILES,
+};
 use super::plan::FID_SOURCES;
 use super::postprocess::GPU_MAX_KNN_K;
 use super::{GpuContext, Region};
@@ -14,6 +17,9 @@ use crate::error::{Error, Result};
 use crate::projection::NOT_PROJECTED;
 
 const CONV: &str = include_str!("../../shaders/conv.wgsl");
+const CONV_WINOGRAD: &str = include_str!("../../shaders/conv_winograd.wgsl");
+const CONV_WINOGRAD_REG: &str = include_str!("../../shaders/conv_winograd_reg.wgsl");
+const CONV_WINOGRAD_F16: &str = include_str!("../../shaders/conv_winograd_f16.wgsl");
 const PACK_INPUT: &str = include_str!("../../shaders/pack_input.wgsl");
 const FID_UPSAMPLE_ADD: &str = include_str!("../../shaders/fid_upsample_add.wgsl");
 const ARGMAX: &str = include_str!("../../shaders/argmax.wgsl");
@@ -53,6 +59,42 @@ pub enum Kernel {
         precision: Precision,
         /// With wgpu's runtime checks.
         checked: bool,
+        /// The 128-pixel × 64-channel tile (`ConvVariant::Direct64`) instead of 128 × 128.
+        narrow: bool,
+    },
+    /// `conv_winograd.wgsl`: 3×3 stride 1 by Winograd F(2×2, 3×3); `checked` as for `Conv`.
+    ConvWinograd {
+        /// Activation storage.
+        precision: Precision,
+        /// With wgpu's runtime checks.
+        checked: bool,
+    },
+    /// `conv_winograd_reg.wgsl`: as `ConvWinograd`, register-resident.
+    ConvWinogradReg {
+        /// Activation storage.
+        precision: Precision,
+        /// With wgpu's runtime checks.
+        checked: bool,
+    },
+    /// `conv_winograd_f16.wgsl`: as `ConvWinograd` with f16 arithmetic (f16 activations only).
+    ConvWinogradF16 {
+        /// With wgpu's runtime checks.
+        checked: bool,
+    },
+    /// `conv_coop.wgsl` on cooperative matrices (see [`super::coop`]): `size`, `stride` and
+    /// `precision` as for `Conv`; `subgroup` is the device's fixed subgroup size (32 or 64); `emulated`
+    /// swaps the fragment operations for plain WGSL (the test twin on devices without them).
+    ConvCoop {
+        /// 1 or 3.
+        size: u8,
+        /// 1 or 2.
+        stride: u8,
+        /// Activation storage.
+        precision: Precision,
+        /// Subgroup size the fragments are assigned for.
+        subgroup: u8,
+        /// Plain WGSL instead of cooperative matrices.
+        emulated: bool,
     },
     /// `pack_input.wgsl`.
     PackInput(Precision),
@@ -118,21 +160,32 @@ impl Kernel {
         let mut out = vec![];
         for precision in [Precision::F32, Precision::F16] {
             for (size, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
-                for checked in [false, true] {
+                for (checked, narrow) in
+                    [(false, false), (true, false), (false, true), (true, true)]
+                {
                     out.push(Kernel::Conv {
                         size,
                         stride,
                         precision,
                         checked,
+                        narrow,
                     });
                 }
             }
+            for checked in [false, true] {
+                out.push(Kernel::ConvWinograd { precision, checked });
+                out.push(Kernel::ConvWinogradReg { precision, checked });
+            }
+            out.extend(super::coop::kernels(precision));
             out.extend([
                 Kernel::PackInput(precision),
                 Kernel::FidUpsampleAdd(precision),
                 Kernel::CopyRows(precision),
                 Kernel::Argmax(precision),
             ]);
+        }
+        for checked in [false, true] {
+            out.push(Kernel::ConvWinogradF16 { checked });
         }
         out.extend(Self::projection());
         out.extend([Kernel::Nla, Kernel::NlaX80, Kernel::Knn]);
@@ -159,6 +212,10 @@ impl Kernel {
     pub fn name(&self) -> &'static str {
         match self {
             Kernel::Conv { .. } => "conv",
+            Kernel::ConvCoop { .. } => "conv_coop",
+            Kernel::ConvWinograd { .. } => "conv_winograd",
+            Kernel::ConvWinogradReg { .. } => "conv_winograd_reg",
+            Kernel::ConvWinogradF16 { .. } => "conv_winograd_f16",
             Kernel::PackInput(_) => "pack_input",
             Kernel::FidUpsampleAdd(_) => "fid_upsample_add",
             Kernel::CopyRows(_) => "copy_rows",
@@ -182,7 +239,11 @@ impl Kernel {
     /// The activation precision of a network kernel.
     pub fn precision(&self) -> Option<Precision> {
         match *self {
+            Kernel::ConvWinogradF16 { .. } => Some(Precision::F16),
             Kernel::Conv { precision, .. }
+            | Kernel::ConvWinograd { precision, .. }
+            | Kernel::ConvWinogradReg { precision, .. }
+            | Kernel::ConvCoop { precision, .. }
             | Kernel::PackInput(precision)
             | Kernel::FidUpsampleAdd(precision)
             | Kernel::CopyRows(precision)
@@ -196,6 +257,10 @@ impl Kernel {
     fn body(&self) -> (&'static str, bool) {
         match self {
             Kernel::Conv { .. } => (CONV, false),
+            Kernel::ConvCoop { .. } => (super::coop::BODY, false),
+            Kernel::ConvWinograd { .. } => (CONV_WINOGRAD, false),
+            Kernel::ConvWinogradReg { .. } => (CONV_WINOGRAD_REG, false),
+            Kernel::ConvWinogradF16 { .. } => (CONV_WINOGRAD_F16, false),
             Kernel::PackInput(_) => (PACK_INPUT, false),
             Kernel::FidUpsampleAdd(_) => (FID_UPSAMPLE_ADD, false),
             Kernel::CopyRows(_) => (COPY_ROWS, false),
@@ -217,10 +282,19 @@ impl Kernel {
     /// Constants the host shares with the kernel, generated into its source.
     pub fn shared_constants(&self) -> Vec<(&'static str, u32)> {
         match self {
-            Kernel::Conv { .. } => vec![
+            Kernel::Conv { narrow, .. } => vec![
                 ("BM", TILE_PIXELS as u32),
-                ("BNB", (TILE_CHANNELS / 4) as u32),
+                ("BNB", (TILE_CHANNELS / if *narrow { 8 } else { 4 }) as u32),
             ],
+            Kernel::ConvWinograd { .. } | Kernel::ConvWinogradF16 { .. } => vec![
+                ("WT", WINOGRAD_TILES as u32),
+                ("WNB", (WINOGRAD_CHANNELS / 4) as u32),
+            ],
+            Kernel::ConvWinogradReg { .. } => vec![
+                ("WRT", WINOGRAD_REG_TILES as u32),
+                ("WRB", (WINOGRAD_REG_CHANNELS / 4) as u32),
+            ],
+            Kernel::ConvCoop { .. } => super::coop::shared_constants(),
             Kernel::FidUpsampleAdd(_) => vec![("FID_SOURCES", FID_SOURCES as u32)],
             Kernel::Knn => vec![("MAX_K", GPU_MAX_KNN_K as u32)],
             Kernel::ProjectPoints => vec![("NOT_PROJECTED", NOT_PROJECTED)],
@@ -234,6 +308,7 @@ impl Kernel {
         let shared = prelude(&self.shared_constants());
         let is_projection = Self::projection().contains(self);
         let src = match (is_projection, exact) {
+            _ if matches!(self, Kernel::ConvCoop { .. }) => super::coop::compose(self, &shared),
             (true, true) => format!("{PROJECTION_PARAMS}\n{EXACT_F32}\n{shared}{body}"),
             (true, false) => format!("{PROJECTION_PARAMS}\n{shared}{body}"),
             (false, _) => format!("{shared}{body}"),
@@ -250,6 +325,7 @@ impl Kernel {
             Kernel::Conv { size, stride, .. } => {
                 vec![("KSIZE", f64::from(*size)), ("STRIDE", f64::from(*stride))]
             }
+            Kernel::ConvCoop { .. } => super::coop::overrides(self),
             Kernel::FillSeeds | Kernel::FillRows => vec![("WG", f64::from(WORKGROUP))],
             Kernel::Blur7Rows => vec![("AXIS", 0.0)],
             Kernel::Blur7Cols => vec![("AXIS", 1.0)],
@@ -261,7 +337,11 @@ impl Kernel {
     /// (checked by `tests/shaders_validate.rs`); the host binds by these names.
     pub fn bindings(&self) -> &'static [&'static str] {
         match self {
-            Kernel::Conv { .. } => &super::conv::binding::NAMES,
+            Kernel::Conv { .. }
+            | Kernel::ConvCoop { .. }
+            | Kernel::ConvWinograd { .. }
+            | Kernel::ConvWinogradReg { .. }
+            | Kernel::ConvWinogradF16 { .. } => &super::conv::binding::NAMES,
             Kernel::PackInput(_) => &["P", "planar", "blocked"],
             Kernel::FidUpsampleAdd(_) => &["P", "acc", "bias", "src0", "src1", "src2"],
             Kernel::CopyRows(_) => &["P", "src", "dst"],
@@ -339,14 +419,18 @@ impl Kernel {
     }
 
     /// The runtime checks wgpu compiles into this kernel's module. Two kernels leave some out:
-    /// - `conv.wgsl` (unchecked variant) clamps every storage index into its bound range and every
-    ///   loop has a uniform finite trip count (see `super::conv::ConvPipelines::new`);
+    /// - the unchecked convolution variants (`conv.wgsl`, `conv_winograd*.wgsl`) clamp every storage
+    ///   index into its bound range and every loop has a uniform finite trip count (see
+    ///   `super::conv::ConvPipelines::new`);
     /// - `argmax.wgsl` keeps its bounds checks but not naga's loop-bounding counter: its loops run
     ///   ⌈classes / 4⌉ and 4 times, and with that counter lavapipe (Mesa 22.3) kept ~145 KiB per
     ///   dispatch that it never freed, the whole per-frame growth `benches/soak.py` measured.
     pub fn runtime_checks(&self) -> wgpu::ShaderRuntimeChecks {
         match self {
-            Kernel::Conv { checked: false, .. } => wgpu::ShaderRuntimeChecks::unchecked(),
+            Kernel::Conv { checked: false, .. }
+            | Kernel::ConvWinograd { checked: false, .. }
+            | Kernel::ConvWinogradReg { checked: false, .. }
+            | Kernel::ConvWinogradF16 { checked: false } => wgpu::ShaderRuntimeChecks::unchecked(),
             Kernel::Argmax(_) => wgpu::ShaderRuntimeChecks {
                 force_loop_bounding: false,
                 ..wgpu::ShaderRuntimeChecks::checked()
@@ -363,10 +447,25 @@ impl Kernel {
                 stride,
                 precision,
                 checked,
+                narrow,
             } => format!(
-                "conv k{size} s{stride} {precision:?}{}",
+                "conv k{size} s{stride} {precision:?}{}{}",
+                if *checked { " checked" } else { "" },
+                if *narrow { " 128x64" } else { "" }
+            ),
+            Kernel::ConvWinograd { precision, checked } => format!(
+                "conv winograd {precision:?}{}",
                 if *checked { " checked" } else { "" }
             ),
+            Kernel::ConvWinogradReg { precision, checked } => format!(
+                "conv winograd reg {precision:?}{}",
+                if *checked { " checked" } else { "" }
+            ),
+            Kernel::ConvWinogradF16 { checked } => format!(
+                "conv winograd f16-arithmetic{}",
+                if *checked { " checked" } else { "" }
+            ),
+            Kernel::ConvCoop { .. } => super::coop::label(self),
             k => match k.precision() {
                 Some(p) => format!("{} {p:?}", k.name()),
                 None => k.name().to_string(),
@@ -459,7 +558,15 @@ impl GpuContext {
             // SAFETY: `runtime_checks` leaves out only checks whose reasons are stated there.
             unsafe { self.device.create_shader_module_trusted(desc, checks) }
         };
-        let layout = matches!(kernel, Kernel::Conv { .. }).then(|| self.conv_layout());
+        let layout = matches!(
+            kernel,
+            Kernel::Conv { .. }
+                | Kernel::ConvCoop { .. }
+                | Kernel::ConvWinograd { .. }
+                | Kernel::ConvWinogradReg { .. }
+                | Kernel::ConvWinogradF16 { .. }
+        )
+        .then(|| self.conv_layout());
         let constants = kernel.constants();
         self.device
             .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {

@@ -17,6 +17,7 @@ mod bag;
 mod node;
 mod project;
 mod segment;
+mod tune;
 mod verify;
 
 use args::*;
@@ -95,6 +96,9 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
         }
         return Ok(());
     }
+    if a.self_check {
+        return coop_self_check(a.adapter.as_deref());
+    }
     let sensor = a.sensor.sensor()?;
     let post = a.post.get(KnnParams::default());
     let scan_path = scan_or_sample(&a.scan)?;
@@ -112,7 +116,9 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
         fidnet::bench::bench_cpu_with(&model, &sensor, &scan, post, a.iters, a.warmup, setup)?
     } else {
         let precision = a.precision.gpu()?;
-        let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
+        let mut ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
+        let size = (sensor.height as usize, sensor.width as usize);
+        tune::apply(&mut ctx, &model, size, precision, &a.tuning)?;
         let opts = fidnet::gpu::segmenter::SegmenterOptions {
             precision,
             post,
@@ -125,6 +131,42 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
     if let Some(path) = &a.json {
         fidnet::fsutil::write_atomic(path, report.to_json().as_bytes())?;
         println!("wrote      {}", path.display());
+    }
+    Ok(())
+}
+
+/// `fidnet bench --self-check`: the cooperative-matrix conv against the plain one on this adapter.
+fn coop_self_check(adapter: Option<&str>) -> Result<()> {
+    use fidnet::gpu::conv::{ConvPipelines, Precision};
+    use fidnet::gpu::coop;
+    let ctx = fidnet::gpu::GpuContext::new(adapter)?;
+    let (name, driver) = coop::adapter_and_driver(&ctx);
+    let config = match coop::availability(&ctx) {
+        Ok(c) => c,
+        Err(why) => {
+            println!("cooperative matrices not available on {name} (driver {driver}): {why}");
+            return Ok(());
+        }
+    };
+    println!(
+        "cooperative matrices on {name} (driver {driver}), subgroup size {}",
+        config.subgroup
+    );
+    for p in [Precision::F32, Precision::F16] {
+        let candidate = coop::ConvCoop::new(&ctx, p)?;
+        let plain = ConvPipelines::new(&ctx, p)?;
+        let check = coop::self_check(&ctx, &candidate, &plain, coop::SelfCheckOptions::default())?;
+        for s in &check.shapes {
+            let verdict = if s.passed() { "pass" } else { "FAIL" };
+            println!(
+                "self-check {p:?} {:<7} max|err| {:.3e} tolerance {:.3e} {verdict}",
+                s.shape, s.max_err, s.tolerance
+            );
+        }
+        match check.warning() {
+            Some(w) => println!("{w}"),
+            None => println!("self-check {p:?}: conv_coop agrees with the plain kernel"),
+        }
     }
     Ok(())
 }
@@ -187,6 +229,7 @@ fn run(cli: Cli) -> ExitCode {
         Command::Segment(a) => segment::cmd_segment(a),
         Command::Eval(a) => cmd_eval(a),
         Command::Bench(a) => cmd_bench(a),
+        Command::Tune(a) => tune::cmd_tune(a),
         #[cfg(feature = "bag")]
         Command::Bag(a) => bag::cmd_bag(a),
         #[cfg(feature = "ros")]

@@ -13,18 +13,21 @@ fn verify_tolerance(p: PrecisionArg) -> f32 {
     match p {
         // bf16 is refused before (verify compares the GPU with the reference).
         PrecisionArg::F32 | PrecisionArg::Bf16 => 1e-4,
-        PrecisionArg::F16 => 5e-2,
+        // Shared with the cooperative-matrix conv's self-check.
+        PrecisionArg::F16 => fidnet::gpu::coop::F16_TOLERANCE,
     }
 }
 
 pub fn cmd_verify(a: &VerifyArgs) -> Result<()> {
-    a.precision.gpu()?;
+    let precision = a.precision.gpu()?;
     let sensor = a.sensor.sensor()?;
     let scan_path = scan_or_sample(&a.scan)?;
     let scan = a.sensor.read(&scan_path)?;
     warn_bad_intensities(&scan);
     let model = fidnet::model::Model::load_spec(&a.weights, a.seed)?;
-    let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
+    let mut ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
+    let size = (sensor.height as usize, sensor.width as usize);
+    crate::tune::apply(&mut ctx, &model, size, precision, &a.tuning)?;
     println!("GPU         {}", ctx.describe());
     println!(
         "model       {} ({} parameters, {})",
