@@ -421,10 +421,15 @@ impl BenchReport {
         let mut rows: Vec<(String, Vec<(String, usize)>)> = vec![];
         for v in &self.variants {
             let name = format!("{}{}", v.variant, if v.tuned { "" } else { " (default)" });
-            if rows.last().is_none_or(|r| r.0 != v.stage) {
-                rows.push((v.stage.clone(), vec![]));
-            }
-            let counts = &mut rows.last_mut().expect("pushed").1;
+            // One row per stage, in first-run order (the head's input slices run between stages).
+            let at = match rows.iter().position(|r| r.0 == v.stage) {
+                Some(i) => i,
+                None => {
+                    rows.push((v.stage.clone(), vec![]));
+                    rows.len() - 1
+                }
+            };
+            let counts = &mut rows[at].1;
             match counts.iter_mut().find(|c| c.0 == name) {
                 Some(c) => c.1 += 1,
                 None => counts.push((name, 1)),

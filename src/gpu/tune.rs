@@ -23,7 +23,7 @@ use crate::cpu::conv::conv_out_size;
 use crate::error::{Error, Result};
 
 /// Bumped whenever a kernel variant changes: cache entries of another version are ignored.
-pub const KERNEL_SET_VERSION: u32 = 2;
+pub const KERNEL_SET_VERSION: u32 = 3;
 
 /// About how many floating-point operations one timed dispatch of a slice does (at least 2 rows of at
 /// least [`MIN_SLICE_COLS`] columns).

@@ -533,8 +533,9 @@ pub fn fold_params(net: &Network, wf: &WeightFile) -> Result<Vec<ConvParams>> {
 }
 
 fn fold_all(net: &Network, wf: &WeightFile) -> Result<Vec<ConvParams>> {
+    use rayon::prelude::*;
     net.convs
-        .iter()
+        .par_iter()
         .map(|c| {
             let w = &wf
                 .get(

@@ -46,6 +46,12 @@ pub fn cmd_segment(a: &SegmentArgs) -> Result<()> {
         }
         run.progress(i, job, ms(t));
     }
+    if pipe.cpu_executor().is_some() {
+        // The process ends after this: handing the CPU pipeline's ~650 MiB (64×2048) back buffer
+        // by buffer costs ~35 ms that the exit does at once. (A GPU pipeline is dropped: its device
+        // is released properly.)
+        std::mem::forget(pipe);
+    }
     run.finish()
 }
 
