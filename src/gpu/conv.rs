@@ -279,10 +279,10 @@ pub struct ConvPipelines {
     coop: std::sync::OnceLock<std::result::Result<crate::gpu::coop::ConvCoop, String>>,
 }
 
-/// The uniform block of one dispatch (mirrors `Params` in the shader).
+/// The uniform block of one dispatch of any conv kernel (mirrors `Params` in `conv_io.wgsl`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct Params {
+pub(crate) struct Params {
     in_h: u32,
     in_w: u32,
     out_h: u32,
@@ -433,11 +433,6 @@ impl ConvWeights {
     /// The activation precision these weights were uploaded for.
     pub fn precision(&self) -> Precision {
         self.precision
-    }
-
-    /// The packed weight and bias buffers (shared by every conv kernel on this layout).
-    pub(crate) fn buffers(&self) -> (&wgpu::Buffer, &wgpu::Buffer) {
-        (&self.weights, &self.bias)
     }
 
     /// The kernel variant the weights are packed for.
@@ -674,8 +669,8 @@ impl ConvPipelines {
         if weights.variant == ConvVariant::Coop {
             return self.coop(ctx)?.prepare_in(ctx, weights, spec, at);
         }
-        let dims = self.dims(weights, spec)?;
-        self.check_regions(&dims, &at)?;
+        let dims = ConvDims::check(self.precision, weights, spec)?;
+        dims.check_regions(self.precision, self.max_binding, &at)?;
         let max_dim = ctx.limits.max_compute_workgroups_per_dimension as usize;
         let (k, st) = (weights.kernel, spec.stride);
         let (grid, pipeline) = match weights.variant {
@@ -688,9 +683,15 @@ impl ConvPipelines {
                 ctx.kernel(self.variant_kernel(variant, k, st)?)?,
             ),
         };
-        let params = dims.params(spec, weights, &grid);
+        let (pairs, k_steps) = if weights.variant.direct_layout() {
+            let pairs = dims.in_blocks.div_ceil(2);
+            (pairs, weights.kernel * weights.kernel * pairs)
+        } else {
+            (1, dims.in_blocks)
+        };
+        let params = dims.params(spec, weights, (grid.m_tiles, grid.y), (k_steps, pairs));
         let uniform = ctx.uniform("conv params", &params);
-        let bind_group = self.bind_group(ctx, &uniform, weights, &dims, &at)?;
+        let bind_group = bind_group(ctx, &self.layout, &uniform, weights, &dims, &at)?;
         Ok(ConvCall {
             pipeline,
             bind_group,
@@ -738,133 +739,40 @@ impl ConvPipelines {
             ConvVariant::Coop => return Err(invalid("coop weights go to ConvCoop")),
         })
     }
+}
 
-    /// Checks `spec` against `weights` and works out the sizes.
-    fn dims(&self, weights: &ConvWeights, spec: &ConvSpec) -> Result<ConvDims> {
-        if weights.precision != self.precision {
-            return Err(invalid("weights were uploaded for another precision"));
-        }
-        let (k, s) = (weights.kernel, spec.stride);
-        if s != 1 && s != 2 {
-            return Err(invalid(format!("stride {s} (only 1 and 2)")));
-        }
-        if !weights.variant.supports(k, s) {
-            return Err(invalid(format!(
-                "{} does not compute {k}×{k} stride {s}",
-                weights.variant.name()
-            )));
-        }
-        let (ci0, cin_n) = spec.in_channels;
-        let (co0, cout_n) = spec.out_channels;
-        if cin_n == 0
-            || ci0 % 4 != 0
-            || ci0 + cin_n > weights.cin
-            || (cin_n % 4 != 0 && ci0 + cin_n != weights.cin)
-        {
-            return Err(invalid(format!(
-                "input channels {ci0}+{cin_n} of {} (start and, unless last, count must be multiples of 4)",
-                weights.cin
-            )));
-        }
-        if cout_n == 0 || co0 % 4 != 0 || co0 + cout_n > weights.cout {
-            return Err(invalid(format!(
-                "output channels {co0}+{cout_n} of {} (start must be a multiple of 4)",
-                weights.cout
-            )));
-        }
-        if spec.in_h == 0 || spec.in_w == 0 {
-            return Err(invalid("empty input"));
-        }
-        if !spec.epilogue && (spec.residual || spec.leaky) {
-            return Err(invalid(
-                "residual and leaky are part of the epilogue; set epilogue",
-            ));
-        }
-        let (oh, ow) = (
-            conv_out_size(spec.in_h, k, s),
-            conv_out_size(spec.in_w, k, s),
-        );
-        let (in_blocks, out_blocks) = (cin_n.div_ceil(4), cout_n.div_ceil(4));
-        let elem = self.precision.element_bytes();
-        Ok(ConvDims {
-            oh,
-            ow,
-            in_blocks,
-            out_blocks,
-            in_bytes: (in_blocks * spec.in_h * spec.in_w) as u64 * elem,
-            out_bytes: (out_blocks * oh * ow) as u64 * elem,
-        })
+/// The bind group of one conv dispatch on `layout` (every conv kernel's).
+pub(crate) fn bind_group(
+    ctx: &GpuContext,
+    layout: &wgpu::BindGroupLayout,
+    uniform: &wgpu::Buffer,
+    weights: &ConvWeights,
+    dims: &ConvDims,
+    at: &ConvRegions<'_>,
+) -> Result<wgpu::BindGroup> {
+    // Without a residual the slot still needs a buffer: the input (read-only too) stands in.
+    let residual = match &at.residual {
+        Some(r) => sized(r, dims.out_bytes),
+        None => sized(&at.input, dims.in_bytes),
+    };
+    let entry = |binding: u32, resource| wgpu::BindGroupEntry { binding, resource };
+    let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let bind_group = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("conv"),
+        layout,
+        entries: &[
+            entry(binding::PARAMS, uniform.as_entire_binding()),
+            entry(binding::INPUT, sized(&at.input, dims.in_bytes)),
+            entry(binding::WEIGHTS, weights.weights.as_entire_binding()),
+            entry(binding::BIAS, weights.bias.as_entire_binding()),
+            entry(binding::RESIDUAL, residual),
+            entry(binding::OUTPUT, sized(&at.output, dims.out_bytes)),
+        ],
+    });
+    if let Some(e) = pollster::block_on(scope.pop()) {
+        return Err(Error::wgpu("creating a conv bind group", e));
     }
-
-    /// Checks that the regions hold what the dispatch binds and fit one binding each.
-    fn check_regions(&self, dims: &ConvDims, at: &ConvRegions<'_>) -> Result<()> {
-        if at.input.buffer == at.output.buffer
-            || at.residual.map(|r| r.buffer) == Some(at.output.buffer)
-        {
-            return Err(invalid(
-                "the output buffer cannot also be the input or residual (use accumulate for out += conv)",
-            ));
-        }
-        let elem = self.precision.element_bytes();
-        let check = |what: &str, r: &Region<'_>, need: u64| -> Result<()> {
-            if r.size < need || r.offset + need > r.buffer.size() {
-                return Err(Error::shape(
-                    format!("conv {what} buffer region"),
-                    format!("{need} bytes"),
-                    format!(
-                        "{} bytes",
-                        r.size.min(r.buffer.size().saturating_sub(r.offset))
-                    ),
-                ));
-            }
-            if need > self.max_binding || need / elem > u64::from(u32::MAX) {
-                return Err(invalid(format!(
-                    "{what} needs a {need}-byte binding, over the device's {}: split it into channel chunks",
-                    self.max_binding
-                )));
-            }
-            Ok(())
-        };
-        check("input", &at.input, dims.in_bytes)?;
-        check("output", &at.output, dims.out_bytes)?;
-        if let Some(r) = &at.residual {
-            check("residual", r, dims.out_bytes)?;
-        }
-        Ok(())
-    }
-
-    fn bind_group(
-        &self,
-        ctx: &GpuContext,
-        uniform: &wgpu::Buffer,
-        weights: &ConvWeights,
-        dims: &ConvDims,
-        at: &ConvRegions<'_>,
-    ) -> Result<wgpu::BindGroup> {
-        // Without a residual the slot still needs a buffer: the input (read-only too) stands in.
-        let residual = match &at.residual {
-            Some(r) => sized(r, dims.out_bytes),
-            None => sized(&at.input, dims.in_bytes),
-        };
-        let entry = |binding: u32, resource| wgpu::BindGroupEntry { binding, resource };
-        let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let bind_group = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("conv"),
-            layout: &self.layout,
-            entries: &[
-                entry(binding::PARAMS, uniform.as_entire_binding()),
-                entry(binding::INPUT, sized(&at.input, dims.in_bytes)),
-                entry(binding::WEIGHTS, weights.weights.as_entire_binding()),
-                entry(binding::BIAS, weights.bias.as_entire_binding()),
-                entry(binding::RESIDUAL, residual),
-                entry(binding::OUTPUT, sized(&at.output, dims.out_bytes)),
-            ],
-        });
-        if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(Error::wgpu("creating a conv bind group", e));
-        }
-        Ok(bind_group)
-    }
+    Ok(bind_group)
 }
 
 /// `r` cut to `size` bytes, as a binding.
@@ -983,13 +891,14 @@ pub struct ConvRegions<'a> {
 }
 
 /// Sizes of one validated dispatch.
-struct ConvDims {
-    oh: usize,
-    ow: usize,
-    in_blocks: usize,
-    out_blocks: usize,
-    in_bytes: u64,
-    out_bytes: u64,
+/// Sizes of one validated dispatch (any conv kernel).
+pub(crate) struct ConvDims {
+    pub(crate) oh: usize,
+    pub(crate) ow: usize,
+    pub(crate) in_blocks: usize,
+    pub(crate) out_blocks: usize,
+    pub(crate) in_bytes: u64,
+    pub(crate) out_bytes: u64,
 }
 
 /// The workgroup grid: channel tiles × (pixel tiles folded into y and z).
@@ -1001,6 +910,110 @@ struct Grid {
 }
 
 impl ConvDims {
+    /// Checks `spec` against `weights` for `precision` activations and works out the sizes (the
+    /// rules of every conv kernel).
+    pub(crate) fn check(
+        precision: Precision,
+        weights: &ConvWeights,
+        spec: &ConvSpec,
+    ) -> Result<ConvDims> {
+        if weights.precision != precision {
+            return Err(invalid("weights were uploaded for another precision"));
+        }
+        let (k, s) = (weights.kernel, spec.stride);
+        if s != 1 && s != 2 {
+            return Err(invalid(format!("stride {s} (only 1 and 2)")));
+        }
+        if !weights.variant.supports(k, s) {
+            return Err(invalid(format!(
+                "{} does not compute {k}×{k} stride {s}",
+                weights.variant.name()
+            )));
+        }
+        let (ci0, cin_n) = spec.in_channels;
+        let (co0, cout_n) = spec.out_channels;
+        if cin_n == 0
+            || ci0 % 4 != 0
+            || ci0 + cin_n > weights.cin
+            || (cin_n % 4 != 0 && ci0 + cin_n != weights.cin)
+        {
+            return Err(invalid(format!(
+                "input channels {ci0}+{cin_n} of {} (start and, unless last, count must be multiples of 4)",
+                weights.cin
+            )));
+        }
+        if cout_n == 0 || co0 % 4 != 0 || co0 + cout_n > weights.cout {
+            return Err(invalid(format!(
+                "output channels {co0}+{cout_n} of {} (start must be a multiple of 4)",
+                weights.cout
+            )));
+        }
+        if spec.in_h == 0 || spec.in_w == 0 {
+            return Err(invalid("empty input"));
+        }
+        if !spec.epilogue && (spec.residual || spec.leaky) {
+            return Err(invalid(
+                "residual and leaky are part of the epilogue; set epilogue",
+            ));
+        }
+        let (oh, ow) = (
+            conv_out_size(spec.in_h, k, s),
+            conv_out_size(spec.in_w, k, s),
+        );
+        let (in_blocks, out_blocks) = (cin_n.div_ceil(4), cout_n.div_ceil(4));
+        let elem = precision.element_bytes();
+        Ok(ConvDims {
+            oh,
+            ow,
+            in_blocks,
+            out_blocks,
+            in_bytes: (in_blocks * spec.in_h * spec.in_w) as u64 * elem,
+            out_bytes: (out_blocks * oh * ow) as u64 * elem,
+        })
+    }
+
+    /// Checks that the regions hold what the dispatch binds and fit one binding each (of at most
+    /// `max_binding` bytes).
+    pub(crate) fn check_regions(
+        &self,
+        precision: Precision,
+        max_binding: u64,
+        at: &ConvRegions<'_>,
+    ) -> Result<()> {
+        if at.input.buffer == at.output.buffer
+            || at.residual.map(|r| r.buffer) == Some(at.output.buffer)
+        {
+            return Err(invalid(
+                "the output buffer cannot also be the input or residual (use accumulate for out += conv)",
+            ));
+        }
+        let elem = precision.element_bytes();
+        let check = |what: &str, r: &Region<'_>, need: u64| -> Result<()> {
+            if r.size < need || r.offset + need > r.buffer.size() {
+                return Err(Error::shape(
+                    format!("conv {what} buffer region"),
+                    format!("{need} bytes"),
+                    format!(
+                        "{} bytes",
+                        r.size.min(r.buffer.size().saturating_sub(r.offset))
+                    ),
+                ));
+            }
+            if need > max_binding || need / elem > u64::from(u32::MAX) {
+                return Err(invalid(format!(
+                    "{what} needs a {need}-byte binding, over the device's {max_binding}: split it into channel chunks"
+                )));
+            }
+            Ok(())
+        };
+        check("input", &at.input, self.in_bytes)?;
+        check("output", &at.output, self.out_bytes)?;
+        if let Some(r) = &at.residual {
+            check("residual", r, self.out_bytes)?;
+        }
+        Ok(())
+    }
+
     /// `m_items` (pixels or Winograd tiles) in workgroups of `per_m`, output channels in workgroups of
     /// `channels`.
     fn grid(&self, max_dim: usize, m_items: usize, per_m: usize, channels: usize) -> Result<Grid> {
@@ -1037,7 +1050,15 @@ impl ConvDims {
         }
     }
 
-    fn params(&self, spec: &ConvSpec, weights: &ConvWeights, grid: &Grid) -> Params {
+    /// The uniform block: pixel tiles folded as `(m_tiles, grid_y)`, the K loop as the kernel runs
+    /// it, `(k_steps, pairs)`.
+    pub(crate) fn params(
+        &self,
+        spec: &ConvSpec,
+        weights: &ConvWeights,
+        (m_tiles, grid_y): (usize, usize),
+        (k_steps, pairs): (usize, usize),
+    ) -> Params {
         let mut flags = 0;
         if spec.accumulate {
             flags |= FLAG_ACCUMULATE;
@@ -1051,12 +1072,6 @@ impl ConvDims {
                 flags |= FLAG_LEAKY;
             }
         }
-        let (pairs, k_steps) = if weights.variant.direct_layout() {
-            let pairs = self.in_blocks.div_ceil(2);
-            (pairs, weights.kernel * weights.kernel * pairs)
-        } else {
-            (1, self.in_blocks)
-        };
         Params {
             in_h: spec.in_h as u32,
             in_w: spec.in_w as u32,
@@ -1068,8 +1083,8 @@ impl ConvDims {
             w_cols: weights.cout.div_ceil(4) as u32,
             out_block0: (spec.out_channels.0 / 4) as u32,
             out_blocks: self.out_blocks as u32,
-            m_tiles: grid.m_tiles as u32,
-            grid_y: grid.y as u32,
+            m_tiles: m_tiles as u32,
+            grid_y: grid_y as u32,
             flags,
             k_steps: k_steps as u32,
             pairs: pairs as u32,

@@ -15,11 +15,10 @@
 use std::collections::HashMap;
 use std::sync::Mutex;
 
-use bytemuck::{Pod, Zeroable};
-
+use super::conv::{bind_group as conv_bind_group, ConvDims};
 use super::conv::{from_blocked, read_blocked, to_blocked, upload_blocked, Precision};
 use super::conv::{ConvArgs, ConvCall, ConvPipelines, ConvRegions, ConvSpec, ConvWeights};
-use super::kernels::Kernel;
+use super::kernels::{Kernel, CONV_IO};
 use super::{GpuContext, Region};
 use crate::cpu::conv::conv_out_size;
 use crate::error::{Error, Result};
@@ -61,9 +60,9 @@ pub(crate) fn kernels(precision: Precision) -> Vec<Kernel> {
 pub(crate) fn compose(kernel: &Kernel, shared: &str) -> String {
     let emulated = matches!(kernel, Kernel::ConvCoop { emulated: true, .. });
     if emulated {
-        format!("enable f16;\n{shared}{FRAG_EMULATED}\n{BODY}")
+        format!("enable f16;\n{shared}{CONV_IO}\n{FRAG_EMULATED}\n{BODY}")
     } else {
-        format!("enable f16;\nenable wgpu_cooperative_matrix;\n{shared}{FRAG}\n{BODY}")
+        format!("enable f16;\nenable wgpu_cooperative_matrix;\n{shared}{CONV_IO}\n{FRAG}\n{BODY}")
     }
 }
 
@@ -173,28 +172,6 @@ pub fn adapter_and_driver(ctx: &GpuContext) -> (String, String) {
         Some(i) => (i.name.clone(), format!("{} {}", i.driver, i.driver_info)),
         None => ("application-provided device".into(), "unknown".into()),
     }
-}
-
-/// The uniform block (the layout of `Params` in both conv shaders).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct Params {
-    in_h: u32,
-    in_w: u32,
-    out_h: u32,
-    out_w: u32,
-    in_blocks: u32,
-    in_block0: u32,
-    w_blocks: u32,
-    w_cols: u32,
-    out_block0: u32,
-    out_blocks: u32,
-    m_tiles: u32,
-    grid_y: u32,
-    flags: u32,
-    k_steps: u32,
-    pairs: u32,
-    _pad: u32,
 }
 
 /// Something that prepares conv dispatches from the same inputs: the plain kernel or this one.
@@ -339,8 +316,14 @@ impl ConvCoop {
         spec: &ConvSpec,
         at: ConvRegions<'_>,
     ) -> Result<ConvCall> {
-        let d = self.dims(weights, spec)?;
-        self.check_regions(&d, &at)?;
+        if !weights.variant().direct_layout() {
+            return Err(invalid(format!(
+                "weights packed for {}, not the direct layout",
+                weights.variant().name()
+            )));
+        }
+        let d = ConvDims::check(self.precision, weights, spec)?;
+        d.check_regions(self.precision, self.max_binding, &at)?;
         let max_dim = ctx.limits.max_compute_workgroups_per_dimension as usize;
         let m_tiles = (d.oh * d.ow).div_ceil(TILE_PIXELS);
         let n_tiles = d.out_blocks.div_ceil(TILE_CHANNELS / 4);
@@ -349,10 +332,14 @@ impl ConvCoop {
         if n_tiles > max_dim || z > max_dim {
             return Err(invalid("output too large for the dispatch grid"));
         }
-        let params = d.params(spec, weights, m_tiles, y);
+        // The K loop runs over taps × octets (8 input channel blocks = STEP_K channels per step).
+        let octets = d.in_blocks.div_ceil(STEP_K / 4);
+        let k_steps = weights.kernel() * weights.kernel() * octets;
+        let params = d.params(spec, weights, (m_tiles, y), (k_steps, octets));
         let uniform = ctx.uniform("conv_coop params", &params);
         let pipeline = &self.pipelines[usize::from(weights.kernel() == 3) * 2 + (spec.stride - 1)];
-        let bind_group = bind_group(ctx, pipeline, &uniform, weights, &d, &at)?;
+        let layout = pipeline.get_bind_group_layout(0);
+        let bind_group = conv_bind_group(ctx, &layout, &uniform, weights, &d, &at)?;
         let flops = ConvPipelines::flops(
             d.oh,
             d.ow,
@@ -369,166 +356,6 @@ impl ConvCoop {
             (d.oh, d.ow),
         ))
     }
-
-    /// The checks of the plain kernel's `dims`, on the same rules.
-    fn dims(&self, weights: &ConvWeights, spec: &ConvSpec) -> Result<Dims> {
-        if weights.precision() != self.precision {
-            return Err(invalid("weights were uploaded for another precision"));
-        }
-        if !weights.variant().direct_layout() {
-            return Err(invalid(format!(
-                "weights packed for {}, not the direct layout",
-                weights.variant().name()
-            )));
-        }
-        let (k, s) = (weights.kernel(), spec.stride);
-        if s != 1 && s != 2 {
-            return Err(invalid(format!("stride {s} (only 1 and 2)")));
-        }
-        let ((ci0, cin_n), (co0, cout_n)) = (spec.in_channels, spec.out_channels);
-        if cin_n == 0
-            || ci0 % 4 != 0
-            || ci0 + cin_n > weights.cin()
-            || (cin_n % 4 != 0 && ci0 + cin_n != weights.cin())
-        {
-            return Err(invalid(format!("input channels {ci0}+{cin_n}")));
-        }
-        if cout_n == 0 || co0 % 4 != 0 || co0 + cout_n > weights.cout() {
-            return Err(invalid(format!("output channels {co0}+{cout_n}")));
-        }
-        if spec.in_h == 0 || spec.in_w == 0 {
-            return Err(invalid("empty input"));
-        }
-        if !spec.epilogue && (spec.residual || spec.leaky) {
-            return Err(invalid("residual and leaky need the epilogue"));
-        }
-        let (oh, ow) = (
-            conv_out_size(spec.in_h, k, s),
-            conv_out_size(spec.in_w, k, s),
-        );
-        let (in_blocks, out_blocks) = (cin_n.div_ceil(4), cout_n.div_ceil(4));
-        let elem = self.precision.element_bytes();
-        Ok(Dims {
-            oh,
-            ow,
-            in_blocks,
-            out_blocks,
-            in_bytes: (in_blocks * spec.in_h * spec.in_w) as u64 * elem,
-            out_bytes: (out_blocks * oh * ow) as u64 * elem,
-        })
-    }
-
-    fn check_regions(&self, d: &Dims, at: &ConvRegions<'_>) -> Result<()> {
-        if at.input.buffer == at.output.buffer
-            || at.residual.map(|r| r.buffer) == Some(at.output.buffer)
-        {
-            return Err(invalid(
-                "the output buffer cannot also be the input or residual",
-            ));
-        }
-        let check = |what: &str, r: &Region<'_>, need: u64| -> Result<()> {
-            if r.size < need || r.offset + need > r.buffer.size() {
-                return Err(Error::shape(
-                    format!("conv_coop {what} buffer region"),
-                    format!("{need} bytes"),
-                    format!("{} bytes", r.size),
-                ));
-            }
-            if need > self.max_binding {
-                return Err(invalid(format!("{what} needs a {need}-byte binding")));
-            }
-            Ok(())
-        };
-        check("input", &at.input, d.in_bytes)?;
-        check("output", &at.output, d.out_bytes)?;
-        if let Some(r) = &at.residual {
-            check("residual", r, d.out_bytes)?;
-        }
-        Ok(())
-    }
-}
-
-/// Sizes of one validated dispatch.
-struct Dims {
-    oh: usize,
-    ow: usize,
-    in_blocks: usize,
-    out_blocks: usize,
-    in_bytes: u64,
-    out_bytes: u64,
-}
-
-impl Dims {
-    fn params(&self, spec: &ConvSpec, weights: &ConvWeights, m_tiles: usize, y: usize) -> Params {
-        let flags = u32::from(spec.accumulate)
-            | u32::from(spec.epilogue) << 1
-            | u32::from(spec.epilogue && spec.residual) << 2
-            | u32::from(spec.epilogue && spec.leaky) << 3;
-        let octets = self.in_blocks.div_ceil(STEP_K / 4);
-        let k = weights.kernel();
-        Params {
-            in_h: spec.in_h as u32,
-            in_w: spec.in_w as u32,
-            out_h: self.oh as u32,
-            out_w: self.ow as u32,
-            in_blocks: self.in_blocks as u32,
-            in_block0: (spec.in_channels.0 / 4) as u32,
-            w_blocks: weights.cin().div_ceil(4) as u32,
-            w_cols: weights.cout().div_ceil(4) as u32,
-            out_block0: (spec.out_channels.0 / 4) as u32,
-            out_blocks: self.out_blocks as u32,
-            m_tiles: m_tiles as u32,
-            grid_y: y as u32,
-            flags,
-            k_steps: (k * k * octets) as u32,
-            pairs: octets as u32,
-            _pad: 0,
-        }
-    }
-}
-
-fn bind_group(
-    ctx: &GpuContext,
-    pipeline: &wgpu::ComputePipeline,
-    uniform: &wgpu::Buffer,
-    weights: &ConvWeights,
-    d: &Dims,
-    at: &ConvRegions<'_>,
-) -> Result<wgpu::BindGroup> {
-    use super::conv::binding;
-    fn sized<'a>(r: &Region<'a>, size: u64) -> Region<'a> {
-        Region { size, ..*r }
-    }
-    let residual = match &at.residual {
-        Some(r) => sized(r, d.out_bytes),
-        None => sized(&at.input, d.in_bytes),
-    };
-    let (w, b) = weights.buffers();
-    let entries = [
-        (binding::PARAMS, Region::whole(uniform)),
-        (binding::INPUT, sized(&at.input, d.in_bytes)),
-        (binding::WEIGHTS, Region::whole(w)),
-        (binding::BIAS, Region::whole(b)),
-        (binding::RESIDUAL, residual),
-        (binding::OUTPUT, sized(&at.output, d.out_bytes)),
-    ];
-    let entries: Vec<wgpu::BindGroupEntry<'_>> = entries
-        .iter()
-        .map(|(binding, r)| wgpu::BindGroupEntry {
-            binding: *binding,
-            resource: r.resource(),
-        })
-        .collect();
-    let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
-    let group = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: Some("conv_coop"),
-        layout: &pipeline.get_bind_group_layout(0),
-        entries: &entries,
-    });
-    if let Some(e) = pollster::block_on(scope.pop()) {
-        return Err(Error::wgpu("creating a conv_coop bind group", e));
-    }
-    Ok(group)
 }
 
 /// The self-check's convolutions, one per shape class: (name, cin, cout, kernel, stride, h, w).

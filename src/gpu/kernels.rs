@@ -16,6 +16,8 @@ use super::{GpuContext, Region};
 use crate::error::{Error, Result};
 use crate::projection::NOT_PROJECTED;
 
+/// The interface of every conv kernel (ActVec, Params, bindings), put before each one's source.
+pub(crate) const CONV_IO: &str = include_str!("../../shaders/conv_io.wgsl");
 const CONV: &str = include_str!("../../shaders/conv.wgsl");
 const CONV_WINOGRAD: &str = include_str!("../../shaders/conv_winograd.wgsl");
 const CONV_WINOGRAD_REG: &str = include_str!("../../shaders/conv_winograd_reg.wgsl");
@@ -302,6 +304,18 @@ impl Kernel {
         }
     }
 
+    /// A convolution kernel: the interface of `conv_io.wgsl` and the shared bind-group layout.
+    pub fn is_conv(&self) -> bool {
+        matches!(
+            self,
+            Kernel::Conv { .. }
+                | Kernel::ConvCoop { .. }
+                | Kernel::ConvWinograd { .. }
+                | Kernel::ConvWinogradReg { .. }
+                | Kernel::ConvWinogradF16 { .. }
+        )
+    }
+
     /// The complete WGSL as compiled.
     pub fn source(&self) -> String {
         let (body, exact) = self.body();
@@ -311,6 +325,7 @@ impl Kernel {
             _ if matches!(self, Kernel::ConvCoop { .. }) => super::coop::compose(self, &shared),
             (true, true) => format!("{PROJECTION_PARAMS}\n{EXACT_F32}\n{shared}{body}"),
             (true, false) => format!("{PROJECTION_PARAMS}\n{shared}{body}"),
+            (false, _) if self.is_conv() => format!("{shared}{CONV_IO}\n{body}"),
             (false, _) => format!("{shared}{body}"),
         };
         match self.precision() {
@@ -558,15 +573,7 @@ impl GpuContext {
             // SAFETY: `runtime_checks` leaves out only checks whose reasons are stated there.
             unsafe { self.device.create_shader_module_trusted(desc, checks) }
         };
-        let layout = matches!(
-            kernel,
-            Kernel::Conv { .. }
-                | Kernel::ConvCoop { .. }
-                | Kernel::ConvWinograd { .. }
-                | Kernel::ConvWinogradReg { .. }
-                | Kernel::ConvWinogradF16 { .. }
-        )
-        .then(|| self.conv_layout());
+        let layout = kernel.is_conv().then(|| self.conv_layout());
         let constants = kernel.constants();
         self.device
             .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
