@@ -19,6 +19,8 @@ use crate::projection::NOT_PROJECTED;
 /// The interface of every conv kernel (ActVec, Params, bindings), put before each one's source.
 pub(crate) const CONV_IO: &str = include_str!("../../shaders/conv_io.wgsl");
 const CONV: &str = include_str!("../../shaders/conv.wgsl");
+/// The F(2×2, 3×3) pieces the Winograd kernels share, put after [`CONV_IO`].
+const WINOGRAD_F2: &str = include_str!("../../shaders/winograd_f2.wgsl");
 const CONV_WINOGRAD: &str = include_str!("../../shaders/conv_winograd.wgsl");
 const CONV_WINOGRAD_REG: &str = include_str!("../../shaders/conv_winograd_reg.wgsl");
 const CONV_WINOGRAD_F16: &str = include_str!("../../shaders/conv_winograd_f16.wgsl");
@@ -316,6 +318,16 @@ impl Kernel {
         )
     }
 
+    /// A Winograd F(2×2, 3×3) conv kernel (with `winograd_f2.wgsl`).
+    fn is_winograd(&self) -> bool {
+        matches!(
+            self,
+            Kernel::ConvWinograd { .. }
+                | Kernel::ConvWinogradReg { .. }
+                | Kernel::ConvWinogradF16 { .. }
+        )
+    }
+
     /// The complete WGSL as compiled.
     pub fn source(&self) -> String {
         let (body, exact) = self.body();
@@ -325,6 +337,9 @@ impl Kernel {
             _ if matches!(self, Kernel::ConvCoop { .. }) => super::coop::compose(self, &shared),
             (true, true) => format!("{PROJECTION_PARAMS}\n{EXACT_F32}\n{shared}{body}"),
             (true, false) => format!("{PROJECTION_PARAMS}\n{shared}{body}"),
+            (false, _) if self.is_winograd() => {
+                format!("{shared}{CONV_IO}\n{WINOGRAD_F2}\n{body}")
+            }
             (false, _) if self.is_conv() => format!("{shared}{CONV_IO}\n{body}"),
             (false, _) => format!("{shared}{body}"),
         };
