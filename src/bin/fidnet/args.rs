@@ -108,6 +108,31 @@ pub struct TuneFlags {
     pub tune: bool,
 }
 
+/// The model, device and sensor of the streaming commands (`fidnet bag`, `fidnet node`).
+#[derive(Args)]
+pub struct StreamPipelineArgs {
+    /// A safetensors weight file, `demo` (the embedded demo model) or `random`.
+    #[arg(long, default_value = fidnet::model::DEMO_NAME)]
+    pub weights: String,
+    /// Seed for `--weights random`.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// auto: a real GPU when there is one, else the CPU (fast executor).
+    #[arg(long, value_enum, default_value_t = AutoDeviceArg::Auto)]
+    pub device: AutoDeviceArg,
+    /// Activation storage precision on the GPU.
+    #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
+    pub precision: PrecisionArg,
+    /// From pixel labels to point labels.
+    #[arg(long, value_enum, default_value_t = PostArg::Nla)]
+    pub post: PostArg,
+    /// GPU adapter whose name contains this.
+    #[arg(long)]
+    pub adapter: Option<String>,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+}
+
 #[derive(Args)]
 pub struct TuneArgs {
     /// Weights: a safetensors file, `demo` (the embedded demo model) or `random` (the released shapes, seeded).

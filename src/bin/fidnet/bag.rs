@@ -13,7 +13,7 @@ use fidnet::pipeline::Pipeline;
 use fidnet::postprocess::KnnParams;
 use fidnet::ros::bag::{self, BagOptions};
 
-use crate::args::{AutoDeviceArg, PostArg, PrecisionArg, SensorArgs};
+use crate::args::{AutoDeviceArg, StreamPipelineArgs};
 
 #[derive(Args)]
 pub struct BagArgs {
@@ -42,46 +42,21 @@ pub struct BagArgs {
     /// Write the output chunks uncompressed (default zstd).
     #[arg(long)]
     pub no_compression: bool,
-    /// A safetensors weight file, `demo` (the embedded demo model) or `random`.
-    #[arg(long, default_value = fidnet::model::DEMO_NAME)]
-    pub weights: String,
-    /// Seed for `--weights random`.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// auto: a real GPU when there is one, else the CPU reference.
-    #[arg(long, value_enum, default_value_t = AutoDeviceArg::Auto)]
-    pub device: AutoDeviceArg,
-    /// Activation storage precision on the GPU.
-    #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
-    pub precision: PrecisionArg,
-    /// From pixel labels to point labels.
-    #[arg(long, value_enum, default_value_t = PostArg::Nla)]
-    pub post: PostArg,
-    /// GPU adapter whose name contains this.
-    #[arg(long)]
-    pub adapter: Option<String>,
     #[command(flatten)]
-    pub sensor: SensorArgs,
+    pub pipeline: StreamPipelineArgs,
 }
 
 /// The pipeline for `device` (shared with `fidnet node`).
-pub fn open_pipeline(
-    weights: &str,
-    seed: u64,
-    sensor: &SensorArgs,
-    post: PostArg,
-    device: AutoDeviceArg,
-    precision: PrecisionArg,
-    adapter: Option<&str>,
-) -> Result<Pipeline> {
-    let sensor = sensor.sensor()?;
-    let post = post.get(KnnParams::default());
-    let model = fidnet::model::Model::load_spec(weights, seed)?;
+pub fn open_pipeline(p: &StreamPipelineArgs) -> Result<Pipeline> {
+    let (precision, adapter) = (p.precision, p.adapter.as_deref());
+    let sensor = p.sensor.sensor()?;
+    let post = p.post.get(KnnParams::default());
+    let model = fidnet::model::Model::load_spec(&p.weights, p.seed)?;
     let cap = fidnet::limits::MAX_SCAN_POINTS.min(400_000) as u32;
     let gpu = |ctx: &fidnet::gpu::GpuContext, model, sensor| {
         Pipeline::gpu(ctx, model, sensor, post, precision.gpu()?, cap)
     };
-    match device {
+    match p.device {
         AutoDeviceArg::Cpu => {
             let setup = fidnet::cpu::CpuSetup {
                 precision: precision.cpu()?,
@@ -106,7 +81,7 @@ pub fn open_pipeline(
 pub fn describe(pipe: &Pipeline) -> String {
     match pipe.gpu_context() {
         Some(ctx) => format!("GPU: {}", ctx.describe()),
-        None => "CPU reference".into(),
+        None => "CPU (fast executor)".into(),
     }
 }
 
@@ -131,15 +106,7 @@ pub fn cmd_bag(a: &BagArgs) -> Result<()> {
     if a.no_compression {
         opts.compression = None;
     }
-    let pipe = open_pipeline(
-        &a.weights,
-        a.seed,
-        &a.sensor,
-        a.post,
-        a.device,
-        a.precision,
-        a.adapter.as_deref(),
-    )?;
+    let pipe = open_pipeline(&a.pipeline)?;
     println!("device     {}", describe(&pipe));
     println!("input      {} (topic {})", a.input.display(), a.topic);
     let total = std::fs::metadata(&a.input).map(|m| m.len()).unwrap_or(0);

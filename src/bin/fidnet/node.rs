@@ -8,7 +8,7 @@ use clap::Args;
 use fidnet::error::Result;
 use fidnet::ros::node::{self, NodeOptions};
 
-use crate::args::{AutoDeviceArg, PostArg, PrecisionArg, SensorArgs};
+use crate::args::StreamPipelineArgs;
 
 #[derive(Args)]
 pub struct NodeArgs {
@@ -36,38 +36,12 @@ pub struct NodeArgs {
     /// Exit after this many clouds (default: run until stopped).
     #[arg(long)]
     pub max_clouds: Option<usize>,
-    /// A safetensors weight file, `demo` (the embedded demo model) or `random`.
-    #[arg(long, default_value = fidnet::model::DEMO_NAME)]
-    pub weights: String,
-    /// Seed for `--weights random`.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// auto: a real GPU when there is one, else the CPU reference.
-    #[arg(long, value_enum, default_value_t = AutoDeviceArg::Auto)]
-    pub device: AutoDeviceArg,
-    /// Activation storage precision on the GPU.
-    #[arg(long, value_enum, default_value_t = PrecisionArg::F32)]
-    pub precision: PrecisionArg,
-    /// From pixel labels to point labels.
-    #[arg(long, value_enum, default_value_t = PostArg::Nla)]
-    pub post: PostArg,
-    /// GPU adapter whose name contains this.
-    #[arg(long)]
-    pub adapter: Option<String>,
     #[command(flatten)]
-    pub sensor: SensorArgs,
+    pub pipeline: StreamPipelineArgs,
 }
 
 pub fn cmd_node(a: &NodeArgs) -> Result<()> {
-    let pipe = crate::bag::open_pipeline(
-        &a.weights,
-        a.seed,
-        &a.sensor,
-        a.post,
-        a.device,
-        a.precision,
-        a.adapter.as_deref(),
-    )?;
+    let pipe = crate::bag::open_pipeline(&a.pipeline)?;
     let mut opts = NodeOptions::new();
     opts.name = a.name.clone();
     opts.input = a.input.clone();
