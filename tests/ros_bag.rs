@@ -30,6 +30,22 @@ fn fidnet(args: &[&str]) -> (i32, String, String) {
     )
 }
 
+/// `fidnet bag INPUT --topic TOPIC --out OUT --device cpu EXTRA…`.
+fn bag_on_cpu(input: &Path, topic: &str, out: &Path, extra: &[&str]) -> (i32, String, String) {
+    let mut args = vec![
+        "bag",
+        s(input),
+        "--topic",
+        topic,
+        "--out",
+        s(out),
+        "--device",
+        "cpu",
+    ];
+    args.extend_from_slice(extra);
+    fidnet(&args)
+}
+
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
@@ -122,22 +138,19 @@ fn run_case(c: &Case) {
     .unwrap();
     let out = dir.join("out.mcap");
     let labels_dir = dir.join("labels");
-    let (code, o, e) = fidnet(&[
-        "bag",
-        s(&input),
-        "--topic",
+    let (code, o, e) = bag_on_cpu(
+        &input,
         TOPIC,
-        "--out",
-        s(&out),
-        "--device",
-        "cpu",
-        "--sensor",
-        c.sensor,
-        "--labels-dir",
-        s(&labels_dir),
-        "--filter",
-        "road,sidewalk",
-    ]);
+        &out,
+        &[
+            "--sensor",
+            c.sensor,
+            "--labels-dir",
+            s(&labels_dir),
+            "--filter",
+            "road,sidewalk",
+        ],
+    );
     assert_eq!(code, 0, "{}: bag failed: {o}{e}", c.name);
     println!("{}: {o}", c.name);
     let expected = segment_labels(&c.scan, c.sensor, &dir);
@@ -303,16 +316,7 @@ fn assert_refused(name: &str, cloud: PointCloud2<'_>, needle: &str) {
     )
     .unwrap();
     let out = dir.join("out.mcap");
-    let (code, o, e) = fidnet(&[
-        "bag",
-        s(&input),
-        "--topic",
-        TOPIC,
-        "--out",
-        s(&out),
-        "--device",
-        "cpu",
-    ]);
+    let (code, o, e) = bag_on_cpu(&input, TOPIC, &out, &[]);
     assert_ne!(code, 0, "{name}: should fail: {o}");
     assert!(!e.contains("panicked"), "{name}: {e}");
     assert!(
@@ -398,16 +402,7 @@ fn hostile_truncated_bag() {
     let bytes = std::fs::read(&input).unwrap();
     std::fs::write(&input, &bytes[..bytes.len() * 2 / 3]).unwrap();
     let out = dir.join("out.mcap");
-    let (code, o, e) = fidnet(&[
-        "bag",
-        s(&input),
-        "--topic",
-        TOPIC,
-        "--out",
-        s(&out),
-        "--device",
-        "cpu",
-    ]);
+    let (code, o, e) = bag_on_cpu(&input, TOPIC, &out, &[]);
     assert_ne!(code, 0, "should fail: {o}");
     assert!(!e.contains("panicked"), "{e}");
     assert!(e.contains("truncated or corrupt"), "{e}");
@@ -420,16 +415,7 @@ fn hostile_garbage_cdr_and_wrong_topic() {
     let dir = common::temp_dir("ros-bag-garbage");
     let input = dir.join("in.mcap");
     bag::write_point_cloud_bag(&input, TOPIC, &[(5, small())], None, None).unwrap();
-    let (code, _, e) = fidnet(&[
-        "bag",
-        s(&input),
-        "--topic",
-        "/nope",
-        "--out",
-        s(&dir.join("o.mcap")),
-        "--device",
-        "cpu",
-    ]);
+    let (code, _, e) = bag_on_cpu(&input, "/nope", &dir.join("o.mcap"), &[]);
     assert_ne!(code, 0);
     assert!(e.contains("no message on topic `/nope`"), "{e}");
     for bytes in [
@@ -441,16 +427,7 @@ fn hostile_garbage_cdr_and_wrong_topic() {
         assert!(!err.to_string().is_empty());
     }
     // An output over the input is refused.
-    let (code, _, e) = fidnet(&[
-        "bag",
-        s(&input),
-        "--topic",
-        TOPIC,
-        "--out",
-        s(&input),
-        "--device",
-        "cpu",
-    ]);
+    let (code, _, e) = bag_on_cpu(&input, TOPIC, &input, &[]);
     assert_ne!(code, 0);
     assert!(e.contains("refusing to write there"), "{e}");
 }
@@ -490,18 +467,7 @@ fn twenty_scan_bag_equals_segment() {
     drop(clouds);
     let out = dir.join("out.mcap");
     let t = std::time::Instant::now();
-    let (code, o, e) = fidnet(&[
-        "bag",
-        s(&input),
-        "--topic",
-        TOPIC,
-        "--out",
-        s(&out),
-        "--device",
-        "cpu",
-        "--png",
-        s(&dir.join("png")),
-    ]);
+    let (code, o, e) = bag_on_cpu(&input, TOPIC, &out, &["--png", s(&dir.join("png"))]);
     let secs = t.elapsed().as_secs_f64();
     assert_eq!(code, 0, "{o}{e}");
     println!("{o}");
