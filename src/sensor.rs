@@ -83,7 +83,44 @@ impl Default for Sensor {
     }
 }
 
+/// Changes to a preset's geometry, each optional (the CLI's `--height --width --fov-up --fov-down
+/// --remission-scale`, the Python package's keyword arguments).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SensorOverrides {
+    /// Rows of the range image.
+    pub height: Option<u32>,
+    /// Columns of the range image.
+    pub width: Option<u32>,
+    /// Upper edge of the vertical field of view, degrees.
+    pub fov_up_deg: Option<f32>,
+    /// Lower edge of the vertical field of view, degrees.
+    pub fov_down_deg: Option<f32>,
+    /// Divisor of the intensities.
+    pub remission_scale: Option<f32>,
+}
+
 impl Sensor {
+    /// This sensor with `o` applied. A new height or field of view makes a custom geometry: the name
+    /// says so, and a beam table that no longer fits the rows gives way to the spherical rows. Not
+    /// validated (call [`Sensor::validate`]).
+    pub fn with_overrides(mut self, o: &SensorOverrides) -> Sensor {
+        let custom = o.height.is_some() || o.fov_up_deg.is_some() || o.fov_down_deg.is_some();
+        self.height = o.height.unwrap_or(self.height);
+        self.width = o.width.unwrap_or(self.width);
+        self.fov_up_deg = o.fov_up_deg.unwrap_or(self.fov_up_deg);
+        self.fov_down_deg = o.fov_down_deg.unwrap_or(self.fov_down_deg);
+        self.remission_scale = o.remission_scale.unwrap_or(self.remission_scale);
+        if custom {
+            if let RowMode::BeamTable(t) = &self.rows {
+                if t.len() != self.height as usize {
+                    self.rows = RowMode::Spherical;
+                }
+            }
+            self.name = format!("{} (custom)", self.name);
+        }
+        self
+    }
+
     /// A named preset (see the module table).
     pub fn preset(name: &str) -> Result<Sensor> {
         let base = Sensor {
@@ -189,5 +226,32 @@ impl Sensor {
     /// Vertical FOV `abs(down) + abs(up)` in radians (f64).
     pub fn fov_rad(&self) -> f64 {
         self.fov_down_rad().abs() + self.fov_up_rad().abs()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn overrides_make_a_custom_geometry_only_when_the_geometry_changes() {
+        let base = Sensor::preset("vlp32c").unwrap();
+        let wider = base.clone().with_overrides(&SensorOverrides {
+            width: Some(1024),
+            remission_scale: Some(1.0),
+            ..Default::default()
+        });
+        assert_eq!((wider.width, wider.remission_scale), (1024, 1.0));
+        assert_eq!(wider.name, base.name);
+        assert!(matches!(wider.rows, RowMode::BeamTable(_)));
+        // 64 rows no longer fit the 32-beam table: spherical rows, and the name says custom.
+        let taller = base.clone().with_overrides(&SensorOverrides {
+            height: Some(64),
+            ..Default::default()
+        });
+        assert_eq!(taller.height, 64);
+        assert!(matches!(taller.rows, RowMode::Spherical));
+        assert_eq!(taller.name, format!("{} (custom)", base.name));
+        assert_eq!(base.clone().with_overrides(&SensorOverrides::default()), base);
     }
 }

@@ -22,7 +22,7 @@ use fidnet::model::Model;
 use fidnet::pipeline::Pipeline;
 use fidnet::postprocess::{KnnParams, PostProcess};
 use fidnet::scan::{Scan, ScanFormat};
-use fidnet::sensor::{ProjectionChoice, RowMode, Sensor, PRESET_NAMES};
+use fidnet::sensor::{ProjectionChoice, Sensor, SensorOverrides, PRESET_NAMES};
 
 // ---------------------------------------------------------------------------------------------
 // Errors
@@ -89,31 +89,13 @@ struct SensorOptions {
 
 impl SensorOptions {
     fn build(&self) -> fidnet::Result<Sensor> {
-        let mut s = Sensor::preset(&self.sensor)?;
-        let custom = self.height.is_some() || self.fov_up.is_some() || self.fov_down.is_some();
-        if let Some(h) = self.height {
-            s.height = h;
-        }
-        if let Some(w) = self.width {
-            s.width = w;
-        }
-        if let Some(v) = self.fov_up {
-            s.fov_up_deg = v;
-        }
-        if let Some(v) = self.fov_down {
-            s.fov_down_deg = v;
-        }
-        if let Some(v) = self.remission_scale {
-            s.remission_scale = v;
-        }
-        if custom {
-            if let RowMode::BeamTable(t) = &s.rows {
-                if t.len() != s.height as usize {
-                    s.rows = RowMode::Spherical;
-                }
-            }
-            s.name = format!("{} (custom)", s.name);
-        }
+        let mut s = Sensor::preset(&self.sensor)?.with_overrides(&SensorOverrides {
+            height: self.height,
+            width: self.width,
+            fov_up_deg: self.fov_up,
+            fov_down_deg: self.fov_down,
+            remission_scale: self.remission_scale,
+        });
         s.projection = match self.projection.to_ascii_lowercase().as_str() {
             "auto" => ProjectionChoice::Auto,
             "spherical" => ProjectionChoice::Spherical,

@@ -8,7 +8,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use fidnet::error::{Error, Result};
 use fidnet::postprocess::{KnnParams, PostProcess};
 use fidnet::scan::{read_scan, Scan, ScanFormat};
-use fidnet::sensor::{ProjectionChoice, Sensor};
+use fidnet::sensor::{ProjectionChoice, Sensor, SensorOverrides};
 
 #[derive(Parser)]
 #[command(
@@ -430,32 +430,13 @@ pub enum DeviceArg {
 
 impl SensorArgs {
     pub fn sensor(&self) -> Result<Sensor> {
-        let mut s = Sensor::preset(self.sensor.name())?;
-        let custom = self.height.is_some() || self.fov_up.is_some() || self.fov_down.is_some();
-        if let Some(h) = self.height {
-            s.height = h;
-        }
-        if let Some(w) = self.width {
-            s.width = w;
-        }
-        if let Some(v) = self.fov_up {
-            s.fov_up_deg = v;
-        }
-        if let Some(v) = self.fov_down {
-            s.fov_down_deg = v;
-        }
-        if let Some(v) = self.remission_scale {
-            s.remission_scale = v;
-        }
-        if custom {
-            // A beam table or organized layout belongs to the preset's geometry; a custom one is spherical.
-            if let fidnet::sensor::RowMode::BeamTable(t) = &s.rows {
-                if t.len() != s.height as usize {
-                    s.rows = fidnet::sensor::RowMode::Spherical;
-                }
-            }
-            s.name = format!("{} (custom)", s.name);
-        }
+        let mut s = Sensor::preset(self.sensor.name())?.with_overrides(&SensorOverrides {
+            height: self.height,
+            width: self.width,
+            fov_up_deg: self.fov_up,
+            fov_down_deg: self.fov_down,
+            remission_scale: self.remission_scale,
+        });
         s.projection = match self.projection {
             ProjectionArg::Auto => ProjectionChoice::Auto,
             ProjectionArg::Spherical => ProjectionChoice::Spherical,
