@@ -14,6 +14,8 @@ pub const MAX_SCAN_POINTS: usize = 4_000_000;
 pub const MAX_LABEL_BYTES: u64 = 4 * MAX_SCAN_POINTS as u64;
 /// Largest weight file read (the released model is 24 MB in f32).
 pub const MAX_WEIGHT_BYTES: u64 = 1 << 30;
+/// Largest tune cache read (a line is ~150 bytes; a model has ~50 layer shapes per size).
+pub const MAX_TUNE_CACHE_BYTES: u64 = 16 << 20;
 /// Largest safetensors JSON header (the format's own limit is 100 MB).
 pub const MAX_WEIGHT_HEADER_BYTES: u64 = 100_000_000;
 /// Widest feature map of a model, in channels (the released model's widest is 1024, its FID

@@ -252,6 +252,9 @@ mod tests {
         assert_eq!(taller.height, 64);
         assert!(matches!(taller.rows, RowMode::Spherical));
         assert_eq!(taller.name, format!("{} (custom)", base.name));
-        assert_eq!(base.clone().with_overrides(&SensorOverrides::default()), base);
+        assert_eq!(
+            base.clone().with_overrides(&SensorOverrides::default()),
+            base
+        );
     }
 }

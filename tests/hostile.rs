@@ -140,6 +140,60 @@ fn bad_intensities_on_the_gpu_match_the_cpu() {
     );
 }
 
+/// `fidnet segment` on the GPU follows the tune cache it is given (no "no tuned kernel" note once
+/// `fidnet tune` has measured the model's shapes, labels as with the default kernels), and a damaged
+/// cache is ignored with a note instead of failing the run.
+fn segment_follows_the_tune_cache_and_survives_a_damaged_one() {
+    let Some(_) = common::gpu() else { return };
+    let _lock = common::gpu_lock();
+    let dir = common::temp_dir("hostile-tune-cache");
+    let scan = common::sample_scan();
+    let size = ["--height", "8", "--width", "256"];
+    let cache = dir.join("tune.tsv");
+    let mut tune = vec!["tune", "--weights", "demo", "--tune-cache", s(&cache)];
+    tune.extend(size);
+    let (code, _, err) = fidnet(&tune);
+    assert_eq!(code, 0, "{err}");
+    let segment = |out: &str, cache: &Path| {
+        let out = dir.join(out);
+        let mut args = vec!["segment", s(&scan), "--device", "gpu", "--no-eval"];
+        args.extend(size);
+        args.extend(["--tune-cache", s(cache), "--out", s(&out)]);
+        let (code, _, err) = fidnet(&args);
+        assert_eq!(code, 0, "{err}");
+        (err, read_labels(&out.join("000000.label")))
+    };
+    let (err, tuned) = segment("tuned", &cache);
+    assert!(!err.contains("no tuned kernel"), "{err}");
+    let (err, plain) = segment("plain", &dir.join("missing.tsv"));
+    assert!(err.contains("have no tuned kernel"), "{err}");
+    // The variants round differently (≤ 1e-6 relative), so a near-tie may flip a point or two.
+    let same = tuned.iter().zip(&plain).filter(|(a, b)| a == b).count();
+    assert!(
+        same * 1000 >= plain.len() * 999,
+        "{same} of {} labels equal",
+        plain.len()
+    );
+    let damaged = dir.join("damaged.tsv");
+    std::fs::write(&damaged, b"not a tune cache\n\0\xff").unwrap();
+    let (err, labels) = segment("damaged", &damaged);
+    assert!(err.contains("ignoring the tune cache"), "{err}");
+    assert_eq!(labels, plain);
+    // A FIFO as the cache would block a plain read: it is refused from its metadata.
+    let fifo = dir.join("fifo.tsv");
+    if Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .is_ok_and(|s| s.success())
+    {
+        let (err, labels) = segment("fifo", &fifo);
+        assert!(err.contains("not a regular file"), "{err}");
+        assert_eq!(labels, plain);
+    } else {
+        eprintln!("SKIPPED fifo case: mkfifo is not available");
+    }
+}
+
 fn demo_tensors() -> Tensors {
     let wf = fidnet::model::weights::WeightFile::load(
         &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/demo_w4.safetensors"),
@@ -527,5 +581,6 @@ test_main!(
     gpu: [
         bad_intensities_on_the_gpu_match_the_cpu,
         non_finite_logits_on_the_gpu_are_an_error,
+        segment_follows_the_tune_cache_and_survives_a_damaged_one,
     ],
 );

@@ -161,11 +161,14 @@ pub fn default_cache_path() -> Option<PathBuf> {
 impl TuneCache {
     /// Reads `path`; a missing file is an empty cache.
     pub fn load(path: &Path) -> Result<TuneCache> {
-        let text = match std::fs::read_to_string(path) {
-            Ok(t) => t,
+        match std::fs::metadata(path) {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(TuneCache::default()),
-            Err(e) => return Err(Error::io(path, e)),
-        };
+            _ => {}
+        }
+        // Bounded and regular-file only: a cache path may name anything (a FIFO, /dev/zero).
+        let bytes =
+            crate::fsutil::read_input(path, crate::limits::MAX_TUNE_CACHE_BYTES, "tune cache")?;
+        let text = String::from_utf8(bytes).map_err(|_| Error::format(path, "not UTF-8 text"))?;
         let mut lines = vec![];
         for (n, line) in text.lines().enumerate() {
             if line.trim().is_empty() || line.starts_with('#') {

@@ -131,6 +131,8 @@ pub struct StreamPipelineArgs {
     pub adapter: Option<String>,
     #[command(flatten)]
     pub sensor: SensorArgs,
+    #[command(flatten)]
+    pub tuning: TuneFlags,
 }
 
 #[derive(Args)]
@@ -208,8 +210,8 @@ pub struct SegmentArgs {
     /// Seed for `--weights random`.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// auto: a real GPU when there is one, else the CPU reference (a CPU rasteriser such as lavapipe
-    /// is used only when asked for with `gpu`).
+    /// auto: a real GPU when there is one, else the CPU (fast executor; a CPU rasteriser such as
+    /// lavapipe is used only when asked for with `gpu`).
     #[arg(long, value_enum, default_value_t = AutoDeviceArg::Auto)]
     pub device: AutoDeviceArg,
     /// f32; f16 activation storage on the GPU; bf16 GEMMs on the CPU (with --device cpu, where the
@@ -260,6 +262,8 @@ pub struct SegmentArgs {
     pub adapter: Option<String>,
     #[command(flatten)]
     pub sensor: SensorArgs,
+    #[command(flatten)]
+    pub tuning: TuneFlags,
 }
 
 #[derive(Args)]

@@ -53,8 +53,10 @@ pub fn open_pipeline(p: &StreamPipelineArgs) -> Result<Pipeline> {
     let post = p.post.get(KnnParams::default());
     let model = fidnet::model::Model::load_spec(&p.weights, p.seed)?;
     let cap = fidnet::limits::MAX_SCAN_POINTS.min(400_000) as u32;
-    let gpu = |ctx: &fidnet::gpu::GpuContext, model, sensor| {
-        Pipeline::gpu(ctx, model, sensor, post, precision.gpu()?, cap)
+    let gpu = |mut ctx: fidnet::gpu::GpuContext, model, sensor: fidnet::sensor::Sensor| {
+        let size = (sensor.height as usize, sensor.width as usize);
+        crate::tune::apply(&mut ctx, &model, size, precision.gpu()?, &p.tuning)?;
+        Pipeline::gpu(&ctx, model, sensor, post, precision.gpu()?, cap)
     };
     match p.device {
         AutoDeviceArg::Cpu => {
@@ -66,12 +68,12 @@ pub fn open_pipeline(p: &StreamPipelineArgs) -> Result<Pipeline> {
         }
         AutoDeviceArg::Gpu => {
             precision.gpu()?;
-            gpu(&fidnet::gpu::GpuContext::new(adapter)?, model, sensor)
+            gpu(fidnet::gpu::GpuContext::new(adapter)?, model, sensor)
         }
         AutoDeviceArg::Auto => {
             precision.check_auto()?;
             match fidnet::gpu::GpuContext::new(adapter) {
-                Ok(ctx) if !ctx.is_cpu_adapter() => gpu(&ctx, model, sensor),
+                Ok(ctx) if !ctx.is_cpu_adapter() => gpu(ctx, model, sensor),
                 _ => Pipeline::cpu(model, sensor, post),
             }
         }

@@ -129,8 +129,10 @@ fn open_pipeline(
     a: &SegmentArgs,
     capacity: u32,
 ) -> Result<Pipeline> {
-    let gpu = |ctx: &fidnet::gpu::GpuContext, model, sensor| {
-        Pipeline::gpu(ctx, model, sensor, post, a.precision.gpu()?, capacity)
+    let gpu = |mut ctx: fidnet::gpu::GpuContext, model, sensor: Sensor| {
+        let size = (sensor.height as usize, sensor.width as usize);
+        crate::tune::apply(&mut ctx, &model, size, a.precision.gpu()?, &a.tuning)?;
+        Pipeline::gpu(&ctx, model, sensor, post, a.precision.gpu()?, capacity)
     };
     match a.device {
         AutoDeviceArg::Cpu => {
@@ -143,12 +145,12 @@ fn open_pipeline(
         AutoDeviceArg::Gpu => {
             a.precision.gpu()?;
             let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
-            gpu(&ctx, model, sensor)
+            gpu(ctx, model, sensor)
         }
         AutoDeviceArg::Auto => {
             a.precision.check_auto()?;
             match fidnet::gpu::GpuContext::new(a.adapter.as_deref()) {
-                Ok(ctx) if !ctx.is_cpu_adapter() => gpu(&ctx, model, sensor),
+                Ok(ctx) if !ctx.is_cpu_adapter() => gpu(ctx, model, sensor),
                 _ => Pipeline::cpu_with(model, sensor, post, a.cpu_executor.get()),
             }
         }

@@ -48,6 +48,8 @@ fn tune_and_store(ctx: &GpuContext, layers: &[LayerVariant], path: &Path) -> Res
         "{:<26} {:>9}  {:<54} {:<16} layers",
         "shape", "slice", "ms per dispatch of the slice", "chosen"
     );
+    // A damaged cache is refused before minutes of measuring, not after.
+    let mut cache = TuneCache::load(path)?;
     let all: Vec<_> = layers.iter().map(|l| l.shape).collect();
     let results = tune(ctx, &all, |r| {
         let times: Vec<String> = r
@@ -65,7 +67,6 @@ fn tune_and_store(ctx: &GpuContext, layers: &[LayerVariant], path: &Path) -> Res
         );
     })?;
     let key = adapter_key(ctx);
-    let mut cache = TuneCache::load(path)?;
     cache.update(&key, &results);
     cache.save(path)?;
     println!(
