@@ -14,7 +14,8 @@
 #   FIDNET_CHECK_SIZES="16x512 16x256" bash benches/device_check.sh /tmp/check
 #
 # Environment: FIDNET_CHECK_SIZES (default "64x2048 64x512"; the first size is also verify's),
-# FIDNET_CHECK_ITERS (bench iterations, default 20), FIDNET_ADAPTER (adapter name filter).
+# FIDNET_CHECK_ITERS (bench iterations, default 20), FIDNET_ADAPTER (adapter name filter),
+# FIDNET_CHECK_TIME_SCALE (integer factor on every step's time limit, default 1; for slow devices).
 #
 # OUT_DIR gets: env.txt (machine, driver, loader), adapters.txt, tune_HxW.log and tune.tsv (the
 # kernel choices, f32 and f16, at every size, when the binary has `fidnet tune`; verify and bench then
@@ -26,6 +27,7 @@ repo=$(cd "$(dirname "$0")/.." && pwd)
 fidnet=${2:-$repo/target/release/fidnet}
 sizes=${FIDNET_CHECK_SIZES:-64x2048 64x512}
 iters=${FIDNET_CHECK_ITERS:-20}
+scale=${FIDNET_CHECK_TIME_SCALE:-1}
 adapter=()
 [ -n "${FIDNET_ADAPTER:-}" ] && adapter=(--adapter "$FIDNET_ADAPTER")
 tuning=()
@@ -38,7 +40,7 @@ note() { echo "$*" | tee -a "$summary"; }
 
 # step NAME LIMIT_S LOG CMD...: runs CMD with a time limit, its output in LOG, one summary line.
 step() {
-    local name=$1 limit=$2 log=$3 t0 rc
+    local name=$1 limit=$(($2 * scale)) log=$3 t0 rc
     shift 3
     t0=$(date +%s%N)
     timeout --kill-after=5 "$limit" "$@" >"$log" 2>&1
