@@ -175,19 +175,49 @@ pub fn bench_gpu(
             .map(|r| r.total_allocated_bytes),
         layers: vec![],
         peak_rss_bytes: peak_rss_bytes(),
-        variants: seg
-            .network()
-            .layer_variants()
-            .iter()
-            .map(|v| VariantRow {
-                layer: v.name.clone(),
-                stage: crate::model::stage_of(&v.name),
-                shape: v.shape.key(),
-                variant: v.variant.name().into(),
-                tuned: v.tuned,
-            })
-            .collect(),
+        variants: variant_rows(seg.network()),
     })
+}
+
+/// The kernel variant of every layer of `net`, as `bench --json` records them.
+pub fn variant_rows(net: &crate::gpu::network::GpuNetwork) -> Vec<VariantRow> {
+    net.layer_variants()
+        .iter()
+        .map(|v| VariantRow {
+            layer: v.name.clone(),
+            stage: crate::model::stage_of(&v.name),
+            shape: v.shape.key(),
+            variant: v.variant.name().into(),
+            tuned: v.tuned,
+        })
+        .collect()
+}
+
+/// Per stage, how many layers run with each kernel variant: `kernels  STAGE  N× VARIANT, …` lines.
+pub fn variant_table(variants: &[VariantRow]) -> String {
+    let mut rows: Vec<(String, Vec<(String, usize)>)> = vec![];
+    for v in variants {
+        let name = format!("{}{}", v.variant, if v.tuned { "" } else { " (default)" });
+        // One row per stage, in first-run order (the head's input slices run between stages).
+        let at = match rows.iter().position(|r| r.0 == v.stage) {
+            Some(i) => i,
+            None => {
+                rows.push((v.stage.clone(), vec![]));
+                rows.len() - 1
+            }
+        };
+        let counts = &mut rows[at].1;
+        match counts.iter_mut().find(|c| c.0 == name) {
+            Some(c) => c.1 += 1,
+            None => counts.push((name, 1)),
+        }
+    }
+    rows.iter()
+        .map(|(stage, counts)| {
+            let c: Vec<String> = counts.iter().map(|(n, k)| format!("{k}× {n}")).collect();
+            format!("kernels    {stage:<8} {}\n", c.join(", "))
+        })
+        .collect()
 }
 
 /// Benchmarks the fast CPU executor (the default of `bench --cpu`); see [`bench_cpu_with`].
@@ -411,36 +441,9 @@ impl BenchReport {
                 mib(b)
             ));
         }
-        s.push_str(&self.variant_table());
+        s.push_str(&variant_table(&self.variants));
         s.push_str(&self.layer_table());
         s
-    }
-
-    /// Per stage, how many layers ran with each kernel variant (GPU).
-    fn variant_table(&self) -> String {
-        let mut rows: Vec<(String, Vec<(String, usize)>)> = vec![];
-        for v in &self.variants {
-            let name = format!("{}{}", v.variant, if v.tuned { "" } else { " (default)" });
-            // One row per stage, in first-run order (the head's input slices run between stages).
-            let at = match rows.iter().position(|r| r.0 == v.stage) {
-                Some(i) => i,
-                None => {
-                    rows.push((v.stage.clone(), vec![]));
-                    rows.len() - 1
-                }
-            };
-            let counts = &mut rows[at].1;
-            match counts.iter_mut().find(|c| c.0 == name) {
-                Some(c) => c.1 += 1,
-                None => counts.push((name, 1)),
-            }
-        }
-        rows.iter()
-            .map(|(stage, counts)| {
-                let c: Vec<String> = counts.iter().map(|(n, k)| format!("{k}× {n}")).collect();
-                format!("kernels    {stage:<8} {}\n", c.join(", "))
-            })
-            .collect()
     }
 
     /// The per-layer table (fast CPU executor): time, effective GFLOP/s counted with the direct
