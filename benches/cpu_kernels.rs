@@ -47,6 +47,12 @@ fn best(mut f: impl FnMut()) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
+/// Best thread-CPU milliseconds of `iters() + 1` runs of the layer alone (its inputs already in the
+/// executor's layout, so the layout conversions of `SingleLayer::run` are not timed).
+fn layer_ms(layer: &SingleLayer, x: &FeatureMap, res: Option<&FeatureMap>) -> f64 {
+    layer.time(&[x], res, iters() + 1, thread_cpu) * 1e3
+}
+
 fn noise(n: usize) -> Vec<f32> {
     (0..n)
         .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
@@ -210,9 +216,7 @@ fn winograd_layers(h: usize, w: usize, bf16: Option<Bf16Kernel>) {
                 ..FastOptions::default()
             };
             let layer = SingleLayer::new(&model, i, opts).expect("layer");
-            let ms = best(|| {
-                layer.run(&[&x], res.as_ref());
-            });
+            let ms = layer_ms(&layer, &x, res.as_ref());
             row.push(flops / ms / 1e6);
         }
         println!(
@@ -280,14 +284,7 @@ fn winograd_tiles(h: usize, w: usize, bf16: Option<Bf16Kernel>) {
                     bf16,
                 };
                 let layer = SingleLayer::new(&model, i, opts).expect("layer");
-                format!(
-                    "{:>9.1}",
-                    flops
-                        / best(|| {
-                            layer.run(&[&x], None);
-                        })
-                        / 1e6
-                )
+                format!("{:>9.1}", flops / layer_ms(&layer, &x, None) / 1e6)
             })
             .collect();
         println!("{:<28} {}", name, row.join(""));

@@ -523,6 +523,47 @@ impl SingleLayer {
     /// optional residual.
     pub fn run(&self, inputs: &[&FeatureMap], residual: Option<&FeatureMap>) -> FeatureMap {
         let p = &self.net;
+        let (values, shapes) = self.values(inputs, residual);
+        let out = p.run_step(&self.step, &values, &shapes);
+        for v in values.into_iter().flatten() {
+            p.pool.give(v);
+        }
+        let fm = out.to_planar();
+        p.pool.give(out);
+        fm
+    }
+
+    /// Best time of `reps` runs of the layer alone on these inputs, read from `clock` (any unit):
+    /// the conversions from and to planar layout that [`Self::run`] adds are outside the clock.
+    pub fn time(
+        &self,
+        inputs: &[&FeatureMap],
+        residual: Option<&FeatureMap>,
+        reps: usize,
+        clock: impl Fn() -> f64,
+    ) -> f64 {
+        let p = &self.net;
+        let (values, shapes) = self.values(inputs, residual);
+        let mut best = f64::INFINITY;
+        for _ in 0..reps.max(1) {
+            let t = clock();
+            let out = p.run_step(&self.step, &values, &shapes);
+            best = best.min(clock() - t);
+            p.pool.give(out);
+        }
+        for v in values.into_iter().flatten() {
+            p.pool.give(v);
+        }
+        best
+    }
+
+    /// The inputs in the executor's layout, by tensor id, and the shapes the step sees.
+    fn values(
+        &self,
+        inputs: &[&FeatureMap],
+        residual: Option<&FeatureMap>,
+    ) -> (Vec<Option<Tensor>>, Vec<(usize, usize)>) {
+        let p = &self.net;
         let c = &p.net.convs[self.conv];
         let mut values: Vec<Option<Tensor>> = (0..p.net.tensors.len()).map(|_| None).collect();
         let planar = |f: &FeatureMap, t: TensorId| {
@@ -537,14 +578,7 @@ impl SingleLayer {
         let (h, w) = (inputs[0].height, inputs[0].width);
         let k = crate::cpu::conv::conv_out_size;
         let shape = (k(h, c.kernel, c.stride), k(w, c.kernel, c.stride));
-        let shapes = vec![shape; p.net.tensors.len()];
-        let out = p.run_step(&self.step, &values, &shapes);
-        for v in values.into_iter().flatten() {
-            p.pool.give(v);
-        }
-        let fm = out.to_planar();
-        p.pool.give(out);
-        fm
+        (values, vec![shape; p.net.tensors.len()])
     }
 }
 

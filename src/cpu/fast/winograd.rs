@@ -171,6 +171,36 @@ impl WinoTile for F6 {
         0.0, 1.0, 1.0, 16.0, 16.0, 1.0 / 16.0, 1.0 / 16.0, 0.0,
         0.0, 1.0, -1.0, 32.0, -32.0, 1.0 / 32.0, -1.0 / 32.0, 1.0,
     ];
+
+    /// `Bᵀ d` with the symmetric pairs shared (as NNPACK factors it): 26 adds, 14 scalings instead
+    /// of the dense 40 + 34.
+    #[inline(always)]
+    fn input_1d(d: &[V16; 8], o: &mut [V16; 8]) {
+        o[0] = (d[0] - d[6]) + (d[4] - d[2]) * 5.25;
+        o[7] = (d[7] - d[1]) + (d[3] - d[5]) * 5.25;
+        let (t1, t2) = (d[2] + d[6] - d[4] * 4.25, d[1] + d[5] - d[3] * 4.25);
+        (o[1], o[2]) = (t1 + t2, t1 - t2);
+        let t1 = d[6] + d[2] * 0.25 - d[4] * 1.25;
+        let t2 = d[1] * 0.5 - d[3] * 2.5 + d[5] * 2.0;
+        (o[3], o[4]) = (t1 + t2, t1 - t2);
+        let t1 = d[6] + (d[2] - d[4] * 1.25) * 4.0;
+        let t2 = d[1] * 2.0 - d[3] * 2.5 + d[5] * 0.5;
+        (o[5], o[6]) = (t1 + t2, t1 - t2);
+    }
+
+    /// `Aᵀ m` with the symmetric pairs shared.
+    #[inline(always)]
+    fn output_1d(m: &[V16; 8], o: &mut [V16; 8]) {
+        let (a, b) = (m[1] + m[2], m[1] - m[2]);
+        let (c, d) = (m[3] + m[4], m[3] - m[4]);
+        let (e, f) = (m[5] + m[6], m[5] - m[6]);
+        o[0] = m[0] + a + c + e;
+        o[1] = b + d * 2.0 + f * 0.5;
+        o[2] = a + c * 4.0 + e * 0.25;
+        o[3] = b + d * 8.0 + f * 0.125;
+        o[4] = a + c * 16.0 + e * 0.0625;
+        o[5] = b + d * 32.0 + f * 0.03125 + m[7];
+    }
 }
 
 /// `G g Gᵀ` (N×N, row-major, first N² of 64) of one 3×3 kernel `g`, in f64.
@@ -283,6 +313,7 @@ unsafe fn input_tiles<W: WinoTile>(x: &Nhwc, run: &TileRun, v: impl VOut) {
     for t in 0..run.nt {
         let oy = (run.ty * m) as isize - 1;
         let ox = ((run.tx0 + t) * m) as isize - 1;
+        prefetch_next_tile(x, oy, ox + m as isize, m, n);
         for c0 in (0..cs).step_by(16) {
             // Column pass straight from the tensor (out-of-image pixels read as zero), into an
             // uninitialised tile: zero-filling 4 KiB per tile was a visible memset in profiles.
@@ -316,6 +347,34 @@ unsafe fn input_tiles<W: WinoTile>(x: &Nhwc, run: &TileRun, v: impl VOut) {
             }
         }
     }
+}
+
+/// Asks for the `m` pixel columns that the next tile adds (columns `ox + 2 ..`, rows `oy .. oy + n`)
+/// while this tile is transformed: they are in L3 or memory, and the tile's 2-D pattern of 64-byte
+/// loads is not one the hardware prefetcher follows.
+#[inline(always)]
+unsafe fn prefetch_next_tile(x: &Nhwc, oy: isize, ox: isize, m: usize, n: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        for k in 0..n as isize {
+            let iy = oy + k;
+            if iy < 0 || iy >= x.h as isize {
+                continue;
+            }
+            let c0 = (ox + 2).max(0) as usize;
+            let c1 = ((ox + 2) as usize + m).min(x.w);
+            if c0 >= c1 {
+                continue;
+            }
+            let row = x.p.add((iy as usize * x.w + c0) * x.cs) as *const i8;
+            for line in (0..(c1 - c0) * x.cs * 4).step_by(64) {
+                _mm_prefetch::<_MM_HINT_T0>(row.add(line));
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (x, oy, ox, m, n);
 }
 
 /// `y = epilogue(Aᵀ M_t A)` for the tiles of `run`, from `M[ξ][t][c]` (ξ planes `nt·cs` apart);
@@ -430,20 +489,30 @@ mod tests {
         check_1d::<F6>();
     }
 
-    /// The hand-factored F4 1-D transforms equal the dense products of their matrices.
-    #[test]
-    fn f4_factored_equals_dense() {
+    /// The hand-factored 1-D transforms equal the dense products of their matrices.
+    fn factored_equals_dense<W: WinoTile>() {
+        let (m, n) = (W::M, W::N);
         let x: [V16; 8] = std::array::from_fn(|i| V16::splat((i as f32 * 0.77).cos()));
         let (mut a, mut b) = ([V16::zero(); 8], [V16::zero(); 8]);
-        F4::input_1d(&x, &mut a);
-        dense::<8>(F4::BT, 6, 6, &x, &mut b);
-        for i in 0..6 {
-            assert!((a[i].0[0] - b[i].0[0]).abs() < 1e-5);
+        W::input_1d(&x, &mut a);
+        dense::<8>(W::BT, n, n, &x, &mut b);
+        for i in 0..n {
+            assert!((a[i].0[0] - b[i].0[0]).abs() < 1e-5, "Bᵀ row {i}");
         }
-        F4::output_1d(&x, &mut a);
-        dense::<8>(F4::AT, 4, 6, &x, &mut b);
-        for i in 0..4 {
-            assert!((a[i].0[0] - b[i].0[0]).abs() < 1e-5);
+        W::output_1d(&x, &mut a);
+        dense::<8>(W::AT, m, n, &x, &mut b);
+        for i in 0..m {
+            assert!((a[i].0[0] - b[i].0[0]).abs() < 1e-5, "Aᵀ row {i}");
         }
+    }
+
+    #[test]
+    fn f4_factored_equals_dense() {
+        factored_equals_dense::<F4>();
+    }
+
+    #[test]
+    fn f6_factored_equals_dense() {
+        factored_equals_dense::<F6>();
     }
 }
