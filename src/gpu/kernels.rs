@@ -21,6 +21,7 @@ pub(crate) const CONV_IO: &str = include_str!("../../shaders/conv_io.wgsl");
 const CONV: &str = include_str!("../../shaders/conv.wgsl");
 /// The F(2×2, 3×3) pieces the Winograd kernels share, put after [`CONV_IO`].
 const WINOGRAD_F2: &str = include_str!("../../shaders/winograd_f2.wgsl");
+const WINOGRAD_F2_TILES: &str = include_str!("../../shaders/winograd_f2_tiles.wgsl");
 const CONV_WINOGRAD: &str = include_str!("../../shaders/conv_winograd.wgsl");
 const CONV_WINOGRAD_REG: &str = include_str!("../../shaders/conv_winograd_reg.wgsl");
 const CONV_WINOGRAD_F16: &str = include_str!("../../shaders/conv_winograd_f16.wgsl");
@@ -338,7 +339,11 @@ impl Kernel {
             (true, true) => format!("{PROJECTION_PARAMS}\n{EXACT_F32}\n{shared}{body}"),
             (true, false) => format!("{PROJECTION_PARAMS}\n{shared}{body}"),
             (false, _) if self.is_winograd() => {
-                format!("{shared}{CONV_IO}\n{WINOGRAD_F2}\n{body}")
+                let tiles = match self {
+                    Kernel::ConvWinogradReg { .. } => "",
+                    _ => WINOGRAD_F2_TILES,
+                };
+                format!("{shared}{CONV_IO}\n{WINOGRAD_F2}\n{tiles}\n{body}")
             }
             (false, _) if self.is_conv() => format!("{shared}{CONV_IO}\n{body}"),
             (false, _) => format!("{shared}{body}"),
