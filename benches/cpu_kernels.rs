@@ -168,6 +168,30 @@ fn gemm_shapes(p: usize) {
     }
 }
 
+/// Layer `name`'s index, a noise input and residual (if it has one) at `h × w`, and its direct FLOPs.
+fn layer_case(
+    model: &Model,
+    name: &str,
+    h: usize,
+    w: usize,
+) -> (usize, FeatureMap, Option<FeatureMap>, f64) {
+    let i = model
+        .net
+        .convs
+        .iter()
+        .position(|c| c.name == name)
+        .expect("layer");
+    let c = &model.net.convs[i];
+    let map = |channels: usize| FeatureMap {
+        channels,
+        height: h,
+        width: w,
+        data: noise(channels * h * w),
+    };
+    let flops = 2.0 * (h * w * c.cin * c.cout * c.kernel * c.kernel) as f64;
+    (i, map(c.cin), c.residual.map(|_| map(c.cout)), flops)
+}
+
 fn winograd_layers(h: usize, w: usize, bf16: Option<Bf16Kernel>) {
     let model = Model::random(&Topology::released(), 1).expect("model");
     println!(
@@ -183,26 +207,7 @@ fn winograd_layers(h: usize, w: usize, bf16: Option<Bf16Kernel>) {
         "backend.layer1.1.conv1",
         "backend.layer1.0.conv2",
     ] {
-        let i = model
-            .net
-            .convs
-            .iter()
-            .position(|c| c.name == name)
-            .expect("layer");
-        let c = &model.net.convs[i];
-        let x = FeatureMap {
-            channels: c.cin,
-            height: h,
-            width: w,
-            data: noise(c.cin * h * w),
-        };
-        let res = c.residual.map(|_| FeatureMap {
-            channels: c.cout,
-            height: h,
-            width: w,
-            data: noise(c.cout * h * w),
-        });
-        let flops = 2.0 * (h * w * c.cin * c.cout * 9) as f64;
+        let (i, x, res, flops) = layer_case(&model, name, h, w);
         let mut row = vec![];
         for wino in [
             Some(WinoKind::F2),
@@ -261,20 +266,7 @@ fn winograd_tiles(h: usize, w: usize, bf16: Option<Bf16Kernel>) {
         sizes.map(|t| format!("{t:>9}")).join("")
     );
     for name in ["backend.layer1.0.conv1", "backend.layer1.1.conv1"] {
-        let i = model
-            .net
-            .convs
-            .iter()
-            .position(|c| c.name == name)
-            .expect("layer");
-        let c = &model.net.convs[i];
-        let x = FeatureMap {
-            channels: c.cin,
-            height: h,
-            width: w,
-            data: noise(c.cin * h * w),
-        };
-        let flops = 2.0 * (h * w * c.cin * c.cout * 9) as f64;
+        let (i, x, _, flops) = layer_case(&model, name, h, w);
         let row: Vec<String> = sizes
             .iter()
             .map(|&t| {
