@@ -141,6 +141,14 @@ impl Pipeline {
         }
     }
 
+    /// The convolution kernel variant of every GPU layer (tuned or default); empty on the CPU.
+    pub fn kernel_variants(&self) -> Vec<crate::bench::VariantRow> {
+        match &self.backend {
+            Backend::Gpu { seg, .. } => crate::bench::variant_rows(seg.network()),
+            Backend::Cpu(_) => vec![],
+        }
+    }
+
     /// The model.
     pub fn model(&self) -> &Model {
         &self.model

@@ -52,7 +52,7 @@ class Segmenter:
 
     - ``weights``: a safetensors weight file, ``"random"`` (released shapes, seeded by ``seed``), or
       ``None`` for the bundled demo model.
-    - ``device``: ``"auto"`` (a real GPU when there is one, else the CPU reference; a CPU rasteriser
+    - ``device``: ``"auto"`` (a real GPU when there is one, else the CPU's fast executor; a CPU rasteriser
       such as lavapipe only when asked for), ``"gpu"`` or ``"cpu"``. ``adapter``: GPU whose name
       contains this.
     - ``precision``: GPU activation storage, ``"f32"`` or ``"f16"``.
@@ -62,6 +62,9 @@ class Segmenter:
       ``"none"``.
     - ``format``: scan format for :meth:`segment_file` instead of guessing from the extension.
     - ``capacity``: points a GPU segmenter is sized for (grown automatically for larger scans).
+    - ``tune_cache``: the tune cache file (``fidnet tune`` writes it; ``None``:
+      ``$XDG_CACHE_HOME/fidnet/tune.tsv``) whose kernel choices for the adapter a GPU segmenter
+      follows; a damaged one gives a ``UserWarning`` and the default kernels.
 
     Raises :class:`SettingError` (bad setting), :class:`FileError` / :class:`WeightsError` (weights),
     :class:`GpuUnavailableError` (``device="gpu"`` without a usable adapter), :class:`GpuError`.
@@ -89,6 +92,7 @@ class Segmenter:
         adapter: Optional[str] = None,
         capacity: int = 200_000,
         seed: int = 0,
+        tune_cache: Optional[PathLike] = None,
     ) -> None: ...
     @overload
     def segment(self, points: Points, *, return_learning: Literal[False] = False) -> Labels:
@@ -114,7 +118,12 @@ class Segmenter:
         --save-input`` writes."""
     @property
     def device(self) -> str:
-        """``"CPU reference"`` or ``"GPU: <adapter> (<type>, <backend>, <driver>)"``."""
+        """``"CPU (fast executor)"`` or ``"GPU: <adapter> (<type>, <backend>, <driver>)"``."""
+    @property
+    def kernels(self) -> List[Tuple[str, str, str, bool]]:
+        """``(layer, shape, kernel variant, tuned)`` for every GPU layer: the tune cache's choice for
+        this adapter and layer shape (the cache's second column), else the default (``tuned`` False).
+        Empty on the CPU."""
     @property
     def is_gpu(self) -> bool: ...
     @property

@@ -155,7 +155,7 @@ class _LabelActor:
     """One Ray Data actor: a Segmenter made once, then ``.label`` files for every batch of scans."""
 
     def __init__(self, output: str, weights: Optional[str], options: Dict[str, Any], threads: Optional[int]):
-        # The CPU reference parallelises with rayon; its global pool is sized when first used, so the
+        # The CPU executor parallelises with rayon; its global pool is sized when first used, so the
         # share of the node's cores this actor may use is set before anything runs.
         if threads:
             os.environ["RAYON_NUM_THREADS"] = str(threads)

@@ -334,17 +334,20 @@ fn u32_array(py: Python<'_>, v: Vec<u32>) -> Bound<'_, PyArray1<u32>> {
 ///
 /// Segmenter(weights=None, device="auto", precision="f32", sensor="hdl64", post="nla", *, height=None,
 /// width=None, fov_up=None, fov_down=None, remission_scale=None, projection="auto", format=None,
-/// knn_k=5, knn_search=5, knn_sigma=1.0, knn_cutoff=1.0, adapter=None, capacity=200000, seed=0)
+/// knn_k=5, knn_search=5, knn_sigma=1.0, knn_cutoff=1.0, adapter=None, capacity=200000, seed=0,
+/// tune_cache=None)
 ///
 /// The parameters are the flags of `fidnet segment`, with the same defaults. weights: a safetensors
 /// file, "random" (released shapes, seeded by seed), or None for the bundled demo model. device:
-/// "auto" (a real GPU when there is one, else the CPU reference; a CPU rasteriser such as lavapipe only
+/// "auto" (a real GPU when there is one, else the CPU's fast executor; a CPU rasteriser such as lavapipe only
 /// when asked for), "gpu" or "cpu"; adapter: a GPU whose name contains this. precision: GPU activation
 /// storage, "f32" or "f16". sensor: a preset (hdl64, hdl32e, vlp32c, os1-64) that height, width,
 /// fov_up, fov_down (degrees) and remission_scale override; projection: "auto", "spherical" or "ring".
 /// post: "nla", "knn" (knn_k, knn_search, knn_sigma, knn_cutoff) or "none". format: the scan format
 /// for segment_file instead of guessing from the extension. capacity: points a GPU segmenter is sized
-/// for (grown automatically for larger scans).
+/// for (grown automatically for larger scans). tune_cache: the tune cache file (`fidnet tune` writes
+/// it; None: $XDG_CACHE_HOME/fidnet/tune.tsv) whose kernel choices for the adapter a GPU segmenter
+/// follows; a damaged one gives a UserWarning and the default kernels.
 ///
 /// Raises SettingError (a bad setting), FileError or WeightsError (the weights), GpuUnavailableError
 /// (device="gpu" without a usable adapter), GpuError.
@@ -369,6 +372,18 @@ fn load_model(weights: Option<&Path>, seed: u64) -> fidnet::Result<(Model, Strin
             Ok((Model::load_spec(&spec, seed)?, spec))
         }
     }
+}
+
+/// Makes `ctx` follow the tune cache (`path`, else the default one `fidnet tune` writes); a damaged
+/// cache gives a note for a warning and the default kernels, as on the command line.
+fn follow_tune_cache(ctx: &mut GpuContext, path: Option<&Path>) -> Option<String> {
+    let path = path
+        .map(Path::to_path_buf)
+        .or_else(fidnet::gpu::tune::default_cache_path)?;
+    let e = fidnet::gpu::tune::use_cache(ctx, &path).err()?;
+    Some(format!(
+        "ignoring the tune cache: {e}; using the default kernels"
+    ))
 }
 
 fn gpu_pipeline(
@@ -454,7 +469,7 @@ impl PySegmenter {
         weights=None, device="auto", precision="f32", sensor="hdl64", post="nla", *,
         height=None, width=None, fov_up=None, fov_down=None, remission_scale=None,
         projection="auto", format=None, knn_k=5, knn_search=5, knn_sigma=1.0, knn_cutoff=1.0,
-        adapter=None, capacity=200_000, seed=0
+        adapter=None, capacity=200_000, seed=0, tune_cache=None
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -478,6 +493,7 @@ impl PySegmenter {
         adapter: Option<String>,
         capacity: u32,
         seed: u64,
+        tune_cache: Option<PathBuf>,
     ) -> PyResult<Self> {
         let sensor = SensorOptions {
             sensor: sensor.to_string(),
@@ -513,26 +529,38 @@ impl PySegmenter {
             quiet_headless_vulkan(py)?;
         }
         let weights_path = weights.clone();
-        let (pipe, weights) = py
-            .detach(move || -> fidnet::Result<(Pipeline, String)> {
-                let (model, name) = load_model(weights_path.as_deref(), seed)?;
-                let gpu = |ctx: &GpuContext, model, sensor| {
-                    gpu_pipeline(ctx, model, sensor, post, precision, capacity)
-                };
-                let pipe = match device {
-                    Device::Cpu => Pipeline::cpu(model, sensor, post)?,
-                    Device::Gpu => gpu(&GpuContext::new(adapter.as_deref())?, model, sensor)?,
-                    Device::Auto => match GpuContext::new(adapter.as_deref()) {
-                        Ok(ctx) if !ctx.is_cpu_adapter() => gpu(&ctx, model, sensor)?,
-                        _ => Pipeline::cpu(model, sensor, post)?,
-                    },
-                };
-                Ok((pipe, name))
-            })
+        let (pipe, weights, note) = py
+            .detach(
+                move || -> fidnet::Result<(Pipeline, String, Option<String>)> {
+                    let (model, name) = load_model(weights_path.as_deref(), seed)?;
+                    let mut note = None;
+                    let mut gpu = |mut ctx: GpuContext, model, sensor| {
+                        note = follow_tune_cache(&mut ctx, tune_cache.as_deref());
+                        gpu_pipeline(&ctx, model, sensor, post, precision, capacity)
+                    };
+                    let pipe = match device {
+                        Device::Cpu => Pipeline::cpu(model, sensor, post)?,
+                        Device::Gpu => gpu(GpuContext::new(adapter.as_deref())?, model, sensor)?,
+                        Device::Auto => match GpuContext::new(adapter.as_deref()) {
+                            Ok(ctx) if !ctx.is_cpu_adapter() => gpu(ctx, model, sensor)?,
+                            _ => Pipeline::cpu(model, sensor, post)?,
+                        },
+                    };
+                    Ok((pipe, name, note))
+                },
+            )
             .or_py(py)?;
+        if let Some(note) = note {
+            PyErr::warn(
+                py,
+                &py.get_type::<pyo3::exceptions::PyUserWarning>(),
+                &std::ffi::CString::new(note).unwrap_or_default(),
+                1,
+            )?;
+        }
         let device_name = match pipe.gpu_context() {
             Some(ctx) => format!("GPU: {}", ctx.describe()),
-            None => "CPU reference".to_string(),
+            None => "CPU (fast executor)".to_string(),
         };
         let capacity = if pipe.gpu_context().is_some() {
             capacity
@@ -631,10 +659,22 @@ impl PySegmenter {
         )
     }
 
-    /// Where the network runs: `"CPU reference"` or `"GPU: <adapter> (<backend>)"`.
+    /// Where the network runs: `"CPU (fast executor)"` or `"GPU: <adapter> (<backend>)"`.
     #[getter]
     fn device(&self) -> String {
         self.device_name.clone()
+    }
+
+    /// The convolution kernel of every GPU layer as `(layer, shape, variant, tuned)`: the tune cache's
+    /// choice for this adapter and layer shape (the cache's second column), else the default (`tuned`
+    /// False). Empty on the CPU.
+    #[getter]
+    fn kernels(&self) -> Vec<(String, String, String, bool)> {
+        self.pipeline()
+            .kernel_variants()
+            .into_iter()
+            .map(|v| (v.layer, v.shape, v.variant, v.tuned))
+            .collect()
     }
 
     /// Whether the network runs on a GPU (lavapipe included).

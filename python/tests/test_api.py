@@ -85,12 +85,44 @@ def test_gpu_labels_equal_cli(points, cli, tmp_path):
     print(f"\n{gpu.device}: {SAMPLE_POINTS} of {SAMPLE_POINTS} points equal to fidnet segment --device gpu")
 
 
+def test_gpu_follows_the_tune_cache(points, cli, tmp_path):
+    """A cache written by `fidnet tune` is followed layer by layer; without one the defaults run; a
+    damaged one warns and runs the defaults. Labels agree (the variants differ in summation order)."""
+    if not _gpu_available():
+        if os.environ.get("FIDNET_REQUIRE_GPU") == "1":
+            pytest.fail("FIDNET_REQUIRE_GPU=1 but no GPU adapter (install mesa-vulkan-drivers for lavapipe)")
+        pytest.skip("no GPU adapter")
+    size = dict(height=16, width=128)
+    cache = tmp_path / "tune.tsv"
+    cli("tune", "--weights", "demo", "--height", "16", "--width", "128", "--tune-cache", cache)
+    chosen = {}
+    for line in cache.read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            _adapter, shape, variant, _ms = line.split("\t")
+            chosen[shape] = variant
+    tuned = fidnet.Segmenter(device="gpu", tune_cache=cache, **size)
+    assert tuned.kernels and all(t for *_, t in tuned.kernels)
+    for layer, shape, variant, _ in tuned.kernels:
+        assert chosen[shape] == variant, f"{layer}: {variant}, the cache says {chosen[shape]}"
+    plain = fidnet.Segmenter(device="gpu", tune_cache=tmp_path / "absent.tsv", **size)
+    assert plain.kernels and not any(t for *_, t in plain.kernels)
+    damaged = tmp_path / "damaged.tsv"
+    damaged.write_text("not\ta cache\n")
+    with pytest.warns(UserWarning, match="ignoring the tune cache"):
+        fallback = fidnet.Segmenter(device="gpu", tune_cache=damaged, **size)
+    assert [k[2] for k in fallback.kernels] == [k[2] for k in plain.kernels]
+    a, b = tuned.segment(points), plain.segment(points)
+    agree = float(np.mean(a == b))
+    assert agree >= 0.999, f"tuned vs default labels agree on {agree:.4%}"
+    print(f"\ntuned kernels: {len(tuned.kernels)} layers as the cache says; labels agree {agree:.4%}")
+
+
 def test_auto_device_matches_cli_choice(cpu):
     auto = fidnet.Segmenter(width=64)
     # like the CLI: a CPU rasteriser (lavapipe) is not chosen automatically
     if "llvmpipe" in auto.device or "lavapipe" in auto.device.lower():
         pytest.fail(f"auto picked a CPU rasteriser: {auto.device}")
-    assert auto.device == "CPU reference" or auto.is_gpu
+    assert auto.device == "CPU (fast executor)" or auto.is_gpu
 
 
 def test_input_variants_give_same_labels(cpu, points, cli_cpu_label):
@@ -137,7 +169,7 @@ def test_logits_and_project(cpu, points, cli, tmp_path):
 def test_properties(cpu):
     assert cpu.weights == "demo" and cpu.sensor == "hdl64" and cpu.image_size == (64, 2048)
     assert cpu.post == "nla" and cpu.num_classes == 20 and cpu.parameters > 0
-    assert cpu.device == "CPU reference" and not cpu.is_gpu
+    assert cpu.device == "CPU (fast executor)" and not cpu.is_gpu
     assert "fidnet.Segmenter(" in repr(cpu)
     s = fidnet.Segmenter(fidnet_demo_path(), device="cpu")
     assert s.parameters == cpu.parameters

@@ -158,6 +158,15 @@ pub fn default_cache_path() -> Option<PathBuf> {
     Some(base.join("fidnet").join("tune.tsv"))
 }
 
+/// Makes `ctx` follow the choices the tune cache at `path` holds for its adapter (none stored: the
+/// default kernels). A missing file is an empty cache; a damaged one is an error, which callers that
+/// are not `fidnet tune` report as a note and run with the defaults.
+pub fn use_cache(ctx: &mut GpuContext, path: &Path) -> Result<()> {
+    let table = TuneCache::load(path)?.table(&adapter_key(ctx));
+    ctx.tuning = (!table.is_empty()).then(|| std::sync::Arc::new(table));
+    Ok(())
+}
+
 impl TuneCache {
     /// Reads `path`; a missing file is an empty cache.
     pub fn load(path: &Path) -> Result<TuneCache> {

@@ -1,13 +1,12 @@
 //! `fidnet tune`, and the tune cache for the GPU subcommands (`--tune-cache`, `--tune`).
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Instant;
 
 use fidnet::error::{Error, Result};
 use fidnet::gpu::conv::Precision;
 use fidnet::gpu::network::{layer_shapes, LayerVariant, PlanOptions};
-use fidnet::gpu::tune::{adapter_key, default_cache_path, tune, ShapeResult, TuneCache};
+use fidnet::gpu::tune::{adapter_key, default_cache_path, tune, use_cache, ShapeResult, TuneCache};
 use fidnet::gpu::GpuContext;
 use fidnet::model::Model;
 
@@ -121,14 +120,9 @@ pub fn apply(
         tune_and_store(ctx, &layers, &path)?;
     }
     // A damaged cache is not worth failing a run for: say so and use the defaults.
-    let table = match TuneCache::load(&path) {
-        Ok(c) => c.table(&adapter_key(ctx)),
-        Err(e) => {
-            eprintln!("note: ignoring the tune cache: {e}");
-            Default::default()
-        }
-    };
-    ctx.tuning = (!table.is_empty()).then(|| Arc::new(table));
+    if let Err(e) = use_cache(ctx, &path) {
+        eprintln!("note: ignoring the tune cache: {e}");
+    }
     let layers = shapes(ctx, model, size, precision)?;
     let untuned = layers.iter().filter(|l| !l.tuned).count();
     if untuned > 0 {
