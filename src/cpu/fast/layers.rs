@@ -10,7 +10,7 @@
 
 use rayon::prelude::*;
 
-use super::gemm::{gemm, pad_n, Epilogue, PackedB, Seg};
+use super::gemm::{gemm, pad_n, Epilogue, PackedB, Seg, NR};
 use super::simd::{multiversion, with_scratch, SendConst, SendPtr, V16};
 use super::tensor::{Pool, Tensor};
 use super::winograd::{self, Bf16V, Nhwc, TileEpilogue, TileRun, WinoTile};
@@ -403,20 +403,31 @@ impl Wino {
         let mut u: Vec<PackedB> = (0..n * n).map(|_| PackedB::zeroed(cs_in, cout)).collect();
         let bases: Vec<SendPtr> = u.iter_mut().map(|b| SendPtr(b.base())).collect();
         let layout = &u[0];
-        // One task per output channel transforms its kernels and writes each ξ straight into its
-        // place in the packed panels (no intermediate copy: preparation is part of every command).
-        (0..cout).into_par_iter().for_each(|o| {
+        // One task per panel of NR output channels writes, for each input channel, each ξ's NR values
+        // as one contiguous row of its panel (written in place, no intermediate copy: preparation is
+        // part of every command; one kernel at a time, the 36 stores per kernel each hit another line).
+        (0..cout.div_ceil(NR)).into_par_iter().for_each(|j| {
+            let (o0, o1) = (j * NR, ((j + 1) * NR).min(cout));
+            let mut rows = [[0.0f32; NR]; 64];
             for ci in 0..cin {
-                let g = &w[(o * cin + ci) * 9..(o * cin + ci) * 9 + 9];
-                let t = match kind {
-                    WinoKind::F2 => winograd::transform_kernel::<winograd::F2>(g),
-                    WinoKind::F4 => winograd::transform_kernel::<winograd::F4>(g),
-                    WinoKind::F6 => winograd::transform_kernel::<winograd::F6>(g),
-                };
-                let at = layout.at(ci, o);
-                for (b, &v) in bases.iter().zip(&t) {
-                    // SAFETY: `at` is inside every ξ's buffer (same shape); (ci, o) is this task's.
-                    unsafe { *b.get().add(at) = v as f32 };
+                for o in o0..o1 {
+                    let g = &w[(o * cin + ci) * 9..(o * cin + ci) * 9 + 9];
+                    let t = match kind {
+                        WinoKind::F2 => winograd::transform_kernel::<winograd::F2>(g),
+                        WinoKind::F4 => winograd::transform_kernel::<winograd::F4>(g),
+                        WinoKind::F6 => winograd::transform_kernel::<winograd::F6>(g),
+                    };
+                    for (row, v) in rows.iter_mut().zip(&t).take(n * n) {
+                        row[o - o0] = *v as f32;
+                    }
+                }
+                let at = layout.at(ci, o0);
+                for (b, row) in bases.iter().zip(&rows) {
+                    // SAFETY: row `ci` of panel `j` (NR floats from `at`) lies inside every ξ's
+                    // buffer (same shape) and is this task's alone.
+                    unsafe {
+                        std::ptr::copy_nonoverlapping(row.as_ptr(), b.get().add(at), o1 - o0)
+                    };
                 }
             }
         });
