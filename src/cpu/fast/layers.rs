@@ -434,12 +434,25 @@ impl Wino {
         u
     }
 
-    /// Runs the layer (output size = input size).
-    pub fn run(&self, values: &Values, pool: &Pool) -> Tensor {
+    /// Runs the layer (output size = input size). With `residual_buffer` (the residual tensor, which
+    /// dies here) the output is written over it: each output pixel is stored by the task that has
+    /// just read the residual at that pixel.
+    pub fn run(&self, values: &Values, pool: &Pool, residual_buffer: Option<Tensor>) -> Tensor {
         let x = get(values, self.src);
         let (m, n) = self.kind.sides();
         let (cs_in, cs_out) = (x.cs, self.u[0].n);
-        let mut out = pool.tensor(x.h, x.w, self.channels, cs_out);
+        let (mut out, residual) = match residual_buffer {
+            Some(t) => {
+                // The model's validation makes every residual the output's shape.
+                debug_assert_eq!((t.h, t.w, t.cs), (x.h, x.w, cs_out));
+                let p = t.ptr();
+                (t, Some(p))
+            }
+            None => (
+                pool.tensor(x.h, x.w, self.channels, cs_out),
+                self.residual.map(|r| get(values, r).ptr()),
+            ),
+        };
         let yv = out.view();
         let xv = Nhwc {
             p: x.ptr() as *mut f32,
@@ -459,7 +472,7 @@ impl Wino {
             .collect();
         let epi = TileEpilogue {
             bias: self.bias.as_ptr(),
-            residual: self.residual.map(|r| get(values, r).ptr()),
+            residual,
             leaky: self.leaky,
         };
         // bf16 weights over whole K pairs: the input transform writes V in bf16 straight away.

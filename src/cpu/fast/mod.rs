@@ -266,14 +266,33 @@ impl FastCpuNetwork {
         r
     }
 
-    fn run_step(&self, step: &Step, values: &layers::Values, shapes: &[(usize, usize)]) -> Tensor {
+    /// Runs one step; `residual_buffer` is the step's residual, taken out of `values` because it
+    /// dies here, for the output to be written over (see [`Self::dying_residual`]).
+    fn run_step(
+        &self,
+        step: &Step,
+        values: &layers::Values,
+        shapes: &[(usize, usize)],
+        residual_buffer: Option<Tensor>,
+    ) -> Tensor {
         match step {
             Step::Chain(c) => c.run(values, &self.pool),
             Step::Strided(s) => {
                 let (oh, ow) = shapes[self.net.convs[s.conv].output];
                 s.run(values, oh, ow, &self.pool)
             }
-            Step::Wino(w) => w.run(values, &self.pool),
+            Step::Wino(w) => w.run(values, &self.pool, residual_buffer),
+        }
+    }
+
+    /// The residual of step `si` when this is its last use: the output transform reads each residual
+    /// pixel just before it writes the same pixel in the same task, so the output can take the
+    /// residual's buffer. Every residual block then needs two tensors instead of three (at 64×2048,
+    /// 64 MiB fewer pages to fault in layer1, 16 MiB in layer2).
+    fn dying_residual(&self, step: &Step, si: usize, last_use: &[usize]) -> Option<TensorId> {
+        match step {
+            Step::Wino(w) => w.residual.filter(|&r| last_use[r] == si && r != w.src),
+            _ => None,
         }
     }
 
@@ -317,7 +336,10 @@ impl FastCpuNetwork {
             let t0 = Instant::now();
             let convs = Self::convs_of(step);
             let out_t = net.convs[*convs.last().expect("a step has a layer")].output;
-            let out = self.run_step(step, &values, &shapes);
+            let residual_buffer = self
+                .dying_residual(step, si, &last_use)
+                .and_then(|r| values[r].take());
+            let out = self.run_step(step, &values, &shapes, residual_buffer);
             if keep_stages {
                 if let Some(s) = net.stages.iter().find(|s| s.tensor == out_t) {
                     stages.push((s.name.clone(), out.to_planar()));
@@ -524,7 +546,7 @@ impl SingleLayer {
     pub fn run(&self, inputs: &[&FeatureMap], residual: Option<&FeatureMap>) -> FeatureMap {
         let p = &self.net;
         let (values, shapes) = self.values(inputs, residual);
-        let out = p.run_step(&self.step, &values, &shapes);
+        let out = p.run_step(&self.step, &values, &shapes, None);
         for v in values.into_iter().flatten() {
             p.pool.give(v);
         }
@@ -547,7 +569,7 @@ impl SingleLayer {
         let mut best = f64::INFINITY;
         for _ in 0..reps.max(1) {
             let t = clock();
-            let out = p.run_step(&self.step, &values, &shapes);
+            let out = p.run_step(&self.step, &values, &shapes, None);
             best = best.min(clock() - t);
             p.pool.give(out);
         }

@@ -75,11 +75,13 @@ impl Pool {
     pub fn tensor(&self, h: usize, w: usize, channels: usize, cs: usize) -> Tensor {
         let n = (h * w * cs).div_ceil(16);
         let mut free = self.free.lock().expect("pool lock");
-        // Best fit: the smallest free buffer that is large enough.
+        // Best fit: the smallest free buffer that is large enough, and not over twice the size: a
+        // quarter-resolution tensor in a full-resolution buffer would hold that buffer's pages from
+        // the full-resolution tensors that come later (the head's), which then fault in fresh ones.
         let best = free
             .iter()
             .enumerate()
-            .filter(|(_, b)| b.len() >= n)
+            .filter(|(_, b)| b.len() >= n && b.len() <= 2 * n)
             .min_by_key(|(_, b)| b.len())
             .map(|(i, _)| i);
         let data = match best {
