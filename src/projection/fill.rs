@@ -136,31 +136,33 @@ pub const GAUSS7: [f32; 7] = [
 /// the row pass sums the taps left to right with fused multiply-adds; the column pass exploits the
 /// kernel's symmetry, `k₃·c` first, then `fma(k₃₊ₜ, up_t + down_t, s)` for t = 1, 2, 3.
 pub fn gaussian_blur_7(img: &[f32], height: usize, width: usize) -> Vec<f32> {
+    use rayon::prelude::*;
     let (h, w) = (height, width);
+    // Rows in parallel; every pixel's sum is formed in the same order as a serial pass.
     let mut tmp = vec![0.0f32; h * w];
-    for y in 0..h {
+    tmp.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
         let row = &img[y * w..(y + 1) * w];
-        for x in 0..w {
+        for (x, o) in out.iter_mut().enumerate() {
             let mut s = 0.0f32;
             for (k, &g) in GAUSS7.iter().enumerate() {
                 let xx = super::reflect101(x as isize + k as isize - 3, w);
                 s = g.mul_add(row[xx], s);
             }
-            tmp[y * w + x] = s;
+            *o = s;
         }
-    }
+    });
     let mut out = vec![0.0f32; h * w];
-    for y in 0..h {
-        for x in 0..w {
+    out.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+        for (x, o) in out.iter_mut().enumerate() {
             let at = |dy: isize| tmp[super::reflect101(y as isize + dy, h) * w + x];
             let mut s = GAUSS7[3] * at(0);
             for t in 1..=3isize {
                 let pair = at(t) + at(-t);
                 s = GAUSS7[(3 + t) as usize].mul_add(pair, s);
             }
-            out[y * w + x] = s;
+            *o = s;
         }
-    }
+    });
     out
 }
 

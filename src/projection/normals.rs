@@ -42,8 +42,10 @@ pub fn normals(
     fov: f64,
     fov_down_abs: f64,
 ) -> [Vec<f32>; 3] {
+    use rayon::prelude::*;
     let (h, w) = (height, width);
     let (theta, phi) = pixel_angles(h, w, fov, fov_down_abs);
+    let theta_sc: Vec<(f64, f64)> = theta.iter().map(|t| t.sin_cos()).collect();
     let at = |y: isize, x: isize| r[reflect101(y, h) * w + reflect101(x, w)];
     let mut out = [
         vec![0.0f32; h * w],
@@ -52,10 +54,16 @@ pub fn normals(
     ];
     let d_phi = fov / h as f64;
     let d_theta = 2.0 * std::f64::consts::PI / w as f64;
-    for (y, &phi_y) in phi.iter().enumerate() {
-        let (sp, cp) = phi_y.sin_cos();
+    let [o0, o1, o2] = &mut out;
+    // Rows in parallel: each pixel is computed exactly as a serial pass would.
+    let rows = o0
+        .par_chunks_mut(w)
+        .zip(o1.par_chunks_mut(w))
+        .zip(o2.par_chunks_mut(w));
+    rows.enumerate().for_each(|(y, ((r0, r1), r2))| {
+        let (sp, cp) = phi[y].sin_cos();
         let yi = y as isize;
-        for (x, &theta_x) in theta.iter().enumerate() {
+        for (x, &(st, ct)) in theta_sc.iter().enumerate() {
             let p = y * w + x;
             let xi = x as isize;
             // cv2.filter2D sums the non-zero taps in row-major kernel order.
@@ -79,7 +87,6 @@ pub fn normals(
             let u0 = cp - sp * c;
             let u1 = b;
             let u2 = sp + cp * c;
-            let (st, ct) = theta_x.sin_cos();
             let n0 = ct * u0 - st * u1;
             let n1 = st * u0 + ct * u1;
             let n2 = u2;
@@ -88,10 +95,10 @@ pub fn normals(
             // degenerate pixel (range map without any seed) gives 0 instead of NaN.
             let mk = if mask[p] { 1.0 } else { 0.0 };
             let finite = |v: f64| if v.is_finite() { v as f32 } else { 0.0 };
-            out[0][p] = finite(n1 / m * mk);
-            out[1][p] = finite(-n2 / m * mk);
-            out[2][p] = finite(n0 / m * mk);
+            r0[x] = finite(n1 / m * mk);
+            r1[x] = finite(-n2 / m * mk);
+            r2[x] = finite(n0 / m * mk);
         }
-    }
+    });
     out
 }
