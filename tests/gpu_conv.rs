@@ -8,8 +8,8 @@ mod common;
 
 use fidnet::cpu::conv::{add_inplace, conv2d, conv3x3_winograd_f2, leaky_relu_inplace};
 use fidnet::gpu::conv::{
-    from_blocked, read_blocked, shader_source, specialisation, to_blocked, upload_blocked,
-    ConvArgs, ConvPipelines, ConvVariant, ConvWeights, LayerWeights, Precision,
+    from_blocked, read_blocked, specialisation, tile_shader_source, to_blocked, upload_blocked,
+    ConvArgs, ConvPipelines, ConvVariant, ConvWeights, DirectTile, LayerWeights, Precision,
 };
 use fidnet::gpu::GpuContext;
 
@@ -394,15 +394,65 @@ fn conv_parity_direct64() {
     }
 }
 
+/// Cases around the 128-pixel × 32-channel tile of `Direct32`: exactly one tile, one short and one
+/// past it in channels (a second, 1-channel tile) and pixels, the 20-class classifier, stride 2 and a
+/// chunked input.
+fn direct32_cases() -> Vec<Case> {
+    let mut v = vec![
+        case("1x1 one 128x32 tile", 8, 32, 1, 1, 8, 16),
+        case("3x3 one 128x32 tile", 8, 32, 3, 1, 8, 16),
+        case("1x1 cout31 127 px", 7, 31, 1, 1, 1, 127),
+        case("3x3 cout33 129 px", 9, 33, 3, 1, 3, 43),
+        case("1x1 classifier 128->20 5x61", 128, 20, 1, 1, 5, 61),
+        case("3x3 s2 cin13 cout36 9x33", 13, 36, 3, 2, 9, 33),
+        case("1x1 cin8 cout64 6x50", 8, 64, 1, 1, 6, 50),
+    ];
+    let mut ci2 = case(
+        "1x1 classifier input in 2 chunks 64+60",
+        124,
+        20,
+        1,
+        1,
+        4,
+        37,
+    );
+    ci2.in_chunks = &[64, 60];
+    ci2.leaky = true;
+    v.push(ci2);
+    v
+}
+
+/// The 128-pixel × 32-channel, 128-invocation specialisation of `conv.wgsl` on its own cases and
+/// every f32 case (channels past 32 make several channel tiles), and a few f16 ones.
+fn conv_parity_direct32() {
+    let Some(ctx) = common::gpu() else { return };
+    let _lock = common::gpu_lock();
+    for p in [Precision::F32, Precision::F16] {
+        if p == Precision::F16 && !ctx.features.contains(wgpu::Features::SHADER_F16) {
+            continue;
+        }
+        let pipes = ConvPipelines::new(ctx, p).expect("pipelines");
+        let step = if p == Precision::F16 { 4 } else { 1 };
+        let all = direct32_cases().into_iter().chain(cases());
+        for (i, mut c) in all.enumerate().step_by(step) {
+            c.variant = ConvVariant::Direct32;
+            check(ctx, &pipes, &c, 6000 + i as u64);
+        }
+    }
+}
+
 /// The module without wgpu's runtime checks must compute exactly what the checked one does.
 fn conv_checked_matches_unchecked() {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
     let fast = ConvPipelines::new(ctx, Precision::F32).expect("pipelines");
     let checked = ConvPipelines::new_checked(ctx, Precision::F32).expect("checked pipelines");
+    let mut narrow = case("3x3 cin13 cout20 9x33 128x32 tile", 13, 20, 3, 1, 9, 33);
+    narrow.variant = ConvVariant::Direct32;
     for c in [
         case("3x3 cin13 cout20 9x33", 13, 20, 3, 1, 9, 33),
         case("1x1 s2 cin6 cout7 7x13", 6, 7, 1, 2, 7, 13),
+        narrow,
     ] {
         let d = make_data(&c, 7, Precision::F32);
         let a = run_gpu(ctx, &fast, &c, &d);
@@ -744,52 +794,59 @@ fn conv_throughput() {
     }
 }
 
-/// Offline: every specialisation of both variants parses, validates with the capabilities it claims
+/// Offline: every specialisation of every tile and both precisions parses, validates with the capabilities it claims
 /// (none for f32, FLOAT16 for f16), survives override processing and SPIR-V generation, and stays
 /// within WebGPU's default limits. No device needed.
 fn conv_wgsl_validates() {
-    use naga::valid::{Capabilities, ValidationFlags, Validator};
+    use naga::valid::Capabilities;
     for (p, caps) in [
         (Precision::F32, Capabilities::empty()),
         (Precision::F16, Capabilities::SHADER_FLOAT16),
     ] {
-        let src = shader_source(p);
-        let module = naga::front::wgsl::parse_str(&src)
-            .unwrap_or_else(|e| panic!("{p:?}: {}", e.emit_to_string(&src)));
-        let info = Validator::new(ValidationFlags::all(), caps)
-            .validate(&module)
-            .unwrap_or_else(|e| panic!("{p:?}: {}", e.emit_to_string(&src)));
-        for (k, s) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
-            let mut constants = naga::back::PipelineConstants::default();
-            for (name, v) in specialisation(k, s) {
-                constants.insert(name.to_string(), v);
-            }
-            let (m, i) = naga::back::pipeline_constants::process_overrides(
-                &module,
-                &info,
-                Some((naga::ShaderStage::Compute, "main")),
-                &constants,
-            )
-            .unwrap_or_else(|e| panic!("{p:?} k{k} s{s}: overrides: {e:?}"));
-            naga::back::spv::write_vec(&m, &i, &naga::back::spv::Options::default(), None)
-                .unwrap_or_else(|e| panic!("{p:?} k{k} s{s}: spv: {e:?}"));
-            let ep = &m.entry_points[0];
-            let invocations: u32 = ep.workgroup_size.iter().product();
-            assert!(invocations <= 256, "{invocations} invocations");
-            let mut wg_bytes = 0;
-            let mut storage = 0;
-            for (_, g) in m.global_variables.iter() {
-                match g.space {
-                    naga::AddressSpace::WorkGroup => {
-                        wg_bytes += m.types[g.ty].inner.size(m.to_ctx())
-                    }
-                    naga::AddressSpace::Storage { .. } => storage += 1,
-                    _ => {}
-                }
-            }
-            assert!(wg_bytes <= 16384, "{wg_bytes} bytes of workgroup memory");
-            assert!(storage <= 8, "{storage} storage buffers");
+        for tile in DirectTile::ALL {
+            validate_tile(p, caps, tile);
         }
+    }
+}
+
+/// [`conv_wgsl_validates`] for one precision and tile.
+fn validate_tile(p: Precision, caps: naga::valid::Capabilities, tile: DirectTile) {
+    use naga::valid::{ValidationFlags, Validator};
+    let src = tile_shader_source(p, tile);
+    let module = naga::front::wgsl::parse_str(&src)
+        .unwrap_or_else(|e| panic!("{p:?} {tile:?}: {}", e.emit_to_string(&src)));
+    let info = Validator::new(ValidationFlags::all(), caps)
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{p:?} {tile:?}: {}", e.emit_to_string(&src)));
+    for (k, s) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
+        let mut constants = naga::back::PipelineConstants::default();
+        for (name, v) in specialisation(k, s) {
+            constants.insert(name.to_string(), v);
+        }
+        let (m, i) = naga::back::pipeline_constants::process_overrides(
+            &module,
+            &info,
+            Some((naga::ShaderStage::Compute, "main")),
+            &constants,
+        )
+        .unwrap_or_else(|e| panic!("{p:?} k{k} s{s}: overrides: {e:?}"));
+        naga::back::spv::write_vec(&m, &i, &naga::back::spv::Options::default(), None)
+            .unwrap_or_else(|e| panic!("{p:?} k{k} s{s}: spv: {e:?}"));
+        let ep = &m.entry_points[0];
+        let invocations: u32 = ep.workgroup_size.iter().product();
+        assert!(invocations <= 256, "{invocations} invocations");
+        assert_eq!(invocations, tile.invocations(), "{p:?} {tile:?}");
+        let mut wg_bytes = 0;
+        let mut storage = 0;
+        for (_, g) in m.global_variables.iter() {
+            match g.space {
+                naga::AddressSpace::WorkGroup => wg_bytes += m.types[g.ty].inner.size(m.to_ctx()),
+                naga::AddressSpace::Storage { .. } => storage += 1,
+                _ => {}
+            }
+        }
+        assert!(wg_bytes <= 16384, "{wg_bytes} bytes of workgroup memory");
+        assert!(storage <= 8, "{storage} storage buffers");
     }
 }
 
@@ -800,6 +857,7 @@ test_main!(
     ],
     gpu: [
         conv_parity_direct64,
+        conv_parity_direct32,
         winograd_parity_f32,
         winograd_checked_matches_unchecked,
         winograd_parity_f16,

@@ -146,7 +146,7 @@ fn whole_network_in_f16_is_close_to_cpu() {
 }
 
 /// A context whose tuning gives layer i the (i + offset)-th variant that computes it: every variant
-/// runs somewhere in the network (Winograd on 3×3 stride-1 layers, both direct tiles elsewhere).
+/// runs somewhere in the network (Winograd on 3×3 stride-1 layers, every direct tile elsewhere).
 fn tuned_context(
     ctx: &GpuContext,
     m: &Model,

@@ -93,10 +93,10 @@ fn shared_constants_are_defined_once_by_the_host() {
             seen += 1;
         }
     }
-    // conv (BM, BNB) ×32, conv_winograd (WT, WNB) ×4, conv_winograd_reg (WRT, WRB) ×4,
+    // conv (BM, BNB, WG) ×48 (3 tiles), conv_winograd (WT, WNB) ×4, conv_winograd_reg (WRT, WRB) ×4,
     // conv_winograd_f16 (WT, WNB) ×2, conv_coop (CBM, CBN, CKS) ×24,
     // fid_upsample_add ×2, knn, project_points.
-    assert_eq!(seen, 32 * 2 + 4 * 2 + 4 * 2 + 2 * 2 + 24 * 3 + 2 + 1 + 1);
+    assert_eq!(seen, 48 * 3 + 4 * 2 + 4 * 2 + 2 * 2 + 24 * 3 + 2 + 1 + 1);
     assert_eq!(
         conv::TILE_CHANNELS / 4,
         32,
@@ -137,7 +137,8 @@ fn binding_names_match_the_wgsl() {
     assert_eq!(sources, fidnet::gpu::plan::FID_SOURCES);
 }
 
-/// Every entry point runs `WORKGROUP` invocations, which the host's grids assume.
+/// Every entry point runs the invocations the host states (`WORKGROUP`, or the conv tile's), which
+/// its grids and loader roles assume.
 #[test]
 fn workgroup_sizes_match_the_host() {
     for k in Kernel::all() {
@@ -148,7 +149,10 @@ fn workgroup_sizes_match_the_host() {
             .find(|e| e.name == k.entry())
             .unwrap_or_else(|| panic!("{k:?}: no entry point {}", k.entry()));
         let [x, y, z] = ep.workgroup_size;
-        assert_eq!(x * y * z, WORKGROUP, "{k:?}");
+        assert_eq!(x * y * z, k.invocations(), "{k:?}");
+        if !matches!(k, Kernel::Conv { .. }) {
+            assert_eq!(k.invocations(), WORKGROUP, "{k:?}");
+        }
     }
 }
 

@@ -16,7 +16,9 @@
 //! workgroup-memory vec4 reads feed 256 FMAs), K-steps of 8 (two input channel blocks of one tap),
 //! A and B step tiles double-buffered in exactly the 16 KiB WebGPU default (one barrier per step).
 //! 128 output channels is FIDNet's backbone width, so the dominant 3×3 layers read each input patch
-//! once; the 64×2048 image gives 1024 workgroups per layer, several waves on any current GPU.
+//! once; the 64×2048 image gives 1024 workgroups per layer, several waves on any current GPU. The
+//! 128×64 and 128×32 tiles ([`DirectTile`]) keep the 8×4 register tile for layers a 128-channel tile
+//! would mostly pad (the 20-class classifier computes 20 of 128 channels in the wide tile).
 
 use bytemuck::{Pod, Zeroable};
 
@@ -29,6 +31,51 @@ use crate::gpu::{GpuContext, Region};
 pub const TILE_PIXELS: usize = 128;
 /// Output channels per workgroup tile (generated into the shader as `BNB`, in channel blocks).
 pub const TILE_CHANNELS: usize = 128;
+/// The workgroup tile of a `conv.wgsl` specialisation: [`TILE_PIXELS`] pixels × this many output
+/// channels (generated into the shader as `BNB` and `WG`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum DirectTile {
+    /// 128 channels, 256 invocations with an 8×8 register tile ([`ConvVariant::Direct`]).
+    Wide,
+    /// 64 channels, 256 invocations with an 8×4 register tile ([`ConvVariant::Direct64`]).
+    Half,
+    /// 32 channels, 128 invocations with an 8×4 register tile ([`ConvVariant::Direct32`]): for
+    /// layers of few output channels (the classifier), which a wider tile mostly pads.
+    Quarter,
+}
+
+impl DirectTile {
+    /// Every tile.
+    pub const ALL: [DirectTile; 3] = [DirectTile::Wide, DirectTile::Half, DirectTile::Quarter];
+
+    /// Output channels per workgroup.
+    pub fn channels(self) -> usize {
+        match self {
+            DirectTile::Wide => TILE_CHANNELS,
+            DirectTile::Half => TILE_CHANNELS / 2,
+            DirectTile::Quarter => TILE_CHANNELS / 4,
+        }
+    }
+
+    /// Invocations per workgroup: 16 pixel lanes × one per channel block, except the 128-channel
+    /// tile, whose invocations own two blocks each.
+    pub fn invocations(self) -> u32 {
+        match self {
+            DirectTile::Wide | DirectTile::Half => 256,
+            DirectTile::Quarter => 128,
+        }
+    }
+
+    /// The pipeline label's suffix.
+    pub(crate) fn label(self) -> &'static str {
+        match self {
+            DirectTile::Wide => "",
+            DirectTile::Half => " 128x64",
+            DirectTile::Quarter => " 128x32",
+        }
+    }
+}
+
 /// 2×2 output tiles per workgroup of the Winograd kernel (generated into it as `WT`).
 pub const WINOGRAD_TILES: usize = 32;
 /// Output channels per workgroup of the Winograd kernel (generated into it as `WNB`, in blocks).
@@ -40,6 +87,9 @@ pub const WINOGRAD_REG_TILES: usize = 256;
 /// blocks).
 pub const WINOGRAD_REG_CHANNELS: usize = 8;
 
+/// The widest layer (output channels) the tuner times [`ConvVariant::Direct32`] on.
+pub const NARROW_COUT: usize = 64;
+
 /// How a layer's convolution is computed: the kernel variants the tuner chooses between
 /// ([`crate::gpu::tune`]). Every variant computes the same function; they differ in speed and rounding.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -48,6 +98,9 @@ pub enum ConvVariant {
     Direct,
     /// `conv.wgsl` specialised to 128 pixels × 64 channels per workgroup, 8×4 register tile.
     Direct64,
+    /// `conv.wgsl` specialised to 128 pixels × 32 channels per workgroup, 8×4 register tile, 128
+    /// invocations (tuned only for layers of at most [`NARROW_COUT`] output channels).
+    Direct32,
     /// `conv_winograd.wgsl`: Winograd F(2×2, 3×3), 32 tiles × 32 channels × 16 positions per
     /// workgroup (3×3 stride 1 only).
     Winograd2,
@@ -64,9 +117,10 @@ pub enum ConvVariant {
 
 impl ConvVariant {
     /// Every variant.
-    pub const ALL: [ConvVariant; 6] = [
+    pub const ALL: [ConvVariant; 7] = [
         ConvVariant::Direct,
         ConvVariant::Direct64,
+        ConvVariant::Direct32,
         ConvVariant::Winograd2,
         ConvVariant::Winograd2Reg,
         ConvVariant::Winograd2F16,
@@ -78,6 +132,7 @@ impl ConvVariant {
         match self {
             ConvVariant::Direct => "direct-128x128",
             ConvVariant::Direct64 => "direct-128x64",
+            ConvVariant::Direct32 => "direct-128x32",
             ConvVariant::Winograd2 => "winograd-f2",
             ConvVariant::Winograd2Reg => "winograd-f2-reg",
             ConvVariant::Winograd2F16 => "winograd-f2-f16",
@@ -90,16 +145,29 @@ impl ConvVariant {
         Self::ALL.into_iter().find(|v| v.name() == name)
     }
 
-    /// Output channels per workgroup of a `conv.wgsl` variant (`None` for the others).
-    pub fn tile_channels(self) -> Option<usize> {
+    /// The workgroup tile of a `conv.wgsl` variant (`None` for the others).
+    pub fn direct_tile(self) -> Option<DirectTile> {
         match self {
-            ConvVariant::Direct => Some(TILE_CHANNELS),
-            ConvVariant::Direct64 => Some(TILE_CHANNELS / 2),
+            ConvVariant::Direct => Some(DirectTile::Wide),
+            ConvVariant::Direct64 => Some(DirectTile::Half),
+            ConvVariant::Direct32 => Some(DirectTile::Quarter),
             ConvVariant::Winograd2
             | ConvVariant::Winograd2Reg
             | ConvVariant::Winograd2F16
             | ConvVariant::Coop => None,
         }
+    }
+
+    /// Output channels per workgroup of a `conv.wgsl` variant (`None` for the others).
+    pub fn tile_channels(self) -> Option<usize> {
+        self.direct_tile().map(DirectTile::channels)
+    }
+
+    /// Whether the tuner times the variant on a layer of `cout` output channels: the 32-channel
+    /// tile only on narrow layers, since on wide ones it reads every input patch once per 32
+    /// channels instead of once per 128.
+    pub fn worth_timing(self, cout: usize) -> bool {
+        self != ConvVariant::Direct32 || cout <= NARROW_COUT
     }
 
     /// Whether the variant runs with `precision` activations: the f16-arithmetic ones (f16 Winograd,
@@ -112,7 +180,10 @@ impl ConvVariant {
     /// Whether the variant computes a `kernel`×`kernel` stride-`stride` convolution.
     pub fn supports(self, kernel: usize, stride: usize) -> bool {
         match self {
-            ConvVariant::Direct | ConvVariant::Direct64 | ConvVariant::Coop => true,
+            ConvVariant::Direct
+            | ConvVariant::Direct64
+            | ConvVariant::Direct32
+            | ConvVariant::Coop => true,
             ConvVariant::Winograd2 | ConvVariant::Winograd2Reg | ConvVariant::Winograd2F16 => {
                 kernel == 3 && stride == 1
             }
@@ -131,7 +202,7 @@ impl ConvVariant {
     pub fn direct_layout(self) -> bool {
         matches!(
             self,
-            ConvVariant::Direct | ConvVariant::Direct64 | ConvVariant::Coop
+            ConvVariant::Direct | ConvVariant::Direct64 | ConvVariant::Direct32 | ConvVariant::Coop
         )
     }
 }
@@ -160,7 +231,19 @@ impl Precision {
 /// The WGSL source of the conv kernel for `precision` (the f16 variant enables `f16` and stores
 /// activations as `vec4<f16>`).
 pub fn shader_source(precision: Precision) -> String {
-    conv_kernel(1, 1, precision, false).source()
+    tile_shader_source(precision, DirectTile::Wide)
+}
+
+/// [`shader_source`] for the `tile` specialisation (its generated `BNB` and `WG` differ).
+pub fn tile_shader_source(precision: Precision, tile: DirectTile) -> String {
+    Kernel::Conv {
+        size: 1,
+        stride: 1,
+        precision,
+        checked: false,
+        tile,
+    }
+    .source()
 }
 
 /// The override constants of the specialisation for `kernel` × `stride`.
@@ -174,7 +257,7 @@ fn conv_kernel(size: usize, stride: usize, precision: Precision, checked: bool) 
         stride: stride as u8,
         precision,
         checked,
-        narrow: false,
+        tile: DirectTile::Wide,
     }
 }
 
@@ -726,12 +809,12 @@ impl ConvPipelines {
     fn variant_kernel(&self, variant: ConvVariant, kernel: usize, stride: usize) -> Result<Kernel> {
         let (precision, checked) = (self.precision, self.checked);
         Ok(match variant {
-            ConvVariant::Direct | ConvVariant::Direct64 => Kernel::Conv {
+            ConvVariant::Direct | ConvVariant::Direct64 | ConvVariant::Direct32 => Kernel::Conv {
                 size: kernel as u8,
                 stride: stride as u8,
                 precision,
                 checked,
-                narrow: variant == ConvVariant::Direct64,
+                tile: variant.direct_tile().unwrap_or(DirectTile::Wide),
             },
             ConvVariant::Winograd2 => Kernel::ConvWinograd { precision, checked },
             ConvVariant::Winograd2Reg => Kernel::ConvWinogradReg { precision, checked },
@@ -1036,7 +1119,7 @@ impl ConvDims {
     fn variant_grid(&self, max_dim: usize, variant: ConvVariant) -> Result<Grid> {
         let tiles = self.oh.div_ceil(2) * self.ow.div_ceil(2);
         match variant {
-            ConvVariant::Direct | ConvVariant::Direct64 => {
+            ConvVariant::Direct | ConvVariant::Direct64 | ConvVariant::Direct32 => {
                 let channels = variant.tile_channels().unwrap_or(TILE_CHANNELS);
                 self.grid(max_dim, self.oh * self.ow, TILE_PIXELS, channels)
             }

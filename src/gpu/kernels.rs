@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use super::conv::{
-    Precision, TILE_CHANNELS, TILE_PIXELS, WINOGRAD_CHANNELS, WINOGRAD_REG_CHANNELS,
+    DirectTile, Precision, TILE_PIXELS, WINOGRAD_CHANNELS, WINOGRAD_REG_CHANNELS,
     WINOGRAD_REG_TILES, WINOGRAD_TILES,
 };
 use super::plan::FID_SOURCES;
@@ -42,8 +42,9 @@ const NORMALS: &str = include_str!("../../shaders/normals.wgsl");
 const NLA: &str = include_str!("../../shaders/nla.wgsl");
 const KNN: &str = include_str!("../../shaders/knn.wgsl");
 
-/// Invocations per workgroup of every kernel (`@workgroup_size` in each file, the `WG` override of
-/// the fill kernels; checked by `tests/shaders_validate.rs`).
+/// Invocations per workgroup of every kernel but the 128×32 conv tile ([`Kernel::invocations`])
+/// (`@workgroup_size` in each file, the `WG` override of the fill kernels; checked by
+/// `tests/shaders_validate.rs`).
 pub const WORKGROUP: u32 = 256;
 
 /// The f32 activation alias line the f16 variants replace.
@@ -63,8 +64,8 @@ pub enum Kernel {
         precision: Precision,
         /// With wgpu's runtime checks.
         checked: bool,
-        /// The 128-pixel × 64-channel tile (`ConvVariant::Direct64`) instead of 128 × 128.
-        narrow: bool,
+        /// The workgroup tile (`ConvVariant::Direct`, `Direct64`, `Direct32`).
+        tile: DirectTile,
     },
     /// `conv_winograd.wgsl`: 3×3 stride 1 by Winograd F(2×2, 3×3); `checked` as for `Conv`.
     ConvWinograd {
@@ -164,16 +165,16 @@ impl Kernel {
         let mut out = vec![];
         for precision in [Precision::F32, Precision::F16] {
             for (size, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
-                for (checked, narrow) in
-                    [(false, false), (true, false), (false, true), (true, true)]
-                {
-                    out.push(Kernel::Conv {
-                        size,
-                        stride,
-                        precision,
-                        checked,
-                        narrow,
-                    });
+                for tile in DirectTile::ALL {
+                    for checked in [false, true] {
+                        out.push(Kernel::Conv {
+                            size,
+                            stride,
+                            precision,
+                            checked,
+                            tile,
+                        });
+                    }
                 }
             }
             for checked in [false, true] {
@@ -286,9 +287,10 @@ impl Kernel {
     /// Constants the host shares with the kernel, generated into its source.
     pub fn shared_constants(&self) -> Vec<(&'static str, u32)> {
         match self {
-            Kernel::Conv { narrow, .. } => vec![
+            Kernel::Conv { tile, .. } => vec![
                 ("BM", TILE_PIXELS as u32),
-                ("BNB", (TILE_CHANNELS / if *narrow { 8 } else { 4 }) as u32),
+                ("BNB", (tile.channels() / 4) as u32),
+                ("WG", tile.invocations()),
             ],
             Kernel::ConvWinograd { .. } | Kernel::ConvWinogradF16 { .. } => vec![
                 ("WT", WINOGRAD_TILES as u32),
@@ -303,6 +305,14 @@ impl Kernel {
             Kernel::Knn => vec![("MAX_K", GPU_MAX_KNN_K as u32)],
             Kernel::ProjectPoints => vec![("NOT_PROJECTED", NOT_PROJECTED)],
             _ => vec![],
+        }
+    }
+
+    /// Invocations per workgroup: [`WORKGROUP`], except the 32-channel conv tile.
+    pub fn invocations(&self) -> u32 {
+        match self {
+            Kernel::Conv { tile, .. } => tile.invocations(),
+            _ => WORKGROUP,
         }
     }
 
@@ -477,11 +487,11 @@ impl Kernel {
                 stride,
                 precision,
                 checked,
-                narrow,
+                tile,
             } => format!(
                 "conv k{size} s{stride} {precision:?}{}{}",
                 if *checked { " checked" } else { "" },
-                if *narrow { " 128x64" } else { "" }
+                tile.label()
             ),
             Kernel::ConvWinograd { precision, checked } => format!(
                 "conv winograd {precision:?}{}",

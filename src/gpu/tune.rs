@@ -23,7 +23,7 @@ use crate::cpu::conv::conv_out_size;
 use crate::error::{Error, Result};
 
 /// Bumped whenever a kernel variant changes: cache entries of another version are ignored.
-pub const KERNEL_SET_VERSION: u32 = 3;
+pub const KERNEL_SET_VERSION: u32 = 4;
 
 /// About how many floating-point operations one timed dispatch of a slice does (at least 2 rows of at
 /// least [`MIN_SLICE_COLS`] columns).
@@ -81,7 +81,9 @@ impl LayerShape {
         ConvVariant::ALL
             .into_iter()
             .filter(|v| {
-                v.supports(self.kernel, self.stride) && v.supports_precision(self.precision)
+                v.supports(self.kernel, self.stride)
+                    && v.supports_precision(self.precision)
+                    && v.worth_timing(self.cout)
             })
             .collect()
     }
@@ -539,6 +541,9 @@ mod tests {
             ..s3
         };
         assert_eq!(first_rows(&small), 64);
+        // The 32-channel tile is timed on narrow layers only.
+        assert!(small.variants().contains(&ConvVariant::Direct32));
+        assert!(!s2.variants().contains(&ConvVariant::Direct32));
         assert_eq!(s3.key(), "k3s1 512>128 64x2048 f32");
     }
 }
