@@ -441,6 +441,24 @@ fn conv_parity_direct32() {
     }
 }
 
+/// The 128 × 128 tile with a 16×8 register tile and 128 invocations on every f32 case (one tile,
+/// one short, several in M and N, chunks) and a few f16 ones.
+fn conv_parity_direct16x8() {
+    let Some(ctx) = common::gpu() else { return };
+    let _lock = common::gpu_lock();
+    for p in [Precision::F32, Precision::F16] {
+        if p == Precision::F16 && !ctx.features.contains(wgpu::Features::SHADER_F16) {
+            continue;
+        }
+        let pipes = ConvPipelines::new(ctx, p).expect("pipelines");
+        let step = if p == Precision::F16 { 4 } else { 1 };
+        for (i, mut c) in cases().into_iter().enumerate().step_by(step) {
+            c.variant = ConvVariant::Direct16x8;
+            check(ctx, &pipes, &c, 7000 + i as u64);
+        }
+    }
+}
+
 /// The module without wgpu's runtime checks must compute exactly what the checked one does.
 fn conv_checked_matches_unchecked() {
     let Some(ctx) = common::gpu() else { return };
@@ -449,10 +467,21 @@ fn conv_checked_matches_unchecked() {
     let checked = ConvPipelines::new_checked(ctx, Precision::F32).expect("checked pipelines");
     let mut narrow = case("3x3 cin13 cout20 9x33 128x32 tile", 13, 20, 3, 1, 9, 33);
     narrow.variant = ConvVariant::Direct32;
+    let mut tall = case(
+        "3x3 cin13 cout140 9x33 16x8 register tile",
+        13,
+        140,
+        3,
+        1,
+        9,
+        33,
+    );
+    tall.variant = ConvVariant::Direct16x8;
     for c in [
         case("3x3 cin13 cout20 9x33", 13, 20, 3, 1, 9, 33),
         case("1x1 s2 cin6 cout7 7x13", 6, 7, 1, 2, 7, 13),
         narrow,
+        tall,
     ] {
         let d = make_data(&c, 7, Precision::F32);
         let a = run_gpu(ctx, &fast, &c, &d);
@@ -858,6 +887,7 @@ test_main!(
     gpu: [
         conv_parity_direct64,
         conv_parity_direct32,
+        conv_parity_direct16x8,
         winograd_parity_f32,
         winograd_checked_matches_unchecked,
         winograd_parity_f16,

@@ -93,10 +93,10 @@ fn shared_constants_are_defined_once_by_the_host() {
             seen += 1;
         }
     }
-    // conv (BM, BNB, WG) ×48 (3 tiles), conv_winograd (WT, WNB) ×4, conv_winograd_reg (WRT, WRB) ×4,
+    // conv (BM, BNB, WG, TM) ×64 (4 tiles), conv_winograd (WT, WNB) ×4, conv_winograd_reg (WRT, WRB) ×4,
     // conv_winograd_f16 (WT, WNB) ×2, conv_coop (CBM, CBN, CKS) ×24,
     // fid_upsample_add ×2, knn, project_points.
-    assert_eq!(seen, 48 * 3 + 4 * 2 + 4 * 2 + 2 * 2 + 24 * 3 + 2 + 1 + 1);
+    assert_eq!(seen, 64 * 4 + 4 * 2 + 4 * 2 + 2 * 2 + 24 * 3 + 2 + 1 + 1);
     assert_eq!(
         conv::TILE_CHANNELS / 4,
         32,

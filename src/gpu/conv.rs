@@ -18,7 +18,9 @@
 //! 128 output channels is FIDNet's backbone width, so the dominant 3×3 layers read each input patch
 //! once; the 64×2048 image gives 1024 workgroups per layer, several waves on any current GPU. The
 //! 128×64 and 128×32 tiles ([`DirectTile`]) keep the 8×4 register tile for layers a 128-channel tile
-//! would mostly pad (the 20-class classifier computes 20 of 128 channels in the wide tile).
+//! would mostly pad (the 20-class classifier computes 20 of 128 channels in the wide tile); the
+//! 16×8 register tile with 128 invocations halves the workgroup-memory reads per FMA of the 128×128
+//! tile at twice the accumulators (a win where reads, not registers, bound the kernel: the tuner says).
 
 use bytemuck::{Pod, Zeroable};
 
@@ -42,27 +44,43 @@ pub enum DirectTile {
     /// 32 channels, 128 invocations with an 8×4 register tile ([`ConvVariant::Direct32`]): for
     /// layers of few output channels (the classifier), which a wider tile mostly pads.
     Quarter,
+    /// 128 channels, 128 invocations with a 16×8 register tile ([`ConvVariant::Direct16x8`]): half
+    /// the workgroup-memory reads per FMA of [`DirectTile::Wide`], for twice the accumulators.
+    Tall,
 }
 
 impl DirectTile {
     /// Every tile.
-    pub const ALL: [DirectTile; 3] = [DirectTile::Wide, DirectTile::Half, DirectTile::Quarter];
+    pub const ALL: [DirectTile; 4] = [
+        DirectTile::Wide,
+        DirectTile::Half,
+        DirectTile::Quarter,
+        DirectTile::Tall,
+    ];
 
     /// Output channels per workgroup.
     pub fn channels(self) -> usize {
         match self {
-            DirectTile::Wide => TILE_CHANNELS,
+            DirectTile::Wide | DirectTile::Tall => TILE_CHANNELS,
             DirectTile::Half => TILE_CHANNELS / 2,
             DirectTile::Quarter => TILE_CHANNELS / 4,
         }
     }
 
-    /// Invocations per workgroup: 16 pixel lanes × one per channel block, except the 128-channel
-    /// tile, whose invocations own two blocks each.
+    /// Invocations per workgroup: pixel lanes ([`TILE_PIXELS`] / [`DirectTile::pixels`]) × one
+    /// per channel block, except the 128-channel tiles, whose invocations own two blocks each.
     pub fn invocations(self) -> u32 {
         match self {
             DirectTile::Wide | DirectTile::Half => 256,
-            DirectTile::Quarter => 128,
+            DirectTile::Quarter | DirectTile::Tall => 128,
+        }
+    }
+
+    /// Pixels per invocation (the register tile's rows).
+    pub fn pixels(self) -> u32 {
+        match self {
+            DirectTile::Wide | DirectTile::Half | DirectTile::Quarter => 8,
+            DirectTile::Tall => 16,
         }
     }
 
@@ -72,6 +90,7 @@ impl DirectTile {
             DirectTile::Wide => "",
             DirectTile::Half => " 128x64",
             DirectTile::Quarter => " 128x32",
+            DirectTile::Tall => " 16x8",
         }
     }
 }
@@ -101,6 +120,9 @@ pub enum ConvVariant {
     /// `conv.wgsl` specialised to 128 pixels × 32 channels per workgroup, 8×4 register tile, 128
     /// invocations (tuned only for layers of at most [`NARROW_COUT`] output channels).
     Direct32,
+    /// `conv.wgsl` with 128 pixels × 128 channels per workgroup as [`ConvVariant::Direct`], but
+    /// 128 invocations with a 16×8 register tile.
+    Direct16x8,
     /// `conv_winograd.wgsl`: Winograd F(2×2, 3×3), 32 tiles × 32 channels × 16 positions per
     /// workgroup (3×3 stride 1 only).
     Winograd2,
@@ -117,10 +139,11 @@ pub enum ConvVariant {
 
 impl ConvVariant {
     /// Every variant.
-    pub const ALL: [ConvVariant; 7] = [
+    pub const ALL: [ConvVariant; 8] = [
         ConvVariant::Direct,
         ConvVariant::Direct64,
         ConvVariant::Direct32,
+        ConvVariant::Direct16x8,
         ConvVariant::Winograd2,
         ConvVariant::Winograd2Reg,
         ConvVariant::Winograd2F16,
@@ -133,6 +156,7 @@ impl ConvVariant {
             ConvVariant::Direct => "direct-128x128",
             ConvVariant::Direct64 => "direct-128x64",
             ConvVariant::Direct32 => "direct-128x32",
+            ConvVariant::Direct16x8 => "direct-128x128-16x8",
             ConvVariant::Winograd2 => "winograd-f2",
             ConvVariant::Winograd2Reg => "winograd-f2-reg",
             ConvVariant::Winograd2F16 => "winograd-f2-f16",
@@ -151,6 +175,7 @@ impl ConvVariant {
             ConvVariant::Direct => Some(DirectTile::Wide),
             ConvVariant::Direct64 => Some(DirectTile::Half),
             ConvVariant::Direct32 => Some(DirectTile::Quarter),
+            ConvVariant::Direct16x8 => Some(DirectTile::Tall),
             ConvVariant::Winograd2
             | ConvVariant::Winograd2Reg
             | ConvVariant::Winograd2F16
@@ -183,6 +208,7 @@ impl ConvVariant {
             ConvVariant::Direct
             | ConvVariant::Direct64
             | ConvVariant::Direct32
+            | ConvVariant::Direct16x8
             | ConvVariant::Coop => true,
             ConvVariant::Winograd2 | ConvVariant::Winograd2Reg | ConvVariant::Winograd2F16 => {
                 kernel == 3 && stride == 1
@@ -202,7 +228,11 @@ impl ConvVariant {
     pub fn direct_layout(self) -> bool {
         matches!(
             self,
-            ConvVariant::Direct | ConvVariant::Direct64 | ConvVariant::Direct32 | ConvVariant::Coop
+            ConvVariant::Direct
+                | ConvVariant::Direct64
+                | ConvVariant::Direct32
+                | ConvVariant::Direct16x8
+                | ConvVariant::Coop
         )
     }
 }
@@ -809,7 +839,10 @@ impl ConvPipelines {
     fn variant_kernel(&self, variant: ConvVariant, kernel: usize, stride: usize) -> Result<Kernel> {
         let (precision, checked) = (self.precision, self.checked);
         Ok(match variant {
-            ConvVariant::Direct | ConvVariant::Direct64 | ConvVariant::Direct32 => Kernel::Conv {
+            ConvVariant::Direct
+            | ConvVariant::Direct64
+            | ConvVariant::Direct32
+            | ConvVariant::Direct16x8 => Kernel::Conv {
                 size: kernel as u8,
                 stride: stride as u8,
                 precision,
@@ -1119,7 +1152,10 @@ impl ConvDims {
     fn variant_grid(&self, max_dim: usize, variant: ConvVariant) -> Result<Grid> {
         let tiles = self.oh.div_ceil(2) * self.ow.div_ceil(2);
         match variant {
-            ConvVariant::Direct | ConvVariant::Direct64 | ConvVariant::Direct32 => {
+            ConvVariant::Direct
+            | ConvVariant::Direct64
+            | ConvVariant::Direct32
+            | ConvVariant::Direct16x8 => {
                 let channels = variant.tile_channels().unwrap_or(TILE_CHANNELS);
                 self.grid(max_dim, self.oh * self.ow, TILE_PIXELS, channels)
             }

@@ -42,7 +42,7 @@ const NORMALS: &str = include_str!("../../shaders/normals.wgsl");
 const NLA: &str = include_str!("../../shaders/nla.wgsl");
 const KNN: &str = include_str!("../../shaders/knn.wgsl");
 
-/// Invocations per workgroup of every kernel but the 128×32 conv tile ([`Kernel::invocations`])
+/// Invocations per workgroup of every kernel but two conv tiles ([`Kernel::invocations`])
 /// (`@workgroup_size` in each file, the `WG` override of the fill kernels; checked by
 /// `tests/shaders_validate.rs`).
 pub const WORKGROUP: u32 = 256;
@@ -64,7 +64,8 @@ pub enum Kernel {
         precision: Precision,
         /// With wgpu's runtime checks.
         checked: bool,
-        /// The workgroup tile (`ConvVariant::Direct`, `Direct64`, `Direct32`).
+        /// The workgroup and register tile (`ConvVariant::Direct`, `Direct64`, `Direct32`,
+        /// `Direct16x8`).
         tile: DirectTile,
     },
     /// `conv_winograd.wgsl`: 3×3 stride 1 by Winograd F(2×2, 3×3); `checked` as for `Conv`.
@@ -291,6 +292,7 @@ impl Kernel {
                 ("BM", TILE_PIXELS as u32),
                 ("BNB", (tile.channels() / 4) as u32),
                 ("WG", tile.invocations()),
+                ("TM", tile.pixels()),
             ],
             Kernel::ConvWinograd { .. } | Kernel::ConvWinogradF16 { .. } => vec![
                 ("WT", WINOGRAD_TILES as u32),
@@ -308,7 +310,7 @@ impl Kernel {
         }
     }
 
-    /// Invocations per workgroup: [`WORKGROUP`], except the 32-channel conv tile.
+    /// Invocations per workgroup: [`WORKGROUP`], except the 128-invocation conv tiles.
     pub fn invocations(&self) -> u32 {
         match self {
             Kernel::Conv { tile, .. } => tile.invocations(),

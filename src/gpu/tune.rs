@@ -517,16 +517,20 @@ mod tests {
     #[test]
     fn variants_and_slices_follow_the_shape() {
         let s3 = shape(3, 512);
-        assert_eq!(s3.variants().len(), 4);
+        assert_eq!(s3.variants().len(), 5);
         let s16 = LayerShape {
             precision: Precision::F16,
             ..s3
         };
-        assert_eq!(s16.variants().len(), 6);
+        assert_eq!(s16.variants().len(), 7);
         let s2 = LayerShape { stride: 2, ..s3 };
         assert_eq!(
             s2.variants(),
-            vec![ConvVariant::Direct, ConvVariant::Direct64]
+            vec![
+                ConvVariant::Direct,
+                ConvVariant::Direct64,
+                ConvVariant::Direct16x8
+            ]
         );
         // 512→128 3×3 at width 2048 is 2.4 GFLOP a row: the slice is the 2-row minimum, cut to 128·k
         // columns of about TUNE_FLOPS.
