@@ -23,7 +23,7 @@ use crate::cpu::conv::conv_out_size;
 use crate::error::{Error, Result};
 
 /// Bumped whenever a kernel variant changes: cache entries of another version are ignored.
-pub const KERNEL_SET_VERSION: u32 = 3;
+pub const KERNEL_SET_VERSION: u32 = 4;
 
 /// About how many floating-point operations one timed dispatch of a slice does (at least 2 rows of at
 /// least [`MIN_SLICE_COLS`] columns).
@@ -81,7 +81,9 @@ impl LayerShape {
         ConvVariant::ALL
             .into_iter()
             .filter(|v| {
-                v.supports(self.kernel, self.stride) && v.supports_precision(self.precision)
+                v.supports(self.kernel, self.stride)
+                    && v.supports_precision(self.precision)
+                    && v.worth_timing(self.cout)
             })
             .collect()
     }
@@ -524,16 +526,20 @@ mod tests {
     #[test]
     fn variants_and_slices_follow_the_shape() {
         let s3 = shape(3, 512);
-        assert_eq!(s3.variants().len(), 4);
+        assert_eq!(s3.variants().len(), 5);
         let s16 = LayerShape {
             precision: Precision::F16,
             ..s3
         };
-        assert_eq!(s16.variants().len(), 6);
+        assert_eq!(s16.variants().len(), 7);
         let s2 = LayerShape { stride: 2, ..s3 };
         assert_eq!(
             s2.variants(),
-            vec![ConvVariant::Direct, ConvVariant::Direct64]
+            vec![
+                ConvVariant::Direct,
+                ConvVariant::Direct64,
+                ConvVariant::Direct16x8
+            ]
         );
         // 512→128 3×3 at width 2048 is 2.4 GFLOP a row: the slice is the 2-row minimum, cut to 128·k
         // columns of about TUNE_FLOPS.
@@ -548,6 +554,9 @@ mod tests {
             ..s3
         };
         assert_eq!(first_rows(&small), 64);
+        // The 32-channel tile is timed on narrow layers only.
+        assert!(small.variants().contains(&ConvVariant::Direct32));
+        assert!(!s2.variants().contains(&ConvVariant::Direct32));
         assert_eq!(s3.key(), "k3s1 512>128 64x2048 f32");
     }
 }
