@@ -379,19 +379,7 @@ fn conv_parity_f32() {
 
 /// The 128-pixel × 64-channel specialisation of `conv.wgsl` on every f32 case and a few f16 ones.
 fn conv_parity_direct64() {
-    let Some(ctx) = common::gpu() else { return };
-    let _lock = common::gpu_lock();
-    for p in [Precision::F32, Precision::F16] {
-        if p == Precision::F16 && !ctx.features.contains(wgpu::Features::SHADER_F16) {
-            continue;
-        }
-        let pipes = ConvPipelines::new(ctx, p).expect("pipelines");
-        let step = if p == Precision::F16 { 4 } else { 1 };
-        for (i, mut c) in cases().into_iter().enumerate().step_by(step) {
-            c.variant = ConvVariant::Direct64;
-            check(ctx, &pipes, &c, 5000 + i as u64);
-        }
-    }
+    every_case(ConvVariant::Direct64, 5000, cases);
 }
 
 /// Cases around the 128-pixel × 32-channel tile of `Direct32`: exactly one tile, one short and one
@@ -425,25 +413,20 @@ fn direct32_cases() -> Vec<Case> {
 /// The 128-pixel × 32-channel, 128-invocation specialisation of `conv.wgsl` on its own cases and
 /// every f32 case (channels past 32 make several channel tiles), and a few f16 ones.
 fn conv_parity_direct32() {
-    let Some(ctx) = common::gpu() else { return };
-    let _lock = common::gpu_lock();
-    for p in [Precision::F32, Precision::F16] {
-        if p == Precision::F16 && !ctx.features.contains(wgpu::Features::SHADER_F16) {
-            continue;
-        }
-        let pipes = ConvPipelines::new(ctx, p).expect("pipelines");
-        let step = if p == Precision::F16 { 4 } else { 1 };
-        let all = direct32_cases().into_iter().chain(cases());
-        for (i, mut c) in all.enumerate().step_by(step) {
-            c.variant = ConvVariant::Direct32;
-            check(ctx, &pipes, &c, 6000 + i as u64);
-        }
-    }
+    every_case(ConvVariant::Direct32, 6000, || {
+        direct32_cases().into_iter().chain(cases()).collect()
+    });
 }
 
 /// The 128 × 128 tile with a 16×8 register tile and 128 invocations on every f32 case (one tile,
 /// one short, several in M and N, chunks) and a few f16 ones.
 fn conv_parity_direct16x8() {
+    every_case(ConvVariant::Direct16x8, 7000, cases);
+}
+
+/// `variant` against the CPU twin on every case in f32 and on every fourth in f16 (where the adapter
+/// has f16), case i seeded with `seed0 + i`.
+fn every_case(variant: ConvVariant, seed0: u64, cases: impl Fn() -> Vec<Case>) {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
     for p in [Precision::F32, Precision::F16] {
@@ -453,8 +436,8 @@ fn conv_parity_direct16x8() {
         let pipes = ConvPipelines::new(ctx, p).expect("pipelines");
         let step = if p == Precision::F16 { 4 } else { 1 };
         for (i, mut c) in cases().into_iter().enumerate().step_by(step) {
-            c.variant = ConvVariant::Direct16x8;
-            check(ctx, &pipes, &c, 7000 + i as u64);
+            c.variant = variant;
+            check(ctx, &pipes, &c, seed0 + i as u64);
         }
     }
 }
