@@ -226,14 +226,7 @@ impl ConvVariant {
 
     /// Whether the variant reads the direct weight layout of [`pack_weights`].
     pub fn direct_layout(self) -> bool {
-        matches!(
-            self,
-            ConvVariant::Direct
-                | ConvVariant::Direct64
-                | ConvVariant::Direct32
-                | ConvVariant::Direct16x8
-                | ConvVariant::Coop
-        )
+        self.direct_tile().is_some() || self == ConvVariant::Coop
     }
 }
 
