@@ -2,7 +2,7 @@
 fidnet / ORT is measured, not remembered.
 
     python3 weights_tools/bench_cpu_side_by_side.py [--sizes 64x2048,64x512] [--threads 2] [--iters 3]
-        [--fidnet target/release/fidnet] [--json out.json]
+        [--pairs 5] [--fidnet target/release/fidnet] [--json out.json]
 
 For each size it runs, in this order and interleaved round by round (so a change in the machine's
 load hits every contestant alike):
@@ -13,26 +13,26 @@ load hits every contestant alike):
   an input of that size: the forward pass alone, min over runs;
 * at the sensor's own size only: the whole `fidnet segment --device cpu` command (process start,
   weight loading and preparation, projection, network, post-processing, writing the labels), min over
-  runs, with its peak resident memory (from `wait4`).
+  runs, with its peak resident memory (GNU time's maximum resident set size). It runs in `--pairs`
+  pairs with one ORT forward each, back to back, so that the two see the same machine: this VM's
+  speed drifts by up to 2x within minutes. Reported: the ratio of the two minima and the median of the
+  per-pair ratios.
 
 Timings are min-of-N because the machine may be shared; `uptime`'s load is printed before and after.
+PyTorch and ORT run in worker processes of their own (see `worker`).
 Needs torch and onnxruntime (pip install torch onnxruntime onnx).
 """
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 import warnings
 
-import torch
-
 warnings.filterwarnings("ignore", category=DeprecationWarning)
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from fidnet_torch import FIDNet  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCAN = os.path.join(REPO, "data", "sample", "000000.bin")
@@ -70,38 +70,77 @@ def fidnet_bench(binary, executor, h, w, env, iters):
     return net, rep["frame_ms"]["min"], rep.get("peak_rss_bytes")
 
 
-def torch_and_ort(h, w, threads, iters):
-    """(PyTorch ms, ORT ms, versions): min over `iters` forwards after one warm-up."""
+def timed(f):
+    """(wall ms, process CPU ms) of one call."""
+    t, c = time.perf_counter(), time.process_time()
+    f()
+    return (time.perf_counter() - t) * 1e3, (time.process_time() - c) * 1e3
+
+
+def best(f, iters):
+    """(min wall ms, min process CPU ms) over `iters` calls after one warm-up."""
+    f()
+    runs = [timed(f) for _ in range(iters)]
+    return min(r[0] for r in runs), min(r[1] for r in runs)
+
+
+def torch_worker(h, w, threads, iters, onnx_path):
+    """`--worker torch`: times PyTorch eager (min over `iters` forwards after one warm-up), exports
+    the same model to `onnx_path` (opset 17) and prints the time and versions as a JSON line."""
+    import torch
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from fidnet_torch import FIDNet
+
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     model = FIDNet().eval()
     x = torch.randn(1, 8, h, w)
-
-    def best(f):
-        """(min wall ms, min process CPU ms) over the runs."""
-        f()
-        ts, cs = [], []
-        for _ in range(iters):
-            t, c = time.perf_counter(), time.process_time()
-            f()
-            ts.append(time.perf_counter() - t)
-            cs.append(time.process_time() - c)
-        return min(ts) * 1e3, min(cs) * 1e3
-
     with torch.no_grad():
-        pt = best(lambda: model(x))
+        pt = best(lambda: model(x), iters)
+    torch.onnx.export(model, (x,), onnx_path, input_names=["x"], output_names=["logits"],
+                      opset_version=17, dynamo=False)
+    print(json.dumps({"pt": pt, "versions": f"PyTorch {torch.__version__}"}), flush=True)
+
+
+def ort_worker(h, w, threads, iters, onnx_path):
+    """`--worker ort`: ONNX Runtime's CPU provider on `onnx_path`; prints the min over `iters`
+    forwards after one warm-up (the forward alone: session creation and warm-up excluded)."""
+    import numpy as np
     import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    sess = ort.InferenceSession(onnx_path, so, providers=["CPUExecutionProvider"])
+    feed = {"x": np.random.default_rng(0).standard_normal((1, 8, h, w), dtype=np.float32)}
+    ox = best(lambda: sess.run(None, feed), iters)
+    print(json.dumps({"ort": ox, "versions": f"ONNX Runtime {ort.__version__}"}), flush=True)
+
+
+def worker(kind, h, w, threads, iters, onnx_path, env):
+    """Runs a `--worker` child to its end and returns its JSON line. PyTorch and ORT run in
+    processes of their own, which have exited when a `fidnet segment` child runs: on this VM a
+    process's first touch of fresh pages costs several times more while another process holds
+    gigabytes (measured: 0.3 s of system time for the command alone, 2–10 s beside an idle
+    PyTorch + ORT process)."""
+    cmd = [sys.executable, os.path.abspath(__file__), "--worker", kind, "--size", f"{h}x{w}",
+           "--threads", str(threads), "--iters", str(iters), "--onnx", onnx_path]
+    p = subprocess.run(cmd, env=env, stdout=subprocess.PIPE, text=True, check=True)
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def whole_command_pairs(binary, env, pairs, ort_forward):
+    """`pairs` × (one whole `fidnet segment --device cpu` command, then `ort_forward()`), back to
+    back: [(segment wall ms, segment CPU ms, peak RSS bytes, ORT wall ms, ORT CPU ms)]."""
+    out = []
     with tempfile.TemporaryDirectory() as d:
-        path = os.path.join(d, "fidnet.onnx")
-        torch.onnx.export(model, (x,), path, input_names=["x"], output_names=["logits"],
-                          opset_version=17, dynamo=False)
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = threads
-        so.inter_op_num_threads = 1
-        sess = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
-        feed = {"x": x.numpy()}
-        ox = best(lambda: sess.run(None, feed))
-    return pt, ox, f"PyTorch {torch.__version__}, ONNX Runtime {ort.__version__}"
+        cmd = [binary, "segment", SCAN, "--device", "cpu", "--weights", "random",
+               "--no-eval", "--out", d]
+        for _ in range(pairs):
+            wall, cpu, rss = run_timed(cmd, env)
+            o_wall, o_cpu = ort_forward()
+            out.append((wall * 1e3, cpu * 1e3, rss, o_wall, o_cpu))
+    return out
 
 
 def main():
@@ -109,16 +148,28 @@ def main():
     ap.add_argument("--sizes", default="64x2048,64x512")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--iters", type=int, default=3)
+    ap.add_argument("--pairs", type=int, default=5,
+                    help="whole-command runs, each followed by one ORT forward")
     ap.add_argument("--rounds", type=int, default=1, help="repeat every measurement this many rounds")
     ap.add_argument("--fidnet", default=os.path.join(REPO, "target", "release", "fidnet"))
     ap.add_argument("--json")
+    ap.add_argument("--worker", choices=("torch", "ort"), help=argparse.SUPPRESS)
+    ap.add_argument("--size", help=argparse.SUPPRESS)
+    ap.add_argument("--onnx", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.worker:
+        h, w = (int(v) for v in args.size.split("x"))
+        run = torch_worker if args.worker == "torch" else ort_worker
+        return run(h, w, args.threads, args.iters, args.onnx)
     env = dict(os.environ, RAYON_NUM_THREADS=str(args.threads))
     print(f"load before {load()}, {args.threads} threads, min of {args.iters} runs x {args.rounds} rounds")
     results = []
+    tmp_dir = tempfile.TemporaryDirectory()
+    tmp = tmp_dir.name
     for size in args.sizes.split(","):
         h, w = (int(v) for v in size.split("x"))
         best = {}
+        pair_ratios = []
 
         def keep(k, v):
             best[k] = v if k not in best else min(best[k], v)
@@ -130,20 +181,26 @@ def main():
                 keep(f"fidnet {ex} frame", frame)
                 if rss:
                     best[f"fidnet {ex} bench peak RSS MiB"] = rss / 2**20
-            pt, ox, versions = torch_and_ort(h, w, args.threads, args.iters)
+            onnx_path = os.path.join(tmp, f"fidnet_{h}x{w}.onnx")
+            t = worker("torch", h, w, args.threads, args.iters, onnx_path, env)
+            o = worker("ort", h, w, args.threads, args.iters, onnx_path, env)
+            pt, ox, versions = t["pt"], o["ort"], f"{t['versions']}, {o['versions']}"
             keep("PyTorch forward", pt[0])
             keep("PyTorch forward, process CPU", pt[1])
             keep("ORT forward", ox[0])
             keep("ORT forward, process CPU", ox[1])
             if (h, w) == (64, 2048):
-                with tempfile.TemporaryDirectory() as d:
-                    cmd = [args.fidnet, "segment", SCAN, "--device", "cpu", "--weights", "random",
-                           "--no-eval", "--out", d]
-                    for _ in range(args.iters):
-                        wall, cpu, rss = run_timed(cmd, env)
-                        keep("fidnet segment --device cpu (whole command)", wall * 1e3)
-                        keep("fidnet segment, CPU (user + sys)", cpu * 1e3)
-                        best["segment peak RSS MiB"] = rss / 2**20
+                def ort_forward():
+                    return worker("ort", h, w, args.threads, 1, onnx_path, env)["ort"]
+
+                for wall, cpu, rss, o_wall, o_cpu in whole_command_pairs(
+                        args.fidnet, env, args.pairs, ort_forward):
+                    keep("fidnet segment --device cpu (whole command)", wall)
+                    keep("fidnet segment, CPU (user + sys)", cpu)
+                    best["segment peak RSS MiB"] = rss / 2**20
+                    keep("ORT forward", o_wall)
+                    keep("ORT forward, process CPU", o_cpu)
+                    pair_ratios.append(wall / o_wall)
         print(f"\n{h}x{w} ({versions})")
         for k, v in best.items():
             unit = "" if "MiB" in k else " ms"
@@ -153,6 +210,11 @@ def main():
                   "fidnet segment --device cpu (whole command)", "PyTorch forward"):
             if k in best:
                 print(f"  ratio {k + ' / ORT forward':<46} {best[k] / ort_ms:10.2f}")
+        if pair_ratios:
+            best["whole command / ORT forward, median of pairs"] = statistics.median(pair_ratios)
+            print(f"  ratio {'whole command / ORT forward, median of pairs':<46} "
+                  f"{best['whole command / ORT forward, median of pairs']:10.2f}"
+                  f"  (pairs: {', '.join(f'{r:.2f}' for r in pair_ratios)})")
         seg_cpu = best.get("fidnet segment, CPU (user + sys)")
         if seg_cpu:
             r = seg_cpu / best["ORT forward, process CPU"]
