@@ -3,8 +3,8 @@
 //! 1. [`Plan::lower`] turns [`Network`] into steps (the FID head banded, see [`super::plan`]);
 //! 2. [`Placement::for_plan`] places every tensor chunk in a few shared buffers at offsets, from the
 //!    chunks' lifetimes (see [`super::placement`]);
-//! 3. [`Tensors::allocate`] creates those buffers and [`Weights::upload`] the weights;
-//! 4. [`Recorder`] turns each step into prepared dispatches (bind groups, uniforms), grouped into one
+//! 3. `Tensors::allocate` creates those buffers and `Weights::upload` the weights;
+//! 4. `Recorder` turns each step into prepared dispatches (bind groups, uniforms), grouped into one
 //!    compute pass per stage run, which [`GpuNetwork::encode`] records into an encoder per frame.
 //!
 //! Tensors are C4HW4 (`[C/4][H][W]` vec4); one over the binding limit is held as several chunks

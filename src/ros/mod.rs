@@ -1,6 +1,6 @@
 //! ROS 2 interop without a ROS installation: `sensor_msgs/msg/PointCloud2` in CDR
 //! ([`pointcloud2`], [`cdr`]), REP-2011 type hashes ([`typehash`]), rosbag2 MCAP files in and out
-//! ([`bag`], feature `bag`), and a node speaking rmw_zenoh's protocol ([`node`], feature `ros`).
+//! ([`bag`], feature `bag`), and a node speaking rmw_zenoh's protocol (`node`, feature `ros`).
 
 pub mod cdr;
 pub mod pointcloud2;

@@ -11,7 +11,7 @@
 //! - optionally ([`FastOptions::bf16`], only when asked for) every GEMM in bf16 with f32 sums on AMX
 //!   or AVX512-BF16 ([`bf16`]), the layers reading the raw input staying f32.
 //!
-//! The reference ([`crate::cpu::forward`]) stays the plain direct convolution everything is compared
+//! The reference ([`crate::cpu::forward()`]) stays the plain direct convolution everything is compared
 //! against.
 
 pub mod bf16;
