@@ -11,7 +11,7 @@ use fidnet::gpu::conv::{
     from_blocked, read_blocked, specialisation, tile_shader_source, to_blocked, upload_blocked,
     ConvArgs, ConvPipelines, ConvVariant, ConvWeights, DirectTile, LayerWeights, Precision,
 };
-use fidnet::gpu::GpuContext;
+use fidnet::gpu::{winograd4, GpuContext};
 
 /// xorshift64* — deterministic test data without a rand crate.
 struct Rng(u64);
@@ -424,13 +424,16 @@ fn conv_parity_direct16x8() {
     every_case(ConvVariant::Direct16x8, 7000, cases);
 }
 
-/// `variant` against the CPU twin on every case in f32 and on every fourth in f16 (where the adapter
-/// has f16), case i seeded with `seed0 + i`.
+/// `variant` against the CPU reference on every case in f32 and on every fourth in f16 (where the
+/// adapter has f16 and the variant runs it), case i seeded with `seed0 + i`.
 fn every_case(variant: ConvVariant, seed0: u64, cases: impl Fn() -> Vec<Case>) {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
     for p in [Precision::F32, Precision::F16] {
         if p == Precision::F16 && !ctx.features.contains(wgpu::Features::SHADER_F16) {
+            continue;
+        }
+        if !variant.supports_precision(p) {
             continue;
         }
         let pipes = ConvPipelines::new(ctx, p).expect("pipelines");
@@ -628,6 +631,98 @@ fn winograd_parity_f16() {
             "{}: {err} from the twin",
             c.name
         );
+    }
+}
+
+/// Cases around the F(4×4) tiling: every Winograd case (the 3×3 stride-1 cases: odd sizes, one-row
+/// images, channel counts that are not multiples of 4, chunked input and output, the fused epilogue),
+/// plus one exact tile, sizes one past and one short of a multiple of 4, and more than one 128-tile
+/// GEMM workgroup in M (150 tiles) and N (136 channels).
+fn winograd4_cases() -> Vec<Case> {
+    let mut v = winograd_cases(ConvVariant::WinogradF4Gemm);
+    let mut fused = case("3x3 f4 150 tiles 19x117 res+leaky", 20, 136, 3, 1, 19, 117);
+    fused.residual = true;
+    fused.leaky = true;
+    v.extend([
+        case("3x3 f4 one tile 4x4", 8, 8, 3, 1, 4, 4),
+        case("3x3 f4 5x5 (one past)", 6, 12, 3, 1, 5, 5),
+        case("3x3 f4 7x11 (one short)", 9, 5, 3, 1, 7, 11),
+        fused,
+    ]);
+    for c in &mut v {
+        c.variant = ConvVariant::WinogradF4Gemm;
+    }
+    v
+}
+
+/// The F(4×4) GPU Winograd against its CPU twin ([`winograd4::cpu_twin`]): max |gpu − twin| and
+/// max |twin|.
+fn f4_twin_error(ctx: &GpuContext, pipes: &ConvPipelines, c: &Case, seed: u64) -> (f32, f32) {
+    let d = make_data(c, seed, pipes.precision());
+    let gpu = run_gpu(ctx, pipes, c, &d);
+    let shape = (c.cin, c.h, c.w);
+    let mut twin = winograd4::cpu_twin(&d.input, shape, &d.weight, d.bias.as_deref(), c.cout);
+    if let Some(r) = &d.residual {
+        add_inplace(&mut twin, r);
+    }
+    if c.leaky {
+        leaky_relu_inplace(&mut twin);
+    }
+    let (err, scale, _) = compare(&gpu, &twin);
+    (err, scale)
+}
+
+/// `winograd-f4-gemm` against the reference convolution and against its CPU twin on every F(4×4)
+/// case (f32 only: the variant does not run f16).
+fn winograd4_parity() {
+    let Some(ctx) = common::gpu() else { return };
+    let _lock = common::gpu_lock();
+    let pipes = ConvPipelines::new(ctx, Precision::F32).expect("pipelines");
+    for (i, c) in winograd4_cases().iter().enumerate() {
+        check(ctx, &pipes, c, 8000 + i as u64);
+        let (err, scale) = f4_twin_error(ctx, &pipes, c, 8000 + i as u64);
+        eprintln!(
+            "{:<34} vs F4 CPU twin: max|err| {err:.3e} (max|twin| {scale:.3})",
+            c.name
+        );
+        assert!(
+            err <= 1e-5 + 1e-5 * scale,
+            "{}: {err} from the twin",
+            c.name
+        );
+    }
+}
+
+/// A storage-binding limit lowered to 60000 bytes leaves the F(4×4) scratch room for 16 tiles of 6
+/// channel blocks: the 30 tiles of a 12×40 image then run in two slabs (the second partly past the
+/// image), with the input in two chunks and the fused epilogue on the last.
+fn winograd4_slabs() {
+    let Some(ctx) = common::gpu() else { return };
+    let _lock = common::gpu_lock();
+    let mut small = ctx.clone();
+    small.limits.max_storage_buffer_binding_size = 60000;
+    let pipes = ConvPipelines::new(&small, Precision::F32).expect("pipelines");
+    let mut c = case("3x3 f4 two slabs 12x40", 20, 24, 3, 1, 12, 40);
+    c.variant = ConvVariant::WinogradF4Gemm;
+    c.residual = true;
+    c.leaky = true;
+    check(&small, &pipes, &c, 97);
+    c.in_chunks = &[12, 8];
+    check(&small, &pipes, &c, 98);
+}
+
+/// The F(4×4) CPU twin against the reference direct convolution (no device needed).
+fn winograd4_twin_matches_reference() {
+    let mut rng = Rng::new(78);
+    for (cin, cout, h, w) in [(3, 5, 1, 1), (6, 7, 5, 9), (13, 20, 8, 16), (64, 8, 3, 7)] {
+        let x = rng.vec(cin * h * w, 1.0);
+        let wt = rng.vec(cout * cin * 9, 1.0 / ((cin * 9) as f32).sqrt());
+        let b = rng.vec(cout, 0.5);
+        let (direct, _, _) = conv2d(&x, cin, h, w, &wt, Some(&b), cout, 3, 1);
+        let twin = winograd4::cpu_twin(&x, (cin, h, w), &wt, Some(&b), cout);
+        let (err, scale, _) = compare(&twin, &direct);
+        eprintln!("f4 twin {cin}->{cout} {h}x{w}: max|err| {err:.3e} (max|ref| {scale:.3})");
+        assert!(err <= 1e-5 + 1e-5 * scale);
     }
 }
 
@@ -866,6 +961,7 @@ test_main!(
     cpu: [
         conv_wgsl_validates,
         winograd_twin_matches_reference,
+        winograd4_twin_matches_reference,
     ],
     gpu: [
         conv_parity_direct64,
@@ -874,6 +970,8 @@ test_main!(
         winograd_parity_f32,
         winograd_checked_matches_unchecked,
         winograd_parity_f16,
+        winograd4_parity,
+        winograd4_slabs,
         conv_parity_f32,
         conv_checked_matches_unchecked,
         conv_folded_grid,

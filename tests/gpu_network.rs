@@ -175,6 +175,7 @@ fn whole_network_with_every_variant_matches_cpu() {
         keep_stages: true,
         ..Default::default()
     };
+    let mut seen = std::collections::HashSet::new();
     for offset in 0..4 {
         let tuned = tuned_context(ctx, &m, &input, &opts, offset);
         {
@@ -186,8 +187,13 @@ fn whole_network_with_every_variant_matches_cpu() {
                 .collect();
             eprintln!("variants (offset {offset}): {used:?}");
             assert!(net.layer_variants().iter().all(|v| v.tuned));
+            seen.extend(used);
         }
         check_on(&tuned, &input, &m, &opts, 2e-4);
+    }
+    // The 3×3 stride-1 layers' variants, the F(4×4) one included, each ran somewhere.
+    for v in ["winograd-f2", "winograd-f2-reg", "winograd-f4-gemm"] {
+        assert!(seen.contains(v), "{v} not used: {seen:?}");
     }
 }
 

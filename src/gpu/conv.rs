@@ -135,11 +135,15 @@ pub enum ConvVariant {
     /// `conv_coop.wgsl` on cooperative matrices (tensor cores; f16 A/B, f32 sums), with the direct
     /// weight layout. Only where [`crate::gpu::coop::usable`] says so.
     Coop,
+    /// Winograd F(4×4, 3×3) in three steps ([`crate::gpu::winograd4`]): input transform, 36 GEMMs on
+    /// `conv.wgsl`'s 1×1 path with the [`DirectTile::Tall`] tile, output transform with the epilogue
+    /// (3×3 stride 1, f32 only).
+    WinogradF4Gemm,
 }
 
 impl ConvVariant {
     /// Every variant.
-    pub const ALL: [ConvVariant; 8] = [
+    pub const ALL: [ConvVariant; 9] = [
         ConvVariant::Direct,
         ConvVariant::Direct64,
         ConvVariant::Direct32,
@@ -148,6 +152,7 @@ impl ConvVariant {
         ConvVariant::Winograd2Reg,
         ConvVariant::Winograd2F16,
         ConvVariant::Coop,
+        ConvVariant::WinogradF4Gemm,
     ];
 
     /// The variant's name (tune cache, `bench --json`).
@@ -161,6 +166,7 @@ impl ConvVariant {
             ConvVariant::Winograd2Reg => "winograd-f2-reg",
             ConvVariant::Winograd2F16 => "winograd-f2-f16",
             ConvVariant::Coop => "coop-64x64",
+            ConvVariant::WinogradF4Gemm => "winograd-f4-gemm",
         }
     }
 
@@ -179,7 +185,8 @@ impl ConvVariant {
             ConvVariant::Winograd2
             | ConvVariant::Winograd2Reg
             | ConvVariant::Winograd2F16
-            | ConvVariant::Coop => None,
+            | ConvVariant::Coop
+            | ConvVariant::WinogradF4Gemm => None,
         }
     }
 
@@ -196,10 +203,15 @@ impl ConvVariant {
     }
 
     /// Whether the variant runs with `precision` activations: the f16-arithmetic ones (f16 Winograd,
-    /// cooperative matrices with f16 A/B) only with f16, whose tolerance their rounding is within.
+    /// cooperative matrices with f16 A/B) only with f16, whose tolerance their rounding is within;
+    /// the F(4×4) Winograd only with f32 (its transforms scale by up to 8 and 25, which f16
+    /// intermediates would not hold within the f16 tolerance, and its scratch is f32).
     pub fn supports_precision(self, precision: Precision) -> bool {
-        !matches!(self, ConvVariant::Winograd2F16 | ConvVariant::Coop)
-            || precision == Precision::F16
+        match self {
+            ConvVariant::Winograd2F16 | ConvVariant::Coop => precision == Precision::F16,
+            ConvVariant::WinogradF4Gemm => precision == Precision::F32,
+            _ => true,
+        }
     }
 
     /// Whether the variant computes a `kernel`×`kernel` stride-`stride` convolution.
@@ -210,9 +222,10 @@ impl ConvVariant {
             | ConvVariant::Direct32
             | ConvVariant::Direct16x8
             | ConvVariant::Coop => true,
-            ConvVariant::Winograd2 | ConvVariant::Winograd2Reg | ConvVariant::Winograd2F16 => {
-                kernel == 3 && stride == 1
-            }
+            ConvVariant::Winograd2
+            | ConvVariant::Winograd2Reg
+            | ConvVariant::Winograd2F16
+            | ConvVariant::WinogradF4Gemm => kernel == 3 && stride == 1,
         }
     }
 
@@ -383,28 +396,31 @@ pub struct ConvPipelines {
     /// The cooperative-matrix kernel, selected (self-checked) on first use of [`ConvVariant::Coop`]:
     /// the kernel, or why it is not used.
     coop: std::sync::OnceLock<std::result::Result<crate::gpu::coop::ConvCoop, String>>,
+    /// The F(4×4) Winograd's V and M buffers, created on its first call and shared by all of them
+    /// (the dispatches of one device queue run in order).
+    winograd4: std::sync::OnceLock<crate::gpu::winograd4::Scratch>,
 }
 
 /// The uniform block of one dispatch of any conv kernel (mirrors `Params` in `conv_io.wgsl`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub(crate) struct Params {
-    in_h: u32,
-    in_w: u32,
-    out_h: u32,
-    out_w: u32,
-    in_blocks: u32,
-    in_block0: u32,
-    w_blocks: u32,
-    w_cols: u32,
-    out_block0: u32,
-    out_blocks: u32,
-    m_tiles: u32,
-    grid_y: u32,
-    flags: u32,
-    k_steps: u32,
-    pairs: u32,
-    _pad: u32,
+    pub(crate) in_h: u32,
+    pub(crate) in_w: u32,
+    pub(crate) out_h: u32,
+    pub(crate) out_w: u32,
+    pub(crate) in_blocks: u32,
+    pub(crate) in_block0: u32,
+    pub(crate) w_blocks: u32,
+    pub(crate) w_cols: u32,
+    pub(crate) out_block0: u32,
+    pub(crate) out_blocks: u32,
+    pub(crate) m_tiles: u32,
+    pub(crate) grid_y: u32,
+    pub(crate) flags: u32,
+    pub(crate) k_steps: u32,
+    pub(crate) pairs: u32,
+    pub(crate) _pad: u32,
 }
 
 const FLAG_ACCUMULATE: u32 = 1;
@@ -416,7 +432,7 @@ fn pipeline_index(kernel: usize, stride: usize) -> usize {
     usize::from(kernel == 3) * 2 + usize::from(stride == 2)
 }
 
-fn invalid(msg: impl Into<String>) -> Error {
+pub(crate) fn invalid(msg: impl Into<String>) -> Error {
     Error::InvalidSetting(format!("conv: {}", msg.into()))
 }
 
@@ -500,6 +516,8 @@ impl ConvWeights {
         }
         let packed = if variant.direct_layout() {
             pack_weights(weight_oihw, cout, cin, kernel)
+        } else if variant == ConvVariant::WinogradF4Gemm {
+            crate::gpu::winograd4::pack_weights(weight_oihw, cout, cin)
         } else {
             pack_winograd_weights(weight_oihw, cout, cin)
         };
@@ -544,6 +562,16 @@ impl ConvWeights {
     /// The kernel variant the weights are packed for.
     pub fn variant(&self) -> ConvVariant {
         self.variant
+    }
+
+    /// The packed weights, as a binding.
+    pub(crate) fn weights_region(&self) -> Region<'_> {
+        Region::whole(&self.weights)
+    }
+
+    /// The bias, as a binding.
+    pub(crate) fn bias_region(&self) -> Region<'_> {
+        Region::whole(&self.bias)
     }
 }
 
@@ -627,25 +655,46 @@ pub struct ConvArgs<'a> {
     pub epilogue: bool,
 }
 
-/// A prepared dispatch: bind group, uniform buffer and grid. Encoding it records three commands.
+/// One prepared dispatch of a [`ConvCall`].
+#[derive(Debug)]
+pub(crate) struct Dispatch {
+    pub(crate) pipeline: wgpu::ComputePipeline,
+    pub(crate) bind_group: wgpu::BindGroup,
+    pub(crate) groups: [u32; 3],
+}
+
+impl Dispatch {
+    fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, &self.bind_group, &[]);
+        pass.dispatch_workgroups(self.groups[0], self.groups[1], self.groups[2]);
+    }
+}
+
+/// A prepared convolution: its dispatches (one for every kernel but the F(4×4) Winograd, whose
+/// transforms and GEMMs are several per slab of tiles), with the buffers their bind groups use.
+/// Encoding it records three commands per dispatch.
 #[derive(Debug)]
 pub struct ConvCall {
-    pipeline: wgpu::ComputePipeline,
-    bind_group: wgpu::BindGroup,
-    /// Kept alive for the bind group.
-    _uniform: wgpu::Buffer,
-    groups: [u32; 3],
+    dispatches: Vec<Dispatch>,
+    /// Kept alive for the bind groups (uniforms; scratch).
+    _buffers: Vec<wgpu::Buffer>,
     flops: u64,
     out_h: usize,
     out_w: usize,
 }
 
 impl ConvCall {
-    /// Records the dispatch into `pass`.
+    /// Records the dispatches into `pass`.
     pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
-        pass.set_pipeline(&self.pipeline);
-        pass.set_bind_group(0, &self.bind_group, &[]);
-        pass.dispatch_workgroups(self.groups[0], self.groups[1], self.groups[2]);
+        for d in &self.dispatches {
+            d.encode(pass);
+        }
+    }
+
+    /// Dispatches this call records.
+    pub fn dispatch_count(&self) -> usize {
+        self.dispatches.len()
     }
 
     /// Useful floating-point operations of this dispatch (2·M·N·K of its chunk).
@@ -658,9 +707,9 @@ impl ConvCall {
         (self.out_h, self.out_w)
     }
 
-    /// Workgroup grid `[x (channel tiles), y, z (pixel tiles)]`.
+    /// Workgroup grid `[x (channel tiles), y, z (pixel tiles)]` of the first dispatch.
     pub fn workgroups(&self) -> [u32; 3] {
-        self.groups
+        self.dispatches[0].groups
     }
 
     /// A call of another conv kernel on the same bind-group layout (`super::coop`).
@@ -672,11 +721,28 @@ impl ConvCall {
         flops: u64,
         out_size: (usize, usize),
     ) -> ConvCall {
+        ConvCall::of_dispatches(
+            vec![Dispatch {
+                pipeline,
+                bind_group,
+                groups,
+            }],
+            vec![uniform],
+            flops,
+            out_size,
+        )
+    }
+
+    /// A call of several dispatches in order (`super::winograd4`).
+    pub(crate) fn of_dispatches(
+        dispatches: Vec<Dispatch>,
+        buffers: Vec<wgpu::Buffer>,
+        flops: u64,
+        out_size: (usize, usize),
+    ) -> ConvCall {
         ConvCall {
-            pipeline,
-            bind_group,
-            _uniform: uniform,
-            groups,
+            dispatches,
+            _buffers: buffers,
             flops,
             out_h: out_size.0,
             out_w: out_size.1,
@@ -734,6 +800,7 @@ impl ConvPipelines {
             pipelines,
             checked,
             coop: std::sync::OnceLock::new(),
+            winograd4: std::sync::OnceLock::new(),
         })
     }
 
@@ -777,6 +844,9 @@ impl ConvPipelines {
         }
         let dims = ConvDims::check(self.precision, weights, spec)?;
         dims.check_regions(self.precision, self.max_binding, &at)?;
+        if weights.variant == ConvVariant::WinogradF4Gemm {
+            return self.winograd4(ctx, weights, spec, &dims, &at);
+        }
         let max_dim = ctx.limits.max_compute_workgroups_per_dimension as usize;
         let (k, st) = (weights.kernel, spec.stride);
         let (grid, pipeline) = match weights.variant {
@@ -798,21 +868,21 @@ impl ConvPipelines {
         let params = dims.params(spec, weights, (grid.m_tiles, grid.y), (k_steps, pairs));
         let uniform = ctx.uniform("conv params", &params);
         let bind_group = bind_group(ctx, &self.layout, &uniform, weights, &dims, &at)?;
-        Ok(ConvCall {
+        let flops = Self::flops(
+            dims.oh,
+            dims.ow,
+            spec.out_channels.1,
+            spec.in_channels.1,
+            weights.kernel,
+        );
+        Ok(ConvCall::from_parts(
             pipeline,
             bind_group,
-            _uniform: uniform,
-            groups: [grid.n_tiles as u32, grid.y as u32, grid.z as u32],
-            flops: Self::flops(
-                dims.oh,
-                dims.ow,
-                spec.out_channels.1,
-                spec.in_channels.1,
-                weights.kernel,
-            ),
-            out_h: dims.oh,
-            out_w: dims.ow,
-        })
+            uniform,
+            [grid.n_tiles as u32, grid.y as u32, grid.z as u32],
+            flops,
+            (dims.oh, dims.ow),
+        ))
     }
 
     /// The cooperative-matrix kernel for these pipelines' precision (selected once).
@@ -826,6 +896,35 @@ impl ConvPipelines {
         chosen
             .as_ref()
             .map_err(|why| invalid(format!("the coop-64x64 variant is not usable here: {why}")))
+    }
+
+    /// The F(4×4) Winograd's dispatches (scratch created on first use).
+    fn winograd4(
+        &self,
+        ctx: &GpuContext,
+        weights: &ConvWeights,
+        spec: &ConvSpec,
+        dims: &ConvDims,
+        at: &ConvRegions<'_>,
+    ) -> Result<ConvCall> {
+        use crate::gpu::winograd4::{Scratch, Winograd4};
+        let scratch = self.winograd4.get_or_init(|| Scratch::new(ctx));
+        let gemm = Kernel::Conv {
+            size: 1,
+            stride: 1,
+            precision: self.precision,
+            checked: self.checked,
+            tile: crate::gpu::winograd4::GEMM_TILE,
+        };
+        let w4 = Winograd4 {
+            ctx,
+            layout: &self.layout,
+            scratch,
+            gemm: ctx.kernel(gemm)?,
+            input: ctx.kernel(Kernel::WinogradF4Input)?,
+            output: ctx.kernel(Kernel::WinogradF4Output)?,
+        };
+        w4.prepare(weights, spec, dims, at)
     }
 
     /// The kernel of a variant other than [`ConvVariant::Direct`] for `kernel` × `stride`.
@@ -846,6 +945,9 @@ impl ConvPipelines {
             ConvVariant::Winograd2Reg => Kernel::ConvWinogradReg { precision, checked },
             ConvVariant::Winograd2F16 => Kernel::ConvWinogradF16 { checked },
             ConvVariant::Coop => return Err(invalid("coop weights go to ConvCoop")),
+            ConvVariant::WinogradF4Gemm => {
+                return Err(invalid("winograd-f4-gemm is three kernels"))
+            }
         })
     }
 }
@@ -865,11 +967,10 @@ pub(crate) fn bind_group(
         None => sized(&at.input, dims.in_bytes),
     };
     let entry = |binding: u32, resource| wgpu::BindGroupEntry { binding, resource };
-    let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
-    let bind_group = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: Some("conv"),
+    entries_bind_group(
+        ctx,
         layout,
-        entries: &[
+        &[
             entry(binding::PARAMS, uniform.as_entire_binding()),
             entry(binding::INPUT, sized(&at.input, dims.in_bytes)),
             entry(binding::WEIGHTS, weights.weights.as_entire_binding()),
@@ -877,6 +978,35 @@ pub(crate) fn bind_group(
             entry(binding::RESIDUAL, residual),
             entry(binding::OUTPUT, sized(&at.output, dims.out_bytes)),
         ],
+    )
+}
+
+/// A bind group on the conv `layout` with `regions[i]` at binding `i` (in [`binding::NAMES`] order).
+pub(crate) fn bind_regions(
+    ctx: &GpuContext,
+    layout: &wgpu::BindGroupLayout,
+    regions: &[Region<'_>],
+) -> Result<wgpu::BindGroup> {
+    let entries: Vec<wgpu::BindGroupEntry<'_>> = (0u32..)
+        .zip(regions)
+        .map(|(binding, r)| wgpu::BindGroupEntry {
+            binding,
+            resource: r.resource(),
+        })
+        .collect();
+    entries_bind_group(ctx, layout, &entries)
+}
+
+fn entries_bind_group(
+    ctx: &GpuContext,
+    layout: &wgpu::BindGroupLayout,
+    entries: &[wgpu::BindGroupEntry<'_>],
+) -> Result<wgpu::BindGroup> {
+    let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let bind_group = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("conv"),
+        layout,
+        entries,
     });
     if let Some(e) = pollster::block_on(scope.pop()) {
         return Err(Error::wgpu("creating a conv bind group", e));
@@ -1011,11 +1141,11 @@ pub(crate) struct ConvDims {
 }
 
 /// The workgroup grid: channel tiles × (pixel tiles folded into y and z).
-struct Grid {
-    m_tiles: usize,
-    n_tiles: usize,
-    y: usize,
-    z: usize,
+pub(crate) struct Grid {
+    pub(crate) m_tiles: usize,
+    pub(crate) n_tiles: usize,
+    pub(crate) y: usize,
+    pub(crate) z: usize,
 }
 
 impl ConvDims {
@@ -1125,7 +1255,13 @@ impl ConvDims {
 
     /// `m_items` (pixels or Winograd tiles) in workgroups of `per_m`, output channels in workgroups of
     /// `channels`.
-    fn grid(&self, max_dim: usize, m_items: usize, per_m: usize, channels: usize) -> Result<Grid> {
+    pub(crate) fn grid(
+        &self,
+        max_dim: usize,
+        m_items: usize,
+        per_m: usize,
+        channels: usize,
+    ) -> Result<Grid> {
         let m_tiles = m_items.div_ceil(per_m);
         let n_tiles = self.out_blocks.div_ceil(channels / 4);
         let y = m_tiles.min(max_dim);
@@ -1159,6 +1295,7 @@ impl ConvDims {
                 self.grid(max_dim, tiles, WINOGRAD_REG_TILES, WINOGRAD_REG_CHANNELS)
             }
             ConvVariant::Coop => Err(invalid("coop weights go to ConvCoop")),
+            ConvVariant::WinogradF4Gemm => Err(invalid("winograd-f4-gemm is three kernels")),
         }
     }
 

@@ -25,6 +25,8 @@ const WINOGRAD_F2_TILES: &str = include_str!("../../shaders/winograd_f2_tiles.wg
 const CONV_WINOGRAD: &str = include_str!("../../shaders/conv_winograd.wgsl");
 const CONV_WINOGRAD_REG: &str = include_str!("../../shaders/conv_winograd_reg.wgsl");
 const CONV_WINOGRAD_F16: &str = include_str!("../../shaders/conv_winograd_f16.wgsl");
+const WINOGRAD_F4_INPUT: &str = include_str!("../../shaders/winograd_f4_input.wgsl");
+const WINOGRAD_F4_OUTPUT: &str = include_str!("../../shaders/winograd_f4_output.wgsl");
 const PACK_INPUT: &str = include_str!("../../shaders/pack_input.wgsl");
 const FID_UPSAMPLE_ADD: &str = include_str!("../../shaders/fid_upsample_add.wgsl");
 const ARGMAX: &str = include_str!("../../shaders/argmax.wgsl");
@@ -103,6 +105,10 @@ pub enum Kernel {
         /// Plain WGSL instead of cooperative matrices.
         emulated: bool,
     },
+    /// `winograd_f4_input.wgsl`: the F(4×4, 3×3) input transform (f32; see [`super::winograd4`]).
+    WinogradF4Input,
+    /// `winograd_f4_output.wgsl`: the F(4×4, 3×3) output transform and epilogue (f32).
+    WinogradF4Output,
     /// `pack_input.wgsl`.
     PackInput(Precision),
     /// `fid_upsample_add.wgsl`.
@@ -194,6 +200,7 @@ impl Kernel {
         for checked in [false, true] {
             out.push(Kernel::ConvWinogradF16 { checked });
         }
+        out.extend([Kernel::WinogradF4Input, Kernel::WinogradF4Output]);
         out.extend(Self::projection());
         out.extend([Kernel::Nla, Kernel::NlaX80, Kernel::Knn]);
         out
@@ -223,6 +230,8 @@ impl Kernel {
             Kernel::ConvWinograd { .. } => "conv_winograd",
             Kernel::ConvWinogradReg { .. } => "conv_winograd_reg",
             Kernel::ConvWinogradF16 { .. } => "conv_winograd_f16",
+            Kernel::WinogradF4Input => "winograd_f4_input",
+            Kernel::WinogradF4Output => "winograd_f4_output",
             Kernel::PackInput(_) => "pack_input",
             Kernel::FidUpsampleAdd(_) => "fid_upsample_add",
             Kernel::CopyRows(_) => "copy_rows",
@@ -247,6 +256,7 @@ impl Kernel {
     pub fn precision(&self) -> Option<Precision> {
         match *self {
             Kernel::ConvWinogradF16 { .. } => Some(Precision::F16),
+            Kernel::WinogradF4Input | Kernel::WinogradF4Output => Some(Precision::F32),
             Kernel::Conv { precision, .. }
             | Kernel::ConvWinograd { precision, .. }
             | Kernel::ConvWinogradReg { precision, .. }
@@ -268,6 +278,8 @@ impl Kernel {
             Kernel::ConvWinograd { .. } => (CONV_WINOGRAD, false),
             Kernel::ConvWinogradReg { .. } => (CONV_WINOGRAD_REG, false),
             Kernel::ConvWinogradF16 { .. } => (CONV_WINOGRAD_F16, false),
+            Kernel::WinogradF4Input => (WINOGRAD_F4_INPUT, false),
+            Kernel::WinogradF4Output => (WINOGRAD_F4_OUTPUT, false),
             Kernel::PackInput(_) => (PACK_INPUT, false),
             Kernel::FidUpsampleAdd(_) => (FID_UPSAMPLE_ADD, false),
             Kernel::CopyRows(_) => (COPY_ROWS, false),
@@ -304,6 +316,9 @@ impl Kernel {
                 ("WRB", (WINOGRAD_REG_CHANNELS / 4) as u32),
             ],
             Kernel::ConvCoop { .. } => super::coop::shared_constants(),
+            Kernel::WinogradF4Input | Kernel::WinogradF4Output => {
+                vec![("WM", super::winograd4::OUT_TILE as u32)]
+            }
             Kernel::FidUpsampleAdd(_) => vec![("FID_SOURCES", FID_SOURCES as u32)],
             Kernel::Knn => vec![("MAX_K", GPU_MAX_KNN_K as u32)],
             Kernel::ProjectPoints => vec![("NOT_PROJECTED", NOT_PROJECTED)],
@@ -328,6 +343,8 @@ impl Kernel {
                 | Kernel::ConvWinograd { .. }
                 | Kernel::ConvWinogradReg { .. }
                 | Kernel::ConvWinogradF16 { .. }
+                | Kernel::WinogradF4Input
+                | Kernel::WinogradF4Output
         )
     }
 
@@ -388,7 +405,9 @@ impl Kernel {
             | Kernel::ConvCoop { .. }
             | Kernel::ConvWinograd { .. }
             | Kernel::ConvWinogradReg { .. }
-            | Kernel::ConvWinogradF16 { .. } => &super::conv::binding::NAMES,
+            | Kernel::ConvWinogradF16 { .. }
+            | Kernel::WinogradF4Input
+            | Kernel::WinogradF4Output => &super::conv::binding::NAMES,
             Kernel::PackInput(_) => &["P", "planar", "blocked"],
             Kernel::FidUpsampleAdd(_) => &["P", "acc", "bias", "src0", "src1", "src2"],
             Kernel::CopyRows(_) => &["P", "src", "dst"],

@@ -13,5 +13,6 @@ pub mod postprocess;
 pub mod projection;
 pub mod segmenter;
 pub mod tune;
+pub mod winograd4;
 
 pub use context::{list_adapters, wanted_features, GpuContext, Region, TimestampQueries};

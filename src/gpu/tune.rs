@@ -23,7 +23,7 @@ use crate::cpu::conv::conv_out_size;
 use crate::error::{Error, Result};
 
 /// Bumped whenever a kernel variant changes: cache entries of another version are ignored.
-pub const KERNEL_SET_VERSION: u32 = 4;
+pub const KERNEL_SET_VERSION: u32 = 5;
 
 /// About how many floating-point operations one timed dispatch of a slice does (at least 2 rows of at
 /// least [`MIN_SLICE_COLS`] columns).
@@ -526,7 +526,8 @@ mod tests {
     #[test]
     fn variants_and_slices_follow_the_shape() {
         let s3 = shape(3, 512);
-        assert_eq!(s3.variants().len(), 5);
+        assert_eq!(s3.variants().len(), 6);
+        assert!(s3.variants().contains(&ConvVariant::WinogradF4Gemm));
         let s16 = LayerShape {
             precision: Precision::F16,
             ..s3

@@ -1,0 +1,523 @@
+//! Winograd F(4×4, 3×3) as input transform → batched GEMM → output transform (the non-fused scheme
+//! of cuDNN and NNPACK), variant [`ConvVariant::WinogradF4Gemm`]:
+//!
+//! 1. `winograd_f4_input.wgsl`: `V[ξ] = Bᵀ d B` for every 6×6 input tile `d` (tiles overlap by 2,
+//!    zero padding at the edges), written as 36 C4HW4 planes of `1 × n` "pixels" (the tiles of a slab).
+//! 2. `conv.wgsl`'s 1×1 path with the [`GEMM_TILE`] tile, once per position ξ: `M[ξ] = V[ξ] · U[ξ]`,
+//!    the weights `U = G g Gᵀ` transformed once at load ([`pack_weights`]). The ξ-th GEMM reads its
+//!    weight rows through `in_block0` (row block `ξ·⌈cin/4⌉ + chunk start`), its V and M planes
+//!    through binding offsets, so the tuned direct kernel runs unchanged.
+//! 3. `winograd_f4_output.wgsl`: `Y = Aᵀ M A` per tile, then the shared epilogue (accumulate, bias,
+//!    residual, LeakyReLU) into the C4HW4 output, cut at edges that are not multiples of 4.
+//!
+//! F(4×4) does 36 products per 16 outputs (4× fewer than direct, 1.78× fewer than F(2×2)), and the
+//! GEMM keeps the direct kernel's large register tile, which the fused F(2×2) kernel cannot. The
+//! scratch V and M is sized to [`SCRATCH_BYTES`] each (within one storage binding): frames whose
+//! tiles need more are processed in slabs of consecutive tiles. Input channel chunks work as for
+//! the other kernels: each chunk's call transforms its channels, and its output transform
+//! accumulates (the transforms are linear). f32 only (see [`ConvVariant::supports_precision`]).
+//!
+//! CPU twin: [`cpu_twin`] (same transforms, same order of operations).
+
+use crate::cpu::fast::winograd::{transform_kernel, F4};
+use crate::error::Result;
+use crate::gpu::conv::{
+    invalid, ConvCall, ConvDims, ConvPipelines, ConvRegions, ConvSpec, ConvWeights, DirectTile,
+    Dispatch, Params, TILE_PIXELS,
+};
+use crate::gpu::kernels::WORKGROUP;
+use crate::gpu::{GpuContext, Region};
+
+#[cfg(doc)]
+use crate::gpu::conv::ConvVariant;
+
+/// Output tile side (generated into both transforms as `WM`; their input tile is `WM + 2`).
+pub const OUT_TILE: usize = 4;
+/// Input tile side: the output tile and the 3×3 window's two extra rows / columns.
+pub const IN_TILE: usize = OUT_TILE + 2;
+/// Transform positions ξ (GEMMs per slab).
+pub const POSITIONS: usize = IN_TILE * IN_TILE;
+/// The `conv.wgsl` tile of the GEMMs: the 16×8 register tile, the best 1×1 kernel on lavapipe.
+pub const GEMM_TILE: DirectTile = DirectTile::Tall;
+/// Bytes of each of the V and M scratch buffers (or the device's binding limit, if smaller).
+pub const SCRATCH_BYTES: u64 = 64 << 20;
+/// Slab widths are multiples of this many tiles: a plane of any block count then starts at a
+/// multiple of 256 bytes, WebGPU's largest storage-offset alignment.
+const SLAB_ALIGN: usize = 16;
+/// Bytes of one vec4 of f32.
+const VEC4: u64 = 16;
+/// Stride of the per-dispatch uniform blocks in the call's one uniform buffer (WebGPU's largest
+/// uniform-offset alignment).
+const UNIFORM_STRIDE: u64 = 256;
+
+/// The V (transformed input) and M (GEMM products) buffers, shared by every F(4×4) call of one
+/// [`ConvPipelines`].
+#[derive(Debug)]
+pub struct Scratch {
+    v: wgpu::Buffer,
+    m: wgpu::Buffer,
+}
+
+impl Scratch {
+    /// Both buffers, [`SCRATCH_BYTES`] each or the device's storage-binding limit if smaller.
+    pub fn new(ctx: &GpuContext) -> Scratch {
+        let lim = &ctx.limits;
+        let bytes = SCRATCH_BYTES
+            .min(lim.max_storage_buffer_binding_size)
+            .min(lim.max_buffer_size)
+            / UNIFORM_STRIDE
+            * UNIFORM_STRIDE;
+        let usage = wgpu::BufferUsages::empty();
+        Scratch {
+            v: ctx.storage_buffer("winograd f4 V", bytes, usage),
+            m: ctx.storage_buffer("winograd f4 M", bytes, usage),
+        }
+    }
+
+    fn bytes(&self) -> u64 {
+        self.v.size().min(self.m.size())
+    }
+}
+
+/// OIHW 3×3 → `U = G g Gᵀ` (in f64, rounded once) as a 1×1 weight of `36·⌈cin/4⌉·4` input rows:
+/// row `(ξ·⌈cin/4⌉ + ci/4)·4 + ci%4` for position ξ = 6·i + j of `U[i][j]`, column `co/4`, lane
+/// `co%4`; zero for padding channels.
+pub fn pack_weights(weight_oihw: &[f32], cout: usize, cin: usize) -> Vec<f32> {
+    let (cbw, cols) = (cin.div_ceil(4), cout.div_ceil(4) * 4);
+    let mut packed = vec![0.0f32; POSITIONS * cbw * 4 * cols];
+    for co in 0..cout {
+        for ci in 0..cin {
+            let u = transform_kernel::<F4>(&weight_oihw[(co * cin + ci) * 9..][..9]);
+            for (xi, &v) in u[..POSITIONS].iter().enumerate() {
+                let row = (xi * cbw + ci / 4) * 4 + ci % 4;
+                packed[row * cols + co] = v as f32;
+            }
+        }
+    }
+    packed
+}
+
+/// The tiles of one call and how they are cut into slabs.
+#[derive(Clone, Copy, Debug)]
+struct Tiling {
+    /// Tiles per row.
+    across: usize,
+    /// Tiles of the output.
+    total: usize,
+    /// Tiles per slab (a multiple of [`SLAB_ALIGN`]).
+    capacity: usize,
+}
+
+impl Tiling {
+    /// The tiling of `dims` with V and M planes of at most `scratch` bytes.
+    fn of(dims: &ConvDims, scratch: u64) -> Result<Tiling> {
+        let across = dims.ow.div_ceil(OUT_TILE);
+        let total = across * dims.oh.div_ceil(OUT_TILE);
+        let blocks = dims.in_blocks.max(dims.out_blocks) as u64;
+        let fit = (scratch / (POSITIONS as u64 * blocks * VEC4)) as usize;
+        // Whole GEMM workgroups where the scratch allows (no half-empty M tiles but the last).
+        let unit = if fit >= TILE_PIXELS {
+            TILE_PIXELS
+        } else {
+            SLAB_ALIGN
+        };
+        let capacity = (fit / unit * unit).min(total.next_multiple_of(SLAB_ALIGN));
+        if capacity == 0 {
+            return Err(invalid(format!(
+                "winograd-f4-gemm: {blocks} channel blocks do not fit its {scratch}-byte scratch"
+            )));
+        }
+        Ok(Tiling {
+            across,
+            total,
+            capacity,
+        })
+    }
+
+    /// `(first tile, width)` of every slab; the width is rounded up to [`SLAB_ALIGN`] (the tiles past
+    /// the output are transformed and multiplied, never stored).
+    fn slabs(&self) -> Vec<(usize, usize)> {
+        (0..self.total)
+            .step_by(self.capacity)
+            .map(|t0| {
+                let n = (self.total - t0).next_multiple_of(SLAB_ALIGN);
+                (t0, n.min(self.capacity))
+            })
+            .collect()
+    }
+}
+
+/// What one F(4×4) call is prepared with.
+pub(crate) struct Winograd4<'a> {
+    pub(crate) ctx: &'a GpuContext,
+    pub(crate) layout: &'a wgpu::BindGroupLayout,
+    pub(crate) scratch: &'a Scratch,
+    pub(crate) gemm: wgpu::ComputePipeline,
+    pub(crate) input: wgpu::ComputePipeline,
+    pub(crate) output: wgpu::ComputePipeline,
+}
+
+/// One dispatch before its bind group exists: pipeline, uniform block, the five storage regions
+/// (`inp`, `wts`, `bias`, `res`, `outp`) and grid.
+struct Planned<'r> {
+    pipeline: wgpu::ComputePipeline,
+    params: Params,
+    regions: [Region<'r>; 5],
+    groups: [u32; 3],
+}
+
+impl Winograd4<'_> {
+    /// The dispatches of one conv call (validated by the caller: `dims` and `at` are checked).
+    pub(crate) fn prepare<'r>(
+        &'r self,
+        weights: &'r ConvWeights,
+        spec: &ConvSpec,
+        dims: &ConvDims,
+        at: &ConvRegions<'r>,
+    ) -> Result<ConvCall> {
+        let tiling = Tiling::of(dims, self.scratch.bytes())?;
+        let mut planned = vec![];
+        for (t0, n) in tiling.slabs() {
+            planned.push(self.input_transform(weights, spec, dims, at, &tiling, (t0, n))?);
+            for xi in 0..POSITIONS {
+                planned.push(self.gemm(weights, spec, dims, n, xi)?);
+            }
+            planned.push(self.output_transform(weights, spec, dims, at, &tiling, (t0, n))?);
+        }
+        let uniform = self.uniforms(&planned);
+        let dispatches = planned
+            .iter()
+            .enumerate()
+            .map(|(i, p)| self.dispatch(p, &uniform, i))
+            .collect::<Result<Vec<_>>>()?;
+        let flops =
+            ConvPipelines::flops(dims.oh, dims.ow, spec.out_channels.1, spec.in_channels.1, 3);
+        let buffers = vec![uniform, self.scratch.v.clone(), self.scratch.m.clone()];
+        Ok(ConvCall::of_dispatches(
+            dispatches,
+            buffers,
+            flops,
+            (dims.oh, dims.ow),
+        ))
+    }
+
+    /// Bytes of the 36 planes of one slab of `n` tiles × `blocks` channel blocks, and of one plane.
+    fn planes(n: usize, blocks: usize) -> (u64, u64) {
+        let plane = (n * blocks) as u64 * VEC4;
+        (POSITIONS as u64 * plane, plane)
+    }
+
+    /// Workgroups of a transform over `items` (tile, block) pairs, one per invocation.
+    fn transform_groups(&self, items: usize) -> Result<[u32; 3]> {
+        let groups = items.div_ceil(WORKGROUP as usize);
+        if groups > self.ctx.limits.max_compute_workgroups_per_dimension as usize {
+            return Err(invalid(
+                "winograd-f4-gemm: slab too large for the dispatch grid",
+            ));
+        }
+        Ok([groups as u32, 1, 1])
+    }
+
+    /// The slab fields of a transform's uniform block: `m_tiles` tiles per row, `k_steps` the slab's
+    /// first tile, `pairs` its width (see the transforms' headers).
+    fn slab_params(mut p: Params, tiling: &Tiling, (t0, n): (usize, usize)) -> Params {
+        p.m_tiles = tiling.across as u32;
+        p.grid_y = 1;
+        p.k_steps = t0 as u32;
+        p.pairs = n as u32;
+        p
+    }
+
+    fn input_transform<'r>(
+        &'r self,
+        weights: &'r ConvWeights,
+        spec: &ConvSpec,
+        dims: &ConvDims,
+        at: &ConvRegions<'r>,
+        tiling: &Tiling,
+        slab: (usize, usize),
+    ) -> Result<Planned<'r>> {
+        let (v_bytes, _) = Self::planes(slab.1, dims.in_blocks);
+        let input = Region {
+            size: dims.in_bytes,
+            ..at.input
+        };
+        let v = Self::scratch_region(&self.scratch.v, v_bytes);
+        let params = Self::slab_params(dims.params(spec, weights, (0, 1), (0, 0)), tiling, slab);
+        Ok(Planned {
+            pipeline: self.input.clone(),
+            params,
+            regions: [
+                input,
+                weights.weights_region(),
+                weights.bias_region(),
+                input,
+                v,
+            ],
+            groups: self.transform_groups(slab.1 * dims.in_blocks)?,
+        })
+    }
+
+    /// The GEMM of position `xi` on a slab of `n` tiles: a 1×1 conv of the `1 × n` image V[ξ] into
+    /// M[ξ], without epilogue.
+    fn gemm<'r>(
+        &'r self,
+        weights: &'r ConvWeights,
+        spec: &ConvSpec,
+        dims: &ConvDims,
+        n: usize,
+        xi: usize,
+    ) -> Result<Planned<'r>> {
+        let (_, v_plane) = Self::planes(n, dims.in_blocks);
+        let (_, m_plane) = Self::planes(n, dims.out_blocks);
+        let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension as usize;
+        let gemm_dims = ConvDims {
+            oh: 1,
+            ow: n,
+            in_blocks: dims.in_blocks,
+            out_blocks: dims.out_blocks,
+            in_bytes: v_plane,
+            out_bytes: m_plane,
+        };
+        let grid = gemm_dims.grid(max_dim, n, TILE_PIXELS, GEMM_TILE.channels())?;
+        let pairs = dims.in_blocks.div_ceil(2);
+        let raw = ConvSpec {
+            in_h: 1,
+            in_w: n,
+            residual: false,
+            stride: 1,
+            leaky: false,
+            accumulate: false,
+            epilogue: false,
+            ..*spec
+        };
+        let mut params = gemm_dims.params(&raw, weights, (grid.m_tiles, grid.y), (pairs, pairs));
+        let cbw = weights.cin().div_ceil(4);
+        params.in_block0 = (xi * cbw + spec.in_channels.0 / 4) as u32;
+        params.w_blocks = (POSITIONS * cbw) as u32;
+        let v = Self::plane_region(&self.scratch.v, xi, v_plane);
+        let m = Self::plane_region(&self.scratch.m, xi, m_plane);
+        Ok(Planned {
+            pipeline: self.gemm.clone(),
+            params,
+            regions: [v, weights.weights_region(), weights.bias_region(), v, m],
+            groups: [grid.n_tiles as u32, grid.y as u32, grid.z as u32],
+        })
+    }
+
+    fn output_transform<'r>(
+        &'r self,
+        weights: &'r ConvWeights,
+        spec: &ConvSpec,
+        dims: &ConvDims,
+        at: &ConvRegions<'r>,
+        tiling: &Tiling,
+        slab: (usize, usize),
+    ) -> Result<Planned<'r>> {
+        let (m_bytes, _) = Self::planes(slab.1, dims.out_blocks);
+        let m = Self::scratch_region(&self.scratch.m, m_bytes);
+        let output = Region {
+            size: dims.out_bytes,
+            ..at.output
+        };
+        // Without a residual the slot still needs a buffer: M (read-only here too) stands in.
+        let residual = at.residual.map_or(m, |r| Region {
+            size: dims.out_bytes,
+            ..r
+        });
+        let params = Self::slab_params(dims.params(spec, weights, (0, 1), (0, 0)), tiling, slab);
+        Ok(Planned {
+            pipeline: self.output.clone(),
+            params,
+            regions: [
+                m,
+                weights.weights_region(),
+                weights.bias_region(),
+                residual,
+                output,
+            ],
+            groups: self.transform_groups(slab.1 * dims.out_blocks)?,
+        })
+    }
+
+    fn scratch_region<'s>(buffer: &'s wgpu::Buffer, size: u64) -> Region<'s> {
+        Region {
+            buffer,
+            offset: 0,
+            size,
+        }
+    }
+
+    /// Plane `xi` of `plane` bytes (a multiple of 256: slab widths are multiples of [`SLAB_ALIGN`]).
+    fn plane_region<'s>(buffer: &'s wgpu::Buffer, xi: usize, plane: u64) -> Region<'s> {
+        Region {
+            buffer,
+            offset: xi as u64 * plane,
+            size: plane,
+        }
+    }
+
+    /// One uniform buffer holding every dispatch's block at [`UNIFORM_STRIDE`].
+    fn uniforms(&self, planned: &[Planned<'_>]) -> wgpu::Buffer {
+        let mut bytes = vec![0u8; planned.len() * UNIFORM_STRIDE as usize];
+        for (i, p) in planned.iter().enumerate() {
+            let at = i * UNIFORM_STRIDE as usize;
+            let block = bytemuck::bytes_of(&p.params);
+            bytes[at..at + block.len()].copy_from_slice(block);
+        }
+        self.ctx
+            .buffer_init("winograd f4 params", &bytes, wgpu::BufferUsages::UNIFORM)
+    }
+
+    fn dispatch(&self, p: &Planned<'_>, uniform: &wgpu::Buffer, i: usize) -> Result<Dispatch> {
+        let params = Region {
+            buffer: uniform,
+            offset: i as u64 * UNIFORM_STRIDE,
+            size: std::mem::size_of::<Params>() as u64,
+        };
+        let mut regions = vec![params];
+        regions.extend(p.regions);
+        let bind_group = crate::gpu::conv::bind_regions(self.ctx, self.layout, &regions)?;
+        Ok(Dispatch {
+            pipeline: p.pipeline.clone(),
+            bind_group,
+            groups: p.groups,
+        })
+    }
+}
+
+/// `Bᵀ d` of one column or row of six values (the factored sums of the shader's `bt`).
+fn bt(d: [f32; 6]) -> [f32; 6] {
+    [
+        4.0 * d[0] - 5.0 * d[2] + d[4],
+        (d[3] + d[4]) - 4.0 * (d[1] + d[2]),
+        (d[4] - d[3]) + 4.0 * (d[1] - d[2]),
+        (d[4] - d[2]) + 2.0 * (d[3] - d[1]),
+        (d[4] - d[2]) + 2.0 * (d[1] - d[3]),
+        4.0 * d[1] - 5.0 * d[3] + d[5],
+    ]
+}
+
+/// `Aᵀ m` of six values (the shader's `at`).
+fn at(m: [f32; 6]) -> [f32; 4] {
+    let (a, b) = (m[1] + m[2], m[1] - m[2]);
+    let (c, d) = (m[3] + m[4], m[3] - m[4]);
+    [m[0] + a + c, b + 2.0 * d, a + 4.0 * c, b + 8.0 * d + m[5]]
+}
+
+/// `Bᵀ d B` of the 6×6 tile of planar `plane` (`h`×`w`) whose output tile is `(ty, tx)`, as ξ = 6·r + c.
+fn input_tile(plane: &[f32], h: usize, w: usize, ty: usize, tx: usize) -> [f32; POSITIONS] {
+    let px = |y: isize, x: isize| {
+        let inside = (0..h as isize).contains(&y) && (0..w as isize).contains(&x);
+        if inside {
+            plane[y as usize * w + x as usize]
+        } else {
+            0.0
+        }
+    };
+    let (y0, x0) = ((ty * OUT_TILE) as isize - 1, (tx * OUT_TILE) as isize - 1);
+    let mut t = [[0.0f32; 6]; 6];
+    for c in 0..6 {
+        let col = bt(std::array::from_fn(|k| {
+            px(y0 + k as isize, x0 + c as isize)
+        }));
+        for r in 0..6 {
+            t[r][c] = col[r];
+        }
+    }
+    let mut v = [0.0f32; POSITIONS];
+    for r in 0..6 {
+        v[r * 6..r * 6 + 6].copy_from_slice(&bt(t[r]));
+    }
+    v
+}
+
+/// `Aᵀ m A` of one tile's 36 products: the 4×4 outputs, row-major.
+fn output_tile(m: &[f32; POSITIONS]) -> [[f32; 4]; 4] {
+    let mut s = [[0.0f32; 6]; 4];
+    for c in 0..6 {
+        let col = at(std::array::from_fn(|r| m[r * 6 + c]));
+        for a in 0..4 {
+            s[a][c] = col[a];
+        }
+    }
+    std::array::from_fn(|a| at(s[a]))
+}
+
+/// The CPU twin of the three kernels: planar `[cin][h][w]` input, OIHW 3×3 weights, `[cout][h][w]`
+/// output with the bias added (residual and activation are the caller's, as for the other twins).
+pub fn cpu_twin(
+    input: &[f32],
+    (cin, h, w): (usize, usize, usize),
+    weight_oihw: &[f32],
+    bias: Option<&[f32]>,
+    cout: usize,
+) -> Vec<f32> {
+    assert_eq!(input.len(), cin * h * w, "winograd f4 twin: input size");
+    let u: Vec<f32> = (0..cout * cin)
+        .flat_map(|i| transform_kernel::<F4>(&weight_oihw[i * 9..i * 9 + 9])[..POSITIONS].to_vec())
+        .map(|v| v as f32)
+        .collect();
+    let mut out = vec![0.0f32; cout * h * w];
+    let mut v = vec![0.0f32; cin * POSITIONS];
+    for ty in 0..h.div_ceil(OUT_TILE) {
+        for tx in 0..w.div_ceil(OUT_TILE) {
+            for ci in 0..cin {
+                let tile = input_tile(&input[ci * h * w..][..h * w], h, w, ty, tx);
+                v[ci * POSITIONS..][..POSITIONS].copy_from_slice(&tile);
+            }
+            for co in 0..cout {
+                let mut m = [0.0f32; POSITIONS];
+                for ci in 0..cin {
+                    let uc = &u[(co * cin + ci) * POSITIONS..][..POSITIONS];
+                    for xi in 0..POSITIONS {
+                        m[xi] += v[ci * POSITIONS + xi] * uc[xi];
+                    }
+                }
+                let y = output_tile(&m);
+                let b = bias.map_or(0.0, |b| b[co]);
+                for (a, row) in y.iter().enumerate() {
+                    for (c, &val) in row.iter().enumerate() {
+                        let (py, px) = (ty * OUT_TILE + a, tx * OUT_TILE + c);
+                        if py < h && px < w {
+                            out[(co * h + py) * w + px] = val + b;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dims(oh: usize, ow: usize, in_blocks: usize, out_blocks: usize) -> ConvDims {
+        ConvDims {
+            oh,
+            ow,
+            in_blocks,
+            out_blocks,
+            in_bytes: 0,
+            out_bytes: 0,
+        }
+    }
+
+    #[test]
+    fn slabs_cover_every_tile_within_the_scratch() {
+        // 64×2048, 128 channels: 8192 tiles of 36 × 32 blocks × 16 B = 18 KiB, 3641 in 64 MiB; slabs
+        // of whole 128-tile GEMM workgroups.
+        let t = Tiling::of(&dims(64, 2048, 32, 32), SCRATCH_BYTES).unwrap();
+        assert_eq!((t.across, t.total, t.capacity), (512, 8192, 3584));
+        assert_eq!(t.slabs(), vec![(0, 3584), (3584, 3584), (7168, 1024)]);
+        // One slab, rounded up to 16 tiles: 3×10 tiles of a 12×40 image.
+        let t = Tiling::of(&dims(12, 40, 5, 6), SCRATCH_BYTES).unwrap();
+        assert_eq!(t.slabs(), vec![(0, 32)]);
+        // The same in 16-tile slabs (the `winograd4_slabs` test's 60000-byte binding).
+        let t = Tiling::of(&dims(12, 40, 5, 6), 59904).unwrap();
+        assert_eq!(t.slabs(), vec![(0, 16), (16, 16)]);
+        assert!(Tiling::of(&dims(12, 40, 5, 6), 1000).is_err());
+    }
+}
