@@ -416,32 +416,24 @@ fn input_tile(plane: &[f32], h: usize, w: usize, ty: usize, tx: usize) -> [f32; 
         }
     };
     let (y0, x0) = ((ty * OUT_TILE) as isize - 1, (tx * OUT_TILE) as isize - 1);
-    let mut t = [[0.0f32; 6]; 6];
-    for c in 0..6 {
-        let col = bt(std::array::from_fn(|k| {
+    // Columns first (cols[c][r] = Σ_k Bᵀ[r][k] d[k][c]), then rows, as the shader.
+    let cols: [[f32; 6]; 6] = std::array::from_fn(|c| {
+        bt(std::array::from_fn(|k| {
             px(y0 + k as isize, x0 + c as isize)
-        }));
-        for r in 0..6 {
-            t[r][c] = col[r];
-        }
-    }
+        }))
+    });
     let mut v = [0.0f32; POSITIONS];
-    for r in 0..6 {
-        v[r * 6..r * 6 + 6].copy_from_slice(&bt(t[r]));
+    for (r, row) in v.chunks_exact_mut(6).enumerate() {
+        row.copy_from_slice(&bt(std::array::from_fn(|c| cols[c][r])));
     }
     v
 }
 
 /// `Aᵀ m A` of one tile's 36 products: the 4×4 outputs, row-major.
 fn output_tile(m: &[f32; POSITIONS]) -> [[f32; 4]; 4] {
-    let mut s = [[0.0f32; 6]; 4];
-    for c in 0..6 {
-        let col = at(std::array::from_fn(|r| m[r * 6 + c]));
-        for a in 0..4 {
-            s[a][c] = col[a];
-        }
-    }
-    std::array::from_fn(|a| at(s[a]))
+    // Columns first (cols[c][a] = Σ_r Aᵀ[a][r] m[r][c]), then rows, as the shader.
+    let cols: [[f32; 4]; 6] = std::array::from_fn(|c| at(std::array::from_fn(|r| m[r * 6 + c])));
+    std::array::from_fn(|a| at(std::array::from_fn(|c| cols[c][a])))
 }
 
 /// The CPU twin of the three kernels: planar `[cin][h][w]` input, OIHW 3×3 weights, `[cout][h][w]`
