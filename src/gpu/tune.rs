@@ -283,10 +283,17 @@ pub fn tune(
     Ok(out)
 }
 
-/// Rows of the first slice of `shape`: about [`TUNE_FLOPS`], at least 2, even, at most the input.
+/// Rows of the first slice of `shape`: about [`TUNE_FLOPS`], at most the input, at least and a
+/// multiple of 2, or of 4 for 3×3 stride-1 shapes (the F(4×4) Winograd's output tiles are 4 rows: a
+/// 2-row slice would make it compute twice the rows the layer has per row it is timed on).
 fn first_rows(shape: &LayerShape) -> usize {
+    let unit = if shape.kernel == 3 && shape.stride == 1 {
+        crate::gpu::winograd4::OUT_TILE
+    } else {
+        2
+    };
     let rows = (TUNE_FLOPS / shape.flops_per_row().max(1)) as usize;
-    (rows.max(2).next_multiple_of(2)).min(shape.in_h)
+    (rows.max(unit).next_multiple_of(unit)).min(shape.in_h)
 }
 
 /// Columns of the slice: the input's, unless two rows of it are over twice [`TUNE_FLOPS`] (then about
@@ -542,12 +549,14 @@ mod tests {
                 ConvVariant::Direct16x8
             ]
         );
-        // 512→128 3×3 at width 2048 is 2.4 GFLOP a row: the slice is the 2-row minimum, cut to 128·k
-        // columns of about TUNE_FLOPS.
-        assert_eq!(first_rows(&s3), 2);
-        assert_eq!(slice_cols(&s3, 2), 256);
+        // 512→128 3×3 at width 2048 is 2.4 GFLOP a row: the slice is the 4-row minimum of 3×3
+        // stride-1 shapes (one F(4×4) tile row), cut to 128·k columns of about TUNE_FLOPS.
+        assert_eq!(first_rows(&s3), 4);
+        assert_eq!(slice_cols(&s3, 4), 256);
         let s128 = LayerShape { cin: 128, ..s3 };
-        assert_eq!((first_rows(&s128), slice_cols(&s128, 2)), (2, 1024));
+        assert_eq!((first_rows(&s128), slice_cols(&s128, 4)), (4, 512));
+        // Other shapes keep the 2-row minimum.
+        assert_eq!(first_rows(&s2), 2);
         let small = LayerShape {
             cin: 8,
             cout: 64,
