@@ -809,6 +809,11 @@ impl ConvPipelines {
         self.precision
     }
 
+    /// Bytes of the F(4×4) Winograd's scratch (zero until a call of it is prepared).
+    pub fn scratch_bytes(&self) -> u64 {
+        self.winograd4.get().map_or(0, |s| s.total_bytes())
+    }
+
     /// 2·M·N·K for a conv producing `out_h`×`out_w` pixels of `cout` channels from `cin` channels
     /// with a `kernel`×`kernel` window.
     pub fn flops(out_h: usize, out_w: usize, cout: usize, cin: usize, kernel: usize) -> u64 {

@@ -134,6 +134,8 @@ pub struct GpuNetwork {
     stage_flops: Vec<(String, u64)>,
     activation_bytes: u64,
     weight_bytes: u64,
+    /// The F(4×4) Winograd's scratch (kept alive by the calls that use it; zero without them).
+    scratch_bytes: u64,
     timestamps: Option<TimestampQueries>,
     variants: Vec<LayerVariant>,
 }
@@ -653,6 +655,7 @@ impl GpuNetwork {
             hw: height * width,
         };
         let passes = recorder.record(&plan)?;
+        let scratch_bytes = recorder.convs.scratch_bytes();
         let kept = kept_stages(net, &tensors, options.keep_stages);
         let timestamps = ctx.timestamp_queries(
             "fidnet stage timestamps",
@@ -673,6 +676,7 @@ impl GpuNetwork {
             stage_flops: plan.stage_flops(net),
             activation_bytes: tensors.bytes,
             weight_bytes: weights.bytes,
+            scratch_bytes,
             timestamps,
             variants,
         })
@@ -818,14 +822,24 @@ impl GpuNetwork {
         &self.stage_flops
     }
 
-    /// Bytes of GPU memory this plan allocated: activations, weights, input and labels.
+    /// Bytes of GPU memory this plan allocated: activations, weights (as the model holds them; the
+    /// Winograd layouts pack 16 or 36 values per 9), the F(4×4) Winograd's scratch (where a layer
+    /// uses it), input and labels.
     pub fn memory_bytes(&self) -> u64 {
-        self.activation_bytes + self.weight_bytes + self.io.input.size() + self.io.labels.size() * 2
+        self.activation_bytes
+            + self.weight_bytes
+            + self.scratch_bytes
+            + self.io.input.size()
+            + self.io.labels.size() * 2
     }
 
     /// Dispatches per frame.
     pub fn dispatches(&self) -> usize {
-        self.passes.iter().map(|p| p.calls.len()).sum()
+        let count = |c: &Call| match c {
+            Call::Conv(c) => c.dispatch_count(),
+            Call::Layer(_) => 1,
+        };
+        self.passes.iter().flat_map(|p| &p.calls).map(count).sum()
     }
 
     /// The activation storage precision.

@@ -77,6 +77,11 @@ impl Scratch {
     fn bytes(&self) -> u64 {
         self.v.size().min(self.m.size())
     }
+
+    /// Bytes of both buffers.
+    pub fn total_bytes(&self) -> u64 {
+        self.v.size() + self.m.size()
+    }
 }
 
 /// OIHW 3×3 → `U = G g Gᵀ` (in f64, rounded once) as a 1×1 weight of `36·⌈cin/4⌉·4` input rows:
