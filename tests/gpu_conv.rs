@@ -589,7 +589,7 @@ fn winograd_checked_matches_unchecked() {
     let _lock = common::gpu_lock();
     let fast = ConvPipelines::new(ctx, Precision::F32).expect("pipelines");
     let checked = ConvPipelines::new_checked(ctx, Precision::F32).expect("checked pipelines");
-    for variant in WINOGRAD {
+    for variant in WINOGRAD.into_iter().chain([ConvVariant::WinogradF4Gemm]) {
         let mut c = case("3x3 wino cin13 cout20 9x33", 13, 20, 3, 1, 9, 33);
         c.variant = variant;
         let d = make_data(&c, 8, Precision::F32);
@@ -811,6 +811,22 @@ fn conv_rejects_bad_args() {
     assert!(rejected(no_epilogue), "leaky without epilogue");
     assert!(ConvWeights::upload(ctx, Precision::F32, &[0.0; 10], None, 8, 8, 3).is_err());
     assert!(ConvWeights::upload(ctx, Precision::F32, &[0.0; 8 * 8 * 25], None, 8, 8, 5).is_err());
+    // The F(4×4) Winograd: 3×3 stride 1 with f32 activations only.
+    let f4 = ConvVariant::WinogradF4Gemm;
+    let layer = |kernel: usize| LayerWeights {
+        weight_oihw: &[0.0; 8 * 8 * 9][..8 * 8 * kernel * kernel],
+        bias: None,
+        cout: 8,
+        cin: 8,
+        kernel,
+    };
+    let w4 = ConvWeights::upload_for(ctx, Precision::F32, f4, &layer(3)).unwrap();
+    assert!(pipes.prepare(ctx, &w4, &ok).is_ok());
+    assert!(pipes
+        .prepare(ctx, &w4, &ConvArgs { stride: 2, ..ok })
+        .is_err());
+    assert!(ConvWeights::upload_for(ctx, Precision::F32, f4, &layer(1)).is_err());
+    assert!(ConvWeights::upload_for(ctx, Precision::F16, f4, &layer(3)).is_err());
 }
 
 /// lavapipe throughput of FIDNet's dominant layer shape (128→128 3×3) on a 64×512 image.
