@@ -3,7 +3,7 @@
 //! C4HW4 tensors. CPU twin: [`crate::cpu::conv::conv2d`] plus `add_inplace` / `leaky_relu_inplace`.
 //!
 //! Everything that can be made ahead of time is: [`ConvPipelines`] once per device and precision,
-//! [`ConvWeights`] once per layer, [`ConvCall`] (bind group, uniform buffer, grid) once per layer and
+//! [`ConvWeights`] once per layer, [`ConvCall`] (bind groups, uniforms, grids) once per layer and
 //! buffer assignment, so that a frame only records `set_pipeline` / `set_bind_group` / `dispatch`.
 //!
 //! Tensors larger than one storage binding are held as several buffers ("chunks"), each a contiguous
