@@ -540,20 +540,33 @@ fn winograd_cases(variant: ConvVariant) -> Vec<Case> {
 /// The Winograd variants (F(2×2, 3×3) with workgroup memory, and register-resident).
 const WINOGRAD: [ConvVariant; 2] = [ConvVariant::Winograd2, ConvVariant::Winograd2Reg];
 
-/// The GPU Winograd against its CPU twin (`conv3x3_winograd_f2`, same transforms and rounding
-/// points): max |gpu − twin| and max |twin|.
-fn twin_error(ctx: &GpuContext, pipes: &ConvPipelines, c: &Case, seed: u64) -> (f32, f32) {
+/// A Winograd variant's CPU twin: the same transforms and rounding points, before the epilogue.
+type Twin = fn(&Data, &Case) -> Vec<f32>;
+
+/// The F(2×2) twin, `conv3x3_winograd_f2`.
+fn f2_twin(d: &Data, c: &Case) -> Vec<f32> {
+    let b = d.bias.as_deref();
+    conv3x3_winograd_f2(&d.input, c.cin, c.h, c.w, &d.weight, b, c.cout)
+}
+
+/// The F(4×4) twin, [`winograd4::cpu_twin`].
+fn f4_twin(d: &Data, c: &Case) -> Vec<f32> {
+    let shape = (c.cin, c.h, c.w);
+    winograd4::cpu_twin(&d.input, shape, &d.weight, d.bias.as_deref(), c.cout)
+}
+
+/// The GPU Winograd against its CPU twin (with the residual and LeakyReLU the case asks for):
+/// max |gpu − twin| and max |twin|.
+fn twin_error(
+    ctx: &GpuContext,
+    pipes: &ConvPipelines,
+    c: &Case,
+    seed: u64,
+    twin: Twin,
+) -> (f32, f32) {
     let d = make_data(c, seed, pipes.precision());
     let gpu = run_gpu(ctx, pipes, c, &d);
-    let mut twin = conv3x3_winograd_f2(
-        &d.input,
-        c.cin,
-        c.h,
-        c.w,
-        &d.weight,
-        d.bias.as_deref(),
-        c.cout,
-    );
+    let mut twin = twin(&d, c);
     if let Some(r) = &d.residual {
         add_inplace(&mut twin, r);
     }
@@ -564,14 +577,14 @@ fn twin_error(ctx: &GpuContext, pipes: &ConvPipelines, c: &Case, seed: u64) -> (
     (err, scale)
 }
 
-fn winograd_parity_f32() {
+/// Every case against the reference convolution (`check`) and against `twin` (f32 pipelines).
+fn parity_with_twin(cases: &[Case], seed0: u64, twin: Twin) {
     let Some(ctx) = common::gpu() else { return };
     let _lock = common::gpu_lock();
     let pipes = ConvPipelines::new(ctx, Precision::F32).expect("pipelines");
-    let all = WINOGRAD.into_iter().flat_map(winograd_cases);
-    for (i, c) in all.enumerate() {
-        check(ctx, &pipes, &c, 3000 + i as u64);
-        let (err, scale) = twin_error(ctx, &pipes, &c, 3000 + i as u64);
+    for (i, c) in cases.iter().enumerate() {
+        check(ctx, &pipes, c, seed0 + i as u64);
+        let (err, scale) = twin_error(ctx, &pipes, c, seed0 + i as u64, twin);
         eprintln!(
             "{:<34} vs CPU twin: max|err| {err:.3e} (max|twin| {scale:.3})",
             c.name
@@ -582,6 +595,11 @@ fn winograd_parity_f32() {
             c.name
         );
     }
+}
+
+fn winograd_parity_f32() {
+    let cases: Vec<Case> = WINOGRAD.into_iter().flat_map(winograd_cases).collect();
+    parity_with_twin(&cases, 3000, f2_twin);
 }
 
 fn winograd_checked_matches_unchecked() {
@@ -621,7 +639,7 @@ fn winograd_parity_f16() {
     // f16 arithmetic: every Winograd case, against the reference and the CPU twin.
     for (i, c) in winograd_cases(ConvVariant::Winograd2F16).iter().enumerate() {
         check(ctx, &pipes, c, 4500 + i as u64);
-        let (err, scale) = twin_error(ctx, &pipes, c, 4500 + i as u64);
+        let (err, scale) = twin_error(ctx, &pipes, c, 4500 + i as u64, f2_twin);
         eprintln!(
             "{:<34} f16 arithmetic vs CPU twin: max|err| {err:.3e} (max|twin| {scale:.3})",
             c.name
@@ -655,42 +673,10 @@ fn winograd4_cases() -> Vec<Case> {
     v
 }
 
-/// The F(4×4) GPU Winograd against its CPU twin ([`winograd4::cpu_twin`]): max |gpu − twin| and
-/// max |twin|.
-fn f4_twin_error(ctx: &GpuContext, pipes: &ConvPipelines, c: &Case, seed: u64) -> (f32, f32) {
-    let d = make_data(c, seed, pipes.precision());
-    let gpu = run_gpu(ctx, pipes, c, &d);
-    let shape = (c.cin, c.h, c.w);
-    let mut twin = winograd4::cpu_twin(&d.input, shape, &d.weight, d.bias.as_deref(), c.cout);
-    if let Some(r) = &d.residual {
-        add_inplace(&mut twin, r);
-    }
-    if c.leaky {
-        leaky_relu_inplace(&mut twin);
-    }
-    let (err, scale, _) = compare(&gpu, &twin);
-    (err, scale)
-}
-
 /// `winograd-f4-gemm` against the reference convolution and against its CPU twin on every F(4×4)
 /// case (f32 only: the variant does not run f16).
 fn winograd4_parity() {
-    let Some(ctx) = common::gpu() else { return };
-    let _lock = common::gpu_lock();
-    let pipes = ConvPipelines::new(ctx, Precision::F32).expect("pipelines");
-    for (i, c) in winograd4_cases().iter().enumerate() {
-        check(ctx, &pipes, c, 8000 + i as u64);
-        let (err, scale) = f4_twin_error(ctx, &pipes, c, 8000 + i as u64);
-        eprintln!(
-            "{:<34} vs F4 CPU twin: max|err| {err:.3e} (max|twin| {scale:.3})",
-            c.name
-        );
-        assert!(
-            err <= 1e-5 + 1e-5 * scale,
-            "{}: {err} from the twin",
-            c.name
-        );
-    }
+    parity_with_twin(&winograd4_cases(), 8000, f4_twin);
 }
 
 /// A storage-binding limit lowered to 60000 bytes leaves the F(4×4) scratch room for 16 tiles of 6

@@ -27,6 +27,8 @@ const CONV_WINOGRAD_REG: &str = include_str!("../../shaders/conv_winograd_reg.wg
 const CONV_WINOGRAD_F16: &str = include_str!("../../shaders/conv_winograd_f16.wgsl");
 const WINOGRAD_F4_INPUT: &str = include_str!("../../shaders/winograd_f4_input.wgsl");
 const WINOGRAD_F4_OUTPUT: &str = include_str!("../../shaders/winograd_f4_output.wgsl");
+/// What the two F(4×4) transforms share (tile side, slab indexing), put after [`CONV_IO`].
+const WINOGRAD_F4_SLAB: &str = include_str!("../../shaders/winograd_f4_slab.wgsl");
 const PACK_INPUT: &str = include_str!("../../shaders/pack_input.wgsl");
 const FID_UPSAMPLE_ADD: &str = include_str!("../../shaders/fid_upsample_add.wgsl");
 const ARGMAX: &str = include_str!("../../shaders/argmax.wgsl");
@@ -373,6 +375,9 @@ impl Kernel {
                     _ => WINOGRAD_F2_TILES,
                 };
                 format!("{shared}{CONV_IO}\n{WINOGRAD_F2}\n{tiles}\n{body}")
+            }
+            _ if matches!(self, Kernel::WinogradF4Input | Kernel::WinogradF4Output) => {
+                format!("{shared}{CONV_IO}\n{WINOGRAD_F4_SLAB}\n{body}")
             }
             (false, _) if self.is_conv() => format!("{shared}{CONV_IO}\n{body}"),
             (false, _) => format!("{shared}{body}"),
