@@ -424,6 +424,20 @@ fn conv_parity_direct16x8() {
     every_case(ConvVariant::Direct16x8, 7000, cases);
 }
 
+/// The one-subgroup-per-workgroup kernel on the 128×32 tile's cases (narrow layers, one channel
+/// tile short) and every f32 case (several pixel and channel tiles, chunks, strides, the epilogue),
+/// and a few f16 ones; skipped (and said so) where the adapter has no fixed subgroup size.
+fn conv_parity_subgroup() {
+    let Some(ctx) = common::gpu() else { return };
+    if !ConvVariant::Subgroup.available_on(ctx, Precision::F32) {
+        eprintln!("skipping subgroup-4x32 parity: the adapter has no fixed subgroup size of 8-64");
+        return;
+    }
+    every_case(ConvVariant::Subgroup, 8000, || {
+        direct32_cases().into_iter().chain(cases()).collect()
+    });
+}
+
 /// `variant` against the CPU reference on every case in f32 and on every fourth in f16 (where the
 /// adapter has f16 and the variant runs it), case i seeded with `seed0 + i`.
 fn every_case(variant: ConvVariant, seed0: u64, cases: impl Fn() -> Vec<Case>) {
@@ -969,6 +983,7 @@ test_main!(
         conv_parity_direct64,
         conv_parity_direct32,
         conv_parity_direct16x8,
+        conv_parity_subgroup,
         winograd_parity_f32,
         winograd_checked_matches_unchecked,
         winograd_parity_f16,

@@ -93,12 +93,13 @@ fn shared_constants_are_defined_once_by_the_host() {
             seen += 1;
         }
     }
-    // conv (BM, BNB, WG, TM) ×64 (4 tiles), conv_winograd (WT, WNB) ×4, conv_winograd_reg (WRT, WRB) ×4,
+    // conv (BM, BNB, WG, TM) ×64 (4 tiles), conv_subgroup (SG, SP, SNB, SQ) ×32 (4 subgroup sizes),
+    // conv_winograd (WT, WNB) ×4, conv_winograd_reg (WRT, WRB) ×4,
     // conv_winograd_f16 (WT, WNB) ×2, conv_coop (CBM, CBN, CKS) ×24,
     // winograd_f4_input and _output (WM), fid_upsample_add ×2, knn, project_points.
     assert_eq!(
         seen,
-        64 * 4 + 4 * 2 + 4 * 2 + 2 * 2 + 24 * 3 + 2 + 2 + 1 + 1
+        64 * 4 + 32 * 4 + 4 * 2 + 4 * 2 + 2 * 2 + 24 * 3 + 2 + 2 + 1 + 1
     );
     assert_eq!(
         conv::TILE_CHANNELS / 4,
@@ -140,7 +141,8 @@ fn binding_names_match_the_wgsl() {
     assert_eq!(sources, fidnet::gpu::plan::FID_SOURCES);
 }
 
-/// Every entry point runs the invocations the host states (`WORKGROUP`, or the conv tile's), which
+/// Every entry point runs the invocations the host states (`WORKGROUP`, the conv tile's, or one
+/// subgroup), which
 /// its grids and loader roles assume.
 #[test]
 fn workgroup_sizes_match_the_host() {
@@ -153,8 +155,11 @@ fn workgroup_sizes_match_the_host() {
             .unwrap_or_else(|| panic!("{k:?}: no entry point {}", k.entry()));
         let [x, y, z] = ep.workgroup_size;
         assert_eq!(x * y * z, k.invocations(), "{k:?}");
-        if !matches!(k, Kernel::Conv { .. }) {
-            assert_eq!(k.invocations(), WORKGROUP, "{k:?}");
+        match k {
+            Kernel::Conv { .. } => {}
+            // One subgroup per workgroup: the lane index is the invocation index.
+            Kernel::ConvSubgroup { subgroup, .. } => assert_eq!(x, u32::from(subgroup), "{k:?}"),
+            _ => assert_eq!(k.invocations(), WORKGROUP, "{k:?}"),
         }
     }
 }

@@ -95,6 +95,25 @@ impl DirectTile {
     }
 }
 
+/// Pixels per lane of `conv_subgroup.wgsl` (generated into it as `SP`; its body is written for 4).
+pub const SUBGROUP_LANE_PIXELS: usize = 4;
+/// Output channel blocks per workgroup of `conv_subgroup.wgsl` (generated as `SNB`; written for 8).
+pub const SUBGROUP_BLOCKS: usize = 8;
+/// The fixed subgroup sizes `conv_subgroup.wgsl` is built for.
+pub const SUBGROUP_SIZES: [u32; 4] = [8, 16, 32, 64];
+
+/// The device's subgroup size where it has subgroups and the size is fixed and one that
+/// `conv_subgroup.wgsl` is built for ([`SUBGROUP_SIZES`]); `None` otherwise (a device whose size
+/// varies per pipeline could run the kernel with another lane count than its workgroup).
+pub fn fixed_subgroup_size(ctx: &GpuContext) -> Option<u32> {
+    let info = ctx.adapter_info.as_ref()?;
+    let size = info.subgroup_min_size;
+    (ctx.features.contains(wgpu::Features::SUBGROUP)
+        && size == info.subgroup_max_size
+        && SUBGROUP_SIZES.contains(&size))
+    .then_some(size)
+}
+
 /// 2×2 output tiles per workgroup of the Winograd kernel (generated into it as `WT`).
 pub const WINOGRAD_TILES: usize = 32;
 /// Output channels per workgroup of the Winograd kernel (generated into it as `WNB`, in blocks).
@@ -139,11 +158,15 @@ pub enum ConvVariant {
     /// `conv.wgsl`'s 1×1 path with the [`DirectTile::Tall`] tile, output transform with the epilogue
     /// (3×3 stride 1, f32 only).
     WinogradF4Gemm,
+    /// `conv_subgroup.wgsl`: implicit GEMM with the direct weight layout, one subgroup per workgroup
+    /// ([`SUBGROUP_LANE_PIXELS`] pixels per lane × 32 channels), weights shared by subgroup shuffles
+    /// instead of workgroup memory. Only where [`fixed_subgroup_size`] is some.
+    Subgroup,
 }
 
 impl ConvVariant {
     /// Every variant.
-    pub const ALL: [ConvVariant; 9] = [
+    pub const ALL: [ConvVariant; 10] = [
         ConvVariant::Direct,
         ConvVariant::Direct64,
         ConvVariant::Direct32,
@@ -153,6 +176,7 @@ impl ConvVariant {
         ConvVariant::Winograd2F16,
         ConvVariant::Coop,
         ConvVariant::WinogradF4Gemm,
+        ConvVariant::Subgroup,
     ];
 
     /// The variant's name (tune cache, `bench --json`).
@@ -167,6 +191,7 @@ impl ConvVariant {
             ConvVariant::Winograd2F16 => "winograd-f2-f16",
             ConvVariant::Coop => "coop-64x64",
             ConvVariant::WinogradF4Gemm => "winograd-f4-gemm",
+            ConvVariant::Subgroup => "subgroup-4x32",
         }
     }
 
@@ -186,7 +211,8 @@ impl ConvVariant {
             | ConvVariant::Winograd2Reg
             | ConvVariant::Winograd2F16
             | ConvVariant::Coop
-            | ConvVariant::WinogradF4Gemm => None,
+            | ConvVariant::WinogradF4Gemm
+            | ConvVariant::Subgroup => None,
         }
     }
 
@@ -221,7 +247,8 @@ impl ConvVariant {
             | ConvVariant::Direct64
             | ConvVariant::Direct32
             | ConvVariant::Direct16x8
-            | ConvVariant::Coop => true,
+            | ConvVariant::Coop
+            | ConvVariant::Subgroup => true,
             ConvVariant::Winograd2
             | ConvVariant::Winograd2Reg
             | ConvVariant::Winograd2F16
@@ -230,16 +257,20 @@ impl ConvVariant {
     }
 
     /// Whether the variant runs on `ctx` with `precision` activations: every one but
-    /// [`ConvVariant::Coop`] does where the precision does; that one needs cooperative matrices and a
-    /// passed self-check.
+    /// [`ConvVariant::Coop`] and [`ConvVariant::Subgroup`] does where the precision does; the first
+    /// needs cooperative matrices and a passed self-check, the second a fixed subgroup size.
     pub fn available_on(self, ctx: &GpuContext, precision: Precision) -> bool {
         self.supports_precision(precision)
-            && (self != ConvVariant::Coop || crate::gpu::coop::usable(ctx, precision))
+            && match self {
+                ConvVariant::Coop => crate::gpu::coop::usable(ctx, precision),
+                ConvVariant::Subgroup => fixed_subgroup_size(ctx).is_some(),
+                _ => true,
+            }
     }
 
     /// Whether the variant reads the direct weight layout of [`pack_weights`].
     pub fn direct_layout(self) -> bool {
-        self.direct_tile().is_some() || self == ConvVariant::Coop
+        self.direct_tile().is_some() || matches!(self, ConvVariant::Coop | ConvVariant::Subgroup)
     }
 }
 
@@ -859,6 +890,22 @@ impl ConvPipelines {
                 dims.grid(max_dim, dims.oh * dims.ow, TILE_PIXELS, TILE_CHANNELS)?,
                 self.pipelines[pipeline_index(k, st)].clone(),
             ),
+            ConvVariant::Subgroup => {
+                let sg = fixed_subgroup_size(ctx).ok_or_else(|| {
+                    invalid("subgroup-4x32 needs subgroups of a fixed size of 8, 16, 32 or 64")
+                })?;
+                let kernel = Kernel::ConvSubgroup {
+                    size: k as u8,
+                    stride: st as u8,
+                    precision: self.precision,
+                    subgroup: sg as u8,
+                };
+                let pixels = sg as usize * SUBGROUP_LANE_PIXELS;
+                (
+                    dims.grid(max_dim, dims.oh * dims.ow, pixels, SUBGROUP_BLOCKS * 4)?,
+                    ctx.kernel(kernel)?,
+                )
+            }
             variant => (
                 dims.variant_grid(max_dim, variant)?,
                 ctx.kernel(self.variant_kernel(variant, k, st)?)?,
@@ -953,6 +1000,7 @@ impl ConvPipelines {
             ConvVariant::WinogradF4Gemm => {
                 return Err(invalid("winograd-f4-gemm is three kernels"))
             }
+            ConvVariant::Subgroup => return Err(invalid("subgroup-4x32 needs the subgroup size")),
         })
     }
 }
@@ -1301,6 +1349,7 @@ impl ConvDims {
             }
             ConvVariant::Coop => Err(invalid("coop weights go to ConvCoop")),
             ConvVariant::WinogradF4Gemm => Err(invalid("winograd-f4-gemm is three kernels")),
+            ConvVariant::Subgroup => Err(invalid("subgroup-4x32 needs the subgroup size")),
         }
     }
 

@@ -7,8 +7,8 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use super::conv::{
-    DirectTile, Precision, TILE_PIXELS, WINOGRAD_CHANNELS, WINOGRAD_REG_CHANNELS,
-    WINOGRAD_REG_TILES, WINOGRAD_TILES,
+    DirectTile, Precision, SUBGROUP_BLOCKS, SUBGROUP_LANE_PIXELS, TILE_PIXELS, WINOGRAD_CHANNELS,
+    WINOGRAD_REG_CHANNELS, WINOGRAD_REG_TILES, WINOGRAD_TILES,
 };
 use super::plan::FID_SOURCES;
 use super::postprocess::GPU_MAX_KNN_K;
@@ -19,6 +19,7 @@ use crate::projection::NOT_PROJECTED;
 /// The interface of every conv kernel (ActVec, Params, bindings), put before each one's source.
 pub(crate) const CONV_IO: &str = include_str!("../../shaders/conv_io.wgsl");
 const CONV: &str = include_str!("../../shaders/conv.wgsl");
+const CONV_SUBGROUP: &str = include_str!("../../shaders/conv_subgroup.wgsl");
 /// The F(2×2, 3×3) pieces the Winograd kernels share, put after [`CONV_IO`].
 const WINOGRAD_F2: &str = include_str!("../../shaders/winograd_f2.wgsl");
 const WINOGRAD_F2_TILES: &str = include_str!("../../shaders/winograd_f2_tiles.wgsl");
@@ -72,6 +73,18 @@ pub enum Kernel {
         /// The workgroup and register tile (`ConvVariant::Direct`, `Direct64`, `Direct32`,
         /// `Direct16x8`).
         tile: DirectTile,
+    },
+    /// `conv_subgroup.wgsl`: `size`, `stride`, `precision` as for `Conv`, one subgroup of `subgroup`
+    /// lanes (the device's fixed size: 8, 16, 32 or 64) per workgroup, weights shared by shuffles.
+    ConvSubgroup {
+        /// 1 or 3.
+        size: u8,
+        /// 1 or 2.
+        stride: u8,
+        /// Activation storage.
+        precision: Precision,
+        /// The device's subgroup size.
+        subgroup: u8,
     },
     /// `conv_winograd.wgsl`: 3×3 stride 1 by Winograd F(2×2, 3×3); `checked` as for `Conv`.
     ConvWinograd {
@@ -187,6 +200,16 @@ impl Kernel {
                     }
                 }
             }
+            for (size, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
+                for subgroup in super::conv::SUBGROUP_SIZES {
+                    out.push(Kernel::ConvSubgroup {
+                        size,
+                        stride,
+                        precision,
+                        subgroup: subgroup as u8,
+                    });
+                }
+            }
             for checked in [false, true] {
                 out.push(Kernel::ConvWinograd { precision, checked });
                 out.push(Kernel::ConvWinogradReg { precision, checked });
@@ -228,6 +251,7 @@ impl Kernel {
     pub fn name(&self) -> &'static str {
         match self {
             Kernel::Conv { .. } => "conv",
+            Kernel::ConvSubgroup { .. } => "conv_subgroup",
             Kernel::ConvCoop { .. } => "conv_coop",
             Kernel::ConvWinograd { .. } => "conv_winograd",
             Kernel::ConvWinogradReg { .. } => "conv_winograd_reg",
@@ -260,6 +284,7 @@ impl Kernel {
             Kernel::ConvWinogradF16 { .. } => Some(Precision::F16),
             Kernel::WinogradF4Input | Kernel::WinogradF4Output => Some(Precision::F32),
             Kernel::Conv { precision, .. }
+            | Kernel::ConvSubgroup { precision, .. }
             | Kernel::ConvWinograd { precision, .. }
             | Kernel::ConvWinogradReg { precision, .. }
             | Kernel::ConvCoop { precision, .. }
@@ -276,6 +301,7 @@ impl Kernel {
     fn body(&self) -> (&'static str, bool) {
         match self {
             Kernel::Conv { .. } => (CONV, false),
+            Kernel::ConvSubgroup { .. } => (CONV_SUBGROUP, false),
             Kernel::ConvCoop { .. } => (super::coop::BODY, false),
             Kernel::ConvWinograd { .. } => (CONV_WINOGRAD, false),
             Kernel::ConvWinogradReg { .. } => (CONV_WINOGRAD_REG, false),
@@ -309,6 +335,15 @@ impl Kernel {
                 ("WG", tile.invocations()),
                 ("TM", tile.pixels()),
             ],
+            Kernel::ConvSubgroup { subgroup, .. } => vec![
+                ("SG", u32::from(*subgroup)),
+                ("SP", SUBGROUP_LANE_PIXELS as u32),
+                ("SNB", SUBGROUP_BLOCKS as u32),
+                (
+                    "SQ",
+                    (4 * SUBGROUP_BLOCKS as u32).div_ceil(u32::from(*subgroup)),
+                ),
+            ],
             Kernel::ConvWinograd { .. } | Kernel::ConvWinogradF16 { .. } => vec![
                 ("WT", WINOGRAD_TILES as u32),
                 ("WNB", (WINOGRAD_CHANNELS / 4) as u32),
@@ -332,6 +367,7 @@ impl Kernel {
     pub fn invocations(&self) -> u32 {
         match self {
             Kernel::Conv { tile, .. } => tile.invocations(),
+            Kernel::ConvSubgroup { subgroup, .. } => u32::from(*subgroup),
             _ => WORKGROUP,
         }
     }
@@ -341,6 +377,7 @@ impl Kernel {
         matches!(
             self,
             Kernel::Conv { .. }
+                | Kernel::ConvSubgroup { .. }
                 | Kernel::ConvCoop { .. }
                 | Kernel::ConvWinograd { .. }
                 | Kernel::ConvWinogradReg { .. }
@@ -391,7 +428,7 @@ impl Kernel {
     /// Override constants the pipeline is created with.
     pub fn constants(&self) -> Vec<(&'static str, f64)> {
         match self {
-            Kernel::Conv { size, stride, .. } => {
+            Kernel::Conv { size, stride, .. } | Kernel::ConvSubgroup { size, stride, .. } => {
                 vec![("KSIZE", f64::from(*size)), ("STRIDE", f64::from(*stride))]
             }
             Kernel::ConvCoop { .. } => super::coop::overrides(self),
@@ -407,6 +444,7 @@ impl Kernel {
     pub fn bindings(&self) -> &'static [&'static str] {
         match self {
             Kernel::Conv { .. }
+            | Kernel::ConvSubgroup { .. }
             | Kernel::ConvCoop { .. }
             | Kernel::ConvWinograd { .. }
             | Kernel::ConvWinogradReg { .. }
@@ -490,7 +528,8 @@ impl Kernel {
     }
 
     /// The runtime checks wgpu compiles into this kernel's module. Two kernels leave some out:
-    /// - the unchecked convolution variants (`conv.wgsl`, `conv_winograd*.wgsl`) clamp every storage
+    /// - the unchecked convolution variants (`conv.wgsl`, `conv_winograd*.wgsl`) and
+    ///   `conv_subgroup.wgsl` (its private arrays are indexed by constants only) clamp every storage
     ///   index into its bound range and every loop has a uniform finite trip count (see
     ///   `super::conv::ConvPipelines::new`);
     /// - `argmax.wgsl` keeps its bounds checks but not naga's loop-bounding counter: its loops run
@@ -499,6 +538,7 @@ impl Kernel {
     pub fn runtime_checks(&self) -> wgpu::ShaderRuntimeChecks {
         match self {
             Kernel::Conv { checked: false, .. }
+            | Kernel::ConvSubgroup { .. }
             | Kernel::ConvWinograd { checked: false, .. }
             | Kernel::ConvWinogradReg { checked: false, .. }
             | Kernel::ConvWinogradF16 { checked: false } => wgpu::ShaderRuntimeChecks::unchecked(),
@@ -537,6 +577,12 @@ impl Kernel {
                 if *checked { " checked" } else { "" }
             ),
             Kernel::ConvCoop { .. } => super::coop::label(self),
+            Kernel::ConvSubgroup {
+                size,
+                stride,
+                precision,
+                subgroup,
+            } => format!("conv subgroup k{size} s{stride} {precision:?} sg{subgroup}"),
             k => match k.precision() {
                 Some(p) => format!("{} {p:?}", k.name()),
                 None => k.name().to_string(),

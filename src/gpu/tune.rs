@@ -23,7 +23,7 @@ use crate::cpu::conv::conv_out_size;
 use crate::error::{Error, Result};
 
 /// Bumped whenever a kernel variant changes: cache entries of another version are ignored.
-pub const KERNEL_SET_VERSION: u32 = 5;
+pub const KERNEL_SET_VERSION: u32 = 6;
 
 /// About how many floating-point operations one timed dispatch of a slice does (at least 2 rows of at
 /// least [`MIN_SLICE_COLS`] columns).
@@ -533,20 +533,22 @@ mod tests {
     #[test]
     fn variants_and_slices_follow_the_shape() {
         let s3 = shape(3, 512);
-        assert_eq!(s3.variants().len(), 6);
+        assert_eq!(s3.variants().len(), 7);
         assert!(s3.variants().contains(&ConvVariant::WinogradF4Gemm));
+        assert!(s3.variants().contains(&ConvVariant::Subgroup));
         let s16 = LayerShape {
             precision: Precision::F16,
             ..s3
         };
-        assert_eq!(s16.variants().len(), 7);
+        assert_eq!(s16.variants().len(), 8);
         let s2 = LayerShape { stride: 2, ..s3 };
         assert_eq!(
             s2.variants(),
             vec![
                 ConvVariant::Direct,
                 ConvVariant::Direct64,
-                ConvVariant::Direct16x8
+                ConvVariant::Direct16x8,
+                ConvVariant::Subgroup
             ]
         );
         // 512→128 3×3 at width 2048 is 2.4 GFLOP a row: the slice is the 4-row minimum of 3×3
