@@ -162,11 +162,14 @@ pub enum ConvVariant {
     /// ([`SUBGROUP_LANE_PIXELS`] pixels per lane × 32 channels), weights shared by subgroup shuffles
     /// instead of workgroup memory. Only where [`fixed_subgroup_size`] is some.
     Subgroup,
+    /// [`ConvVariant::WinogradF4Gemm`] with its 36 GEMMs on `conv_subgroup.wgsl` (3×3 stride 1, f32
+    /// only, where [`fixed_subgroup_size`] is some).
+    WinogradF4Subgroup,
 }
 
 impl ConvVariant {
     /// Every variant.
-    pub const ALL: [ConvVariant; 10] = [
+    pub const ALL: [ConvVariant; 11] = [
         ConvVariant::Direct,
         ConvVariant::Direct64,
         ConvVariant::Direct32,
@@ -177,6 +180,7 @@ impl ConvVariant {
         ConvVariant::Coop,
         ConvVariant::WinogradF4Gemm,
         ConvVariant::Subgroup,
+        ConvVariant::WinogradF4Subgroup,
     ];
 
     /// The variant's name (tune cache, `bench --json`).
@@ -192,6 +196,7 @@ impl ConvVariant {
             ConvVariant::Coop => "coop-64x64",
             ConvVariant::WinogradF4Gemm => "winograd-f4-gemm",
             ConvVariant::Subgroup => "subgroup-4x32",
+            ConvVariant::WinogradF4Subgroup => "winograd-f4-subgroup",
         }
     }
 
@@ -212,7 +217,8 @@ impl ConvVariant {
             | ConvVariant::Winograd2F16
             | ConvVariant::Coop
             | ConvVariant::WinogradF4Gemm
-            | ConvVariant::Subgroup => None,
+            | ConvVariant::Subgroup
+            | ConvVariant::WinogradF4Subgroup => None,
         }
     }
 
@@ -235,7 +241,9 @@ impl ConvVariant {
     pub fn supports_precision(self, precision: Precision) -> bool {
         match self {
             ConvVariant::Winograd2F16 | ConvVariant::Coop => precision == Precision::F16,
-            ConvVariant::WinogradF4Gemm => precision == Precision::F32,
+            ConvVariant::WinogradF4Gemm | ConvVariant::WinogradF4Subgroup => {
+                precision == Precision::F32
+            }
             _ => true,
         }
     }
@@ -252,7 +260,8 @@ impl ConvVariant {
             ConvVariant::Winograd2
             | ConvVariant::Winograd2Reg
             | ConvVariant::Winograd2F16
-            | ConvVariant::WinogradF4Gemm => kernel == 3 && stride == 1,
+            | ConvVariant::WinogradF4Gemm
+            | ConvVariant::WinogradF4Subgroup => kernel == 3 && stride == 1,
         }
     }
 
@@ -263,9 +272,19 @@ impl ConvVariant {
         self.supports_precision(precision)
             && match self {
                 ConvVariant::Coop => crate::gpu::coop::usable(ctx, precision),
-                ConvVariant::Subgroup => fixed_subgroup_size(ctx).is_some(),
+                ConvVariant::Subgroup | ConvVariant::WinogradF4Subgroup => {
+                    fixed_subgroup_size(ctx).is_some()
+                }
                 _ => true,
             }
+    }
+
+    /// Whether the variant is the F(4×4) Winograd ([`crate::gpu::winograd4`]), on either GEMM kernel.
+    pub fn is_winograd4(self) -> bool {
+        matches!(
+            self,
+            ConvVariant::WinogradF4Gemm | ConvVariant::WinogradF4Subgroup
+        )
     }
 
     /// Whether the variant reads the direct weight layout of [`pack_weights`].
@@ -547,7 +566,7 @@ impl ConvWeights {
         }
         let packed = if variant.direct_layout() {
             pack_weights(weight_oihw, cout, cin, kernel)
-        } else if variant == ConvVariant::WinogradF4Gemm {
+        } else if variant.is_winograd4() {
             crate::gpu::winograd4::pack_weights(weight_oihw, cout, cin)
         } else {
             pack_winograd_weights(weight_oihw, cout, cin)
@@ -880,7 +899,7 @@ impl ConvPipelines {
         }
         let dims = ConvDims::check(self.precision, weights, spec)?;
         dims.check_regions(self.precision, self.max_binding, &at)?;
-        if weights.variant == ConvVariant::WinogradF4Gemm {
+        if weights.variant.is_winograd4() {
             return self.winograd4(ctx, weights, spec, &dims, &at);
         }
         let max_dim = ctx.limits.max_compute_workgroups_per_dimension as usize;
@@ -961,22 +980,48 @@ impl ConvPipelines {
     ) -> Result<ConvCall> {
         use crate::gpu::winograd4::{Scratch, Winograd4};
         let scratch = self.winograd4.get_or_init(|| Scratch::new(ctx));
-        let gemm = Kernel::Conv {
-            size: 1,
-            stride: 1,
-            precision: self.precision,
-            checked: self.checked,
-            tile: crate::gpu::winograd4::GEMM_TILE,
-        };
+        let gemm = self.winograd4_gemm(ctx, weights.variant)?;
         let w4 = Winograd4 {
             ctx,
             layout: &self.layout,
             scratch,
-            gemm: ctx.kernel(gemm)?,
+            gemm: ctx.kernel(gemm.kernel)?,
+            gemm_tile: (gemm.pixels, gemm.channels),
             input: ctx.kernel(Kernel::WinogradF4Input)?,
             output: ctx.kernel(Kernel::WinogradF4Output)?,
         };
         w4.prepare(weights, spec, dims, at)
+    }
+
+    /// The GEMM kernel of an F(4×4) variant, with its workgroup tile.
+    fn winograd4_gemm(&self, ctx: &GpuContext, variant: ConvVariant) -> Result<GemmKernel> {
+        let tile = crate::gpu::winograd4::GEMM_TILE;
+        if variant != ConvVariant::WinogradF4Subgroup {
+            let kernel = Kernel::Conv {
+                size: 1,
+                stride: 1,
+                precision: self.precision,
+                checked: self.checked,
+                tile,
+            };
+            return Ok(GemmKernel {
+                kernel,
+                pixels: TILE_PIXELS,
+                channels: tile.channels(),
+            });
+        }
+        let sg = fixed_subgroup_size(ctx)
+            .ok_or_else(|| invalid("winograd-f4-subgroup needs subgroups of a fixed size"))?;
+        Ok(GemmKernel {
+            kernel: Kernel::ConvSubgroup {
+                size: 1,
+                stride: 1,
+                precision: self.precision,
+                subgroup: sg as u8,
+            },
+            pixels: sg as usize * SUBGROUP_LANE_PIXELS,
+            channels: SUBGROUP_BLOCKS * 4,
+        })
     }
 
     /// The kernel of a variant other than [`ConvVariant::Direct`] for `kernel` × `stride`.
@@ -1001,8 +1046,18 @@ impl ConvPipelines {
                 return Err(invalid("winograd-f4-gemm is three kernels"))
             }
             ConvVariant::Subgroup => return Err(invalid("subgroup-4x32 needs the subgroup size")),
+            ConvVariant::WinogradF4Subgroup => {
+                return Err(invalid("winograd-f4-subgroup is three kernels"))
+            }
         })
     }
+}
+
+/// A 1×1 GEMM kernel with the conv interface and its workgroup tile (pixels, channels).
+struct GemmKernel {
+    kernel: Kernel,
+    pixels: usize,
+    channels: usize,
 }
 
 /// The bind group of one conv dispatch on `layout` (every conv kernel's).
@@ -1350,6 +1405,9 @@ impl ConvDims {
             ConvVariant::Coop => Err(invalid("coop weights go to ConvCoop")),
             ConvVariant::WinogradF4Gemm => Err(invalid("winograd-f4-gemm is three kernels")),
             ConvVariant::Subgroup => Err(invalid("subgroup-4x32 needs the subgroup size")),
+            ConvVariant::WinogradF4Subgroup => {
+                Err(invalid("winograd-f4-subgroup is three kernels"))
+            }
         }
     }
 

@@ -29,6 +29,12 @@ pub const KERNEL_SET_VERSION: u32 = 6;
 /// least [`MIN_SLICE_COLS`] columns).
 pub const TUNE_FLOPS: u64 = 1 << 29;
 
+/// The budget of the 3×3 stride-1 shapes' slices, a multiple of [`TUNE_FLOPS`]: the F(4×4) variants
+/// make 38 dispatches per call (two transforms, 36 GEMMs), and on a slice of [`TUNE_FLOPS`] their
+/// fixed per-dispatch cost dominated (lavapipe timed them at a third of the speed they have in the
+/// whole frame, and the tuner kept slower kernels).
+pub const WINOGRAD_SLICE_FACTOR: u64 = 8;
+
 /// The narrowest slice (columns) a wide layer is cut to when two full rows exceed [`TUNE_FLOPS`].
 pub const MIN_SLICE_COLS: usize = 256;
 
@@ -283,27 +289,43 @@ pub fn tune(
     Ok(out)
 }
 
-/// Rows of the first slice of `shape`: about [`TUNE_FLOPS`], at most the input, at least and a
+/// Rows of the first slice of `shape`: about [`slice_flops`], at most the input, at least and a
 /// multiple of 2, or of 4 for 3×3 stride-1 shapes (the F(4×4) Winograd's output tiles are 4 rows: a
 /// 2-row slice would make it compute twice the rows the layer has per row it is timed on).
 fn first_rows(shape: &LayerShape) -> usize {
-    let unit = if shape.kernel == 3 && shape.stride == 1 {
+    let unit = if winograd_shape(shape) {
         crate::gpu::winograd4::OUT_TILE
     } else {
         2
     };
-    let rows = (TUNE_FLOPS / shape.flops_per_row().max(1)) as usize;
+    let rows = (slice_flops(shape) / shape.flops_per_row().max(1)) as usize;
     (rows.max(unit).next_multiple_of(unit)).min(shape.in_h)
 }
 
-/// Columns of the slice: the input's, unless two rows of it are over twice [`TUNE_FLOPS`] (then about
+/// A 3×3 stride-1 shape (the Winograd variants compute it).
+fn winograd_shape(shape: &LayerShape) -> bool {
+    shape.kernel == 3 && shape.stride == 1
+}
+
+/// About how many floating-point operations the slice of `shape` does: [`TUNE_FLOPS`], times
+/// [`WINOGRAD_SLICE_FACTOR`] for 3×3 stride-1 shapes.
+fn slice_flops(shape: &LayerShape) -> u64 {
+    if winograd_shape(shape) {
+        TUNE_FLOPS * WINOGRAD_SLICE_FACTOR
+    } else {
+        TUNE_FLOPS
+    }
+}
+
+/// Columns of the slice: the input's, unless two rows of it are over twice [`slice_flops`] (then about
 /// that budget, a multiple of 128 and at least [`MIN_SLICE_COLS`]).
 fn slice_cols(shape: &LayerShape, rows: usize) -> usize {
     let flops = shape.flops_per_row() * rows as u64;
-    if flops <= 2 * TUNE_FLOPS {
+    let budget = slice_flops(shape);
+    if flops <= 2 * budget {
         return shape.in_w;
     }
-    let cols = (shape.in_w as u64 * TUNE_FLOPS / flops) as usize;
+    let cols = (shape.in_w as u64 * budget / flops) as usize;
     cols.next_multiple_of(128).clamp(MIN_SLICE_COLS, shape.in_w)
 }
 
@@ -533,9 +555,10 @@ mod tests {
     #[test]
     fn variants_and_slices_follow_the_shape() {
         let s3 = shape(3, 512);
-        assert_eq!(s3.variants().len(), 7);
+        assert_eq!(s3.variants().len(), 8);
         assert!(s3.variants().contains(&ConvVariant::WinogradF4Gemm));
         assert!(s3.variants().contains(&ConvVariant::Subgroup));
+        assert!(s3.variants().contains(&ConvVariant::WinogradF4Subgroup));
         let s16 = LayerShape {
             precision: Precision::F16,
             ..s3
@@ -552,11 +575,12 @@ mod tests {
             ]
         );
         // 512→128 3×3 at width 2048 is 2.4 GFLOP a row: the slice is the 4-row minimum of 3×3
-        // stride-1 shapes (one F(4×4) tile row), cut to 128·k columns of about TUNE_FLOPS.
+        // stride-1 shapes (one F(4×4) tile row), cut to 128·k columns of about 8·TUNE_FLOPS.
         assert_eq!(first_rows(&s3), 4);
-        assert_eq!(slice_cols(&s3, 4), 256);
+        assert_eq!(slice_cols(&s3, 4), 1024);
+        // 128→128 is 0.6 GFLOP a row: 8 whole rows (a multiple of 4) are about 8·TUNE_FLOPS.
         let s128 = LayerShape { cin: 128, ..s3 };
-        assert_eq!((first_rows(&s128), slice_cols(&s128, 4)), (4, 512));
+        assert_eq!((first_rows(&s128), slice_cols(&s128, 8)), (8, 2048));
         // Other shapes keep the 2-row minimum.
         assert_eq!(first_rows(&s2), 2);
         let small = LayerShape {

@@ -1,9 +1,11 @@
 //! Winograd F(4×4, 3×3) as input transform → batched GEMM → output transform (the non-fused scheme
-//! of cuDNN and NNPACK), variant [`ConvVariant::WinogradF4Gemm`]:
+//! of cuDNN and NNPACK), variants [`ConvVariant::WinogradF4Gemm`] and
+//! [`ConvVariant::WinogradF4Subgroup`] (they differ only in the GEMM kernel):
 //!
 //! 1. `winograd_f4_input.wgsl`: `V[ξ] = Bᵀ d B` for every 6×6 input tile `d` (tiles overlap by 2,
 //!    zero padding at the edges), written as 36 C4HW4 planes of `1 × n` "pixels" (the tiles of a slab).
-//! 2. `conv.wgsl`'s 1×1 path with the [`GEMM_TILE`] tile, once per position ξ: `M[ξ] = V[ξ] · U[ξ]`,
+//! 2. `conv.wgsl`'s 1×1 path with the [`GEMM_TILE`] tile (or `conv_subgroup.wgsl`'s 1×1 path for
+//!    `winograd-f4-subgroup`), once per position ξ: `M[ξ] = V[ξ] · U[ξ]`,
 //!    the weights `U = G g Gᵀ` transformed once at load ([`pack_weights`]). The ξ-th GEMM reads its
 //!    weight rows through `in_block0` (row block `ξ·⌈cin/4⌉ + chunk start`), its V and M planes
 //!    through binding offsets, so the tuned direct kernel runs unchanged.
@@ -37,7 +39,8 @@ pub const OUT_TILE: usize = 4;
 pub const IN_TILE: usize = OUT_TILE + 2;
 /// Transform positions ξ (GEMMs per slab).
 pub const POSITIONS: usize = IN_TILE * IN_TILE;
-/// The `conv.wgsl` tile of the GEMMs: the 16×8 register tile, the best 1×1 kernel on lavapipe.
+/// The `conv.wgsl` tile of `winograd-f4-gemm`'s GEMMs: the 16×8 register tile, the best 1×1 tile of
+/// `conv.wgsl` on lavapipe.
 pub const GEMM_TILE: DirectTile = DirectTile::Tall;
 /// Bytes of each of the V and M scratch buffers (or the device's binding limit, if smaller).
 pub const SCRATCH_BYTES: u64 = 64 << 20;
@@ -158,6 +161,8 @@ pub(crate) struct Winograd4<'a> {
     pub(crate) layout: &'a wgpu::BindGroupLayout,
     pub(crate) scratch: &'a Scratch,
     pub(crate) gemm: wgpu::ComputePipeline,
+    /// The GEMM kernel's workgroup tile: (pixels, channels).
+    pub(crate) gemm_tile: (usize, usize),
     pub(crate) input: wgpu::ComputePipeline,
     pub(crate) output: wgpu::ComputePipeline,
 }
@@ -284,7 +289,7 @@ impl Winograd4<'_> {
             in_bytes: v_plane,
             out_bytes: m_plane,
         };
-        let grid = gemm_dims.grid(max_dim, n, TILE_PIXELS, GEMM_TILE.channels())?;
+        let grid = gemm_dims.grid(max_dim, n, self.gemm_tile.0, self.gemm_tile.1)?;
         let pairs = dims.in_blocks.div_ceil(2);
         let raw = ConvSpec {
             in_h: 1,
