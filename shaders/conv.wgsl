@@ -28,11 +28,8 @@
 // The host creates the f16 variant by prepending `enable f16;` and replacing the `ActVec` alias with
 // `vec4<f16>` (activations stored as f16; weights, bias, workgroup tiles and arithmetic stay f32).
 
-// Kernel size (1 or 3) and stride (1 or 2): pipeline specialisations.
-override KSIZE: u32 = 3u;
-override STRIDE: u32 = 1u;
-
-// Params, bindings, ActVec and the epilogue `store`: `conv_io.wgsl`. Weight rows: r = (tap·w_blocks
+// Params, bindings, ActVec and the epilogue `store`: `conv_io.wgsl`; KSIZE, STRIDE and `tap_pos`:
+// `conv_taps.wgsl`. Weight rows: r = (tap·w_blocks
 // + cin_block)·4 + cin % 4.
 
 // BM (pixels per workgroup tile, 128), BNB (output channel blocks per workgroup tile: 32, 16 or 8),
@@ -59,26 +56,6 @@ var<workgroup> Bs: array<vec4<f32>, 2u * BSTEP>;
 // acc + Σ_k b_k · a[k]: one K group (4 input channels) for one pixel × one output block.
 fn mac(acc: vec4<f32>, a: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f32>, b3: vec4<f32>) -> vec4<f32> {
     return fma(b3, vec4<f32>(a.w), fma(b2, vec4<f32>(a.z), fma(b1, vec4<f32>(a.y), fma(b0, vec4<f32>(a.x), acc))));
-}
-
-// Where one invocation's A pixel reads at one tap: element offset inside a channel plane + validity.
-struct TapPos {
-    base: u32,
-    valid: bool,
-}
-
-fn tap_pos(tap: u32, iy0: i32, ix0: i32) -> TapPos {
-    let ky = tap / KSIZE;
-    let kx = tap - ky * KSIZE;
-    let iy = iy0 + i32(ky);
-    let ix = ix0 + i32(kx);
-    let h = i32(P.in_h);
-    let w = i32(P.in_w);
-    let valid = iy >= 0 && iy < h && ix >= 0 && ix < w;
-    // Clamped so that the load is in bounds even where `valid` is false (its value is then dropped).
-    let cy = u32(clamp(iy, 0, h - 1));
-    let cx = u32(clamp(ix, 0, w - 1));
-    return TapPos(cy * P.in_w + cx, valid);
 }
 
 // The A vec4 of channel block `2·pair + g` at position `tp` (zero for padding / blocks past the chunk).

@@ -25,8 +25,7 @@
 // Bounds: every storage index is clamped into range as in `conv.wgsl` and the epilogue store is
 // predicated; workgroup indices are in range by construction (noted per line).
 
-override KSIZE: u32 = 3u;
-override STRIDE: u32 = 1u;
+// KSIZE, STRIDE and `tap_pos`: `conv_taps.wgsl`.
 // Fragments per subgroup = subgroup size / 16 (1 or 2 or 4; the host sets it from the adapter's fixed
 // subgroup size, and requires 32 or 64) and the subgroups per workgroup, 256 / subgroup size.
 override FPS: u32 = 2u;
@@ -43,24 +42,6 @@ override NSG: u32 = NFRAG / FPS;
 var<workgroup> As: array<f16, 2048>; // CBM × CKS
 var<workgroup> Bs: array<f16, 2048>; // CKS × CBN
 var<workgroup> Cs: array<f32, 2048>; // NSG (≤ 8) fragments × 256
-
-struct TapPos {
-    base: u32,
-    valid: bool,
-}
-
-fn tap_pos(tap: u32, iy0: i32, ix0: i32) -> TapPos {
-    let ky = tap / KSIZE;
-    let kx = tap - ky * KSIZE;
-    let iy = iy0 + i32(ky);
-    let ix = ix0 + i32(kx);
-    let h = i32(P.in_h);
-    let w = i32(P.in_w);
-    let valid = iy >= 0 && iy < h && ix >= 0 && ix < w;
-    let cy = u32(clamp(iy, 0, h - 1));
-    let cx = u32(clamp(ix, 0, w - 1));
-    return TapPos(cy * P.in_w + cx, valid);
-}
 
 // The A vec4 of channel block `8·oct + g` at `tp` (zero for padding / blocks past the chunk).
 fn load_a(tp: TapPos, oct: u32, g: u32, ihw: u32) -> vec4<f32> {

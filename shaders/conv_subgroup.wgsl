@@ -21,8 +21,7 @@
 // zeroed with `select`; the epilogue store is predicated. Every loop has a uniform trip count, so the
 // shuffles run in uniform control flow with all lanes active.
 
-override KSIZE: u32 = 3u;
-override STRIDE: u32 = 1u;
+// KSIZE, STRIDE and `tap_pos`: `conv_taps.wgsl`.
 
 // Accumulators [pixel i][block b] at i·SNB + b, the tap's A vec4 per pixel, this lane's weight vec4s
 // (slots q < SQ used). Every index below is a constant once `col` is inlined, so a compiler keeps
@@ -70,25 +69,12 @@ fn store_pixel(p: u32, i: u32, nb0: u32, ohw: u32) {
     }
 }
 
-// Element offset of output pixel p's input at tap (ky, kx) inside a channel plane, and whether it is
-// inside the image (clamped so that the load is in bounds either way).
-struct TapPos {
-    base: u32,
-    valid: bool,
-}
-
-fn tap_pos(p: u32, ky: u32, kx: u32) -> TapPos {
+// Input column and row where output pixel p's window starts (for `tap_pos`).
+fn window(p: u32) -> vec2<i32> {
     let oy = p / P.out_w;
     let ox = p - oy * P.out_w;
     let pad = i32((KSIZE - 1u) / 2u);
-    let iy = i32(oy * STRIDE + ky) - pad;
-    let ix = i32(ox * STRIDE + kx) - pad;
-    let h = i32(P.in_h);
-    let w = i32(P.in_w);
-    let valid = iy >= 0 && iy < h && ix >= 0 && ix < w;
-    let cy = u32(clamp(iy, 0, h - 1));
-    let cx = u32(clamp(ix, 0, w - 1));
-    return TapPos(cy * P.in_w + cx, valid);
+    return vec2<i32>(i32(ox * STRIDE) - pad, i32(oy * STRIDE) - pad);
 }
 
 fn load_a(tp: TapPos, cb: u32, ihw: u32) -> vec4<f32> {
@@ -112,14 +98,16 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(subgroup_invocation_id) l
     let px1 = min(p0 + SG, ohw - 1u);
     let px2 = min(p0 + 2u * SG, ohw - 1u);
     let px3 = min(p0 + 3u * SG, ohw - 1u);
+    let w0 = window(px0);
+    let w1 = window(px1);
+    let w2 = window(px2);
+    let w3 = window(px3);
     acc = array<vec4<f32>, 32>();
     for (var tap = 0u; tap < KSIZE * KSIZE; tap++) {
-        let ky = tap / KSIZE;
-        let kx = tap - ky * KSIZE;
-        let t0 = tap_pos(px0, ky, kx);
-        let t1 = tap_pos(px1, ky, kx);
-        let t2 = tap_pos(px2, ky, kx);
-        let t3 = tap_pos(px3, ky, kx);
+        let t0 = tap_pos(tap, w0.y, w0.x);
+        let t1 = tap_pos(tap, w1.y, w1.x);
+        let t2 = tap_pos(tap, w2.y, w2.x);
+        let t3 = tap_pos(tap, w3.y, w3.x);
         for (var cb = 0u; cb < P.in_blocks; cb++) {
             a[0] = load_a(t0, cb, ihw);
             a[1] = load_a(t1, cb, ihw);

@@ -18,7 +18,7 @@ use std::sync::Mutex;
 use super::conv::{bind_group as conv_bind_group, ConvDims};
 use super::conv::{from_blocked, read_blocked, to_blocked, upload_blocked, Precision};
 use super::conv::{ConvArgs, ConvCall, ConvPipelines, ConvRegions, ConvSpec, ConvWeights};
-use super::kernels::{Kernel, CONV_IO};
+use super::kernels::{Kernel, CONV_IO, CONV_TAPS};
 use super::{GpuContext, Region};
 use crate::cpu::conv::conv_out_size;
 use crate::error::{Error, Result};
@@ -60,9 +60,11 @@ pub(crate) fn kernels(precision: Precision) -> Vec<Kernel> {
 pub(crate) fn compose(kernel: &Kernel, shared: &str) -> String {
     let emulated = matches!(kernel, Kernel::ConvCoop { emulated: true, .. });
     if emulated {
-        format!("enable f16;\n{shared}{CONV_IO}\n{FRAG_EMULATED}\n{BODY}")
+        format!("enable f16;\n{shared}{CONV_IO}\n{CONV_TAPS}\n{FRAG_EMULATED}\n{BODY}")
     } else {
-        format!("enable f16;\nenable wgpu_cooperative_matrix;\n{shared}{CONV_IO}\n{FRAG}\n{BODY}")
+        format!(
+            "enable f16;\nenable wgpu_cooperative_matrix;\n{shared}{CONV_IO}\n{CONV_TAPS}\n{FRAG}\n{BODY}"
+        )
     }
 }
 

@@ -20,6 +20,8 @@ use crate::projection::NOT_PROJECTED;
 pub(crate) const CONV_IO: &str = include_str!("../../shaders/conv_io.wgsl");
 const CONV: &str = include_str!("../../shaders/conv.wgsl");
 const CONV_SUBGROUP: &str = include_str!("../../shaders/conv_subgroup.wgsl");
+/// What the implicit-GEMM conv kernels share (KSIZE, STRIDE, `tap_pos`), put after [`CONV_IO`].
+pub(crate) const CONV_TAPS: &str = include_str!("../../shaders/conv_taps.wgsl");
 /// The F(2×2, 3×3) pieces the Winograd kernels share, put after [`CONV_IO`].
 const WINOGRAD_F2: &str = include_str!("../../shaders/winograd_f2.wgsl");
 const WINOGRAD_F2_TILES: &str = include_str!("../../shaders/winograd_f2_tiles.wgsl");
@@ -415,6 +417,9 @@ impl Kernel {
             }
             _ if matches!(self, Kernel::WinogradF4Input | Kernel::WinogradF4Output) => {
                 format!("{shared}{CONV_IO}\n{WINOGRAD_F4_SLAB}\n{body}")
+            }
+            _ if matches!(self, Kernel::Conv { .. } | Kernel::ConvSubgroup { .. }) => {
+                format!("{shared}{CONV_IO}\n{CONV_TAPS}\n{body}")
             }
             (false, _) if self.is_conv() => format!("{shared}{CONV_IO}\n{body}"),
             (false, _) => format!("{shared}{body}"),
