@@ -438,6 +438,20 @@ fn conv_parity_subgroup() {
     });
 }
 
+/// The subgroup kernels run only where the subgroup size is fixed and one they are built for (the
+/// workgroup must be exactly one subgroup).
+fn subgroup_size_rule() {
+    use fidnet::gpu::conv::fixed_subgroup_of;
+    let sg = wgpu::Features::SUBGROUP;
+    assert_eq!(fixed_subgroup_of(sg, (8, 8)), Some(8));
+    assert_eq!(fixed_subgroup_of(sg, (32, 32)), Some(32));
+    assert_eq!(fixed_subgroup_of(sg, (64, 64)), Some(64));
+    assert_eq!(fixed_subgroup_of(sg, (32, 64)), None, "varies per pipeline");
+    assert_eq!(fixed_subgroup_of(sg, (4, 4)), None, "not built for 4");
+    assert_eq!(fixed_subgroup_of(sg, (128, 128)), None, "not built for 128");
+    assert_eq!(fixed_subgroup_of(wgpu::Features::empty(), (32, 32)), None);
+}
+
 /// `variant` against the CPU reference on every case in f32 and on every fourth in f16 (where the
 /// adapter has f16 and the variant runs it), case i seeded with `seed0 + i`.
 fn every_case(variant: ConvVariant, seed0: u64, cases: impl Fn() -> Vec<Case>) {
@@ -991,6 +1005,7 @@ fn validate_tile(p: Precision, caps: naga::valid::Capabilities, tile: DirectTile
 test_main!(
     cpu: [
         conv_wgsl_validates,
+        subgroup_size_rule,
         winograd_twin_matches_reference,
         winograd4_twin_matches_reference,
     ],

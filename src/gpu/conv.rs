@@ -107,11 +107,16 @@ pub const SUBGROUP_SIZES: [u32; 4] = [8, 16, 32, 64];
 /// varies per pipeline could run the kernel with another lane count than its workgroup).
 pub fn fixed_subgroup_size(ctx: &GpuContext) -> Option<u32> {
     let info = ctx.adapter_info.as_ref()?;
-    let size = info.subgroup_min_size;
-    (ctx.features.contains(wgpu::Features::SUBGROUP)
-        && size == info.subgroup_max_size
-        && SUBGROUP_SIZES.contains(&size))
-    .then_some(size)
+    fixed_subgroup_of(
+        ctx.features,
+        (info.subgroup_min_size, info.subgroup_max_size),
+    )
+}
+
+/// [`fixed_subgroup_size`] for a device with `features` and subgroup sizes `(min, max)`.
+pub fn fixed_subgroup_of(features: wgpu::Features, (min, max): (u32, u32)) -> Option<u32> {
+    (features.contains(wgpu::Features::SUBGROUP) && min == max && SUBGROUP_SIZES.contains(&min))
+        .then_some(min)
 }
 
 /// 2×2 output tiles per workgroup of the Winograd kernel (generated into it as `WT`).
