@@ -15,7 +15,7 @@
 // the tuner decides per adapter.
 //
 // Host constants (prelude): SG (8, 16, 32 or 64), SP (4), SNB (8), SQ = ⌈4·SNB / SG⌉ (4, 2 or 1). The
-// calls below are written out for SP = 4 and SNB = 8, which the host asserts.
+// calls below are written out for SP = 4 and SNB = 8, which the host asserts at compile time.
 //
 // Bounds: pixel, channel block and weight column are clamped before every load; padding taps are
 // zeroed with `select`; the epilogue store is predicated. Every loop has a uniform trip count, so the
@@ -62,11 +62,16 @@ fn load_w(row0: u32, lane: u32, nb0: u32, q: u32) -> vec4<f32> {
     return wts[(row0 + r) * P.w_cols + c];
 }
 
-// Pixel i's result, block b, through the epilogue.
+// Pixel i's SNB results through the epilogue.
 fn store_pixel(p: u32, i: u32, nb0: u32, ohw: u32) {
-    for (var b = 0u; b < SNB; b++) {
-        store(p, nb0 + b, ohw, acc[i * SNB + b]);
-    }
+    store(p, nb0, ohw, acc[i * SNB]);
+    store(p, nb0 + 1u, ohw, acc[i * SNB + 1u]);
+    store(p, nb0 + 2u, ohw, acc[i * SNB + 2u]);
+    store(p, nb0 + 3u, ohw, acc[i * SNB + 3u]);
+    store(p, nb0 + 4u, ohw, acc[i * SNB + 4u]);
+    store(p, nb0 + 5u, ohw, acc[i * SNB + 5u]);
+    store(p, nb0 + 6u, ohw, acc[i * SNB + 6u]);
+    store(p, nb0 + 7u, ohw, acc[i * SNB + 7u]);
 }
 
 // Input column and row where output pixel p's window starts (for `tap_pos`).

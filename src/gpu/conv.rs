@@ -99,6 +99,9 @@ impl DirectTile {
 pub const SUBGROUP_LANE_PIXELS: usize = 4;
 /// Output channel blocks per workgroup of `conv_subgroup.wgsl` (generated as `SNB`; written for 8).
 pub const SUBGROUP_BLOCKS: usize = 8;
+// `conv_subgroup.wgsl` writes its calls out for these two values.
+const _: () = assert!(SUBGROUP_LANE_PIXELS == 4 && SUBGROUP_BLOCKS == 8);
+
 /// The fixed subgroup sizes `conv_subgroup.wgsl` is built for.
 pub const SUBGROUP_SIZES: [u32; 4] = [8, 16, 32, 64];
 
