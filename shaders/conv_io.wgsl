@@ -5,6 +5,11 @@
 
 // Rewritten to vec4<f16> by the host for f16 activations.
 alias ActVec = vec4<f32>;
+// The input and output bindings' elements: activations, except in the F(4×4) transforms, whose V
+// (written by the input transform) and M (read by the output transform) stay f32 with f16
+// activations (the host rewrites the line).
+alias InVec = ActVec;
+alias OutVec = ActVec;
 
 struct Params {
     in_h: u32,
@@ -36,13 +41,13 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> P: Params;
-@group(0) @binding(1) var<storage, read> inp: array<ActVec>;
+@group(0) @binding(1) var<storage, read> inp: array<InVec>;
 // Packed weights, element (r, c) at r·w_cols + c, a vec4 over 4 output channels of column c = output
 // channel block (zero beyond cout / cin); each kernel states its rows r.
 @group(0) @binding(2) var<storage, read> wts: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read> res: array<ActVec>;
-@group(0) @binding(5) var<storage, read_write> outp: array<ActVec>;
+@group(0) @binding(5) var<storage, read_write> outp: array<OutVec>;
 
 // Epilogue for one pixel × one output block: accumulate, bias, residual, LeakyReLU, store.
 fn store(p: u32, nb: u32, ohw: u32, acc: vec4<f32>) {
@@ -63,5 +68,5 @@ fn store(p: u32, nb: u32, ohw: u32, acc: vec4<f32>) {
             v = select(v, v * 0.01, v < vec4<f32>(0.0));
         }
     }
-    outp[idx] = ActVec(v);
+    outp[idx] = OutVec(v);
 }

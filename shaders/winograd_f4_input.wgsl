@@ -64,7 +64,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var r = 0u; r < WN; r++) {
         let o = bt(s[r]);
         for (var c = 0u; c < WN; c++) {
-            outp[(r * WN + c) * plane + cb * n + st.i] = ActVec(o[c]);
+            outp[(r * WN + c) * plane + cb * n + st.i] = OutVec(o[c]);
         }
     }
 }

@@ -705,6 +705,22 @@ fn winograd4_cases() -> Vec<Case> {
 /// case (f32 only: the variant does not run f16).
 fn winograd4_parity() {
     parity_with_twin(&winograd4_cases(), 8000, f4_twin);
+    f16_checks(&winograd4_cases(), 8200);
+}
+
+/// Every other case with f16 activations (V and M stay f32) against the reference within the f16
+/// tolerance, where the adapter has f16.
+fn f16_checks(cases: &[Case], seed0: u64) {
+    let Some(ctx) = common::gpu() else { return };
+    if !ctx.features.contains(wgpu::Features::SHADER_F16) {
+        eprintln!("skipping f16 F(4×4) cases: adapter has no SHADER_F16");
+        return;
+    }
+    let _lock = common::gpu_lock();
+    let pipes = ConvPipelines::new(ctx, Precision::F16).expect("f16 pipelines");
+    for (i, c) in cases.iter().enumerate().step_by(2) {
+        check(ctx, &pipes, c, seed0 + i as u64);
+    }
 }
 
 /// `winograd-f4-subgroup` (the same transforms, the GEMMs on `conv_subgroup.wgsl`) on every F(4×4)
@@ -720,6 +736,7 @@ fn winograd4_subgroup_parity() {
         c.variant = ConvVariant::WinogradF4Subgroup;
     }
     parity_with_twin(&cases, 8500, f4_twin);
+    f16_checks(&cases, 8700);
 }
 
 /// A storage-binding limit lowered to 60000 bytes leaves the F(4×4) scratch room for 16 tiles of 6
@@ -840,7 +857,7 @@ fn conv_rejects_bad_args() {
     assert!(rejected(no_epilogue), "leaky without epilogue");
     assert!(ConvWeights::upload(ctx, Precision::F32, &[0.0; 10], None, 8, 8, 3).is_err());
     assert!(ConvWeights::upload(ctx, Precision::F32, &[0.0; 8 * 8 * 25], None, 8, 8, 5).is_err());
-    // The F(4×4) Winograd: 3×3 stride 1 with f32 activations only.
+    // The F(4×4) Winograd: 3×3 stride 1 only.
     let f4 = ConvVariant::WinogradF4Gemm;
     let layer = |kernel: usize| LayerWeights {
         weight_oihw: &[0.0; 8 * 8 * 9][..8 * 8 * kernel * kernel],
@@ -855,7 +872,6 @@ fn conv_rejects_bad_args() {
         .prepare(ctx, &w4, &ConvArgs { stride: 2, ..ok })
         .is_err());
     assert!(ConvWeights::upload_for(ctx, Precision::F32, f4, &layer(1)).is_err());
-    assert!(ConvWeights::upload_for(ctx, Precision::F16, f4, &layer(3)).is_err());
 }
 
 /// lavapipe throughput of FIDNet's dominant layer shape (128→128 3×3) on a 64×512 image.

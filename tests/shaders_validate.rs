@@ -96,10 +96,10 @@ fn shared_constants_are_defined_once_by_the_host() {
     // conv (BM, BNB, WG, TM) ×64 (4 tiles), conv_subgroup (SG, SP, SNB, SQ) ×32 (4 subgroup sizes),
     // conv_winograd (WT, WNB) ×4, conv_winograd_reg (WRT, WRB) ×4,
     // conv_winograd_f16 (WT, WNB) ×2, conv_coop (CBM, CBN, CKS) ×24,
-    // winograd_f4_input and _output (WM), fid_upsample_add ×2, knn, project_points.
+    // winograd_f4_input and _output (WM) ×2, fid_upsample_add ×2, knn, project_points.
     assert_eq!(
         seen,
-        64 * 4 + 32 * 4 + 4 * 2 + 4 * 2 + 2 * 2 + 24 * 3 + 2 + 2 + 1 + 1
+        64 * 4 + 32 * 4 + 4 * 2 + 4 * 2 + 2 * 2 + 24 * 3 + 4 + 2 + 1 + 1
     );
     assert_eq!(
         conv::TILE_CHANNELS / 4,

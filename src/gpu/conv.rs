@@ -164,14 +164,14 @@ pub enum ConvVariant {
     Coop,
     /// Winograd F(4×4, 3×3) in three steps ([`crate::gpu::winograd4`]): input transform, 36 GEMMs on
     /// `conv.wgsl`'s 1×1 path with the [`DirectTile::Tall`] tile, output transform with the epilogue
-    /// (3×3 stride 1, f32 only).
+    /// (3×3 stride 1; V and M are f32 scratch with either activation precision).
     WinogradF4Gemm,
     /// `conv_subgroup.wgsl`: implicit GEMM with the direct weight layout, one subgroup per workgroup
     /// ([`SUBGROUP_LANE_PIXELS`] pixels per lane × 32 channels), weights shared by subgroup shuffles
     /// instead of workgroup memory. Only where [`fixed_subgroup_size`] is some.
     Subgroup,
-    /// [`ConvVariant::WinogradF4Gemm`] with its 36 GEMMs on `conv_subgroup.wgsl` (3×3 stride 1, f32
-    /// only, where [`fixed_subgroup_size`] is some).
+    /// [`ConvVariant::WinogradF4Gemm`] with its 36 GEMMs on `conv_subgroup.wgsl` (3×3 stride 1,
+    /// where [`fixed_subgroup_size`] is some).
     WinogradF4Subgroup,
 }
 
@@ -243,15 +243,12 @@ impl ConvVariant {
     }
 
     /// Whether the variant runs with `precision` activations: the f16-arithmetic ones (f16 Winograd,
-    /// cooperative matrices with f16 A/B) only with f16, whose tolerance their rounding is within;
-    /// the F(4×4) Winograd only with f32 (its transforms scale by up to 8 and 25, which f16
-    /// intermediates would not hold within the f16 tolerance, and its scratch is f32).
+    /// cooperative matrices with f16 A/B) only with f16, whose tolerance their rounding is within.
+    /// The F(4×4) Winograd runs with both: its transforms scale by up to 8 and 25, so its V and M
+    /// scratch stays f32 with f16 activations (only its input and output are f16).
     pub fn supports_precision(self, precision: Precision) -> bool {
         match self {
             ConvVariant::Winograd2F16 | ConvVariant::Coop => precision == Precision::F16,
-            ConvVariant::WinogradF4Gemm | ConvVariant::WinogradF4Subgroup => {
-                precision == Precision::F32
-            }
             _ => true,
         }
     }
@@ -995,20 +992,21 @@ impl ConvPipelines {
             scratch,
             gemm: ctx.kernel(gemm.kernel)?,
             gemm_tile: (gemm.pixels, gemm.channels),
-            input: ctx.kernel(Kernel::WinogradF4Input)?,
-            output: ctx.kernel(Kernel::WinogradF4Output)?,
+            input: ctx.kernel(Kernel::WinogradF4Input(self.precision))?,
+            output: ctx.kernel(Kernel::WinogradF4Output(self.precision))?,
         };
         w4.prepare(weights, spec, dims, at)
     }
 
     /// The GEMM kernel of an F(4×4) variant, with its workgroup tile.
     fn winograd4_gemm(&self, ctx: &GpuContext, variant: ConvVariant) -> Result<GemmKernel> {
+        // V and M are f32 whatever the activations are.
         let tile = crate::gpu::winograd4::GEMM_TILE;
         if variant != ConvVariant::WinogradF4Subgroup {
             let kernel = Kernel::Conv {
                 size: 1,
                 stride: 1,
-                precision: self.precision,
+                precision: Precision::F32,
                 checked: self.checked,
                 tile,
             };
@@ -1024,7 +1022,7 @@ impl ConvPipelines {
             kernel: Kernel::ConvSubgroup {
                 size: 1,
                 stride: 1,
-                precision: self.precision,
+                precision: Precision::F32,
                 subgroup: sg as u8,
             },
             pixels: sg as usize * SUBGROUP_LANE_PIXELS,

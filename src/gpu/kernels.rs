@@ -123,9 +123,9 @@ pub enum Kernel {
         emulated: bool,
     },
     /// `winograd_f4_input.wgsl`: the F(4×4, 3×3) input transform (f32; see [`super::winograd4`]).
-    WinogradF4Input,
+    WinogradF4Input(Precision),
     /// `winograd_f4_output.wgsl`: the F(4×4, 3×3) output transform and epilogue (f32).
-    WinogradF4Output,
+    WinogradF4Output(Precision),
     /// `pack_input.wgsl`.
     PackInput(Precision),
     /// `fid_upsample_add.wgsl`.
@@ -174,6 +174,16 @@ pub fn with_precision(src: &str, precision: Precision) -> String {
             )
         }
     }
+}
+
+/// The alias lines of `conv_io.wgsl` for its input and output bindings' element types.
+const ALIAS_IN: &str = "alias InVec = ActVec;";
+const ALIAS_OUT: &str = "alias OutVec = ActVec;";
+
+/// `src` with the binding of alias line `alias` (one of [`ALIAS_IN`], [`ALIAS_OUT`]) holding f32.
+fn with_scratch(src: &str, alias: &str) -> String {
+    assert!(src.contains(alias), "kernel lost its {alias} line");
+    src.replace(alias, &alias.replace("ActVec", "vec4<f32>"))
 }
 
 /// `const NAME: u32 = V;` lines.
@@ -227,7 +237,12 @@ impl Kernel {
         for checked in [false, true] {
             out.push(Kernel::ConvWinogradF16 { checked });
         }
-        out.extend([Kernel::WinogradF4Input, Kernel::WinogradF4Output]);
+        for precision in [Precision::F32, Precision::F16] {
+            out.extend([
+                Kernel::WinogradF4Input(precision),
+                Kernel::WinogradF4Output(precision),
+            ]);
+        }
         out.extend(Self::projection());
         out.extend([Kernel::Nla, Kernel::NlaX80, Kernel::Knn]);
         out
@@ -258,8 +273,8 @@ impl Kernel {
             Kernel::ConvWinograd { .. } => "conv_winograd",
             Kernel::ConvWinogradReg { .. } => "conv_winograd_reg",
             Kernel::ConvWinogradF16 { .. } => "conv_winograd_f16",
-            Kernel::WinogradF4Input => "winograd_f4_input",
-            Kernel::WinogradF4Output => "winograd_f4_output",
+            Kernel::WinogradF4Input(_) => "winograd_f4_input",
+            Kernel::WinogradF4Output(_) => "winograd_f4_output",
             Kernel::PackInput(_) => "pack_input",
             Kernel::FidUpsampleAdd(_) => "fid_upsample_add",
             Kernel::CopyRows(_) => "copy_rows",
@@ -284,12 +299,13 @@ impl Kernel {
     pub fn precision(&self) -> Option<Precision> {
         match *self {
             Kernel::ConvWinogradF16 { .. } => Some(Precision::F16),
-            Kernel::WinogradF4Input | Kernel::WinogradF4Output => Some(Precision::F32),
             Kernel::Conv { precision, .. }
             | Kernel::ConvSubgroup { precision, .. }
             | Kernel::ConvWinograd { precision, .. }
             | Kernel::ConvWinogradReg { precision, .. }
             | Kernel::ConvCoop { precision, .. }
+            | Kernel::WinogradF4Input(precision)
+            | Kernel::WinogradF4Output(precision)
             | Kernel::PackInput(precision)
             | Kernel::FidUpsampleAdd(precision)
             | Kernel::CopyRows(precision)
@@ -308,8 +324,8 @@ impl Kernel {
             Kernel::ConvWinograd { .. } => (CONV_WINOGRAD, false),
             Kernel::ConvWinogradReg { .. } => (CONV_WINOGRAD_REG, false),
             Kernel::ConvWinogradF16 { .. } => (CONV_WINOGRAD_F16, false),
-            Kernel::WinogradF4Input => (WINOGRAD_F4_INPUT, false),
-            Kernel::WinogradF4Output => (WINOGRAD_F4_OUTPUT, false),
+            Kernel::WinogradF4Input(_) => (WINOGRAD_F4_INPUT, false),
+            Kernel::WinogradF4Output(_) => (WINOGRAD_F4_OUTPUT, false),
             Kernel::PackInput(_) => (PACK_INPUT, false),
             Kernel::FidUpsampleAdd(_) => (FID_UPSAMPLE_ADD, false),
             Kernel::CopyRows(_) => (COPY_ROWS, false),
@@ -355,7 +371,7 @@ impl Kernel {
                 ("WRB", (WINOGRAD_REG_CHANNELS / 4) as u32),
             ],
             Kernel::ConvCoop { .. } => super::coop::shared_constants(),
-            Kernel::WinogradF4Input | Kernel::WinogradF4Output => {
+            Kernel::WinogradF4Input(_) | Kernel::WinogradF4Output(_) => {
                 vec![("WM", super::winograd4::OUT_TILE as u32)]
             }
             Kernel::FidUpsampleAdd(_) => vec![("FID_SOURCES", FID_SOURCES as u32)],
@@ -384,8 +400,8 @@ impl Kernel {
                 | Kernel::ConvWinograd { .. }
                 | Kernel::ConvWinogradReg { .. }
                 | Kernel::ConvWinogradF16 { .. }
-                | Kernel::WinogradF4Input
-                | Kernel::WinogradF4Output
+                | Kernel::WinogradF4Input(_)
+                | Kernel::WinogradF4Output(_)
         )
     }
 
@@ -415,7 +431,11 @@ impl Kernel {
                 };
                 format!("{shared}{CONV_IO}\n{WINOGRAD_F2}\n{tiles}\n{body}")
             }
-            _ if matches!(self, Kernel::WinogradF4Input | Kernel::WinogradF4Output) => {
+            _ if matches!(
+                self,
+                Kernel::WinogradF4Input(_) | Kernel::WinogradF4Output(_)
+            ) =>
+            {
                 format!("{shared}{CONV_IO}\n{WINOGRAD_F4_SLAB}\n{body}")
             }
             _ if matches!(self, Kernel::Conv { .. } | Kernel::ConvSubgroup { .. }) => {
@@ -424,9 +444,15 @@ impl Kernel {
             (false, _) if self.is_conv() => format!("{shared}{CONV_IO}\n{body}"),
             (false, _) => format!("{shared}{body}"),
         };
-        match self.precision() {
+        let src = match self.precision() {
             Some(p) => with_precision(&src, p),
             None => src,
+        };
+        // The F(4×4) transforms read or write the f32 scratch whatever the activations are.
+        match self {
+            Kernel::WinogradF4Input(_) => with_scratch(&src, ALIAS_OUT),
+            Kernel::WinogradF4Output(_) => with_scratch(&src, ALIAS_IN),
+            _ => src,
         }
     }
 
@@ -454,8 +480,8 @@ impl Kernel {
             | Kernel::ConvWinograd { .. }
             | Kernel::ConvWinogradReg { .. }
             | Kernel::ConvWinogradF16 { .. }
-            | Kernel::WinogradF4Input
-            | Kernel::WinogradF4Output => &super::conv::binding::NAMES,
+            | Kernel::WinogradF4Input(_)
+            | Kernel::WinogradF4Output(_) => &super::conv::binding::NAMES,
             Kernel::PackInput(_) => &["P", "planar", "blocked"],
             Kernel::FidUpsampleAdd(_) => &["P", "acc", "bias", "src0", "src1", "src2"],
             Kernel::CopyRows(_) => &["P", "src", "dst"],

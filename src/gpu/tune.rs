@@ -563,7 +563,7 @@ mod tests {
             precision: Precision::F16,
             ..s3
         };
-        assert_eq!(s16.variants().len(), 8);
+        assert_eq!(s16.variants().len(), 10);
         let s2 = LayerShape { stride: 2, ..s3 };
         assert_eq!(
             s2.variants(),

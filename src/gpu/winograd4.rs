@@ -17,7 +17,10 @@
 //! scratch V and M is sized to [`SCRATCH_BYTES`] each (within one storage binding): frames whose
 //! tiles need more are processed in slabs of consecutive tiles. Input channel chunks work as for
 //! the other kernels: each chunk's call transforms its channels, and its output transform
-//! accumulates (the transforms are linear). f32 only (see [`ConvVariant::supports_precision`]).
+//! accumulates (the transforms are linear). V and M are f32 whatever the activations are: with f16
+//! activations the input transform reads f16 and writes f32 (`OutVec`), the GEMMs run the f32
+//! kernel, and the output transform reads f32 (`InVec`) and writes f16 (see
+//! [`ConvVariant::supports_precision`]).
 //!
 //! CPU twin: [`cpu_twin`] (same transforms, same order of operations).
 
