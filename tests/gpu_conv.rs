@@ -702,7 +702,7 @@ fn winograd4_cases() -> Vec<Case> {
 }
 
 /// `winograd-f4-gemm` against the reference convolution and against its CPU twin on every F(4×4)
-/// case (f32 only: the variant does not run f16).
+/// case in f32, and against the reference on every other case with f16 activations.
 fn winograd4_parity() {
     parity_with_twin(&winograd4_cases(), 8000, f4_twin);
     f16_checks(&winograd4_cases(), 8200);
