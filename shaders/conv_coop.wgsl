@@ -25,7 +25,7 @@
 // Bounds: every storage index is clamped into range as in `conv.wgsl` and the epilogue store is
 // predicated; workgroup indices are in range by construction (noted per line).
 
-// KSIZE, STRIDE and `tap_pos`: `conv_taps.wgsl`.
+// KSIZE, STRIDE, `window` and `tap_pos`: `conv_taps.wgsl`.
 // Fragments per subgroup = subgroup size / 16 (1 or 2 or 4; the host sets it from the adapter's fixed
 // subgroup size, and requires 32 or 64) and the subgroups per workgroup, 256 / subgroup size.
 override FPS: u32 = 2u;
@@ -152,11 +152,7 @@ fn main(
 
     // A loader pixel (clamped: results of pixels past the image are never stored).
     let lp = min(p0 + (l & 63u), ohw - 1u);
-    let loy = lp / P.out_w;
-    let lox = lp - loy * P.out_w;
-    let pad = i32((KSIZE - 1u) / 2u);
-    let iy0 = i32(loy * STRIDE) - pad;
-    let ix0 = i32(lox * STRIDE) - pad;
+    let win = window(lp);
     // B loader column block (clamped to the weight's last column; never stored past out_blocks).
     let col = min(P.out_block0 + nb0 + (l & 15u), P.w_cols - 1u);
 
@@ -171,7 +167,7 @@ fn main(
 
     var tap = 0u;
     var oct = 0u;
-    var tp = tap_pos(0u, iy0, ix0);
+    var tp = tap_pos(0u, win);
     var st = load_step(0u, 0u, tp, l, ihw, col);
     for (var s = 0u; s < P.k_steps; s++) {
         stage_step(st, l);
@@ -182,7 +178,7 @@ fn main(
             if oct == P.pairs {
                 oct = 0u;
                 tap += 1u;
-                tp = tap_pos(tap, iy0, ix0);
+                tp = tap_pos(tap, win);
             }
             st = load_step(tap, oct, tp, l, ihw, col);
         }

@@ -21,7 +21,7 @@
 // zeroed with `select`; the epilogue store is predicated. Every loop has a uniform trip count, so the
 // shuffles run in uniform control flow with all lanes active.
 
-// KSIZE, STRIDE and `tap_pos`: `conv_taps.wgsl`.
+// KSIZE, STRIDE, `window` and `tap_pos`: `conv_taps.wgsl`.
 
 // Accumulators [pixel i][block b] at i·SNB + b, the tap's A vec4 per pixel, this lane's weight vec4s
 // (slots q < SQ used). Every index below is a constant once `col` is inlined, so a compiler keeps
@@ -74,14 +74,6 @@ fn store_pixel(p: u32, i: u32, nb0: u32, ohw: u32) {
     store(p, nb0 + 7u, ohw, acc[i * SNB + 7u]);
 }
 
-// Input column and row where output pixel p's window starts (for `tap_pos`).
-fn window(p: u32) -> vec2<i32> {
-    let oy = p / P.out_w;
-    let ox = p - oy * P.out_w;
-    let pad = i32((KSIZE - 1u) / 2u);
-    return vec2<i32>(i32(ox * STRIDE) - pad, i32(oy * STRIDE) - pad);
-}
-
 fn load_a(tp: TapPos, cb: u32, ihw: u32) -> vec4<f32> {
     let v = vec4<f32>(inp[cb * ihw + tp.base]);
     return select(vec4<f32>(0.0), v, tp.valid);
@@ -109,10 +101,10 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(subgroup_invocation_id) l
     let w3 = window(px3);
     acc = array<vec4<f32>, 32>();
     for (var tap = 0u; tap < KSIZE * KSIZE; tap++) {
-        let t0 = tap_pos(tap, w0.y, w0.x);
-        let t1 = tap_pos(tap, w1.y, w1.x);
-        let t2 = tap_pos(tap, w2.y, w2.x);
-        let t3 = tap_pos(tap, w3.y, w3.x);
+        let t0 = tap_pos(tap, w0);
+        let t1 = tap_pos(tap, w1);
+        let t2 = tap_pos(tap, w2);
+        let t3 = tap_pos(tap, w3);
         for (var cb = 0u; cb < P.in_blocks; cb++) {
             a[0] = load_a(t0, cb, ihw);
             a[1] = load_a(t1, cb, ihw);

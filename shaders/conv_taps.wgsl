@@ -1,6 +1,6 @@
 // What the implicit-GEMM conv kernels (`conv.wgsl`, `conv_coop.wgsl`, `conv_subgroup.wgsl`) share
 // (not a kernel itself): their kernel-size and stride specialisation, and where an A read at one
-// tap lands. The host puts this file after `conv_io.wgsl`.
+// tap lands (`window`, `tap_pos`). The host puts this file after `conv_io.wgsl`.
 
 // Kernel size (1 or 3) and stride (1 or 2): pipeline specialisations.
 override KSIZE: u32 = 3u;
@@ -12,13 +12,20 @@ struct TapPos {
     valid: bool,
 }
 
-// The read of tap `tap` (ky·KSIZE + kx) for the output pixel whose window starts at input row
-// `iy0`, column `ix0` (its position × STRIDE − padding).
-fn tap_pos(tap: u32, iy0: i32, ix0: i32) -> TapPos {
+// Input column and row where output pixel p's window starts (its position × STRIDE − padding).
+fn window(p: u32) -> vec2<i32> {
+    let oy = p / P.out_w;
+    let ox = p - oy * P.out_w;
+    let pad = i32((KSIZE - 1u) / 2u);
+    return vec2<i32>(i32(ox * STRIDE) - pad, i32(oy * STRIDE) - pad);
+}
+
+// The read of tap `tap` (ky·KSIZE + kx) for the output pixel whose window starts at `win`.
+fn tap_pos(tap: u32, win: vec2<i32>) -> TapPos {
     let ky = tap / KSIZE;
     let kx = tap - ky * KSIZE;
-    let iy = iy0 + i32(ky);
-    let ix = ix0 + i32(kx);
+    let iy = win.y + i32(ky);
+    let ix = win.x + i32(kx);
     let h = i32(P.in_h);
     let w = i32(P.in_w);
     let valid = iy >= 0 && iy < h && ix >= 0 && ix < w;

@@ -270,9 +270,9 @@ impl ConvVariant {
         }
     }
 
-    /// Whether the variant runs on `ctx` with `precision` activations: every one but
-    /// [`ConvVariant::Coop`] and [`ConvVariant::Subgroup`] does where the precision does; the first
-    /// needs cooperative matrices and a passed self-check, the second a fixed subgroup size.
+    /// Whether the variant runs on `ctx` with `precision` activations: every one does where the
+    /// precision does, except that [`ConvVariant::Coop`] needs cooperative matrices and a passed
+    /// self-check, and the two subgroup variants a fixed subgroup size.
     pub fn available_on(self, ctx: &GpuContext, precision: Precision) -> bool {
         self.supports_precision(precision)
             && match self {
@@ -915,19 +915,10 @@ impl ConvPipelines {
                 self.pipelines[pipeline_index(k, st)].clone(),
             ),
             ConvVariant::Subgroup => {
-                let sg = fixed_subgroup_size(ctx).ok_or_else(|| {
-                    invalid("subgroup-4x32 needs subgroups of a fixed size of 8, 16, 32 or 64")
-                })?;
-                let kernel = Kernel::ConvSubgroup {
-                    size: k as u8,
-                    stride: st as u8,
-                    precision: self.precision,
-                    subgroup: sg as u8,
-                };
-                let pixels = sg as usize * SUBGROUP_LANE_PIXELS;
+                let sub = subgroup_kernel(ctx, k, st, self.precision)?;
                 (
-                    dims.grid(max_dim, dims.oh * dims.ow, pixels, SUBGROUP_BLOCKS * 4)?,
-                    ctx.kernel(kernel)?,
+                    dims.grid(max_dim, dims.oh * dims.ow, sub.pixels, sub.channels)?,
+                    ctx.kernel(sub.kernel)?,
                 )
             }
             variant => (
@@ -1016,18 +1007,7 @@ impl ConvPipelines {
                 channels: tile.channels(),
             });
         }
-        let sg = fixed_subgroup_size(ctx)
-            .ok_or_else(|| invalid("winograd-f4-subgroup needs subgroups of a fixed size"))?;
-        Ok(GemmKernel {
-            kernel: Kernel::ConvSubgroup {
-                size: 1,
-                stride: 1,
-                precision: Precision::F32,
-                subgroup: sg as u8,
-            },
-            pixels: sg as usize * SUBGROUP_LANE_PIXELS,
-            channels: SUBGROUP_BLOCKS * 4,
-        })
+        subgroup_kernel(ctx, 1, 1, Precision::F32)
     }
 
     /// The kernel of a variant other than [`ConvVariant::Direct`] for `kernel` × `stride`.
@@ -1059,11 +1039,33 @@ impl ConvPipelines {
     }
 }
 
-/// A 1×1 GEMM kernel with the conv interface and its workgroup tile (pixels, channels).
+/// A conv-interface kernel with its workgroup tile (pixels, channels).
 struct GemmKernel {
     kernel: Kernel,
     pixels: usize,
     channels: usize,
+}
+
+/// `conv_subgroup.wgsl` for `kernel` × `stride` and `precision` on `ctx`'s subgroup size, with its
+/// tile (one subgroup × [`SUBGROUP_LANE_PIXELS`] pixels, [`SUBGROUP_BLOCKS`] channel blocks).
+fn subgroup_kernel(
+    ctx: &GpuContext,
+    kernel: usize,
+    stride: usize,
+    precision: Precision,
+) -> Result<GemmKernel> {
+    let sg = fixed_subgroup_size(ctx)
+        .ok_or_else(|| invalid("the subgroup kernels need subgroups of a fixed size of 8-64"))?;
+    Ok(GemmKernel {
+        kernel: Kernel::ConvSubgroup {
+            size: kernel as u8,
+            stride: stride as u8,
+            precision,
+            subgroup: sg as u8,
+        },
+        pixels: sg as usize * SUBGROUP_LANE_PIXELS,
+        channels: SUBGROUP_BLOCKS * 4,
+    })
 }
 
 /// The bind group of one conv dispatch on `layout` (every conv kernel's).

@@ -122,9 +122,11 @@ pub enum Kernel {
         /// Plain WGSL instead of cooperative matrices.
         emulated: bool,
     },
-    /// `winograd_f4_input.wgsl`: the F(4×4, 3×3) input transform (f32; see [`super::winograd4`]).
+    /// `winograd_f4_input.wgsl`: the F(4×4, 3×3) input transform, from activations of this
+    /// precision to f32 V (see [`super::winograd4`]).
     WinogradF4Input(Precision),
-    /// `winograd_f4_output.wgsl`: the F(4×4, 3×3) output transform and epilogue (f32).
+    /// `winograd_f4_output.wgsl`: the F(4×4, 3×3) output transform and epilogue, from f32 M to
+    /// activations of this precision.
     WinogradF4Output(Precision),
     /// `pack_input.wgsl`.
     PackInput(Precision),

@@ -302,9 +302,9 @@ fn first_rows(shape: &LayerShape) -> usize {
     (rows.max(unit).next_multiple_of(unit)).min(shape.in_h)
 }
 
-/// A 3×3 stride-1 shape (the Winograd variants compute it).
+/// A shape the F(4×4) Winograd computes (3×3 stride 1).
 fn winograd_shape(shape: &LayerShape) -> bool {
-    shape.kernel == 3 && shape.stride == 1
+    ConvVariant::WinogradF4Gemm.supports(shape.kernel, shape.stride)
 }
 
 /// About how many floating-point operations the slice of `shape` does: [`TUNE_FLOPS`], times
