@@ -4,6 +4,7 @@
 mod common;
 
 use fidnet::gpu::conv::Precision;
+use fidnet::gpu::dispatch::BufferCategory;
 use fidnet::gpu::kernels::Kernel;
 use fidnet::gpu::network::{GpuNetwork, PlanOptions};
 use fidnet::gpu::placement::{Limits, Placement};
@@ -65,10 +66,48 @@ fn the_network_allocates_what_placement_planned() {
     let placed_tensors = placement.chunks.iter().filter(|c| !c.is_empty()).count();
     assert!(placement.arenas.len() * 2 < placed_tensors);
     let net = GpuNetwork::new(ctx, &model, h, w, &PlanOptions::default(), None).unwrap();
-    // Input, and the labels with their non-finite flag word (and its read-back copy).
-    let io = (model.net.in_channels * h * w * 4 + 2 * (h * w * 4 + 4)) as u64;
+    // The registry holds the buffers themselves: every entry's size is what wgpu allocated.
+    let buffers = net.buffers();
+    for b in &buffers {
+        assert_eq!(b.size, b.buffer.size(), "{}", b.label);
+    }
+    // The activation arenas are the placement's, one buffer each, at its size (rounded up to 4).
+    let mut arenas: Vec<u64> = buffers
+        .iter()
+        .filter(|b| b.label == "fidnet activations")
+        .map(|b| b.size)
+        .collect();
+    let mut planned: Vec<u64> = placement
+        .arenas
+        .iter()
+        .map(|a| a.max(&4).next_multiple_of(4))
+        .collect();
+    arenas.sort();
+    planned.sort();
+    assert_eq!(arenas, planned);
+    // Input (C·H·W f32) and labels (H·W u32 and the non-finite flag word) by their own formulas.
+    let size_of = |label: &str| {
+        let found: Vec<u64> = buffers
+            .iter()
+            .filter(|b| b.label == label)
+            .map(|b| b.size)
+            .collect();
+        assert_eq!(found.len(), 1, "{label}: {found:?}");
+        found[0]
+    };
+    assert_eq!(
+        size_of("fidnet input"),
+        (model.net.in_channels * h * w * 4) as u64
+    );
+    assert_eq!(size_of("fidnet labels"), (h * w * 4 + 4) as u64);
+    // Weights as packed: at least the model's values (direct layout pads channels to vec4 blocks).
     let weights: u64 = model.params.iter().map(|p| p.weight.len() as u64 * 4).sum();
-    assert_eq!(net.memory_bytes(), placement.total_bytes() + weights + io);
+    let by_cat = net.memory();
+    let cat = |c: BufferCategory| by_cat.iter().find(|(k, _)| *k == c).map_or(0, |e| e.1);
+    assert!(cat(BufferCategory::Weights) >= weights);
+    // The categories cover every buffer once.
+    let total: u64 = buffers.iter().map(|b| b.size).sum();
+    assert_eq!(by_cat.iter().map(|e| e.1).sum::<u64>(), total);
 }
 
 test_main!(

@@ -257,7 +257,7 @@ fn a_tuned_coop_choice_is_not_followed_where_coop_is_unusable() {
 
 fn copy_rows_matches_its_cpu_twin() {
     use fidnet::gpu::conv::{from_blocked, read_blocked, to_blocked, upload_blocked};
-    use fidnet::gpu::layers::{copy_rows_cpu, LayerPipelines, PlanarRows, RowWindow};
+    use fidnet::gpu::layers::{copy_rows_cpu, LayerKernels, PlanarRows, RowWindow};
     let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
     // Source 12 channels × 7 rows × 5 columns; copy channels 4..12 (blocks 1..3), rows 2..5 into a
@@ -268,29 +268,31 @@ fn copy_rows_matches_its_cpu_twin() {
     let dst0: Vec<f32> = vec![-7.0; dc * dh * w];
     let sb = upload_blocked(ctx, "src", Precision::F32, &to_blocked(&src, c, h, w));
     let db = upload_blocked(ctx, "dst", Precision::F32, &to_blocked(&dst0, dc, dh, w));
-    let layers = LayerPipelines::new(ctx, Precision::F32).unwrap();
-    let call = layers.copy_rows(
-        ctx,
-        RowWindow {
-            buffer: &sb,
-            block0: 1,
-            height: h,
-            row0: 2,
-        },
-        RowWindow {
-            buffer: &db,
-            block0: 0,
-            height: dh,
-            row0: 1,
-        },
-        2,
-        3,
-        w,
-    );
+    let layers = LayerKernels::new(ctx, Precision::F32).unwrap();
+    let call = layers
+        .copy_rows(
+            ctx,
+            RowWindow {
+                buffer: &sb,
+                block0: 1,
+                height: h,
+                row0: 2,
+            },
+            RowWindow {
+                buffer: &db,
+                block0: 0,
+                height: dh,
+                row0: 1,
+            },
+            2,
+            3,
+            w,
+        )
+        .unwrap();
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     {
         let mut pass = enc.begin_compute_pass(&Default::default());
-        call.encode(&mut pass);
+        call.encode(&mut pass, 0);
     }
     ctx.queue.submit(Some(enc.finish()));
     let got = from_blocked(
@@ -366,16 +368,16 @@ fn segmenter_returns_the_cpu_projection_and_the_cpu_labels() {
 
 fn pack_input_and_argmax_match_their_cpu_twins() {
     use fidnet::gpu::conv::{read_blocked, to_blocked, upload_blocked};
-    use fidnet::gpu::layers::LayerPipelines;
+    use fidnet::gpu::layers::LayerKernels;
     let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
-    let layers = LayerPipelines::new(ctx, Precision::F32).unwrap();
+    let layers = LayerKernels::new(ctx, Precision::F32).unwrap();
     // pack_input: 5 planar channels (padded to 8 with zeros) of 3×7 pixels.
     let (c, hw) = (5, 21);
     let planar: Vec<f32> = (0..c * hw).map(|i| i as f32 - 40.5).collect();
     let src = upload_blocked(ctx, "planar", Precision::F32, &planar);
     let dst = ctx.storage_buffer("blocked", (2 * hw * 16) as u64, wgpu::BufferUsages::empty());
-    let pack = layers.pack_input(ctx, &src, &dst, c, hw);
+    let pack = layers.pack_input(ctx, &src, &dst, c, hw).unwrap();
     // argmax over 20 classes with ties: pixel p has its maximum 3.0 at classes p % 20 and (p + 7) % 20
     // (the lower index must win), everything else below.
     let classes = 20;
@@ -394,12 +396,12 @@ fn pack_input_and_argmax_match_their_cpu_twins() {
         &to_blocked(&logits, classes, 1, hw),
     );
     let labels = ctx.storage_buffer("labels", (hw * 4) as u64, wgpu::BufferUsages::empty());
-    let argmax = layers.argmax(ctx, &lbuf, &labels, classes, hw);
+    let argmax = layers.argmax(ctx, &lbuf, &labels, classes, hw).unwrap();
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     {
         let mut pass = enc.begin_compute_pass(&Default::default());
-        pack.encode(&mut pass);
-        argmax.encode(&mut pass);
+        pack.encode(&mut pass, 0);
+        argmax.encode(&mut pass, 0);
     }
     ctx.queue.submit(Some(enc.finish()));
     assert_eq!(

@@ -3,6 +3,7 @@
 
 use std::sync::Arc;
 
+use super::dispatch::{BufferCategory, BufferRegistry};
 use super::kernels::PipelineCache;
 use crate::error::{Error, Result};
 
@@ -27,6 +28,11 @@ pub struct GpuContext {
     /// The kernel variant per layer shape measured on this adapter (`fidnet tune`); `None` uses
     /// [`super::conv::ConvVariant::Direct`] everywhere.
     pub tuning: Option<Arc<super::tune::TuneTable>>,
+    /// Every buffer made through this context scope ([`GpuContext::with_registry`]); `None` on a
+    /// fresh context (buffers are then made unrecorded).
+    pub(crate) registry: Option<Arc<BufferRegistry>>,
+    /// Keep the initial contents of buffers created with contents ([`GpuContext::with_recording`]).
+    pub(crate) recording: bool,
 }
 
 /// A byte range of a buffer, bound as one storage binding (tensors share buffers at offsets).
@@ -194,6 +200,8 @@ impl GpuContext {
             queue,
             cache: PipelineCache::new(),
             tuning: None,
+            registry: None,
+            recording: false,
         })
     }
 
@@ -209,6 +217,8 @@ impl GpuContext {
             queue,
             cache: PipelineCache::new(),
             tuning: None,
+            registry: None,
+            recording: false,
         }
     }
 
@@ -227,14 +237,8 @@ impl GpuContext {
         {
             return None;
         }
-        let buffer = |usage| {
-            self.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size: count as u64 * 8,
-                usage,
-                mapped_at_creation: false,
-            })
-        };
+        let buffer =
+            |usage| self.create_buffer(label, count as u64 * 8, usage, BufferCategory::Queries);
         Some(TimestampQueries {
             set: self.device.create_query_set(&wgpu::QuerySetDescriptor {
                 label: Some(label),
@@ -274,7 +278,8 @@ impl GpuContext {
         )
     }
 
-    /// A buffer created holding `contents`.
+    /// A buffer created holding `contents`, recorded under the registry's current default category
+    /// (uniform and mappable buffers under theirs); prefer [`GpuContext::create_buffer_init`].
     pub fn buffer_init(
         &self,
         label: &str,
@@ -282,12 +287,15 @@ impl GpuContext {
         usage: wgpu::BufferUsages,
     ) -> wgpu::Buffer {
         use wgpu::util::DeviceExt;
-        self.device
+        let buffer = self
+            .device
             .create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some(label),
                 contents,
                 usage,
-            })
+            });
+        self.register(&buffer, label, None, Some(contents));
+        buffer
     }
 
     /// A command encoder.
@@ -309,14 +317,15 @@ impl GpuContext {
         self.queue.submit(Some(enc.finish()));
     }
 
-    /// A storage buffer of `size` bytes (at least 4).
+    /// A storage buffer of `size` bytes (at least 4), recorded like [`GpuContext::buffer_init`];
+    /// prefer [`GpuContext::storage`].
     pub fn storage_buffer(
         &self,
         label: &str,
         size: u64,
         extra: wgpu::BufferUsages,
     ) -> wgpu::Buffer {
-        self.device.create_buffer(&wgpu::BufferDescriptor {
+        let buffer = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),
             size: size.max(4).next_multiple_of(4),
             usage: wgpu::BufferUsages::STORAGE
@@ -324,7 +333,9 @@ impl GpuContext {
                 | wgpu::BufferUsages::COPY_SRC
                 | extra,
             mapped_at_creation: false,
-        })
+        });
+        self.register(&buffer, label, None, None);
+        buffer
     }
 
     /// Copies `size` bytes of `buffer` (which needs COPY_SRC) back to the CPU and waits.

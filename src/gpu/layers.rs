@@ -1,14 +1,15 @@
 //! The network's small kernels around the convolutions: packing the planar input into C4HW4, the FID
-//! head's upsample-and-add epilogue, and the argmax. Pipelines are made once; each call's bind group
-//! and uniform are made at plan time, so a frame only records dispatches.
+//! head's upsample-and-add epilogue, and the argmax. Each call is a [`Prepared`] dispatch made at
+//! plan time (bind group and uniform), so a frame only records dispatches.
 
 use bytemuck::{Pod, Zeroable};
 
 use super::conv::Precision;
+use super::dispatch::{Prepared, Workgroups};
 use super::kernels::Kernel;
 use super::plan::FID_SOURCES;
 use super::{GpuContext, Region};
-use crate::error::Result;
+use crate::error::{Error, Result};
 
 /// (name, WGSL) of the four kernels for `precision`, for offline validation.
 pub fn shader_sources(precision: Precision) -> Vec<(&'static str, String)> {
@@ -28,43 +29,14 @@ pub fn with_precision(src: &str, precision: Precision) -> String {
     super::kernels::with_precision(src, precision)
 }
 
-/// Workgroups of 256 for `n` invocations as a 2-D grid within 65535 per dimension; returns the grid
-/// and the row length (invocations per grid row) the shaders use to linearise.
-pub fn grid_for(n: usize) -> ([u32; 3], u32) {
-    let groups = n.div_ceil(256).max(1);
-    let gx = groups.min(32768);
-    let gy = groups.div_ceil(gx);
-    ([gx as u32, gy as u32, 1], (gx * 256) as u32)
-}
-
-/// One prepared dispatch of one of these kernels.
-#[derive(Debug)]
-pub struct LayerCall {
-    pipeline: wgpu::ComputePipeline,
-    bind_group: wgpu::BindGroup,
-    workgroups: [u32; 3],
-}
-
-impl LayerCall {
-    /// Records the dispatch.
-    pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
-        pass.set_pipeline(&self.pipeline);
-        pass.set_bind_group(0, &self.bind_group, &[]);
-        pass.dispatch_workgroups(self.workgroups[0], self.workgroups[1], self.workgroups[2]);
-    }
-}
-
-/// The four pipelines for one precision.
-#[derive(Debug)]
-pub struct LayerPipelines {
+/// The kernels of one precision (pipelines come from the context's cache through
+/// [`GpuContext::prepare`]).
+#[derive(Clone, Copy, Debug)]
+pub struct LayerKernels {
     precision: Precision,
-    pack: wgpu::ComputePipeline,
-    fid: wgpu::ComputePipeline,
-    argmax: wgpu::ComputePipeline,
-    copy_rows: wgpu::ComputePipeline,
 }
 
-/// One side of [`LayerPipelines::copy_rows`]: a C4HW4 buffer, the channel block where the copied
+/// One side of [`LayerKernels::copy_rows`]: a C4HW4 buffer, the channel block where the copied
 /// blocks start in it, its row count and the first row copied.
 #[derive(Clone, Copy)]
 pub struct RowWindow<'a> {
@@ -132,7 +104,7 @@ pub fn copy_rows_cpu(
     }
 }
 
-/// A coarse source of [`LayerPipelines::fid_upsample_add`]: its chunk (same channel blocks as the
+/// A coarse source of [`LayerKernels::fid_upsample_add`]: its chunk (same channel blocks as the
 /// accumulator chunk) and size.
 pub struct FidSource<'a> {
     /// C4HW4 partial sum at the coarse resolution.
@@ -143,7 +115,7 @@ pub struct FidSource<'a> {
     pub w: usize,
 }
 
-/// [`LayerPipelines::fid_upsample_add`]: `acc ← act(acc + bias + Σ up(src))` over one chunk of
+/// [`LayerKernels::fid_upsample_add`]: `acc ← act(acc + bias + Σ up(src))` over one chunk of
 /// `blocks` channel blocks starting at global block `block0`; the accumulator holds rows
 /// `row0 .. row0 + out_h` of a `full_h × out_w` image.
 pub struct FidAdd<'a> {
@@ -245,16 +217,18 @@ fn align_corners_scale(i: usize, o: usize) -> f32 {
     }
 }
 
-impl LayerPipelines {
-    /// Compiles the four kernels for `precision`.
-    pub fn new(ctx: &GpuContext, precision: Precision) -> Result<LayerPipelines> {
-        Ok(LayerPipelines {
-            precision,
-            pack: ctx.kernel(Kernel::PackInput(precision))?,
-            fid: ctx.kernel(Kernel::FidUpsampleAdd(precision))?,
-            argmax: ctx.kernel(Kernel::Argmax(precision))?,
-            copy_rows: ctx.kernel(Kernel::CopyRows(precision))?,
-        })
+impl LayerKernels {
+    /// The four kernels for `precision`, compiled now (errors surface here, not per call).
+    pub fn new(ctx: &GpuContext, precision: Precision) -> Result<LayerKernels> {
+        for k in [
+            Kernel::PackInput,
+            Kernel::FidUpsampleAdd,
+            Kernel::Argmax,
+            Kernel::CopyRows,
+        ] {
+            ctx.kernel(k(precision))?;
+        }
+        Ok(LayerKernels { precision })
     }
 
     /// A dispatch of `kernel` (of this precision) with its uniform `P` holding `params` and the
@@ -264,27 +238,12 @@ impl LayerPipelines {
         ctx: &GpuContext,
         kernel: fn(Precision) -> Kernel,
         params: &T,
-        storage: &[(&str, Region<'_>)],
-        workgroups: [u32; 3],
-    ) -> LayerCall {
-        let kernel = kernel(self.precision);
-        let pipeline = match kernel {
-            Kernel::PackInput(_) => &self.pack,
-            Kernel::FidUpsampleAdd(_) => &self.fid,
-            Kernel::CopyRows(_) => &self.copy_rows,
-            _ => &self.argmax,
-        };
-        let u = ctx.uniform(kernel.name(), params);
-        let mut named = vec![("P", Region::whole(&u))];
-        named.extend_from_slice(storage);
-        let bind_group = ctx
-            .bind_named(kernel, pipeline, &named)
-            .expect("binding names are those of the kernel (tests/shaders_validate.rs)");
-        LayerCall {
-            bind_group,
-            pipeline: pipeline.clone(),
-            workgroups,
-        }
+        storage: &[(&'static str, Region<'_>)],
+        workgroups: Workgroups,
+    ) -> Result<Prepared> {
+        let (call, _) =
+            ctx.prepare_with_uniform(kernel(self.precision), "P", params, storage, workgroups)?;
+        Ok(call)
     }
 
     /// Planar `[channels][h·w]` f32 → C4HW4 blocks `[0, ⌈channels/4⌉)` of `blocked`.
@@ -295,26 +254,28 @@ impl LayerPipelines {
         blocked: impl Into<Region<'a>>,
         channels: usize,
         hw: usize,
-    ) -> LayerCall {
+    ) -> Result<Prepared> {
         let blocks = channels.div_ceil(4);
-        let (workgroups, row_len) = grid_for(hw * blocks);
+        let workgroups = Workgroups::invocations(hw * blocks);
         let params = PackParams {
             hw: hw as u32,
             channels: channels as u32,
             blocks: blocks as u32,
-            row_len,
+            row_len: workgroups.row_len(0),
         };
         let storage = [("planar", planar.into()), ("blocked", blocked.into())];
         self.call(ctx, Kernel::PackInput, &params, &storage, workgroups)
     }
 
     /// See [`FidAdd`].
-    pub fn fid_upsample_add(&self, ctx: &GpuContext, a: &FidAdd<'_>) -> LayerCall {
-        assert!(
-            a.sources.len() <= FID_SOURCES,
-            "at most three coarse sources"
-        );
-        let (workgroups, row_len) = grid_for(a.out_h * a.out_w * a.blocks);
+    pub fn fid_upsample_add(&self, ctx: &GpuContext, a: &FidAdd<'_>) -> Result<Prepared> {
+        if a.sources.len() > FID_SOURCES {
+            return Err(Error::Internal(format!(
+                "fid_upsample_add takes at most {FID_SOURCES} coarse sources"
+            )));
+        }
+        let workgroups = Workgroups::invocations(a.out_h * a.out_w * a.blocks);
+        let row_len = workgroups.row_len(0);
         let unused = FidSourceParams {
             h: 1,
             w: 1,
@@ -364,9 +325,10 @@ impl LayerPipelines {
         blocks: usize,
         rows: usize,
         w: usize,
-    ) -> LayerCall {
+    ) -> Result<Prepared> {
         let (src, dst) = (src.into(), dst.into());
-        let (workgroups, row_len) = grid_for(rows * w * blocks);
+        let workgroups = Workgroups::invocations(rows * w * blocks);
+        let row_len = workgroups.row_len(0);
         let params = CopyRowsParams {
             w: w as u32,
             rows: rows as u32,
@@ -392,8 +354,9 @@ impl LayerPipelines {
         labels: impl Into<Region<'a>>,
         classes: usize,
         hw: usize,
-    ) -> LayerCall {
-        let (workgroups, row_len) = grid_for(hw);
+    ) -> Result<Prepared> {
+        let workgroups = Workgroups::invocations(hw);
+        let row_len = workgroups.row_len(0);
         let params = ArgmaxParams {
             hw: hw as u32,
             classes: classes as u32,

@@ -15,7 +15,8 @@ use super::conv::{
     read_blocked_at, ConvCall, ConvPipelines, ConvRegions, ConvSpec, ConvVariant, ConvWeights,
     LayerWeights, Precision,
 };
-use super::layers::{FidAdd, FidSource, LayerCall, LayerPipelines, RegionWindow};
+use super::dispatch::{BufferCategory, FrameStep, Prepared};
+use super::layers::{FidAdd, FidSource, LayerKernels, RegionWindow};
 use super::placement::{Limits, Placement};
 use super::plan::{Budget, ConvStep, CopyRowsStep, FidAddStep, Plan, Step};
 use super::tune::LayerShape;
@@ -71,14 +72,14 @@ impl GpuTensor {
 #[derive(Debug)]
 enum Call {
     Conv(ConvCall),
-    Layer(LayerCall),
+    Layer(Prepared),
 }
 
 impl Call {
     fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
         match self {
             Call::Conv(c) => c.encode(pass),
-            Call::Layer(c) => c.encode(pass),
+            Call::Layer(c) => c.encode(pass, 0),
         }
     }
 }
@@ -132,10 +133,6 @@ pub struct GpuNetwork {
     passes: Vec<PassPlan>,
     kept: Vec<(String, usize, GpuTensor)>,
     stage_flops: Vec<(String, u64)>,
-    activation_bytes: u64,
-    weight_bytes: u64,
-    /// The F(4×4) Winograd's scratch (kept alive by the calls that use it; zero without them).
-    scratch_bytes: u64,
     timestamps: Option<TimestampQueries>,
     variants: Vec<LayerVariant>,
 }
@@ -265,20 +262,20 @@ impl Io {
         }
         let input = match input {
             Some(b) => b.clone(),
-            None => ctx.storage_buffer("fidnet input", input_bytes, wgpu::BufferUsages::empty()),
+            None => ctx.storage("fidnet input", input_bytes, BufferCategory::Activations),
         };
         // H×W labels, then the argmax's non-finite flag word.
-        let labels = ctx.storage_buffer(
+        let labels = ctx.storage(
             "fidnet labels",
             (hw * 4 + 4) as u64,
-            wgpu::BufferUsages::empty(),
+            BufferCategory::Activations,
         );
-        let labels_staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("fidnet labels staging"),
-            size: (hw * 4).max(4) as u64,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let labels_staging = ctx.create_buffer(
+            "fidnet labels staging",
+            (hw * 4) as u64,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            BufferCategory::Staging,
+        );
         Ok(Io {
             input,
             labels,
@@ -321,7 +318,6 @@ fn pinned(net: &Network, keep_stages: bool) -> Vec<TensorId> {
 /// The placed tensors on the device: the arena buffers and each tensor's chunks in them.
 struct Tensors {
     tensors: Vec<Option<GpuTensor>>,
-    bytes: u64,
 }
 
 impl Tensors {
@@ -330,9 +326,7 @@ impl Tensors {
         let arenas: Vec<wgpu::Buffer> = placement
             .arenas
             .iter()
-            .map(|&bytes| {
-                ctx.storage_buffer("fidnet activations", bytes, wgpu::BufferUsages::empty())
-            })
+            .map(|&bytes| ctx.storage("fidnet activations", bytes, BufferCategory::Activations))
             .collect();
         let tensors = placement
             .chunks
@@ -355,10 +349,7 @@ impl Tensors {
                 })
             })
             .collect();
-        Tensors {
-            tensors,
-            bytes: placement.total_bytes(),
-        }
+        Tensors { tensors }
     }
 
     fn get(&self, t: TensorId) -> Result<&GpuTensor> {
@@ -374,7 +365,6 @@ struct Weights {
     per_conv: Vec<Vec<ConvWeights>>,
     /// The head's bias (for the upsample-and-add epilogue).
     head_bias: wgpu::Buffer,
-    bytes: u64,
 }
 
 impl Weights {
@@ -386,14 +376,11 @@ impl Weights {
         choose: &dyn Fn(usize, usize) -> ConvVariant,
     ) -> Result<Weights> {
         let net = &model.net;
-        let mut w = Weights {
-            per_conv: vec![],
-            head_bias: ctx.storage_buffer("fidnet head bias", 16, wgpu::BufferUsages::empty()),
-            bytes: 0,
-        };
+        let mut per_conv = vec![];
+        let mut head_bias = None;
         for (i, (c, p)) in net.convs.iter().zip(&model.params).enumerate() {
             let slices = if c.inputs.len() > 1 {
-                w.head_bias = padded_bias(ctx, &p.bias, c.cout);
+                head_bias = Some(padded_bias(ctx, &p.bias, c.cout));
                 c.inputs.iter().map(|&t| net.tensors[t].channels).collect()
             } else {
                 vec![c.cin]
@@ -421,12 +408,17 @@ impl Weights {
                     choose(i, slice),
                     &layer,
                 )?);
-                w.bytes += (weight.len() * 4) as u64;
                 c0 += n * c.kernel * c.kernel;
             }
-            w.per_conv.push(uploaded);
+            per_conv.push(uploaded);
         }
-        Ok(w)
+        // Without a multi-input layer the epilogue never reads the bias; a word stands in for it.
+        let head_bias = head_bias
+            .unwrap_or_else(|| ctx.storage("fidnet head bias", 16, BufferCategory::Weights));
+        Ok(Weights {
+            per_conv,
+            head_bias,
+        })
     }
 }
 
@@ -444,10 +436,11 @@ fn input_slice(weight: &[f32], rows: usize, cols: usize, c0: usize, n: usize) ->
 fn padded_bias(ctx: &GpuContext, bias: &[f32], cout: usize) -> wgpu::Buffer {
     let mut b = bias.to_vec();
     b.resize(cout.div_ceil(4) * 4, 0.0);
-    ctx.buffer_init(
+    ctx.create_buffer_init(
         "fidnet head bias",
         bytemuck::cast_slice(&b),
         wgpu::BufferUsages::STORAGE,
+        BufferCategory::Weights,
     )
 }
 
@@ -468,7 +461,7 @@ struct Recorder<'a> {
     tensors: &'a Tensors,
     weights: &'a Weights,
     convs: ConvPipelines,
-    layers: LayerPipelines,
+    layers: LayerKernels,
     io: &'a Io,
     hw: usize,
 }
@@ -498,7 +491,7 @@ impl Recorder<'_> {
                     t.region(),
                     self.net.in_channels,
                     self.hw,
-                );
+                )?;
                 Ok(vec![Call::Layer(call)])
             }
             Step::Conv(c) => self.conv(c),
@@ -512,7 +505,7 @@ impl Recorder<'_> {
                     &self.io.labels,
                     self.net.classes,
                     self.hw,
-                );
+                )?;
                 Ok(vec![Call::Layer(call)])
             }
         }
@@ -574,7 +567,7 @@ impl Recorder<'_> {
                     (hi - lo).div_ceil(4),
                     c.rows,
                     s.w,
-                )));
+                )?));
             }
         }
         Ok(calls)
@@ -611,7 +604,7 @@ impl Recorder<'_> {
                 full_h: f.full_h,
                 row0: f.row0,
             };
-            calls.push(Call::Layer(self.layers.fid_upsample_add(self.ctx, &add)));
+            calls.push(Call::Layer(self.layers.fid_upsample_add(self.ctx, &add)?));
         }
         Ok(calls)
     }
@@ -630,32 +623,36 @@ impl GpuNetwork {
         input: Option<&wgpu::Buffer>,
     ) -> Result<GpuNetwork> {
         let net = &model.net;
+        // Variant choice may run a self-check, whose buffers are not the frame's.
+        let unrecorded = ctx.without_registry();
+        let ctx = &ctx.with_registry();
         let budget = budget(ctx, options)?;
         let plan = Plan::lower(net, height, width, budget)?;
         let pinned = pinned(net, options.keep_stages);
         let placement = Placement::for_plan(&plan, &budget, &pinned, Limits::of(&ctx.limits))?;
         let io = Io::new(ctx, net, height * width, &budget, input)?;
         let tensors = Tensors::allocate(ctx, &plan, &placement);
-        let variants = choose_variants(ctx, net, &plan, options.precision);
+        let variants = choose_variants(&unrecorded, net, &plan, options.precision);
         let choose = |conv: usize, slice: usize| {
             variants
                 .iter()
                 .find(|v| (v.conv, v.slice) == (conv, slice))
                 .map_or(ConvVariant::Direct, |v| v.variant)
         };
-        let weights = Weights::upload(ctx, model, options.precision, &choose)?;
+        let weights = ctx.in_category(BufferCategory::Weights, || {
+            Weights::upload(ctx, model, options.precision, &choose)
+        })?;
         let recorder = Recorder {
             ctx,
             net,
             tensors: &tensors,
             weights: &weights,
             convs: ConvPipelines::new(ctx, options.precision)?,
-            layers: LayerPipelines::new(ctx, options.precision)?,
+            layers: LayerKernels::new(ctx, options.precision)?,
             io: &io,
             hw: height * width,
         };
-        let passes = recorder.record(&plan)?;
-        let scratch_bytes = recorder.convs.scratch_bytes();
+        let passes = ctx.in_category(BufferCategory::Scratch, || recorder.record(&plan))?;
         let kept = kept_stages(net, &tensors, options.keep_stages);
         let timestamps = ctx.timestamp_queries(
             "fidnet stage timestamps",
@@ -674,9 +671,6 @@ impl GpuNetwork {
             passes,
             kept,
             stage_flops: plan.stage_flops(net),
-            activation_bytes: tensors.bytes,
-            weight_bytes: weights.bytes,
-            scratch_bytes,
             timestamps,
             variants,
         })
@@ -822,15 +816,45 @@ impl GpuNetwork {
         &self.stage_flops
     }
 
-    /// Bytes of GPU memory this plan allocated: activations, weights (as the model holds them; the
-    /// Winograd layouts pack 16 or 36 values per 9), the F(4×4) Winograd's scratch (where a layer
-    /// uses it), input and labels.
-    pub fn memory_bytes(&self) -> u64 {
-        self.activation_bytes
-            + self.weight_bytes
-            + self.scratch_bytes
-            + self.io.input.size()
-            + self.io.labels.size() * 2
+    /// Allocated bytes of every buffer of this network's registry scope (the whole frame when it
+    /// is part of a [`super::segmenter::Segmenter`]), per category.
+    pub fn memory(&self) -> Vec<(BufferCategory, u64)> {
+        self.ctx
+            .registry()
+            .map_or_else(Vec::new, |r| r.bytes_by_category())
+    }
+
+    /// The buffers of this network's registry scope.
+    pub fn buffers(&self) -> Vec<super::dispatch::BufferEntry> {
+        self.ctx.registry().map_or_else(Vec::new, |r| r.entries())
+    }
+
+    /// The network's passes as frame steps (the non-finite flag's clear, then one pass per stage
+    /// run).
+    pub fn frame_steps(&self) -> Vec<FrameStep> {
+        let labels = &self.io.labels;
+        let mut steps = vec![FrameStep::Clear {
+            buffer: self.ctx.buffer_id(labels),
+            label: "fidnet labels".into(),
+            offset: self.non_finite_flag_offset(),
+            size: Some(4),
+        }];
+        for p in &self.passes {
+            let mut dispatches = vec![];
+            let mut opaque = 0;
+            for c in &p.calls {
+                match c {
+                    Call::Layer(d) => dispatches.push(d.clone()),
+                    Call::Conv(c) => opaque += c.dispatch_count(),
+                }
+            }
+            steps.push(FrameStep::Pass {
+                label: p.stage.clone(),
+                dispatches,
+                opaque,
+            });
+        }
+        steps
     }
 
     /// Dispatches per frame.

@@ -14,9 +14,9 @@
 
 use bytemuck::{Pod, Zeroable};
 
+use super::dispatch::{BufferCategory, FrameStep, FrameValue, Prepared, Workgroups};
 use super::kernels::Kernel;
-use super::layers::grid_for;
-use super::GpuContext;
+use super::{GpuContext, Region};
 use crate::error::{Error, Result};
 use crate::postprocess::{inv_gaussian, KnnParams, PostInput, PostProcess};
 use crate::projection::{Projection, NOT_PROJECTED};
@@ -30,12 +30,11 @@ pub const GPU_MAX_KNN_K: usize = 64;
 enum Kernels {
     /// `none` (mode 0) or NLA (mode 1, with the ×80 pre-pass).
     Nla {
-        main: wgpu::ComputePipeline,
-        x80: Option<wgpu::ComputePipeline>,
+        /// With the ×80 pre-pass (NLA).
+        x80: bool,
     },
     /// KNN with its (1 − G) table.
     Knn {
-        main: wgpu::ComputePipeline,
         inv_gauss: wgpu::Buffer,
         params: KnnParams,
     },
@@ -55,7 +54,7 @@ pub struct GpuPostProcess {
 /// One prepared post-processing call: bind groups and uniform made, ready to encode every frame.
 #[derive(Debug)]
 pub struct PostCall {
-    dispatches: Vec<(wgpu::ComputePipeline, wgpu::BindGroup, [u32; 3])>,
+    dispatches: Vec<Prepared>,
     uniform: wgpu::Buffer,
     capacity: usize,
     range_x80: Option<wgpu::Buffer>,
@@ -100,13 +99,14 @@ fn knn_kernels(ctx: &GpuContext, p: &KnnParams, classes: usize) -> Result<Kernel
     }
     to_u32("class count", classes)?;
     let table = inv_gaussian(p.search, p.sigma);
-    let inv_gauss = ctx.buffer_init(
+    let inv_gauss = ctx.create_buffer_init(
         "fidnet knn 1-G",
         bytemuck::cast_slice(&table),
         wgpu::BufferUsages::STORAGE,
+        BufferCategory::PostProcessing,
     );
+    ctx.kernel(Kernel::Knn)?;
     Ok(Kernels::Knn {
-        main: ctx.kernel(Kernel::Knn)?,
         inv_gauss,
         params: *p,
     })
@@ -190,13 +190,14 @@ impl GpuPostProcess {
         }
         to_u32("pixel count", height * width)?;
         let kernels = match post {
-            PostProcess::None | PostProcess::Nla => Kernels::Nla {
-                main: ctx.kernel(Kernel::Nla)?,
-                x80: match post {
-                    PostProcess::Nla => Some(ctx.kernel(Kernel::NlaX80)?),
-                    _ => None,
-                },
-            },
+            PostProcess::None | PostProcess::Nla => {
+                let x80 = matches!(post, PostProcess::Nla);
+                ctx.kernel(Kernel::Nla)?;
+                if x80 {
+                    ctx.kernel(Kernel::NlaX80)?;
+                }
+                Kernels::Nla { x80 }
+            }
             PostProcess::Knn(p) => knn_kernels(ctx, p, classes)?,
         };
         Ok(GpuPostProcess {
@@ -235,63 +236,61 @@ impl GpuPostProcess {
         check_buffer("range", bufs.range, hw)?;
         check_buffer("pred", bufs.pred, hw)?;
         match &self.kernels {
-            Kernels::Nla { main, x80 } => self.prepare_nla(ctx, bufs, cap, main, x80.as_ref()),
-            Kernels::Knn {
-                main,
-                inv_gauss,
-                params,
-            } => self.prepare_knn(ctx, bufs, cap, main, inv_gauss, params),
+            Kernels::Nla { x80 } => self.prepare_nla(ctx, bufs, cap, *x80),
+            Kernels::Knn { inv_gauss, params } => {
+                self.prepare_knn(ctx, bufs, cap, inv_gauss, params)
+            }
         }
     }
 
+    /// The ×80 pre-pass (NLA) over the pixels, then the per-point pass. Both dispatches cover the
+    /// capacity; the kernels stop at the frame's `n_points`, the uniform's first word.
     fn prepare_nla(
         &self,
         ctx: &GpuContext,
         b: &PostBuffers<'_>,
         cap: usize,
-        main: &wgpu::ComputePipeline,
-        x80: Option<&wgpu::ComputePipeline>,
+        x80: bool,
     ) -> Result<PostCall> {
         let hw = self.height * self.width;
-        let (groups, row_len) = grid_for(cap);
-        let (pix_groups, row_len_pix) = grid_for(hw);
+        let (points, pixels) = (Workgroups::invocations(cap), Workgroups::invocations(hw));
         let params = NlaParams {
             n_points: cap as u32,
             width: self.width as u32,
             height: self.height as u32,
-            mode: x80.is_some() as u32,
-            row_len,
-            row_len_pix,
+            mode: x80 as u32,
+            row_len: points.row_len(0),
+            row_len_pix: pixels.row_len(0),
             n_pixels: hw as u32,
             zero: 0,
         };
         let uniform = uniform(ctx, "fidnet nla params", &params);
         let mut dispatches = vec![];
-        let scratch = x80.map(|x80| {
-            let buf = ctx.storage_buffer(
-                "fidnet nla range80",
-                4 * hw as u64,
-                wgpu::BufferUsages::empty(),
-            );
-            let bg = ctx.bind_named_buffers(
-                Kernel::NlaX80,
-                x80,
-                &[
-                    ("params", &uniform),
-                    ("range_img", b.range),
-                    ("range80_out", &buf),
-                ],
-            )?;
-            dispatches.push((x80.clone(), bg, pix_groups));
-            Ok(buf)
-        });
-        let scratch = scratch.transpose()?;
+        let scratch = match x80 {
+            true => {
+                let buf = ctx.storage(
+                    "fidnet nla range80",
+                    4 * hw as u64,
+                    BufferCategory::PostProcessing,
+                );
+                dispatches.push(ctx.prepare(
+                    Kernel::NlaX80,
+                    &[
+                        ("params", Region::whole(&uniform)),
+                        ("range_img", Region::whole(b.range)),
+                        ("range80_out", Region::whole(&buf)),
+                    ],
+                    pixels,
+                )?);
+                Some(buf)
+            }
+            false => None,
+        };
         // `none` never reads the ×80 image; the original one stands in for the binding.
         let range80 = scratch.as_ref().unwrap_or(b.range);
         let mut named = b.common(&uniform);
         named.extend([("range80", range80), ("pred", b.pred)]);
-        let bg = ctx.bind_named_buffers(Kernel::Nla, main, &named)?;
-        dispatches.push((main.clone(), bg, groups));
+        dispatches.push(ctx.prepare(Kernel::Nla, &whole(&named), points)?);
         Ok(PostCall {
             dispatches,
             uniform,
@@ -300,16 +299,16 @@ impl GpuPostProcess {
         })
     }
 
+    /// The one per-point KNN pass.
     fn prepare_knn(
         &self,
         ctx: &GpuContext,
         b: &PostBuffers<'_>,
         cap: usize,
-        main: &wgpu::ComputePipeline,
         inv_gauss: &wgpu::Buffer,
         p: &KnnParams,
     ) -> Result<PostCall> {
-        let (groups, row_len) = grid_for(cap);
+        let points = Workgroups::invocations(cap);
         let params = KnnGpuParams {
             n_points: cap as u32,
             width: self.width as u32,
@@ -319,16 +318,15 @@ impl GpuPostProcess {
             classes: self.classes as u32,
             use_cutoff: (p.cutoff > 0.0) as u32,
             cutoff: p.cutoff,
-            row_len,
+            row_len: points.row_len(0),
             zero: 0,
             _pad: [0; 2],
         };
         let uniform = uniform(ctx, "fidnet knn params", &params);
         let mut named = b.common(&uniform);
         named.extend([("pred", b.pred), ("inv_gauss", inv_gauss)]);
-        let bg = ctx.bind_named_buffers(Kernel::Knn, main, &named)?;
         Ok(PostCall {
-            dispatches: vec![(main.clone(), bg, groups)],
+            dispatches: vec![ctx.prepare(Kernel::Knn, &whole(&named), points)?],
             uniform,
             capacity: cap,
             range_x80: None,
@@ -336,19 +334,28 @@ impl GpuPostProcess {
     }
 }
 
+/// Named whole buffers as named regions.
+fn whole<'a>(named: &[(&'static str, &'a wgpu::Buffer)]) -> Vec<(&'static str, Region<'a>)> {
+    named.iter().map(|&(n, b)| (n, Region::whole(b))).collect()
+}
+
 /// A uniform buffer (with COPY_DST: [`PostCall::set_points`] rewrites the point count).
 fn uniform<T: Pod>(ctx: &GpuContext, label: &str, params: &T) -> wgpu::Buffer {
     let usage = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
-    ctx.buffer_init(label, bytemuck::bytes_of(params), usage)
+    ctx.create_buffer_init(
+        label,
+        bytemuck::bytes_of(params),
+        usage,
+        BufferCategory::Uniforms,
+    )
 }
+
 impl PostCall {
     /// Records the dispatches (NLA: the ×80 range image, then the per-point pass; otherwise one pass).
     /// Encode it after the passes that write its inputs; wgpu orders dispatches within a pass.
     pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
-        for (pipeline, bg, g) in &self.dispatches {
-            pass.set_pipeline(pipeline);
-            pass.set_bind_group(0, bg, &[]);
-            pass.dispatch_workgroups(g[0], g[1], g[2]);
+        for d in &self.dispatches {
+            d.encode(pass, 0);
         }
     }
 
@@ -363,6 +370,24 @@ impl PostCall {
         }
         queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&(n as u32)));
         Ok(())
+    }
+
+    /// The call as frame steps on context `ctx` (its registry names the buffers): the point count
+    /// written at the uniform's first word, then one pass.
+    pub fn frame_steps(&self, ctx: &GpuContext) -> Vec<FrameStep> {
+        vec![
+            FrameStep::Write {
+                buffer: ctx.buffer_id(&self.uniform),
+                label: "post-processing params".into(),
+                offset: 0,
+                value: FrameValue::PointCount,
+            },
+            FrameStep::Pass {
+                label: "fidnet post-processing".into(),
+                dispatches: self.dispatches.clone(),
+                opaque: 0,
+            },
+        ]
     }
 
     /// The point capacity the call was prepared for.

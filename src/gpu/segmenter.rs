@@ -4,6 +4,7 @@
 //! groups are made once at creation, for point counts up to a capacity chosen then.
 
 use super::conv::Precision;
+use super::dispatch::{BufferCategory, BufferEntry};
 use super::network::{GpuNetwork, PlanOptions, StageTimes};
 use super::postprocess::{GpuPostProcess, PostBuffers, PostCall};
 use super::projection::GpuProjector;
@@ -121,16 +122,17 @@ impl Segmenter {
             }
         };
         let (h, w) = (sensor.height as usize, sensor.width as usize);
+        let ctx = &ctx.with_registry();
         let projector = GpuProjector::new(ctx, sensor, options.capacity, with_normals)?;
         let plan = PlanOptions {
             precision: options.precision,
             ..Default::default()
         };
         let net = GpuNetwork::new(ctx, model, h, w, &plan, Some(projector.input_buffer()))?;
-        let labels = ctx.storage_buffer(
+        let labels = ctx.storage(
             "fidnet point labels",
             options.capacity as u64 * 4,
-            wgpu::BufferUsages::empty(),
+            BufferCategory::PostProcessing,
         );
         let post_kernels = GpuPostProcess::new(ctx, &options.post, h, w, model.net.classes)?;
         let bufs = PostBuffers {
@@ -141,14 +143,14 @@ impl Segmenter {
             out_labels: &labels,
         };
         let post = post_kernels.prepare(ctx, &bufs, options.capacity as usize)?;
-        let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("fidnet segmenter staging"),
+        let staging = ctx.create_buffer(
+            "fidnet segmenter staging",
             // Point labels, pixels, ranges (per point); pixel labels, range and idx images; the
             // network's non-finite flag.
-            size: 3 * (options.capacity as u64 + (h * w) as u64) * 4 + 4,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+            3 * (options.capacity as u64 + (h * w) as u64) * 4 + 4,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            BufferCategory::Staging,
+        );
         let inside_encoders = wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
         let timestamps =
             ctx.timestamp_queries("fidnet segmenter timestamps", STAGE_STAMPS, inside_encoders);
@@ -157,12 +159,12 @@ impl Segmenter {
         let bench = ctx.timestamp_queries("fidnet bench timestamps", bench_count, inside_encoders);
         // Points are staged here and copied into the projector inside the frame, so the benchmark can
         // time the upload on the GPU too.
-        let upload = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("fidnet upload"),
-            size: options.capacity as u64 * 16,
-            usage: wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let upload = ctx.create_buffer(
+            "fidnet upload",
+            options.capacity as u64 * 16,
+            wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+            BufferCategory::Staging,
+        );
         Ok(Segmenter {
             bench,
             upload,
@@ -482,8 +484,21 @@ impl Segmenter {
         &self.sensor
     }
 
-    /// Bytes of GPU memory the segmenter allocated (network plan + projector + labels).
+    /// Bytes of every buffer the segmenter created (projector, network, post-processing, staging,
+    /// uniforms, timestamp queries), at their allocated sizes, from its buffer registry.
     pub fn memory_bytes(&self) -> u64 {
-        self.net.memory_bytes() + self.labels.size() + self.staging.size() + self.upload.size()
+        self.memory().iter().map(|(_, b)| b).sum()
+    }
+
+    /// [`Segmenter::memory_bytes`] per category.
+    pub fn memory(&self) -> Vec<(BufferCategory, u64)> {
+        self.ctx
+            .registry()
+            .map_or_else(Vec::new, |r| r.bytes_by_category())
+    }
+
+    /// Every buffer the segmenter created, by id.
+    pub fn buffers(&self) -> Vec<BufferEntry> {
+        self.ctx.registry().map_or_else(Vec::new, |r| r.entries())
     }
 }
