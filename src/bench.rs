@@ -56,8 +56,12 @@ pub struct BenchReport {
     pub frame_ms: (f64, f64, f64),
     /// FLOPs of one frame (convolutions).
     pub frame_flops: u64,
-    /// Bytes the pipeline allocated on the GPU (its own accounting of every buffer it made).
+    /// Bytes of every buffer the pipeline created on the GPU, at their allocated sizes (its buffer
+    /// registry).
     pub gpu_memory_bytes: Option<u64>,
+    /// [`BenchReport::gpu_memory_bytes`] per category (activations, weights as packed, scratch,
+    /// projector, post-processing, staging, uniforms, queries); empty on the CPU.
+    pub gpu_memory: Vec<(String, u64)>,
     /// Bytes the driver allocator reports in use after the run (all of the device), when available.
     pub allocator_bytes: Option<u64>,
     /// Per-layer times of the fast CPU executor for 1 and 2 threads (empty otherwise).
@@ -169,6 +173,11 @@ pub fn bench_gpu(
         frame_ms: stats(&mut walls),
         frame_flops,
         gpu_memory_bytes: Some(seg.memory_bytes()),
+        gpu_memory: seg
+            .memory()
+            .into_iter()
+            .map(|(c, b)| (c.name().to_string(), b))
+            .collect(),
         allocator_bytes: ctx
             .device
             .generate_allocator_report()
@@ -177,6 +186,25 @@ pub fn bench_gpu(
         peak_rss_bytes: peak_rss_bytes(),
         variants: variant_rows(seg.network()),
     })
+}
+
+/// `fidnet bench --list-dispatches`: the frame listing of `seg` for `scan` (rings when it has
+/// them), then the buffer table (id, category, bytes, usage, label).
+pub fn describe_frame(seg: &Segmenter, scan: &Scan) -> Result<String> {
+    let listing = seg.frame_listing(scan.ring.is_some())?;
+    let mut s = listing.describe();
+    s.push_str("buffers:\n");
+    for b in &listing.buffers {
+        s.push_str(&format!(
+            "  #{:<4} {:<16} {:>12} {:?} {}\n",
+            b.id.0,
+            b.category.name(),
+            b.size,
+            b.usage,
+            b.label
+        ));
+    }
+    Ok(s)
 }
 
 /// The kernel variant of every layer of `net`, as `bench --json` records them.
@@ -303,6 +331,7 @@ pub fn bench_cpu_with(
         frame_ms: stats(&mut walls),
         frame_flops,
         gpu_memory_bytes: None,
+        gpu_memory: vec![],
         allocator_bytes: None,
         layers,
         peak_rss_bytes: peak_rss_bytes(),
@@ -424,7 +453,7 @@ impl BenchReport {
         ));
         if let Some(b) = self.gpu_memory_bytes {
             s.push_str(&format!(
-                "GPU memory {:.1} MiB allocated by the pipeline",
+                "GPU memory {:.1} MiB in the frame's buffers, at their allocated sizes",
                 mib(b)
             ));
             if let Some(a) = self.allocator_bytes {
@@ -434,6 +463,9 @@ impl BenchReport {
                 ));
             }
             s.push('\n');
+            for (name, bytes) in &self.gpu_memory {
+                s.push_str(&format!("  {name:<16} {:>10.1} MiB\n", mib(*bytes)));
+            }
         }
         if let Some(b) = self.peak_rss_bytes {
             s.push_str(&format!(
@@ -538,8 +570,13 @@ impl BenchReport {
             })
             .collect();
         let opt = |v: Option<u64>| v.map(|b| b.to_string()).unwrap_or_else(|| "null".into());
+        let memory: Vec<String> = self
+            .gpu_memory
+            .iter()
+            .map(|(c, b)| format!("{}: {b}", json_str(c)))
+            .collect();
         format!(
-            "{{\n  \"kind\": {},\n  \"device\": {},\n  \"precision\": {},\n  \"post\": {},\n  \"height\": {},\n  \"width\": {},\n  \"points\": {},\n  \"iters\": {},\n  \"warmup\": {},\n  \"frame_ms\": {{\"median\": {:.6}, \"min\": {:.6}, \"max\": {:.6}}},\n  \"frame_flops\": {},\n  \"gpu_memory_bytes\": {},\n  \"allocator_bytes\": {},\n  \"peak_rss_bytes\": {},\n  \"layers\": [\n    {}\n  ],\n  \"variants\": [\n    {}\n  ],\n  \"stages\": [\n    {}\n  ]\n}}\n",
+            "{{\n  \"kind\": {},\n  \"device\": {},\n  \"precision\": {},\n  \"post\": {},\n  \"height\": {},\n  \"width\": {},\n  \"points\": {},\n  \"iters\": {},\n  \"warmup\": {},\n  \"frame_ms\": {{\"median\": {:.6}, \"min\": {:.6}, \"max\": {:.6}}},\n  \"frame_flops\": {},\n  \"gpu_memory_bytes\": {},\n  \"gpu_memory\": {{{}}},\n  \"allocator_bytes\": {},\n  \"peak_rss_bytes\": {},\n  \"layers\": [\n    {}\n  ],\n  \"variants\": [\n    {}\n  ],\n  \"stages\": [\n    {}\n  ]\n}}\n",
             json_str(&self.kind),
             json_str(&self.device),
             json_str(&self.precision),
@@ -554,6 +591,7 @@ impl BenchReport {
             self.frame_ms.2,
             self.frame_flops,
             opt(self.gpu_memory_bytes),
+            memory.join(", "),
             opt(self.allocator_bytes),
             opt(self.peak_rss_bytes),
             layers.join(",\n    "),

@@ -38,11 +38,9 @@ use crate::projection::{
 use crate::scan::Scan;
 use crate::sensor::{ProjectionChoice, RowMode, Sensor};
 
-use super::kernels::{Kernel, WORKGROUP};
-use super::GpuContext;
-
-/// Invocations per workgroup of the per-point and per-pixel kernels.
-const WG: u32 = WORKGROUP;
+use super::dispatch::{BufferCategory, FrameStep, FrameValue, Prepared, Workgroups};
+use super::kernels::Kernel;
+use super::{GpuContext, Region};
 
 /// One kernel of this stage, ready to compile.
 #[derive(Clone, Debug)]
@@ -211,8 +209,8 @@ pub struct GpuProjectionOutput {
 /// Buffers, pipelines and bind groups of the hole filling, blur and normals (absent without normals).
 struct NormalStage {
     f: FillBuffers,
-    passes: Vec<Dispatch>,
-    normals: Dispatch,
+    passes: Vec<Prepared>,
+    normals: Prepared,
 }
 
 /// The hole filling's and the blur's buffers.
@@ -231,7 +229,7 @@ struct FillBuffers {
 impl FillBuffers {
     fn new(ctx: &GpuContext, h: u32, hw: u64) -> FillBuffers {
         let storage =
-            |label: &str, bytes: u64| ctx.storage_buffer(label, bytes, wgpu::BufferUsages::empty());
+            |label: &str, bytes: u64| ctx.storage(label, bytes, BufferCategory::Projector);
         FillBuffers {
             dist: storage("fill dist", hw * 4),
             labels: storage("fill labels", hw * 4),
@@ -250,8 +248,8 @@ impl FillBuffers {
 struct FrameBindings {
     points: wgpu::Buffer,
     rings: Option<wgpu::Buffer>,
-    project: wgpu::BindGroup,
-    gather: wgpu::BindGroup,
+    project: Prepared,
+    gather: Prepared,
 }
 
 /// The projection stage on the GPU for one sensor: spherical/ring/beam-table projection with a z-buffer,
@@ -267,23 +265,10 @@ pub struct GpuProjector {
     spherical_rows: StepTable,
     beam_rows: Option<StepTable>,
     b: Buffers,
-    project: wgpu::ComputePipeline,
-    resolve: Dispatch,
-    gather: wgpu::ComputePipeline,
+    resolve: Prepared,
     stage: Option<NormalStage>,
     frame: Mutex<Option<FrameBindings>>,
     run_lock: Mutex<()>,
-}
-
-/// Workgroup grid for `n` invocations of a 256-wide kernel (2-D beyond 65535 groups; see `linear_id`).
-fn grid(n: u32) -> (u32, u32) {
-    let groups = n.div_ceil(WG).max(1);
-    if groups <= 65535 {
-        (groups, 1)
-    } else {
-        let y = groups.div_ceil(65535);
-        (groups.div_ceil(y), y)
-    }
 }
 
 /// The step and angle tables of one sensor, packed into one u32 buffer, and where each lies.
@@ -417,23 +402,26 @@ struct Buffers {
 impl Buffers {
     fn new(ctx: &GpuContext, tables: &[u32], base: &Params, n: Sizes) -> Buffers {
         let storage =
-            |label: &str, bytes: u64| ctx.storage_buffer(label, bytes, wgpu::BufferUsages::empty());
-        let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("projection params"),
-            size: std::mem::size_of::<Params>() as u64,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        ctx.queue.write_buffer(&params, 0, bytemuck::bytes_of(base));
-        let tables_buf = storage("projection tables", tables.len() as u64 * 4);
-        ctx.queue
-            .write_buffer(&tables_buf, 0, bytemuck::cast_slice(tables));
-        let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("projection readback"),
-            size: n.cap * 8 + n.hw * 8 + n.channels * n.hw * 4,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+            |label: &str, bytes: u64| ctx.storage(label, bytes, BufferCategory::Projector);
+        let copy_dst = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
+        let params = ctx.create_buffer_init(
+            "projection params",
+            bytemuck::bytes_of(base),
+            copy_dst,
+            BufferCategory::Projector,
+        );
+        let tables_buf = ctx.create_buffer_init(
+            "projection tables",
+            bytemuck::cast_slice(tables),
+            copy_dst | wgpu::BufferUsages::COPY_SRC,
+            BufferCategory::Projector,
+        );
+        let staging = ctx.create_buffer(
+            "projection readback",
+            n.cap * 8 + n.hw * 8 + n.channels * n.hw * 4,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            BufferCategory::Staging,
+        );
         Buffers {
             params,
             tables: tables_buf,
@@ -451,52 +439,27 @@ impl Buffers {
     }
 }
 
-/// A prepared dispatch of one kernel.
-struct Dispatch {
-    pipeline: wgpu::ComputePipeline,
-    bind_group: wgpu::BindGroup,
-    groups: (u32, u32),
-}
-
-impl Dispatch {
-    /// `kernel` with each buffer bound whole at the binding of that name.
-    fn new(
-        ctx: &GpuContext,
-        kernel: Kernel,
-        buffers: &[(&str, &wgpu::Buffer)],
-        groups: (u32, u32),
-    ) -> Result<Dispatch> {
-        let pipeline = ctx.kernel(kernel)?;
-        Ok(Dispatch {
-            bind_group: ctx.bind_named_buffers(kernel, &pipeline, buffers)?,
-            pipeline,
-            groups,
-        })
-    }
-
-    fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
-        encode_dispatch(pass, &self.pipeline, &self.bind_group, self.groups);
-    }
-}
-
-fn encode_dispatch(
-    pass: &mut wgpu::ComputePass<'_>,
-    pipeline: &wgpu::ComputePipeline,
-    bind_group: &wgpu::BindGroup,
-    groups: (u32, u32),
-) {
-    pass.set_pipeline(pipeline);
-    pass.set_bind_group(0, bind_group, &[]);
-    pass.dispatch_workgroups(groups.0, groups.1, 1);
+/// `kernel` with each buffer bound whole at the binding of that name.
+fn prepare(
+    ctx: &GpuContext,
+    kernel: Kernel,
+    buffers: &[(&'static str, &wgpu::Buffer)],
+    workgroups: Workgroups,
+) -> Result<Prepared> {
+    let named: Vec<(&'static str, Region<'_>)> = buffers
+        .iter()
+        .map(|&(n, b)| (n, Region::whole(b)))
+        .collect();
+    ctx.prepare(kernel, &named, workgroups)
 }
 
 impl NormalStage {
     /// The hole filling (seeds, rows, table, lookup), the 7×7 blur and the normals on `b`.
     fn new(ctx: &GpuContext, b: &Buffers, h: u32, hw: u64) -> Result<NormalStage> {
         let f = FillBuffers::new(ctx, h, hw);
-        let px = grid(hw as u32);
+        let px = Workgroups::invocations(hw as usize);
         let passes = Self::fill_passes(ctx, b, &f, h, px)?;
-        let normals = Dispatch::new(
+        let normals = prepare(
             ctx,
             Kernel::Normals,
             &[
@@ -518,10 +481,10 @@ impl NormalStage {
         b: &Buffers,
         f: &FillBuffers,
         h: u32,
-        px: (u32, u32),
-    ) -> Result<Vec<Dispatch>> {
-        let d = |k: Kernel, bufs: &[(&str, &wgpu::Buffer)], g: (u32, u32)| {
-            Dispatch::new(ctx, k, bufs, g)
+        px: Workgroups,
+    ) -> Result<Vec<Prepared>> {
+        let d = |k: Kernel, bufs: &[(&'static str, &wgpu::Buffer)], g: Workgroups| {
+            prepare(ctx, k, bufs, g)
         };
         let p = ("params", &b.params);
         Ok(vec![
@@ -535,7 +498,7 @@ impl NormalStage {
                     ("vrank", &f.vrank),
                     ("row_totals", &f.row_totals),
                 ],
-                (h, 1),
+                Workgroups::Fixed([h, 1, 1]),
             )?,
             d(
                 Kernel::FillRows,
@@ -546,7 +509,7 @@ impl NormalStage {
                     ("dist", &f.dist),
                     ("labels", &f.labels),
                 ],
-                (1, 1),
+                Workgroups::Fixed([1, 1, 1]),
             )?,
             d(
                 Kernel::FillTable,
@@ -613,6 +576,7 @@ impl GpuProjector {
         with_normals: bool,
     ) -> Result<GpuProjector> {
         sensor.validate()?;
+        let ctx = &ctx.with_registry();
         let (h, w) = (sensor.height, sensor.width);
         let sizes = Sizes {
             cap: capacity.max(1) as u64,
@@ -623,7 +587,7 @@ impl GpuProjector {
         let tables = Tables::build(sensor);
         let base_params = tables.base_params(sensor);
         let b = Buffers::new(ctx, &tables.words, &base_params, sizes);
-        let resolve = Dispatch::new(
+        let resolve = prepare(
             ctx,
             Kernel::ZbufferResolve,
             &[
@@ -633,7 +597,7 @@ impl GpuProjector {
                 ("zdepth", &b.zdepth),
                 ("zidx", &b.zidx),
             ],
-            (0, 0),
+            Workgroups::per_point(),
         )?;
         let stage = match with_normals {
             true => Some(NormalStage::new(ctx, &b, h, sizes.hw)?),
@@ -649,8 +613,6 @@ impl GpuProjector {
             base_params,
             spherical_rows: tables.spherical_rows,
             beam_rows: tables.beam_rows,
-            project: ctx.kernel(Kernel::ProjectPoints)?,
-            gather: ctx.kernel(Kernel::GatherPixels)?,
             resolve,
             b,
             stage,
@@ -817,30 +779,76 @@ impl GpuProjector {
                 label: Some("fidnet projection"),
                 timestamp_writes: writes(0),
             });
-            let pts = grid(n_points);
-            encode_dispatch(&mut pass, &self.project, &fb.project, pts);
-            encode_dispatch(
-                &mut pass,
-                &self.resolve.pipeline,
-                &self.resolve.bind_group,
-                pts,
-            );
-            encode_dispatch(
-                &mut pass,
-                &self.gather,
-                &fb.gather,
-                grid(self.height * self.width),
-            );
+            for d in [&fb.project, &self.resolve, &fb.gather] {
+                d.encode(&mut pass, n_points);
+            }
         }
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
             label: Some("fidnet fill + normals"),
             timestamp_writes: writes(1),
         });
         if let Some(st) = &self.stage {
-            st.passes.iter().for_each(|d| d.encode(&mut pass));
-            st.normals.encode(&mut pass);
+            st.passes.iter().for_each(|d| d.encode(&mut pass, n_points));
+            st.normals.encode(&mut pass, n_points);
         }
         Ok(())
+    }
+
+    /// The steps [`GpuProjector::encode`] records for a frame on the projector's own point (and,
+    /// with `rings`, ring) buffers, as a listing: the parameter block (with the point count as a
+    /// symbol), the z-buffer clears, then the projection pass and the fill + normals pass.
+    pub fn frame_steps(&self, rings: bool) -> Result<Vec<FrameStep>> {
+        let rows = self.rows_for(rings)?;
+        let rings = (rows == GpuRows::Ring).then_some(&self.b.rings);
+        let mut frame = self.frame.lock().unwrap_or_else(|p| p.into_inner());
+        let stale = frame
+            .as_ref()
+            .is_none_or(|f| f.points != self.b.points || f.rings.as_ref() != rings);
+        if stale {
+            *frame = Some(self.frame_bindings(&self.b.points, rings)?);
+        }
+        let fb = frame
+            .as_ref()
+            .ok_or_else(|| Error::Internal("frame bindings just made".into()))?;
+        let params = &self.b.params;
+        let id = |b: &wgpu::Buffer| self.ctx.buffer_id(b);
+        let clear = |b: &wgpu::Buffer, label: &str| FrameStep::Clear {
+            buffer: id(b),
+            label: label.into(),
+            offset: 0,
+            size: None,
+        };
+        let mut fill = vec![];
+        if let Some(st) = &self.stage {
+            fill.extend(st.passes.iter().cloned());
+            fill.push(st.normals.clone());
+        }
+        Ok(vec![
+            FrameStep::Write {
+                buffer: id(params),
+                label: "projection params".into(),
+                offset: 0,
+                value: FrameValue::Bytes(bytemuck::bytes_of(&self.frame_params(rows, 0)).to_vec()),
+            },
+            FrameStep::Write {
+                buffer: id(params),
+                label: "projection params".into(),
+                offset: std::mem::offset_of!(Params, n_points) as u64,
+                value: FrameValue::PointCount,
+            },
+            clear(&self.b.zdepth, "projection zbuffer depth"),
+            clear(&self.b.zidx, "projection zbuffer index"),
+            FrameStep::Pass {
+                label: "fidnet projection".into(),
+                dispatches: vec![fb.project.clone(), self.resolve.clone(), fb.gather.clone()],
+                opaque: 0,
+            },
+            FrameStep::Pass {
+                label: "fidnet fill + normals".into(),
+                dispatches: fill,
+                opaque: 0,
+            },
+        ])
     }
 
     /// Fails when `n_points` exceeds the capacity or a buffer is too small for them.
@@ -902,9 +910,9 @@ impl GpuProjector {
         Ok(FrameBindings {
             points: points.clone(),
             rings: rings.cloned(),
-            project: ctx.bind_named_buffers(
+            project: prepare(
+                ctx,
                 Kernel::ProjectPoints,
-                &self.project,
                 &[
                     ("params", &b.params),
                     ("points", points),
@@ -914,10 +922,11 @@ impl GpuProjector {
                     ("unproj", &b.unproj),
                     ("zdepth", &b.zdepth),
                 ],
+                Workgroups::per_point(),
             )?,
-            gather: ctx.bind_named_buffers(
+            gather: prepare(
+                ctx,
                 Kernel::GatherPixels,
-                &self.gather,
                 &[
                     ("params", &b.params),
                     ("points", points),
@@ -927,6 +936,7 @@ impl GpuProjector {
                     ("idx_img", &b.idx),
                     ("input", &b.input),
                 ],
+                Workgroups::invocations((self.height * self.width) as usize),
             )?,
         })
     }
@@ -1096,7 +1106,7 @@ impl GpuProjector {
         queue.write_buffer(&self.b.range, 0, bytemuck::cast_slice(range));
         queue.write_buffer(&self.b.params, 0, bytemuck::bytes_of(&self.base_params));
         self.ctx.submit_pass("fidnet fill", |pass| {
-            st.passes.iter().for_each(|d| d.encode(pass));
+            st.passes.iter().for_each(|d| d.encode(pass, 0));
         });
         drop(_guard);
         self.read_fill()

@@ -4,7 +4,7 @@
 //! groups are made once at creation, for point counts up to a capacity chosen then.
 
 use super::conv::Precision;
-use super::dispatch::{BufferCategory, BufferEntry};
+use super::dispatch::{BufferCategory, BufferEntry, FrameListing, FrameStep, FrameValue};
 use super::network::{GpuNetwork, PlanOptions, StageTimes};
 use super::postprocess::{GpuPostProcess, PostBuffers, PostCall};
 use super::projection::GpuProjector;
@@ -228,6 +228,40 @@ impl Segmenter {
             encoder.copy_buffer_to_buffer(&self.labels, 0, out_labels, 0, n_points as u64 * 4);
         }
         Ok(())
+    }
+
+    /// The steps of one frame on the segmenter's own buffers ([`Segmenter::segment`] without the
+    /// read-back): the points (and rings, for a sensor that takes rows from rings) written, the
+    /// projector's, the network's and the post-processing's steps, in recording order. Every pass's
+    /// dispatches are the [`super::dispatch::Prepared`] values the frame records.
+    pub fn frame_listing(&self, rings: bool) -> Result<FrameListing> {
+        let pr = &self.projector;
+        let rings = rings && pr.frame_steps(true).is_ok();
+        let write = |b: &wgpu::Buffer, label: &str, value| FrameStep::Write {
+            buffer: self.ctx.buffer_id(b),
+            label: label.into(),
+            offset: 0,
+            value,
+        };
+        let mut steps = vec![write(
+            pr.points_buffer(),
+            "projection points",
+            FrameValue::Points,
+        )];
+        if rings {
+            steps.push(write(
+                pr.rings_buffer(),
+                "projection rings",
+                FrameValue::Rings,
+            ));
+        }
+        steps.extend(pr.frame_steps(rings)?);
+        steps.extend(self.net.frame_steps());
+        steps.extend(self.post.frame_steps(&self.ctx));
+        Ok(FrameListing {
+            steps,
+            buffers: self.buffers(),
+        })
     }
 
     fn encode_frame(

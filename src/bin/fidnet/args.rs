@@ -292,6 +292,11 @@ pub struct BenchArgs {
     /// List the adapters wgpu finds and exit.
     #[arg(long)]
     pub list_adapters: bool,
+    /// Build the GPU pipeline for the scan's size, print every step of one frame (compute passes with
+    /// each dispatch's kernel, workgroups, bindings with offsets and uniform bytes; copies, clears and
+    /// per-frame writes) and the buffer table, and exit without timing.
+    #[arg(long)]
+    pub list_dispatches: bool,
     /// Run the cooperative-matrix conv's self-check against the plain kernel (per shape class and
     /// precision), print the results and exit; exits 0 also where cooperative matrices are absent.
     #[arg(long)]

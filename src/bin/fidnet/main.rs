@@ -124,6 +124,12 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
             post,
             capacity: scan.points.len().max(1) as u32,
         };
+        if a.list_dispatches {
+            let ctx = ctx.with_recording(true);
+            let seg = fidnet::gpu::segmenter::Segmenter::new(&ctx, &model, &sensor, &opts)?;
+            print!("{}", fidnet::bench::describe_frame(&seg, &scan)?);
+            return Ok(());
+        }
         fidnet::bench::bench_gpu(&ctx, &model, &sensor, &scan, &opts, a.iters, a.warmup)?
     };
     println!("scan       {} · weights {}", scan_path.display(), a.weights);
