@@ -12,6 +12,7 @@ pub mod limits;
 pub mod model;
 pub mod npy;
 pub mod output;
+pub mod parity;
 pub mod pipeline;
 pub mod postprocess;
 pub mod projection;

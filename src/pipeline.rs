@@ -1,10 +1,12 @@
 //! The whole job for one scan: projection → input tensor → network → argmax → a label per point,
 //! on the CPU reference or on a GPU, with the time of each stage.
 
+use std::path::PathBuf;
+use std::sync::{Arc, RwLock};
 use std::time::Instant;
 
 use crate::cpu::{CpuExecutor, CpuForward, CpuPrecision, CpuSetup, FeatureMap, PreparedCpu};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::gpu::conv::Precision;
 use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
 use crate::gpu::GpuContext;
@@ -35,8 +37,138 @@ enum Backend {
     Cpu(Box<PreparedCpu>),
     Gpu {
         ctx: Box<GpuContext>,
-        seg: Box<Segmenter>,
+        /// Replaced by a larger one when a scan exceeds its capacity (see [`capacity_for`]).
+        seg: RwLock<Arc<Segmenter>>,
+        precision: Precision,
     },
+}
+
+/// Where [`Pipeline::open`] runs the pipeline.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum DeviceChoice {
+    /// A GPU when one that is not a CPU rasteriser (lavapipe, SwiftShader) is found, else the CPU.
+    #[default]
+    Auto,
+    /// The GPU (an error without one).
+    Gpu,
+    /// The CPU.
+    Cpu,
+}
+
+/// The precision asked of [`Pipeline::open`]; what it means depends on where the pipeline runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum PrecisionChoice {
+    /// f32 everywhere.
+    #[default]
+    F32,
+    /// f16 activation storage on the GPU (an error on `DeviceChoice::Cpu`; moot on the CPU fallback
+    /// of `Auto`).
+    F16,
+    /// bf16 GEMMs on the CPU's bf16 kernel (CPU only; refused with `Auto`).
+    Bf16,
+}
+
+impl PrecisionChoice {
+    /// The GPU precision.
+    pub fn gpu(self) -> Result<Precision> {
+        match self {
+            PrecisionChoice::F32 => Ok(Precision::F32),
+            PrecisionChoice::F16 => Ok(Precision::F16),
+            PrecisionChoice::Bf16 => Err(Error::InvalidSetting(
+                "--precision bf16 runs on the CPU only (--device cpu, or bench --cpu)".into(),
+            )),
+        }
+    }
+
+    /// The CPU precision (bf16 on the CPU's best bf16 kernel; an error where it has none).
+    pub fn cpu(self) -> Result<CpuPrecision> {
+        match self {
+            PrecisionChoice::F32 => Ok(CpuPrecision::F32),
+            PrecisionChoice::F16 => Err(Error::InvalidSetting(
+                "--precision f16 is GPU activation storage; on the CPU use f32 or bf16".into(),
+            )),
+            PrecisionChoice::Bf16 => CpuPrecision::bf16(),
+        }
+    }
+}
+
+/// Where a GPU pipeline's kernel choices come from.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub enum TuneSource {
+    /// The tune cache `fidnet tune` writes by default ([`crate::gpu::tune::default_cache_path`]).
+    #[default]
+    DefaultCache,
+    /// This tune cache file.
+    Cache(PathBuf),
+    /// None: the default kernels.
+    Defaults,
+}
+
+/// Points a GPU segmenter is sized for unless asked otherwise.
+pub const DEFAULT_GPU_CAPACITY: u32 = 200_000;
+
+/// The one capacity rule: room for `points` points, at least [`DEFAULT_GPU_CAPACITY`], at most
+/// [`crate::limits::MAX_SCAN_POINTS`].
+pub fn capacity_for(points: u64) -> u32 {
+    points.clamp(
+        DEFAULT_GPU_CAPACITY as u64,
+        crate::limits::MAX_SCAN_POINTS as u64,
+    ) as u32
+}
+
+/// [`capacity_for`] the largest of `files` by size (12 bytes a point is the densest format).
+pub fn capacity_for_files(files: &[PathBuf]) -> u32 {
+    let most = files
+        .iter()
+        .filter_map(|p| std::fs::metadata(p).ok())
+        .map(|m| m.len() / 12 + 1)
+        .max()
+        .unwrap_or(0);
+    capacity_for(most)
+}
+
+/// Everything [`Pipeline::open`] decides.
+#[derive(Clone, Debug, Default)]
+pub struct OpenOptions {
+    /// Where to run.
+    pub device: DeviceChoice,
+    /// GPU adapter whose name contains this (else the best one).
+    pub adapter: Option<String>,
+    /// Precision.
+    pub precision: PrecisionChoice,
+    /// The CPU executor (with `DeviceChoice::Cpu` and on `Auto`'s CPU fallback).
+    pub cpu_executor: CpuExecutor,
+    /// From pixel labels to point labels.
+    pub post: PostProcess,
+    /// The GPU's kernel choices.
+    pub tune: TuneSource,
+    /// Points per frame the GPU segmenter is first sized for (0: [`DEFAULT_GPU_CAPACITY`]); a
+    /// larger scan replaces it by one of [`capacity_for`] its points plus a quarter.
+    pub capacity: u32,
+}
+
+/// What [`Pipeline::open`] made, with notes for the user (e.g. an ignored tune cache).
+#[derive(Debug)]
+pub struct Opened {
+    /// The pipeline.
+    pub pipeline: Pipeline,
+    /// One line each, to show as warnings.
+    pub notes: Vec<String>,
+}
+
+/// Makes `ctx` follow the tune cache of `source`; a damaged cache is a note, not an error (the
+/// default kernels are used).
+pub fn follow_tune_cache(ctx: &mut GpuContext, source: &TuneSource) -> Option<String> {
+    let path = match source {
+        TuneSource::Defaults => return None,
+        TuneSource::Cache(p) => p.clone(),
+        // No cache directory (HOME unset): nothing was tuned, the default kernels it is.
+        TuneSource::DefaultCache => crate::gpu::tune::default_cache_path()?,
+    };
+    let e = crate::gpu::tune::use_cache(ctx, &path).err()?;
+    Some(format!(
+        "ignoring the tune cache: {e}; using the default kernels"
+    ))
 }
 
 /// A model and sensor set up on one device, reused for many scans.
@@ -128,9 +260,108 @@ impl Pipeline {
             post,
             backend: Backend::Gpu {
                 ctx: Box::new(ctx.clone()),
-                seg: Box::new(seg),
+                seg: RwLock::new(Arc::new(seg)),
+                precision,
             },
         })
+    }
+
+    /// The library's front door: opens the pipeline `options` describe — the device (`Auto` takes
+    /// a GPU that is not a CPU rasteriser, else the CPU with `options.cpu_executor`), the precision
+    /// for it, the tune cache, the GPU capacity. Front ends (`fidnet segment`, `bag`, `node`, Python)
+    /// all open their pipeline here.
+    pub fn open(model: Model, sensor: Sensor, options: &OpenOptions) -> Result<Opened> {
+        let mut notes = vec![];
+        let mut tune = |ctx: &mut GpuContext, _: &Model, _: &Sensor, _: Precision| {
+            notes.extend(follow_tune_cache(ctx, &options.tune));
+            Ok(())
+        };
+        let pipeline = Self::open_with(model, sensor, options, &mut tune)?;
+        Ok(Opened { pipeline, notes })
+    }
+
+    /// [`Pipeline::open`] with `tune` instead of `options.tune` setting the GPU context's kernel
+    /// choices (the CLI measures them there with `--tune`).
+    pub fn open_with(
+        model: Model,
+        sensor: Sensor,
+        options: &OpenOptions,
+        tune: &mut dyn FnMut(&mut GpuContext, &Model, &Sensor, Precision) -> Result<()>,
+    ) -> Result<Pipeline> {
+        let post = options.post;
+        let capacity = match options.capacity {
+            0 => DEFAULT_GPU_CAPACITY,
+            c => c,
+        };
+        let mut gpu = |mut ctx: GpuContext, model: Model, sensor: Sensor| {
+            let precision = options.precision.gpu()?;
+            tune(&mut ctx, &model, &sensor, precision)?;
+            Pipeline::gpu(&ctx, model, sensor, post, precision, capacity)
+        };
+        let cpu = |model, sensor, precision: CpuPrecision| {
+            let setup = CpuSetup {
+                executor: options.cpu_executor,
+                precision,
+            };
+            Pipeline::cpu_setup(model, sensor, post, setup)
+        };
+        let adapter = options.adapter.as_deref();
+        match options.device {
+            DeviceChoice::Cpu => cpu(model, sensor, options.precision.cpu()?),
+            DeviceChoice::Gpu => {
+                options.precision.gpu()?;
+                gpu(GpuContext::new(adapter)?, model, sensor)
+            }
+            DeviceChoice::Auto => {
+                if options.precision == PrecisionChoice::Bf16 {
+                    return Err(Error::InvalidSetting(
+                        "--precision bf16 runs on the CPU only: add --device cpu".into(),
+                    ));
+                }
+                match GpuContext::new(adapter) {
+                    Ok(ctx) if !ctx.is_cpu_adapter() => gpu(ctx, model, sensor),
+                    // f16 is GPU storage: moot on the CPU fallback.
+                    _ => cpu(model, sensor, CpuPrecision::F32),
+                }
+            }
+        }
+    }
+
+    /// The GPU segmenter for a scan of `n` points: when the current one holds fewer, one of
+    /// [`capacity_for`] `n + n/4` points replaces it (and serves the following scans).
+    fn segmenter_for(&self, n: usize) -> Result<Option<Arc<Segmenter>>> {
+        let Backend::Gpu {
+            ctx,
+            seg,
+            precision,
+        } = &self.backend
+        else {
+            return Ok(None);
+        };
+        let current = seg.read().unwrap_or_else(|e| e.into_inner()).clone();
+        if n <= current.capacity() as usize {
+            return Ok(Some(current));
+        }
+        let mut guard = seg.write().unwrap_or_else(|e| e.into_inner());
+        if n <= guard.capacity() as usize {
+            return Ok(Some(guard.clone()));
+        }
+        let opts = SegmenterOptions {
+            precision: *precision,
+            post: self.post,
+            capacity: capacity_for(n as u64 + n as u64 / 4),
+        };
+        let fresh = Arc::new(Segmenter::new(ctx, &self.model, &self.sensor, &opts)?);
+        *guard = fresh.clone();
+        Ok(Some(fresh))
+    }
+
+    /// The GPU segmenter in use (`None` on the CPU).
+    pub fn segmenter(&self) -> Option<Arc<Segmenter>> {
+        match &self.backend {
+            Backend::Gpu { seg, .. } => Some(seg.read().unwrap_or_else(|e| e.into_inner()).clone()),
+            Backend::Cpu(_) => None,
+        }
     }
 
     /// The GPU context, when on a GPU.
@@ -144,7 +375,10 @@ impl Pipeline {
     /// The convolution kernel variant of every GPU layer (tuned or default); empty on the CPU.
     pub fn kernel_variants(&self) -> Vec<crate::bench::VariantRow> {
         match &self.backend {
-            Backend::Gpu { seg, .. } => crate::bench::variant_rows(seg.network()),
+            Backend::Gpu { seg, .. } => {
+                let seg = seg.read().unwrap_or_else(|e| e.into_inner());
+                crate::bench::variant_rows(seg.network())
+            }
             Backend::Cpu(_) => vec![],
         }
     }
@@ -179,7 +413,10 @@ impl Pipeline {
                     times: frame.times,
                 })
             }
-            Backend::Gpu { seg, .. } => {
+            Backend::Gpu { .. } => {
+                let seg = self
+                    .segmenter_for(scan.points.len())?
+                    .ok_or_else(|| Error::Internal("a GPU pipeline has a segmenter".into()))?;
                 let t = Instant::now();
                 // The GPU kernels read raw intensities; give them the values the CPU projects.
                 let scan = scan.with_usable_intensities();

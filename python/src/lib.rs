@@ -17,9 +17,8 @@ use pyo3::types::{PyBytes, PyType};
 use fidnet::batch::OutputKinds;
 use fidnet::error::Error;
 use fidnet::gpu::conv::Precision;
-use fidnet::gpu::GpuContext;
 use fidnet::model::Model;
-use fidnet::pipeline::Pipeline;
+use fidnet::pipeline::{DeviceChoice, OpenOptions, Pipeline, PrecisionChoice, TuneSource};
 use fidnet::postprocess::{KnnParams, PostProcess};
 use fidnet::scan::{Scan, ScanFormat};
 use fidnet::sensor::{ProjectionChoice, Sensor, SensorOverrides, PRESET_NAMES};
@@ -356,7 +355,6 @@ struct PySegmenter {
     /// The pipeline and its point capacity (GPU; `u32::MAX` on the CPU); replaced when a scan
     /// exceeds the capacity.
     pipe: RwLock<(Arc<Pipeline>, u32)>,
-    precision: Precision,
     format: Option<ScanFormat>,
     weights: String,
     device_name: String,
@@ -374,27 +372,32 @@ fn load_model(weights: Option<&Path>, seed: u64) -> fidnet::Result<(Model, Strin
     }
 }
 
-/// Makes `ctx` follow the tune cache (`path`, else the default one `fidnet tune` writes); a damaged
-/// cache gives a note for a warning and the default kernels, as on the command line.
-fn follow_tune_cache(ctx: &mut GpuContext, path: Option<&Path>) -> Option<String> {
-    let path = path
-        .map(Path::to_path_buf)
-        .or_else(fidnet::gpu::tune::default_cache_path)?;
-    let e = fidnet::gpu::tune::use_cache(ctx, &path).err()?;
-    Some(format!(
-        "ignoring the tune cache: {e}; using the default kernels"
-    ))
-}
-
-fn gpu_pipeline(
-    ctx: &GpuContext,
-    model: Model,
-    sensor: Sensor,
-    post: PostProcess,
+/// The library's front-door options for the Python settings (the CPU runs the fast executor in f32;
+/// `precision` is GPU activation storage).
+fn open_options(
+    device: Device,
+    adapter: Option<String>,
     precision: Precision,
+    post: PostProcess,
     capacity: u32,
-) -> fidnet::Result<Pipeline> {
-    Pipeline::gpu(ctx, model, sensor, post, precision, capacity)
+    tune_cache: Option<PathBuf>,
+) -> OpenOptions {
+    OpenOptions {
+        device: match device {
+            Device::Auto => DeviceChoice::Auto,
+            Device::Gpu => DeviceChoice::Gpu,
+            Device::Cpu => DeviceChoice::Cpu,
+        },
+        adapter,
+        precision: match (device, precision) {
+            (Device::Cpu, _) | (_, Precision::F32) => PrecisionChoice::F32,
+            (_, Precision::F16) => PrecisionChoice::F16,
+        },
+        cpu_executor: fidnet::cpu::CpuExecutor::Fast,
+        post,
+        tune: tune_cache.map_or(TuneSource::DefaultCache, TuneSource::Cache),
+        capacity,
+    }
 }
 
 impl PySegmenter {
@@ -406,31 +409,10 @@ impl PySegmenter {
             .clone()
     }
 
-    /// The pipeline for a scan of `n` points: on a GPU whose segmenter holds fewer points, a new one
-    /// with room for them (and the following scans) replaces it.
-    fn pipeline_for(&self, n: usize) -> fidnet::Result<Arc<Pipeline>> {
-        let (pipe, capacity) = self.pipe.read().unwrap_or_else(|e| e.into_inner()).clone();
-        if n <= capacity as usize {
-            return Ok(pipe);
-        }
-        let Some(ctx) = pipe.gpu_context() else {
-            return Ok(pipe);
-        };
-        let mut guard = self.pipe.write().unwrap_or_else(|e| e.into_inner());
-        if n <= guard.1 as usize {
-            return Ok(guard.0.clone());
-        }
-        let want = (n as u64 + n as u64 / 4).min(u32::MAX as u64 - 1) as u32;
-        let fresh = Arc::new(gpu_pipeline(
-            ctx,
-            pipe.model().clone(),
-            pipe.sensor().clone(),
-            pipe.post(),
-            self.precision,
-            want,
-        )?);
-        *guard = (fresh.clone(), want);
-        Ok(fresh)
+    /// The pipeline for a scan of `n` points (the library's pipeline grows its GPU segmenter for a
+    /// larger scan itself).
+    fn pipeline_for(&self, _n: usize) -> fidnet::Result<Arc<Pipeline>> {
+        Ok(self.pipeline())
     }
 
     fn run(
@@ -533,20 +515,10 @@ impl PySegmenter {
             .detach(
                 move || -> fidnet::Result<(Pipeline, String, Option<String>)> {
                     let (model, name) = load_model(weights_path.as_deref(), seed)?;
-                    let mut note = None;
-                    let mut gpu = |mut ctx: GpuContext, model, sensor| {
-                        note = follow_tune_cache(&mut ctx, tune_cache.as_deref());
-                        gpu_pipeline(&ctx, model, sensor, post, precision, capacity)
-                    };
-                    let pipe = match device {
-                        Device::Cpu => Pipeline::cpu(model, sensor, post)?,
-                        Device::Gpu => gpu(GpuContext::new(adapter.as_deref())?, model, sensor)?,
-                        Device::Auto => match GpuContext::new(adapter.as_deref()) {
-                            Ok(ctx) if !ctx.is_cpu_adapter() => gpu(ctx, model, sensor)?,
-                            _ => Pipeline::cpu(model, sensor, post)?,
-                        },
-                    };
-                    Ok((pipe, name, note))
+                    let options =
+                        open_options(device, adapter, precision, post, capacity, tune_cache);
+                    let opened = Pipeline::open(model, sensor, &options)?;
+                    Ok((opened.pipeline, name, opened.notes.into_iter().next()))
                 },
             )
             .or_py(py)?;
@@ -569,7 +541,6 @@ impl PySegmenter {
         };
         Ok(PySegmenter {
             pipe: RwLock::new((Arc::new(pipe), capacity)),
-            precision,
             format,
             weights,
             device_name,

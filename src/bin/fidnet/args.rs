@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
-use fidnet::error::{Error, Result};
+use fidnet::error::Result;
 use fidnet::postprocess::{KnnParams, PostProcess};
 use fidnet::scan::{read_scan, Scan, ScanFormat};
 use fidnet::sensor::{ProjectionChoice, Sensor, SensorOverrides};
@@ -62,38 +62,25 @@ pub enum PrecisionArg {
 }
 
 impl PrecisionArg {
-    /// The GPU precision; bf16 is an error there.
-    pub fn gpu(self) -> Result<fidnet::gpu::conv::Precision> {
+    /// The library's precision choice.
+    pub fn choice(self) -> fidnet::pipeline::PrecisionChoice {
+        use fidnet::pipeline::PrecisionChoice;
         match self {
-            PrecisionArg::F32 => Ok(fidnet::gpu::conv::Precision::F32),
-            PrecisionArg::F16 => Ok(fidnet::gpu::conv::Precision::F16),
-            PrecisionArg::Bf16 => Err(Error::InvalidSetting(
-                "--precision bf16 runs on the CPU only (--device cpu, or bench --cpu)".into(),
-            )),
+            PrecisionArg::F32 => PrecisionChoice::F32,
+            PrecisionArg::F16 => PrecisionChoice::F16,
+            PrecisionArg::Bf16 => PrecisionChoice::Bf16,
         }
+    }
+
+    /// The GPU precision (bf16 is an error).
+    pub fn gpu(self) -> Result<fidnet::gpu::conv::Precision> {
+        self.choice().gpu()
     }
 
     /// The CPU precision: bf16 on the CPU's best bf16 kernel (an error where it has none); f16 is
     /// an error there.
     pub fn cpu(self) -> Result<fidnet::cpu::CpuPrecision> {
-        match self {
-            PrecisionArg::F32 => Ok(fidnet::cpu::CpuPrecision::F32),
-            PrecisionArg::F16 => Err(Error::InvalidSetting(
-                "--precision f16 is GPU activation storage; on the CPU use f32 or bf16".into(),
-            )),
-            PrecisionArg::Bf16 => fidnet::cpu::CpuPrecision::bf16(),
-        }
-    }
-
-    /// With `--device auto`: bf16 is refused (it would run or fail depending on whether a GPU is
-    /// found); f16 keeps its meaning on a GPU and is moot on the CPU fallback, as before.
-    pub fn check_auto(self) -> Result<()> {
-        match self {
-            PrecisionArg::Bf16 => Err(Error::InvalidSetting(
-                "--precision bf16 runs on the CPU only: add --device cpu".into(),
-            )),
-            _ => Ok(()),
-        }
+        self.choice().cpu()
     }
 }
 
@@ -129,10 +116,57 @@ pub struct StreamPipelineArgs {
     /// GPU adapter whose name contains this.
     #[arg(long)]
     pub adapter: Option<String>,
+    /// CPU executor (with --device cpu, and where auto falls back to the CPU).
+    #[arg(long, value_enum, default_value_t = CpuExecutorArg::Fast)]
+    pub cpu_executor: CpuExecutorArg,
     #[command(flatten)]
     pub sensor: SensorArgs,
     #[command(flatten)]
     pub tuning: TuneFlags,
+}
+
+/// The library's [`fidnet::pipeline::OpenOptions`] for these flags (tune source: the hook of
+/// [`crate::tune::apply`], see [`open_pipeline`]).
+pub fn open_options(
+    device: AutoDeviceArg,
+    adapter: &Option<String>,
+    precision: PrecisionArg,
+    cpu_executor: CpuExecutorArg,
+    post: fidnet::postprocess::PostProcess,
+    capacity: u32,
+) -> fidnet::pipeline::OpenOptions {
+    use fidnet::pipeline::DeviceChoice;
+    fidnet::pipeline::OpenOptions {
+        device: match device {
+            AutoDeviceArg::Auto => DeviceChoice::Auto,
+            AutoDeviceArg::Gpu => DeviceChoice::Gpu,
+            AutoDeviceArg::Cpu => DeviceChoice::Cpu,
+        },
+        adapter: adapter.clone(),
+        precision: precision.choice(),
+        cpu_executor: cpu_executor.get(),
+        post,
+        tune: fidnet::pipeline::TuneSource::Defaults,
+        capacity,
+    }
+}
+
+/// Opens the pipeline through the library's front door, with `--tune-cache` / `--tune` applied by
+/// [`crate::tune::apply`] (which can measure and reports untuned shapes).
+pub fn open_pipeline(
+    model: fidnet::model::Model,
+    sensor: fidnet::sensor::Sensor,
+    options: &fidnet::pipeline::OpenOptions,
+    tuning: &TuneFlags,
+) -> Result<fidnet::pipeline::Pipeline> {
+    let mut tune = |ctx: &mut fidnet::gpu::GpuContext,
+                    model: &fidnet::model::Model,
+                    sensor: &fidnet::sensor::Sensor,
+                    precision| {
+        let size = (sensor.height as usize, sensor.width as usize);
+        crate::tune::apply(ctx, model, size, precision, tuning)
+    };
+    fidnet::pipeline::Pipeline::open_with(model, sensor, options, &mut tune)
 }
 
 #[derive(Args)]

@@ -13,7 +13,7 @@ use fidnet::pipeline::Pipeline;
 use fidnet::postprocess::KnnParams;
 use fidnet::ros::bag::{self, BagOptions};
 
-use crate::args::{AutoDeviceArg, StreamPipelineArgs};
+use crate::args::StreamPipelineArgs;
 
 #[derive(Args)]
 pub struct BagArgs {
@@ -48,36 +48,19 @@ pub struct BagArgs {
 
 /// The pipeline for `device` (shared with `fidnet node`).
 pub fn open_pipeline(p: &StreamPipelineArgs) -> Result<Pipeline> {
-    let (precision, adapter) = (p.precision, p.adapter.as_deref());
+    let precision = p.precision;
     let sensor = p.sensor.sensor()?;
     let post = p.post.get(KnnParams::default());
     let model = fidnet::model::Model::load_spec(&p.weights, p.seed)?;
-    let cap = fidnet::limits::MAX_SCAN_POINTS.min(400_000) as u32;
-    let gpu = |mut ctx: fidnet::gpu::GpuContext, model, sensor: fidnet::sensor::Sensor| {
-        let size = (sensor.height as usize, sensor.width as usize);
-        crate::tune::apply(&mut ctx, &model, size, precision.gpu()?, &p.tuning)?;
-        Pipeline::gpu(&ctx, model, sensor, post, precision.gpu()?, cap)
-    };
-    match p.device {
-        AutoDeviceArg::Cpu => {
-            let setup = fidnet::cpu::CpuSetup {
-                precision: precision.cpu()?,
-                ..Default::default()
-            };
-            Pipeline::cpu_setup(model, sensor, post, setup)
-        }
-        AutoDeviceArg::Gpu => {
-            precision.gpu()?;
-            gpu(fidnet::gpu::GpuContext::new(adapter)?, model, sensor)
-        }
-        AutoDeviceArg::Auto => {
-            precision.check_auto()?;
-            match fidnet::gpu::GpuContext::new(adapter) {
-                Ok(ctx) if !ctx.is_cpu_adapter() => gpu(ctx, model, sensor),
-                _ => Pipeline::cpu(model, sensor, post),
-            }
-        }
-    }
+    let options = crate::args::open_options(
+        p.device,
+        &p.adapter,
+        precision,
+        p.cpu_executor,
+        post,
+        fidnet::pipeline::DEFAULT_GPU_CAPACITY,
+    );
+    crate::args::open_pipeline(model, sensor, &options, &p.tuning)
 }
 
 pub fn describe(pipe: &Pipeline) -> String {

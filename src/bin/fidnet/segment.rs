@@ -17,7 +17,7 @@ use fidnet::postprocess::{KnnParams, PostProcess};
 use fidnet::scan::Scan;
 use fidnet::sensor::Sensor;
 
-use crate::args::{AutoDeviceArg, SegmentArgs};
+use crate::args::SegmentArgs;
 use crate::{ms, warn_bad_intensities, warn_not_projected};
 
 pub fn cmd_segment(a: &SegmentArgs) -> Result<()> {
@@ -31,7 +31,13 @@ pub fn cmd_segment(a: &SegmentArgs) -> Result<()> {
     let jobs = fidnet::batch::plan(&scans, &a.out, &kinds, &weight_files(&a.weights))?;
     remove_stale_temps(&jobs);
     let model = fidnet::model::Model::load_spec(&a.weights, a.seed)?;
-    let pipe = open_pipeline(model, sensor, post, a, capacity(&scans))?;
+    let pipe = open_pipeline(
+        model,
+        sensor,
+        post,
+        a,
+        fidnet::pipeline::capacity_for_files(&scans),
+    )?;
     print_header(&pipe, a);
     let mut run = Run::new(jobs.len());
     for (i, job) in jobs.iter().enumerate() {
@@ -88,18 +94,6 @@ fn remove_stale_temps(jobs: &[ScanJob]) {
     }
 }
 
-/// GPU buffer capacity: the largest scan by file size (12 bytes a point is the densest format),
-/// at least 200,000 points, at most the scan limit.
-fn capacity(scans: &[PathBuf]) -> u32 {
-    scans
-        .iter()
-        .filter_map(|p| std::fs::metadata(p).ok())
-        .map(|m| m.len() / 12 + 1)
-        .max()
-        .unwrap_or(0)
-        .clamp(200_000, fidnet::limits::MAX_SCAN_POINTS as u64) as u32
-}
-
 fn print_header(pipe: &Pipeline, a: &SegmentArgs) {
     match pipe.gpu_context() {
         Some(ctx) => println!("device     GPU: {}", ctx.describe()),
@@ -129,32 +123,15 @@ fn open_pipeline(
     a: &SegmentArgs,
     capacity: u32,
 ) -> Result<Pipeline> {
-    let gpu = |mut ctx: fidnet::gpu::GpuContext, model, sensor: Sensor| {
-        let size = (sensor.height as usize, sensor.width as usize);
-        crate::tune::apply(&mut ctx, &model, size, a.precision.gpu()?, &a.tuning)?;
-        Pipeline::gpu(&ctx, model, sensor, post, a.precision.gpu()?, capacity)
-    };
-    match a.device {
-        AutoDeviceArg::Cpu => {
-            let setup = fidnet::cpu::CpuSetup {
-                executor: a.cpu_executor.get(),
-                precision: a.precision.cpu()?,
-            };
-            Pipeline::cpu_setup(model, sensor, post, setup)
-        }
-        AutoDeviceArg::Gpu => {
-            a.precision.gpu()?;
-            let ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
-            gpu(ctx, model, sensor)
-        }
-        AutoDeviceArg::Auto => {
-            a.precision.check_auto()?;
-            match fidnet::gpu::GpuContext::new(a.adapter.as_deref()) {
-                Ok(ctx) if !ctx.is_cpu_adapter() => gpu(ctx, model, sensor),
-                _ => Pipeline::cpu_with(model, sensor, post, a.cpu_executor.get()),
-            }
-        }
-    }
+    let options = crate::args::open_options(
+        a.device,
+        &a.adapter,
+        a.precision,
+        a.cpu_executor,
+        post,
+        capacity,
+    );
+    crate::args::open_pipeline(model, sensor, &options, &a.tuning)
 }
 
 fn post_from(a: &SegmentArgs) -> Result<PostProcess> {
