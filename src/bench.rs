@@ -204,6 +204,13 @@ pub fn describe_frame(seg: &Segmenter, scan: &Scan) -> Result<String> {
             b.label
         ));
     }
+    s.push_str(&format!(
+        "GPU memory {:.1} MiB in the frame's buffers, at their allocated sizes\n",
+        mib(seg.memory_bytes())
+    ));
+    for (c, bytes) in seg.memory() {
+        s.push_str(&format!("  {:<16} {:>10.1} MiB\n", c.name(), mib(bytes)));
+    }
     Ok(s)
 }
 

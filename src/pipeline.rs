@@ -346,10 +346,15 @@ impl Pipeline {
         if n <= guard.capacity() as usize {
             return Ok(Some(guard.clone()));
         }
+        let capacity = capacity_for(n as u64 + n as u64 / 4);
+        if capacity <= guard.capacity() {
+            // Past the scan limit: the segmenter refuses the scan (no rebuild per scan).
+            return Ok(Some(guard.clone()));
+        }
         let opts = SegmenterOptions {
             precision: *precision,
             post: self.post,
-            capacity: capacity_for(n as u64 + n as u64 / 4),
+            capacity,
         };
         let fresh = Arc::new(Segmenter::new(ctx, &self.model, &self.sensor, &opts)?);
         *guard = fresh.clone();

@@ -27,6 +27,28 @@ fn assert_clean_failure(args: &[&str], needle: &str) {
     );
 }
 
+/// The number after `name` on the line of `out` that starts with it (`filled     99545 pixels`).
+fn field(out: &str, name: &str) -> u64 {
+    let line = out
+        .lines()
+        .find(|l| l.split_whitespace().next() == Some(name))
+        .unwrap_or_else(|| panic!("no '{name}' line in {out}"));
+    line.split_whitespace()
+        .nth(1)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("'{name}' line has no count: {line}"))
+}
+
+/// The percentage after `after` in `line` (`… present classes 87.12 %`).
+fn percent_after(line: &str, after: &str) -> f64 {
+    line.split(after)
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .map(|v| v.trim_end_matches('%'))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no percentage after '{after}' in {line}"))
+}
+
 #[test]
 fn project_reports_the_specs_counts_and_writes_outputs() {
     let dir = common::temp_dir("cli-project");
@@ -42,9 +64,22 @@ fn project_reports_the_specs_counts_and_writes_outputs() {
         png.to_str().unwrap(),
     ]);
     assert_eq!(code, 0, "{err}");
-    assert!(out.contains("points     124668"), "{out}");
-    assert!(out.contains("filled     99545 pixels"), "{out}");
-    assert!(out.contains("shared     25123"), "{out}");
+    // The counts against the authors' input pipeline (tests/fixtures/sample_input_reference.npy,
+    // made by weights_tools/reference_input.py): channel 4 is range/80 before hole filling, −1/80
+    // where no point landed. Every point of this scan is projected (the rows are clamped).
+    let points = std::fs::metadata(&scan).unwrap().len() / 16;
+    let (ref_shape, reference) = fidnet::npy::read_f32(&common::repo_path(
+        "tests/fixtures/sample_input_reference.npy",
+    ))
+    .unwrap();
+    let hw = ref_shape[1] * ref_shape[2];
+    let filled = reference[4 * hw..5 * hw]
+        .iter()
+        .filter(|&&v| v > 0.0)
+        .count() as u64;
+    assert_eq!(field(&out, "points"), points, "{out}");
+    assert_eq!(field(&out, "filled"), filled, "{out}");
+    assert_eq!(field(&out, "shared"), points - filled, "{out}");
     let (shape, data) = fidnet::npy::read_f32(&npy).unwrap();
     assert_eq!(shape, vec![8, 64, 2048]);
     assert!(data.iter().all(|v| v.is_finite()));
@@ -212,18 +247,7 @@ fn segment_writes_labels_pictures_and_evaluates_the_demo_model() {
         .lines()
         .find(|l| l.contains("present classes"))
         .expect("evaluation printed");
-    let pct: f64 = line
-        .split("present classes")
-        .nth(1)
-        .unwrap()
-        .trim()
-        .trim_end_matches(|c: char| !c.is_ascii_digit())
-        .split_whitespace()
-        .next()
-        .unwrap()
-        .trim_end_matches('%')
-        .parse()
-        .unwrap();
+    let pct = percent_after(line, "present classes");
     assert!(pct >= 85.0, "{line}");
     // `fidnet eval` on the written file agrees.
     let (code, ev, err) = fidnet(&[
@@ -234,7 +258,15 @@ fn segment_writes_labels_pictures_and_evaluates_the_demo_model() {
         out.join("000000.label").to_str().unwrap(),
     ]);
     assert_eq!(code, 0, "{err}");
-    assert!(ev.contains(&format!("{pct:.2}")), "{ev}");
+    let ev_line = ev
+        .lines()
+        .find(|l| l.contains("present classes"))
+        .unwrap_or_else(|| panic!("eval printed no mean: {ev}"));
+    // Both print two decimals of the same value.
+    assert!(
+        (percent_after(ev_line, "present classes") - pct).abs() < 0.006,
+        "{line} / {ev_line}"
+    );
 }
 
 #[test]

@@ -48,6 +48,7 @@ fn embedding_example_labels_equal_fidnet_segment() {
     );
     let cli = fidnet::scan::read_labels(&out.join("000000.label")).unwrap();
     let ours = fidnet::output::to_original_ids(&labels).unwrap();
+    assert_eq!(cli.len(), ours.len(), "label counts");
     let differ = cli.iter().zip(&ours).filter(|(a, b)| a != b).count();
     assert_eq!(
         differ,

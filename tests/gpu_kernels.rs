@@ -110,11 +110,90 @@ fn the_network_allocates_what_placement_planned() {
     assert_eq!(by_cat.iter().map(|e| e.1).sum::<u64>(), total);
 }
 
+/// The frame listing is what the frame records: every dispatch's bindings are its kernel's, in
+/// binding order, each inside its buffer; the dispatch count is the network's plus the projector's
+/// (3 projection + 6 fill/blur + normals) plus NLA's two; the memory categories add up to the
+/// buffers' allocated sizes and the point count reaches the parameter blocks as a symbol.
+fn the_frame_listing_names_every_dispatch_and_buffer() {
+    use fidnet::gpu::dispatch::{FrameStep, FrameValue};
+    use fidnet::gpu::segmenter::{Segmenter, SegmenterOptions};
+    let Some(ctx) = common::gpu() else { return };
+    let _g = common::gpu_lock();
+    let model = Model::random(&Topology::narrow(8), 9).unwrap();
+    let sensor = fidnet::sensor::Sensor {
+        width: 128,
+        ..Default::default()
+    };
+    let options = SegmenterOptions {
+        capacity: 1000,
+        ..Default::default()
+    };
+    let seg = Segmenter::new(&ctx.with_recording(true), &model, &sensor, &options).unwrap();
+    let listing = seg.frame_listing(false).unwrap();
+    let (mut listed, mut opaque, mut point_counts) = (0, 0, 0);
+    for step in &listing.steps {
+        match step {
+            FrameStep::Pass {
+                dispatches,
+                opaque: o,
+                ..
+            } => {
+                opaque += o;
+                for d in dispatches {
+                    listed += 1;
+                    let names: Vec<&str> = d.bindings.iter().map(|b| b.name).collect();
+                    assert_eq!(names, d.kernel.bindings(), "{:?}", d.kernel);
+                    for (i, b) in d.bindings.iter().enumerate() {
+                        assert_eq!(b.binding as usize, i);
+                        let id = b.buffer.expect("every buffer is the segmenter's");
+                        let entry = &listing.buffers[id.0 as usize];
+                        assert_eq!(entry.label, b.label);
+                        assert!(
+                            b.offset + b.size <= entry.size,
+                            "{} of {:?}",
+                            b.name,
+                            d.kernel
+                        );
+                    }
+                }
+            }
+            FrameStep::Write {
+                value: FrameValue::PointCount,
+                ..
+            } => point_counts += 1,
+            _ => {}
+        }
+    }
+    assert_eq!(listed + opaque, seg.network().dispatches() + 10 + 2);
+    assert_eq!(
+        point_counts, 2,
+        "projection params and post-processing params"
+    );
+    // Categories cover every buffer; each named stage holds some.
+    let memory = seg.memory();
+    let sizes: u64 = listing.buffers.iter().map(|b| b.buffer.size()).sum();
+    assert_eq!(memory.iter().map(|m| m.1).sum::<u64>(), sizes);
+    assert_eq!(seg.memory_bytes(), sizes);
+    for (c, bytes) in &memory {
+        // Scratch only with F(4×4) layers; queries only where the device has timestamps.
+        if !matches!(c, BufferCategory::Scratch | BufferCategory::Queries) {
+            assert!(*bytes > 0, "{} holds nothing", c.name());
+        }
+    }
+    // Recording keeps the uniforms' bytes.
+    assert!(listing
+        .buffers
+        .iter()
+        .filter(|b| b.category == BufferCategory::Uniforms)
+        .all(|b| b.contents.as_ref().map(|c| c.len() as u64) == Some(b.size)));
+}
+
 test_main!(
     cpu: [
     ],
     gpu: [
         every_kernel_compiles_once_through_the_pipeline_cache,
         the_network_allocates_what_placement_planned,
+        the_frame_listing_names_every_dispatch_and_buffer,
     ],
 );

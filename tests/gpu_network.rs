@@ -41,6 +41,7 @@ fn model(topo: &Topology, seed: u64, dtype: &str) -> Model {
 
 /// max |gpu − cpu| and max |cpu| over a tensor.
 fn errors(gpu: &[f32], cpu: &[f32]) -> (f32, f32) {
+    assert_eq!(gpu.len(), cpu.len(), "tensor lengths");
     let mut e = 0.0f32;
     let mut m = 0.0f32;
     for (a, b) in gpu.iter().zip(cpu) {
@@ -126,9 +127,7 @@ fn whole_network_matches_cpu_with_tensors_split_into_chunks() {
 }
 
 fn whole_network_in_f16_is_close_to_cpu() {
-    let Some(ctx) = common::gpu() else { return };
-    if !ctx.features.contains(wgpu::Features::SHADER_F16) {
-        eprintln!("skipping: no SHADER_F16");
+    if common::gpu().is_none() {
         return;
     }
     let input = sample_crop(24, 16, 960, 128);
@@ -199,10 +198,6 @@ fn whole_network_with_every_variant_matches_cpu() {
 
 fn whole_network_in_f16_with_every_variant_is_close_to_cpu() {
     let Some(ctx) = common::gpu() else { return };
-    if !ctx.features.contains(wgpu::Features::SHADER_F16) {
-        eprintln!("skipping: no SHADER_F16");
-        return;
-    }
     let input = sample_crop(24, 16, 960, 128);
     let m = model(&Topology::narrow(8), 7, "F16");
     let opts = PlanOptions {
@@ -216,23 +211,26 @@ fn whole_network_in_f16_with_every_variant_is_close_to_cpu() {
     }
 }
 
+/// The adapter has f16 and cooperative matrices are not usable on it (the case the next test is
+/// about).
+fn coop_unusable_and_f16(ctx: &fidnet::gpu::GpuContext) -> Result<(), String> {
+    common::needs_f16(ctx)?;
+    match fidnet::gpu::conv::ConvVariant::Coop.available_on(ctx, Precision::F16) {
+        true => Err(format!(
+            "cooperative matrices are usable on {}",
+            ctx.describe()
+        )),
+        false => Ok(()),
+    }
+}
+
 /// A tuning that names the cooperative-matrix variant on an adapter where it is not usable (no
 /// cooperative matrices, or a failed self-check) is not followed: every layer gets the default, and
 /// the logits still match the CPU.
 fn a_tuned_coop_choice_is_not_followed_where_coop_is_unusable() {
     use fidnet::gpu::conv::ConvVariant;
     let Some(ctx) = common::gpu() else { return };
-    if !ctx.features.contains(wgpu::Features::SHADER_F16) {
-        eprintln!("skipping: no SHADER_F16");
-        return;
-    }
-    if ConvVariant::Coop.available_on(ctx, Precision::F16) {
-        eprintln!(
-            "skipping: cooperative matrices are usable on {}",
-            ctx.describe()
-        );
-        return;
-    }
+    assert!(!ConvVariant::Coop.available_on(ctx, Precision::F16));
     let input = sample_crop(24, 16, 960, 128);
     let m = model(&Topology::narrow(8), 7, "F16");
     let opts = PlanOptions {
@@ -357,6 +355,7 @@ fn segmenter_returns_the_cpu_projection_and_the_cpu_labels() {
     }
     let post =
         fidnet::postprocess::assign(&Default::default(), &(&cpu).into(), &frame.pixel_labels, 20);
+    assert_eq!(frame.point_labels.len(), post.len(), "point label counts");
     let differ = frame
         .point_labels
         .iter()
@@ -422,13 +421,15 @@ test_main!(
     ],
     gpu: [
         whole_network_with_every_variant_matches_cpu,
-        whole_network_in_f16_with_every_variant_is_close_to_cpu,
-        a_tuned_coop_choice_is_not_followed_where_coop_is_unusable,
-        whole_network_in_f16_is_close_to_cpu,
         copy_rows_matches_its_cpu_twin,
         segmenter_returns_the_cpu_projection_and_the_cpu_labels,
         pack_input_and_argmax_match_their_cpu_twins,
         whole_network_matches_cpu_on_a_sample_crop,
         whole_network_matches_cpu_with_tensors_split_into_chunks,
+    ],
+    gpu_if: [
+        whole_network_in_f16_with_every_variant_is_close_to_cpu if common::needs_f16,
+        a_tuned_coop_choice_is_not_followed_where_coop_is_unusable if coop_unusable_and_f16,
+        whole_network_in_f16_is_close_to_cpu if common::needs_f16,
     ],
 );

@@ -137,6 +137,11 @@ fn compare(
     let with_normals = out.input.channels == 8;
     let want = build_input(cpu, sensor, with_normals);
     assert_eq!(out.input.channels, want.channels);
+    assert_eq!(
+        out.input.data.len(),
+        want.data.len(),
+        "input tensor lengths"
+    );
     for c in 0..5 {
         for (a, b) in out.input.channel(c).iter().zip(want.channel(c)) {
             r.channel_max_err = r.channel_max_err.max((a - b).abs());
@@ -175,6 +180,11 @@ fn compare(
         );
         let fill = fill_nearest(&cpu.range, h, w);
         let g = gpu.read_fill().expect("read fill");
+        assert_eq!(
+            fill.labels.len(),
+            g.labels.len(),
+            "{name}: fill label counts"
+        );
         r.label_mismatches = fill
             .labels
             .iter()
@@ -430,6 +440,7 @@ fn fill_matches_cpu_on_synthetic_images() {
         });
         let g = gpu.run_fill(img).expect("gpu fill");
         let cpu = fill_nearest(img, *h, *w);
+        assert_eq!(cpu.labels.len(), g.labels.len(), "fill label counts");
         let bad = cpu
             .labels
             .iter()

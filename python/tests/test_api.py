@@ -4,6 +4,7 @@ documented exception with the CLI's message."""
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import threading
@@ -117,12 +118,19 @@ def test_gpu_follows_the_tune_cache(points, cli, tmp_path):
     print(f"\ntuned kernels: {len(tuned.kernels)} layers as the cache says; labels agree {agree:.4%}")
 
 
-def test_auto_device_matches_cli_choice(cpu):
+def test_auto_device_matches_cli_choice(cpu, cli, tmp_path):
     auto = fidnet.Segmenter(width=64)
-    # like the CLI: a CPU rasteriser (lavapipe) is not chosen automatically
-    if "llvmpipe" in auto.device or "lavapipe" in auto.device.lower():
-        pytest.fail(f"auto picked a CPU rasteriser: {auto.device}")
-    assert auto.device == "CPU (fast executor)" or auto.is_gpu
+    # The CLI's own choice on this machine, from its `device` line.
+    out = cli("segment", SAMPLE, "--width", "64", "--out", tmp_path, "--no-eval").stdout
+    line = next(l for l in out.splitlines() if l.startswith("device "))
+    chosen = line.split(None, 1)[1]
+    if chosen.startswith("GPU: "):
+        assert auto.is_gpu and auto.device == chosen, (auto.device, line)
+    else:
+        assert chosen.startswith("CPU (fast executor"), line
+        assert not auto.is_gpu and auto.device == "CPU (fast executor)", (auto.device, line)
+    # A CPU rasteriser (lavapipe) is never chosen automatically.
+    assert "llvmpipe" not in auto.device and "lavapipe" not in auto.device.lower(), auto.device
 
 
 def test_input_variants_give_same_labels(cpu, points, cli_cpu_label):
@@ -366,6 +374,16 @@ def test_docstrings_and_stubs():
         assert getattr(fidnet.Segmenter, name).__doc__.strip()
     pkg = Path(fidnet.__file__).parent
     assert (pkg / "__init__.pyi").is_file() and (pkg / "py.typed").is_file()
-    stub = (pkg / "__init__.pyi").read_text()
-    for n in fidnet.__all__:
-        assert n in stub, f"{n} missing from __init__.pyi"
+    stub = ast.parse((pkg / "__init__.pyi").read_text())
+    declared = set()
+    for node in stub.body:
+        if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+            declared.add(node.name)
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            declared.add(node.target.id)
+        elif isinstance(node, ast.Assign):
+            declared.update(t.id for t in node.targets if isinstance(t, ast.Name))
+        elif isinstance(node, ast.ImportFrom):
+            declared.update(a.asname for a in node.names if a.asname)
+    missing = [n for n in fidnet.__all__ if n not in declared]
+    assert not missing, f"not declared in __init__.pyi: {missing}"

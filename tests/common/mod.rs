@@ -14,6 +14,11 @@ pub fn test_data() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data")
 }
 
+/// A file of the repository, by its path from the root.
+pub fn repo_path(path: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(path)
+}
+
 /// The bundled SemanticKITTI sample scan.
 pub fn sample_scan() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/sample/000000.bin")
@@ -49,6 +54,49 @@ pub fn run_tests(
     gpu_tests: Vec<(&'static str, fn())>,
     opt_in: Vec<(&'static str, fn())>,
 ) -> ExitCode {
+    run_gated_tests(cpu, gpu_tests, vec![], opt_in)
+}
+
+/// What a gated GPU test needs of the adapter: `Err(reason)` when it lacks it.
+pub type Requirement = fn(&GpuContext) -> Result<(), String>;
+
+/// The adapter has `SHADER_F16`.
+pub fn needs_f16(ctx: &GpuContext) -> Result<(), String> {
+    match ctx.features.contains(wgpu::Features::SHADER_F16) {
+        true => Ok(()),
+        false => Err(format!("{} lacks SHADER_F16", ctx.describe())),
+    }
+}
+
+/// [`run_tests`] with GPU tests that also need something of the adapter (`gated`): where it lacks
+/// it they are reported as ignored, with the reason printed (never passed silently).
+pub fn run_gated_tests(
+    cpu: Vec<(&'static str, fn())>,
+    mut gpu_tests: Vec<(&'static str, fn())>,
+    gated: Vec<(&'static str, Requirement, fn())>,
+    opt_in: Vec<(&'static str, fn())>,
+) -> ExitCode {
+    let mut unmet = vec![];
+    for (name, needs, f) in gated {
+        match probe_gpu().as_ref().map(needs) {
+            Ok(Err(why)) => {
+                eprintln!("SKIPPED {name}, reported as ignored: {why}");
+                unmet.push((name, f));
+            }
+            _ => gpu_tests.push((name, f)),
+        }
+    }
+    let unmet: Vec<Trial> = unmet
+        .into_iter()
+        .map(|(name, f)| {
+            Trial::test(name, move || {
+                f();
+                Ok(())
+            })
+            .with_kind("gpu")
+            .with_ignored_flag(true)
+        })
+        .collect();
     let args = libtest_mimic::Arguments::from_args();
     quiet_headless_vulkan();
     let gpu_state = if gpu_tests.is_empty() {
@@ -93,6 +141,7 @@ pub fn run_tests(
         .with_kind("gpu")
         .with_ignored_flag(skip)
     }));
+    trials.extend(unmet);
     // Long measurements, run only on request (`-- --ignored`), like `#[ignore]`.
     trials.extend(opt_in.into_iter().map(|(name, f)| {
         Trial::test(name, move || {
@@ -116,11 +165,22 @@ pub fn quiet_headless_vulkan() {
 }
 
 /// `fn main` of a test binary: `test_main!(cpu: [a, b], gpu: [c]);` registers the named functions;
-/// `ignored: [d]` adds tests that run only on request (`-- --ignored`).
+/// `ignored: [d]` adds tests that run only on request (`-- --ignored`); `gpu_if: [e if common::needs_f16]`
+/// GPU tests reported as ignored (with the reason) where the adapter lacks what they need.
 #[macro_export]
 macro_rules! test_main {
     (cpu: [$($c:ident),* $(,)?], gpu: [$($g:ident),* $(,)?] $(,)?) => {
         test_main!(cpu: [$($c),*], gpu: [$($g),*], ignored: []);
+    };
+    (cpu: [$($c:ident),* $(,)?], gpu: [$($g:ident),* $(,)?], gpu_if: [$($q:ident if $r:path),* $(,)?] $(,)?) => {
+        fn main() -> std::process::ExitCode {
+            common::run_gated_tests(
+                vec![$((stringify!($c), $c as fn())),*],
+                vec![$((stringify!($g), $g as fn())),*],
+                vec![$((stringify!($q), $r as common::Requirement, $q as fn())),*],
+                vec![],
+            )
+        }
     };
     (cpu: [$($c:ident),* $(,)?], gpu: [$($g:ident),* $(,)?], ignored: [$($i:ident),* $(,)?] $(,)?) => {
         fn main() -> std::process::ExitCode {
