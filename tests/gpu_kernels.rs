@@ -110,8 +110,8 @@ fn the_network_allocates_what_placement_planned() {
     assert_eq!(by_cat.iter().map(|e| e.1).sum::<u64>(), total);
 }
 
-/// The frame listing is what the frame records: every dispatch's bindings are its kernel's, in
-/// binding order, each inside its buffer; the dispatch count is the network's plus the projector's
+/// The frame listing is what the frame records: every dispatch's bindings are its kernel's, at
+/// their numbers, each inside its buffer; the dispatch count is the network's plus the projector's
 /// (3 projection + 6 fill/blur + normals) plus NLA's two; the memory categories add up to the
 /// buffers' allocated sizes and the point count reaches the parameter blocks as a symbol.
 fn the_frame_listing_names_every_dispatch_and_buffer() {
@@ -141,10 +141,12 @@ fn the_frame_listing_names_every_dispatch_and_buffer() {
                 opaque += o;
                 for d in dispatches {
                     listed += 1;
-                    let names: Vec<&str> = d.bindings.iter().map(|b| b.name).collect();
-                    assert_eq!(names, d.kernel.bindings(), "{:?}", d.kernel);
-                    for (i, b) in d.bindings.iter().enumerate() {
-                        assert_eq!(b.binding as usize, i);
+                    // Bound at the kernel's number for the name, each once, in binding order (an
+                    // entry point may use a subset of its module's bindings: NLA's ×80 pass).
+                    let names = d.kernel.bindings();
+                    assert!(d.bindings.windows(2).all(|w| w[0].binding < w[1].binding));
+                    for b in &d.bindings {
+                        assert_eq!(names[b.binding as usize], b.name, "{:?}", d.kernel);
                         let id = b.buffer.expect("every buffer is the segmenter's");
                         let entry = &listing.buffers[id.0 as usize];
                         assert_eq!(entry.label, b.label);
