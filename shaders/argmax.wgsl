@@ -1,10 +1,8 @@
 // Argmax over the logits' channels per pixel, lowest index wins ties (torch.argmax), on a C4HW4
-// logits tensor. CPU twin: `fidnet::cpu::conv::argmax_channels`. The f16 variant replaces ActVec.
+// logits tensor. CPU twin: `fidnet::cpu::conv::argmax_channels`. `ActVec` (the activation type) comes from the generated prelude.
 // A non-finite logit sets the flag word `labels[hw]` (cleared by the host before the frame), so that
 // a frame whose network overflowed is an error instead of all-0 labels; CPU twin: the finiteness
 // check of `fidnet::pipeline::run_cpu`.
-
-alias ActVec = vec4<f32>;
 
 struct Params {
     hw: u32,

@@ -1,3 +1,4 @@
+//! import exact_f32.wgsl
 // One axis of OpenCV's fixed 7-tap Gaussian ([1, 3.5, 7, 9, 7, 3.5, 1] / 32, BORDER_REFLECT_101), in the
 // order of operations of `projection::gaussian_blur_7` (OpenCV's x86-64 AVX2 float path), so the result is
 // bit-identical: AXIS 0 (along rows) sums the taps left to right with fused multiply-adds from 0; AXIS 1

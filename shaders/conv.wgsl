@@ -1,3 +1,4 @@
+//! import conv_taps.wgsl
 // Convolution (1×1 pad 0 or 3×3 pad 1, stride 1 or 2, dilation 1, groups 1) as an implicit GEMM with a
 // fused epilogue, on channel-blocked C4HW4 tensors (`[C/4][H][W]` of vec4: channels 4b..4b+3 of one pixel).
 // CPU twin: `fidnet::cpu::conv::conv2d` (+ `add_inplace`, `leaky_relu_inplace`); host side: `src/gpu/conv.rs`.
@@ -25,8 +26,8 @@
 // store is predicated, and workgroup indices are in range by construction (see the per-line notes),
 // which is what allows the host to create this module without runtime checks.
 //
-// The host creates the f16 variant by prepending `enable f16;` and replacing the `ActVec` alias with
-// `vec4<f16>` (activations stored as f16; weights, bias, workgroup tiles and arithmetic stay f32).
+// In the f16 variant the generated prelude enables f16 and makes `ActVec` a `vec4<f16>` (activations
+// stored as f16; weights, bias, workgroup tiles and arithmetic stay f32).
 
 // Params, bindings, ActVec and the epilogue `store`: `conv_io.wgsl`; KSIZE, STRIDE, `window` and
 // `tap_pos`: `conv_taps.wgsl`. Weight rows: r = (tap·w_blocks + cin_block)·4 + cin % 4.

@@ -1,7 +1,9 @@
+//! enable f16
+//! import conv_taps.wgsl
 // Convolution (1×1 pad 0 or 3×3 pad 1, stride 1 or 2) as an implicit GEMM on cooperative matrices
 // (tensor cores): f16 A and B fragments, f32 accumulation, then the same fused epilogue as `conv.wgsl`
 // (accumulate, bias, residual, LeakyReLU) writing C4HW4 output. CPU twin: `fidnet::cpu::conv::conv2d`
-// (+ `add_inplace`, `leaky_relu_inplace`); host side: `src/gpu/coop.rs`.
+// (+ `add_inplace`, `leaky_relu_inplace`); host side: `src/gpu/conv/coop.rs`.
 //
 // The host compiles this body after `conv_coop_frag.wgsl` (the fragment operations: `coopLoadT`,
 // `coopMultiplyAdd`, `coopStoreT` on 16×16 fragments) or, for the test that runs on devices without

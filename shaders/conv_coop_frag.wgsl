@@ -1,3 +1,5 @@
+//! enable f16
+//! enable wgpu_cooperative_matrix
 // The fragment operations of `conv_coop.wgsl` on cooperative matrices (`enable wgpu_cooperative_matrix;`,
 // Vulkan `VK_KHR_cooperative_matrix`): 16 × 16 fragments, f16 A and B, f32 C, all row-major in
 // workgroup memory. `conv_coop_frag_emulated.wgsl` defines the same names without cooperative matrices.

@@ -1,3 +1,4 @@
+//! enable f16
 // `conv_coop_frag.wgsl` without cooperative matrices, for checking `conv_coop.wgsl` against the CPU
 // twin on devices that lack them (lavapipe). Invocations 32·s .. 32·s + 31 act as subgroup s (the
 // host sets FPS = 2 for it); like a real fragment, a C fragment is spread over the 32 lanes: lane i

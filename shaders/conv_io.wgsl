@@ -1,15 +1,10 @@
-// What every convolution kernel shares (not a kernel itself): its activation type, its uniform block
-// (mirrored by `Params` in fidnet::gpu::conv, one host struct for all of them), its bindings
-// (`fidnet::gpu::conv::binding::NAMES`) and its fused epilogue. The host puts this file before each
-// conv kernel's own source, after the host constants.
-
-// Rewritten to vec4<f16> by the host for f16 activations.
-alias ActVec = vec4<f32>;
-// The input and output bindings' elements: activations, except in the F(4×4) transforms, whose V
-// (written by the input transform) and M (read by the output transform) stay f32 with f16
-// activations (the host rewrites the line).
-alias InVec = ActVec;
-alias OutVec = ActVec;
+// What every convolution kernel shares (not a kernel itself): its uniform block (twin of `Params`
+// in fidnet::gpu::conv::interface, one host struct for all of them; the layouts are compared by
+// tests/shaders_validate.rs), its bindings (`interface::BINDINGS`) and its fused epilogue.
+//
+// From the generated prelude: `ActVec` (the activations), `InVec` and `OutVec` (the input and output
+// bindings' elements: activations, except in the F(4×4) transforms, whose V and M stay f32 with f16
+// activations) and the epilogue flags `FLAG_*`.
 
 struct Params {
     in_h: u32,
@@ -31,7 +26,7 @@ struct Params {
     // Pixel tiles in M; the grid is (n tiles, grid_y, ⌈m_tiles / grid_y⌉).
     m_tiles: u32,
     grid_y: u32,
-    // 1 accumulate (out += result), 2 epilogue (bias, then residual/leaky), 4 residual, 8 leaky.
+    // FLAG_ACCUMULATE (out += result), FLAG_EPILOGUE (bias, then FLAG_RESIDUAL, FLAG_LEAKY).
     flags: u32,
     // The K loop: `conv.wgsl` runs taps × pairs steps of 2 input channel blocks (pairs =
     // ⌈in_blocks / 2⌉); each other kernel says what it keeps here.
@@ -56,15 +51,15 @@ fn store(p: u32, nb: u32, ohw: u32, acc: vec4<f32>) {
     }
     let idx = nb * ohw + p;
     var v = acc;
-    if (P.flags & 1u) != 0u {
+    if (P.flags & FLAG_ACCUMULATE) != 0u {
         v += vec4<f32>(outp[idx]);
     }
-    if (P.flags & 2u) != 0u {
+    if (P.flags & FLAG_EPILOGUE) != 0u {
         v += bias[P.out_block0 + nb];
-        if (P.flags & 4u) != 0u {
+        if (P.flags & FLAG_RESIDUAL) != 0u {
             v += vec4<f32>(res[idx]);
         }
-        if (P.flags & 8u) != 0u {
+        if (P.flags & FLAG_LEAKY) != 0u {
             v = select(v, v * 0.01, v < vec4<f32>(0.0));
         }
     }

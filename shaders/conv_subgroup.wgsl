@@ -1,3 +1,4 @@
+//! import conv_taps.wgsl
 // Convolution (1×1 pad 0 or 3×3 pad 1, stride 1 or 2) as an implicit GEMM without workgroup memory:
 // the workgroup is one subgroup, and the weights reach its lanes by subgroup shuffles instead of
 // workgroup-memory reads. Same function, layouts and fused epilogue as `conv.wgsl` (weights packed by

@@ -1,6 +1,7 @@
+//! import conv_io.wgsl
 // What the implicit-GEMM conv kernels (`conv.wgsl`, `conv_coop.wgsl`, `conv_subgroup.wgsl`) share
 // (not a kernel itself): their kernel-size and stride specialisation, and where an A read at one
-// tap lands (`window`, `tap_pos`). The host puts this file after `conv_io.wgsl`.
+// tap lands (`window`, `tap_pos`).
 
 // Kernel size (1 or 3) and stride (1 or 2): pipeline specialisations.
 override KSIZE: u32 = 3u;

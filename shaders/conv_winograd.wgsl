@@ -1,3 +1,4 @@
+//! import winograd_f2_tiles.wgsl
 // 3×3 stride-1 pad-1 convolution by Winograd F(2×2, 3×3) with a fused epilogue, on C4HW4 tensors:
 // `Y = Aᵀ [ U ⊙ (Bᵀ d B) ] A` per 2×2 output tile, U = G g Gᵀ transformed once on the host.
 // CPU twin: `fidnet::cpu::conv::conv3x3_winograd_f2`; host side: `src/gpu/conv.rs` (variant `Winograd2`).

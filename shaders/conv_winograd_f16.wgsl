@@ -1,3 +1,5 @@
+//! enable f16
+//! import winograd_f2_tiles.wgsl
 // 3×3 stride-1 pad-1 convolution by Winograd F(2×2, 3×3) with f16 arithmetic (f16 activations only):
 // the structure, weights layout and epilogue of `conv_winograd.wgsl`, with the transform-domain tiles
 // held in workgroup memory as f16 and the products formed in f16. Each step's 4-term f16 dot product

@@ -1,3 +1,4 @@
+//! import winograd_f2.wgsl
 // 3×3 stride-1 pad-1 convolution by Winograd F(2×2, 3×3), register-resident: no workgroup memory and
 // no barriers. Same function, weights layout and epilogue as `conv_winograd.wgsl`; CPU twin:
 // `fidnet::cpu::conv::conv3x3_winograd_f2`; host side: `src/gpu/conv.rs` (variant `Winograd2Reg`).

@@ -1,9 +1,7 @@
 // Copies a band of rows of some channel blocks between two C4HW4 tensors of the same width: the head
 // runs in row bands (its layers are 1×1, so each band is independent), gathering the band of its
 // full-resolution inputs and scattering the band of logits back. CPU twin: row slicing of a planar
-// tensor (`fidnet::gpu::layers::copy_rows_cpu`). The f16 variant replaces the ActVec alias.
-
-alias ActVec = vec4<f32>;
+// tensor (`fidnet::gpu::layers::copy_rows_cpu`). `ActVec` (the activation type) comes from the generated prelude.
 
 struct Params {
     w: u32,

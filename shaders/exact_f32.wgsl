@@ -1,3 +1,4 @@
+//! import projection_params.wgsl
 // Exact f32 arithmetic, so that GPU results are bit-identical to the CPU reference.
 //
 // Vulkan lets a driver fuse a*b+c into one fma and, without the NoContraction decoration (naga emits none),

@@ -3,9 +3,7 @@
 // applied to the coarse FID slice before upsampling; both are linear, so this equals the conv of the
 // upsampled concatenation). One invocation per output element (vec4 of 4 channels of one pixel).
 // CPU twin: `fidnet::cpu::conv::upsample_bilinear_align_corners` + conv2d over the concatenation.
-// The f16 variant replaces the ActVec alias.
-
-alias ActVec = vec4<f32>;
+// `ActVec` (the activation type) comes from the generated prelude.
 
 struct Source {
     h: u32,
@@ -22,7 +20,7 @@ struct Params {
     blocks: u32,
     block0: u32,
     n_sources: u32,
-    flags: u32, // 1 = add bias, 2 = LeakyReLU
+    flags: u32, // FID_FLAG_BIAS | FID_FLAG_LEAKY (host constants)
     row_len: u32,
     // The accumulator holds output rows row0 .. row0 + out_h of the full image (the head runs in row
     // bands); the sources' taps are taken at the full-image row.
@@ -96,10 +94,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let t = taps(P.src[2], b, oy, ox);
         v += blend(t, vec4<f32>(src2[t.i00]), vec4<f32>(src2[t.i01]), vec4<f32>(src2[t.i10]), vec4<f32>(src2[t.i11]));
     }
-    if (P.flags & 1u) != 0u {
+    if (P.flags & FID_FLAG_BIAS) != 0u {
         v += bias[P.block0 + b];
     }
-    if (P.flags & 2u) != 0u {
+    if (P.flags & FID_FLAG_LEAKY) != 0u {
         v = select(v, v * 0.01, v < vec4<f32>(0.0));
     }
     acc[i] = ActVec(v);

@@ -1,3 +1,4 @@
+//! import projection_params.wgsl
 // Hole filling, step 4: nearest-filled range D[label − 1]. Labels count seeds (r ≳ 0.9) but D holds every
 // r > 0.1, so the two misalign after any 0.1 < r < 0.9 pixel — the reference's quirk, kept on purpose.
 // Label 0 (no seed reached) indexes D[−1], NumPy's last element; an empty D gives 0.

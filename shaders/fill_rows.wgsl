@@ -1,3 +1,4 @@
+//! import projection_params.wgsl
 // Hole filling, step 2 (a single workgroup walks the rows): OpenCV's sequential two-pass labelled L1
 // distance transform (`distanceTransformWithLabels(mask, DIST_L1, 5, DIST_LABEL_PIXEL)`), reproduced exactly.
 //

@@ -1,3 +1,4 @@
+//! import exact_f32.wgsl
 // Hole filling, step 1 (one workgroup per row): seeds of the distance transform and row-local ranks.
 // A seed is a pixel where (1 − r) > 0.1 is false; it starts at distance 0 with its 1-based rank among the
 // row's seeds (fill_rows adds the rows above). Every pixel also gets its rank among the row's pixels with

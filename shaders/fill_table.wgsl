@@ -1,3 +1,4 @@
+//! import projection_params.wgsl
 // Hole filling, step 3: the depth table D of the reference — the ranges of all pixels with r > 0.1 in
 // row-major order — scattered by each pixel's global rank (row offset + row-local rank).
 

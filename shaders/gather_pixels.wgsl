@@ -1,3 +1,4 @@
+//! import exact_f32.wgsl
 // Per pixel: the winning point's range and index images and the input channels 0–4
 // (x/50, y/50, z/3, remission·scale, range/80; empty pixels keep the −1-derived values, docs/reference.md §2.1).
 // Divisions are correctly rounded, so the channels equal the CPU's bit for bit.

@@ -1,3 +1,4 @@
+//! import exact_f32.wgsl
 // Surface normals, input channels 5–7 (docs/reference.md §2.3, `projection::normals`), in f32.
 //
 // R = r where r > 0.1, else the blurred nearest fill (the merge). Prewitt derivatives with reflect-101

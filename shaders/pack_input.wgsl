@@ -1,8 +1,6 @@
 // Planar input tensor [C][H][W] f32 (what projection writes and `--save-input` shows) → the network's
 // channel-blocked C4HW4 layout ([C/4][H][W] of vec4), zero channels appended up to a multiple of 4.
-// CPU twin: `fidnet::gpu::conv::to_blocked`. The f16 variant replaces the ActVec alias.
-
-alias ActVec = vec4<f32>;
+// CPU twin: `fidnet::gpu::conv::to_blocked`. `ActVec` (the activation type) comes from the generated prelude.
 
 struct Params {
     hw: u32,

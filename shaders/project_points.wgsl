@@ -1,3 +1,4 @@
+//! import exact_f32.wgsl
 // Per point: depth, pixel and the first z-buffer pass (docs/reference.md §1, `projection::project`).
 //
 // Every quantity is bit-identical to the CPU reference: depth = sqrt((x² + y²) + z²) with exact ops and a

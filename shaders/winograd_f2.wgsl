@@ -1,7 +1,7 @@
+//! import conv_io.wgsl
 // The F(2×2, 3×3) Winograd pieces the Winograd conv kernels share (not a kernel itself): the input
 // transform fused into the A loads (`conv_winograd.wgsl`, `conv_winograd_f16.wgsl`), the weight loads,
-// and a row of the output transform Aᵀ (also `conv_winograd_reg.wgsl`). The host puts this file after
-// `conv_io.wgsl`. CPU twin: `fidnet::cpu::conv::conv3x3_winograd_f2`.
+// and a row of the output transform Aᵀ (also `conv_winograd_reg.wgsl`). CPU twin: `fidnet::cpu::conv::conv3x3_winograd_f2`.
 
 // One input row of the patch for one channel block: element offsets of its 3 columns and validity.
 struct PatchRow {

@@ -1,7 +1,7 @@
+//! import winograd_f2.wgsl
 // The index roles and the output-transform rounds that the two workgroup-memory F(2×2, 3×3) kernels
 // share (`conv_winograd.wgsl`, `conv_winograd_f16.wgsl`; not a kernel itself): 256 invocations, WT
-// tiles × WNB output blocks × 16 transform positions per workgroup. The host puts this file after
-// `winograd_f2.wgsl`; each kernel defines the exchange `put32` / `get32` on its workgroup memory.
+// tiles × WNB output blocks × 16 transform positions per workgroup. Each kernel defines the exchange `put32` / `get32` on its workgroup memory.
 
 const B0: u32 = 512u; // start of the B tile in a step buffer (A: [f][tile] 16 × 32; B: [f][j][block] 16 × 4 × 8)
 

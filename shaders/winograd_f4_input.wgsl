@@ -1,3 +1,4 @@
+//! import winograd_f4_slab.wgsl
 // Winograd F(4×4, 3×3), step 1 of 3: the input transform V = Bᵀ d B of every 6×6 input tile d of one
 // slab of tiles (Lavin & Gray's Bᵀ; tiles overlap by 2, zero padding outside the image). Steps 2 and 3:
 // the 1×1 GEMMs of `conv.wgsl` and `winograd_f4_output.wgsl`. CPU twin:

@@ -1,3 +1,4 @@
+//! import winograd_f4_slab.wgsl
 // Winograd F(4×4, 3×3), step 3 of 3: the output transform Y = Aᵀ M A of every tile of one slab (the
 // products M of the 36 GEMMs of step 2), then the epilogue every conv kernel applies (`store` in
 // `conv_io.wgsl`: accumulate, bias, residual, LeakyReLU per `P.flags`), into the C4HW4 output; the

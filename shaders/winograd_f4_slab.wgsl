@@ -1,5 +1,6 @@
-// What the two F(4×4) transforms (`winograd_f4_input.wgsl`, `winograd_f4_output.wgsl`) share, put
-// after `conv_io.wgsl` by the host: the transformed tile side, and which (channel block, tile) an
+//! import conv_io.wgsl
+// What the two F(4×4) transforms (`winograd_f4_input.wgsl`, `winograd_f4_output.wgsl`) share: the
+// transformed tile side, and which (channel block, tile) an
 // invocation handles. Invocation x of a slab of n = P.pairs tiles from tile P.k_steps on (tiles
 // numbered row-major, P.m_tiles per row) takes block x / n and the slab's tile x % n, so that
 // consecutive invocations take consecutive tiles.

@@ -1,3 +1,4 @@
+//! import projection_params.wgsl
 // Second z-buffer pass: among the points whose depth equals their pixel's minimum, the lowest index wins
 // (the CPU reference's tie rule). Stored as the complement so that a zero-cleared buffer means "empty".
 

@@ -2,23 +2,22 @@
 //! seven-loop convolution written out here, on odd sizes, and the bilinear upsampling against values
 //! derived by hand.
 
-use fidnet::cpu::conv::{conv2d, conv_out_size, upsample_bilinear_align_corners};
+use fidnet::cpu::conv::{conv2d, upsample_bilinear_align_corners, ConvShape};
 use fidnet::model::random::Rng;
 
-#[allow(clippy::too_many_arguments)]
-fn direct(
-    x: &[f32],
-    cin: usize,
-    h: usize,
-    w: usize,
-    wt: &[f32],
-    b: &[f32],
-    cout: usize,
-    k: usize,
-    s: usize,
-) -> Vec<f32> {
-    let (oh, ow) = (conv_out_size(h, k, s), conv_out_size(w, k, s));
+/// The seven loops, in f64, with the output size worked out here from padding (k − 1) / 2.
+fn direct(x: &[f32], shape: &ConvShape, wt: &[f32], b: &[f32]) -> (Vec<f32>, usize, usize) {
+    let ConvShape {
+        cin,
+        cout,
+        kernel: k,
+        stride: s,
+        in_h: h,
+        in_w: w,
+    } = *shape;
     let pad = (k as isize - 1) / 2;
+    let out = |n: usize| (n + 2 * pad as usize - k) / s + 1;
+    let (oh, ow) = (out(h), out(w));
     let mut out = vec![0.0f64; cout * oh * ow];
     for o in 0..cout {
         for oy in 0..oh {
@@ -40,7 +39,7 @@ fn direct(
             }
         }
     }
-    out.into_iter().map(|v| v as f32).collect()
+    (out.into_iter().map(|v| v as f32).collect(), oh, ow)
 }
 
 #[test]
@@ -59,9 +58,18 @@ fn conv2d_matches_a_direct_convolution() {
             .map(|_| rng.uniform(-1.0, 1.0))
             .collect();
         let b: Vec<f32> = (0..cout).map(|_| rng.uniform(-1.0, 1.0)).collect();
-        let (y, oh, ow) = conv2d(&x, cin, h, w, &wt, Some(&b), cout, k, s);
-        assert_eq!((oh, ow), (conv_out_size(h, k, s), conv_out_size(w, k, s)));
-        let r = direct(&x, cin, h, w, &wt, &b, cout, k, s);
+        let shape = ConvShape {
+            cin,
+            cout,
+            kernel: k,
+            stride: s,
+            in_h: h,
+            in_w: w,
+        };
+        let (y, oh, ow) = conv2d(&x, &shape, &wt, Some(&b));
+        let (r, rh, rw) = direct(&x, &shape, &wt, &b);
+        assert_eq!((oh, ow), (rh, rw));
+        assert_eq!(y.len(), r.len());
         let err = y
             .iter()
             .zip(&r)

@@ -49,17 +49,7 @@ fn reference_layer(
             ));
         }
     }
-    let (mut y, _, _) = conv2d(
-        &x,
-        c.cin,
-        oh,
-        ow,
-        &p.weight,
-        Some(&p.bias),
-        c.cout,
-        c.kernel,
-        c.stride,
-    );
+    let (mut y, _, _) = conv2d(&x, &c.shape(c.cin, oh, ow), &p.weight, Some(&p.bias));
     if let Some(r) = res {
         add_inplace(&mut y, &r.data);
     }

@@ -8,9 +8,10 @@ mod common;
 
 use fidnet::cpu::conv::{add_inplace, conv2d, conv3x3_winograd_f2, leaky_relu_inplace};
 use fidnet::gpu::conv::{
-    from_blocked, read_blocked, specialisation, tile_shader_source, to_blocked, upload_blocked,
-    ConvArgs, ConvPipelines, ConvVariant, ConvWeights, DirectTile, LayerWeights, Precision,
+    from_blocked, read_blocked, to_blocked, upload_blocked, ConvArgs, ConvPipelines, ConvShape,
+    ConvVariant, ConvWeights, DirectTile, LayerWeights, Precision,
 };
+use fidnet::gpu::kernels::Kernel;
 use fidnet::gpu::{winograd4, GpuContext};
 
 /// xorshift64* — deterministic test data without a rand crate.
@@ -80,6 +81,20 @@ const fn case(
     }
 }
 
+impl Case {
+    /// The case's convolution.
+    fn shape(&self) -> ConvShape {
+        ConvShape {
+            cin: self.cin,
+            cout: self.cout,
+            kernel: self.k,
+            stride: self.s,
+            in_h: self.h,
+            in_w: self.w,
+        }
+    }
+}
+
 /// Inputs, weights and the CPU result of a case.
 struct Data {
     input: Vec<f32>,
@@ -112,17 +127,7 @@ fn make_data(c: &Case, seed: u64, precision: Precision) -> Data {
         input = round_f16(&input);
         residual = residual.map(|r| round_f16(&r));
     }
-    let (mut expected, oh2, ow2) = conv2d(
-        &input,
-        c.cin,
-        c.h,
-        c.w,
-        &weight,
-        bias.as_deref(),
-        c.cout,
-        c.k,
-        c.s,
-    );
+    let (mut expected, oh2, ow2) = conv2d(&input, &c.shape(), &weight, bias.as_deref());
     assert_eq!((oh, ow), (oh2, ow2));
     if let Some(r) = &residual {
         add_inplace(&mut expected, r);
@@ -249,6 +254,7 @@ fn run_gpu(ctx: &GpuContext, pipes: &ConvPipelines, c: &Case, d: &Data) -> Vec<f
 
 /// Max |gpu − cpu| and max |cpu|.
 fn compare(gpu: &[f32], cpu: &[f32]) -> (f32, f32, usize) {
+    assert_eq!(gpu.len(), cpu.len(), "GPU and CPU results differ in length");
     let scale = cpu.iter().fold(0.0f32, |m, v| m.max(v.abs()));
     let mut worst = (0.0f32, 0usize);
     for (i, (g, c)) in gpu.iter().zip(cpu).enumerate() {
@@ -574,13 +580,12 @@ type Twin = fn(&Data, &Case) -> Vec<f32>;
 /// The F(2×2) twin, `conv3x3_winograd_f2`.
 fn f2_twin(d: &Data, c: &Case) -> Vec<f32> {
     let b = d.bias.as_deref();
-    conv3x3_winograd_f2(&d.input, c.cin, c.h, c.w, &d.weight, b, c.cout)
+    conv3x3_winograd_f2(&d.input, &c.shape(), &d.weight, b)
 }
 
 /// The F(4×4) twin, [`winograd4::cpu_twin`].
 fn f4_twin(d: &Data, c: &Case) -> Vec<f32> {
-    let shape = (c.cin, c.h, c.w);
-    winograd4::cpu_twin(&d.input, shape, &d.weight, d.bias.as_deref(), c.cout)
+    winograd4::cpu_twin(&d.input, &c.shape(), &d.weight, d.bias.as_deref())
 }
 
 /// The GPU Winograd against its CPU twin (with the residual and LeakyReLU the case asks for):
@@ -723,22 +728,6 @@ fn f16_checks(cases: &[Case], seed0: u64) {
     }
 }
 
-/// `winograd-f4-subgroup` (the same transforms, the GEMMs on `conv_subgroup.wgsl`) on every F(4×4)
-/// case; skipped (and said so) where the adapter has no fixed subgroup size.
-fn winograd4_subgroup_parity() {
-    let Some(ctx) = common::gpu() else { return };
-    if !ConvVariant::WinogradF4Subgroup.available_on(ctx, Precision::F32) {
-        eprintln!("skipping winograd-f4-subgroup parity: no fixed subgroup size of 8-64");
-        return;
-    }
-    let mut cases = winograd4_cases();
-    for c in &mut cases {
-        c.variant = ConvVariant::WinogradF4Subgroup;
-    }
-    parity_with_twin(&cases, 8500, f4_twin);
-    f16_checks(&cases, 8700);
-}
-
 /// A storage-binding limit lowered to 60000 bytes leaves the F(4×4) scratch room for 16 tiles of 6
 /// channel blocks: the 30 tiles of a 12×40 image then run in two slabs (the second partly past the
 /// image), with the input in two chunks and the fused epilogue on the last.
@@ -757,6 +746,18 @@ fn winograd4_slabs() {
     check(&small, &pipes, &c, 98);
 }
 
+/// A 3×3 stride-1 convolution.
+fn square3(cin: usize, cout: usize, in_h: usize, in_w: usize) -> ConvShape {
+    ConvShape {
+        cin,
+        cout,
+        kernel: 3,
+        stride: 1,
+        in_h,
+        in_w,
+    }
+}
+
 /// The F(4×4) CPU twin against the reference direct convolution (no device needed).
 fn winograd4_twin_matches_reference() {
     let mut rng = Rng::new(78);
@@ -764,8 +765,9 @@ fn winograd4_twin_matches_reference() {
         let x = rng.vec(cin * h * w, 1.0);
         let wt = rng.vec(cout * cin * 9, 1.0 / ((cin * 9) as f32).sqrt());
         let b = rng.vec(cout, 0.5);
-        let (direct, _, _) = conv2d(&x, cin, h, w, &wt, Some(&b), cout, 3, 1);
-        let twin = winograd4::cpu_twin(&x, (cin, h, w), &wt, Some(&b), cout);
+        let shape = square3(cin, cout, h, w);
+        let (direct, _, _) = conv2d(&x, &shape, &wt, Some(&b));
+        let twin = winograd4::cpu_twin(&x, &shape, &wt, Some(&b));
         let (err, scale, _) = compare(&twin, &direct);
         eprintln!("f4 twin {cin}->{cout} {h}x{w}: max|err| {err:.3e} (max|ref| {scale:.3})");
         assert!(err <= 1e-5 + 1e-5 * scale);
@@ -779,8 +781,9 @@ fn winograd_twin_matches_reference() {
         let x = rng.vec(cin * h * w, 1.0);
         let wt = rng.vec(cout * cin * 9, 1.0 / ((cin * 9) as f32).sqrt());
         let b = rng.vec(cout, 0.5);
-        let (direct, _, _) = conv2d(&x, cin, h, w, &wt, Some(&b), cout, 3, 1);
-        let twin = conv3x3_winograd_f2(&x, cin, h, w, &wt, Some(&b), cout);
+        let shape = square3(cin, cout, h, w);
+        let (direct, _, _) = conv2d(&x, &shape, &wt, Some(&b));
+        let twin = conv3x3_winograd_f2(&x, &shape, &wt, Some(&b));
         let (err, scale, _) = compare(&twin, &direct);
         eprintln!("twin {cin}->{cout} {h}x{w}: max|err| {err:.3e} (max|ref| {scale:.3})");
         assert!(err <= 1e-5 + 1e-5 * scale);
@@ -980,7 +983,14 @@ fn conv_wgsl_validates() {
 /// [`conv_wgsl_validates`] for one precision and tile.
 fn validate_tile(p: Precision, caps: naga::valid::Capabilities, tile: DirectTile) {
     use naga::valid::{ValidationFlags, Validator};
-    let src = tile_shader_source(p, tile);
+    let kernel = |size: u8, stride: u8| Kernel::Conv {
+        size,
+        stride,
+        precision: p,
+        checked: false,
+        tile,
+    };
+    let src = kernel(1, 1).source();
     let module = naga::front::wgsl::parse_str(&src)
         .unwrap_or_else(|e| panic!("{p:?} {tile:?}: {}", e.emit_to_string(&src)));
     let info = Validator::new(ValidationFlags::all(), caps)
@@ -988,7 +998,7 @@ fn validate_tile(p: Precision, caps: naga::valid::Capabilities, tile: DirectTile
         .unwrap_or_else(|e| panic!("{p:?} {tile:?}: {}", e.emit_to_string(&src)));
     for (k, s) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
         let mut constants = naga::back::PipelineConstants::default();
-        for (name, v) in specialisation(k, s) {
+        for (name, v) in kernel(k, s).constants() {
             constants.insert(name.to_string(), v);
         }
         let (m, i) = naga::back::pipeline_constants::process_overrides(
@@ -1034,7 +1044,6 @@ test_main!(
         winograd_checked_matches_unchecked,
         winograd_parity_f16,
         winograd4_parity,
-        winograd4_subgroup_parity,
         winograd4_slabs,
         conv_parity_f32,
         conv_checked_matches_unchecked,

@@ -1,4 +1,4 @@
-//! The cooperative-matrix conv (`shaders/conv_coop.wgsl`, `fidnet::gpu::coop`): naga validation of
+//! The cooperative-matrix conv (`shaders/conv_coop.wgsl`, `fidnet::gpu::conv::coop`): naga validation of
 //! every specialisation with exactly the capabilities it needs (and rejection when broken), the
 //! availability rules, the self-check and its fallback (a fault injected into the candidate must
 //! disable it with one warning naming the adapter and driver), the plain-WGSL twin of the kernel
@@ -12,7 +12,7 @@ use std::process::ExitCode;
 
 use fidnet::cpu::conv::{add_inplace, conv2d, conv_out_size, leaky_relu_inplace};
 use fidnet::gpu::conv::{
-    from_blocked, read_blocked, to_blocked, upload_blocked, ConvArgs, ConvPipelines, ConvWeights,
+    from_blocked, read_blocked, to_blocked, upload_blocked, ConvArgs, ConvShape, ConvWeights,
     Precision,
 };
 use fidnet::gpu::coop::{
@@ -184,13 +184,12 @@ fn coop_self_check_fallback() {
     }
     let _lock = common::gpu_lock();
     let p = Precision::F16;
-    let plain = ConvPipelines::new(ctx, p).expect("plain");
     let info = ctx.adapter_info.clone().expect("adapter info");
     let corrupt = SelfCheckOptions {
         corrupt_candidate: true,
     };
     let candidate = ConvCoop::new_emulated(ctx, p).expect("emulated");
-    let (chosen, check) = select_with(ctx, candidate, &plain, corrupt).expect("self-check");
+    let (chosen, check) = select_with(ctx, candidate, corrupt).expect("self-check");
     assert!(!check.passed());
     let Selected::Plain(warning) = chosen else {
         panic!("a failed self-check kept the candidate")
@@ -205,7 +204,7 @@ fn coop_self_check_fallback() {
 
     let candidate = ConvCoop::new_emulated(ctx, p).expect("emulated");
     let (chosen, check) =
-        select_with(ctx, candidate, &plain, SelfCheckOptions::default()).expect("self-check");
+        select_with(ctx, candidate, SelfCheckOptions::default()).expect("self-check");
     for s in &check.shapes {
         eprintln!(
             "self-check {:<7} max|err| {:.3e} (tolerance {:.3e})",
@@ -302,7 +301,15 @@ fn parity(ctx: &GpuContext, kernel: &dyn ConvKernel, c: &Case, seed: u64) -> (f3
     );
     let bias = data(seed + 2, cout, 0.5);
     let residual = data(seed + 3, cout * ohw, 1.0);
-    let (mut expected, _, _) = conv2d(&input, cin, h, w, &weight, Some(&bias), cout, k, s);
+    let shape = ConvShape {
+        cin,
+        cout,
+        kernel: k,
+        stride: s,
+        in_h: h,
+        in_w: w,
+    };
+    let (mut expected, _, _) = conv2d(&input, &shape, &weight, Some(&bias));
     add_inplace(&mut expected, &residual);
     leaky_relu_inplace(&mut expected);
     let wts = ConvWeights::upload(ctx, p, &weight, Some(&bias), cout, cin, k).unwrap();

@@ -1,12 +1,15 @@
-//! Every WGSL kernel, exactly as the library compiles it (include files prepended, f32 and f16
-//! variants, every override specialisation), parses and validates with naga (no device needed), fits
-//! WebGPU's default limits (≤ 256 invocations, ≤ 8 storage buffers, ≤ 16 KiB workgroup memory) and
-//! converts to SPIR-V. Every file in `shaders/` is compiled into the library and covered here.
+//! Every WGSL kernel, exactly as the library compiles it (imports resolved, generated prelude, f32
+//! and f16 variants, every override specialisation), parses and validates with naga (no device
+//! needed), fits WebGPU's default limits (≤ 256 invocations, ≤ 8 storage buffers, ≤ 16 KiB workgroup
+//! memory) and converts to SPIR-V. Every file in `shaders/` is compiled into the library and covered
+//! here. The interface is checked, not copied: every uniform and storage struct a kernel binds has
+//! the member offsets and sizes of its Rust `#[repr(C)]` twin, and every binding its name.
 
 use std::path::{Path, PathBuf};
 
 use fidnet::gpu::conv::{self, Precision};
 use fidnet::gpu::kernels::{Kernel, WORKGROUP};
+use fidnet::gpu::twins::{host_twin, HostStruct};
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 
 fn shader_files() -> Vec<PathBuf> {
@@ -18,17 +21,6 @@ fn shader_files() -> Vec<PathBuf> {
         .collect();
     files.sort();
     files
-}
-
-fn all_rust_sources(dir: &Path, out: &mut String) {
-    for e in std::fs::read_dir(dir).unwrap() {
-        let p = e.unwrap().path();
-        if p.is_dir() {
-            all_rust_sources(&p, out);
-        } else if p.extension().is_some_and(|e| e == "rs") {
-            out.push_str(&std::fs::read_to_string(&p).unwrap());
-        }
-    }
 }
 
 /// A kernel as compiled: (name, source, override constants).
@@ -96,10 +88,13 @@ fn shared_constants_are_defined_once_by_the_host() {
     // conv (BM, BNB, WG, TM) ×64 (4 tiles), conv_subgroup (SG, SP, SNB, SQ) ×32 (4 subgroup sizes),
     // conv_winograd (WT, WNB) ×4, conv_winograd_reg (WRT, WRB) ×4,
     // conv_winograd_f16 (WT, WNB) ×2, conv_coop (CBM, CBN, CKS) ×24,
-    // winograd_f4_input and _output (WM) ×2, fid_upsample_add ×2, knn, project_points.
+    // winograd_f4_input and _output (WM) ×4, fid_upsample_add (FID_SOURCES and two flags) ×2, knn,
+    // project_points; and the four epilogue flags of each of the 134 conv-interface kernels.
+    let conv_kernels = Kernel::all().iter().filter(|k| k.is_conv()).count();
+    assert_eq!(conv_kernels, 64 + 32 + 4 + 4 + 2 + 24 + 4);
     assert_eq!(
         seen,
-        64 * 4 + 32 * 4 + 4 * 2 + 4 * 2 + 2 * 2 + 24 * 3 + 4 + 2 + 1 + 1
+        64 * 4 + 32 * 4 + 4 * 2 + 4 * 2 + 2 * 2 + 24 * 3 + 4 + 2 * 3 + 1 + 1 + conv_kernels * 4
     );
     assert_eq!(
         conv::TILE_CHANNELS / 4,
@@ -218,23 +213,149 @@ fn every_kernel_validates_within_default_limits() {
     for (name, src, constants) in &kernels {
         validate(name, src, constants);
     }
-    // Every file is compiled into the library and part of some validated kernel.
-    let mut src_text = String::new();
-    all_rust_sources(
-        &Path::new(env!("CARGO_MANIFEST_DIR")).join("src"),
-        &mut src_text,
-    );
+    // Every file is compiled into the library (as it is on disk) and part of some validated kernel.
     for path in shader_files() {
         let name = path.file_name().unwrap().to_string_lossy().into_owned();
         let text = std::fs::read_to_string(&path).unwrap();
-        assert!(
-            src_text.contains(&format!("shaders/{name}")),
-            "{name} is not referenced from src/ (include_str!)"
-        );
-        let f16 = text.replace("alias ActVec = vec4<f32>;", "alias ActVec = vec4<f16>;");
-        let covered = kernels
-            .iter()
-            .any(|(_, s, _)| s.contains(text.trim()) || s.contains(f16.trim()));
+        let compiled = fidnet::gpu::kernels::shader_file(&name)
+            .unwrap_or_else(|_| panic!("{name} is not compiled into the library"));
+        assert_eq!(compiled, text, "{name}");
+        // Composed verbatim (no text is rewritten).
+        let covered = kernels.iter().any(|(_, s, _)| s.contains(text.trim()));
         assert!(covered, "{name} is not part of any validated kernel");
     }
+}
+
+/// One struct member as laid out: (name, offset, size).
+type Member = (String, usize, usize);
+
+/// The members of the naga struct type `ty`, with offsets and sizes as naga lays them out for WGSL's
+/// host-shareable address spaces, and its size.
+fn wgsl_members(
+    module: &naga::Module,
+    ty: naga::Handle<naga::Type>,
+) -> Option<(Vec<Member>, usize)> {
+    let mut layouter = naga::proc::Layouter::default();
+    layouter.update(module.to_ctx()).unwrap();
+    let naga::TypeInner::Struct { members, span } = &module.types[ty].inner else {
+        return None;
+    };
+    let mut out = vec![];
+    for (i, m) in members.iter().enumerate() {
+        // A member's size is up to the next member's offset (or the span) less its trailing padding:
+        // its type's size.
+        let size = layouter[m.ty].size as usize;
+        let name = m.name.clone().unwrap_or_else(|| format!("#{i}"));
+        out.push((name, m.offset as usize, size));
+    }
+    Some((out, *span as usize))
+}
+
+/// The struct type behind a binding's type (the struct itself, or the element of an array of them).
+fn struct_of(
+    module: &naga::Module,
+    ty: naga::Handle<naga::Type>,
+) -> Option<naga::Handle<naga::Type>> {
+    match &module.types[ty].inner {
+        naga::TypeInner::Struct { .. } => Some(ty),
+        naga::TypeInner::Array { base, .. } => struct_of(module, *base),
+        _ => None,
+    }
+}
+
+/// Every WGSL struct type `ty` contains, itself first (nested struct members and array elements).
+fn structs_within(
+    module: &naga::Module,
+    ty: naga::Handle<naga::Type>,
+    out: &mut Vec<naga::Handle<naga::Type>>,
+) {
+    let Some(s) = struct_of(module, ty) else {
+        return;
+    };
+    if out.contains(&s) {
+        return;
+    }
+    out.push(s);
+    if let naga::TypeInner::Struct { members, .. } = &module.types[s].inner {
+        for m in members {
+            structs_within(module, m.ty, out);
+        }
+    }
+}
+
+/// Compares one WGSL struct with its host twin; returns the differences.
+fn compare_layout(
+    kernel: &Kernel,
+    wgsl: &str,
+    members: &[Member],
+    span: usize,
+    host: &HostStruct,
+) -> Vec<String> {
+    let mut errors = vec![];
+    let what = format!("{kernel:?}: WGSL struct {wgsl} vs Rust {}", host.name);
+    if span != host.size {
+        errors.push(format!(
+            "{what}: size {span} (WGSL) vs {} (Rust)",
+            host.size
+        ));
+    }
+    if members.len() != host.members.len() {
+        errors.push(format!(
+            "{what}: {} members (WGSL) vs {} (Rust)",
+            members.len(),
+            host.members.len()
+        ));
+    }
+    for (name, offset, size) in members {
+        match host.members.iter().find(|m| m.name == name) {
+            None => errors.push(format!("{what}: member {name} has no Rust twin")),
+            Some(m) if (m.offset, m.size) != (*offset, *size) => errors.push(format!(
+                "{what}: member {name} at offset {offset} size {size} (WGSL) vs offset {} size {} (Rust)",
+                m.offset, m.size
+            )),
+            Some(_) => {}
+        }
+    }
+    errors
+}
+
+/// The interface is checked, not copied: every struct a kernel binds in a uniform or storage buffer
+/// (and every struct inside one) has a Rust `#[repr(C)]` twin with the same size and, member by
+/// member and by name, the same offsets and sizes (`offset_of!` against naga's layout); structs the
+/// shader keeps to itself (atomics, per-invocation state) are the ones with no binding.
+#[test]
+fn host_structs_match_the_wgsl_layout() {
+    let mut errors = vec![];
+    let mut compared = std::collections::BTreeSet::new();
+    for k in Kernel::all() {
+        let module = naga::front::wgsl::parse_str(&k.source()).unwrap();
+        for (_, g) in module.global_variables.iter() {
+            let host_shared = matches!(
+                g.space,
+                naga::AddressSpace::Uniform | naga::AddressSpace::Storage { .. }
+            );
+            if !host_shared || g.binding.is_none() {
+                continue;
+            }
+            let mut structs = vec![];
+            structs_within(&module, g.ty, &mut structs);
+            for s in structs {
+                let name = module.types[s].name.clone().unwrap_or_default();
+                let Some(host) = host_twin(&k, &name) else {
+                    errors.push(format!(
+                        "{k:?}: binding {} holds struct {name}, which has no Rust twin",
+                        g.name.clone().unwrap_or_default()
+                    ));
+                    continue;
+                };
+                let (members, span) = wgsl_members(&module, s).unwrap();
+                errors.extend(compare_layout(&k, &name, &members, span, &host));
+                compared.insert((host.name, name));
+            }
+        }
+    }
+    assert!(errors.is_empty(), "{}", errors.join("\n"));
+    eprintln!("compared: {compared:?}");
+    // conv Params, the four layer kernels' Params (+ FID Source), NLA, KNN, projection Params.
+    assert_eq!(compared.len(), 9, "{compared:?}");
 }

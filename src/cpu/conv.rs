@@ -8,50 +8,48 @@ use rayon::prelude::*;
 /// LeakyReLU's default negative slope in PyTorch (`nn.LeakyReLU()`), used by every activation.
 pub const LEAKY_SLOPE: f32 = 0.01;
 
-/// Output size of a convolution along one axis: `⌈in / stride⌉` for k = 1 (pad 0) and k = 3 (pad 1).
-#[inline]
-pub fn conv_out_size(input: usize, kernel: usize, stride: usize) -> usize {
-    let pad = (kernel - 1) / 2;
-    (input + 2 * pad - kernel) / stride + 1
-}
+/// The shape vocabulary every executor shares (one definition, `gpu::conv::shape`, a leaf).
+pub use crate::gpu::conv::shape::{conv_out_size, ConvShape};
 
 /// Output pixels per parallel band (bounds the im2col buffer to `cin·k²·BAND` floats).
 const BAND: usize = 2048;
 
-/// 2-D convolution, padding `(k−1)/2`, zero borders, dilation 1, groups 1.
+/// 2-D convolution of `shape` (padding `(k−1)/2`, zero borders, dilation 1, groups 1).
 ///
 /// `input` is `[cin][h][w]`, `weight` is OIHW `[cout][cin][k][k]`; returns `[cout][oh][ow]` and
 /// `(oh, ow)`. `bias` is added per output channel. 3×3 layers run as nine shifted GEMMs per output
 /// row over a zero-padded copy of the input (no im2col buffer); 1×1 layers as one GEMM per band.
-#[allow(clippy::too_many_arguments)]
 pub fn conv2d(
     input: &[f32],
-    cin: usize,
-    h: usize,
-    w: usize,
+    shape: &ConvShape,
     weight: &[f32],
     bias: Option<&[f32]>,
-    cout: usize,
-    kernel: usize,
-    stride: usize,
 ) -> (Vec<f32>, usize, usize) {
     // The GEMMs below index raw pointers from these sizes: check them once, here.
-    assert_eq!(input.len(), cin * h * w, "conv2d input size");
-    assert_eq!(
-        weight.len(),
-        cout * cin * kernel * kernel,
-        "conv2d weight size"
-    );
+    assert_eq!(input.len(), shape.input_len(), "conv2d input size");
+    assert_eq!(weight.len(), shape.weight_len(), "conv2d weight size");
     if let Some(b) = bias {
-        assert_eq!(b.len(), cout, "conv2d bias size");
+        assert_eq!(b.len(), shape.cout, "conv2d bias size");
     }
-    if kernel == 3 {
-        conv3x3_shifted(input, cin, h, w, weight, bias, cout, stride)
-    } else if kernel == 1 && stride == 1 {
-        conv1x1(input, cin, h, w, weight, bias, cout)
+    let layer = Layer {
+        input,
+        weight,
+        bias,
+    };
+    if shape.kernel == 3 {
+        conv3x3_shifted(&layer, shape)
+    } else if shape.kernel == 1 && shape.stride == 1 {
+        conv1x1(&layer, shape)
     } else {
-        conv2d_im2col(input, cin, h, w, weight, bias, cout, kernel, stride)
+        conv2d_im2col(&layer, shape)
     }
+}
+
+/// The tensors of one convolution (sizes checked by [`conv2d`]).
+struct Layer<'a> {
+    input: &'a [f32],
+    weight: &'a [f32],
+    bias: Option<&'a [f32]>,
 }
 
 /// A raw pointer that rayon tasks share to write disjoint parts of one output.
@@ -71,18 +69,17 @@ impl SharedOut {
 /// 3×3 convolution (pad 1, stride 1 or 2): for each output row, nine GEMMs
 /// `out[:, y, :] += W_tap[cout × cin] · in_pad[:, s·y + ky, kx + s·x]` on a zero-padded input copy,
 /// with output rows spread over threads.
-#[allow(clippy::too_many_arguments)]
-fn conv3x3_shifted(
-    input: &[f32],
-    cin: usize,
-    h: usize,
-    w: usize,
-    weight: &[f32],
-    bias: Option<&[f32]>,
-    cout: usize,
-    stride: usize,
-) -> (Vec<f32>, usize, usize) {
-    let (oh, ow) = (conv_out_size(h, 3, stride), conv_out_size(w, 3, stride));
+fn conv3x3_shifted(layer: &Layer<'_>, shape: &ConvShape) -> (Vec<f32>, usize, usize) {
+    let (input, weight, bias) = (layer.input, layer.weight, layer.bias);
+    let ConvShape {
+        cin,
+        cout,
+        stride,
+        in_h: h,
+        in_w: w,
+        ..
+    } = *shape;
+    let (oh, ow) = (shape.out_h(), shape.out_w());
     let (ph, pw) = (h + 2, w + 2);
     // Zero-padded input [cin][h+2][w+2].
     let mut padded = vec![0.0f32; cin * ph * pw];
@@ -145,16 +142,15 @@ fn conv3x3_shifted(
 
 /// 1×1 stride-1 convolution: one GEMM `out[cout × P] = W[cout × cin] · in[cin × P]` per band of
 /// pixels, each band written in place (bands run in parallel).
-#[allow(clippy::too_many_arguments)]
-fn conv1x1(
-    input: &[f32],
-    cin: usize,
-    h: usize,
-    w: usize,
-    weight: &[f32],
-    bias: Option<&[f32]>,
-    cout: usize,
-) -> (Vec<f32>, usize, usize) {
+fn conv1x1(layer: &Layer<'_>, shape: &ConvShape) -> (Vec<f32>, usize, usize) {
+    let (input, weight, bias) = (layer.input, layer.weight, layer.bias);
+    let ConvShape {
+        cin,
+        cout,
+        in_h: h,
+        in_w: w,
+        ..
+    } = *shape;
     let npix = h * w;
     let mut output = vec![0.0f32; cout * npix];
     if let Some(b) = bias {
@@ -193,22 +189,17 @@ fn conv1x1(
 }
 
 /// Convolution as im2col + GEMM over bands of output pixels (1×1 stride-2 shortcuts).
-#[allow(clippy::too_many_arguments)]
-fn conv2d_im2col(
-    input: &[f32],
-    cin: usize,
-    h: usize,
-    w: usize,
-    weight: &[f32],
-    bias: Option<&[f32]>,
-    cout: usize,
-    kernel: usize,
-    stride: usize,
-) -> (Vec<f32>, usize, usize) {
-    let (oh, ow) = (
-        conv_out_size(h, kernel, stride),
-        conv_out_size(w, kernel, stride),
-    );
+fn conv2d_im2col(layer: &Layer<'_>, shape: &ConvShape) -> (Vec<f32>, usize, usize) {
+    let (input, weight, bias) = (layer.input, layer.weight, layer.bias);
+    let ConvShape {
+        cin,
+        cout,
+        kernel,
+        stride,
+        in_h: h,
+        in_w: w,
+    } = *shape;
+    let (oh, ow) = (shape.out_h(), shape.out_w());
     let npix = oh * ow;
     let kk = cin * kernel * kernel;
     let pad = ((kernel - 1) / 2) as isize;
@@ -376,19 +367,27 @@ pub fn argmax_channels(logits: &[f32], classes: usize, npix: usize) -> Vec<u32> 
 /// 3×3 stride-1 pad-1 convolution by Winograd F(2×2, 3×3), computed as `conv_winograd.wgsl` computes
 /// it (its CPU twin): weights transformed in f64 and rounded once, then per 2×2 output tile the f32
 /// input transform `Bᵀ d B`, 16 f32 dot products over the input channels and the f32 output transform
-/// `Aᵀ M A` plus the bias. Same arguments and result as [`conv2d`] with `kernel = 3, stride = 1`.
+/// `Aᵀ M A` plus the bias. Same arguments and result as [`conv2d`] for a 3×3 stride-1 `shape`.
 pub fn conv3x3_winograd_f2(
     input: &[f32],
-    cin: usize,
-    h: usize,
-    w: usize,
+    shape: &ConvShape,
     weight: &[f32],
     bias: Option<&[f32]>,
-    cout: usize,
 ) -> Vec<f32> {
     use crate::cpu::fast::winograd::{transform_kernel, F2};
-    assert_eq!(input.len(), cin * h * w, "winograd input size");
-    assert_eq!(weight.len(), cout * cin * 9, "winograd weight size");
+    assert!(
+        shape.is_3x3_s1(),
+        "winograd F(2x2, 3x3): a 3x3 stride-1 shape"
+    );
+    assert_eq!(input.len(), shape.input_len(), "winograd input size");
+    assert_eq!(weight.len(), shape.weight_len(), "winograd weight size");
+    let ConvShape {
+        cin,
+        cout,
+        in_h: h,
+        in_w: w,
+        ..
+    } = *shape;
     // u[(co·cin + ci)·16 + f]
     let u: Vec<f32> = (0..cout * cin)
         .flat_map(|i| transform_kernel::<F2>(&weight[i * 9..i * 9 + 9])[..16].to_vec())

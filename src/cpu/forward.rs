@@ -87,17 +87,7 @@ pub fn forward(model: &Model, input: &InputTensor, keep_stages: bool) -> Result<
             concat = buf;
             &concat
         };
-        let (mut y, _, _) = conv2d(
-            x,
-            c.cin,
-            ih,
-            iw,
-            &p.weight,
-            Some(&p.bias),
-            c.cout,
-            c.kernel,
-            c.stride,
-        );
+        let (mut y, _, _) = conv2d(x, &c.shape(c.cin, ih, iw), &p.weight, Some(&p.bias));
         if let Some(r) = c.residual {
             add_inplace(
                 &mut y,

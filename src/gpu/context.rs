@@ -26,7 +26,7 @@ pub struct GpuContext {
     pub(crate) cache: Arc<PipelineCache>,
     /// The kernel variant per layer shape measured on this adapter (`fidnet tune`); `None` uses
     /// [`super::conv::ConvVariant::Direct`] everywhere.
-    pub tuning: Option<Arc<super::tune::TuneTable>>,
+    pub tuning: Option<Arc<super::tuning::TuneTable>>,
 }
 
 /// A byte range of a buffer, bound as one storage binding (tensors share buffers at offsets).

@@ -1,68 +1,151 @@
-//! The closed set of GPU kernels: each [`Kernel`] names its WGSL source (from `shaders/`), the
-//! constants the host shares with it (generated into the source as a prelude, so they are defined
-//! once, here), its override specialisation, entry point and precision. [`GpuContext::kernel`]
-//! compiles each kernel once per device (a pipeline cache on the context).
+//! The closed set of GPU kernels and how their WGSL is composed.
+//!
+//! Each [`Kernel`] names its root file(s) in `shaders/`, its override specialisation, entry point,
+//! precision and bindings. Its source is composed without editing any text:
+//! - each WGSL file declares what it needs in header lines, `//! import other.wgsl` (resolved
+//!   depth-first, each file once, imports before importers) and `//! enable f16` (hoisted to the top,
+//!   as WGSL requires of directives);
+//! - a generated prelude, written from Rust constants, comes first: the activation types
+//!   (`alias ActVec = vec4<f16>;` and the conv interface's `InVec` / `OutVec`), the epilogue flags and
+//!   the host constants (tile sizes, limits) — defined once, here or in the leaf modules named below.
+//!
+//! `FIDNET_DUMP_SHADERS=dir` writes every composed source as it is compiled (`dir/<label>.wgsl`).
+//! The pipeline cache on the context compiles each kernel once per device (`super::compile`).
 
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 
-use super::conv::{
-    DirectTile, Precision, SUBGROUP_BLOCKS, SUBGROUP_LANE_PIXELS, TILE_PIXELS, WINOGRAD_CHANNELS,
+use super::conv::interface::{
+    DirectTile, BINDINGS, COOP_STEP_K, COOP_TILE_CHANNELS, COOP_TILE_PIXELS, F4_OUT_TILE, FLAGS,
+    SUBGROUP_BLOCKS, SUBGROUP_LANE_PIXELS, SUBGROUP_SIZES, TILE_PIXELS, WINOGRAD_CHANNELS,
     WINOGRAD_REG_CHANNELS, WINOGRAD_REG_TILES, WINOGRAD_TILES,
 };
 use super::plan::FID_SOURCES;
-use super::postprocess::GPU_MAX_KNN_K;
-use super::{GpuContext, Region};
+use super::precision::Precision;
 use crate::error::{Error, Result};
 use crate::projection::NOT_PROJECTED;
 
-/// The interface of every conv kernel (ActVec, Params, bindings), put before each one's source.
-pub(crate) const CONV_IO: &str = include_str!("../../shaders/conv_io.wgsl");
-const CONV: &str = include_str!("../../shaders/conv.wgsl");
-const CONV_SUBGROUP: &str = include_str!("../../shaders/conv_subgroup.wgsl");
-/// What the implicit-GEMM conv kernels share (KSIZE, STRIDE, `tap_pos`), put after [`CONV_IO`].
-pub(crate) const CONV_TAPS: &str = include_str!("../../shaders/conv_taps.wgsl");
-/// The F(2×2, 3×3) pieces the Winograd kernels share, put after [`CONV_IO`].
-const WINOGRAD_F2: &str = include_str!("../../shaders/winograd_f2.wgsl");
-const WINOGRAD_F2_TILES: &str = include_str!("../../shaders/winograd_f2_tiles.wgsl");
-const CONV_WINOGRAD: &str = include_str!("../../shaders/conv_winograd.wgsl");
-const CONV_WINOGRAD_REG: &str = include_str!("../../shaders/conv_winograd_reg.wgsl");
-const CONV_WINOGRAD_F16: &str = include_str!("../../shaders/conv_winograd_f16.wgsl");
-const WINOGRAD_F4_INPUT: &str = include_str!("../../shaders/winograd_f4_input.wgsl");
-const WINOGRAD_F4_OUTPUT: &str = include_str!("../../shaders/winograd_f4_output.wgsl");
-/// What the two F(4×4) transforms share (tile side, slab indexing), put after [`CONV_IO`].
-const WINOGRAD_F4_SLAB: &str = include_str!("../../shaders/winograd_f4_slab.wgsl");
-const PACK_INPUT: &str = include_str!("../../shaders/pack_input.wgsl");
-const FID_UPSAMPLE_ADD: &str = include_str!("../../shaders/fid_upsample_add.wgsl");
-const ARGMAX: &str = include_str!("../../shaders/argmax.wgsl");
-const COPY_ROWS: &str = include_str!("../../shaders/copy_rows.wgsl");
-const PROJECTION_PARAMS: &str = include_str!("../../shaders/projection_params.wgsl");
-const EXACT_F32: &str = include_str!("../../shaders/exact_f32.wgsl");
-const PROJECT_POINTS: &str = include_str!("../../shaders/project_points.wgsl");
-const ZBUFFER_RESOLVE: &str = include_str!("../../shaders/zbuffer_resolve.wgsl");
-const GATHER_PIXELS: &str = include_str!("../../shaders/gather_pixels.wgsl");
-const FILL_SEEDS: &str = include_str!("../../shaders/fill_seeds.wgsl");
-const FILL_ROWS: &str = include_str!("../../shaders/fill_rows.wgsl");
-const FILL_TABLE: &str = include_str!("../../shaders/fill_table.wgsl");
-const FILL_LOOKUP: &str = include_str!("../../shaders/fill_lookup.wgsl");
-const BLUR7: &str = include_str!("../../shaders/blur7.wgsl");
-const NORMALS: &str = include_str!("../../shaders/normals.wgsl");
-const NLA: &str = include_str!("../../shaders/nla.wgsl");
-const KNN: &str = include_str!("../../shaders/knn.wgsl");
+/// `(name, text)` of one file in `shaders/`.
+macro_rules! shader {
+    ($name:literal) => {
+        ($name, include_str!(concat!("../../shaders/", $name)))
+    };
+}
+
+/// Every WGSL file, by name (what `//! import` lines and [`Kernel::roots`] name).
+const FILES: [(&str, &str); 32] = [
+    shader!("argmax.wgsl"),
+    shader!("blur7.wgsl"),
+    shader!("conv.wgsl"),
+    shader!("conv_coop.wgsl"),
+    shader!("conv_coop_frag.wgsl"),
+    shader!("conv_coop_frag_emulated.wgsl"),
+    shader!("conv_io.wgsl"),
+    shader!("conv_subgroup.wgsl"),
+    shader!("conv_taps.wgsl"),
+    shader!("conv_winograd.wgsl"),
+    shader!("conv_winograd_f16.wgsl"),
+    shader!("conv_winograd_reg.wgsl"),
+    shader!("copy_rows.wgsl"),
+    shader!("exact_f32.wgsl"),
+    shader!("fid_upsample_add.wgsl"),
+    shader!("fill_lookup.wgsl"),
+    shader!("fill_rows.wgsl"),
+    shader!("fill_seeds.wgsl"),
+    shader!("fill_table.wgsl"),
+    shader!("gather_pixels.wgsl"),
+    shader!("knn.wgsl"),
+    shader!("nla.wgsl"),
+    shader!("normals.wgsl"),
+    shader!("pack_input.wgsl"),
+    shader!("project_points.wgsl"),
+    shader!("projection_params.wgsl"),
+    shader!("winograd_f2.wgsl"),
+    shader!("winograd_f2_tiles.wgsl"),
+    shader!("winograd_f4_input.wgsl"),
+    shader!("winograd_f4_output.wgsl"),
+    shader!("winograd_f4_slab.wgsl"),
+    shader!("zbuffer_resolve.wgsl"),
+];
 
 /// Invocations per workgroup of every kernel but two conv tiles ([`Kernel::invocations`])
 /// (`@workgroup_size` in each file, the `WG` override of the fill kernels; checked by
 /// `tests/shaders_validate.rs`).
 pub const WORKGROUP: u32 = 256;
 
-/// The f32 activation alias line the f16 variants replace.
-const ALIAS_F32: &str = "alias ActVec = vec4<f32>;";
+/// Most neighbours the GPU KNN post-processing takes (`MAX_K` in `knn.wgsl`; its per-invocation
+/// arrays are this long).
+pub const GPU_MAX_KNN_K: usize = 64;
+
+/// `fid_upsample_add.wgsl`'s flag: add the bias.
+pub const FID_FLAG_BIAS: u32 = 1;
+/// `fid_upsample_add.wgsl`'s flag: LeakyReLU last.
+pub const FID_FLAG_LEAKY: u32 = 2;
+
+/// The text of the WGSL file `name`.
+pub fn shader_file(name: &str) -> Result<&'static str> {
+    FILES
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, text)| *text)
+        .ok_or_else(|| Error::Internal(format!("no shader file {name}")))
+}
+
+/// Every WGSL file's name.
+pub fn shader_files() -> impl Iterator<Item = &'static str> {
+    FILES.iter().map(|(n, _)| *n)
+}
+
+/// The values of a file's `//! <what> VALUE` header lines.
+fn declared<'a>(text: &'a str, what: &'a str) -> impl Iterator<Item = &'a str> + 'a {
+    text.lines()
+        .filter_map(move |l| l.strip_prefix("//! ")?.strip_prefix(what))
+        .filter_map(|rest| rest.strip_prefix(' '))
+        .map(str::trim)
+}
+
+/// The files `roots` need, each once, every file after the files it imports.
+pub fn resolve(roots: &[&str]) -> Result<Vec<&'static str>> {
+    fn visit(name: &str, stack: &mut Vec<String>, out: &mut Vec<&'static str>) -> Result<()> {
+        if out.contains(&name) {
+            return Ok(());
+        }
+        if stack.iter().any(|s| s == name) {
+            return Err(Error::Internal(format!(
+                "shader import cycle: {} -> {name}",
+                stack.join(" -> ")
+            )));
+        }
+        let (file, _) = FILES
+            .iter()
+            .find(|(n, _)| *n == name)
+            .ok_or_else(|| Error::Internal(format!("no shader file {name}")))?;
+        stack.push(name.to_string());
+        for import in declared(shader_file(file)?, "import") {
+            visit(import, stack, out)?;
+        }
+        stack.pop();
+        out.push(file);
+        Ok(())
+    }
+    let mut out = vec![];
+    for root in roots {
+        visit(root, &mut vec![], &mut out)?;
+    }
+    Ok(out)
+}
+
+/// The element types of a conv-interface kernel's input and output bindings.
+struct ConvIo {
+    input: &'static str,
+    output: &'static str,
+}
 
 /// One GPU kernel: a WGSL source, its specialisation and precision.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Kernel {
     /// `conv.wgsl`: `size`×`size` kernel (1 or 3), stride 1 or 2; `checked` keeps wgpu's runtime
-    /// bounds checks (the default pipeline is created without them, see [`super::conv`]).
+    /// bounds checks (the default pipeline is created without them, see [`super::conv::ConvPipelines`]).
     Conv {
         /// 1 or 3.
         size: u8,
@@ -107,7 +190,7 @@ pub enum Kernel {
         /// With wgpu's runtime checks.
         checked: bool,
     },
-    /// `conv_coop.wgsl` on cooperative matrices (see [`super::coop`]): `size`, `stride` and
+    /// `conv_coop.wgsl` on cooperative matrices (see [`super::conv::coop`]): `size`, `stride` and
     /// `precision` as for `Conv`; `subgroup` is the device's fixed subgroup size (32 or 64); `emulated`
     /// swaps the fragment operations for plain WGSL (the test twin on devices without them).
     ConvCoop {
@@ -123,7 +206,7 @@ pub enum Kernel {
         emulated: bool,
     },
     /// `winograd_f4_input.wgsl`: the F(4×4, 3×3) input transform, from activations of this
-    /// precision to f32 V (see [`super::winograd4`]).
+    /// precision to f32 V (see [`super::conv::winograd4`]).
     WinogradF4Input(Precision),
     /// `winograd_f4_output.wgsl`: the F(4×4, 3×3) output transform and epilogue, from f32 M to
     /// activations of this precision.
@@ -164,38 +247,6 @@ pub enum Kernel {
     Knn,
 }
 
-/// `src` with its activation type set for `precision` (the f16 variant enables `f16`).
-pub fn with_precision(src: &str, precision: Precision) -> String {
-    match precision {
-        Precision::F32 => src.to_string(),
-        Precision::F16 => {
-            assert!(src.contains(ALIAS_F32), "kernel lost its ActVec alias");
-            format!(
-                "enable f16;\n{}",
-                src.replace(ALIAS_F32, "alias ActVec = vec4<f16>;")
-            )
-        }
-    }
-}
-
-/// The alias lines of `conv_io.wgsl` for its input and output bindings' element types.
-const ALIAS_IN: &str = "alias InVec = ActVec;";
-const ALIAS_OUT: &str = "alias OutVec = ActVec;";
-
-/// `src` with the binding of alias line `alias` (one of [`ALIAS_IN`], [`ALIAS_OUT`]) holding f32.
-fn with_scratch(src: &str, alias: &str) -> String {
-    assert!(src.contains(alias), "kernel lost its {alias} line");
-    src.replace(alias, &alias.replace("ActVec", "vec4<f32>"))
-}
-
-/// `const NAME: u32 = V;` lines.
-fn prelude(constants: &[(&str, u32)]) -> String {
-    constants
-        .iter()
-        .map(|(n, v)| format!("const {n}: u32 = {v}u;\n"))
-        .collect()
-}
-
 impl Kernel {
     /// Every kernel the library compiles.
     pub fn all() -> Vec<Kernel> {
@@ -215,7 +266,7 @@ impl Kernel {
                 }
             }
             for (size, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
-                for subgroup in super::conv::SUBGROUP_SIZES {
+                for subgroup in SUBGROUP_SIZES {
                     out.push(Kernel::ConvSubgroup {
                         size,
                         stride,
@@ -228,7 +279,17 @@ impl Kernel {
                 out.push(Kernel::ConvWinograd { precision, checked });
                 out.push(Kernel::ConvWinogradReg { precision, checked });
             }
-            out.extend(super::coop::kernels(precision));
+            for (size, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
+                for (subgroup, emulated) in [(32, false), (64, false), (32, true)] {
+                    out.push(Kernel::ConvCoop {
+                        size,
+                        stride,
+                        precision,
+                        subgroup,
+                        emulated,
+                    });
+                }
+            }
             out.extend([
                 Kernel::PackInput(precision),
                 Kernel::FidUpsampleAdd(precision),
@@ -316,39 +377,44 @@ impl Kernel {
         }
     }
 
-    /// The kernel's file in `shaders/`, and for the projection kernels whether it needs
-    /// `exact_f32.wgsl`.
-    fn body(&self) -> (&'static str, bool) {
+    /// The kernel's root files in `shaders/` (each with its imports; the last is the kernel's own).
+    pub fn roots(&self) -> &'static [&'static str] {
         match self {
-            Kernel::Conv { .. } => (CONV, false),
-            Kernel::ConvSubgroup { .. } => (CONV_SUBGROUP, false),
-            Kernel::ConvCoop { .. } => (super::coop::BODY, false),
-            Kernel::ConvWinograd { .. } => (CONV_WINOGRAD, false),
-            Kernel::ConvWinogradReg { .. } => (CONV_WINOGRAD_REG, false),
-            Kernel::ConvWinogradF16 { .. } => (CONV_WINOGRAD_F16, false),
-            Kernel::WinogradF4Input(_) => (WINOGRAD_F4_INPUT, false),
-            Kernel::WinogradF4Output(_) => (WINOGRAD_F4_OUTPUT, false),
-            Kernel::PackInput(_) => (PACK_INPUT, false),
-            Kernel::FidUpsampleAdd(_) => (FID_UPSAMPLE_ADD, false),
-            Kernel::CopyRows(_) => (COPY_ROWS, false),
-            Kernel::Argmax(_) => (ARGMAX, false),
-            Kernel::ProjectPoints => (PROJECT_POINTS, true),
-            Kernel::ZbufferResolve => (ZBUFFER_RESOLVE, false),
-            Kernel::GatherPixels => (GATHER_PIXELS, true),
-            Kernel::FillSeeds => (FILL_SEEDS, true),
-            Kernel::FillRows => (FILL_ROWS, false),
-            Kernel::FillTable => (FILL_TABLE, false),
-            Kernel::FillLookup => (FILL_LOOKUP, false),
-            Kernel::Blur7Rows | Kernel::Blur7Cols => (BLUR7, true),
-            Kernel::Normals => (NORMALS, true),
-            Kernel::Nla | Kernel::NlaX80 => (NLA, false),
-            Kernel::Knn => (KNN, false),
+            Kernel::Conv { .. } => &["conv.wgsl"],
+            Kernel::ConvSubgroup { .. } => &["conv_subgroup.wgsl"],
+            // The body expects the fragment operations from one of two files.
+            Kernel::ConvCoop {
+                emulated: false, ..
+            } => &["conv_coop_frag.wgsl", "conv_coop.wgsl"],
+            Kernel::ConvCoop { emulated: true, .. } => {
+                &["conv_coop_frag_emulated.wgsl", "conv_coop.wgsl"]
+            }
+            Kernel::ConvWinograd { .. } => &["conv_winograd.wgsl"],
+            Kernel::ConvWinogradReg { .. } => &["conv_winograd_reg.wgsl"],
+            Kernel::ConvWinogradF16 { .. } => &["conv_winograd_f16.wgsl"],
+            Kernel::WinogradF4Input(_) => &["winograd_f4_input.wgsl"],
+            Kernel::WinogradF4Output(_) => &["winograd_f4_output.wgsl"],
+            Kernel::PackInput(_) => &["pack_input.wgsl"],
+            Kernel::FidUpsampleAdd(_) => &["fid_upsample_add.wgsl"],
+            Kernel::CopyRows(_) => &["copy_rows.wgsl"],
+            Kernel::Argmax(_) => &["argmax.wgsl"],
+            Kernel::ProjectPoints => &["project_points.wgsl"],
+            Kernel::ZbufferResolve => &["zbuffer_resolve.wgsl"],
+            Kernel::GatherPixels => &["gather_pixels.wgsl"],
+            Kernel::FillSeeds => &["fill_seeds.wgsl"],
+            Kernel::FillRows => &["fill_rows.wgsl"],
+            Kernel::FillTable => &["fill_table.wgsl"],
+            Kernel::FillLookup => &["fill_lookup.wgsl"],
+            Kernel::Blur7Rows | Kernel::Blur7Cols => &["blur7.wgsl"],
+            Kernel::Normals => &["normals.wgsl"],
+            Kernel::Nla | Kernel::NlaX80 => &["nla.wgsl"],
+            Kernel::Knn => &["knn.wgsl"],
         }
     }
 
-    /// Constants the host shares with the kernel, generated into its source.
+    /// Constants the host shares with the kernel, generated into its prelude.
     pub fn shared_constants(&self) -> Vec<(&'static str, u32)> {
-        match self {
+        let mut out = match self {
             Kernel::Conv { tile, .. } => vec![
                 ("BM", TILE_PIXELS as u32),
                 ("BNB", (tile.channels() / 4) as u32),
@@ -372,15 +438,27 @@ impl Kernel {
                 ("WRT", WINOGRAD_REG_TILES as u32),
                 ("WRB", (WINOGRAD_REG_CHANNELS / 4) as u32),
             ],
-            Kernel::ConvCoop { .. } => super::coop::shared_constants(),
+            Kernel::ConvCoop { .. } => vec![
+                ("CBM", COOP_TILE_PIXELS as u32),
+                ("CBN", COOP_TILE_CHANNELS as u32),
+                ("CKS", COOP_STEP_K as u32),
+            ],
             Kernel::WinogradF4Input(_) | Kernel::WinogradF4Output(_) => {
-                vec![("WM", super::winograd4::OUT_TILE as u32)]
+                vec![("WM", F4_OUT_TILE as u32)]
             }
-            Kernel::FidUpsampleAdd(_) => vec![("FID_SOURCES", FID_SOURCES as u32)],
+            Kernel::FidUpsampleAdd(_) => vec![
+                ("FID_SOURCES", FID_SOURCES as u32),
+                ("FID_FLAG_BIAS", FID_FLAG_BIAS),
+                ("FID_FLAG_LEAKY", FID_FLAG_LEAKY),
+            ],
             Kernel::Knn => vec![("MAX_K", GPU_MAX_KNN_K as u32)],
             Kernel::ProjectPoints => vec![("NOT_PROJECTED", NOT_PROJECTED)],
             _ => vec![],
+        };
+        if self.conv_io().is_some() {
+            out.extend(FLAGS);
         }
+        out
     }
 
     /// Invocations per workgroup: [`WORKGROUP`], except the 128-invocation conv tiles.
@@ -407,64 +485,82 @@ impl Kernel {
         )
     }
 
-    /// A Winograd F(2×2, 3×3) conv kernel (with `winograd_f2.wgsl`).
-    fn is_winograd(&self) -> bool {
-        matches!(
-            self,
-            Kernel::ConvWinograd { .. }
-                | Kernel::ConvWinogradReg { .. }
-                | Kernel::ConvWinogradF16 { .. }
-        )
+    /// The element types of a conv-interface kernel's input and output bindings (`conv_io.wgsl`'s
+    /// `InVec`, `OutVec`): the activations, except the F(4×4) transforms' f32 scratch side.
+    fn conv_io(&self) -> Option<ConvIo> {
+        const ACT: &str = "ActVec";
+        const F32: &str = "vec4<f32>";
+        let (input, output) = match self {
+            Kernel::WinogradF4Input(_) => (ACT, F32),
+            Kernel::WinogradF4Output(_) => (F32, ACT),
+            k if k.is_conv() => (ACT, ACT),
+            _ => return None,
+        };
+        Some(ConvIo { input, output })
     }
 
-    /// The complete WGSL as compiled.
-    pub fn source(&self) -> String {
-        let (body, exact) = self.body();
-        let shared = prelude(&self.shared_constants());
-        let is_projection = Self::projection().contains(self);
-        let src = match (is_projection, exact) {
-            _ if matches!(self, Kernel::ConvCoop { .. }) => super::coop::compose(self, &shared),
-            (true, true) => format!("{PROJECTION_PARAMS}\n{EXACT_F32}\n{shared}{body}"),
-            (true, false) => format!("{PROJECTION_PARAMS}\n{shared}{body}"),
-            (false, _) if self.is_winograd() => {
-                let tiles = match self {
-                    Kernel::ConvWinogradReg { .. } => "",
-                    _ => WINOGRAD_F2_TILES,
-                };
-                format!("{shared}{CONV_IO}\n{WINOGRAD_F2}\n{tiles}\n{body}")
-            }
-            _ if matches!(
-                self,
-                Kernel::WinogradF4Input(_) | Kernel::WinogradF4Output(_)
-            ) =>
-            {
-                format!("{shared}{CONV_IO}\n{WINOGRAD_F4_SLAB}\n{body}")
-            }
-            _ if matches!(self, Kernel::Conv { .. } | Kernel::ConvSubgroup { .. }) => {
-                format!("{shared}{CONV_IO}\n{CONV_TAPS}\n{body}")
-            }
-            (false, _) if self.is_conv() => format!("{shared}{CONV_IO}\n{body}"),
-            (false, _) => format!("{shared}{body}"),
-        };
-        let src = match self.precision() {
-            Some(p) => with_precision(&src, p),
-            None => src,
-        };
-        // The F(4×4) transforms read or write the f32 scratch whatever the activations are.
-        match self {
-            Kernel::WinogradF4Input(_) => with_scratch(&src, ALIAS_OUT),
-            Kernel::WinogradF4Output(_) => with_scratch(&src, ALIAS_IN),
-            _ => src,
+    /// The generated prelude: activation types and host constants.
+    pub fn prelude(&self) -> String {
+        let mut out = format!(
+            "// Generated by fidnet::gpu::kernels for {}.\n",
+            self.label()
+        );
+        if let Some(p) = self.precision() {
+            out.push_str(&format!("alias ActVec = {};\n", p.wgsl_vec4()));
         }
+        if let Some(io) = self.conv_io() {
+            out.push_str(&format!(
+                "alias InVec = {};\nalias OutVec = {};\n",
+                io.input, io.output
+            ));
+        }
+        for (name, value) in self.shared_constants() {
+            out.push_str(&format!("const {name}: u32 = {value}u;\n"));
+        }
+        out
+    }
+
+    /// The complete WGSL as compiled: the enable directives the files declare (and f16 for f16
+    /// activations), the prelude, then every file the roots need, imports first.
+    pub fn source(&self) -> String {
+        // The roots and their imports are fixed names: a unit test composes every kernel.
+        let files = resolve(self.roots()).unwrap_or_default();
+        let texts: Vec<&str> = files.iter().filter_map(|f| shader_file(f).ok()).collect();
+        let mut enables: Vec<&str> = vec![];
+        if self.precision() == Some(Precision::F16) {
+            enables.push("f16");
+        }
+        for t in &texts {
+            for e in declared(t, "enable") {
+                if !enables.contains(&e) {
+                    enables.push(e);
+                }
+            }
+        }
+        let mut src: String = enables.iter().map(|e| format!("enable {e};\n")).collect();
+        src.push_str(&self.prelude());
+        for (name, text) in files.iter().zip(texts) {
+            src.push_str(&format!("\n// ---- {name}\n{text}"));
+        }
+        src
     }
 
     /// Override constants the pipeline is created with.
     pub fn constants(&self) -> Vec<(&'static str, f64)> {
-        match self {
+        match *self {
             Kernel::Conv { size, stride, .. } | Kernel::ConvSubgroup { size, stride, .. } => {
-                vec![("KSIZE", f64::from(*size)), ("STRIDE", f64::from(*stride))]
+                vec![("KSIZE", f64::from(size)), ("STRIDE", f64::from(stride))]
             }
-            Kernel::ConvCoop { .. } => super::coop::overrides(self),
+            Kernel::ConvCoop {
+                size,
+                stride,
+                subgroup,
+                ..
+            } => vec![
+                ("KSIZE", f64::from(size)),
+                ("STRIDE", f64::from(stride)),
+                ("FPS", f64::from(subgroup / 16)),
+            ],
             Kernel::FillSeeds | Kernel::FillRows => vec![("WG", f64::from(WORKGROUP))],
             Kernel::Blur7Rows => vec![("AXIS", 0.0)],
             Kernel::Blur7Cols => vec![("AXIS", 1.0)],
@@ -483,7 +579,7 @@ impl Kernel {
             | Kernel::ConvWinogradReg { .. }
             | Kernel::ConvWinogradF16 { .. }
             | Kernel::WinogradF4Input(_)
-            | Kernel::WinogradF4Output(_) => &super::conv::binding::NAMES,
+            | Kernel::WinogradF4Output(_) => &BINDINGS,
             Kernel::PackInput(_) => &["P", "planar", "blocked"],
             Kernel::FidUpsampleAdd(_) => &["P", "acc", "bias", "src0", "src1", "src2"],
             Kernel::CopyRows(_) => &["P", "src", "dst"],
@@ -584,7 +680,7 @@ impl Kernel {
     }
 
     /// The pipeline label.
-    fn label(&self) -> String {
+    pub fn label(&self) -> String {
         match self {
             Kernel::Conv {
                 size,
@@ -609,7 +705,16 @@ impl Kernel {
                 "conv winograd f16-arithmetic{}",
                 if *checked { " checked" } else { "" }
             ),
-            Kernel::ConvCoop { .. } => super::coop::label(self),
+            Kernel::ConvCoop {
+                size,
+                stride,
+                precision,
+                subgroup,
+                emulated,
+            } => format!(
+                "conv_coop k{size} s{stride} {precision:?} sg{subgroup}{}",
+                if *emulated { " emulated" } else { "" }
+            ),
             Kernel::ConvSubgroup {
                 size,
                 stride,
@@ -624,114 +729,71 @@ impl Kernel {
     }
 }
 
-/// Compiled pipelines by kernel, shared by clones of one [`GpuContext`].
+/// What the context keeps per device, shared by its clones: compiled pipelines by kernel, the conv
+/// kernels' shared pipeline layout, and the cooperative-matrix self-check's outcome per precision
+/// (see [`super::conv::coop::select`]).
 #[derive(Debug, Default)]
 pub struct PipelineCache {
-    pipelines: Mutex<HashMap<Kernel, wgpu::ComputePipeline>>,
-    conv_layout: Mutex<Option<wgpu::PipelineLayout>>,
+    pub(crate) pipelines: Mutex<HashMap<Kernel, wgpu::ComputePipeline>>,
+    pub(crate) conv_layout: Mutex<Option<wgpu::PipelineLayout>>,
+    pub(crate) coop_self_checks: Mutex<HashMap<Precision, bool>>,
 }
 
 impl PipelineCache {
     /// An empty cache.
-    pub fn new() -> Arc<PipelineCache> {
-        Arc::default()
+    pub fn new() -> std::sync::Arc<PipelineCache> {
+        std::sync::Arc::default()
     }
 }
 
-impl GpuContext {
-    /// The pipeline of `kernel`, compiled on first use.
-    pub fn kernel(&self, kernel: Kernel) -> Result<wgpu::ComputePipeline> {
-        let mut cache = self
-            .cache
-            .pipelines
-            .lock()
-            .unwrap_or_else(|p| p.into_inner());
-        if let Some(p) = cache.get(&kernel) {
-            return Ok(p.clone());
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_kernel_resolves_its_imports_and_every_file_is_used() {
+        let mut used = std::collections::HashSet::new();
+        for k in Kernel::all() {
+            let files = resolve(k.roots()).unwrap_or_else(|e| panic!("{k:?}: {e}"));
+            assert_eq!(
+                files.last(),
+                k.roots().last(),
+                "{k:?}: the kernel's file comes last"
+            );
+            used.extend(files);
         }
-        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let pipeline = self.compile(kernel);
-        if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(Error::wgpu(format!("compiling {}", kernel.label()), e));
+        for f in shader_files() {
+            assert!(used.contains(f), "{f} is part of no kernel");
         }
-        cache.insert(kernel, pipeline.clone());
-        Ok(pipeline)
+        // conv.wgsl → conv_taps.wgsl → conv_io.wgsl, each once, imports first.
+        assert_eq!(
+            resolve(&["conv.wgsl", "conv_subgroup.wgsl"]).unwrap(),
+            [
+                "conv_io.wgsl",
+                "conv_taps.wgsl",
+                "conv.wgsl",
+                "conv_subgroup.wgsl"
+            ]
+        );
+        assert!(resolve(&["missing.wgsl"]).is_err());
     }
 
-    /// A bind group for `pipeline` (of `kernel`) with each region at the binding of that name.
-    pub fn bind_named(
-        &self,
-        kernel: Kernel,
-        pipeline: &wgpu::ComputePipeline,
-        named: &[(&str, Region<'_>)],
-    ) -> Result<wgpu::BindGroup> {
-        let entries = named
-            .iter()
-            .map(|(name, r)| {
-                Ok(wgpu::BindGroupEntry {
-                    binding: kernel.binding(name)?,
-                    resource: r.resource(),
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
-        Ok(self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some(kernel.name()),
-            layout: &pipeline.get_bind_group_layout(0),
-            entries: &entries,
-        }))
-    }
-
-    /// [`GpuContext::bind_named`] with whole buffers.
-    pub fn bind_named_buffers(
-        &self,
-        kernel: Kernel,
-        pipeline: &wgpu::ComputePipeline,
-        buffers: &[(&str, &wgpu::Buffer)],
-    ) -> Result<wgpu::BindGroup> {
-        let named: Vec<(&str, Region<'_>)> = buffers
-            .iter()
-            .map(|&(n, b)| (n, Region::whole(b)))
-            .collect();
-        self.bind_named(kernel, pipeline, &named)
-    }
-
-    fn compile(&self, kernel: Kernel) -> wgpu::ComputePipeline {
-        let label = kernel.label();
-        let desc = wgpu::ShaderModuleDescriptor {
-            label: Some(&label),
-            source: wgpu::ShaderSource::Wgsl(kernel.source().into()),
-        };
-        let checks = kernel.runtime_checks();
-        let module = if checks.bounds_checks && checks.force_loop_bounding {
-            self.device.create_shader_module(desc)
-        } else {
-            // SAFETY: `runtime_checks` leaves out only checks whose reasons are stated there.
-            unsafe { self.device.create_shader_module_trusted(desc, checks) }
-        };
-        let layout = kernel.is_conv().then(|| self.conv_layout());
-        let constants = kernel.constants();
-        self.device
-            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(&label),
-                layout: layout.as_ref(),
-                module: &module,
-                entry_point: Some(kernel.entry()),
-                compilation_options: wgpu::PipelineCompilationOptions {
-                    constants: &constants,
-                    zero_initialize_workgroup_memory: false,
-                },
-                cache: None,
-            })
-    }
-
-    /// The conv kernels' shared pipeline layout (explicit, so that one bind group fits all four).
-    fn conv_layout(&self) -> wgpu::PipelineLayout {
-        let mut slot = self
-            .cache
-            .conv_layout
-            .lock()
-            .unwrap_or_else(|p| p.into_inner());
-        slot.get_or_insert_with(|| super::conv::pipeline_layout(&self.device))
-            .clone()
+    #[test]
+    fn the_prelude_sets_precision_and_scratch_types() {
+        let f16 = Kernel::WinogradF4Input(Precision::F16).source();
+        assert!(f16.starts_with("enable f16;\n"));
+        assert!(f16.contains(
+            "alias ActVec = vec4<f16>;\nalias InVec = ActVec;\nalias OutVec = vec4<f32>;\n"
+        ));
+        let coop = Kernel::ConvCoop {
+            size: 1,
+            stride: 1,
+            precision: Precision::F32,
+            subgroup: 32,
+            emulated: false,
+        }
+        .source();
+        assert!(coop.starts_with("enable f16;\nenable wgpu_cooperative_matrix;\n// Generated"));
+        assert!(!Kernel::Knn.source().contains("alias ActVec"));
     }
 }

@@ -5,7 +5,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::conv::Precision;
-use super::kernels::Kernel;
+use super::kernels::{Kernel, FID_FLAG_BIAS, FID_FLAG_LEAKY};
 use super::plan::FID_SOURCES;
 use super::{GpuContext, Region};
 use crate::error::Result;
@@ -21,11 +21,6 @@ pub fn shader_sources(precision: Precision) -> Vec<(&'static str, String)> {
     .into_iter()
     .map(|k| (k.name(), k.source()))
     .collect()
-}
-
-/// `src` with its activation type set for `precision` (the f16 variant enables `f16`).
-pub fn with_precision(src: &str, precision: Precision) -> String {
-    super::kernels::with_precision(src, precision)
 }
 
 /// Workgroups of 256 for `n` invocations as a 2-D grid within 65535 per dimension; returns the grid
@@ -220,7 +215,8 @@ struct CopyRowsParams {
     dst_block0: u32,
     dst_h: u32,
     dst_row0: u32,
-    _pad: [u32; 2],
+    _pad0: u32,
+    _pad1: u32,
 }
 
 /// `Params` of `argmax.wgsl`.
@@ -233,8 +229,64 @@ struct ArgmaxParams {
     _pad: u32,
 }
 
-const FID_FLAG_BIAS: u32 = 1;
-const FID_FLAG_LEAKY: u32 = 2;
+crate::gpu::host_struct::host_struct!(
+    pack_params_layout,
+    PackParams {
+        hw,
+        channels,
+        blocks,
+        row_len
+    }
+);
+crate::gpu::host_struct::host_struct!(
+    fid_source_layout,
+    FidSourceParams {
+        h,
+        w,
+        scale_y,
+        scale_x
+    }
+);
+crate::gpu::host_struct::host_struct!(
+    fid_params_layout,
+    FidParams {
+        out_h,
+        out_w,
+        blocks,
+        block0,
+        n_sources,
+        flags,
+        row_len,
+        row0,
+        src
+    }
+);
+crate::gpu::host_struct::host_struct!(
+    copy_rows_layout,
+    CopyRowsParams {
+        w,
+        rows,
+        blocks,
+        row_len,
+        src_block0,
+        src_h,
+        src_row0,
+        dst_block0,
+        dst_h,
+        dst_row0,
+        _pad0,
+        _pad1
+    }
+);
+crate::gpu::host_struct::host_struct!(
+    argmax_layout,
+    ArgmaxParams {
+        hw,
+        classes,
+        row_len,
+        _pad
+    }
+);
 
 /// Bilinear source step of an align-corners upsample from `i` to `o` samples.
 fn align_corners_scale(i: usize, o: usize) -> f32 {
@@ -378,7 +430,8 @@ impl LayerPipelines {
             dst_block0: dst.block0 as u32,
             dst_h: dst.height as u32,
             dst_row0: dst.row0 as u32,
-            _pad: [0; 2],
+            _pad0: 0,
+            _pad1: 0,
         };
         let storage = [("src", src.region), ("dst", dst.region)];
         self.call(ctx, Kernel::CopyRows, &params, &storage, workgroups)

@@ -18,7 +18,7 @@ use super::conv::{
 use super::layers::{FidAdd, FidSource, LayerCall, LayerPipelines, RegionWindow};
 use super::placement::{Limits, Placement};
 use super::plan::{Budget, ConvStep, CopyRowsStep, FidAddStep, Plan, Step};
-use super::tune::LayerShape;
+use super::tuning::TuneKey;
 use super::{GpuContext, Region, TimestampQueries};
 use crate::cpu::FeatureMap;
 use crate::error::{Error, Result};
@@ -150,7 +150,7 @@ pub struct LayerVariant {
     /// The layer's name (with `[slice]` for a head input slice).
     pub name: String,
     /// Its shape as the tuner keys it.
-    pub shape: LayerShape,
+    pub shape: TuneKey,
     /// The variant.
     pub variant: ConvVariant,
     /// Whether the variant came from the adapter's tuning (else the default).
@@ -176,13 +176,8 @@ fn plan_layers(net: &Network, plan: &Plan, precision: Precision) -> Vec<LayerVar
             conv: c.conv,
             slice: c.slice,
             name,
-            shape: LayerShape {
-                kernel: layer.kernel,
-                stride: c.stride,
-                cin: input.channels,
-                cout: layer.cout,
-                in_h: input.h,
-                in_w: input.w,
+            shape: TuneKey {
+                conv: layer.shape(input.channels, input.h, input.w),
                 precision,
             },
             variant: ConvVariant::Direct,
@@ -215,7 +210,7 @@ fn choose_variants(
         l.variant = default;
         let tuned = ctx.tuning.as_ref().and_then(|t| t.choose(&l.shape));
         let fits = |v: &ConvVariant| {
-            v.supports(l.shape.kernel, l.shape.stride) && v.available_on(ctx, precision)
+            v.computes(&l.shape.conv, precision) && v.available_on(ctx, precision)
         };
         if let Some(v) = tuned.filter(fits) {
             l.variant = v;

@@ -23,7 +23,7 @@ use crate::projection::{Projection, NOT_PROJECTED};
 
 /// Most neighbours the KNN kernel lets one point vote with (generated into `shaders/knn.wgsl` as
 /// `MAX_K`).
-pub const GPU_MAX_KNN_K: usize = 64;
+pub use super::kernels::GPU_MAX_KNN_K;
 
 /// The kernels of one post-processing method.
 #[derive(Debug)]
@@ -168,8 +168,40 @@ struct KnnGpuParams {
     cutoff: f32,
     row_len: u32,
     zero: u32,
-    _pad: [u32; 2],
+    _pad0: u32,
+    _pad1: u32,
 }
+
+crate::gpu::host_struct::host_struct!(
+    nla_layout,
+    NlaParams {
+        n_points,
+        width,
+        height,
+        mode,
+        row_len,
+        row_len_pix,
+        n_pixels,
+        zero
+    }
+);
+crate::gpu::host_struct::host_struct!(
+    knn_layout,
+    KnnGpuParams {
+        n_points,
+        width,
+        height,
+        search,
+        k,
+        classes,
+        use_cutoff,
+        cutoff,
+        row_len,
+        zero,
+        _pad0,
+        _pad1
+    }
+);
 
 impl GpuPostProcess {
     /// Compiles the kernels of `post` for a `height × width` image and `classes` learning classes (used
@@ -321,7 +353,8 @@ impl GpuPostProcess {
             cutoff: p.cutoff,
             row_len,
             zero: 0,
-            _pad: [0; 2],
+            _pad0: 0,
+            _pad1: 0,
         };
         let uniform = uniform(ctx, "fidnet knn params", &params);
         let mut named = b.common(&uniform);

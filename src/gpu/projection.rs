@@ -95,6 +95,32 @@ struct Params {
     pad1: u32,
 }
 
+crate::gpu::host_struct::host_struct!(
+    params_layout,
+    Params {
+        height,
+        width,
+        n_points,
+        row_mode,
+        ring0_top,
+        remission_scale,
+        zero,
+        n_pixels,
+        col_off,
+        col_count,
+        col_base,
+        theta_off,
+        row_off,
+        row_count,
+        row_base,
+        phi_off,
+        k_phi,
+        k_theta,
+        pad0,
+        pad1
+    }
+);
+
 /// Where a step table lies in the `tables` buffer.
 #[derive(Clone, Copy, Debug)]
 struct StepTable {

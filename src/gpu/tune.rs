@@ -1,6 +1,6 @@
 //! Kernel variants chosen per adapter by measurement (`fidnet tune`).
 //!
-//! Every convolution of the planned network has a [`LayerShape`] (kernel, stride, channels, input size,
+//! Every convolution of the planned network has a [`TuneKey`] (its [`super::conv::ConvShape`] and
 //! precision). [`tune`] times every [`ConvVariant`] that computes a shape on a representative slice of
 //! it (a band of rows sized to about [`TUNE_FLOPS`], grown on fast devices, never the whole frame on a
 //! slow one) and keeps the fastest. The choices are stored in a cache file ([`TuneCache`]) keyed by
@@ -10,16 +10,17 @@
 //! The file is plain text, one choice per line: `adapter-key TAB shape-key TAB variant TAB ms`, `#`
 //! comments; later lines win.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::conv::{
-    activation_bytes, to_blocked, upload_blocked, ConvArgs, ConvPipelines, ConvVariant,
-    ConvWeights, LayerWeights, Precision,
+use super::conv::call::{ConvArgs, ConvCall};
+use super::conv::interface::F4_OUT_TILE;
+use super::conv::pipelines::ConvPipelines;
+use super::conv::variant::ConvVariant;
+use super::conv::weights::{
+    activation_bytes, to_blocked, upload_blocked, ConvWeights, LayerWeights,
 };
 use super::GpuContext;
-use crate::cpu::conv::conv_out_size;
 use crate::error::{Error, Result};
 
 /// Bumped whenever a kernel variant changes: cache entries of another version are ignored.
@@ -48,63 +49,21 @@ const MIN_SLICE_MS: f64 = 20.0;
 /// Timed dispatches per measurement aim at about this long.
 const MEASURE_MS: f64 = 60.0;
 
-/// One convolution as the tuner sees it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub struct LayerShape {
-    /// 1 or 3.
-    pub kernel: usize,
-    /// 1 or 2.
-    pub stride: usize,
-    /// Input channels (of the dispatch: a head input slice has its own).
-    pub cin: usize,
-    /// Output channels.
-    pub cout: usize,
-    /// Input rows.
-    pub in_h: usize,
-    /// Input columns.
-    pub in_w: usize,
-    /// Activation storage.
-    pub precision: Precision,
-}
+/// The tuner's view of a convolution (shape and precision).
+pub use super::tuning::{TuneKey, TuneTable};
 
-impl LayerShape {
-    /// The cache key, e.g. `k3s1 128>128 64x2048 f32`.
-    pub fn key(&self) -> String {
-        format!(
-            "k{}s{} {}>{} {}x{} {}",
-            self.kernel,
-            self.stride,
-            self.cin,
-            self.cout,
-            self.in_h,
-            self.in_w,
-            precision_name(self.precision)
-        )
-    }
-
-    /// The variants that compute this shape.
+impl TuneKey {
+    /// The variants that compute this shape and are worth timing on it.
     pub fn variants(&self) -> Vec<ConvVariant> {
-        ConvVariant::ALL
-            .into_iter()
-            .filter(|v| {
-                v.supports(self.kernel, self.stride)
-                    && v.supports_precision(self.precision)
-                    && v.worth_timing(self.cout)
-            })
+        ConvVariant::all()
+            .filter(|v| v.computes(&self.conv, self.precision) && v.worth_timing(&self.conv))
             .collect()
     }
 
     fn flops_per_row(&self) -> u64 {
-        let ow = conv_out_size(self.in_w, self.kernel, self.stride) as u64;
-        let k2 = (self.kernel * self.kernel) as u64;
-        2 * ow * (self.cout * self.cin) as u64 * k2 / self.stride as u64
-    }
-}
-
-fn precision_name(p: Precision) -> &'static str {
-    match p {
-        Precision::F32 => "f32",
-        Precision::F16 => "f16",
+        let c = &self.conv;
+        let ow = c.out_w() as u64;
+        2 * ow * (c.cout * c.cin) as u64 * c.taps() as u64 / c.stride as u64
     }
 }
 
@@ -125,29 +84,6 @@ pub fn adapter_key(ctx: &GpuContext) -> String {
         clean(&driver),
         clean(&backend)
     )
-}
-
-/// The chosen variant per shape key, for one adapter.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct TuneTable {
-    choices: HashMap<String, ConvVariant>,
-}
-
-impl TuneTable {
-    /// The tuned variant of `shape`, if any.
-    pub fn choose(&self, shape: &LayerShape) -> Option<ConvVariant> {
-        self.choices.get(&shape.key()).copied()
-    }
-
-    /// Records `variant` for `shape`.
-    pub fn insert(&mut self, shape: &LayerShape, variant: ConvVariant) {
-        self.choices.insert(shape.key(), variant);
-    }
-
-    /// Whether no shape has a choice.
-    pub fn is_empty(&self) -> bool {
-        self.choices.is_empty()
-    }
 }
 
 /// The cache file: every adapter's choices.
@@ -247,7 +183,7 @@ impl TuneCache {
 #[derive(Clone, Debug)]
 pub struct ShapeResult {
     /// The shape.
-    pub shape: LayerShape,
+    pub shape: TuneKey,
     /// Rows of the slice timed.
     pub rows: usize,
     /// Columns of the slice timed.
@@ -272,7 +208,7 @@ impl ShapeResult {
 /// `progress` is called once per shape with its result.
 pub fn tune(
     ctx: &GpuContext,
-    shapes: &[LayerShape],
+    shapes: &[TuneKey],
     mut progress: impl FnMut(&ShapeResult),
 ) -> Result<Vec<ShapeResult>> {
     let mut seen = vec![];
@@ -292,24 +228,24 @@ pub fn tune(
 /// Rows of the first slice of `shape`: about [`slice_flops`], at most the input, at least and a
 /// multiple of 2, or of 4 for 3×3 stride-1 shapes (the F(4×4) Winograd's output tiles are 4 rows: a
 /// 2-row slice would make it compute twice the rows the layer has per row it is timed on).
-fn first_rows(shape: &LayerShape) -> usize {
+fn first_rows(shape: &TuneKey) -> usize {
     let unit = if winograd_shape(shape) {
-        crate::gpu::winograd4::OUT_TILE
+        F4_OUT_TILE
     } else {
         2
     };
     let rows = (slice_flops(shape) / shape.flops_per_row().max(1)) as usize;
-    (rows.max(unit).next_multiple_of(unit)).min(shape.in_h)
+    (rows.max(unit).next_multiple_of(unit)).min(shape.conv.in_h)
 }
 
 /// A shape the F(4×4) Winograd computes (3×3 stride 1).
-fn winograd_shape(shape: &LayerShape) -> bool {
-    ConvVariant::WinogradF4Gemm.supports(shape.kernel, shape.stride)
+fn winograd_shape(shape: &TuneKey) -> bool {
+    shape.conv.is_3x3_s1()
 }
 
 /// About how many floating-point operations the slice of `shape` does: [`TUNE_FLOPS`], times
 /// [`WINOGRAD_SLICE_FACTOR`] for 3×3 stride-1 shapes.
-fn slice_flops(shape: &LayerShape) -> u64 {
+fn slice_flops(shape: &TuneKey) -> u64 {
     if winograd_shape(shape) {
         TUNE_FLOPS * WINOGRAD_SLICE_FACTOR
     } else {
@@ -319,17 +255,18 @@ fn slice_flops(shape: &LayerShape) -> u64 {
 
 /// Columns of the slice: the input's, unless two rows of it are over twice [`slice_flops`] (then about
 /// that budget, a multiple of 128 and at least [`MIN_SLICE_COLS`]).
-fn slice_cols(shape: &LayerShape, rows: usize) -> usize {
+fn slice_cols(shape: &TuneKey, rows: usize) -> usize {
     let flops = shape.flops_per_row() * rows as u64;
     let budget = slice_flops(shape);
+    let in_w = shape.conv.in_w;
     if flops <= 2 * budget {
-        return shape.in_w;
+        return in_w;
     }
-    let cols = (shape.in_w as u64 * budget / flops) as usize;
-    cols.next_multiple_of(128).clamp(MIN_SLICE_COLS, shape.in_w)
+    let cols = (in_w as u64 * budget / flops) as usize;
+    cols.next_multiple_of(128).clamp(MIN_SLICE_COLS, in_w)
 }
 
-fn tune_shape(ctx: &GpuContext, shape: &LayerShape) -> Result<ShapeResult> {
+fn tune_shape(ctx: &GpuContext, shape: &TuneKey) -> Result<ShapeResult> {
     let variants: Vec<ConvVariant> = shape
         .variants()
         .into_iter()
@@ -339,14 +276,21 @@ fn tune_shape(ctx: &GpuContext, shape: &LayerShape) -> Result<ShapeResult> {
     let cols = slice_cols(shape, rows);
     let mut bench = SliceBench::new(ctx, shape, rows, cols)?;
     // Grow the slice while the device is so fast that one dispatch says little.
-    while rows < shape.in_h && bench.once(ctx, ConvVariant::Direct)? < MIN_SLICE_MS {
-        rows = (rows * 2).min(shape.in_h);
+    while rows < shape.conv.in_h && bench.once(ctx, ConvVariant::Direct)? < MIN_SLICE_MS {
+        rows = (rows * 2).min(shape.conv.in_h);
         bench = SliceBench::new(ctx, shape, rows, cols)?;
     }
     let calls = variants
         .iter()
         .map(|&v| bench.call(ctx, v))
         .collect::<Result<Vec<_>>>()?;
+    // Preparing a call runs a variant's device self-check where it has one; one that failed is
+    // no longer available (its calls would time the fallback kernel under its name).
+    let (variants, calls): (Vec<ConvVariant>, Vec<ConvCall>) = variants
+        .into_iter()
+        .zip(calls)
+        .filter(|(v, _)| v.available_on(ctx, shape.precision))
+        .unzip();
     let mut times: Vec<(ConvVariant, f64)> = variants.iter().map(|&v| (v, f64::MAX)).collect();
     for _ in 0..ROUNDS {
         for (t, call) in times.iter_mut().zip(&calls) {
@@ -368,7 +312,7 @@ fn tune_shape(ctx: &GpuContext, shape: &LayerShape) -> Result<ShapeResult> {
 
 /// Random data of one slice of a shape, on the device.
 struct SliceBench {
-    shape: LayerShape,
+    shape: TuneKey,
     rows: usize,
     cols: usize,
     pipes: ConvPipelines,
@@ -379,8 +323,8 @@ struct SliceBench {
 }
 
 impl SliceBench {
-    fn new(ctx: &GpuContext, shape: &LayerShape, rows: usize, cols: usize) -> Result<SliceBench> {
-        let s = shape;
+    fn new(ctx: &GpuContext, shape: &TuneKey, rows: usize, cols: usize) -> Result<SliceBench> {
+        let (s, precision) = (shape.conv.with_input(rows, cols), shape.precision);
         let mut seed = 0x9E37_79B9_7F4A_7C15u64;
         let mut rnd = |n: usize, scale: f32| -> Vec<f32> {
             (0..n)
@@ -392,29 +336,25 @@ impl SliceBench {
                 })
                 .collect()
         };
-        let weight = rnd(s.cout * s.cin * s.kernel * s.kernel, 0.1);
+        let weight = rnd(s.weight_len(), 0.1);
         let bias = rnd(s.cout, 0.1);
-        let x = rnd(s.cin * rows * cols, 1.0);
+        let x = rnd(s.input_len(), 1.0);
         let input = upload_blocked(
             ctx,
             "tune input",
-            s.precision,
+            precision,
             &to_blocked(&x, s.cin, rows, cols),
-        );
-        let (oh, ow) = (
-            conv_out_size(rows, s.kernel, s.stride),
-            conv_out_size(cols, s.kernel, s.stride),
         );
         let output = ctx.storage_buffer(
             "tune output",
-            activation_bytes(s.precision, s.cout, oh, ow),
+            activation_bytes(precision, s.cout, s.out_h(), s.out_w()),
             wgpu::BufferUsages::empty(),
         );
         Ok(SliceBench {
-            shape: *s,
+            shape: *shape,
             rows,
             cols,
-            pipes: ConvPipelines::new(ctx, s.precision)?,
+            pipes: ConvPipelines::new(ctx, precision)?,
             weight,
             bias,
             input,
@@ -423,7 +363,7 @@ impl SliceBench {
     }
 
     /// Milliseconds of `reps` dispatches of `call` in one pass, waited for.
-    fn run(ctx: &GpuContext, call: &super::conv::ConvCall, reps: usize) -> Result<f64> {
+    fn run(ctx: &GpuContext, call: &ConvCall, reps: usize) -> Result<f64> {
         let t = Instant::now();
         ctx.submit_pass("fidnet tune", |pass| {
             for _ in 0..reps {
@@ -436,8 +376,8 @@ impl SliceBench {
         Ok(t.elapsed().as_secs_f64() * 1e3 / reps as f64)
     }
 
-    fn call(&self, ctx: &GpuContext, v: ConvVariant) -> Result<super::conv::ConvCall> {
-        let s = &self.shape;
+    fn call(&self, ctx: &GpuContext, v: ConvVariant) -> Result<ConvCall> {
+        let (s, precision) = (&self.shape.conv, self.shape.precision);
         let layer = LayerWeights {
             weight_oihw: &self.weight,
             bias: Some(&self.bias),
@@ -445,7 +385,7 @@ impl SliceBench {
             cin: s.cin,
             kernel: s.kernel,
         };
-        let w = ConvWeights::upload_for(ctx, s.precision, v, &layer)?;
+        let w = ConvWeights::upload_for(ctx, precision, v, &layer)?;
         self.pipes.prepare(
             ctx,
             &w,
@@ -474,7 +414,7 @@ impl SliceBench {
 
     /// Milliseconds per dispatch of `call`: one dispatch, or as many as fill about [`MEASURE_MS`] when
     /// one is shorter.
-    fn measure(ctx: &GpuContext, call: &super::conv::ConvCall) -> Result<f64> {
+    fn measure(ctx: &GpuContext, call: &ConvCall) -> Result<f64> {
         let first = Self::run(ctx, call, 1)?;
         let reps = (MEASURE_MS / first.max(1e-3)).ceil() as usize;
         if reps <= 1 {
@@ -487,20 +427,30 @@ impl SliceBench {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::gpu::conv::shape::ConvShape;
+    use crate::gpu::precision::Precision;
 
-    fn shape(kernel: usize, cin: usize) -> LayerShape {
-        LayerShape {
-            kernel,
-            stride: 1,
-            cin,
-            cout: 128,
-            in_h: 64,
-            in_w: 2048,
+    fn shape(kernel: usize, cin: usize) -> TuneKey {
+        TuneKey {
+            conv: ConvShape {
+                kernel,
+                stride: 1,
+                cin,
+                cout: 128,
+                in_h: 64,
+                in_w: 2048,
+            },
             precision: Precision::F32,
         }
     }
 
-    fn result(s: LayerShape, chosen: ConvVariant) -> ShapeResult {
+    fn with(s: TuneKey, f: impl FnOnce(&mut ConvShape)) -> TuneKey {
+        let mut conv = s.conv;
+        f(&mut conv);
+        TuneKey { conv, ..s }
+    }
+
+    fn result(s: TuneKey, chosen: ConvVariant) -> ShapeResult {
         ShapeResult {
             shape: s,
             rows: 2,
@@ -555,16 +505,15 @@ mod tests {
     #[test]
     fn variants_and_slices_follow_the_shape() {
         let s3 = shape(3, 512);
-        assert_eq!(s3.variants().len(), 8);
+        assert_eq!(s3.variants().len(), 7);
         assert!(s3.variants().contains(&ConvVariant::WinogradF4Gemm));
         assert!(s3.variants().contains(&ConvVariant::Subgroup));
-        assert!(s3.variants().contains(&ConvVariant::WinogradF4Subgroup));
-        let s16 = LayerShape {
+        let s16 = TuneKey {
             precision: Precision::F16,
             ..s3
         };
-        assert_eq!(s16.variants().len(), 10);
-        let s2 = LayerShape { stride: 2, ..s3 };
+        assert_eq!(s16.variants().len(), 9);
+        let s2 = with(s3, |c| c.stride = 2);
         assert_eq!(
             s2.variants(),
             vec![
@@ -579,16 +528,15 @@ mod tests {
         assert_eq!(first_rows(&s3), 4);
         assert_eq!(slice_cols(&s3, 4), 1024);
         // 128→128 is 0.6 GFLOP a row: 8 whole rows (a multiple of 4) are about 8·TUNE_FLOPS.
-        let s128 = LayerShape { cin: 128, ..s3 };
+        let s128 = with(s3, |c| c.cin = 128);
         assert_eq!((first_rows(&s128), slice_cols(&s128, 8)), (8, 2048));
         // Other shapes keep the 2-row minimum.
         assert_eq!(first_rows(&s2), 2);
-        let small = LayerShape {
-            cin: 8,
-            cout: 64,
-            kernel: 1,
-            ..s3
-        };
+        let small = with(s3, |c| {
+            c.cin = 8;
+            c.cout = 64;
+            c.kernel = 1;
+        });
         assert_eq!(first_rows(&small), 64);
         // The 32-channel tile is timed on narrow layers only.
         assert!(small.variants().contains(&ConvVariant::Direct32));

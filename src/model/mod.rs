@@ -76,6 +76,21 @@ pub struct Conv {
     pub activation: Activation,
 }
 
+impl Conv {
+    /// Its shape over an `in_h`×`in_w` input of `cin` channels (all of [`Conv::cin`], or one slice
+    /// of a concatenated input).
+    pub fn shape(&self, cin: usize, in_h: usize, in_w: usize) -> crate::cpu::conv::ConvShape {
+        crate::cpu::conv::ConvShape {
+            cin,
+            cout: self.cout,
+            kernel: self.kernel,
+            stride: self.stride,
+            in_h,
+            in_w,
+        }
+    }
+}
+
 /// The name that selects the embedded demo model in [`Model::load_spec`].
 pub const DEMO_NAME: &str = "demo";
 /// The demo weights' bytes (narrow FIDNet trained on the bundled sample; `data/demo_w4.md`).
@@ -442,8 +457,8 @@ impl Network {
         for c in &self.convs {
             let (ih, iw) = s[c.inputs[0]];
             s[c.output] = (
-                crate::cpu::conv::conv_out_size(ih, c.kernel, c.stride),
-                crate::cpu::conv::conv_out_size(iw, c.kernel, c.stride),
+                c.shape(c.cin, ih, iw).out_h(),
+                c.shape(c.cin, ih, iw).out_w(),
             );
         }
         s

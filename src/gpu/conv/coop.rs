@@ -1,110 +1,110 @@
-//! The convolution on cooperative matrices (tensor cores): `shaders/conv_coop.wgsl`, an implicit GEMM
-//! with f16 A/B fragments, f32 accumulation and the same fused epilogue as `shaders/conv.wgsl`, on the
-//! same tensors, packed weights ([`ConvWeights`]) and bind-group layout, so that a [`ConvCall`] from
-//! [`ConvCoop::prepare`] is interchangeable with one from [`ConvPipelines::prepare`].
+//! The convolution on cooperative matrices (tensor cores, `coop-64x64`): `shaders/conv_coop.wgsl`,
+//! an implicit GEMM with f16 A/B fragments, f32 accumulation and the same fused epilogue as
+//! `shaders/conv.wgsl`, on the same tensors, packed weights (the direct layout) and bind-group
+//! layout.
 //!
-//! It is used only where [`availability`] finds a matching configuration (16×16×16, f16 A/B, f32 C,
-//! a fixed subgroup size of 32 or 64) and, before first use on an adapter, [`self_check`] compares it
-//! with the plain kernel on one small convolution per shape class; [`select`] falls back to the plain
-//! kernel with one warning naming the adapter and driver when they disagree beyond the f16 tolerance.
+//! It is offered only where [`availability`] finds a matching configuration (16×16×16, f16 A/B, f32
+//! C, a fixed subgroup size of 32 or 64). Drivers have shipped broken cooperative matrices, so before
+//! first use on a device [`select`] runs [`self_check`] (one small convolution per shape class on
+//! both kernels, compared within the f16 tolerance) and records the outcome on the context; a failed
+//! check prints one warning naming the adapter and driver, and the variant's calls then run the
+//! plain kernel on the same weights. Asking whether the variant is available runs nothing.
 //!
 //! The fragment operations live in `shaders/conv_coop_frag.wgsl`; `conv_coop_frag_emulated.wgsl`
 //! defines them in plain WGSL, so that [`ConvCoop::new_emulated`] runs the rest of the kernel on any
 //! device with subgroups and f16 (lavapipe), where the tests compare it with the CPU twin.
 
-use std::collections::HashMap;
-use std::sync::Mutex;
+use std::sync::OnceLock;
 
-use super::conv::{bind_group as conv_bind_group, ConvDims};
-use super::conv::{from_blocked, read_blocked, to_blocked, upload_blocked, Precision};
-use super::conv::{ConvArgs, ConvCall, ConvPipelines, ConvRegions, ConvSpec, ConvWeights};
-use super::kernels::{Kernel, CONV_IO, CONV_TAPS};
-use super::{GpuContext, Region};
-use crate::cpu::conv::conv_out_size;
+use super::algorithm::{prepare_with, with_plan, CallPlan, ConvAlgorithm, ConvEnv, WeightLayout};
+use super::call::{invalid, ConvArgs, ConvCall, ConvRegions, ConvSpec};
+use super::direct;
+use super::interface::{COOP_STEP_K, COOP_TILE_CHANNELS, COOP_TILE_PIXELS};
+use super::shape::{conv_out_size, ConvShape};
+use super::variant::ConvVariant;
+use super::weights::{from_blocked, pack_weights, read_blocked, to_blocked, upload_blocked};
+use super::weights::{ConvWeights, LayerWeights};
 use crate::error::{Error, Result};
+use crate::gpu::kernels::Kernel;
+use crate::gpu::precision::Precision;
+use crate::gpu::GpuContext;
 
 /// Output pixels per workgroup tile (`CBM` in the shader).
-pub const TILE_PIXELS: usize = 64;
+pub const TILE_PIXELS: usize = COOP_TILE_PIXELS;
 /// Output channels per workgroup tile (`CBN`).
-pub const TILE_CHANNELS: usize = 64;
+pub const TILE_CHANNELS: usize = COOP_TILE_CHANNELS;
 /// K (tap × input channel) per step: 8 input channel blocks of one tap (`CKS`).
-pub const STEP_K: usize = 32;
+pub const STEP_K: usize = COOP_STEP_K;
 /// The f16 tolerance of `fidnet verify`: outputs agree when max |a − b| ≤ tol · (1 + max |b|).
 pub const F16_TOLERANCE: f32 = 5e-2;
 
-pub(crate) const BODY: &str = include_str!("../../shaders/conv_coop.wgsl");
-const FRAG: &str = include_str!("../../shaders/conv_coop_frag.wgsl");
-const FRAG_EMULATED: &str = include_str!("../../shaders/conv_coop_frag_emulated.wgsl");
+#[allow(non_upper_case_globals)]
+impl ConvVariant {
+    /// `conv_coop.wgsl` on cooperative matrices (f16 A/B, f32 sums), with the direct weight layout
+    /// (f16 activations only: its f16 products are within f16's tolerance, not f32's).
+    pub const Coop: ConvVariant = ConvVariant::named("coop-64x64");
+}
 
-const SHAPES: [(u8, u8); 4] = [(1, 1), (1, 2), (3, 1), (3, 2)];
+/// The `coop-64x64` algorithm.
+pub(crate) struct Coop;
 
-/// Every `ConvCoop` kernel of `precision` (for [`Kernel::all`]).
-pub(crate) fn kernels(precision: Precision) -> Vec<Kernel> {
-    let mut out = vec![];
-    for (size, stride) in SHAPES {
-        for (subgroup, emulated) in [(32, false), (64, false), (32, true)] {
-            out.push(Kernel::ConvCoop {
-                size,
-                stride,
-                precision,
-                subgroup,
-                emulated,
-            });
+pub(crate) static COOP: Coop = Coop;
+
+impl ConvAlgorithm for Coop {
+    fn variant(&self) -> ConvVariant {
+        ConvVariant::Coop
+    }
+
+    fn supports_precision(&self, precision: Precision) -> bool {
+        precision == Precision::F16
+    }
+
+    /// Cooperative matrices are available and the self-check has not failed on this context.
+    fn runs_on(&self, ctx: &GpuContext) -> bool {
+        availability(ctx).is_ok() && ctx.coop_self_check(Precision::F16) != Some(false)
+    }
+
+    fn layout(&self) -> WeightLayout {
+        WeightLayout::Direct
+    }
+
+    fn pack(&self, l: &LayerWeights<'_>) -> Vec<f32> {
+        pack_weights(l.weight_oihw, l.cout, l.cin, l.kernel)
+    }
+
+    fn kernels(&self, env: &ConvEnv<'_>, k: usize, stride: usize) -> Result<Vec<Kernel>> {
+        let config = availability(env.ctx).map_err(invalid)?;
+        Ok(vec![coop_kernel(
+            env.precision,
+            config.subgroup,
+            false,
+            k,
+            stride,
+        )])
+    }
+
+    /// The tensor-core kernel once [`select`] chose it, else the plain kernel on the same weights.
+    fn dispatches(&self, plan: &CallPlan<'_>) -> Result<ConvCall> {
+        match select(plan.env.ctx, plan.env.precision)? {
+            Selected::Coop(coop) => coop.dispatches(plan),
+            Selected::Plain(_) => direct::WIDE.dispatches(plan),
         }
     }
-    out
 }
 
-/// The kernel's source before the precision alias: directives, host constants, fragment operations,
-/// body.
-pub(crate) fn compose(kernel: &Kernel, shared: &str) -> String {
-    let emulated = matches!(kernel, Kernel::ConvCoop { emulated: true, .. });
-    if emulated {
-        format!("enable f16;\n{shared}{CONV_IO}\n{CONV_TAPS}\n{FRAG_EMULATED}\n{BODY}")
-    } else {
-        format!(
-            "enable f16;\nenable wgpu_cooperative_matrix;\n{shared}{CONV_IO}\n{CONV_TAPS}\n{FRAG}\n{BODY}"
-        )
-    }
-}
-
-pub(crate) fn shared_constants() -> Vec<(&'static str, u32)> {
-    vec![
-        ("CBM", TILE_PIXELS as u32),
-        ("CBN", TILE_CHANNELS as u32),
-        ("CKS", STEP_K as u32),
-    ]
-}
-
-pub(crate) fn overrides(kernel: &Kernel) -> Vec<(&'static str, f64)> {
-    match *kernel {
-        Kernel::ConvCoop {
-            size,
-            stride,
-            subgroup,
-            ..
-        } => vec![
-            ("KSIZE", f64::from(size)),
-            ("STRIDE", f64::from(stride)),
-            ("FPS", f64::from(subgroup / 16)),
-        ],
-        _ => vec![],
-    }
-}
-
-pub(crate) fn label(kernel: &Kernel) -> String {
-    match *kernel {
-        Kernel::ConvCoop {
-            size,
-            stride,
-            precision,
-            subgroup,
-            emulated,
-        } => format!(
-            "conv_coop k{size} s{stride} {precision:?} sg{subgroup}{}",
-            if emulated { " emulated" } else { "" }
-        ),
-        _ => String::new(),
+fn coop_kernel(
+    precision: Precision,
+    subgroup: u32,
+    emulated: bool,
+    kernel: usize,
+    stride: usize,
+) -> Kernel {
+    Kernel::ConvCoop {
+        size: kernel as u8,
+        stride: stride as u8,
+        precision,
+        subgroup: subgroup as u8,
+        emulated,
     }
 }
 
@@ -180,51 +180,80 @@ pub fn adapter_and_driver(ctx: &GpuContext) -> (String, String) {
 pub trait ConvKernel {
     /// Activation precision.
     fn precision(&self) -> Precision;
-    /// A prepared dispatch (see [`ConvPipelines::prepare`]).
-    fn prepare(&self, ctx: &GpuContext, weights: &ConvWeights, args: &ConvArgs)
-        -> Result<ConvCall>;
-}
 
-impl ConvKernel for ConvPipelines {
-    fn precision(&self) -> Precision {
-        ConvPipelines::precision(self)
-    }
+    /// A prepared call on buffer regions (see [`super::ConvPipelines::prepare_in`]).
+    fn prepare_in(
+        &self,
+        ctx: &GpuContext,
+        weights: &ConvWeights,
+        spec: &ConvSpec,
+        at: ConvRegions<'_>,
+    ) -> Result<ConvCall>;
+
+    /// A prepared call on whole buffers (see [`super::ConvPipelines::prepare`]).
     fn prepare(
         &self,
         ctx: &GpuContext,
         weights: &ConvWeights,
         args: &ConvArgs,
     ) -> Result<ConvCall> {
-        ConvPipelines::prepare(self, ctx, weights, args)
+        self.prepare_in(ctx, weights, &ConvSpec::of(args), ConvRegions::of(args))
     }
 }
 
-/// The cooperative-matrix conv's four specialisations for one precision and device.
+/// A throw-away environment (no runtime checks, its own scratch) for `f`.
+fn in_env<T>(ctx: &GpuContext, precision: Precision, f: impl FnOnce(&ConvEnv<'_>) -> T) -> T {
+    let scratch = OnceLock::new();
+    f(&ConvEnv {
+        ctx,
+        precision,
+        checked: false,
+        scratch: &scratch,
+    })
+}
+
+/// The plain kernel (`direct-128x128`) as a [`ConvKernel`]: the self-check's reference.
+struct Plain(Precision);
+
+impl ConvKernel for Plain {
+    fn precision(&self) -> Precision {
+        self.0
+    }
+    fn prepare_in(
+        &self,
+        ctx: &GpuContext,
+        weights: &ConvWeights,
+        spec: &ConvSpec,
+        at: ConvRegions<'_>,
+    ) -> Result<ConvCall> {
+        in_env(ctx, self.0, |env| {
+            prepare_with(&direct::WIDE, env, weights, spec, &at)
+        })
+    }
+}
+
+/// The cooperative-matrix conv for one precision and device (its pipelines are compiled when it is
+/// made, through the context's cache).
 #[derive(Debug)]
 pub struct ConvCoop {
     precision: Precision,
     emulated: bool,
-    /// Indexed like the plain kernel's: (kernel 3) · 2 + (stride 2).
-    pipelines: Vec<wgpu::ComputePipeline>,
-    max_binding: u64,
+    subgroup: u32,
 }
 
 impl ConvKernel for ConvCoop {
     fn precision(&self) -> Precision {
         self.precision
     }
-    fn prepare(
+    fn prepare_in(
         &self,
         ctx: &GpuContext,
         weights: &ConvWeights,
-        args: &ConvArgs,
+        spec: &ConvSpec,
+        at: ConvRegions<'_>,
     ) -> Result<ConvCall> {
-        ConvCoop::prepare(self, ctx, weights, args)
+        ConvCoop::prepare_in(self, ctx, weights, spec, at)
     }
-}
-
-fn invalid(msg: impl Into<String>) -> Error {
-    Error::InvalidSetting(format!("conv_coop: {}", msg.into()))
 }
 
 impl ConvCoop {
@@ -259,23 +288,13 @@ impl ConvCoop {
         subgroup: u32,
         emulated: bool,
     ) -> Result<Self> {
-        let pipelines = SHAPES
-            .iter()
-            .map(|&(size, stride)| {
-                ctx.kernel(Kernel::ConvCoop {
-                    size,
-                    stride,
-                    precision,
-                    subgroup: subgroup as u8,
-                    emulated,
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
+        for (k, s) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
+            ctx.kernel(coop_kernel(precision, subgroup, emulated, k, s))?;
+        }
         Ok(ConvCoop {
             precision,
             emulated,
-            pipelines,
-            max_binding: ctx.limits.max_storage_buffer_binding_size,
+            subgroup,
         })
     }
 
@@ -284,33 +303,7 @@ impl ConvCoop {
         self.emulated
     }
 
-    /// [`ConvPipelines::prepare`] for this kernel.
-    pub fn prepare(
-        &self,
-        ctx: &GpuContext,
-        weights: &ConvWeights,
-        args: &ConvArgs,
-    ) -> Result<ConvCall> {
-        let spec = ConvSpec {
-            in_channels: args.in_channels,
-            in_h: args.in_h,
-            in_w: args.in_w,
-            out_channels: args.out_channels,
-            residual: args.residual.is_some(),
-            stride: args.stride,
-            leaky: args.leaky,
-            accumulate: args.accumulate,
-            epilogue: args.epilogue,
-        };
-        let at = ConvRegions {
-            input: Region::whole(args.input),
-            output: Region::whole(args.output),
-            residual: args.residual.map(Region::whole),
-        };
-        self.prepare_in(ctx, weights, &spec, at)
-    }
-
-    /// [`ConvPipelines::prepare_in`] for this kernel: same arguments, same checks.
+    /// [`super::ConvPipelines::prepare_in`] for this kernel: same arguments, same checks.
     pub fn prepare_in(
         &self,
         ctx: &GpuContext,
@@ -320,52 +313,53 @@ impl ConvCoop {
     ) -> Result<ConvCall> {
         if !weights.variant().direct_layout() {
             return Err(invalid(format!(
-                "weights packed for {}, not the direct layout",
+                "conv_coop: weights packed for {}, not the direct layout",
                 weights.variant().name()
             )));
         }
-        let d = ConvDims::check(self.precision, weights, spec)?;
-        d.check_regions(self.precision, self.max_binding, &at)?;
-        let max_dim = ctx.limits.max_compute_workgroups_per_dimension as usize;
-        let m_tiles = (d.oh * d.ow).div_ceil(TILE_PIXELS);
-        let n_tiles = d.out_blocks.div_ceil(TILE_CHANNELS / 4);
-        let y = m_tiles.min(max_dim);
-        let z = m_tiles.div_ceil(y);
-        if n_tiles > max_dim || z > max_dim {
-            return Err(invalid("output too large for the dispatch grid"));
-        }
-        // The K loop runs over taps × octets (8 input channel blocks = STEP_K channels per step).
-        let octets = d.in_blocks.div_ceil(STEP_K / 4);
-        let k_steps = weights.kernel() * weights.kernel() * octets;
-        let params = d.params(spec, weights, (m_tiles, y), (k_steps, octets));
-        let uniform = ctx.uniform("conv_coop params", &params);
-        let pipeline = &self.pipelines[usize::from(weights.kernel() == 3) * 2 + (spec.stride - 1)];
-        let layout = pipeline.get_bind_group_layout(0);
-        let bind_group = conv_bind_group(ctx, &layout, &uniform, weights, &d, &at)?;
-        let flops = ConvPipelines::flops(
-            d.oh,
-            d.ow,
-            spec.out_channels.1,
-            spec.in_channels.1,
-            weights.kernel(),
+        in_env(ctx, self.precision, |env| {
+            with_plan(env, weights, spec, &at, |plan| self.dispatches(plan))
+        })
+    }
+
+    fn dispatches(&self, plan: &CallPlan<'_>) -> Result<ConvCall> {
+        let k = plan.weights.kernel();
+        let kernel = coop_kernel(
+            self.precision,
+            self.subgroup,
+            self.emulated,
+            k,
+            plan.spec.stride,
         );
-        Ok(ConvCall::from_parts(
-            pipeline.clone(),
-            bind_group,
-            uniform,
-            [n_tiles as u32, y as u32, z as u32],
-            flops,
-            (d.oh, d.ow),
-        ))
+        // K-steps of STEP_K input channels (8 blocks) of one tap.
+        plan.implicit_gemm(kernel, (TILE_PIXELS, TILE_CHANNELS), STEP_K / 4)
     }
 }
 
-/// The self-check's convolutions, one per shape class: (name, cin, cout, kernel, stride, h, w).
-pub const SELF_CHECK_SHAPES: [(&str, usize, usize, usize, usize, usize, usize); 3] = [
-    ("1x1", 40, 72, 1, 1, 9, 23),
-    ("3x3 s1", 24, 72, 3, 1, 9, 23),
-    ("3x3 s2", 24, 40, 3, 2, 13, 21),
+/// The self-check's convolutions, one per shape class.
+pub const SELF_CHECK_SHAPES: [(&str, ConvShape); 3] = [
+    ("1x1", shape(40, 72, 1, 1, 9, 23)),
+    ("3x3 s1", shape(24, 72, 3, 1, 9, 23)),
+    ("3x3 s2", shape(24, 40, 3, 2, 13, 21)),
 ];
+
+const fn shape(
+    cin: usize,
+    cout: usize,
+    kernel: usize,
+    stride: usize,
+    in_h: usize,
+    in_w: usize,
+) -> ConvShape {
+    ConvShape {
+        cin,
+        cout,
+        kernel,
+        stride,
+        in_h,
+        in_w,
+    }
+}
 
 /// Fault injection for the tests: the candidate gets negated weights, so that it must fail.
 #[derive(Clone, Copy, Debug, Default)]
@@ -424,7 +418,7 @@ impl SelfCheck {
 pub fn self_check(
     ctx: &GpuContext,
     candidate: &dyn ConvKernel,
-    plain: &ConvPipelines,
+    plain: &dyn ConvKernel,
     opts: SelfCheckOptions,
 ) -> Result<SelfCheck> {
     let (adapter, driver) = adapter_and_driver(ctx);
@@ -440,19 +434,64 @@ pub fn self_check(
     })
 }
 
-type Shape = (&'static str, usize, usize, usize, usize, usize, usize);
-
 fn check_shape(
     ctx: &GpuContext,
     candidate: &dyn ConvKernel,
-    plain: &ConvPipelines,
-    (shape, cin, cout, k, s, h, w): Shape,
+    plain: &dyn ConvKernel,
+    (name, s): (&'static str, ConvShape),
     seed: u64,
     opts: SelfCheckOptions,
 ) -> Result<ShapeCheck> {
-    let p = plain.precision();
+    let mut next = f16_data(seed);
+    let input = next(s.input_len(), 1.0);
+    let weight = next(s.weight_len(), 1.0 / ((s.cin * s.taps()) as f32).sqrt());
+    let bias = next(s.cout, 0.5);
+    let residual = next(s.output_len(), 1.0);
+    let run = |kernel: &dyn ConvKernel, weight: &[f32]| -> Result<Vec<f32>> {
+        let layer = LayerWeights {
+            weight_oihw: weight,
+            bias: Some(&bias),
+            cout: s.cout,
+            cin: s.cin,
+            kernel: s.kernel,
+        };
+        let packed = pack_weights(weight, s.cout, s.cin, s.kernel);
+        let p = plain.precision();
+        let wts = ConvWeights::from_packed(ctx, p, ConvVariant::Direct, &layer, &packed)?;
+        let input = (input.as_slice(), s.in_h, s.in_w);
+        run_once(ctx, kernel, &wts, input, &residual, s.stride)
+    };
+    let reference = run(plain, &weight)?;
+    let sign = if opts.corrupt_candidate { -1.0 } else { 1.0 };
+    let got = run(
+        candidate,
+        &weight.iter().map(|v| sign * v).collect::<Vec<_>>(),
+    )?;
+    if got.len() != reference.len() {
+        return Err(invalid(format!(
+            "self-check {name}: {} outputs against {}",
+            got.len(),
+            reference.len()
+        )));
+    }
+    let scale = reference.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let max_err = got.iter().zip(&reference).map(|(a, b)| (a - b).abs());
+    let max_err = max_err.fold(
+        0.0f32,
+        |m, e| if e.is_nan() { f32::INFINITY } else { m.max(e) },
+    );
+    Ok(ShapeCheck {
+        shape: name,
+        max_err,
+        tolerance: F16_TOLERANCE * (1.0 + scale),
+    })
+}
+
+/// Deterministic f16-representable data (xorshift64): `next(n, scale)` gives `n` values in
+/// `[-scale, scale)`.
+fn f16_data(seed: u64) -> impl FnMut(usize, f32) -> Vec<f32> {
     let mut rng = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    let mut next = |n: usize, scale: f32| -> Vec<f32> {
+    move |n, scale| {
         (0..n)
             .map(|_| {
                 rng ^= rng << 13;
@@ -462,37 +501,7 @@ fn check_shape(
                 half::f16::from_f32(v).to_f32()
             })
             .collect()
-    };
-    let (oh, ow) = (conv_out_size(h, k, s), conv_out_size(w, k, s));
-    let input = next(cin * h * w, 1.0);
-    let weight = next(cout * cin * k * k, 1.0 / ((cin * k * k) as f32).sqrt());
-    let bias = next(cout, 0.5);
-    let residual = next(cout * oh * ow, 1.0);
-    let run = |kernel: &dyn ConvKernel, weight: &[f32]| -> Result<Vec<f32>> {
-        let wts = ConvWeights::upload(ctx, p, weight, Some(&bias), cout, cin, k)?;
-        run_once(ctx, kernel, &wts, (&input, h, w), &residual, s)
-    };
-    let reference = run(plain, &weight)?;
-    let cand_weight: Vec<f32> = if opts.corrupt_candidate {
-        weight.iter().map(|v| -v).collect()
-    } else {
-        weight.clone()
-    };
-    let got = run(candidate, &cand_weight)?;
-    let scale = reference.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    let max_err = got
-        .iter()
-        .zip(&reference)
-        .map(|(a, b)| (a - b).abs())
-        .fold(
-            0.0f32,
-            |m, e| if e.is_nan() { f32::INFINITY } else { m.max(e) },
-        );
-    Ok(ShapeCheck {
-        shape,
-        max_err,
-        tolerance: F16_TOLERANCE * (1.0 + scale),
-    })
+    }
 }
 
 /// One conv of planar `input` (`h`×`w`) with bias, `residual` and LeakyReLU, on the GPU; returns the
@@ -548,60 +557,43 @@ pub enum Selected {
     Plain(String),
 }
 
-/// Self-check results by adapter and precision: the check runs before first use on an adapter only.
-static CHECKED: Mutex<Option<HashMap<(String, Precision), bool>>> = Mutex::new(None);
-
-/// Whether [`crate::gpu::conv::ConvVariant::Coop`] can run on `ctx` with `precision` activations:
-/// cooperative matrices are available and [`select`] chose them (its self-check passed).
+/// Whether [`ConvVariant::Coop`] can run on `ctx` with `precision` activations: cooperative
+/// matrices are available and the self-check has not failed on this context (runs nothing).
 pub fn usable(ctx: &GpuContext, precision: Precision) -> bool {
-    availability(ctx).is_ok() && matches!(select(ctx, precision), Ok(Selected::Coop(_)))
+    ConvVariant::Coop.available_on(ctx, precision)
 }
 
 /// Chooses the conv kernel for `ctx`: the cooperative-matrix one where it is available and its
-/// self-check (run once per adapter and precision) passed, else the plain one. A failed self-check
-/// prints one warning naming the adapter and driver.
+/// self-check (run once per context's device and precision, the outcome kept on the context)
+/// passed, else the plain one. A failed self-check prints one warning naming the adapter and driver.
 pub fn select(ctx: &GpuContext, precision: Precision) -> Result<Selected> {
     let coop = match ConvCoop::new(ctx, precision) {
         Ok(c) => c,
         Err(e) => return Ok(Selected::Plain(e.to_string())),
     };
-    let key = (ctx.describe(), precision);
-    let known = CHECKED
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-        .get_or_insert_with(HashMap::new)
-        .get(&key)
-        .copied();
-    let passed = match known {
-        Some(p) => p,
+    match ctx.coop_self_check(precision) {
+        Some(true) => Ok(Selected::Coop(coop)),
+        Some(false) => Ok(Selected::Plain(
+            "its self-check failed on this adapter".into(),
+        )),
         None => {
-            let plain = ConvPipelines::new(ctx, precision)?;
-            let (chosen, _) = select_with(ctx, coop, &plain, SelfCheckOptions::default())?;
-            let passed = matches!(chosen, Selected::Coop(_));
-            CHECKED
-                .lock()
-                .unwrap_or_else(|p| p.into_inner())
-                .get_or_insert_with(HashMap::new)
-                .insert(key, passed);
-            return Ok(chosen);
+            let (chosen, _) = select_with(ctx, coop, SelfCheckOptions::default())?;
+            ctx.record_coop_self_check(precision, matches!(chosen, Selected::Coop(_)));
+            Ok(chosen)
         }
-    };
-    Ok(if passed {
-        Selected::Coop(coop)
-    } else {
-        Selected::Plain("its self-check failed on this adapter".into())
-    })
+    }
 }
 
 /// [`select`]'s decision for a given candidate (the tests pass the emulated kernel or inject a
-/// fault): runs [`self_check`], prints the warning and falls back when it fails.
+/// fault): runs [`self_check`] against the plain kernel, prints the warning and falls back when it
+/// fails.
 pub fn select_with(
     ctx: &GpuContext,
     candidate: ConvCoop,
-    plain: &ConvPipelines,
     opts: SelfCheckOptions,
 ) -> Result<(Selected, SelfCheck)> {
-    let check = self_check(ctx, &candidate, plain, opts)?;
+    let plain = Plain(candidate.precision);
+    let check = self_check(ctx, &candidate, &plain, opts)?;
     match check.warning() {
         Some(w) => {
             eprintln!("{w}");

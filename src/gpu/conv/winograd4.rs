@@ -1,10 +1,10 @@
 //! Winograd F(4×4, 3×3) as input transform → batched GEMM → output transform (the non-fused scheme
-//! of cuDNN and NNPACK), variants [`ConvVariant::WinogradF4Gemm`] and
-//! [`ConvVariant::WinogradF4Subgroup`] (they differ only in the GEMM kernel):
+//! of cuDNN and NNPACK), as variants that differ only in the GEMM kernel (`winograd-f4-gemm` here,
+//! `winograd-f4-subgroup` on `conv_subgroup.wgsl`):
 //!
 //! 1. `winograd_f4_input.wgsl`: `V[ξ] = Bᵀ d B` for every 6×6 input tile `d` (tiles overlap by 2,
 //!    zero padding at the edges), written as 36 C4HW4 planes of `1 × n` "pixels" (the tiles of a slab).
-//! 2. `conv.wgsl`'s 1×1 path with the [`GEMM_TILE`] tile (or `conv_subgroup.wgsl`'s 1×1 path for
+//! 2. `conv.wgsl`'s 1×1 path with the 16×8 register tile (or `conv_subgroup.wgsl`'s 1×1 path for
 //!    `winograd-f4-subgroup`), once per position ξ: `M[ξ] = V[ξ] · U[ξ]`,
 //!    the weights `U = G g Gᵀ` transformed once at load ([`pack_weights`]). The ξ-th GEMM reads its
 //!    weight rows through `in_block0` (row block `ξ·⌈cin/4⌉ + chunk start`), its V and M planes
@@ -14,39 +14,35 @@
 //!
 //! F(4×4) does 36 products per 16 outputs (4× fewer than direct, 1.78× fewer than F(2×2)), and the
 //! GEMM keeps the direct kernel's large register tile, which the fused F(2×2) kernel cannot. The
-//! scratch V and M is sized to [`SCRATCH_BYTES`] each (within one storage binding): frames whose
-//! tiles need more are processed in slabs of consecutive tiles. Input channel chunks work as for
+//! scratch V and M is sized to [`SCRATCH_BYTES`] each (within one storage binding): frames
+//! whose tiles need more are processed in slabs of consecutive tiles. Input channel chunks work as for
 //! the other kernels: each chunk's call transforms its channels, and its output transform
 //! accumulates (the transforms are linear). V and M are f32 whatever the activations are: with f16
 //! activations the input transform reads f16 and writes f32 (`OutVec`), the GEMMs run the f32
-//! kernel, and the output transform reads f32 (`InVec`) and writes f16 (see
-//! [`ConvVariant::supports_precision`]).
+//! kernel, and the output transform reads f32 (`InVec`) and writes f16.
 //!
 //! CPU twin: [`cpu_twin`] (same transforms, same order of operations).
 
+use super::algorithm::{CallPlan, ConvAlgorithm, ConvEnv, Scratch, WeightLayout};
+use super::call::{invalid, Bound, ConvCall, ConvDims, ConvRegions, ConvSpec, Dispatch};
+use super::direct::{self, GemmKernel};
+use super::interface::{Params, F4_OUT_TILE, TILE_PIXELS};
+use super::shape::ConvShape;
+use super::variant::ConvVariant;
+use super::weights::{ConvWeights, LayerWeights};
 use crate::cpu::fast::winograd::{transform_kernel, F4};
 use crate::error::Result;
-use crate::gpu::conv::{
-    invalid, ConvCall, ConvDims, ConvPipelines, ConvRegions, ConvSpec, ConvWeights, DirectTile,
-    Dispatch, Params, TILE_PIXELS,
-};
-use crate::gpu::kernels::WORKGROUP;
+use crate::gpu::kernels::{Kernel, WORKGROUP};
 use crate::gpu::{GpuContext, Region};
 
-#[cfg(doc)]
-use crate::gpu::conv::ConvVariant;
+pub use super::algorithm::SCRATCH_BYTES;
 
-/// Output tile side (generated into both transforms as `WM`; their input tile is `WM + 2`).
-pub const OUT_TILE: usize = 4;
+/// Output tile side (the transforms' `WM`; their input tile is `WM + 2`).
+pub const OUT_TILE: usize = F4_OUT_TILE;
 /// Input tile side: the output tile and the 3×3 window's two extra rows / columns.
 pub const IN_TILE: usize = OUT_TILE + 2;
 /// Transform positions ξ (GEMMs per slab).
 pub const POSITIONS: usize = IN_TILE * IN_TILE;
-/// The `conv.wgsl` tile of `winograd-f4-gemm`'s GEMMs: the 16×8 register tile, the best 1×1 tile of
-/// `conv.wgsl` on lavapipe.
-pub const GEMM_TILE: DirectTile = DirectTile::Tall;
-/// Bytes of each of the V and M scratch buffers (or the device's binding limit, if smaller).
-pub const SCRATCH_BYTES: u64 = 64 << 20;
 /// Slab widths are multiples of this many tiles: a plane of any block count then starts at a
 /// multiple of 256 bytes, WebGPU's largest storage-offset alignment.
 const SLAB_ALIGN: usize = 16;
@@ -56,37 +52,70 @@ const VEC4: u64 = 16;
 /// uniform-offset alignment).
 const UNIFORM_STRIDE: u64 = 256;
 
-/// The V (transformed input) and M (GEMM products) buffers, shared by every F(4×4) call of one
-/// [`ConvPipelines`].
-#[derive(Debug)]
-pub struct Scratch {
-    v: wgpu::Buffer,
-    m: wgpu::Buffer,
+#[allow(non_upper_case_globals)]
+impl ConvVariant {
+    /// Winograd F(4×4, 3×3) in three steps: input transform, 36 GEMMs on `conv.wgsl`'s 1×1 path
+    /// with the 16×8 register tile, output transform with the epilogue (3×3 stride 1; V and M are
+    /// f32 scratch with either activation precision).
+    pub const WinogradF4Gemm: ConvVariant = ConvVariant::named("winograd-f4-gemm");
 }
 
-impl Scratch {
-    /// Both buffers, [`SCRATCH_BYTES`] each or the device's storage-binding limit if smaller.
-    pub fn new(ctx: &GpuContext) -> Scratch {
-        let lim = &ctx.limits;
-        let bytes = SCRATCH_BYTES
-            .min(lim.max_storage_buffer_binding_size)
-            .min(lim.max_buffer_size)
-            / UNIFORM_STRIDE
-            * UNIFORM_STRIDE;
-        let usage = wgpu::BufferUsages::empty();
-        Scratch {
-            v: ctx.storage_buffer("winograd f4 V", bytes, usage),
-            m: ctx.storage_buffer("winograd f4 M", bytes, usage),
-        }
+/// The F(4×4) Winograd on one GEMM kernel.
+pub(crate) struct WinogradF4 {
+    pub(crate) variant: ConvVariant,
+    /// The GEMM kernel and its tile.
+    pub(crate) gemm: fn(&ConvEnv<'_>) -> Result<GemmKernel>,
+    /// Whether the device runs the GEMM kernel.
+    pub(crate) runs_on: fn(&GpuContext) -> bool,
+}
+
+/// `winograd-f4-gemm`: the GEMMs on `conv.wgsl`.
+pub(crate) static GEMM: WinogradF4 = WinogradF4 {
+    variant: ConvVariant::WinogradF4Gemm,
+    gemm: direct::gemm_1x1,
+    runs_on: |_| true,
+};
+
+impl ConvAlgorithm for WinogradF4 {
+    fn variant(&self) -> ConvVariant {
+        self.variant
     }
 
-    fn bytes(&self) -> u64 {
-        self.v.size().min(self.m.size())
+    fn supports(&self, kernel: usize, stride: usize) -> bool {
+        kernel == 3 && stride == 1
     }
 
-    /// Bytes of both buffers.
-    pub fn total_bytes(&self) -> u64 {
-        self.v.size() + self.m.size()
+    fn runs_on(&self, ctx: &GpuContext) -> bool {
+        (self.runs_on)(ctx)
+    }
+
+    fn layout(&self) -> WeightLayout {
+        WeightLayout::WinogradF4
+    }
+
+    fn pack(&self, l: &LayerWeights<'_>) -> Vec<f32> {
+        pack_weights(l.weight_oihw, l.cout, l.cin)
+    }
+
+    fn kernels(&self, env: &ConvEnv<'_>, _k: usize, _stride: usize) -> Result<Vec<Kernel>> {
+        Ok(vec![
+            Kernel::WinogradF4Input(env.precision),
+            (self.gemm)(env)?.kernel,
+            Kernel::WinogradF4Output(env.precision),
+        ])
+    }
+
+    fn dispatches(&self, plan: &CallPlan<'_>) -> Result<ConvCall> {
+        let env = plan.env;
+        let call = Call {
+            env,
+            scratch: env.scratch.get_or_init(|| Scratch::new(env.ctx)),
+            gemm: (self.gemm)(env)?,
+            weights: plan.weights,
+            spec: plan.spec,
+            dims: plan.dims,
+        };
+        call.prepare(plan.at)
     }
 }
 
@@ -158,59 +187,56 @@ impl Tiling {
     }
 }
 
-/// What one F(4×4) call is prepared with.
-pub(crate) struct Winograd4<'a> {
-    pub(crate) ctx: &'a GpuContext,
-    pub(crate) layout: &'a wgpu::BindGroupLayout,
-    pub(crate) scratch: &'a Scratch,
-    pub(crate) gemm: wgpu::ComputePipeline,
-    /// The GEMM kernel's workgroup tile: (pixels, channels).
-    pub(crate) gemm_tile: (usize, usize),
-    pub(crate) input: wgpu::ComputePipeline,
-    pub(crate) output: wgpu::ComputePipeline,
+/// One F(4×4) call being prepared.
+struct Call<'a> {
+    env: &'a ConvEnv<'a>,
+    scratch: &'a Scratch,
+    gemm: GemmKernel,
+    weights: &'a ConvWeights,
+    spec: &'a ConvSpec,
+    dims: &'a ConvDims,
 }
 
-/// One dispatch before its bind group exists: pipeline, uniform block, the five storage regions
-/// (`inp`, `wts`, `bias`, `res`, `outp`) and grid.
+/// One dispatch before its bind group exists: kernel, uniform block, storage regions and grid.
 struct Planned<'r> {
-    pipeline: wgpu::ComputePipeline,
+    kernel: Kernel,
     params: Params,
-    regions: [Region<'r>; 5],
+    bound: Bound<'r>,
     groups: [u32; 3],
 }
 
-impl Winograd4<'_> {
-    /// The dispatches of one conv call (validated by the caller: `dims` and `at` are checked).
-    pub(crate) fn prepare<'r>(
-        &'r self,
-        weights: &'r ConvWeights,
-        spec: &ConvSpec,
-        dims: &ConvDims,
-        at: &ConvRegions<'r>,
-    ) -> Result<ConvCall> {
-        let tiling = Tiling::of(dims, self.scratch.bytes())?;
+impl<'a> Call<'a> {
+    /// The dispatches of the call (validated by the caller: `dims` and `at` are checked).
+    fn prepare(&self, at: &ConvRegions<'a>) -> Result<ConvCall> {
+        let tiling = Tiling::of(self.dims, self.scratch.bytes())?;
         let mut planned = vec![];
         for (t0, n) in tiling.slabs() {
-            planned.push(self.input_transform(weights, spec, dims, at, &tiling, (t0, n))?);
+            planned.push(self.input_transform(at, &tiling, (t0, n))?);
             for xi in 0..POSITIONS {
-                planned.push(self.gemm(weights, spec, dims, n, xi)?);
+                planned.push(self.gemm(n, xi)?);
             }
-            planned.push(self.output_transform(weights, spec, dims, at, &tiling, (t0, n))?);
+            planned.push(self.output_transform(at, &tiling, (t0, n))?);
         }
         let uniform = self.uniforms(&planned);
         let dispatches = planned
             .iter()
             .enumerate()
-            .map(|(i, p)| self.dispatch(p, &uniform, i))
+            .map(|(i, p)| {
+                let params = Region {
+                    buffer: &uniform,
+                    offset: i as u64 * UNIFORM_STRIDE,
+                    size: std::mem::size_of::<Params>() as u64,
+                };
+                Dispatch::new(self.env.ctx, p.kernel, params, &p.bound, p.groups)
+            })
             .collect::<Result<Vec<_>>>()?;
-        let flops =
-            ConvPipelines::flops(dims.oh, dims.ow, spec.out_channels.1, spec.in_channels.1, 3);
+        let flops = self.dims.flops(self.spec, 3);
         let buffers = vec![uniform, self.scratch.v.clone(), self.scratch.m.clone()];
         Ok(ConvCall::of_dispatches(
             dispatches,
             buffers,
             flops,
-            (dims.oh, dims.ow),
+            (self.dims.oh, self.dims.ow),
         ))
     }
 
@@ -223,7 +249,7 @@ impl Winograd4<'_> {
     /// Workgroups of a transform over `items` (tile, block) pairs, one per invocation.
     fn transform_groups(&self, items: usize) -> Result<[u32; 3]> {
         let groups = items.div_ceil(WORKGROUP as usize);
-        if groups > self.ctx.limits.max_compute_workgroups_per_dimension as usize {
+        if groups > self.env.max_dim() {
             return Err(invalid(
                 "winograd-f4-gemm: slab too large for the dispatch grid",
             ));
@@ -231,59 +257,49 @@ impl Winograd4<'_> {
         Ok([groups as u32, 1, 1])
     }
 
-    /// The slab fields of a transform's uniform block: `m_tiles` tiles per row, `k_steps` the slab's
-    /// first tile, `pairs` its width (see the transforms' headers).
-    fn slab_params(mut p: Params, tiling: &Tiling, (t0, n): (usize, usize)) -> Params {
-        p.m_tiles = tiling.across as u32;
-        p.grid_y = 1;
-        p.k_steps = t0 as u32;
-        p.pairs = n as u32;
-        p
+    /// A transform's uniform block: the call's, with the slab fields `m_tiles` tiles per row,
+    /// `k_steps` the slab's first tile, `pairs` its width (see the transforms' headers).
+    fn slab_params(&self, tiling: &Tiling, (t0, n): (usize, usize)) -> Params {
+        Params {
+            m_tiles: tiling.across as u32,
+            grid_y: 1,
+            k_steps: t0 as u32,
+            pairs: n as u32,
+            ..self.dims.params(self.spec, self.weights, (0, 1), (0, 0))
+        }
     }
 
     fn input_transform<'r>(
         &'r self,
-        weights: &'r ConvWeights,
-        spec: &ConvSpec,
-        dims: &ConvDims,
         at: &ConvRegions<'r>,
         tiling: &Tiling,
         slab: (usize, usize),
     ) -> Result<Planned<'r>> {
-        let (v_bytes, _) = Self::planes(slab.1, dims.in_blocks);
+        let (v_bytes, _) = Self::planes(slab.1, self.dims.in_blocks);
         let input = Region {
-            size: dims.in_bytes,
+            size: self.dims.in_bytes,
             ..at.input
         };
-        let v = Self::scratch_region(&self.scratch.v, v_bytes);
-        let params = Self::slab_params(dims.params(spec, weights, (0, 1), (0, 0)), tiling, slab);
         Ok(Planned {
-            pipeline: self.input.clone(),
-            params,
-            regions: [
-                input,
-                weights.weights_region(),
-                weights.bias_region(),
-                input,
-                v,
-            ],
-            groups: self.transform_groups(slab.1 * dims.in_blocks)?,
+            kernel: Kernel::WinogradF4Input(self.env.precision),
+            params: self.slab_params(tiling, slab),
+            bound: Bound {
+                inp: input,
+                wts: self.weights.weights_region(),
+                bias: self.weights.bias_region(),
+                res: input,
+                outp: scratch_region(&self.scratch.v, 0, v_bytes),
+            },
+            groups: self.transform_groups(slab.1 * self.dims.in_blocks)?,
         })
     }
 
     /// The GEMM of position `xi` on a slab of `n` tiles: a 1×1 conv of the `1 × n` image V[ξ] into
     /// M[ξ], without epilogue.
-    fn gemm<'r>(
-        &'r self,
-        weights: &'r ConvWeights,
-        spec: &ConvSpec,
-        dims: &ConvDims,
-        n: usize,
-        xi: usize,
-    ) -> Result<Planned<'r>> {
+    fn gemm(&self, n: usize, xi: usize) -> Result<Planned<'a>> {
+        let dims = self.dims;
         let (_, v_plane) = Self::planes(n, dims.in_blocks);
         let (_, m_plane) = Self::planes(n, dims.out_blocks);
-        let max_dim = self.ctx.limits.max_compute_workgroups_per_dimension as usize;
         let gemm_dims = ConvDims {
             oh: 1,
             ow: n,
@@ -292,7 +308,7 @@ impl Winograd4<'_> {
             in_bytes: v_plane,
             out_bytes: m_plane,
         };
-        let grid = gemm_dims.grid(max_dim, n, self.gemm_tile.0, self.gemm_tile.1)?;
+        let grid = gemm_dims.grid(self.env.max_dim(), n, self.gemm.pixels, self.gemm.channels)?;
         let pairs = dims.in_blocks.div_ceil(2);
         let raw = ConvSpec {
             in_h: 1,
@@ -302,72 +318,57 @@ impl Winograd4<'_> {
             leaky: false,
             accumulate: false,
             epilogue: false,
-            ..*spec
+            ..*self.spec
         };
-        let mut params = gemm_dims.params(&raw, weights, (grid.m_tiles, grid.y), (pairs, pairs));
-        let cbw = weights.cin().div_ceil(4);
-        params.in_block0 = (xi * cbw + spec.in_channels.0 / 4) as u32;
-        params.w_blocks = (POSITIONS * cbw) as u32;
-        let v = Self::plane_region(&self.scratch.v, xi, v_plane);
-        let m = Self::plane_region(&self.scratch.m, xi, m_plane);
+        let cbw = self.weights.cin().div_ceil(4);
+        let params = Params {
+            in_block0: (xi * cbw + self.spec.in_channels.0 / 4) as u32,
+            w_blocks: (POSITIONS * cbw) as u32,
+            ..gemm_dims.params(&raw, self.weights, (grid.m_tiles, grid.y), (pairs, pairs))
+        };
+        let v = scratch_region(&self.scratch.v, xi as u64 * v_plane, v_plane);
         Ok(Planned {
-            pipeline: self.gemm.clone(),
+            kernel: self.gemm.kernel,
             params,
-            regions: [v, weights.weights_region(), weights.bias_region(), v, m],
-            groups: [grid.n_tiles as u32, grid.y as u32, grid.z as u32],
+            bound: Bound {
+                inp: v,
+                wts: self.weights.weights_region(),
+                bias: self.weights.bias_region(),
+                res: v,
+                outp: scratch_region(&self.scratch.m, xi as u64 * m_plane, m_plane),
+            },
+            groups: grid.groups(),
         })
     }
 
     fn output_transform<'r>(
         &'r self,
-        weights: &'r ConvWeights,
-        spec: &ConvSpec,
-        dims: &ConvDims,
         at: &ConvRegions<'r>,
         tiling: &Tiling,
         slab: (usize, usize),
     ) -> Result<Planned<'r>> {
-        let (m_bytes, _) = Self::planes(slab.1, dims.out_blocks);
-        let m = Self::scratch_region(&self.scratch.m, m_bytes);
-        let output = Region {
-            size: dims.out_bytes,
-            ..at.output
-        };
-        // Without a residual the slot still needs a buffer: M (read-only here too) stands in.
-        let residual = at.residual.map_or(m, |r| Region {
-            size: dims.out_bytes,
-            ..r
-        });
-        let params = Self::slab_params(dims.params(spec, weights, (0, 1), (0, 0)), tiling, slab);
+        let (m_bytes, _) = Self::planes(slab.1, self.dims.out_blocks);
+        let m = scratch_region(&self.scratch.m, 0, m_bytes);
+        let out_bytes = self.dims.out_bytes;
         Ok(Planned {
-            pipeline: self.output.clone(),
-            params,
-            regions: [
-                m,
-                weights.weights_region(),
-                weights.bias_region(),
-                residual,
-                output,
-            ],
-            groups: self.transform_groups(slab.1 * dims.out_blocks)?,
+            kernel: Kernel::WinogradF4Output(self.env.precision),
+            params: self.slab_params(tiling, slab),
+            bound: Bound {
+                inp: m,
+                wts: self.weights.weights_region(),
+                bias: self.weights.bias_region(),
+                // Without a residual the slot still needs a buffer: M (read-only here too) stands in.
+                res: at.residual.map_or(m, |r| Region {
+                    size: out_bytes,
+                    ..r
+                }),
+                outp: Region {
+                    size: out_bytes,
+                    ..at.output
+                },
+            },
+            groups: self.transform_groups(slab.1 * self.dims.out_blocks)?,
         })
-    }
-
-    fn scratch_region<'s>(buffer: &'s wgpu::Buffer, size: u64) -> Region<'s> {
-        Region {
-            buffer,
-            offset: 0,
-            size,
-        }
-    }
-
-    /// Plane `xi` of `plane` bytes (a multiple of 256: slab widths are multiples of [`SLAB_ALIGN`]).
-    fn plane_region<'s>(buffer: &'s wgpu::Buffer, xi: usize, plane: u64) -> Region<'s> {
-        Region {
-            buffer,
-            offset: xi as u64 * plane,
-            size: plane,
-        }
     }
 
     /// One uniform buffer holding every dispatch's block at [`UNIFORM_STRIDE`].
@@ -378,24 +379,19 @@ impl Winograd4<'_> {
             let block = bytemuck::bytes_of(&p.params);
             bytes[at..at + block.len()].copy_from_slice(block);
         }
-        self.ctx
+        self.env
+            .ctx
             .buffer_init("winograd f4 params", &bytes, wgpu::BufferUsages::UNIFORM)
     }
+}
 
-    fn dispatch(&self, p: &Planned<'_>, uniform: &wgpu::Buffer, i: usize) -> Result<Dispatch> {
-        let params = Region {
-            buffer: uniform,
-            offset: i as u64 * UNIFORM_STRIDE,
-            size: std::mem::size_of::<Params>() as u64,
-        };
-        let mut regions = vec![params];
-        regions.extend(p.regions);
-        let bind_group = crate::gpu::conv::bind_regions(self.ctx, self.layout, &regions)?;
-        Ok(Dispatch {
-            pipeline: p.pipeline.clone(),
-            bind_group,
-            groups: p.groups,
-        })
+/// `size` bytes of a scratch buffer from `offset` (plane offsets are multiples of 256: slab widths
+/// are multiples of [`SLAB_ALIGN`]).
+fn scratch_region(buffer: &wgpu::Buffer, offset: u64, size: u64) -> Region<'_> {
+    Region {
+        buffer,
+        offset,
+        size,
     }
 }
 
@@ -453,12 +449,28 @@ fn output_tile(m: &[f32; POSITIONS]) -> [[f32; 4]; 4] {
 /// output with the bias added (residual and activation are the caller's, as for the other twins).
 pub fn cpu_twin(
     input: &[f32],
-    (cin, h, w): (usize, usize, usize),
+    shape: &ConvShape,
     weight_oihw: &[f32],
     bias: Option<&[f32]>,
-    cout: usize,
 ) -> Vec<f32> {
-    assert_eq!(input.len(), cin * h * w, "winograd f4 twin: input size");
+    assert!(shape.is_3x3_s1(), "winograd f4 twin: a 3x3 stride-1 shape");
+    assert_eq!(
+        input.len(),
+        shape.input_len(),
+        "winograd f4 twin: input size"
+    );
+    assert_eq!(
+        weight_oihw.len(),
+        shape.weight_len(),
+        "winograd f4 twin: weight size"
+    );
+    let ConvShape {
+        cin,
+        cout,
+        in_h: h,
+        in_w: w,
+        ..
+    } = *shape;
     let u: Vec<f32> = (0..cout * cin)
         .flat_map(|i| transform_kernel::<F4>(&weight_oihw[i * 9..i * 9 + 9])[..POSITIONS].to_vec())
         .map(|v| v as f32)

@@ -1,0 +1,131 @@
+//! The direct implicit-GEMM convolution (`shaders/conv.wgsl`) with one of four workgroup tiles
+//! ([`DirectTile`]): 1×1 (pad 0) and 3×3 (pad 1) kernels, stride 1 or 2, with the fused epilogue.
+//! CPU twin: [`crate::cpu::conv::conv2d`] plus `add_inplace` / `leaky_relu_inplace`.
+//!
+//! Kernel design (details in the shader's header): workgroup tile 128 output pixels × 128 output
+//! channels, 256 invocations with an 8-pixel × 8-channel register tile each (64 accumulators: 16
+//! workgroup-memory vec4 reads feed 256 FMAs), K-steps of 8 (two input channel blocks of one tap),
+//! A and B step tiles double-buffered in exactly the 16 KiB WebGPU default (one barrier per step).
+//! 128 output channels is FIDNet's backbone width, so the dominant 3×3 layers read each input patch
+//! once; the 64×2048 image gives 1024 workgroups per layer, several waves on any current GPU. The
+//! 128×64 and 128×32 tiles keep the 8×4 register tile for layers a 128-channel tile would mostly pad
+//! (the 20-class classifier computes 20 of 128 channels in the wide tile); the 16×8 register tile
+//! with 128 invocations halves the workgroup-memory reads per FMA of the 128×128 tile at twice the
+//! accumulators (a win where reads, not registers, bound the kernel: the tuner says).
+
+use super::algorithm::{CallPlan, ConvAlgorithm, ConvEnv, WeightLayout};
+use super::call::ConvCall;
+use super::interface::{DirectTile, TILE_PIXELS};
+use super::shape::ConvShape;
+use super::variant::ConvVariant;
+use super::weights::{pack_weights, LayerWeights};
+use crate::error::Result;
+use crate::gpu::kernels::Kernel;
+use crate::gpu::precision::Precision;
+
+/// The widest layer (output channels) the tuner times `direct-128x32` on: on wide layers it reads
+/// every input patch once per 32 channels instead of once per 128.
+pub const NARROW_COUT: usize = 64;
+
+#[allow(non_upper_case_globals)]
+impl ConvVariant {
+    /// `conv.wgsl`: 128 pixels × 128 channels per workgroup, 8×8 register tile.
+    pub const Direct: ConvVariant = ConvVariant::named("direct-128x128");
+    /// `conv.wgsl`: 128 pixels × 64 channels per workgroup, 8×4 register tile.
+    pub const Direct64: ConvVariant = ConvVariant::named("direct-128x64");
+    /// `conv.wgsl`: 128 pixels × 32 channels per workgroup, 8×4 register tile, 128 invocations
+    /// (tuned only for layers of at most [`NARROW_COUT`] output channels).
+    pub const Direct32: ConvVariant = ConvVariant::named("direct-128x32");
+    /// `conv.wgsl`: 128 pixels × 128 channels per workgroup, 128 invocations with a 16×8 register
+    /// tile.
+    pub const Direct16x8: ConvVariant = ConvVariant::named("direct-128x128-16x8");
+}
+
+/// `conv.wgsl` with one workgroup tile.
+pub(crate) struct Direct {
+    variant: ConvVariant,
+    tile: DirectTile,
+}
+
+pub(crate) static WIDE: Direct = Direct::new(ConvVariant::Direct, DirectTile::Wide);
+pub(crate) static HALF: Direct = Direct::new(ConvVariant::Direct64, DirectTile::Half);
+pub(crate) static QUARTER: Direct = Direct::new(ConvVariant::Direct32, DirectTile::Quarter);
+pub(crate) static TALL: Direct = Direct::new(ConvVariant::Direct16x8, DirectTile::Tall);
+
+impl Direct {
+    const fn new(variant: ConvVariant, tile: DirectTile) -> Direct {
+        Direct { variant, tile }
+    }
+}
+
+/// The `conv.wgsl` kernel of `tile` for `kernel` × `stride`.
+pub(crate) fn kernel(
+    tile: DirectTile,
+    precision: Precision,
+    checked: bool,
+    kernel: usize,
+    stride: usize,
+) -> Kernel {
+    Kernel::Conv {
+        size: kernel as u8,
+        stride: stride as u8,
+        precision,
+        checked,
+        tile,
+    }
+}
+
+/// A conv-interface GEMM kernel with its workgroup tile (pixels, channels), for the F(4×4)
+/// Winograd's 36 products.
+pub(crate) struct GemmKernel {
+    pub(crate) kernel: Kernel,
+    pub(crate) pixels: usize,
+    pub(crate) channels: usize,
+}
+
+/// `conv.wgsl`'s 1×1 path with the 16×8 register tile on f32 (the best 1×1 tile on lavapipe): the
+/// GEMMs of `winograd-f4-gemm`.
+pub(crate) fn gemm_1x1(env: &ConvEnv<'_>) -> Result<GemmKernel> {
+    let tile = DirectTile::Tall;
+    Ok(GemmKernel {
+        kernel: kernel(tile, Precision::F32, env.checked, 1, 1),
+        pixels: TILE_PIXELS,
+        channels: tile.channels(),
+    })
+}
+
+impl ConvAlgorithm for Direct {
+    fn variant(&self) -> ConvVariant {
+        self.variant
+    }
+
+    fn worth_timing(&self, shape: &ConvShape) -> bool {
+        self.tile != DirectTile::Quarter || shape.cout <= NARROW_COUT
+    }
+
+    fn layout(&self) -> WeightLayout {
+        WeightLayout::Direct
+    }
+
+    fn pack(&self, l: &LayerWeights<'_>) -> Vec<f32> {
+        pack_weights(l.weight_oihw, l.cout, l.cin, l.kernel)
+    }
+
+    fn kernels(&self, env: &ConvEnv<'_>, k: usize, stride: usize) -> Result<Vec<Kernel>> {
+        Ok(vec![kernel(
+            self.tile,
+            env.precision,
+            env.checked,
+            k,
+            stride,
+        )])
+    }
+
+    fn dispatches(&self, plan: &CallPlan<'_>) -> Result<ConvCall> {
+        let env = plan.env;
+        let k = plan.weights.kernel();
+        let kernel = kernel(self.tile, env.precision, env.checked, k, plan.spec.stride);
+        // K-steps of two input channel blocks of one tap.
+        plan.implicit_gemm(kernel, (TILE_PIXELS, self.tile.channels()), 2)
+    }
+}
