@@ -728,6 +728,22 @@ fn f16_checks(cases: &[Case], seed0: u64) {
     }
 }
 
+/// `winograd-f4-subgroup` (the same transforms, the GEMMs on `conv_subgroup.wgsl`) on every F(4×4)
+/// case; skipped (and said so) where the adapter has no fixed subgroup size.
+fn winograd4_subgroup_parity() {
+    let Some(ctx) = common::gpu() else { return };
+    if !ConvVariant::WinogradF4Subgroup.available_on(ctx, Precision::F32) {
+        eprintln!("skipping winograd-f4-subgroup parity: no fixed subgroup size of 8-64");
+        return;
+    }
+    let mut cases = winograd4_cases();
+    for c in &mut cases {
+        c.variant = ConvVariant::WinogradF4Subgroup;
+    }
+    parity_with_twin(&cases, 8500, f4_twin);
+    f16_checks(&cases, 8700);
+}
+
 /// A storage-binding limit lowered to 60000 bytes leaves the F(4×4) scratch room for 16 tiles of 6
 /// channel blocks: the 30 tiles of a 12×40 image then run in two slabs (the second partly past the
 /// image), with the input in two chunks and the fused epilogue on the last.
@@ -1044,6 +1060,7 @@ test_main!(
         winograd_checked_matches_unchecked,
         winograd_parity_f16,
         winograd4_parity,
+        winograd4_subgroup_parity,
         winograd4_slabs,
         conv_parity_f32,
         conv_checked_matches_unchecked,

@@ -505,14 +505,15 @@ mod tests {
     #[test]
     fn variants_and_slices_follow_the_shape() {
         let s3 = shape(3, 512);
-        assert_eq!(s3.variants().len(), 7);
+        assert_eq!(s3.variants().len(), 8);
         assert!(s3.variants().contains(&ConvVariant::WinogradF4Gemm));
         assert!(s3.variants().contains(&ConvVariant::Subgroup));
+        assert!(s3.variants().contains(&ConvVariant::WinogradF4Subgroup));
         let s16 = TuneKey {
             precision: Precision::F16,
             ..s3
         };
-        assert_eq!(s16.variants().len(), 9);
+        assert_eq!(s16.variants().len(), 10);
         let s2 = with(s3, |c| c.stride = 2);
         assert_eq!(
             s2.variants(),

@@ -11,7 +11,7 @@
 //!   (the `ConvAlgorithm` trait);
 //! - one file per algorithm: [`direct`] (four workgroup tiles of `conv.wgsl`), [`subgroup`],
 //!   [`winograd2`] (the fused F(2×2) family), [`winograd4`] (F(4×4) as transforms + GEMMs),
-//!   [`coop`] (cooperative matrices);
+//!   [`winograd4_subgroup`], [`coop`] (cooperative matrices);
 //! - [`registry`]: the list of algorithms the tuner and the planner iterate;
 //! - [`pipelines`]: [`ConvPipelines`], which prepares a call with its weights' algorithm.
 //!
@@ -37,6 +37,7 @@ pub mod variant;
 pub mod weights;
 pub mod winograd2;
 pub mod winograd4;
+pub mod winograd4_subgroup;
 
 pub use call::{ConvArgs, ConvCall, ConvRegions, ConvSpec};
 pub use direct::NARROW_COUT;

@@ -21,6 +21,7 @@ pub(crate) static ALGORITHMS: &[&dyn ConvAlgorithm] = &[
     &super::coop::COOP,
     &super::winograd4::GEMM,
     &super::subgroup::SUBGROUP,
+    &super::winograd4_subgroup::WINOGRAD4_SUBGROUP,
 ];
 
 impl ConvVariant {
