@@ -4,6 +4,7 @@
 mod compile;
 mod context;
 pub mod conv;
+pub mod dispatch;
 pub(crate) mod host_struct;
 pub mod kernels;
 pub mod layers;

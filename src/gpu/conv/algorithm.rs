@@ -10,6 +10,7 @@ use super::shape::ConvShape;
 use super::variant::ConvVariant;
 use super::weights::{ConvWeights, LayerWeights};
 use crate::error::Result;
+use crate::gpu::dispatch::BufferCategory;
 use crate::gpu::kernels::Kernel;
 use crate::gpu::precision::Precision;
 use crate::gpu::GpuContext;
@@ -147,10 +148,9 @@ impl Scratch {
             .min(lim.max_buffer_size)
             / SCRATCH_ALIGN
             * SCRATCH_ALIGN;
-        let usage = wgpu::BufferUsages::empty();
         Scratch {
-            v: ctx.storage_buffer("winograd f4 V", bytes, usage),
-            m: ctx.storage_buffer("winograd f4 M", bytes, usage),
+            v: ctx.storage("winograd f4 V", bytes, BufferCategory::Scratch),
+            m: ctx.storage("winograd f4 M", bytes, BufferCategory::Scratch),
         }
     }
 

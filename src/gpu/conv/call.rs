@@ -8,6 +8,7 @@ use super::interface::{
 use super::shape::conv_out_size;
 use super::weights::ConvWeights;
 use crate::error::{Error, Result};
+use crate::gpu::dispatch::{Prepared, Workgroups};
 use crate::gpu::kernels::Kernel;
 use crate::gpu::precision::Precision;
 use crate::gpu::{GpuContext, Region};
@@ -360,43 +361,21 @@ impl<'r> Bound<'r> {
     }
 }
 
-/// One prepared dispatch of a [`ConvCall`].
-#[derive(Debug)]
-pub(crate) struct Dispatch {
-    pub(crate) kernel: Kernel,
-    pub(crate) pipeline: wgpu::ComputePipeline,
-    pub(crate) bind_group: wgpu::BindGroup,
-    pub(crate) groups: [u32; 3],
-}
-
-impl Dispatch {
-    /// The dispatch of `kernel` over `bound` with its uniform block at `params`, bound by name.
-    pub(crate) fn new(
-        ctx: &GpuContext,
-        kernel: Kernel,
-        params: Region<'_>,
-        bound: &Bound<'_>,
-        groups: [u32; 3],
-    ) -> Result<Dispatch> {
-        let pipeline = ctx.kernel(kernel)?;
-        let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let bind_group = ctx.bind_named(kernel, &pipeline, &bound.named(params));
-        if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(Error::wgpu("creating a conv bind group", e));
-        }
-        Ok(Dispatch {
-            kernel,
-            pipeline,
-            bind_group: bind_group?,
-            groups,
-        })
+/// The dispatch of `kernel` over `bound` with its uniform block at `params`, bound by name (made by
+/// the context's one dispatch maker, [`GpuContext::prepare`]).
+pub(crate) fn prepare(
+    ctx: &GpuContext,
+    kernel: Kernel,
+    params: Region<'_>,
+    bound: &Bound<'_>,
+    groups: [u32; 3],
+) -> Result<Prepared> {
+    let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let prepared = ctx.prepare(kernel, &bound.named(params), Workgroups::Fixed(groups));
+    if let Some(e) = pollster::block_on(scope.pop()) {
+        return Err(Error::wgpu("creating a conv bind group", e));
     }
-
-    fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
-        pass.set_pipeline(&self.pipeline);
-        pass.set_bind_group(0, &self.bind_group, &[]);
-        pass.dispatch_workgroups(self.groups[0], self.groups[1], self.groups[2]);
-    }
+    prepared
 }
 
 /// A prepared convolution: its dispatches (one for every kernel but the F(4×4) Winograd, whose
@@ -404,7 +383,7 @@ impl Dispatch {
 /// Encoding it records three commands per dispatch.
 #[derive(Debug)]
 pub struct ConvCall {
-    dispatches: Vec<Dispatch>,
+    dispatches: Vec<Prepared>,
     /// Kept alive for the bind groups (uniforms; scratch).
     _buffers: Vec<wgpu::Buffer>,
     flops: u64,
@@ -416,7 +395,7 @@ impl ConvCall {
     /// Records the dispatches into `pass`.
     pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
         for d in &self.dispatches {
-            d.encode(pass);
+            d.encode(pass, 0);
         }
     }
 
@@ -428,6 +407,11 @@ impl ConvCall {
     /// The kernels of the dispatches, in order.
     pub fn kernels(&self) -> Vec<Kernel> {
         self.dispatches.iter().map(|d| d.kernel).collect()
+    }
+
+    /// The dispatches, in order (for the frame listing).
+    pub fn dispatches(&self) -> &[Prepared] {
+        &self.dispatches
     }
 
     /// Useful floating-point operations of this dispatch (2·M·N·K of its chunk).
@@ -442,7 +426,7 @@ impl ConvCall {
 
     /// Workgroup grid `[x (channel tiles), y, z (pixel tiles)]` of the first dispatch.
     pub fn workgroups(&self) -> [u32; 3] {
-        self.dispatches[0].groups
+        self.dispatches[0].workgroups.counts(0)
     }
 
     /// One dispatch of `kernel` with its own uniform block `params` (what every variant but the
@@ -457,7 +441,7 @@ impl ConvCall {
         dims: &ConvDims,
     ) -> Result<ConvCall> {
         let uniform = ctx.uniform(&format!("{} params", kernel.name()), params);
-        let dispatch = Dispatch::new(ctx, kernel, Region::whole(&uniform), bound, grid.groups())?;
+        let dispatch = prepare(ctx, kernel, Region::whole(&uniform), bound, grid.groups())?;
         Ok(ConvCall::of_dispatches(
             vec![dispatch],
             vec![uniform],
@@ -468,7 +452,7 @@ impl ConvCall {
 
     /// A call of several dispatches in order.
     pub(crate) fn of_dispatches(
-        dispatches: Vec<Dispatch>,
+        dispatches: Vec<Prepared>,
         buffers: Vec<wgpu::Buffer>,
         flops: u64,
         out_size: (usize, usize),

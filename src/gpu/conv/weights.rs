@@ -3,6 +3,7 @@
 
 use super::variant::ConvVariant;
 use crate::error::Result;
+use crate::gpu::dispatch::BufferCategory;
 use crate::gpu::precision::Precision;
 use crate::gpu::{GpuContext, Region};
 
@@ -52,8 +53,11 @@ impl ConvWeights {
             b[..layer.cout].copy_from_slice(src);
         }
         let usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
-        let weights = ctx.buffer_init("conv weights", bytemuck::cast_slice(packed), usage);
-        let bias = ctx.buffer_init("conv bias", bytemuck::cast_slice(&b), usage);
+        let upload = |label, bytes: &[u8]| {
+            ctx.create_buffer_init(label, bytes, usage, BufferCategory::Weights)
+        };
+        let weights = upload("conv weights", bytemuck::cast_slice(packed));
+        let bias = upload("conv bias", bytemuck::cast_slice(&b));
         Ok(ConvWeights {
             precision,
             variant,

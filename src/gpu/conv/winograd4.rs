@@ -24,7 +24,7 @@
 //! CPU twin: [`cpu_twin`] (same transforms, same order of operations).
 
 use super::algorithm::{CallPlan, ConvAlgorithm, ConvEnv, Scratch, WeightLayout};
-use super::call::{invalid, Bound, ConvCall, ConvDims, ConvRegions, ConvSpec, Dispatch};
+use super::call::{invalid, prepare, Bound, ConvCall, ConvDims, ConvRegions, ConvSpec};
 use super::direct::{self, GemmKernel};
 use super::interface::{Params, F4_OUT_TILE, TILE_PIXELS};
 use super::shape::ConvShape;
@@ -227,7 +227,7 @@ impl<'a> Call<'a> {
                     offset: i as u64 * UNIFORM_STRIDE,
                     size: std::mem::size_of::<Params>() as u64,
                 };
-                Dispatch::new(self.env.ctx, p.kernel, params, &p.bound, p.groups)
+                prepare(self.env.ctx, p.kernel, params, &p.bound, p.groups)
             })
             .collect::<Result<Vec<_>>>()?;
         let flops = self.dims.flops(self.spec, 3);
