@@ -1,5 +1,5 @@
 //! What every convolution variant's dispatches are made of: the call's description ([`ConvSpec`],
-//! [`ConvRegions`], [`ConvArgs`]), its validated sizes ([`ConvDims`]) and uniform block, the bind
+//! [`ConvRegions`], [`ConvArgs`]), its validated sizes (`ConvDims`) and uniform block, the bind
 //! group by name, and the prepared [`ConvCall`].
 
 use super::interface::{

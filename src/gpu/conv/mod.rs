@@ -7,7 +7,7 @@
 //!   (the uniform block, flags, binding names and tile constants the kernels' prelude is written
 //!   from);
 //! - what every variant is made of: [`call`] (a call's description, validated sizes, bind groups by
-//!   name, the prepared [`ConvCall`]), [`weights`] (packed weights, C4HW4 helpers), [`algorithm`]
+//!   name, the prepared [`ConvCall`]), [`weights`] (packed weights, C4HW4 helpers), `algorithm`
 //!   (the `ConvAlgorithm` trait);
 //! - one file per algorithm: [`direct`] (four workgroup tiles of `conv.wgsl`), [`subgroup`],
 //!   [`winograd2`] (the fused F(2×2) family), [`winograd4`] (F(4×4) as transforms + GEMMs),

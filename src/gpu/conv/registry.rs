@@ -1,5 +1,5 @@
 //! The convolution algorithms, in one list: the tuner times and the planner chooses among these. A
-//! new variant is one file implementing [`ConvAlgorithm`] and one line here.
+//! new variant is one file implementing `ConvAlgorithm` and one line here.
 
 use super::algorithm::{ConvAlgorithm, ConvEnv, WeightLayout};
 use super::shape::ConvShape;

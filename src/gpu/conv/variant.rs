@@ -3,7 +3,7 @@
 //! variant's constant (`ConvVariant::Direct`, ...); [`super::registry`] maps a variant to its
 //! algorithm.
 
-/// How a layer's convolution is computed: one of the algorithms of [`super::registry::ALGORITHMS`],
+/// How a layer's convolution is computed: one of the algorithms of `registry::ALGORITHMS`,
 /// named as in the tune cache and `bench --json`. Every variant computes the same function; they
 /// differ in speed and rounding. The constants keep the spelling of the enum this replaced.
 #[derive(Clone, Copy, PartialEq, Eq, Hash)]
