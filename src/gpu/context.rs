@@ -27,7 +27,7 @@ pub struct GpuContext {
     pub(crate) cache: Arc<PipelineCache>,
     /// The kernel variant per layer shape measured on this adapter (`fidnet tune`); `None` uses
     /// [`super::conv::ConvVariant::Direct`] everywhere.
-    pub tuning: Option<Arc<super::tune::TuneTable>>,
+    pub tuning: Option<Arc<super::tuning::TuneTable>>,
     /// Every buffer made through this context scope ([`GpuContext::with_registry`]); `None` on a
     /// fresh context (buffers are then made unrecorded).
     pub(crate) registry: Option<Arc<BufferRegistry>>,

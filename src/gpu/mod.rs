@@ -7,12 +7,12 @@
 //! the integration tests, benches and the CLI can reach them, hidden from the documentation and not
 //! a stable interface.
 
+mod compile;
 mod context;
 #[doc(hidden)]
 pub mod conv;
-#[doc(hidden)]
-pub mod coop;
 pub mod dispatch;
+pub(crate) mod host_struct;
 #[doc(hidden)]
 pub mod kernels;
 #[doc(hidden)]
@@ -24,11 +24,17 @@ pub mod placement;
 #[doc(hidden)]
 pub mod plan;
 pub mod postprocess;
+pub mod precision;
 pub mod projection;
 pub mod segmenter;
 #[doc(hidden)]
 pub mod tune;
 #[doc(hidden)]
-pub mod winograd4;
+pub mod tuning;
+#[doc(hidden)]
+pub mod twins;
 
+pub use compile::DUMP_SHADERS_ENV;
 pub use context::{list_adapters, wanted_features, GpuContext, Region, TimestampQueries};
+pub use conv::{coop, winograd4};
+pub use precision::Precision;
