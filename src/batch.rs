@@ -1,6 +1,9 @@
-//! A run over many scans, planned before any work: where each scan's outputs go, checked so that no
-//! output is written over an input (a scan, its ground truth, the weights; after following links)
-//! and no two inputs write the same output.
+//! The one output rule of every command and of the Python API ([`RunOutputs`]): before anything is
+//! written, every output path of a run is resolved and compared with every input and every other
+//! output (by resolved path and, where the file exists, by device and inode, which also catches hard
+//! links); a collision is an error naming both. And a run over many scans ([`plan`]), planned before
+//! any work: where each scan's outputs go, checked by that rule and so that no two inputs write the
+//! same output.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -82,21 +85,214 @@ pub fn plan(
         })
         .collect();
     check_collisions(&jobs, kinds)?;
-    let mut inputs: Vec<(&str, PathBuf)> = other_inputs
-        .iter()
-        .map(|p| ("weights", p.clone()))
-        .collect();
-    for j in &jobs {
-        inputs.push(("scan", j.scan.clone()));
-        inputs.extend(j.gt.clone().map(|g| ("ground truth", g)));
+    let mut run = RunOutputs::new();
+    for w in other_inputs {
+        run = run.input("weights", w);
     }
-    let protected = Protected::new(&inputs);
     for j in &jobs {
-        for o in j.outputs(kinds) {
-            protected.check(&o)?;
+        run = run.input("scan", &j.scan);
+        if let Some(g) = &j.gt {
+            run = run.input("ground truth", g);
         }
     }
+    for j in &jobs {
+        for o in j.outputs(kinds) {
+            run = run.output(output_kind(&o), o);
+        }
+    }
+    run.check()?;
     Ok(jobs)
+}
+
+/// Removes the temporary files interrupted runs of fidnet left in the output folders of `jobs`
+/// ([`crate::fsutil::remove_stale_temps`]), never one of the jobs' scans or ground truth nor any of
+/// `other_inputs`; returns how many.
+pub fn remove_stale_temps(jobs: &[ScanJob], other_inputs: &[PathBuf]) -> usize {
+    let mut dirs: Vec<&Path> = jobs.iter().filter_map(|j| j.label.parent()).collect();
+    dirs.sort();
+    dirs.dedup();
+    let mut inputs: Vec<PathBuf> = other_inputs.to_vec();
+    for j in jobs {
+        inputs.push(j.scan.clone());
+        inputs.extend(j.gt.clone());
+    }
+    dirs.iter()
+        .map(|d| crate::fsutil::remove_stale_temps(d, &inputs))
+        .sum()
+}
+
+/// The weight file a `--weights` spec reads (none for the embedded `demo` and for `random`).
+pub fn weight_inputs(spec: &str) -> Vec<PathBuf> {
+    match spec {
+        crate::model::DEMO_NAME | "random" => vec![],
+        w => vec![PathBuf::from(w)],
+    }
+}
+
+/// What an output of `segment` is, by its name (for messages).
+fn output_kind(o: &Path) -> &'static str {
+    let name = o.file_name().unwrap_or_default().to_string_lossy();
+    match () {
+        _ if name.ends_with(".label") => "label file",
+        _ if name.ends_with(".npy") => "logits file",
+        _ if name.ends_with(".ply") => "PLY file",
+        _ => "picture",
+    }
+}
+
+/// Every file a run reads and writes, checked before anything is written ([`RunOutputs::check`]).
+/// Every command builds one (segment through [`plan`], bag, eval, the Python API), so that a new
+/// command gets the rule by construction.
+#[derive(Clone, Debug, Default)]
+pub struct RunOutputs {
+    inputs: Vec<(String, PathBuf)>,
+    outputs: Vec<(String, PathBuf)>,
+    numbered: Vec<Numbered>,
+}
+
+/// Outputs numbered by scan whose count is known only once the input is read: `DIR/NNNNNN{suffix}`
+/// (at least six digits) for any index, e.g. `fidnet bag --labels-dir`.
+#[derive(Clone, Debug)]
+struct Numbered {
+    kind: String,
+    dir: PathBuf,
+    suffix: String,
+}
+
+impl Numbered {
+    /// Whether `name` is one of these outputs' names.
+    fn matches(&self, name: &std::ffi::OsStr) -> bool {
+        let name = name.to_string_lossy();
+        name.strip_suffix(self.suffix.as_str())
+            .is_some_and(|d| d.len() >= 6 && d.bytes().all(|b| b.is_ascii_digit()))
+    }
+
+    /// Whether the (resolved) path `p` is one of these outputs.
+    fn holds(&self, resolved_dir: &Path, p: &Path) -> bool {
+        let r = resolve(p);
+        r.parent() == Some(resolved_dir) && r.file_name().is_some_and(|n| self.matches(n))
+    }
+}
+
+impl RunOutputs {
+    /// No files yet.
+    pub fn new() -> RunOutputs {
+        RunOutputs::default()
+    }
+
+    /// A file (or folder) the run reads, with what it is ("scan", "bag", "weights", …).
+    pub fn input(mut self, kind: &str, path: impl AsRef<Path>) -> RunOutputs {
+        self.inputs
+            .push((kind.to_string(), path.as_ref().to_path_buf()));
+        self
+    }
+
+    /// A file the run writes, with what it is ("output bag", "label file", …).
+    pub fn output(mut self, kind: &str, path: impl AsRef<Path>) -> RunOutputs {
+        self.outputs
+            .push((kind.to_string(), path.as_ref().to_path_buf()));
+        self
+    }
+
+    /// Files `DIR/NNNNNN{suffix}` the run writes, one per scan, as many as the input holds.
+    pub fn numbered(mut self, kind: &str, dir: impl AsRef<Path>, suffix: &str) -> RunOutputs {
+        self.numbered.push(Numbered {
+            kind: kind.to_string(),
+            dir: dir.as_ref().to_path_buf(),
+            suffix: suffix.to_string(),
+        });
+        self
+    }
+
+    /// Refuses the run when an output is an input ([`Error::OutputIsInput`]) or two outputs are one
+    /// file ([`Error::OutputClash`]), naming both; reads nothing but metadata.
+    pub fn check(&self) -> Result<()> {
+        let named: Vec<(&str, PathBuf)> = self
+            .inputs
+            .iter()
+            .map(|(k, p)| (k.as_str(), p.clone()))
+            .collect();
+        let protected = Protected::new(&named);
+        let mut by_path: HashMap<PathBuf, usize> = HashMap::new();
+        let mut by_id: HashMap<(u64, u64), usize> = HashMap::new();
+        for (i, (_, o)) in self.outputs.iter().enumerate() {
+            protected.check(o)?;
+            let first = by_path.entry(resolve(o)).or_insert(i);
+            let first = match file_id(o) {
+                Some(id) if *first == i => *by_id.entry(id).or_insert(i),
+                _ => *first,
+            };
+            if first != i {
+                return Err(self.clash(first, i));
+            }
+        }
+        for (n, family) in self.numbered.iter().enumerate() {
+            self.check_numbered(family, &self.numbered[..n], &protected)?;
+        }
+        Ok(())
+    }
+
+    fn clash(&self, first: usize, second: usize) -> Error {
+        let (k1, p1) = &self.outputs[first];
+        let (k2, p2) = &self.outputs[second];
+        Error::OutputClash {
+            first: p2.clone(),
+            first_kind: k2.clone(),
+            second: p1.clone(),
+            second_kind: k1.clone(),
+        }
+    }
+
+    fn check_numbered(
+        &self,
+        f: &Numbered,
+        earlier: &[Numbered],
+        protected: &Protected,
+    ) -> Result<()> {
+        let dir = resolve(&f.dir);
+        for (kind, input) in &self.inputs {
+            if f.holds(&dir, input) {
+                let name = resolve(input).file_name().unwrap_or_default().to_owned();
+                return Err(Error::OutputIsInput {
+                    output: f.dir.join(name),
+                    kind: format!("{kind} (a name the {} take)", plural(&f.kind)),
+                    input: input.clone(),
+                });
+            }
+        }
+        // Existing files of the family that are an input under another name (hard links).
+        if let Ok(entries) = std::fs::read_dir(&f.dir) {
+            for e in entries.flatten().filter(|e| f.matches(&e.file_name())) {
+                protected.check(&e.path())?;
+            }
+        }
+        for (kind, o) in &self.outputs {
+            if f.holds(&dir, o) {
+                let name = resolve(o).file_name().unwrap_or_default().to_owned();
+                return Err(Error::OutputClash {
+                    first: o.clone(),
+                    first_kind: kind.clone(),
+                    second: f.dir.join(name),
+                    second_kind: f.kind.clone(),
+                });
+            }
+        }
+        for g in earlier {
+            if g.suffix == f.suffix && resolve(&g.dir) == dir {
+                return Err(Error::OutputClash {
+                    first: f.dir.join(format!("000000{}", f.suffix)),
+                    first_kind: f.kind.clone(),
+                    second: g.dir.join(format!("000000{}", g.suffix)),
+                    second_kind: g.kind.clone(),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+fn plural(kind: &str) -> String {
+    format!("{kind}s")
 }
 
 fn check_collisions(jobs: &[ScanJob], kinds: &OutputKinds) -> Result<()> {
@@ -194,16 +390,31 @@ fn file_id(_: &Path) -> Option<(u64, u64)> {
 /// one of `inputs`, or has the extension of a file fidnet reads (a scan, labels, weights): a report
 /// is never meant to replace one.
 pub fn check_single_output(output: &Path, inputs: &[PathBuf]) -> Result<()> {
-    let named: Vec<(&str, PathBuf)> = inputs.iter().map(|p| ("input", p.clone())).collect();
-    Protected::new(&named).check(output)?;
+    let mut run = RunOutputs::new().output("report", output);
+    for p in inputs {
+        run = run.input("input", p);
+    }
+    run.check()?;
+    refuse_input_kind(output, "a report", None)
+}
+
+/// File name endings of what fidnet reads: scans, labels, weights, bags.
+const INPUT_KINDS: [&str; 6] = [".label", ".bin", ".pcd", ".ply", ".safetensors", ".mcap"];
+
+/// Refuses to write `what` (e.g. "a report", "labels") to a file whose name has the ending of a
+/// file fidnet reads, other than `own` (a `.label` file may take labels): such an output would
+/// replace a scan, weights or a bag.
+pub fn refuse_input_kind(output: &Path, what: &str, own: Option<&str>) -> Result<()> {
     let name = output
         .file_name()
         .map(|n| n.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
-    let input_kinds = [".label", ".bin", ".pcd", ".ply", ".safetensors", ".mcap"];
-    if let Some(ext) = input_kinds.iter().find(|e| name.ends_with(*e)) {
+    if let Some(ext) = INPUT_KINDS
+        .iter()
+        .find(|e| name.ends_with(*e) && Some(**e) != own)
+    {
         return Err(Error::InvalidSetting(format!(
-            "{}: refusing to write a report to a '{ext}' file (that is an input kind); choose another name",
+            "{}: refusing to write {what} to a '{ext}' file (that is an input kind); choose another name",
             output.display()
         )));
     }

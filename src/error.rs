@@ -113,8 +113,22 @@ pub enum Error {
         /// The inputs that map to it.
         inputs: Vec<PathBuf>,
     },
-    /// Some scans of a run failed (each was reported when it failed; the others were written).
-    #[error("{failed} of {total} scans failed (listed above)")]
+    /// Two outputs of one run resolve to the same file (after following links), e.g. `--out` inside
+    /// `--labels-dir` under a label file's name.
+    #[error("{}: refusing to write there: it is both the {first_kind} and the {second_kind} {}", first.display(), second.display())]
+    OutputClash {
+        /// One output, as named.
+        first: PathBuf,
+        /// What it is.
+        first_kind: String,
+        /// The other output, as named.
+        second: PathBuf,
+        /// What that is.
+        second_kind: String,
+    },
+    /// Some scans of a run failed (each was reported when it failed). Each scan's outputs are
+    /// written together when it succeeds, so the others' outputs are in place, the failed ones' not.
+    #[error("{failed} of {total} scans failed (listed above); the outputs of the other {} scans were written, none of the failed ones'", total - failed)]
     BatchFailed {
         /// Scans that failed.
         failed: usize,

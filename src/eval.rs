@@ -42,6 +42,71 @@ pub fn learning_class(raw: u32) -> u32 {
     learning_map((raw & 0xFFFF) as u16)
 }
 
+/// Original ids that `learning_map` lists and maps to class 0 (unlabeled, outlier, other-structure,
+/// other-object); any other id that maps to 0 is not a SemanticKITTI class.
+pub const IDS_MAPPED_TO_UNLABELED: [u16; 4] = [0, 1, 52, 99];
+
+/// Whether the semantic id of a `.label` value (its low 16 bits) is a key of `learning_map`.
+pub fn is_known_id(raw: u32) -> bool {
+    let id = (raw & 0xFFFF) as u16;
+    learning_map(id) != 0 || IDS_MAPPED_TO_UNLABELED.contains(&id)
+}
+
+/// What evaluation does with ids that are not SemanticKITTI classes (see [`is_known_id`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum UnknownIds {
+    /// Refuse the file, naming it, the count and the first such point (the default).
+    #[default]
+    Error,
+    /// Score them as the API does (class 0, unlabeled) and report their count.
+    Warn,
+}
+
+impl std::str::FromStr for UnknownIds {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<UnknownIds> {
+        match s.to_ascii_lowercase().as_str() {
+            "error" => Ok(UnknownIds::Error),
+            "warn" => Ok(UnknownIds::Warn),
+            other => Err(Error::InvalidSetting(format!(
+                "unknown ids policy '{other}' (known: error, warn)"
+            ))),
+        }
+    }
+}
+
+/// Labels whose ids are not SemanticKITTI classes: how many, and the first (point index, value).
+pub fn unknown_ids(labels: &[u32]) -> (u64, Option<(usize, u32)>) {
+    let mut n = 0;
+    let mut first = None;
+    for (i, &v) in labels.iter().enumerate() {
+        if !is_known_id(v) {
+            n += 1;
+            first.get_or_insert((i, v));
+        }
+    }
+    (n, first)
+}
+
+/// Applies `policy` to the labels of `what` (a file, or an array's name): an error under
+/// [`UnknownIds::Error`] when some ids are unknown, else their count.
+pub fn check_ids(labels: &[u32], what: &Path, policy: UnknownIds) -> Result<u64> {
+    let (n, first) = unknown_ids(labels);
+    match (policy, first) {
+        (UnknownIds::Error, Some((i, v))) => Err(Error::format(
+            what,
+            format!(
+                "{n} of {} labels have ids that are not SemanticKITTI classes (first: point {i}, \
+                 value {v}, id {}); the API would score them as class 0 (unlabeled); \
+                 --unknown-ids warn (unknown_ids=\"warn\" in Python) scores them so and counts them",
+                labels.len(),
+                v & 0xFFFF
+            ),
+        )),
+        _ => Ok(n),
+    }
+}
+
 /// The distance bin of a point range in metres (see [`DISTANCE_BIN_EDGES`]); `None` for a range that
 /// is not finite (such a point is left out of the bins, not out of the overall matrix).
 pub fn distance_bin(range: f32) -> Option<usize> {
@@ -346,6 +411,9 @@ pub struct EvalReport {
     pub pairs: Vec<EvalPair>,
     /// Prediction files with no ground truth (not evaluated; the API would refuse to run).
     pub unmatched_predictions: Vec<PathBuf>,
+    /// Ground-truth and prediction labels whose ids are not SemanticKITTI classes (scored as class
+    /// 0 under [`UnknownIds::Warn`]; under [`UnknownIds::Error`] they are an error).
+    pub unknown_ids: (u64, u64),
 }
 
 impl EvalReport {
@@ -364,6 +432,14 @@ impl EvalReport {
                 "warning: {} prediction file(s) have no ground truth and were not evaluated (first: {})",
                 self.unmatched_predictions.len(),
                 self.unmatched_predictions[0].display()
+            );
+        }
+        let (ug, up) = self.unknown_ids;
+        if ug + up > 0 {
+            let _ = writeln!(
+                s,
+                "warning: {ug} ground-truth and {up} predicted label(s) have ids that are not \
+                 SemanticKITTI classes; they were scored as class 0 (unlabeled)"
             );
         }
         s.push_str(&self.confusion.table());
@@ -451,11 +527,13 @@ impl EvalReport {
             .collect();
         format!(
             "{{\"scans\": {}, \"overall\": {}, \"distance_bins\": {bins}, \"unbinned_points\": {}, \
-             \"unmatched_predictions\": [{}]}}",
+             \"unmatched_predictions\": [{}], \"unknown_ids\": {{\"gt\": {}, \"pred\": {}}}}}",
             self.scans(),
             self.confusion.to_json(),
             self.unbinned_points,
-            unmatched.join(", ")
+            unmatched.join(", "),
+            self.unknown_ids.0,
+            self.unknown_ids.1
         )
     }
 }
@@ -477,18 +555,36 @@ const SCAN_EXTENSIONS: [&str; 4] = [".bin", ".pcd.bin", ".pcd", ".ply"];
 /// where `NAME.bin` (or `.pcd.bin`, `.pcd`, `.ply`) is the scan of `NAME.label`.
 ///
 /// A label and prediction (or scan and label) of different point counts are an error naming both files.
+///
+/// Ids that are not SemanticKITTI classes are an error naming the file (see [`evaluate_with`]).
 pub fn evaluate(gt: &Path, pred: &Path, scans: Option<&Path>) -> Result<EvalReport> {
+    evaluate_with(gt, pred, scans, UnknownIds::Error)
+}
+
+/// [`evaluate`] with a choice of what ids outside `learning_map` do ([`UnknownIds`]).
+pub fn evaluate_with(
+    gt: &Path,
+    pred: &Path,
+    scans: Option<&Path>,
+    unknown: UnknownIds,
+) -> Result<EvalReport> {
     let (pairs, unmatched_predictions) = pair_files(gt, pred, scans)?;
     let with_bins = scans.is_some();
     let mut confusion = Confusion::new();
     let mut bins = vec![Confusion::new(); NUM_DISTANCE_BINS];
     let mut unbinned_points = 0u64;
+    let mut unknown_ids = (0, 0);
     // Files are read in parallel, a chunk at a time, and merged in order so that the first error in
     // evaluation order is the one reported (integer counts make the order irrelevant otherwise).
     for chunk in pairs.chunks(64) {
-        let results: Vec<Result<PairResult>> = chunk.par_iter().map(evaluate_pair).collect();
+        let results: Vec<Result<PairResult>> = chunk
+            .par_iter()
+            .map(|p| evaluate_pair(p, unknown))
+            .collect();
         for r in results {
             let r = r?;
+            unknown_ids.0 += r.unknown.0;
+            unknown_ids.1 += r.unknown.1;
             confusion.merge(&r.confusion);
             if let Some(b) = &r.bins {
                 for (acc, one) in bins.iter_mut().zip(b) {
@@ -504,6 +600,7 @@ pub fn evaluate(gt: &Path, pred: &Path, scans: Option<&Path>) -> Result<EvalRepo
         unbinned_points,
         pairs,
         unmatched_predictions,
+        unknown_ids,
     })
 }
 
@@ -511,11 +608,17 @@ struct PairResult {
     confusion: Confusion,
     bins: Option<Vec<Confusion>>,
     unbinned: u64,
+    /// Unknown ids in the ground truth and the predictions.
+    unknown: (u64, u64),
 }
 
-fn evaluate_pair(pair: &EvalPair) -> Result<PairResult> {
+fn evaluate_pair(pair: &EvalPair, policy: UnknownIds) -> Result<PairResult> {
     let gt = read_labels(&pair.gt)?;
     let pred = read_labels(&pair.pred)?;
+    let unknown = (
+        check_ids(&gt, &pair.gt, policy)?,
+        check_ids(&pred, &pair.pred, policy)?,
+    );
     if gt.len() != pred.len() {
         return Err(Error::format(
             &pair.pred,
@@ -533,6 +636,7 @@ fn evaluate_pair(pair: &EvalPair) -> Result<PairResult> {
         confusion,
         bins: None,
         unbinned: 0,
+        unknown,
     };
     if let Some(scan_path) = &pair.scan {
         let scan = read_scan(scan_path, None)?;

@@ -1,21 +1,24 @@
 //! File helpers: atomic writes (temporary file in the same folder, then rename), so a failed run never
-//! leaves a truncated output or destroys an existing file.
+//! leaves a truncated output or destroys an existing file; [`Staging`], which holds every output of a
+//! run in temporary files until the run has succeeded; and the removal of the temporary files an
+//! interrupted run left, which only ever touches files fidnet's own naming scheme and owner could
+//! have made, never an input of the run.
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::{Error, Result};
+
+/// The marker every temporary file name of fidnet carries: `.NAME.fidnet-PID-SERIAL.tmp`.
+const TEMP_MARKER: &str = "fidnet-";
 
 /// Writes `bytes` to `path` atomically: a sibling temporary file is written and synced, then renamed
 /// over `path`. On any failure the temporary file is removed and `path` is untouched.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = temp_sibling(path);
-    let result = (|| -> std::io::Result<()> {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        Ok(())
-    })();
+    let (mut f, tmp) = create_temp(path)?;
+    let result = f.write_all(bytes).and_then(|_| f.sync_all());
+    drop(f);
     if let Err(e) = result {
         let _ = std::fs::remove_file(&tmp);
         return Err(Error::io(path, e));
@@ -31,16 +34,110 @@ pub fn create_dir_all(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))
 }
 
-/// The temporary sibling `.NAME.PID.tmp` an atomic write of `path` goes through.
+/// A fresh temporary sibling `.NAME.fidnet-PID-SERIAL.tmp` of `path`: the serial is unique in the
+/// process, so two writers of one run never share a temporary file.
 pub fn temp_sibling(path: &Path) -> PathBuf {
+    static SERIAL: AtomicU64 = AtomicU64::new(0);
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "out".into());
-    let tmp_name = format!(".{name}.{}.tmp", std::process::id());
+    let serial = SERIAL.fetch_add(1, Ordering::Relaxed);
+    let tmp_name = format!(".{name}.{TEMP_MARKER}{}-{serial}.tmp", std::process::id());
     match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.join(tmp_name),
         _ => PathBuf::from(tmp_name),
+    }
+}
+
+/// Creates a new temporary sibling of `path` (never an existing file: `create_new`).
+pub fn create_temp(path: &Path) -> Result<(std::fs::File, PathBuf)> {
+    let tmp = temp_sibling(path);
+    let f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&tmp)
+        .map_err(|e| Error::io(&tmp, e))?;
+    Ok((f, tmp))
+}
+
+/// The outputs of one run, held in temporary files beside their destinations until
+/// [`Staging::commit`] renames them into place. Dropped without a commit (the run failed), it removes
+/// every temporary file, so a failed run leaves none of its outputs behind.
+#[derive(Debug, Default)]
+pub struct Staging {
+    /// (temporary file, destination), in staging order.
+    files: Vec<(PathBuf, PathBuf)>,
+}
+
+impl Staging {
+    /// Nothing staged.
+    pub fn new() -> Staging {
+        Staging::default()
+    }
+
+    /// A temporary path for the output `dest` (its folder is created); whatever is written there is
+    /// renamed to `dest` by [`Staging::commit`].
+    pub fn path(&mut self, dest: &Path) -> Result<PathBuf> {
+        if let Some(parent) = dest.parent().filter(|p| !p.as_os_str().is_empty()) {
+            create_dir_all(parent)?;
+        }
+        let tmp = temp_sibling(dest);
+        self.files.push((tmp.clone(), dest.to_path_buf()));
+        Ok(tmp)
+    }
+
+    /// Stages `bytes` as the output `dest`.
+    pub fn write(&mut self, dest: &Path, bytes: &[u8]) -> Result<()> {
+        let tmp = self.path(dest)?;
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)
+            .map_err(|e| Error::io(&tmp, e))?;
+        f.write_all(bytes)
+            .and_then(|_| f.sync_all())
+            .map_err(|e| Error::io(dest, e))
+    }
+
+    /// Outputs staged so far.
+    pub fn len(&self) -> usize {
+        self.files.len()
+    }
+
+    /// Whether nothing is staged.
+    pub fn is_empty(&self) -> bool {
+        self.files.is_empty()
+    }
+
+    /// Renames every staged file into place, in staging order. Should a rename fail, the files not
+    /// yet renamed are removed and the error says how many outputs had been put in place.
+    pub fn commit(mut self) -> Result<()> {
+        let files = std::mem::take(&mut self.files);
+        let total = files.len();
+        for (done, (tmp, dest)) in files.iter().enumerate() {
+            if let Err(e) = std::fs::rename(tmp, dest) {
+                for (t, _) in &files[done..] {
+                    let _ = std::fs::remove_file(t);
+                }
+                return Err(Error::Io {
+                    path: dest.clone(),
+                    source: std::io::Error::new(
+                        e.kind(),
+                        format!("{e} (committing the run's outputs: {done} of {total} were already in place)"),
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for Staging {
+    fn drop(&mut self) {
+        for (tmp, _) in &self.files {
+            let _ = std::fs::remove_file(tmp);
+        }
     }
 }
 
@@ -83,26 +180,33 @@ pub fn read_input(path: &Path, limit: u64, what: &str) -> Result<Vec<u8>> {
     Ok(bytes)
 }
 
-/// Removes the temporary files fidnet's own interrupted writes left in `dir` (`.NAME.PID.tmp` whose
-/// process no longer runs). Returns how many were removed. Only where `/proc` tells which processes
-/// run (Linux); elsewhere nothing is removed.
-pub fn remove_stale_temps(dir: &Path) -> usize {
+/// Removes the temporary files fidnet's own interrupted writes left in `dir` and returns how many.
+/// A file is removed only when all of these hold: its name is one [`temp_sibling`] makes for an
+/// output kind fidnet writes (`.NAME.fidnet-PID-SERIAL.tmp`), the process PID no longer runs, it is a
+/// regular file (not a link) with one name (a hard link of something else has two) owned by this
+/// process's user, and it is none of `inputs` (compared by resolved path and by device and inode).
+/// Only where `/proc` tells which processes run (Linux); elsewhere nothing is removed.
+pub fn remove_stale_temps(dir: &Path, inputs: &[PathBuf]) -> usize {
     if !Path::new("/proc/self").exists() {
         return 0;
     }
     let Ok(entries) = std::fs::read_dir(dir) else {
         return 0;
     };
+    let named: Vec<(&str, PathBuf)> = inputs.iter().map(|p| ("input", p.clone())).collect();
+    let protected = crate::batch::Protected::new(&named);
     let mut removed = 0;
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
         let Some(pid) = our_temp_pid(&name) else {
             continue;
         };
+        let path = e.path();
         let alive = Path::new("/proc").join(pid.to_string()).exists();
         if !alive
-            && e.file_type().is_ok_and(|t| t.is_file())
-            && std::fs::remove_file(e.path()).is_ok()
+            && made_by_us(&path)
+            && protected.check(&path).is_ok()
+            && std::fs::remove_file(&path).is_ok()
         {
             removed += 1;
         }
@@ -110,11 +214,37 @@ pub fn remove_stale_temps(dir: &Path) -> usize {
     removed
 }
 
+/// Whether `path` is a regular file (not followed through a link) with a single name, owned by the
+/// effective user of this process: what an interrupted write of ours leaves.
+#[cfg(unix)]
+fn made_by_us(path: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    let Ok(m) = std::fs::symlink_metadata(path) else {
+        return false;
+    };
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let uid = unsafe { libc_geteuid() };
+    m.file_type().is_file() && m.nlink() == 1 && m.uid() == uid
+}
+
+#[cfg(not(unix))]
+fn made_by_us(_: &Path) -> bool {
+    false
+}
+
+#[cfg(unix)]
+extern "C" {
+    #[link_name = "geteuid"]
+    fn libc_geteuid() -> u32;
+}
+
 /// The PID in a name of the form [`temp_sibling`] makes, for the output kinds fidnet writes.
 fn our_temp_pid(name: &str) -> Option<u32> {
     let rest = name.strip_prefix('.')?.strip_suffix(".tmp")?;
-    let (stem, pid) = rest.rsplit_once('.')?;
-    let ours = [".label", ".png", ".ply", ".npy", ".json", ".mcap"];
+    let (stem, tag) = rest.rsplit_once('.')?;
+    let (pid, serial) = tag.strip_prefix(TEMP_MARKER)?.split_once('-')?;
+    serial.parse::<u64>().ok()?;
+    let ours = [".label", ".png", ".ply", ".npy", ".json", ".mcap", ".tsv"];
     if !ours.iter().any(|ext| stem.ends_with(ext)) {
         return None;
     }
@@ -127,10 +257,21 @@ mod tests {
 
     #[test]
     fn temp_names_are_recognised() {
-        assert_eq!(our_temp_pid(".000000.label.1234.tmp"), Some(1234));
-        assert_eq!(our_temp_pid(".a.b_bev.png.7.tmp"), Some(7));
-        assert_eq!(our_temp_pid(".notes.txt.7.tmp"), None);
-        assert_eq!(our_temp_pid("000000.label.7.tmp"), None);
-        assert_eq!(our_temp_pid(".x.label.abc.tmp"), None);
+        assert_eq!(our_temp_pid(".000000.label.fidnet-1234-0.tmp"), Some(1234));
+        assert_eq!(our_temp_pid(".a.b_bev.png.fidnet-7-12.tmp"), Some(7));
+        assert_eq!(our_temp_pid(".notes.txt.fidnet-7-0.tmp"), None);
+        assert_eq!(our_temp_pid("000000.label.fidnet-7-0.tmp"), None);
+        assert_eq!(our_temp_pid(".x.label.fidnet-abc-0.tmp"), None);
+        // The scheme before the marker (a user's file may look like it) is not ours.
+        assert_eq!(our_temp_pid(".000000.label.1234.tmp"), None);
+    }
+
+    #[test]
+    fn temp_siblings_are_unique_and_recognised() {
+        let a = temp_sibling(Path::new("d/x.label"));
+        let b = temp_sibling(Path::new("d/x.label"));
+        assert_ne!(a, b);
+        let name = a.file_name().unwrap().to_string_lossy().into_owned();
+        assert_eq!(our_temp_pid(&name), Some(std::process::id()));
     }
 }

@@ -167,6 +167,7 @@ impl Pipeline {
     /// Segments one scan: a learning class for every point (post-processed), the pixel classes, the
     /// projection (for counts and pictures; on a GPU as the GPU computed it), and the time of each stage.
     pub fn segment(&self, scan: &Scan, want_logits: bool) -> Result<Segmentation> {
+        crate::scan::check_rings(scan, &self.sensor)?;
         let mut times = vec![];
         match &self.backend {
             Backend::Cpu(cpu) => {

@@ -52,8 +52,12 @@ pub struct BagOptions {
     pub filter: Option<Vec<u32>>,
     /// Write `NNNNNN.label` (scan index in the topic) here too.
     pub labels_dir: Option<PathBuf>,
+    /// Write `NNNNNN_bev.png` here too: the visualization cloud of the written bag seen from above.
+    pub bev_dir: Option<PathBuf>,
     /// Chunk compression of the output.
     pub compression: Option<mcap::Compression>,
+    /// Further files the run reads (the weights), which no output may replace.
+    pub other_inputs: Vec<PathBuf>,
 }
 
 impl BagOptions {
@@ -64,7 +68,49 @@ impl BagOptions {
             namespace: "/fidnet".into(),
             filter: None,
             labels_dir: None,
+            bev_dir: None,
             compression: Some(mcap::Compression::Zstd),
+            other_inputs: vec![],
+        }
+    }
+
+    /// The output topics of a run: segmentation, visualization and (with a filter) filtered.
+    pub fn out_topics(&self) -> Vec<String> {
+        let mut v = vec![
+            self.out_topic(super::topics::SEGMENTATION),
+            self.out_topic(super::topics::VISUALIZATION),
+        ];
+        if self.filter.is_some() {
+            v.push(self.out_topic(super::topics::FILTERED));
+        }
+        v
+    }
+
+    /// Every file of the run, for the output rule ([`crate::batch::RunOutputs`]).
+    pub fn run_outputs(&self, input: &Path, output: &Path) -> crate::batch::RunOutputs {
+        let mut run = crate::batch::RunOutputs::new()
+            .input("bag", input)
+            .output("output bag", output);
+        for w in &self.other_inputs {
+            run = run.input("weights", w);
+        }
+        if let Some(d) = &self.labels_dir {
+            run = run.numbered("label file", d, ".label");
+        }
+        if let Some(d) = &self.bev_dir {
+            run = run.numbered("picture", d, "_bev.png");
+        }
+        run
+    }
+
+    /// Refuses an output topic that is the input topic (the output bag would hold two channels on
+    /// one topic).
+    pub fn check_topics(&self) -> Result<()> {
+        match self.out_topics().into_iter().find(|t| *t == self.topic) {
+            Some(t) => Err(Error::InvalidSetting(format!(
+                "the output topic {t} is the input topic; choose another --namespace"
+            ))),
+            None => Ok(()),
         }
     }
 
@@ -104,6 +150,10 @@ pub struct BagReport {
     pub written: usize,
     /// Points per learning class over all scans.
     pub class_counts: [usize; crate::classes::NUM_CLASSES],
+    /// `.label` files written (with [`BagOptions::labels_dir`]).
+    pub labels: usize,
+    /// Pictures written (with [`BagOptions::bev_dir`]).
+    pub pictures: usize,
 }
 
 /// The error for message `index` at `log_time`.
@@ -197,7 +247,8 @@ fn open_counting(
     path: &Path,
     count: std::sync::Arc<std::sync::atomic::AtomicU64>,
 ) -> Result<BagReader> {
-    crate::fsutil::check_input(path, MAX_BAG_BYTES, "bag")?;
+    let len = crate::fsutil::check_input(path, MAX_BAG_BYTES, "bag")?;
+    super::declared::check_declared_sizes(path, len)?;
     let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
     let f = Counting { inner: f, count };
     let opts = mcap::sans_io::LinearReaderOptions::default()
@@ -210,8 +261,10 @@ fn open_counting(
 }
 
 /// Segments every PointCloud2 message of `opts.topic` in `input` and writes `output` (see the
-/// module). `progress` is called after each scan. On error nothing is left at `output` (an
-/// existing file there is untouched).
+/// module), with the `.label` files and pictures `opts` asks for. Every output is checked against
+/// the inputs and the other outputs before anything is read ([`BagOptions::run_outputs`]), and
+/// staged: on error nothing is left of the run (an existing file at an output path is untouched),
+/// on success all of them are put in place together. `progress` is called after each scan.
 pub fn segment_bag(
     input: &Path,
     output: &Path,
@@ -219,77 +272,94 @@ pub fn segment_bag(
     opts: &BagOptions,
     progress: &mut dyn FnMut(&ScanReport, &Scan, &Segmentation),
 ) -> Result<BagReport> {
-    crate::batch::Protected::new(&[("bag", input.to_path_buf())]).check(output)?;
+    opts.check_topics()?;
+    opts.run_outputs(input, output).check()?;
     let bytes_read = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
     let reader = open_counting(input, bytes_read.clone())?;
-    if let Some(parent) = output.parent().filter(|p| !p.as_os_str().is_empty()) {
-        crate::fsutil::create_dir_all(parent)?;
+    let mut staging = crate::fsutil::Staging::new();
+    let tmp = staging.path(output)?;
+    let file = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&tmp)
+        .map_err(|e| Error::io(&tmp, e))?;
+    let writer = mcap::WriteOptions::new()
+        .profile("ros2")
+        .library(concat!("fidnet ", env!("CARGO_PKG_VERSION")))
+        .compression(opts.compression)
+        .create(BufWriter::with_capacity(1 << 20, file))
+        .map_err(|e| mcap_error(output, "cannot start the output bag", e))?;
+    let mut run = Run {
+        input,
+        output,
+        pipe,
+        opts,
+        writer,
+        channels: HashMap::new(),
+        out_channels: HashMap::new(),
+        report: BagReport::default(),
+        bytes_read,
+        staging,
+    };
+    for (i, msg) in reader.enumerate() {
+        let msg = msg.map_err(|e| {
+            mcap_error(
+                input,
+                &format!("reading after message {} (truncated or corrupt bag?)", i),
+                e,
+            )
+        })?;
+        run.message(i, &msg, progress)?;
     }
-    if let Some(d) = &opts.labels_dir {
-        crate::fsutil::create_dir_all(d)?;
+    if run.report.scans.is_empty() {
+        return Err(Error::Bag {
+            path: input.to_path_buf(),
+            msg: format!(
+                "no message on topic `{}` ({} messages read)",
+                opts.topic, run.report.messages
+            ),
+        });
     }
-    let tmp = crate::fsutil::temp_sibling(output);
-    let result = (|| {
-        let file = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        let writer = mcap::WriteOptions::new()
-            .profile("ros2")
-            .library(concat!("fidnet ", env!("CARGO_PKG_VERSION")))
-            .compression(opts.compression)
-            .create(BufWriter::with_capacity(1 << 20, file))
-            .map_err(|e| mcap_error(output, "cannot start the output bag", e))?;
-        let mut run = Run {
-            input,
-            output,
-            pipe,
-            opts,
-            writer,
-            channels: HashMap::new(),
-            out_channels: HashMap::new(),
-            report: BagReport::default(),
-            bytes_read,
-        };
-        for (i, msg) in reader.enumerate() {
-            let msg = msg.map_err(|e| {
-                mcap_error(
-                    input,
-                    &format!("reading after message {} (truncated or corrupt bag?)", i),
-                    e,
-                )
-            })?;
-            run.message(i, &msg, progress)?;
-        }
-        if run.report.scans.is_empty() {
-            return Err(Error::Bag {
-                path: input.to_path_buf(),
-                msg: format!(
-                    "no message on topic `{}` ({} messages read)",
-                    opts.topic, run.report.messages
-                ),
-            });
-        }
-        let mut w = run.writer;
-        w.finish()
-            .map_err(|e| mcap_error(output, "cannot finish the output bag", e))?;
-        let buf = w.into_inner();
-        let file = buf
-            .into_inner()
-            .map_err(|e| Error::io(&tmp, e.into_error()))?;
-        file.sync_all().map_err(|e| Error::io(&tmp, e))?;
-        Ok(run.report)
-    })();
-    match result {
-        Ok(r) => {
-            std::fs::rename(&tmp, output).map_err(|e| {
-                let _ = std::fs::remove_file(&tmp);
-                Error::io(output, e)
-            })?;
-            Ok(r)
-        }
-        Err(e) => {
-            let _ = std::fs::remove_file(&tmp);
-            Err(e)
-        }
+    let (mut w, mut staging, mut report) = (run.writer, run.staging, run.report);
+    w.finish()
+        .map_err(|e| mcap_error(output, "cannot finish the output bag", e))?;
+    let file = w
+        .into_inner()
+        .into_inner()
+        .map_err(|e| Error::io(&tmp, e.into_error()))?;
+    file.sync_all().map_err(|e| Error::io(&tmp, e))?;
+    drop(file);
+    if let Some(dir) = &opts.bev_dir {
+        report.pictures = stage_pictures(&tmp, output, opts, dir, &mut staging)?;
     }
+    staging.commit()?;
+    Ok(report)
+}
+
+/// Side of the bird's-eye pictures, pixels, and of the square they show, metres.
+pub const BEV_PIXELS: usize = 800;
+/// See [`BEV_PIXELS`].
+pub const BEV_METRES: f32 = 100.0;
+
+/// Stages `DIR/NNNNNN_bev.png` for every visualization cloud of the written bag `written` (the
+/// temporary file of `output`); returns how many.
+fn stage_pictures(
+    written: &Path,
+    output: &Path,
+    opts: &BagOptions,
+    dir: &Path,
+    staging: &mut crate::fsutil::Staging,
+) -> Result<usize> {
+    let topic = opts.out_topic(super::topics::VISUALIZATION);
+    let mut i = 0usize;
+    for_each_cloud(written, &topic, &mut |m, t, cloud| {
+        let rgb = visualization_bev(cloud, BEV_PIXELS, BEV_METRES)
+            .map_err(|e| bag_error(output, m, t, e))?;
+        let png = crate::viz::encode_png_rgb(BEV_PIXELS, BEV_PIXELS, &rgb)?;
+        staging.write(&dir.join(format!("{i:06}_bev.png")), &png)?;
+        i += 1;
+        Ok(())
+    })
 }
 
 type McapWriter = mcap::Writer<BufWriter<std::fs::File>>;
@@ -306,6 +376,8 @@ struct Run<'a> {
     out_channels: HashMap<&'static str, u16>,
     report: BagReport,
     bytes_read: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    /// The run's outputs until it has succeeded.
+    staging: crate::fsutil::Staging,
 }
 
 impl Run<'_> {
@@ -317,6 +389,15 @@ impl Run<'_> {
     fn copy_channel(&mut self, ch: &mcap::Channel<'_>) -> Result<u16> {
         if let Some(&id) = self.channels.get(&ch.id) {
             return Ok(id);
+        }
+        if self.opts.out_topics().contains(&ch.topic) {
+            return Err(Error::Bag {
+                path: self.input.to_path_buf(),
+                msg: format!(
+                    "the bag already has a topic {} that fidnet would write; choose another --namespace",
+                    ch.topic
+                ),
+            });
         }
         let schema = match &ch.schema {
             Some(s) => self
@@ -420,10 +501,11 @@ impl Run<'_> {
             .map_err(|e| err(e.to_string()))?;
         let segment_ms = t_seg.elapsed().as_secs_f64() * 1e3;
         if let Some(d) = &self.opts.labels_dir {
-            crate::output::write_predictions(
-                &d.join(format!("{index:06}.label")),
-                &seg.point_labels,
-            )?;
+            let ids = crate::output::to_original_ids(&seg.point_labels)?;
+            let bytes: Vec<u8> = ids.iter().flat_map(|v| v.to_le_bytes()).collect();
+            self.staging
+                .write(&d.join(format!("{index:06}.label")), &bytes)?;
+            self.report.labels += 1;
         }
         for (rel, data) in output_messages(&cloud, &scan, &seg, self.opts.filter.as_deref()) {
             let id = self.out_channel(rel, &ch)?;

@@ -8,6 +8,8 @@ pub mod pointcloud2;
 #[cfg(feature = "bag")]
 pub mod bag;
 #[cfg(feature = "bag")]
+pub mod declared;
+#[cfg(feature = "bag")]
 pub mod typehash;
 
 #[cfg(feature = "ros")]

@@ -209,8 +209,8 @@ impl<'a> PointCloud2<'a> {
         self.fields.iter().find(|f| f.name == name)
     }
 
-    /// Checks the layout: little-endian, point_step and row_step consistent with width, every
-    /// field inside a point, and the data at least height × row_step bytes. The message says
+    /// Checks the layout: little-endian, point_step and row_step consistent with width, field names
+    /// unique, every field inside a point, and the data at least height × row_step bytes. The message says
     /// what is wrong.
     pub fn check_layout(&self) -> Result<(), String> {
         if self.is_bigendian {
@@ -231,6 +231,14 @@ impl<'a> PointCloud2<'a> {
         }
         if self.point_step == 0 && self.num_points() > 0 {
             return Err("point_step is 0".into());
+        }
+        for (i, f) in self.fields.iter().enumerate() {
+            if let Some(j) = self.fields[..i].iter().position(|g| g.name == f.name) {
+                return Err(format!(
+                    "fields {j} and {i} are both named `{}`: which one holds the values is ambiguous",
+                    f.name
+                ));
+            }
         }
         let min_row = self.width as u64 * self.point_step as u64;
         if (self.row_step as u64) < min_row {

@@ -56,6 +56,36 @@ impl Scan {
     }
 }
 
+/// Refuses a scan whose ring values reach past the image when its rows come from the rings (the
+/// sensor's projection is not `spherical`): such points would fall out of the image and get label 0,
+/// a sign that the sensor setting does not match the ring field. The error counts them.
+pub fn check_rings(scan: &Scan, sensor: &crate::sensor::Sensor) -> Result<()> {
+    let Some(rings) = &scan.ring else {
+        return Ok(());
+    };
+    if sensor.projection == crate::sensor::ProjectionChoice::Spherical {
+        return Ok(());
+    }
+    let h = sensor.height as usize;
+    let (bad, max) = rings
+        .iter()
+        .filter(|&&r| r as usize >= h)
+        .fold((0usize, 0u16), |(n, m), &r| (n + 1, m.max(r)));
+    if bad == 0 {
+        return Ok(());
+    }
+    Err(Error::format(
+        &scan.source,
+        format!(
+            "{bad} of {} points have a ring value of {h} or more (largest {max}), outside the \
+             image's {h} rows: the sensor setting does not match the ring field (use a height of at \
+             least {} or the spherical projection)",
+            rings.len(),
+            max as usize + 1
+        ),
+    ))
+}
+
 /// The file formats fidnet reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ScanFormat {

@@ -325,6 +325,11 @@ pub struct EvalArgs {
     /// Also write the report as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Ids that are not SemanticKITTI classes (not keys of learning_map, e.g. 999): `error`
+    /// refuses the file naming the count and first point; `warn` scores them as class 0
+    /// (unlabeled), as the API does, and reports their count.
+    #[arg(long, default_value = "error", value_parser = ["error", "warn"])]
+    pub unknown_ids: String,
 }
 
 /// Sensor settings shared by every subcommand.

@@ -105,6 +105,11 @@ pub fn cmd_bag(a: &BagArgs) -> Result<()> {
         .map(fidnet::ros::parse_classes)
         .transpose()?;
     opts.labels_dir = a.labels_dir.clone();
+    opts.bev_dir = a.png.clone();
+    opts.other_inputs = fidnet::batch::weight_inputs(&a.pipeline.weights);
+    // Refused before the pipeline is opened: no work for a run that cannot write its outputs.
+    opts.check_topics()?;
+    opts.run_outputs(&a.input, &out).check()?;
     if a.no_compression {
         opts.compression = None;
     }
@@ -157,21 +162,17 @@ pub fn cmd_bag(a: &BagArgs) -> Result<()> {
         println!("memory     peak resident {:.0} MiB", kib as f64 / 1024.0);
     }
     if let Some(dir) = &a.labels_dir {
-        println!("wrote      {n} .label files in {}", dir.display());
+        println!(
+            "wrote      {} .label files in {}",
+            report.labels,
+            dir.display()
+        );
     }
     if let Some(dir) = &a.png {
-        fidnet::fsutil::create_dir_all(dir)?;
-        let topic = opts.out_topic(fidnet::ros::topics::VISUALIZATION);
-        let mut i = 0usize;
-        let k = bag::for_each_cloud(&out, &topic, &mut |m, t, cloud| {
-            let rgb = bag::visualization_bev(cloud, 800, 100.0)
-                .map_err(|e| bag::bag_error(&out, m, t, e))?;
-            fidnet::viz::write_png_rgb(&dir.join(format!("{i:06}_bev.png")), 800, 800, &rgb)?;
-            i += 1;
-            Ok(())
-        })?;
         println!(
-            "wrote      {k} bird's-eye pictures of {topic} in {}",
+            "wrote      {} bird's-eye pictures of {} in {}",
+            report.pictures,
+            opts.out_topic(fidnet::ros::topics::VISUALIZATION),
             dir.display()
         );
     }

@@ -180,7 +180,15 @@ fn cmd_eval(a: &EvalArgs) -> Result<()> {
             .collect();
         fidnet::batch::check_single_output(json, &inputs)?;
     }
-    let report = fidnet::eval::evaluate(&a.gt, &a.pred, a.scans.as_deref())?;
+    let unknown: fidnet::eval::UnknownIds = a.unknown_ids.parse()?;
+    let report = fidnet::eval::evaluate_with(&a.gt, &a.pred, a.scans.as_deref(), unknown)?;
+    let (ug, up) = report.unknown_ids;
+    if ug + up > 0 {
+        eprintln!(
+            "warning: {ug} ground-truth and {up} predicted label(s) have ids that are not \
+             SemanticKITTI classes; scored as class 0 (unlabeled)"
+        );
+    }
     print!("{}", report.table());
     if let Some(path) = &a.json {
         fidnet::fsutil::write_atomic(path, report.to_json().as_bytes())?;

@@ -29,7 +29,7 @@ pub fn cmd_segment(a: &SegmentArgs) -> Result<()> {
     }
     let kinds = output_kinds(a);
     let jobs = fidnet::batch::plan(&scans, &a.out, &kinds, &weight_files(&a.weights))?;
-    remove_stale_temps(&jobs);
+    remove_stale_temps(&jobs, &weight_files(&a.weights));
     let model = fidnet::model::Model::load_spec(&a.weights, a.seed)?;
     let pipe = open_pipeline(model, sensor, post, a, capacity(&scans))?;
     print_header(&pipe, a);
@@ -74,15 +74,10 @@ fn weight_files(weights: &str) -> Vec<PathBuf> {
     }
 }
 
-/// Removes what interrupted runs of fidnet left in the output folders (its own temporary files).
-fn remove_stale_temps(jobs: &[ScanJob]) {
-    let mut dirs: Vec<&Path> = jobs.iter().filter_map(|j| j.label.parent()).collect();
-    dirs.sort();
-    dirs.dedup();
-    let removed: usize = dirs
-        .iter()
-        .map(|d| fidnet::fsutil::remove_stale_temps(d))
-        .sum();
+/// Removes what interrupted runs of fidnet left in the output folders (its own temporary files, never
+/// an input of this run).
+fn remove_stale_temps(jobs: &[ScanJob], weights: &[PathBuf]) {
+    let removed = fidnet::batch::remove_stale_temps(jobs, weights);
     if removed > 0 {
         eprintln!("note: removed {removed} temporary file(s) left by an interrupted run");
     }
@@ -176,7 +171,7 @@ struct ScanDone {
 }
 
 /// Reads, segments and writes one scan. Nothing is written unless the scan and its ground truth are
-/// usable; each output is written atomically.
+/// usable; the scan's outputs are staged and put in place together once all of them are written.
 fn segment_one(
     pipe: &Pipeline,
     a: &SegmentArgs,
@@ -194,20 +189,20 @@ fn segment_one(
         (Some(g), false) => Some(read_gt(g, &scan)?),
         _ => None,
     };
-    fidnet::output::write_predictions(&job.label, &seg.point_labels)?;
+    let mut stage = fidnet::fsutil::Staging::new();
+    fidnet::output::write_predictions(&stage.path(&job.label)?, &seg.point_labels)?;
     if kinds.pictures {
-        write_pictures(&job.label, &scan, &seg, gt.as_deref())?;
+        write_pictures(&mut stage, &job.label, &scan, &seg, gt.as_deref())?;
     }
     if kinds.ply {
-        fidnet::viz::write_ply(
-            &sibling(&job.label, ".ply"),
-            &scan.points,
-            &seg.point_labels,
-        )?;
+        let ply = stage.path(&sibling(&job.label, ".ply"))?;
+        fidnet::viz::write_ply(&ply, &scan.points, &seg.point_labels)?;
     }
     if let (Some(l), Some(path)) = (&seg.logits, &job.logits) {
-        fidnet::npy::write_f32(path, &[l.channels, l.height, l.width], &l.data)?;
+        let npy = stage.path(path)?;
+        fidnet::npy::write_f32(&npy, &[l.channels, l.height, l.width], &l.data)?;
     }
+    stage.commit()?;
     let counts = class_counts(&seg.point_labels);
     if single {
         print_single(job, &scan, &seg, &counts, t_read, ms(t));
@@ -246,15 +241,21 @@ fn class_counts(labels: &[u32]) -> [usize; NUM_CLASSES] {
 }
 
 /// NAME.png (range image by class), NAME_bev.png, and NAME_compare.png when there is ground truth.
-fn write_pictures(label: &Path, scan: &Scan, seg: &Segmentation, gt: Option<&[u32]>) -> Result<()> {
+fn write_pictures(
+    stage: &mut fidnet::fsutil::Staging,
+    label: &Path,
+    scan: &Scan,
+    seg: &Segmentation,
+    gt: Option<&[u32]>,
+) -> Result<()> {
     let p = &seg.projection;
     let (h, w) = (p.height, p.width);
     let rs = fidnet::viz::row_scale_for(h);
     let filled: Vec<bool> = p.range.iter().map(|&r| r > 0.0).collect();
     let img = fidnet::viz::label_image_rgb(&seg.pixel_labels, &filled, h, w, rs);
-    fidnet::viz::write_png_rgb(&sibling(label, ".png"), w, h * rs, &img)?;
+    fidnet::viz::write_png_rgb(&stage.path(&sibling(label, ".png"))?, w, h * rs, &img)?;
     let bev = fidnet::viz::bev_rgb(&scan.points, &seg.point_labels, 800, 100.0);
-    fidnet::viz::write_png_rgb(&sibling(label, "_bev.png"), 800, 800, &bev)?;
+    fidnet::viz::write_png_rgb(&stage.path(&sibling(label, "_bev.png"))?, 800, 800, &bev)?;
     if let Some(raw) = gt {
         let gt_learning: Vec<u32> = raw
             .iter()
@@ -263,7 +264,8 @@ fn write_pictures(label: &Path, scan: &Scan, seg: &Segmentation, gt: Option<&[u3
         let gt_img = fidnet::viz::labels_to_image(&gt_learning, &p.idx);
         let pred_img = fidnet::viz::labels_to_image(&seg.point_labels, &p.idx);
         let (rgb, cw, ch) = fidnet::viz::comparison_rgb(&pred_img, &gt_img, &filled, h, w, rs);
-        fidnet::viz::write_png_rgb(&sibling(label, "_compare.png"), cw, ch, &rgb)?;
+        let compare = stage.path(&sibling(label, "_compare.png"))?;
+        fidnet::viz::write_png_rgb(&compare, cw, ch, &rgb)?;
     }
     Ok(())
 }

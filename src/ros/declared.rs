@@ -1,0 +1,199 @@
+//! The sizes an MCAP file declares, checked before any record is decompressed or allocated: every
+//! top-level record's length against the bytes the file holds and [`MAX_RECORD_BYTES`], and every
+//! chunk's `uncompressed_size` and `compressed_size` likewise. The check reads only record headers
+//! (seeking over bodies), so the time to refuse a bag does not depend on what its headers claim:
+//! a 33 KB chunk that declares 2 GiB of zeros is refused as fast as one that declares 600 MiB.
+//! (Message records inside a chunk are checked by the reader itself, before they are decompressed,
+//! against the same limit.)
+
+use std::io::{BufReader, Read, Seek};
+use std::path::Path;
+
+use super::bag::MAX_RECORD_BYTES;
+use crate::error::{Error, Result};
+
+/// The MCAP magic, at both ends of a file.
+const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+const OP_FOOTER: u8 = 0x02;
+const OP_CHUNK: u8 = 0x06;
+/// A chunk's fixed header: start, end, uncompressed size (u64), CRC (u32), compression length (u32).
+const CHUNK_FIXED: u64 = 8 + 8 + 8 + 4 + 4;
+/// Longest compression name read (the spec's are "", "zstd" and "lz4").
+const MAX_COMPRESSION_NAME: u32 = 64;
+
+/// Checks the declared sizes of the MCAP file at `path` (see the module); `len` is its size.
+pub fn check_declared_sizes(path: &Path, len: u64) -> Result<()> {
+    let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    check_reader(BufReader::with_capacity(1 << 16, f), len, path)
+}
+
+/// [`check_declared_sizes`] on any seekable reader of `len` bytes; `path` names it in errors.
+pub fn check_reader<R: Read + Seek>(mut r: R, len: u64, path: &Path) -> Result<()> {
+    let io = |e: std::io::Error| Error::io(path, e);
+    let mut magic = [0u8; 8];
+    if len < 8 || r.read_exact(&mut magic).is_err() || &magic != MAGIC {
+        // Let the reader give its own message for a file that is not MCAP.
+        return Ok(());
+    }
+    let mut pos = 8u64;
+    while pos < len {
+        if len - pos < 9 {
+            return Err(corrupt(path, pos, "a record header is cut short"));
+        }
+        let mut head = [0u8; 9];
+        r.read_exact(&mut head).map_err(io)?;
+        let opcode = head[0];
+        let rec_len = u64::from_le_bytes(head[1..].try_into().expect("8 bytes"));
+        let body = pos + 9;
+        if rec_len > len - body {
+            return Err(corrupt(
+                path,
+                pos,
+                &format!(
+                    "record (opcode 0x{opcode:02x}) declares {rec_len} bytes but only {} remain",
+                    len - body
+                ),
+            ));
+        }
+        if rec_len > MAX_RECORD_BYTES as u64 {
+            return Err(too_large(path, pos, "record length", rec_len));
+        }
+        let mut read = 0;
+        if opcode == OP_CHUNK {
+            read = check_chunk(&mut r, rec_len, pos, path)?;
+        }
+        if opcode == OP_FOOTER {
+            return Ok(());
+        }
+        r.seek_relative((rec_len - read) as i64).map_err(io)?;
+        pos = body + rec_len;
+    }
+    Ok(())
+}
+
+/// Checks one chunk's declared sizes; returns the bytes of its body read.
+fn check_chunk<R: Read>(r: &mut R, rec_len: u64, pos: u64, path: &Path) -> Result<u64> {
+    if rec_len < CHUNK_FIXED + 8 {
+        return Err(corrupt(
+            path,
+            pos,
+            "chunk record shorter than a chunk header",
+        ));
+    }
+    let mut fixed = [0u8; CHUNK_FIXED as usize];
+    r.read_exact(&mut fixed).map_err(|e| Error::io(path, e))?;
+    let uncompressed = u64::from_le_bytes(fixed[16..24].try_into().expect("8 bytes"));
+    let name_len = u32::from_le_bytes(fixed[28..32].try_into().expect("4 bytes"));
+    if name_len > MAX_COMPRESSION_NAME || CHUNK_FIXED + name_len as u64 + 8 > rec_len {
+        return Err(corrupt(
+            path,
+            pos,
+            &format!("chunk declares a {name_len}-byte compression name"),
+        ));
+    }
+    let mut rest = vec![0u8; name_len as usize + 8];
+    r.read_exact(&mut rest).map_err(|e| Error::io(path, e))?;
+    let compressed = u64::from_le_bytes(rest[name_len as usize..].try_into().expect("8 bytes"));
+    let header = CHUNK_FIXED + name_len as u64 + 8;
+    if compressed > rec_len - header {
+        return Err(corrupt(
+            path,
+            pos,
+            &format!(
+                "chunk declares {compressed} compressed bytes but holds {}",
+                rec_len - header
+            ),
+        ));
+    }
+    if uncompressed > MAX_RECORD_BYTES as u64 {
+        return Err(too_large(
+            path,
+            pos,
+            "chunk's uncompressed size",
+            uncompressed,
+        ));
+    }
+    Ok(header)
+}
+
+fn corrupt(path: &Path, pos: u64, what: &str) -> Error {
+    Error::Bag {
+        path: path.to_path_buf(),
+        msg: format!("truncated or corrupt bag: at byte {pos}: {what}"),
+    }
+}
+
+fn too_large(path: &Path, pos: u64, what: &str, found: u64) -> Error {
+    Error::Limit {
+        what: format!("{}: at byte {pos}: the {what} declared", path.display()),
+        limit: format!("{MAX_RECORD_BYTES} bytes"),
+        found: format!("{found} bytes"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Cursor;
+
+    /// A file with one chunk declaring `uncompressed` bytes and holding `data` (uncompressed).
+    fn one_chunk(uncompressed: u64, data: &[u8]) -> Vec<u8> {
+        let mut chunk = vec![];
+        chunk.extend(0u64.to_le_bytes());
+        chunk.extend(0u64.to_le_bytes());
+        chunk.extend(uncompressed.to_le_bytes());
+        chunk.extend(0u32.to_le_bytes());
+        chunk.extend(0u32.to_le_bytes()); // compression ""
+        chunk.extend((data.len() as u64).to_le_bytes());
+        chunk.extend(data);
+        let mut f = MAGIC.to_vec();
+        f.push(OP_CHUNK);
+        f.extend((chunk.len() as u64).to_le_bytes());
+        f.extend(chunk);
+        f.push(OP_FOOTER);
+        f.extend(20u64.to_le_bytes());
+        f.extend([0u8; 20]);
+        f.extend(MAGIC);
+        f
+    }
+
+    fn check(bytes: &[u8]) -> Result<()> {
+        check_reader(Cursor::new(bytes), bytes.len() as u64, Path::new("t.mcap"))
+    }
+
+    #[test]
+    fn honest_sizes_pass() {
+        check(&one_chunk(3, b"abc")).unwrap();
+    }
+
+    #[test]
+    fn a_huge_declared_chunk_is_refused() {
+        let e = check(&one_chunk(1 << 31, b"abc")).unwrap_err().to_string();
+        assert!(
+            e.contains("uncompressed size declared: 2147483648 bytes exceeds"),
+            "{e}"
+        );
+        let e = check(&one_chunk(u64::MAX, b"")).unwrap_err().to_string();
+        assert!(e.contains("18446744073709551615 bytes"), "{e}");
+        // One byte over the limit is refused, the limit itself is not.
+        assert!(check(&one_chunk(MAX_RECORD_BYTES as u64 + 1, b"")).is_err());
+        check(&one_chunk(MAX_RECORD_BYTES as u64, b"")).unwrap();
+    }
+
+    #[test]
+    fn lengths_past_the_end_are_refused() {
+        let mut f = one_chunk(3, b"abc");
+        f.truncate(f.len() - 30);
+        let e = check(&f).unwrap_err().to_string();
+        assert!(e.contains("truncated or corrupt bag"), "{e}");
+        // A compressed size larger than the chunk record.
+        let mut f = one_chunk(3, b"abc");
+        let at = 8 + 9 + 32;
+        f[at..at + 8].copy_from_slice(&100u64.to_le_bytes());
+        let e = check(&f).unwrap_err().to_string();
+        assert!(
+            e.contains("declares 100 compressed bytes but holds 3"),
+            "{e}"
+        );
+    }
+}
