@@ -29,7 +29,7 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 PIP=("$VENV/bin/python" -m pip)
 export PATH="$VENV/bin:$PATH"   # the maturin build backend runs `maturin` from PATH
-"${PIP[@]}" install -q "maturin>=1.7,<2" "numpy>=1.21" "pytest>=7" "ray[data]>=2.9" </dev/null
+"${PIP[@]}" install -q "maturin>=1.7,<2" "numpy>=1.21" "pytest>=7" "hypothesis>=6" "ray[data]>=2.9" </dev/null
 
 step "fidnet CLI (cargo build --release)"
 (cd "$REPO" && cargo build --release --bin fidnet -q)
@@ -42,8 +42,8 @@ cd "$REPO"
 # The pytest script, not `python -m pytest`: the working directory must not come first on sys.path.
 PYTEST=("$VENV/bin/pytest" -q -p no:cacheprovider -rsP)
 
-step "pytest python/tests/test_api.py"
-"${PYTEST[@]}" python/tests/test_api.py
+step "pytest python/tests/test_api.py test_hostile.py test_properties.py"
+"${PYTEST[@]}" python/tests/test_api.py python/tests/test_hostile.py python/tests/test_properties.py
 
 step "pytest python/tests/test_ray.py (network namespace with only lo)"
 if ! command -v ip >/dev/null && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then

@@ -110,23 +110,43 @@ impl Staging {
         self.files.is_empty()
     }
 
-    /// Renames every staged file into place, in staging order. Should a rename fail, the files not
-    /// yet renamed are removed and the error says how many outputs had been put in place.
+    /// Renames every staged file into place, in staging order. A destination that is a folder is
+    /// refused before anything is renamed; should a rename still fail, the files not yet renamed are
+    /// removed, so are the ones renamed to paths that held nothing before, and the error says how
+    /// many outputs had replaced an existing file.
     pub fn commit(mut self) -> Result<()> {
         let files = std::mem::take(&mut self.files);
-        let total = files.len();
+        let remove_all = |files: &[(PathBuf, PathBuf)]| {
+            for (t, _) in files {
+                let _ = std::fs::remove_file(t);
+            }
+        };
+        if let Some((_, dest)) = files.iter().find(|(_, d)| d.is_dir()) {
+            remove_all(&files);
+            return Err(Error::format(
+                dest,
+                "is a folder; an output file of the run was to be written there (nothing was written)",
+            ));
+        }
+        let mut new_paths = vec![];
         for (done, (tmp, dest)) in files.iter().enumerate() {
+            let existed = std::fs::symlink_metadata(dest).is_ok();
             if let Err(e) = std::fs::rename(tmp, dest) {
-                for (t, _) in &files[done..] {
-                    let _ = std::fs::remove_file(t);
+                remove_all(&files[done..]);
+                for p in &new_paths {
+                    let _ = std::fs::remove_file(p);
                 }
+                let replaced = done - new_paths.len();
                 return Err(Error::Io {
                     path: dest.clone(),
                     source: std::io::Error::new(
                         e.kind(),
-                        format!("{e} (committing the run's outputs: {done} of {total} were already in place)"),
+                        format!("{e} (committing the run's outputs: {replaced} existing file(s) had already been replaced, the others were not written)"),
                     ),
                 });
+            }
+            if !existed {
+                new_paths.push(dest.clone());
             }
         }
         Ok(())

@@ -42,3 +42,9 @@ pub const MAX_KNN_SEARCH: usize = 15;
 pub const MAX_REMISSION_SCALE: f32 = 1e6;
 /// Most measured iterations of `fidnet bench`.
 pub const MAX_BENCH_ITERS: usize = 100_000;
+/// Largest ratio of an MCAP chunk's declared uncompressed size to its compressed size, for chunks
+/// that declare more than [`CHUNK_RATIO_FREE_BYTES`]: zstd packs zeros ~30,000:1, so without it a
+/// 33 KB chunk could make the reader decompress and walk 512 MiB; LiDAR clouds compress ~2–5:1.
+pub const MAX_CHUNK_RATIO: u64 = 1000;
+/// Declared uncompressed chunk size below which [`MAX_CHUNK_RATIO`] does not apply.
+pub const CHUNK_RATIO_FREE_BYTES: u64 = 64 << 20;

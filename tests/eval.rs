@@ -429,3 +429,70 @@ fn num_classes_is_twenty() {
     assert_eq!(NUM_CLASSES, 20);
     assert_eq!(Confusion::new().iou().len(), 20);
 }
+
+/// `fidnet eval` through the binary: (exit code, stdout, stderr).
+fn fidnet_cli(args: &[&str]) -> (i32, String, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_fidnet"))
+        .args(args)
+        .output()
+        .expect("run fidnet");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Ids that are not SemanticKITTI classes (999, 0xFFFF) are an error by default naming the file, the
+/// count and the first point; with `--unknown-ids warn` they are scored as class 0 and counted. The
+/// scores then equal a matrix built by hand from the learning classes.
+#[test]
+fn unknown_ids_are_reported() {
+    let dir = common::temp_dir("eval-unknown-ids");
+    let (gt, pred) = (dir.join("gt.label"), dir.join("pred.label"));
+    write_labels(&gt, &[10, 999, 40, 0xFFFF, 10, 52]).unwrap();
+    write_labels(&pred, &[10, 10, 40, 40, 48, 1]).unwrap();
+    let (g, p) = (gt.to_str().unwrap(), pred.to_str().unwrap());
+    let (code, _, e) = fidnet_cli(&["eval", "--gt", g, "--pred", p]);
+    assert_ne!(code, 0);
+    assert!(
+        e.contains("gt.label")
+            && e.contains("2 of 6 labels have ids that are not SemanticKITTI classes")
+            && e.contains("first: point 1, value 999"),
+        "{e}"
+    );
+    let json = dir.join("r.json");
+    let (code, o, e) = fidnet_cli(&[
+        "eval",
+        "--gt",
+        g,
+        "--pred",
+        p,
+        "--unknown-ids",
+        "warn",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{o}{e}");
+    assert!(
+        e.contains("warning: 2 ground-truth and 0 predicted label(s)"),
+        "{e}"
+    );
+    let js = std::fs::read_to_string(&json).unwrap();
+    assert!(
+        js.contains("\"unknown_ids\": {\"gt\": 2, \"pred\": 0}"),
+        "{js}"
+    );
+    // By hand: gt classes [1, 0, 9, 0, 1, 0], predictions [1, 1, 9, 9, 11, 0].
+    let mut c = Confusion::new();
+    c.add_classes(&[1, 0, 9, 0, 1, 0], &[1, 1, 9, 9, 11, 0])
+        .unwrap();
+    let r = fidnet::eval::evaluate_with(&gt, &pred, None, fidnet::eval::UnknownIds::Warn).unwrap();
+    assert_eq!(r.confusion, c);
+    assert_eq!(r.unknown_ids, (2, 0));
+    assert!(close(c.accuracy(), 2.0 / (3.0 + EPSILON)));
+    // Predictions with unknown ids are named too.
+    let (code, _, e) = fidnet_cli(&["eval", "--gt", p, "--pred", g]);
+    assert_ne!(code, 0);
+    assert!(e.contains("gt.label"), "{e}");
+}

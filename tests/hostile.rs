@@ -474,7 +474,9 @@ fn colliding_outputs_are_an_error_listing_the_inputs() {
     assert!(!out.exists(), "nothing may be written");
 }
 
-/// A temporary file left by an interrupted write (its process gone) is removed by the next run.
+/// A temporary file left by an interrupted write (its process gone) is removed by the next run; a
+/// file that only looks like one (the scheme before the `fidnet-` marker, a hard link, or one given
+/// as the run's input) is never touched.
 fn stale_temporary_files_are_removed() {
     let dir = common::temp_dir("hostile-stale");
     let out = dir.join("out");
@@ -482,15 +484,131 @@ fn stale_temporary_files_are_removed() {
     let dead_pid = (4_000_000..4_194_304u32)
         .find(|p| !Path::new(&format!("/proc/{p}")).exists())
         .unwrap();
-    let stale = out.join(format!(".000000.label.{dead_pid}.tmp"));
+    let stale = out.join(format!(".000000.label.fidnet-{dead_pid}-0.tmp"));
     std::fs::write(&stale, b"partial").unwrap();
     let user_file = out.join(".notes.txt.1.tmp");
     std::fs::write(&user_file, b"mine").unwrap();
+    let old_scheme = out.join(format!(".x.label.{dead_pid}.tmp"));
+    std::fs::write(&old_scheme, b"a user's").unwrap();
+    let keep = dir.join("keep.bin");
+    std::fs::write(&keep, b"linked").unwrap();
+    let linked = out.join(format!(".y.label.fidnet-{dead_pid}-3.tmp"));
+    std::fs::hard_link(&keep, &linked).unwrap();
     let (code, _, err) = segment_cpu(&common::sample_scan(), &out, &[]);
     assert_eq!(code, 0, "{err}");
     assert!(!stale.exists(), "stale temporary file left");
     assert!(user_file.exists(), "a file that is not ours was removed");
+    assert!(old_scheme.exists(), "a name without the marker was removed");
+    assert!(linked.exists(), "a hard link was removed");
     assert!(err.contains("removed 1 temporary file"), "{err}");
+}
+
+/// A scan named exactly like a stale temporary file of a dead process, given as the input of a run
+/// into its own folder, is read and segmented, not deleted (it used to be deleted before it was read).
+fn an_input_named_like_a_stale_temporary_file_is_kept() {
+    let dir = common::temp_dir("hostile-stale-input");
+    let dead_pid = (4_000_000..4_194_304u32)
+        .find(|p| !Path::new(&format!("/proc/{p}")).exists())
+        .unwrap();
+    let pts = sample_points();
+    for (k, name) in [
+        format!(".000000.label.fidnet-{dead_pid}-0.tmp"),
+        format!(".000000.label.{dead_pid}.tmp"),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let dir = dir.join(k.to_string());
+        std::fs::create_dir_all(&dir).unwrap();
+        let scan = dir.join(name);
+        fidnet::scan::write_kitti_bin(&scan, &pts[..20_000]).unwrap();
+        let before = std::fs::read(&scan).unwrap();
+        let (code, _, err) = segment_cpu(&scan, &dir, &["--format", "bin"]);
+        assert_eq!(code, 0, "{name}: {err}");
+        assert_eq!(
+            std::fs::read(&scan).unwrap(),
+            before,
+            "{name}: input changed"
+        );
+        let label = fidnet::output::label_path(&scan, &dir);
+        assert_eq!(read_labels(&label).len(), 20_000, "{name}");
+        assert!(!err.contains("removed"), "{name}: {err}");
+    }
+}
+
+/// A scan's outputs are written together: when its picture cannot be written (a folder has the
+/// picture's name), its `.label` is not left behind either; the batch error says which scans'
+/// outputs were written.
+fn a_scan_that_fails_leaves_none_of_its_outputs() {
+    let dir = common::temp_dir("hostile-scan-all-or-nothing");
+    let scans = dir.join("scans");
+    std::fs::create_dir_all(&scans).unwrap();
+    let pts = sample_points();
+    for (i, name) in ["a.bin", "b.bin"].iter().enumerate() {
+        fidnet::scan::write_kitti_bin(&scans.join(name), &pts[i * 30_000..(i + 1) * 30_000])
+            .unwrap();
+    }
+    let out = dir.join("out");
+    std::fs::create_dir_all(out.join("b_bev.png")).unwrap();
+    let (code, _, err) = segment_cpu(&scans, &out, &["--png"]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("1 of 2 scans failed")
+            && err.contains(
+                "the outputs of the other 1 scans were written, none of the failed ones'"
+            ),
+        "{err}"
+    );
+    assert_eq!(read_labels(&out.join("a.label")).len(), 30_000);
+    assert!(out.join("a.png").is_file() && out.join("a_bev.png").is_file());
+    assert!(!out.join("b.label").exists(), "b's label was left");
+    assert!(!out.join("b.png").exists(), "b's picture was left");
+    let mut names: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names, ["a.label", "a.png", "a_bev.png", "b_bev.png"]);
+}
+
+/// A nuScenes scan whose ring counts to 199 under a 64-row sensor: an error with the count,
+/// not label 0 for 68 % of the points; with `--projection spherical` the rings are not used.
+fn rings_past_the_rows_are_an_error() {
+    let dir = common::temp_dir("hostile-ring");
+    let pts = sample_points();
+    let n = 20_000;
+    let mut bytes = vec![];
+    for (i, p) in pts[..n].iter().enumerate() {
+        for v in p {
+            bytes.extend(v.to_le_bytes());
+        }
+        bytes.extend(((i % 200) as f32).to_le_bytes());
+    }
+    let scan = dir.join("s.pcd.bin");
+    std::fs::write(&scan, &bytes).unwrap();
+    let out = dir.join("out");
+    // Of every 200 points, rings 64..=199 (136) are past the rows: 13,600 of 20,000.
+    assert_refused(
+        &[
+            "segment",
+            s(&scan),
+            "--device",
+            "cpu",
+            "--width",
+            "512",
+            "--out",
+            s(&out),
+        ],
+        &[
+            "s.pcd.bin",
+            "13600 of 20000 points have a ring value of 64 or more (largest 199)",
+        ],
+    );
+    assert!(!out.join("s.label").exists());
+    let (code, _, err) = segment_cpu(&scan, &out, &["--projection", "spherical"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(read_labels(&out.join("s.label")).len(), n);
 }
 
 /// Huge (sparse) scan and weight files are refused from their size before being read.
@@ -574,6 +692,9 @@ test_main!(
         outputs_never_replace_inputs,
         colliding_outputs_are_an_error_listing_the_inputs,
         stale_temporary_files_are_removed,
+        an_input_named_like_a_stale_temporary_file_is_kept,
+        a_scan_that_fails_leaves_none_of_its_outputs,
+        rings_past_the_rows_are_an_error,
         oversized_files_are_refused_before_reading,
         fifos_are_refused_without_blocking,
         a_batch_keeps_going_past_a_bad_scan,

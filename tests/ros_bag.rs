@@ -500,3 +500,361 @@ fn twenty_scan_bag_equals_segment() {
         std::fs::copy(dir.join("png/000000_bev.png"), keep).unwrap();
     }
 }
+
+// ------------------------------------------------------------------------------------------------
+// Issue 25: one output rule, all or nothing, declared sizes, topics, field names, rings.
+
+/// The files in `dir` (none when it does not exist).
+fn files_in(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .map(|r| {
+            r.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// A small bag of `n` good clouds of the sample on TOPIC.
+fn good_bag(path: &Path, n: usize) {
+    let scan = read_scan(&common::sample_scan(), None).unwrap();
+    let clouds: Vec<_> = (0..n)
+        .map(|i| {
+            (
+                log_time(i),
+                pointcloud2::cloud_from_points(header(i), &scan.points[..3000], None, 16),
+            )
+        })
+        .collect();
+    bag::write_point_cloud_bag(path, TOPIC, &clouds, None, None).unwrap();
+}
+
+/// `--labels-dir` and `--png` outputs are compared with the input bag: a bag carrying the name
+/// a label or picture file would get, or hard-linked under one, is refused and unchanged; `--out`
+/// under a label file's name is refused as two outputs of one file. Nothing is written.
+#[test]
+fn bag_outputs_never_replace_the_input_or_each_other() {
+    let dir = common::temp_dir("ros-bag-out-over-in");
+    let labels = dir.join("labels");
+    std::fs::create_dir_all(&labels).unwrap();
+    let input = labels.join("000000.label");
+    good_bag(&input, 2);
+    let before = std::fs::read(&input).unwrap();
+    let out = dir.join("out.mcap");
+    let (code, _, e) = bag_on_cpu(&input, TOPIC, &out, &["--labels-dir", s(&labels)]);
+    assert_ne!(code, 0);
+    assert!(
+        e.contains("refusing to write there") && e.contains("000000.label"),
+        "{e}"
+    );
+    assert_eq!(std::fs::read(&input).unwrap(), before);
+    // A picture name.
+    let png = dir.join("png");
+    std::fs::create_dir_all(&png).unwrap();
+    let input2 = png.join("000001_bev.png");
+    std::fs::copy(&input, &input2).unwrap();
+    let (code, _, e) = bag_on_cpu(&input2, TOPIC, &out, &["--png", s(&png)]);
+    assert_ne!(code, 0);
+    assert!(
+        e.contains("refusing to write there") && e.contains("000001_bev.png"),
+        "{e}"
+    );
+    // A hard link of the input under a label file's name.
+    let plain = dir.join("in.mcap");
+    good_bag(&plain, 2);
+    let plain_before = std::fs::read(&plain).unwrap();
+    let linked = dir.join("linked");
+    std::fs::create_dir_all(&linked).unwrap();
+    std::fs::hard_link(&plain, linked.join("000001.label")).unwrap();
+    let (code, _, e) = bag_on_cpu(&plain, TOPIC, &out, &["--labels-dir", s(&linked)]);
+    assert_ne!(code, 0);
+    assert!(
+        e.contains("refusing to write there") && e.contains("in.mcap"),
+        "{e}"
+    );
+    assert_eq!(std::fs::read(&plain).unwrap(), plain_before);
+    // --out equal to one of the --labels-dir files.
+    let l2 = dir.join("l2");
+    let (code, _, e) = bag_on_cpu(
+        &plain,
+        TOPIC,
+        &l2.join("000001.label"),
+        &["--labels-dir", s(&l2)],
+    );
+    assert_ne!(code, 0);
+    assert!(
+        e.contains("it is both the output bag and the label file"),
+        "{e}"
+    );
+    assert!(files_in(&l2).is_empty(), "{:?}", files_in(&l2));
+    assert!(!out.exists());
+}
+
+/// A bag whose second message is invalid, or whose last chunk has a bad CRC: exit 1, and none of
+/// the run's outputs (bag, labels, pictures) are left, although the first message was segmented.
+#[test]
+fn a_failed_bag_run_leaves_no_output() {
+    let dir = common::temp_dir("ros-bag-all-or-nothing");
+    let input = dir.join("in.mcap");
+    let mut bad = small();
+    bad.is_bigendian = true;
+    let scan = read_scan(&common::sample_scan(), None).unwrap();
+    let good = pointcloud2::cloud_from_points(header(0), &scan.points[..3000], None, 16);
+    bag::write_point_cloud_bag(
+        &input,
+        TOPIC,
+        &[(log_time(0), good), (log_time(1), bad)],
+        None,
+        None,
+    )
+    .unwrap();
+    let (labels, png, out) = (dir.join("labels"), dir.join("png"), dir.join("out.mcap"));
+    let run = |input: &Path| {
+        bag_on_cpu(
+            input,
+            TOPIC,
+            &out,
+            &["--labels-dir", s(&labels), "--png", s(&png)],
+        )
+    };
+    let (code, o, e) = run(&input);
+    assert_ne!(code, 0, "{o}");
+    assert!(
+        o.contains("[scan 1]"),
+        "the first message was segmented: {o}"
+    );
+    assert!(e.contains("message 1"), "{e}");
+    assert!(files_in(&labels).is_empty(), "{:?}", files_in(&labels));
+    assert!(files_in(&png).is_empty(), "{:?}", files_in(&png));
+    assert!(!out.exists());
+    // A bad CRC in the last of three chunks (uncompressed, one message each).
+    let crc = dir.join("crc.mcap");
+    let clouds: Vec<_> = (0..3)
+        .map(|i| {
+            (
+                log_time(i),
+                pointcloud2::cloud_from_points(header(i), &scan.points[..3000], None, 16),
+            )
+        })
+        .collect();
+    bag::write_point_cloud_bag(&crc, TOPIC, &clouds, None, Some(1000)).unwrap();
+    let mut bytes = std::fs::read(&crc).unwrap();
+    let chunks: Vec<_> = chunk_records(&bytes)
+        .into_iter()
+        .filter(|c| c.1 > 40_000)
+        .collect();
+    assert_eq!(chunks.len(), 3, "one chunk per message: {chunks:?}");
+    let (at, len) = chunks[2];
+    bytes[at + len / 2] ^= 0x55;
+    std::fs::write(&crc, &bytes).unwrap();
+    let (code, o, e) = run(&crc);
+    assert_ne!(code, 0, "{o}");
+    assert!(e.to_lowercase().contains("crc"), "{e}");
+    assert!(o.contains("[scan 2]"), "two messages were segmented: {o}");
+    assert!(files_in(&labels).is_empty(), "{:?}", files_in(&labels));
+    assert!(files_in(&png).is_empty(), "{:?}", files_in(&png));
+    assert!(!out.exists());
+    // And the same bag intact writes all of them.
+    bag::write_point_cloud_bag(&crc, TOPIC, &clouds, None, Some(1000)).unwrap();
+    let (code, o, e) = run(&crc);
+    assert_eq!(code, 0, "{o}{e}");
+    assert_eq!(
+        files_in(&labels),
+        ["000000.label", "000001.label", "000002.label"]
+    );
+    assert_eq!(
+        files_in(&png),
+        ["000000_bev.png", "000001_bev.png", "000002_bev.png"]
+    );
+}
+
+/// (offset, length) of the body of every top-level chunk record (opcode 0x06), walked from the
+/// MCAP specification independently of fidnet's reader.
+fn chunk_records(bytes: &[u8]) -> Vec<(usize, usize)> {
+    let mut v = vec![];
+    let mut pos = 8;
+    while pos + 9 <= bytes.len() {
+        let op = bytes[pos];
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        if op == 0x06 {
+            v.push((pos + 9, len));
+        }
+        if op == 0x02 {
+            break;
+        }
+        pos += 9 + len;
+    }
+    v
+}
+
+/// A 33 KB chunk that honestly declares 1 GiB (and 2 GiB, 4 GiB) of zeros, one declaring 512 MiB
+/// (the record limit) in 16 KB, and lengths past the end are refused from their headers: the error
+/// names the declared size, so nothing was decompressed to find it. (The time and peak memory are
+/// measured outside the tests: see the report of issue 25.)
+#[test]
+fn declared_sizes_are_refused_before_decompressing() {
+    let dir = common::temp_dir("ros-bag-declared");
+    let out = dir.join("out.mcap");
+    for (name, size, needle) in [
+        (
+            "1g",
+            1u64 << 30,
+            "1073741824 bytes exceeds the limit of 536870912",
+        ),
+        (
+            "2g",
+            2 << 30,
+            "2147483648 bytes exceeds the limit of 536870912",
+        ),
+        ("4g", (4 << 30) - 1, "4294967295 bytes exceeds the limit"),
+        ("512m", 512 << 20, "exceeds the limit of 1000:1"),
+    ] {
+        let input = dir.join(format!("zeros-{name}.mcap"));
+        let bytes = fidnet::ros::declared::zeros_chunk_bag(size);
+        assert!(bytes.len() < 140_000, "{name}: {} bytes", bytes.len());
+        std::fs::write(&input, bytes).unwrap();
+        let (code, _, e) = bag_on_cpu(&input, TOPIC, &out, &[]);
+        assert_ne!(code, 0, "{name}");
+        assert!(e.contains(needle) && e.contains(s(&input)), "{name}: {e}");
+        assert!(!out.exists());
+    }
+    // A record whose length runs past the end of the file.
+    let input = dir.join("long.mcap");
+    good_bag(&input, 1);
+    let mut bytes = std::fs::read(&input).unwrap();
+    let (at, _) = chunk_records(&bytes)[0];
+    bytes[at - 8..at].copy_from_slice(&(1u64 << 40).to_le_bytes());
+    std::fs::write(&input, &bytes).unwrap();
+    let (code, _, e) = bag_on_cpu(&input, TOPIC, &out, &[]);
+    assert_ne!(code, 0);
+    assert!(
+        e.contains("truncated or corrupt bag") && e.contains("declares 1099511627776 bytes"),
+        "{e}"
+    );
+}
+
+/// `--namespace` that puts an output topic on the input topic, or on another topic of the bag, is
+/// refused before anything is written.
+#[test]
+fn output_topics_never_land_on_input_topics() {
+    let dir = common::temp_dir("ros-bag-topics");
+    let input = dir.join("in.mcap");
+    let topic = "/x/output/pointcloud/segmentation";
+    let scan = read_scan(&common::sample_scan(), None).unwrap();
+    let c = pointcloud2::cloud_from_points(header(0), &scan.points[..3000], None, 16);
+    bag::write_point_cloud_bag(&input, topic, &[(log_time(0), c)], None, None).unwrap();
+    let out = dir.join("out.mcap");
+    let (code, _, e) = bag_on_cpu(&input, topic, &out, &["--namespace", "/x"]);
+    assert_ne!(code, 0);
+    assert!(e.contains("is the input topic"), "{e}");
+    assert!(!out.exists());
+    // Segmenting another topic of the same bag: its copy would share a topic with an output.
+    let two = dir.join("two.mcap");
+    write_two_topics(&two, topic);
+    let (code, _, e) = bag_on_cpu(&two, TOPIC, &out, &["--namespace", "/x"]);
+    assert_ne!(code, 0);
+    assert!(
+        e.contains("already has a topic /x/output/pointcloud/segmentation"),
+        "{e}"
+    );
+    assert!(!out.exists());
+    // The default namespace is fine.
+    let (code, o, e) = bag_on_cpu(&two, TOPIC, &out, &[]);
+    assert_eq!(code, 0, "{o}{e}");
+}
+
+/// A bag with a cloud on TOPIC and one on `other`.
+fn write_two_topics(path: &Path, other: &str) {
+    let scan = read_scan(&common::sample_scan(), None).unwrap();
+    let c = pointcloud2::cloud_from_points(header(0), &scan.points[..3000], None, 16);
+    let f = std::fs::File::create(path).unwrap();
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .create(std::io::BufWriter::new(f))
+        .unwrap();
+    let schema = w
+        .add_schema(
+            pointcloud2::TYPE_NAME,
+            "ros2msg",
+            fidnet::ros::POINT_CLOUD2_MSG_DEFINITION.as_bytes(),
+        )
+        .unwrap();
+    let meta = bag::point_cloud2_channel_metadata();
+    for (i, t) in [TOPIC, other].iter().enumerate() {
+        let ch = w.add_channel(schema, t, "cdr", &meta).unwrap();
+        let h = mcap::records::MessageHeader {
+            channel_id: ch,
+            sequence: 0,
+            log_time: log_time(i),
+            publish_time: log_time(i),
+        };
+        w.write_to_known_channel(&h, &c.to_cdr()).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// Two fields named `x`: refused, naming both (the first used to win silently).
+#[test]
+fn hostile_duplicate_field_names() {
+    let mut c = small();
+    c.fields[1].name = "x".into();
+    assert_refused("dup", c, "fields 0 and 1 are both named `x`");
+}
+
+/// A ring field counting to 199 with 64 rows: an error with the count (68 % of the cloud), not
+/// label 0 for those points.
+#[test]
+fn hostile_ring_past_the_rows() {
+    let scan = read_scan(&common::sample_scan(), None).unwrap();
+    let rings: Vec<u16> = (0..1000).map(|i| (i % 200) as u16).collect();
+    let c = pointcloud2::cloud_from_points(header(1), &scan.points[..1000], Some(&rings), 18);
+    // 136 of every 200 points have a ring of 64..=199.
+    assert_refused(
+        "ring",
+        c,
+        "680 of 1000 points have a ring value of 64 or more (largest 199)",
+    );
+}
+
+/// Writes the hostile bags of issue 25's before/after table to `$FIDNET_ISSUE25_CASES` (topic `/t`):
+/// good.mcap (2 clouds), bad2.mcap (second cloud big-endian), ring.mcap (ring to 199),
+/// dup.mcap (two `x` fields), nstopic.mcap (topic /x/output/pointcloud/segmentation), and
+/// gt999.label / pred999.label.
+#[test]
+#[ignore]
+fn write_issue25_cases() {
+    let Ok(root) = std::env::var("FIDNET_ISSUE25_CASES") else {
+        return;
+    };
+    let dir = Path::new(&root);
+    std::fs::create_dir_all(dir).unwrap();
+    let scan = read_scan(&common::sample_scan(), None).unwrap();
+    let cloud = |i| pointcloud2::cloud_from_points(header(i), &scan.points[..3000], None, 16);
+    let write = |name: &str, topic: &str, clouds: Vec<PointCloud2<'_>>| {
+        let c: Vec<_> = clouds
+            .into_iter()
+            .enumerate()
+            .map(|(i, c)| (log_time(i), c))
+            .collect();
+        bag::write_point_cloud_bag(&dir.join(name), topic, &c, None, None).unwrap();
+    };
+    write("good.mcap", "/t", vec![cloud(0), cloud(1)]);
+    let mut bad = cloud(1);
+    bad.is_bigendian = true;
+    write("bad2.mcap", "/t", vec![cloud(0), bad]);
+    let rings: Vec<u16> = (0..3000).map(|i| (i % 200) as u16).collect();
+    let ring = pointcloud2::cloud_from_points(header(0), &scan.points[..3000], Some(&rings), 18);
+    write("ring.mcap", "/t", vec![ring]);
+    let mut dup = cloud(0);
+    dup.fields[1].name = "x".into();
+    write("dup.mcap", "/t", vec![dup]);
+    write(
+        "nstopic.mcap",
+        "/x/output/pointcloud/segmentation",
+        vec![cloud(0)],
+    );
+    fidnet::scan::write_labels(&dir.join("gt999.label"), &[10, 999, 40, 0xFFFF]).unwrap();
+    fidnet::scan::write_labels(&dir.join("pred999.label"), &[10, 10, 40, 40]).unwrap();
+}

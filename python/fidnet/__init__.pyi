@@ -161,12 +161,15 @@ def write_label(path: PathLike, labels: npt.ArrayLike, *, learning: bool = False
     """Writes a ``.label`` file atomically (temporary file + rename), creating its folder. ``labels``:
     ``.label`` values (e.g. :meth:`Segmenter.segment`'s ids), or learning classes 0–19 with
     ``learning=True`` (mapped with the learning-map inverse, as ``fidnet segment`` does).
-    Raises :class:`FileError`, :class:`ShapeError` (not 1-D integers), :class:`SettingError` (class > 19)."""
+    A name ending in ``.bin``, ``.pcd``, ``.ply``, ``.mcap`` or ``.safetensors`` is refused.
+    Raises :class:`FileError`, :class:`ShapeError` (not 1-D integers), :class:`FormatError` (a value
+    below 0 or above 2**32 - 1), :class:`SettingError` (class > 19, a refused name)."""
 
-def evaluate(gt: Any, pred: Any, scans: Optional[PathLike] = None) -> Dict[str, Any]:
+def evaluate(gt: Any, pred: Any, scans: Optional[PathLike] = None, *, unknown_ids: str = "error") -> Dict[str, Any]:
     """The semantic-kitti-api evaluation, as ``fidnet eval``: ``gt``/``pred`` two ``.label`` files or
     folders (label folder, sequence folder, dataset root), or two label arrays (one scan); ``scans``
-    adds IoU by distance. Returns the dict ``fidnet eval --json`` writes (for arrays: its
+    adds IoU by distance. ``unknown_ids``: ids that are not SemanticKITTI classes raise
+    :class:`FormatError` (``"error"``) or are scored as class 0 and counted (``"warn"``). Returns the dict ``fidnet eval --json`` writes (for arrays: its
     ``"overall"`` part), plus ``"table"`` (the text it prints).
     Raises :class:`FileError`, :class:`FormatError` (sizes differ, bad file), :class:`SettingError`."""
 

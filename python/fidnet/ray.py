@@ -245,7 +245,8 @@ failed scans are in ``Summary.failures``.
     # As `fidnet segment`: every output planned before any work (no output over an input, no two
     # scans writing one file), and temporaries of interrupted runs removed.
     label_dirs = sorted({os.path.dirname(os.fspath(p)) for p in fidnet._fidnet._plan(scans, output, weights)})
-    removed = fidnet._fidnet._remove_stale_temps(label_dirs)
+    inputs = [os.fspath(p) for p in scans] + ([weights] if weights not in (None, "random", "demo") else [])
+    removed = fidnet._fidnet._remove_stale_temps(label_dirs, inputs)
     if not ray.is_initialized():
         ray.init()
     resources = ray.cluster_resources()
@@ -292,7 +293,7 @@ failed scans are in ``Summary.failures``.
         if pid not in pids:
             pids.append(pid)
     # A killed actor may have left the temporary file of the write it was in.
-    removed += fidnet._fidnet._remove_stale_temps(label_dirs)
+    removed += fidnet._fidnet._remove_stale_temps(label_dirs, inputs)
     return Summary(
         scans=len(scans),
         labelled=len(labels),

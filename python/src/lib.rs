@@ -10,7 +10,6 @@ use std::sync::{Arc, RwLock};
 
 use numpy::ndarray::{Array2, Array3};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayMethods, PyUntypedArrayMethods};
-use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyType};
 
@@ -41,7 +40,10 @@ fn error_class(e: &Error) -> &'static str {
         Error::ShapeMismatch { .. } => "ShapeError",
         Error::Limit { .. } => "LimitError",
         Error::NonFinite { .. } => "NonFiniteError",
-        Error::OutputIsInput { .. } | Error::OutputCollision { .. } => "OutputError",
+        Error::OutputIsInput { .. }
+        | Error::OutputCollision { .. }
+        | Error::OutputClash { .. } => "OutputError",
+        Error::Bag { .. } => "FormatError",
         Error::Internal(_) => "InternalError",
         _ => "Error",
     }
@@ -149,25 +151,84 @@ fn parse_device(d: &str) -> fidnet::Result<Device> {
 /// Where an array came from, in messages.
 const ARRAY_SOURCE: &str = "points";
 
-/// Builds a scan from an `(N, 3)`, `(N, 4)` or `(N, 5)` float array (x, y, z[, intensity[, ring]]).
-/// Any other dtype is converted with `numpy.asarray(points, dtype=float32)` first (so float32 input is
-/// not copied twice); the values are then copied once into the scan.
+/// The shape an array-like will have, read without converting it (`None` when it has no `shape`,
+/// e.g. a list: then it is converted first).
+fn declared_shape(obj: &Bound<'_, PyAny>) -> Option<Vec<usize>> {
+    obj.getattr("shape").ok()?.extract::<Vec<usize>>().ok()
+}
+
+/// Refuses an array of more than [`fidnet::limits::MAX_SCAN_POINTS`] rows before anything is
+/// copied, with the message a scan file of that many points gets.
+fn check_points_limit(py: Python<'_>, rows: usize) -> PyResult<()> {
+    if rows > fidnet::limits::MAX_SCAN_POINTS {
+        return Err(py_err(
+            py,
+            Error::Limit {
+                what: format!("{ARRAY_SOURCE}: points in the scan"),
+                limit: fidnet::limits::MAX_SCAN_POINTS.to_string(),
+                found: rows.to_string(),
+            },
+        ));
+    }
+    Ok(())
+}
+
+/// `numpy.asarray(obj, dtype=dtype)`; a failure (ragged lists, strings, objects that are not
+/// numbers) is a `ShapeError` naming `what`.
+fn as_array<'py>(
+    py: Python<'py>,
+    obj: &Bound<'py, PyAny>,
+    dtype: &str,
+    what: &str,
+) -> PyResult<Bound<'py, PyAny>> {
+    let np = py.import("numpy")?;
+    let kwargs = pyo3::types::PyDict::new(py);
+    kwargs.set_item("dtype", np.getattr(dtype)?)?;
+    np.getattr("asarray")?
+        .call((obj,), Some(&kwargs))
+        .map_err(|e| {
+            py_err(
+                py,
+                Error::shape(
+                    what,
+                    format!("a numeric array convertible to {dtype}"),
+                    e.value(py).to_string(),
+                ),
+            )
+        })
+}
+
+/// The dtype kind of an array-like (`"f"`, `"i"`, `"O"`, …), or `None` when it is not an array.
+fn dtype_kind(obj: &Bound<'_, PyAny>) -> Option<String> {
+    obj.getattr("dtype").ok()?.getattr("kind").ok()?.extract().ok()
+}
+
+/// Builds a scan from an `(N, 3)`, `(N, 4)` or `(N, 5)` float array (x, y, z[, intensity[, ring]]),
+/// in any memory layout (C or Fortran order, strided or reversed views: values are read by index,
+/// never by assuming C order). Any other dtype is converted with `numpy.asarray(points,
+/// dtype=float32)` first (so float32 input is not copied twice); object and string arrays are a
+/// `ShapeError`. More rows than [`fidnet::limits::MAX_SCAN_POINTS`] are refused before any copy.
 fn scan_from_array(py: Python<'_>, points: &Bound<'_, PyAny>) -> PyResult<Scan> {
+    let expected = "an (N, 3), (N, 4) or (N, 5) array";
+    if let Some(shape) = declared_shape(points) {
+        if shape.len() != 2 || !(3..=5).contains(&shape[1]) {
+            return Err(py_err(py, Error::shape(ARRAY_SOURCE, expected, fmt_shape(&shape))));
+        }
+        check_points_limit(py, shape[0])?;
+    }
+    if let Some(kind) = dtype_kind(points) {
+        if !matches!(kind.as_str(), "f" | "i" | "u" | "b") {
+            let dtype: String = points.getattr("dtype")?.str()?.extract()?;
+            return Err(py_err(
+                py,
+                Error::shape(ARRAY_SOURCE, "a numeric (float or integer) array", format!("dtype {dtype}")),
+            ));
+        }
+    }
     let arr = match points.cast::<PyArray2<f32>>() {
         Ok(a) => a.clone(),
         Err(_) => {
-            let np = py.import("numpy")?;
-            let kwargs = pyo3::types::PyDict::new(py);
-            kwargs.set_item("dtype", np.getattr("float32")?)?;
-            let converted = np
-                .getattr("asarray")?
-                .call((points,), Some(&kwargs))
-                .map_err(|e| {
-                    PyErr::from_type(
-                        e.get_type(py),
-                        format!("points: cannot be read as a float32 array: {}", e.value(py)),
-                    )
-                })?;
+            let converted = as_array(py, points, "float32", ARRAY_SOURCE)?;
             match converted.cast_into::<PyArray2<f32>>() {
                 Ok(a) => a,
                 Err(e) => {
@@ -176,14 +237,7 @@ fn scan_from_array(py: Python<'_>, points: &Bound<'_, PyAny>) -> PyResult<Scan> 
                         .cast_into::<numpy::PyUntypedArray>()
                         .map(|a| a.shape().to_vec())
                         .unwrap_or_default();
-                    return Err(py_err(
-                        py,
-                        Error::shape(
-                            ARRAY_SOURCE,
-                            "an (N, 3), (N, 4) or (N, 5) array",
-                            fmt_shape(&shape),
-                        ),
-                    ));
+                    return Err(py_err(py, Error::shape(ARRAY_SOURCE, expected, fmt_shape(&shape))));
                 }
             }
         }
@@ -192,17 +246,13 @@ fn scan_from_array(py: Python<'_>, points: &Bound<'_, PyAny>) -> PyResult<Scan> 
     let view = ro.as_array();
     let (n, cols) = view.dim();
     if !(3..=5).contains(&cols) {
-        return Err(py_err(
-            py,
-            Error::shape(
-                ARRAY_SOURCE,
-                "an (N, 3), (N, 4) or (N, 5) array",
-                fmt_shape(&[n, cols]),
-            ),
-        ));
+        return Err(py_err(py, Error::shape(ARRAY_SOURCE, expected, fmt_shape(&[n, cols]))));
     }
-    let points: Vec<[f32; 4]> = match (cols, ro.as_slice()) {
-        (4, Ok(flat)) => bytemuck::cast_slice::<f32, [f32; 4]>(flat).to_vec(),
+    check_points_limit(py, n)?;
+    // ndarray's `as_slice` is Some only in standard (C) order; numpy's would also take Fortran order,
+    // whose flat values are column after column.
+    let points: Vec<[f32; 4]> = match (cols, view.as_slice()) {
+        (4, Some(flat)) => bytemuck::cast_slice::<f32, [f32; 4]>(flat).to_vec(),
         _ => view
             .rows()
             .into_iter()
@@ -280,22 +330,29 @@ fn scan_to_array(py: Python<'_>, scan: Scan) -> Bound<'_, PyArray2<f32>> {
     }
 }
 
-/// A `u32` label array from any integer array-like (`numpy.asarray(labels, dtype=uint32)` when it is
-/// not one already); values are copied once.
+/// A `u32` label array from any integer array-like (`numpy.asarray(labels)` when it is not a
+/// uint32 array already), in any memory layout; values are copied once. Not one-dimensional, not
+/// integers (floats, strings, objects), a negative value or one above 2^32 − 1 (which a cast would
+/// wrap) are errors naming `what`, as is more values than a `.label` file may hold.
 fn labels_from_array(py: Python<'_>, labels: &Bound<'_, PyAny>, what: &str) -> PyResult<Vec<u32>> {
+    if let Some(shape) = declared_shape(labels) {
+        if shape.len() != 1 {
+            return Err(py_err(py, Error::shape(what, "an (N,) array", fmt_shape(&shape))));
+        }
+        check_labels_limit(py, shape[0], what)?;
+    }
     let arr = match labels.cast::<PyArray1<u32>>() {
         Ok(a) => a.clone(),
         Err(_) => {
             let np = py.import("numpy")?;
-            let a = np.getattr("asarray")?.call1((labels,))?;
-            let ndim: usize = a.getattr("ndim")?.extract()?;
-            if ndim != 1 {
-                let shape: Vec<usize> = a.getattr("shape")?.extract()?;
-                return Err(py_err(
-                    py,
-                    Error::shape(what, "an (N,) array", fmt_shape(&shape)),
-                ));
+            let a = np.getattr("asarray")?.call1((labels,)).map_err(|e| {
+                py_err(py, Error::shape(what, "an integer array", e.value(py).to_string()))
+            })?;
+            let shape: Vec<usize> = a.getattr("shape")?.extract()?;
+            if shape.len() != 1 {
+                return Err(py_err(py, Error::shape(what, "an (N,) array", fmt_shape(&shape))));
             }
+            check_labels_limit(py, shape[0], what)?;
             let kind: String = a.getattr("dtype")?.getattr("kind")?.extract()?;
             if kind != "u" && kind != "i" && kind != "b" {
                 let dtype: String = a.getattr("dtype")?.str()?.extract()?;
@@ -304,12 +361,19 @@ fn labels_from_array(py: Python<'_>, labels: &Bound<'_, PyAny>, what: &str) -> P
                     Error::shape(what, "an integer array", format!("dtype {dtype}")),
                 ));
             }
-            let negative = a.call_method1("__lt__", (0,))?;
-            let any_negative: bool = np.getattr("any")?.call1((negative,))?.extract()?;
-            if any_negative {
-                return Err(PyValueError::new_err(format!(
-                    "{what}: labels must be non-negative"
-                )));
+            if shape[0] > 0 && kind != "b" {
+                let min: i128 = a.call_method0("min")?.call_method0("__int__")?.extract()?;
+                let max: i128 = a.call_method0("max")?.call_method0("__int__")?.extract()?;
+                if min < 0 || max > u32::MAX as i128 {
+                    let bad = if min < 0 { min } else { max };
+                    return Err(py_err(
+                        py,
+                        Error::format(
+                            Path::new(what),
+                            format!("label value {bad} is not in 0..=4294967295 (a .label value is a uint32)"),
+                        ),
+                    ));
+                }
             }
             a.call_method1("astype", (np.getattr("uint32")?,))?
                 .cast_into::<PyArray1<u32>>()
@@ -317,10 +381,27 @@ fn labels_from_array(py: Python<'_>, labels: &Bound<'_, PyAny>, what: &str) -> P
         }
     };
     let ro = arr.readonly();
-    Ok(match ro.as_slice() {
-        Ok(s) => s.to_vec(),
-        Err(_) => ro.as_array().iter().copied().collect(),
+    let view = ro.as_array();
+    Ok(match view.as_slice() {
+        Some(s) => s.to_vec(),
+        None => view.iter().copied().collect(),
     })
+}
+
+/// Refuses more labels than a `.label` file may hold ([`fidnet::limits::MAX_LABEL_BYTES`]).
+fn check_labels_limit(py: Python<'_>, n: usize, what: &str) -> PyResult<()> {
+    let limit = fidnet::limits::MAX_LABEL_BYTES as usize / 4;
+    if n > limit {
+        return Err(py_err(
+            py,
+            Error::Limit {
+                what: format!("{what}: labels in the array"),
+                limit: limit.to_string(),
+                found: n.to_string(),
+            },
+        ));
+    }
+    Ok(())
 }
 
 fn u32_array(py: Python<'_>, v: Vec<u32>) -> Bound<'_, PyArray1<u32>> {
@@ -351,7 +432,7 @@ fn u32_array(py: Python<'_>, v: Vec<u32>) -> Bound<'_, PyArray1<u32>> {
 ///
 /// Raises SettingError (a bad setting), FileError or WeightsError (the weights), GpuUnavailableError
 /// (device="gpu" without a usable adapter), GpuError.
-#[pyclass(module = "fidnet", frozen, name = "Segmenter")]
+#[pyclass(module = "fidnet", frozen, subclass, name = "Segmenter")]
 struct PySegmenter {
     /// The pipeline and its point capacity (GPU; `u32::MAX` on the CPU); replaced when a scan
     /// exceeds the capacity.
@@ -643,6 +724,7 @@ impl PySegmenter {
         let pipe = self.pipeline();
         let input = py
             .detach(|| {
+                fidnet::scan::check_rings(&scan, pipe.sensor())?;
                 let p = fidnet::projection::project(&scan, pipe.sensor())?;
                 fidnet::projection::ensure_usable(&scan, p.stats.filled_pixels)?;
                 Ok(fidnet::projection::build_input(
@@ -797,7 +879,8 @@ fn read_label<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyArra
     Ok(u32_array(py, v))
 }
 
-/// Writes a `.label` file atomically, creating its folder. `labels` are `.label` values
+/// Writes a `.label` file atomically, creating its folder; a name with the ending of another file
+/// fidnet reads (`.bin`, `.pcd`, `.ply`, `.mcap`, `.safetensors`) is refused. `labels` are `.label` values
 /// (SemanticKITTI ids, as `Segmenter.segment` returns), or learning classes 0–19 with `learning=True`
 /// (converted with the learning-map inverse, as `fidnet segment` does).
 #[pyfunction]
@@ -808,6 +891,7 @@ fn write_label(
     labels: &Bound<'_, PyAny>,
     learning: bool,
 ) -> PyResult<()> {
+    fidnet::batch::refuse_input_kind(&path, "labels", Some(".label")).or_py(py)?;
     let v = labels_from_array(py, labels, "labels")?;
     py.detach(|| {
         if learning {
@@ -824,15 +908,17 @@ fn write_label(
 
 /// `fidnet eval` on files or folders: (JSON report as `fidnet eval --json` writes it, table as printed).
 #[pyfunction]
-#[pyo3(signature = (gt, pred, scans=None))]
+#[pyo3(signature = (gt, pred, scans=None, unknown_ids="error"))]
 fn _evaluate_paths(
     py: Python<'_>,
     gt: PathBuf,
     pred: PathBuf,
     scans: Option<PathBuf>,
+    unknown_ids: &str,
 ) -> PyResult<(String, String)> {
+    let policy: fidnet::eval::UnknownIds = unknown_ids.parse().or_py(py)?;
     let r = py
-        .detach(|| fidnet::eval::evaluate(&gt, &pred, scans.as_deref()))
+        .detach(|| fidnet::eval::evaluate_with(&gt, &pred, scans.as_deref(), policy))
         .or_py(py)?;
     Ok((r.to_json(), r.table()))
 }
@@ -840,15 +926,20 @@ fn _evaluate_paths(
 /// The evaluation of two label arrays (`.label` values), as one scan: (JSON of the overall
 /// statistics, table).
 #[pyfunction]
+#[pyo3(signature = (gt, pred, unknown_ids="error"))]
 fn _evaluate_arrays(
     py: Python<'_>,
     gt: &Bound<'_, PyAny>,
     pred: &Bound<'_, PyAny>,
+    unknown_ids: &str,
 ) -> PyResult<(String, String)> {
+    let policy: fidnet::eval::UnknownIds = unknown_ids.parse().or_py(py)?;
     let g = labels_from_array(py, gt, "gt")?;
     let p = labels_from_array(py, pred, "pred")?;
     let c = py
         .detach(|| {
+            fidnet::eval::check_ids(&g, Path::new("gt"), policy)?;
+            fidnet::eval::check_ids(&p, Path::new("pred"), policy)?;
             let mut c = fidnet::eval::Confusion::new();
             c.add(&g, &p)?;
             Ok(c)
@@ -924,12 +1015,13 @@ fn _plan(
 }
 
 /// Removes the temporary files interrupted fidnet writes (of processes no longer running) left in
-/// `dirs`; returns how many.
+/// `dirs`, never one of `inputs`; returns how many.
 #[pyfunction]
-fn _remove_stale_temps(py: Python<'_>, dirs: Vec<PathBuf>) -> usize {
+#[pyo3(signature = (dirs, inputs=Vec::new()))]
+fn _remove_stale_temps(py: Python<'_>, dirs: Vec<PathBuf>, inputs: Vec<PathBuf>) -> usize {
     py.detach(|| {
         dirs.iter()
-            .map(|d| fidnet::fsutil::remove_stale_temps(d))
+            .map(|d| fidnet::fsutil::remove_stale_temps(d, &inputs))
             .sum()
     })
 }

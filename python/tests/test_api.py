@@ -313,7 +313,7 @@ PY_CASES = [
      "points: expected an (N, 3), (N, 4) or (N, 5) array, found (12,)"),
     ("points 2 columns", lambda s: s.segment(np.zeros((7, 2), np.float32)), fidnet.ShapeError,
      "points: expected an (N, 3), (N, 4) or (N, 5) array, found (7, 2)"),
-    ("points not numbers", lambda s: s.segment([["a", "b", "c"]]), ValueError, None),
+    ("points not numbers", lambda s: s.segment([["a", "b", "c"]]), fidnet.ShapeError, None),
     ("no points", lambda s: s.segment(np.zeros((0, 4), np.float32)), fidnet.ScanError,
      "points: the scan contains no points"),
     ("all at the origin", lambda s: s.segment(np.zeros((5, 4), np.float32)), fidnet.ScanError, None),
@@ -327,8 +327,8 @@ PY_CASES = [
      "invalid setting: unknown projection 'cube' (known: auto, spherical, ring)"),
     ("learning class > 19", lambda s: fidnet.to_original(np.array([0, 20], np.uint32)), fidnet.SettingError,
      "invalid setting: point 1: learning class 20 is out of range 0..19"),
-    ("negative labels", lambda s: fidnet.write_label("/tmp/x.label", np.array([-1])), ValueError,
-     "labels: labels must be non-negative"),
+    ("negative labels", lambda s: fidnet.write_label("/tmp/x.label", np.array([-1])), fidnet.FormatError,
+     "labels: label value -1 is not in 0..=4294967295 (a .label value is a uint32)"),
     ("float labels", lambda s: fidnet.write_label("/tmp/x.label", np.array([1.5])), fidnet.ShapeError,
      "labels: expected an integer array, found dtype float64"),
     ("array lengths", lambda s: fidnet.evaluate(np.zeros(3, np.uint32), np.zeros(4, np.uint32)),
@@ -345,8 +345,7 @@ def test_error_python_only(name, call, exc, message):
         call(seg)
     if message is not None:
         assert str(info.value) == message
-    if exc is not ValueError:
-        assert isinstance(info.value, fidnet.Error)
+    assert isinstance(info.value, fidnet.Error)
 
 
 def test_error_hierarchy():

@@ -251,13 +251,43 @@ fn open_counting(
     super::declared::check_declared_sizes(path, len)?;
     let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
     let f = Counting { inner: f, count };
-    let opts = mcap::sans_io::LinearReaderOptions::default()
-        .with_record_length_limit(MAX_RECORD_BYTES)
-        .with_validate_chunk_crcs(true);
     Ok(mcap::io::MessageReader::new_with_options(
         BufReader::with_capacity(1 << 20, f),
-        opts,
+        reader_options(),
     ))
+}
+
+/// How every bag is read: records up to [`MAX_RECORD_BYTES`], chunk CRCs checked.
+fn reader_options() -> mcap::sans_io::LinearReaderOptions {
+    mcap::sans_io::LinearReaderOptions::default()
+        .with_record_length_limit(MAX_RECORD_BYTES)
+        .with_validate_chunk_crcs(true)
+}
+
+/// Reads a bag held in memory as `fidnet bag` reads a file, without segmenting: the declared
+/// sizes ([`super::declared`]), every message, and every message on `topic` decoded and checked
+/// as a scan. Returns the number of scans; `name` names the bag in errors. What the fuzz target and
+/// the mutation test drive.
+pub fn read_bag_bytes(data: &[u8], name: &Path, topic: &str) -> Result<usize> {
+    super::declared::check_reader(std::io::Cursor::new(data), data.len() as u64, name)?;
+    let reader = mcap::io::MessageReader::new_with_options(data, reader_options());
+    let mut scans = 0;
+    for (i, msg) in reader.enumerate() {
+        let msg = msg.map_err(|e| {
+            mcap_error(
+                name,
+                &format!("reading after message {i} (truncated or corrupt bag?)"),
+                e,
+            )
+        })?;
+        if msg.channel.topic != topic {
+            continue;
+        }
+        let source = PathBuf::from(format!("{}#{topic}[{scans}]", name.display()));
+        decode_scan(&msg.data, source).map_err(|e| bag_error(name, i, msg.log_time, e))?;
+        scans += 1;
+    }
+    Ok(scans)
 }
 
 /// Segments every PointCloud2 message of `opts.topic` in `input` and writes `output` (see the

@@ -1,8 +1,11 @@
 //! The sizes an MCAP file declares, checked before any record is decompressed or allocated: every
-//! top-level record's length against the bytes the file holds and [`MAX_RECORD_BYTES`], and every
-//! chunk's `uncompressed_size` and `compressed_size` likewise. The check reads only record headers
+//! top-level record's length against the bytes the file holds and [`MAX_RECORD_BYTES`], every
+//! chunk's `uncompressed_size` and `compressed_size` likewise, and a compressed chunk's declared
+//! ratio against [`MAX_CHUNK_RATIO`]. The check reads only record headers
 //! (seeking over bodies), so the time to refuse a bag does not depend on what its headers claim:
-//! a 33 KB chunk that declares 2 GiB of zeros is refused as fast as one that declares 600 MiB.
+//! a 33 KB chunk that declares 2 GiB of zeros is refused as fast as one that declares 600 MiB, and
+//! one that declares 512 MiB (the record limit) as fast (its ratio is ~32,000:1). What a chunk may
+//! still declare is at most 1000 times its size on disk, or 64 MiB.
 //! (Message records inside a chunk are checked by the reader itself, before they are decompressed,
 //! against the same limit.)
 
@@ -11,6 +14,7 @@ use std::path::Path;
 
 use super::bag::MAX_RECORD_BYTES;
 use crate::error::{Error, Result};
+use crate::limits::{CHUNK_RATIO_FREE_BYTES, MAX_CHUNK_RATIO};
 
 /// The MCAP magic, at both ends of a file.
 const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
@@ -113,7 +117,71 @@ fn check_chunk<R: Read>(r: &mut R, rec_len: u64, pos: u64, path: &Path) -> Resul
             uncompressed,
         ));
     }
+    let ratio = uncompressed / compressed.max(1);
+    if uncompressed > CHUNK_RATIO_FREE_BYTES && ratio > MAX_CHUNK_RATIO && name_len > 0 {
+        return Err(Error::Limit {
+            what: format!(
+                "{}: at byte {pos}: the chunk's compression ratio declared ({uncompressed} bytes \
+                 from {compressed})",
+                path.display()
+            ),
+            limit: format!("{MAX_CHUNK_RATIO}:1 for chunks over {CHUNK_RATIO_FREE_BYTES} bytes"),
+            found: format!("{ratio}:1"),
+        });
+    }
     Ok(header)
+}
+
+/// An MCAP file with one zstd chunk that honestly declares and holds `uncompressed` bytes of zeros
+/// (zstd RLE blocks: ~32 KB a GiB) and nothing else: the hostile case that a reader without a check
+/// of the declared size spends seconds decompressing. For tests, fuzzing and measurements.
+pub fn zeros_chunk_bag(uncompressed: u64) -> Vec<u8> {
+    const BLOCK: u64 = 128 << 10;
+    let mut frame = 0xFD2F_B528u32.to_le_bytes().to_vec();
+    // Frame header: 8-byte content size, a window of 128 KiB (2^(10 + 7)), no checksum, no
+    // dictionary (a single-segment frame would need a window of the whole size, which decoders
+    // refuse above 128 MiB on their own).
+    frame.extend([0xC0, 7 << 3]);
+    frame.extend(uncompressed.to_le_bytes());
+    let mut left = uncompressed;
+    loop {
+        let n = left.min(BLOCK);
+        left -= n;
+        let last = u32::from(left == 0);
+        // Block header: last flag, type 1 (RLE), size; then the byte repeated.
+        let h = last | (1 << 1) | ((n as u32) << 3);
+        frame.extend(&h.to_le_bytes()[..3]);
+        frame.push(0);
+        if left == 0 {
+            break;
+        }
+    }
+    let mut chunk = vec![];
+    chunk.extend(0u64.to_le_bytes()); // message start time
+    chunk.extend(0u64.to_le_bytes()); // message end time
+    chunk.extend(uncompressed.to_le_bytes());
+    chunk.extend(0u32.to_le_bytes()); // CRC (0: none)
+    chunk.extend(4u32.to_le_bytes());
+    chunk.extend(b"zstd");
+    chunk.extend((frame.len() as u64).to_le_bytes());
+    chunk.extend(frame);
+    let mut f = MAGIC.to_vec();
+    let mut record = |op: u8, body: &[u8]| {
+        f.push(op);
+        f.extend((body.len() as u64).to_le_bytes());
+        f.extend(body);
+    };
+    let mut header = vec![];
+    for s in ["ros2", "fidnet"] {
+        header.extend((s.len() as u32).to_le_bytes());
+        header.extend(s.as_bytes());
+    }
+    record(0x01, &header);
+    record(OP_CHUNK, &chunk);
+    record(0x0F, &0u32.to_le_bytes()); // data end
+    record(OP_FOOTER, &[0u8; 20]);
+    f.extend(MAGIC);
+    f
 }
 
 fn corrupt(path: &Path, pos: u64, what: &str) -> Error {
@@ -178,6 +246,32 @@ mod tests {
         // One byte over the limit is refused, the limit itself is not.
         assert!(check(&one_chunk(MAX_RECORD_BYTES as u64 + 1, b"")).is_err());
         check(&one_chunk(MAX_RECORD_BYTES as u64, b"")).unwrap();
+    }
+
+    #[test]
+    fn the_zeros_bag_is_valid_mcap_and_refused_when_too_large() {
+        // 1.1 MiB of zeros (a whole number of 9-byte empty records): valid zstd, read to the end
+        // without an error and without a message.
+        let small = zeros_chunk_bag(9 << 17);
+        check(&small).unwrap();
+        let opts = mcap::sans_io::LinearReaderOptions::default()
+            .with_record_length_limit(MAX_RECORD_BYTES)
+            .with_validate_chunk_crcs(true);
+        let reader = mcap::io::MessageReader::new_with_options(Cursor::new(&small), opts);
+        assert_eq!(reader.map(|m| m.unwrap()).count(), 0);
+        // 1 GiB: ~32 KB on disk, refused from the header.
+        let big = zeros_chunk_bag(1 << 30);
+        assert!(big.len() < 40_000, "{}", big.len());
+        let e = check(&big).unwrap_err().to_string();
+        assert!(e.contains("1073741824 bytes exceeds the limit"), "{e}");
+        // 512 MiB (the record limit) in ~16 KB: refused by its ratio (4 bytes a 128 KiB block).
+        let e = check(&zeros_chunk_bag(512 << 20)).unwrap_err().to_string();
+        assert!(
+            e.contains("compression ratio") && e.contains("exceeds the limit of 1000:1"),
+            "{e}"
+        );
+        // 64 MiB is under the ratio's floor.
+        check(&zeros_chunk_bag(64 << 20)).unwrap();
     }
 
     #[test]

@@ -72,6 +72,27 @@ impl NodeOptions {
         }
     }
 
+    /// Refuses an input topic that is one of the node's output topics (it would segment its own
+    /// output).
+    pub fn check_topics(&self) -> Result<()> {
+        let input = self.input_topic();
+        let outputs = [
+            topics::SEGMENTATION,
+            topics::VISUALIZATION,
+            topics::FILTERED,
+            topics::DIAGNOSTICS,
+        ];
+        match outputs
+            .iter()
+            .find(|rel| topics::private(&self.name, rel) == input)
+        {
+            Some(_) => Err(Error::InvalidSetting(format!(
+                "the input topic {input} is one of the node's output topics; choose another --input or --name"
+            ))),
+            None => Ok(()),
+        }
+    }
+
     /// The input topic, resolved.
     pub fn input_topic(&self) -> String {
         self.input
@@ -325,6 +346,7 @@ pub fn run(
     on_ready: &mut dyn FnMut(&str),
     on_scan: &mut dyn FnMut(&NodeScan),
 ) -> Result<()> {
+    opts.check_topics()?;
     let hash = super::typehash::point_cloud2();
     let string_hash = super::typehash::std_string();
     let mut node = RosNode::new(
