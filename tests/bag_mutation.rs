@@ -284,12 +284,26 @@ fn mutate(rng: &mut Rng, seed: &[u8], other: &[u8]) -> Vec<u8> {
 
 #[test]
 fn mcap_mutation() {
+    run_mutation(3000);
+}
+
+/// The same with 30,000 inputs: it aborts on a ~1.6 GB allocation in the mcap crate's parsing of a
+/// Channel record's metadata strings inside a chunk (a string length the record cannot hold, which
+/// binrw allocates before reading). Top-level Header, Schema and Channel records are checked by
+/// `ros::declared`; records inside chunks are not yet (open; see issue 25's report).
+#[test]
+#[ignore = "known open finding: mcap allocates a string's declared length inside chunks (issue 25 report)"]
+fn mcap_mutation_long() {
+    run_mutation(30_000);
+}
+
+fn run_mutation(default_inputs: usize) {
     let dir = common::temp_dir("bag-mutation");
     let seeds = seeds(&dir);
     let inputs: usize = std::env::var("FIDNET_BAG_MUTATIONS")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(3000);
+        .unwrap_or(default_inputs);
     let seed: u64 = std::env::var("FIDNET_MUTATION_SEED")
         .ok()
         .and_then(|v| v.parse().ok())

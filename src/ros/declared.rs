@@ -66,6 +66,9 @@ pub fn check_reader<R: Read + Seek>(mut r: R, len: u64, path: &Path) -> Result<(
         if opcode == OP_CHUNK {
             read = check_chunk(&mut r, rec_len, pos, path)?;
         }
+        if let Some(layout) = string_fields(opcode) {
+            read = check_strings(&mut r, rec_len, layout, pos, path)?;
+        }
         if opcode == OP_FOOTER {
             return Ok(());
         }
@@ -73,6 +76,59 @@ pub fn check_reader<R: Read + Seek>(mut r: R, len: u64, path: &Path) -> Result<(
         pos = body + rec_len;
     }
     Ok(())
+}
+
+/// The leading fields of the records whose length-prefixed strings the reader allocates from their
+/// declared length: `Some(n)` fixed bytes, `None` a u32-prefixed string or byte array. Header: two
+/// strings; Schema: id, name, encoding, data; Channel: id, schema id, topic, encoding.
+fn string_fields(opcode: u8) -> Option<&'static [Option<u8>]> {
+    match opcode {
+        0x01 => Some(&[None, None]),
+        0x03 => Some(&[Some(2), None, None, None]),
+        0x04 => Some(&[Some(2), Some(2), None, None]),
+        _ => None,
+    }
+}
+
+/// Checks that every length-prefixed field of a record (see [`string_fields`]) fits in the record:
+/// the reader would otherwise allocate what the field declares (up to 4 GiB) before finding the
+/// record too short. Returns the bytes of its body read.
+fn check_strings<R: Read + Seek>(
+    r: &mut R,
+    rec_len: u64,
+    layout: &[Option<u8>],
+    pos: u64,
+    path: &Path,
+) -> Result<u64> {
+    let mut read = 0u64;
+    for field in layout {
+        let skip = match field {
+            Some(n) => *n as u64,
+            None => {
+                if rec_len - read < 4 {
+                    return Err(corrupt(path, pos, "a string length is cut short"));
+                }
+                let mut len = [0u8; 4];
+                r.read_exact(&mut len).map_err(|e| Error::io(path, e))?;
+                read += 4;
+                u32::from_le_bytes(len) as u64
+            }
+        };
+        if skip > rec_len - read {
+            return Err(corrupt(
+                path,
+                pos,
+                &format!(
+                    "a field declares {skip} bytes but its record has {} left",
+                    rec_len - read
+                ),
+            ));
+        }
+        r.seek_relative(skip as i64)
+            .map_err(|e| Error::io(path, e))?;
+        read += skip;
+    }
+    Ok(read)
 }
 
 /// Checks one chunk's declared sizes; returns the bytes of its body read.
@@ -258,7 +314,8 @@ mod tests {
             .with_record_length_limit(MAX_RECORD_BYTES)
             .with_validate_chunk_crcs(true);
         let reader = mcap::io::MessageReader::new_with_options(Cursor::new(&small), opts);
-        assert_eq!(reader.map(|m| m.unwrap()).count(), 0);
+        let messages: Vec<_> = reader.collect::<std::result::Result<_, _>>().unwrap();
+        assert!(messages.is_empty());
         // 1 GiB: ~32 KB on disk, refused from the header.
         let big = zeros_chunk_bag(1 << 30);
         assert!(big.len() < 40_000, "{}", big.len());

@@ -466,3 +466,21 @@ pub fn run(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_input_topic_among_the_outputs_is_refused() {
+        let mut o = NodeOptions::new();
+        o.check_topics().unwrap();
+        for rel in [topics::SEGMENTATION, topics::DIAGNOSTICS] {
+            o.input = Some(format!("/fidnet/{rel}"));
+            let e = o.check_topics().unwrap_err().to_string();
+            assert!(e.contains("is one of the node's output topics"), "{e}");
+        }
+        o.input = Some("/sensing/lidar/top/pointcloud".into());
+        o.check_topics().unwrap();
+    }
+}
