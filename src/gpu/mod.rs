@@ -4,6 +4,7 @@
 mod context;
 pub mod conv;
 pub mod coop;
+pub mod export;
 pub mod kernels;
 pub mod layers;
 pub mod network;

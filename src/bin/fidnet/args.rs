@@ -38,6 +38,8 @@ pub enum Command {
     /// Time every convolution kernel variant on each layer shape of the model on this adapter and
     /// store the fastest in the tune cache (used by bench, verify and segment).
     Tune(TuneArgs),
+    /// Write the browser version as a static site (page, runtime, frame plan, weights).
+    Web(crate::web::WebArgs),
     /// Segment the PointCloud2 messages of a ROS 2 bag (MCAP) into a new bag.
     #[cfg(feature = "bag")]
     Bag(crate::bag::BagArgs),

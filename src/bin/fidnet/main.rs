@@ -19,6 +19,7 @@ mod project;
 mod segment;
 mod tune;
 mod verify;
+mod web;
 
 use args::*;
 
@@ -230,6 +231,7 @@ fn run(cli: Cli) -> ExitCode {
         Command::Eval(a) => cmd_eval(a),
         Command::Bench(a) => cmd_bench(a),
         Command::Tune(a) => tune::cmd_tune(a),
+        Command::Web(a) => web::cmd_web(a),
         #[cfg(feature = "bag")]
         Command::Bag(a) => bag::cmd_bag(a),
         #[cfg(feature = "ros")]

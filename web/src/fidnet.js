@@ -1,0 +1,412 @@
+// fidnet's browser runtime: replays a frame plan written by `fidnet web` (src/gpu/export.rs) on
+// WebGPU. No Rust and no build step: the plan holds every kernel's WGSL, its overrides and explicit
+// bind-group layout, the buffer table, and the frame's steps in the order native fidnet dispatches them.
+//
+//   import { load } from './fidnet.js';
+//   const fidnet = await load({ base: './' });        // pipelines and bind groups made once
+//   const labels = await fidnet.segment(points);      // Float32Array x,y,z,i → Uint32Array .label ids
+//
+// Runs on `navigator.gpu` or any object with the same interface (Dawn for Node.js's `create()`).
+
+/** The plan format this runtime reads (src/gpu/export.rs FORMAT_VERSION). */
+export const FORMAT_VERSION = 1;
+
+/** Largest scan file the page reads, as the CLI (fidnet::limits::MAX_SCAN_BYTES). */
+export const MAX_SCAN_BYTES = 256 * 1024 * 1024;
+/** Most points in one scan, as the CLI (fidnet::limits::MAX_SCAN_POINTS). */
+export const MAX_SCAN_POINTS = 4_000_000;
+/** Largest |intensity| taken as a measurement (fidnet::limits::MAX_ABS_INTENSITY). */
+export const MAX_ABS_INTENSITY = 1e6;
+
+/** Optional WebGPU features the kernels use where the adapter has them. */
+export const WANTED_FEATURES = ['shader-f16', 'subgroups', 'timestamp-query'];
+
+/** An error a user can act on (bad file, no WebGPU, image size without a plan). */
+export class FidnetError extends Error {
+  constructor(message, kind) {
+    super(message);
+    this.name = 'FidnetError';
+    this.kind = kind;
+  }
+}
+
+/**
+ * A device on `adapter` with the adapter's own limits and the wanted features it has (as native
+ * fidnet's `GpuContext::from_adapter`).
+ * @param {GPUAdapter} adapter
+ * @returns {Promise<{device: GPUDevice, features: Set<string>}>}
+ */
+export async function openDevice(adapter, wanted = WANTED_FEATURES) {
+  const requiredFeatures = wanted.filter((f) => adapter.features.has(f));
+  const requiredLimits = {};
+  for (const key in adapter.limits) {
+    const v = adapter.limits[key];
+    if (typeof v === 'number') requiredLimits[key] = v;
+  }
+  const device = await adapter.requestDevice({ requiredFeatures, requiredLimits, label: 'fidnet' });
+  return { device, features: new Set(requiredFeatures) };
+}
+
+/**
+ * A compute pipeline of one exported kernel (`{source, entry, constants, layout}`), with its explicit
+ * bind-group layout; `error` holds the compiler's messages when it fails.
+ * @returns {Promise<{pipeline?: GPUComputePipeline, layout?: GPUBindGroupLayout, error?: string}>}
+ */
+export async function createKernelPipeline(device, kernel) {
+  device.pushErrorScope('validation');
+  const module = device.createShaderModule({ code: kernel.source, label: kernel.label });
+  const layout = device.createBindGroupLayout({
+    label: kernel.label,
+    entries: kernel.layout.map(({ binding, type }) => ({
+      binding,
+      visibility: GPUShaderStage.COMPUTE,
+      buffer: { type },
+    })),
+  });
+  let pipeline;
+  let error;
+  try {
+    // Synchronous creation: Dawn for Node.js 0.6 aborts the process in createComputePipelineAsync on
+    // this workplace's Linux; errors arrive through the error scope either way.
+    pipeline = device.createComputePipeline({
+      label: kernel.label,
+      layout: device.createPipelineLayout({ bindGroupLayouts: [layout] }),
+      compute: { module, entryPoint: kernel.entry, constants: kernel.constants },
+    });
+  } catch (e) {
+    error = e.message;
+  }
+  const scoped = await device.popErrorScope();
+  if (scoped) error = (error ? error + '\n' : '') + scoped.message;
+  if (error) {
+    const info = await module.getCompilationInfo();
+    const msgs = info.messages.map((m) => `${m.type} ${m.lineNum}:${m.linePos} ${m.message}`);
+    return { error: [error, ...msgs].join('\n') };
+  }
+  return { pipeline, layout };
+}
+
+/**
+ * Whether `variant` may run on this device: every feature it requires is there, and a variant built for
+ * subgroups of size S needs a device whose subgroup size is fixed at S (native `fixed_subgroup_of`).
+ */
+export function eligible(variant, features, info) {
+  if (!variant.requires.every((f) => features.has(f))) return false;
+  if (variant.subgroupSize == null) return true;
+  const min = info?.subgroupMinSize;
+  const max = info?.subgroupMaxSize;
+  return min === max && min === variant.subgroupSize;
+}
+
+/**
+ * Workgroup counts of a dispatch for `n` points: fixed `[x, y, z]`, or `{perPoint: {invocations,
+ * group, maxX}}` folded by native fidnet's one grid rule: g = ⌈n·invocations / group⌉ workgroups,
+ * x = min(g, maxX), y = ⌈g / x⌉ (at least one each).
+ */
+export function workgroups(w, n) {
+  if (Array.isArray(w)) return w;
+  const { invocations, group, maxX } = w.perPoint;
+  const g = Math.max(1, Math.ceil((n * invocations) / group));
+  const x = Math.min(g, maxX);
+  return [x, Math.ceil(g / x), 1];
+}
+
+/**
+ * Checks a KITTI `.bin` (x, y, z, intensity) or nuScenes `.pcd.bin` (x, y, z, intensity, ring) the way
+ * the CLI does (size, whole points, point count) and returns x, y, z, intensity per point plus counts
+ * of the values the projection leaves out (non-finite coordinates) or replaces (intensities).
+ * @param {ArrayBuffer} bytes
+ * @param {string} name the file name (its extension picks the format)
+ */
+export function parseScan(bytes, name, maxPoints = MAX_SCAN_POINTS) {
+  const nuscenes = /\.pcd\.bin$/i.test(name);
+  if (!nuscenes && !/\.bin$/i.test(name)) {
+    throw new FidnetError(`${name}: unknown extension; the page reads KITTI .bin and nuScenes .pcd.bin`, 'format');
+  }
+  const row = nuscenes ? 20 : 16;
+  if (bytes.byteLength > MAX_SCAN_BYTES) {
+    throw new FidnetError(`${name}: ${bytes.byteLength} bytes exceed the limit of ${MAX_SCAN_BYTES} bytes`, 'limit');
+  }
+  if (bytes.byteLength === 0) throw new FidnetError(`${name}: the file is empty (0 bytes): it contains no points`, 'format');
+  if (bytes.byteLength % row !== 0) {
+    throw new FidnetError(
+      `${name}: size ${bytes.byteLength} bytes is not a multiple of ${row} bytes (one point = ${row / 4} ` +
+        `little-endian f32: ${nuscenes ? 'x, y, z, intensity, ring' : 'x, y, z, intensity'}); ` +
+        'the file is truncated or not in this format',
+      'format',
+    );
+  }
+  const n = bytes.byteLength / row;
+  const limit = Math.min(maxPoints, MAX_SCAN_POINTS);
+  if (n > limit) throw new FidnetError(`${name}: ${n} points exceed the limit of ${limit}`, 'limit');
+  const src = new Float32Array(bytes.slice(0));
+  let points = src;
+  if (nuscenes) {
+    points = new Float32Array(n * 4);
+    for (let i = 0; i < n; i++) points.set(src.subarray(i * 5, i * 5 + 4), i * 4);
+  }
+  let badCoords = 0;
+  let badIntensities = 0;
+  for (let i = 0; i < n; i++) {
+    const o = i * 4;
+    if (!Number.isFinite(points[o]) || !Number.isFinite(points[o + 1]) || !Number.isFinite(points[o + 2])) badCoords++;
+    const v = points[o + 3];
+    if (!Number.isFinite(v) || Math.abs(v) > MAX_ABS_INTENSITY) badIntensities++;
+  }
+  return { points, n, badCoords, badIntensities };
+}
+
+/** Fetches JSON or bytes by URL (browser `fetch`, or a `read(path)` the host passes, e.g. Node's fs). */
+async function fetchAs(url, kind, read) {
+  if (read) {
+    const buf = await read(url);
+    return kind === 'json' ? JSON.parse(new TextDecoder().decode(buf)) : buf;
+  }
+  const r = await fetch(url);
+  if (!r.ok) throw new FidnetError(`${url}: HTTP ${r.status}`, 'load');
+  return kind === 'json' ? r.json() : r.arrayBuffer();
+}
+
+/**
+ * Loads the site's plans (`plans.json`: one entry per image size) and prepares the one for the default
+ * size: the device, every pipeline and bind group, the weights uploaded.
+ * @param {{base?: string, gpu?: GPU, read?: (path: string) => Promise<ArrayBuffer>, variant?: string}} opts
+ */
+export async function load(opts = {}) {
+  const gpu = opts.gpu ?? globalThis.navigator?.gpu;
+  if (!gpu) {
+    throw new FidnetError(
+      'WebGPU is not available in this browser (navigator.gpu is missing): use a current Chrome or Edge, ' +
+        'Safari 26, or Firefox 141+ on Windows, or enable WebGPU in the browser settings',
+      'webgpu',
+    );
+  }
+  const adapter = await gpu.requestAdapter({ powerPreference: 'high-performance' });
+  if (!adapter) throw new FidnetError('WebGPU found no adapter (navigator.gpu.requestAdapter() gave null)', 'webgpu');
+  const base = opts.base ?? './';
+  const index = await fetchAs(base + 'plans.json', 'json', opts.read);
+  if (index.format !== 'fidnet-site' || index.version !== FORMAT_VERSION) {
+    throw new FidnetError(`plans.json: format ${index.format} v${index.version}, this runtime reads v${FORMAT_VERSION}`, 'load');
+  }
+  const { device, features } = await openDevice(adapter);
+  device.lost?.then?.((i) => console.warn?.(`fidnet: WebGPU device lost: ${i.message}`));
+  const weights = await fetchAs(base + index.weights, 'bytes', opts.read);
+  const runtime = new Runtime(adapter, device, features, index, weights, base, opts);
+  await runtime.prepare(index.default);
+  return runtime;
+}
+
+/** A loaded site: a device, the weights and the prepared frames per image size. */
+export class Runtime {
+  constructor(adapter, device, features, index, weights, base, opts) {
+    this.adapter = adapter;
+    this.device = device;
+    this.features = features;
+    this.index = index;
+    this.weights = weights;
+    this.base = base;
+    this.opts = opts;
+    /** @type {Map<string, Frame>} */
+    this.frames = new Map();
+    const info = adapter.info ?? {};
+    this.adapterName = [info.vendor, info.architecture, info.device, info.description].filter(Boolean).join(' ') || 'unknown adapter';
+  }
+
+  /** The plan entry of `{height, width}` (the default size when absent). */
+  entry(size) {
+    const want = size ?? this.index.default;
+    const e = this.index.plans.find((p) => p.height === want.height && p.width === want.width);
+    if (!e) {
+      const have = this.index.plans.map((p) => `${p.height}×${p.width}`).join(', ');
+      throw new FidnetError(`no plan for a ${want.height}×${want.width} image (this site has ${have}; fidnet web --size adds one)`, 'size');
+    }
+    return e;
+  }
+
+  /** Prepares (once) the frame for `size`: pipelines, buffers, bind groups. */
+  async prepare(size) {
+    const e = this.entry(size);
+    const key = `${e.height}x${e.width}`;
+    if (!this.frames.has(key)) {
+      const plan = await fetchAs(this.base + e.plan, 'json', this.opts.read);
+      if (plan.format !== 'fidnet-plan' || plan.version !== FORMAT_VERSION) {
+        throw new FidnetError(`${e.plan}: format ${plan.format} v${plan.version}, this runtime reads v${FORMAT_VERSION}`, 'load');
+      }
+      const variant = plan.variants.find((v) => (this.opts.variant ? v.name === this.opts.variant : eligible(v, this.features, this.adapter.info)));
+      if (!variant) throw new FidnetError(`${e.plan}: no variant runs on this adapter`, 'webgpu');
+      this.frames.set(key, await Frame.create(this.device, this.features, plan, variant, this.weights));
+    }
+    return this.frames.get(key);
+  }
+
+  /**
+   * Labels every point: SemanticKITTI ids as a `.label` file holds them.
+   * @param {Float32Array} points x, y, z, intensity per point
+   * @param {{height?: number, width?: number}} [options] the image size (default: the site's)
+   * @returns {Promise<Uint32Array>}
+   */
+  async segment(points, options = {}) {
+    const size = options.height || options.width
+      ? { height: options.height ?? this.index.default.height, width: options.width ?? this.index.default.width }
+      : undefined;
+    const frame = await this.prepare(size);
+    return frame.run(points);
+  }
+}
+
+/** One prepared frame: buffers, pipelines and bind groups made once, one command buffer per run. */
+export class Frame {
+  static async create(device, features, plan, variant, weights) {
+    const f = new Frame();
+    f.device = device;
+    f.plan = plan;
+    f.variant = variant;
+    f.maxPoints = variant.maxPoints;
+    f.kernels = [];
+    for (const k of variant.kernels) {
+      const r = await createKernelPipeline(device, k);
+      if (r.error) throw new FidnetError(`compiling ${k.label}: ${r.error}`, 'webgpu');
+      f.kernels.push(r);
+    }
+    f.buffers = variant.buffers.map((b) => {
+      const buffer = device.createBuffer({
+        label: b.label,
+        size: Math.max(4, Math.ceil(b.size / 4) * 4),
+        usage: b.usage,
+        mappedAtCreation: !!b.init,
+      });
+      if (b.init) {
+        const dst = new Uint8Array(buffer.getMappedRange());
+        dst.set(new Uint8Array(weights, b.init.offset, b.init.size));
+        buffer.unmap();
+      }
+      return buffer;
+    });
+    f.bindGroups = variant.bindGroups.map((g) =>
+      device.createBindGroup({
+        label: variant.kernels[g.kernel].label,
+        layout: f.kernels[g.kernel].layout,
+        entries: g.entries.map(({ binding, buffer, offset, size }) => ({
+          binding,
+          resource: { buffer: f.buffers[buffer], offset, size },
+        })),
+      }),
+    );
+    const out = variant.output;
+    f.readback = device.createBuffer({ label: 'fidnet labels readback', size: Math.max(4, f.maxPoints * 4 + 4), usage: GPUBufferUsage.MAP_READ | GPUBufferUsage.COPY_DST });
+    f.timed = features.has('timestamp-query');
+    const passes = variant.frame.filter((s) => s.op === 'pass').length;
+    if (f.timed && passes > 0) {
+      f.querySet = device.createQuerySet({ type: 'timestamp', count: passes * 2 });
+      f.resolve = device.createBuffer({ size: passes * 16, usage: GPUBufferUsage.QUERY_RESOLVE | GPUBufferUsage.COPY_SRC });
+      f.stamps = device.createBuffer({ size: passes * 16, usage: GPUBufferUsage.MAP_READ | GPUBufferUsage.COPY_DST });
+    }
+    f.output = out;
+    /** Milliseconds per stage of the last run (GPU timestamps where available, else wall clock). */
+    f.timings = null;
+    return f;
+  }
+
+  /** Replays the frame on `points` and reads the labels back. */
+  async run(points) {
+    if (!(points instanceof Float32Array) || points.length % 4 !== 0) {
+      throw new FidnetError('points must be a Float32Array of x, y, z, intensity per point', 'input');
+    }
+    const n = points.length / 4;
+    if (n === 0) throw new FidnetError('the scan contains no points', 'input');
+    if (n > this.maxPoints) throw new FidnetError(`${n} points exceed this plan's capacity of ${this.maxPoints} (fidnet web --max-points)`, 'limit');
+    const t0 = performance.now();
+    const q = this.device.queue;
+    const enc = this.device.createCommandEncoder({ label: 'fidnet frame' });
+    const stages = [];
+    for (const step of this.variant.frame) this.record(enc, q, step, points, n, stages);
+    const labelsBytes = n * 4;
+    enc.copyBufferToBuffer(this.buffers[this.output.labels.buffer], this.output.labels.offset, this.readback, 0, labelsBytes);
+    const flag = this.output.nonFinite;
+    if (flag) enc.copyBufferToBuffer(this.buffers[flag.buffer], flag.offset, this.readback, labelsBytes, 4);
+    if (this.querySet) {
+      enc.resolveQuerySet(this.querySet, 0, stages.length * 2, this.resolve, 0);
+      enc.copyBufferToBuffer(this.resolve, 0, this.stamps, 0, stages.length * 16);
+    }
+    q.submit([enc.finish()]);
+    await this.readback.mapAsync(GPUMapMode.READ, 0, labelsBytes + 4);
+    const all = new Uint32Array(this.readback.getMappedRange(0, labelsBytes + 4).slice(0));
+    this.readback.unmap();
+    const wall = performance.now() - t0;
+    if (flag && all[n] !== 0) {
+      throw new FidnetError('the network produced non-finite logits (NaN or infinity); no labels written', 'nonfinite');
+    }
+    this.timings = await this.readTimings(stages, wall);
+    return all.subarray(0, n);
+  }
+
+  /** Records one plan step: queue writes of the frame's data, a compute pass, a copy or a clear. */
+  record(enc, q, step, points, n, stages) {
+    switch (step.op) {
+      case 'writePoints':
+        q.writeBuffer(this.buffers[step.buffer], step.offset, points.buffer, points.byteOffset, n * 16);
+        break;
+      case 'writeU32': {
+        const bytes = new Uint8Array(step.bytes.length);
+        bytes.set(step.bytes);
+        const words = new Uint32Array(bytes.buffer);
+        for (const at of step.nPointsAt ?? []) words[at / 4] = n;
+        q.writeBuffer(this.buffers[step.buffer], step.offset, bytes);
+        break;
+      }
+      case 'pass': {
+        const i = stages.length;
+        stages.push(step.stage ?? step.label);
+        const desc = { label: step.label };
+        if (this.querySet) desc.timestampWrites = { querySet: this.querySet, beginningOfPassWriteIndex: 2 * i, endOfPassWriteIndex: 2 * i + 1 };
+        const pass = enc.beginComputePass(desc);
+        for (const d of step.dispatches) {
+          pass.setPipeline(this.kernels[d.kernel].pipeline);
+          pass.setBindGroup(0, this.bindGroups[d.bindGroup]);
+          const [x, y, z] = workgroups(d.workgroups, n);
+          pass.dispatchWorkgroups(x, y, z);
+        }
+        pass.end();
+        break;
+      }
+      case 'copy': {
+        const size = step.perPoint ? Math.ceil((n * step.perPoint) / 4) * 4 : step.size;
+        if (size > 0) enc.copyBufferToBuffer(this.buffers[step.src], step.srcOffset, this.buffers[step.dst], step.dstOffset, size);
+        break;
+      }
+      case 'clear':
+        enc.clearBuffer(this.buffers[step.buffer], step.offset, step.size);
+        break;
+      default:
+        throw new FidnetError(`plan step ${step.op} unknown to this runtime`, 'load');
+    }
+  }
+
+  /** Per-stage milliseconds: summed pass timestamps by stage, or the wall clock of the whole frame. */
+  async readTimings(stages, wall) {
+    const out = { wall, source: 'wall clock', stages: {} };
+    if (!this.querySet || stages.length === 0) return out;
+    await this.stamps.mapAsync(GPUMapMode.READ, 0, stages.length * 16);
+    const t = new BigInt64Array(this.stamps.getMappedRange(0, stages.length * 16).slice(0));
+    this.stamps.unmap();
+    stages.forEach((s, i) => {
+      const ms = Number(t[2 * i + 1] - t[2 * i]) / 1e6;
+      out.stages[s] = (out.stages[s] ?? 0) + (ms > 0 ? ms : 0);
+    });
+    out.source = 'timestamp queries';
+    return out;
+  }
+}
+
+let current = null;
+
+/**
+ * Loads the site once (see {@link load}) and labels `points`; `window.fidnet.segment` on the page.
+ * @param {Float32Array} points x, y, z, intensity per point (a KITTI .bin's bytes)
+ * @param {{height?: number, width?: number}} [options]
+ * @returns {Promise<Uint32Array>} SemanticKITTI ids, one per point
+ */
+export async function segment(points, options = {}) {
+  current ??= load(options.load ?? {});
+  return (await current).segment(points, options);
+}

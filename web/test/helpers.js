@@ -1,0 +1,45 @@
+// Shared by the Node tests: Dawn for Node.js (npm `webgpu`, the Tint compiler), the fidnet binary and
+// the bundled sample. Dawn refuses bookworm's lavapipe, so without VK_ICD_FILENAMES set the tests use
+// Chromium's SwiftShader Vulkan driver where it is installed (Debian's chromium-common).
+import { existsSync, mkdtempSync } from 'node:fs';
+import { execFileSync } from 'node:child_process';
+import { tmpdir } from 'node:os';
+import { join, dirname, resolve } from 'node:path';
+import { fileURLToPath } from 'node:url';
+
+export const ROOT = resolve(dirname(fileURLToPath(import.meta.url)), '..', '..');
+export const SWIFTSHADER_ICD = '/usr/lib/chromium/vk_swiftshader_icd.json';
+export const SAMPLE = join(ROOT, 'data', 'sample', '000000.bin');
+export const DEMO_WEIGHTS = join(ROOT, 'data', 'demo_w4.safetensors');
+
+/** The fidnet binary: $FIDNET_BIN, else target/release/fidnet of this checkout. */
+export function fidnetBin() {
+  const bin = process.env.FIDNET_BIN || join(ROOT, 'target', 'release', 'fidnet');
+  if (!existsSync(bin)) throw new Error(`${bin} not found: build it with cargo build --release (or set FIDNET_BIN)`);
+  return bin;
+}
+
+/** Runs `fidnet ARGS` and returns its stdout. */
+export function fidnet(args, env = {}) {
+  return execFileSync(fidnetBin(), args, { cwd: ROOT, encoding: 'utf8', env: { ...process.env, ...env }, maxBuffer: 1 << 28 });
+}
+
+/** A fresh temporary folder. */
+export function tempDir(prefix = 'fidnet-web-') {
+  return mkdtempSync(join(tmpdir(), prefix));
+}
+
+/** Dawn for Node.js's `navigator.gpu`, with WebGPU's globals (GPUBufferUsage, …) installed. */
+export async function dawnGPU() {
+  if (!process.env.VK_ICD_FILENAMES && existsSync(SWIFTSHADER_ICD)) process.env.VK_ICD_FILENAMES = SWIFTSHADER_ICD;
+  const { create, globals } = await import('webgpu');
+  Object.assign(globalThis, globals);
+  return create([]);
+}
+
+/** Dawn's adapter, or the reason there is none (the tests then report themselves skipped). */
+export async function dawnAdapter() {
+  const gpu = await dawnGPU();
+  const adapter = await gpu.requestAdapter();
+  return { gpu, adapter };
+}
