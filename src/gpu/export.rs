@@ -205,6 +205,18 @@ fn uses_subgroup_builtins(source: &str) -> bool {
     })
 }
 
+/// The kernel's WGSL for a WebGPU host: [`Kernel::source`], plus `enable subgroups;` in front where
+/// it uses subgroup builtins. WGSL requires that directive and Tint enforces it, while naga 30 refuses
+/// it ("not yet implemented"), so native compiles the source without it; this is the only change.
+pub fn webgpu_source(kernel: &Kernel) -> String {
+    let source = kernel.source();
+    if uses_subgroup_builtins(&source) {
+        format!("enable subgroups;\n{source}")
+    } else {
+        source
+    }
+}
+
 /// One kernel as JSON: `label`, `name`, `entry`, `source`, `constants`, `workgroupSize`, `layout`,
 /// `requires` (WebGPU features) or `unsupported` (the reason no WebGPU host can run it).
 pub fn kernel_json(kernel: &Kernel) -> Result<Json> {
@@ -237,7 +249,7 @@ pub fn kernel_json(kernel: &Kernel) -> Result<Json> {
         )),
         Err(why) => fields.push(("unsupported".into(), Json::str(why))),
     }
-    fields.push(("source".into(), Json::str(kernel.source())));
+    fields.push(("source".into(), Json::str(webgpu_source(kernel))));
     Ok(Json::Obj(fields))
 }
 

@@ -29,17 +29,20 @@ export function tempDir(prefix = 'fidnet-web-') {
   return mkdtempSync(join(tmpdir(), prefix));
 }
 
-/** Dawn for Node.js's `navigator.gpu`, with WebGPU's globals (GPUBufferUsage, …) installed. */
-export async function dawnGPU() {
+/**
+ * Dawn for Node.js's `navigator.gpu`, with WebGPU's globals (GPUBufferUsage, …) installed. `flags` are
+ * Dawn's (`backend=null`: Tint parses, validates and reflects every shader, no driver runs it).
+ */
+export async function dawnGPU(flags = []) {
   if (!process.env.VK_ICD_FILENAMES && existsSync(SWIFTSHADER_ICD)) process.env.VK_ICD_FILENAMES = SWIFTSHADER_ICD;
   const { create, globals } = await import('webgpu');
   Object.assign(globalThis, globals);
-  return create([]);
+  return create(flags);
 }
 
-/** Dawn's adapter, or the reason there is none (the tests then report themselves skipped). */
-export async function dawnAdapter() {
-  const gpu = await dawnGPU();
+/** Dawn's adapter (null when it finds none). */
+export async function dawnAdapter(flags = []) {
+  const gpu = await dawnGPU(flags);
   const adapter = await gpu.requestAdapter();
   return { gpu, adapter };
 }
