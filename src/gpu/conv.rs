@@ -444,7 +444,8 @@ pub struct ConvPipelines {
     layout: wgpu::BindGroupLayout,
     max_binding: u64,
     /// Indexed by [`pipeline_index`].
-    pipelines: Vec<wgpu::ComputePipeline>,
+    /// Compiled at construction (so errors surface there); dispatches take them from the cache.
+    _pipelines: Vec<wgpu::ComputePipeline>,
     /// Whether the modules keep wgpu's runtime checks (the other variants' pipelines are compiled on
     /// first use, through the context's pipeline cache).
     checked: bool,
@@ -732,6 +733,9 @@ impl Dispatch {
 #[derive(Debug)]
 pub struct ConvCall {
     dispatches: Vec<Dispatch>,
+    /// The dispatches made through [`GpuContext::prepare`] (the direct, subgroup and F(2×2) paths;
+    /// issue 24's recording hook until every path is converted): listed in the frame listing.
+    prepared: Vec<crate::gpu::dispatch::Prepared>,
     /// Kept alive for the bind groups (uniforms; scratch).
     _buffers: Vec<wgpu::Buffer>,
     flops: u64,
@@ -745,11 +749,19 @@ impl ConvCall {
         for d in &self.dispatches {
             d.encode(pass);
         }
+        for p in &self.prepared {
+            p.encode(pass, 0);
+        }
     }
 
     /// Dispatches this call records.
     pub fn dispatch_count(&self) -> usize {
-        self.dispatches.len()
+        self.dispatches.len() + self.prepared.len()
+    }
+
+    /// The call's dispatches as [`crate::gpu::dispatch::Prepared`] values, when all of them are.
+    pub fn prepared(&self) -> Option<&[crate::gpu::dispatch::Prepared]> {
+        self.dispatches.is_empty().then_some(&self.prepared[..])
     }
 
     /// Useful floating-point operations of this dispatch (2·M·N·K of its chunk).
@@ -764,7 +776,10 @@ impl ConvCall {
 
     /// Workgroup grid `[x (channel tiles), y, z (pixel tiles)]` of the first dispatch.
     pub fn workgroups(&self) -> [u32; 3] {
-        self.dispatches[0].groups
+        match self.dispatches.first() {
+            Some(d) => d.groups,
+            None => self.prepared[0].workgroups.counts(0),
+        }
     }
 
     /// A call of another conv kernel on the same bind-group layout (`super::coop`).
@@ -797,6 +812,7 @@ impl ConvCall {
     ) -> ConvCall {
         ConvCall {
             dispatches,
+            prepared: vec![],
             _buffers: buffers,
             flops,
             out_h: out_size.0,
@@ -852,7 +868,7 @@ impl ConvPipelines {
             precision,
             layout: pipelines[0].get_bind_group_layout(0),
             max_binding: lim.max_storage_buffer_binding_size,
-            pipelines,
+            _pipelines: pipelines,
             checked,
             coop: std::sync::OnceLock::new(),
             winograd4: std::sync::OnceLock::new(),
@@ -909,21 +925,21 @@ impl ConvPipelines {
         }
         let max_dim = ctx.limits.max_compute_workgroups_per_dimension as usize;
         let (k, st) = (weights.kernel, spec.stride);
-        let (grid, pipeline) = match weights.variant {
+        let (grid, kernel) = match weights.variant {
             ConvVariant::Direct => (
                 dims.grid(max_dim, dims.oh * dims.ow, TILE_PIXELS, TILE_CHANNELS)?,
-                self.pipelines[pipeline_index(k, st)].clone(),
+                conv_kernel(k, st, self.precision, self.checked),
             ),
             ConvVariant::Subgroup => {
                 let sub = subgroup_kernel(ctx, k, st, self.precision)?;
                 (
                     dims.grid(max_dim, dims.oh * dims.ow, sub.pixels, sub.channels)?,
-                    ctx.kernel(sub.kernel)?,
+                    sub.kernel,
                 )
             }
             variant => (
                 dims.variant_grid(max_dim, variant)?,
-                ctx.kernel(self.variant_kernel(variant, k, st)?)?,
+                self.variant_kernel(variant, k, st)?,
             ),
         };
         let (pairs, k_steps) = if weights.variant.direct_layout() {
@@ -934,7 +950,13 @@ impl ConvPipelines {
         };
         let params = dims.params(spec, weights, (grid.m_tiles, grid.y), (k_steps, pairs));
         let uniform = ctx.uniform("conv params", &params);
-        let bind_group = bind_group(ctx, &self.layout, &uniform, weights, &dims, &at)?;
+        let groups = [grid.n_tiles as u32, grid.y as u32, grid.z as u32];
+        let named = named_regions(&uniform, weights, &dims, &at);
+        let prepared = ctx.prepare(
+            kernel,
+            &named,
+            crate::gpu::dispatch::Workgroups::Fixed(groups),
+        )?;
         let flops = Self::flops(
             dims.oh,
             dims.ow,
@@ -942,14 +964,9 @@ impl ConvPipelines {
             spec.in_channels.1,
             weights.kernel,
         );
-        Ok(ConvCall::from_parts(
-            pipeline,
-            bind_group,
-            uniform,
-            [grid.n_tiles as u32, grid.y as u32, grid.z as u32],
-            flops,
-            (dims.oh, dims.ow),
-        ))
+        let mut call = ConvCall::of_dispatches(vec![], vec![uniform], flops, (dims.oh, dims.ow));
+        call.prepared.push(prepared);
+        Ok(call)
     }
 
     /// The cooperative-matrix kernel for these pipelines' precision (selected once).
@@ -1095,6 +1112,29 @@ pub(crate) fn bind_group(
             entry(binding::OUTPUT, sized(&at.output, dims.out_bytes)),
         ],
     )
+}
+
+/// The regions of one conv dispatch by binding name, as [`bind_group`] binds them.
+fn named_regions<'a>(
+    uniform: &'a wgpu::Buffer,
+    weights: &'a ConvWeights,
+    dims: &ConvDims,
+    at: &ConvRegions<'a>,
+) -> [(&'static str, Region<'a>); 6] {
+    let sized = |r: &Region<'a>, size: u64| Region { size, ..*r };
+    let residual = match &at.residual {
+        Some(r) => sized(r, dims.out_bytes),
+        None => sized(&at.input, dims.in_bytes),
+    };
+    let n = &binding::NAMES;
+    [
+        (n[0], Region::whole(uniform)),
+        (n[1], sized(&at.input, dims.in_bytes)),
+        (n[2], Region::whole(&weights.weights)),
+        (n[3], Region::whole(&weights.bias)),
+        (n[4], residual),
+        (n[5], sized(&at.output, dims.out_bytes)),
+    ]
 }
 
 /// A bind group on the conv `layout` with `regions[i]` at binding `i` (in [`binding::NAMES`] order).

@@ -266,3 +266,316 @@ pub fn kernel_set_json() -> Result<String> {
     ])
     .text())
 }
+
+/// A frame plan for one image size: the JSON a WebGPU host replays and the binary file its buffers'
+/// initial contents (packed weights, lookup tables, uniforms) lie in, 256-byte aligned.
+#[derive(Debug)]
+pub struct ExportedPlan {
+    /// The plan (`format: "fidnet-plan"`).
+    pub json: String,
+    /// The initial contents of every buffer created with contents, at the offsets the plan names.
+    pub data: Vec<u8>,
+}
+
+/// What a plan variant is for: its name, the WebGPU features it needs, and the subgroup size it was
+/// built for (`None`: any).
+#[derive(Clone, Debug)]
+pub struct VariantSpec {
+    /// Shown by the page (`f32`, `f16`).
+    pub name: String,
+    /// WebGPU features its kernels need.
+    pub requires: Vec<&'static str>,
+    /// The fixed subgroup size its subgroup kernels were built for.
+    pub subgroup_size: Option<u32>,
+}
+
+/// Alignment of each buffer's contents in the data file (so a host may map it in place).
+pub const DATA_ALIGN: usize = 256;
+
+/// The JSON of one variant: the frame listing of `seg` (the steps native fidnet records, through
+/// [`super::segmenter::Segmenter::frame_listing`]) with its kernels, buffers and bind groups;
+/// contents are appended to `data`.
+pub fn variant_json(
+    seg: &super::segmenter::Segmenter,
+    spec: &VariantSpec,
+    capacity: u32,
+    data: &mut Vec<u8>,
+) -> Result<Json> {
+    use super::dispatch::{FrameStep, FrameValue, Workgroups};
+    let listing = seg.frame_listing(false)?;
+    let buffers = &listing.buffers;
+    let id = |b: Option<super::dispatch::BufferId>, what: &str| -> Result<Json> {
+        b.map(|b| Json::int(b.0))
+            .ok_or_else(|| Error::Internal(format!("{what}: a buffer outside the registry")))
+    };
+    let id_of = |buffer: &wgpu::Buffer| -> Result<Json> {
+        let e = buffers.iter().find(|e| e.buffer == *buffer);
+        id(e.map(|e| e.id), "an output")
+    };
+    let mut kernels: Vec<Kernel> = vec![];
+    let mut groups: Vec<Json> = vec![];
+    let mut steps = vec![];
+    for step in &listing.steps {
+        steps.push(match step {
+            FrameStep::Write {
+                buffer,
+                label,
+                offset,
+                value,
+            } => {
+                let mut f = vec![
+                    ("op", Json::str("write")),
+                    ("buffer", id(*buffer, label)?),
+                    ("offset", Json::int(*offset)),
+                ];
+                match value {
+                    FrameValue::Points => f.push(("value", Json::str("points"))),
+                    FrameValue::PointCount => f.push(("value", Json::str("pointCount"))),
+                    FrameValue::Rings => {
+                        return Err(Error::Internal("ring rows are not exported".into()))
+                    }
+                    FrameValue::Bytes(b) => f.push((
+                        "bytes",
+                        Json::Arr(b.iter().map(|&x| Json::int(x)).collect()),
+                    )),
+                }
+                Json::obj(f)
+            }
+            FrameStep::Clear {
+                buffer,
+                label,
+                offset,
+                size,
+            } => {
+                let whole = buffer
+                    .and_then(|b| buffers.get(b.0 as usize))
+                    .map_or(0, |e| e.size);
+                Json::obj([
+                    ("op", Json::str("clear")),
+                    ("buffer", id(*buffer, label)?),
+                    ("offset", Json::int(*offset)),
+                    ("size", Json::int(size.unwrap_or(whole - offset))),
+                ])
+            }
+            FrameStep::Copy {
+                src,
+                dst,
+                size,
+                per_point,
+            } => Json::obj([
+                ("op", Json::str("copy")),
+                ("src", id(src.0, &src.1)?),
+                ("srcOffset", Json::int(src.2)),
+                ("dst", id(dst.0, &dst.1)?),
+                ("dstOffset", Json::int(dst.2)),
+                ("size", Json::int(*size)),
+                ("perPoint", Json::int(*per_point)),
+            ]),
+            FrameStep::Pass {
+                label,
+                dispatches,
+                opaque,
+            } => {
+                if *opaque > 0 {
+                    return Err(Error::Internal(format!(
+                        "{label}: {opaque} dispatches are not in the frame listing (a conv variant \
+                         not converted to Prepared); export with the default kernels"
+                    )));
+                }
+                let mut list = vec![];
+                for d in dispatches {
+                    let k = match kernels.iter().position(|k| *k == d.kernel) {
+                        Some(i) => i,
+                        None => {
+                            kernels.push(d.kernel);
+                            kernels.len() - 1
+                        }
+                    };
+                    let entries = d
+                        .bindings
+                        .iter()
+                        .map(|b| {
+                            Ok(Json::obj([
+                                ("binding", Json::int(b.binding)),
+                                ("buffer", id(b.buffer, &b.label)?),
+                                ("offset", Json::int(b.offset)),
+                                ("size", Json::int(b.size)),
+                            ]))
+                        })
+                        .collect::<Result<Vec<_>>>()?;
+                    groups.push(Json::obj([
+                        ("kernel", Json::int(k as u64)),
+                        ("entries", Json::Arr(entries)),
+                    ]));
+                    let workgroups = match d.workgroups {
+                        Workgroups::PerPoint { per_point, group } => Json::obj([(
+                            "perPoint",
+                            Json::obj([
+                                ("invocations", Json::int(per_point)),
+                                ("group", Json::int(group)),
+                                ("maxX", Json::int(super::dispatch::MAX_GROUPS_PER_DIM)),
+                            ]),
+                        )]),
+                        w => Json::Arr(w.counts(0).iter().map(|&c| Json::int(c)).collect()),
+                    };
+                    list.push(Json::obj([
+                        ("kernel", Json::int(k as u64)),
+                        ("bindGroup", Json::int(groups.len() as u64 - 1)),
+                        ("workgroups", workgroups),
+                    ]));
+                }
+                Json::obj([
+                    ("op", Json::str("pass")),
+                    ("label", Json::str(label.clone())),
+                    ("dispatches", Json::Arr(list)),
+                ])
+            }
+        });
+    }
+    let buffer_table = buffers
+        .iter()
+        .map(|e| {
+            let init = match &e.contents {
+                Some(bytes) => {
+                    data.resize(data.len().next_multiple_of(DATA_ALIGN), 0);
+                    let at = data.len();
+                    data.extend_from_slice(bytes);
+                    Json::obj([
+                        ("offset", Json::int(at as u64)),
+                        ("size", Json::int(bytes.len() as u64)),
+                    ])
+                }
+                None => Json::Null,
+            };
+            Json::obj([
+                ("label", Json::str(e.label.clone())),
+                ("size", Json::int(e.size)),
+                // wgpu's usage bits are WebGPU's GPUBufferUsage bits.
+                ("usage", Json::int(e.usage.bits() & 0x3ff)),
+                ("category", Json::str(e.category.name())),
+                ("init", init),
+            ])
+        })
+        .collect();
+    let (labels, pixels, flag, range) = seg.output_buffers();
+    let kernels = kernels
+        .iter()
+        .map(kernel_json)
+        .collect::<Result<Vec<_>>>()?;
+    Ok(Json::obj([
+        ("name", Json::str(spec.name.clone())),
+        (
+            "requires",
+            Json::Arr(spec.requires.iter().map(|&f| Json::str(f)).collect()),
+        ),
+        (
+            "subgroupSize",
+            spec.subgroup_size.map_or(Json::Null, Json::int),
+        ),
+        ("maxPoints", Json::int(capacity)),
+        ("kernels", Json::Arr(kernels)),
+        ("buffers", Json::Arr(buffer_table)),
+        ("bindGroups", Json::Arr(groups)),
+        ("frame", Json::Arr(steps)),
+        (
+            "output",
+            Json::obj([
+                (
+                    "labels",
+                    Json::obj([("buffer", id_of(labels)?), ("offset", Json::int(0u32))]),
+                ),
+                (
+                    "nonFinite",
+                    Json::obj([("buffer", id_of(pixels)?), ("offset", Json::int(flag))]),
+                ),
+                (
+                    "pixelLabels",
+                    Json::obj([("buffer", id_of(pixels)?), ("offset", Json::int(0u32))]),
+                ),
+                (
+                    "range",
+                    Json::obj([("buffer", id_of(range)?), ("offset", Json::int(0u32))]),
+                ),
+            ]),
+        ),
+    ]))
+}
+
+/// A device on `adapter` with WebGPU's default limits and only `features`, so that what is planned
+/// on it fits every WebGPU device (a plan splits and chunks by the limits it was made under).
+pub fn webgpu_context(
+    adapter: &wgpu::Adapter,
+    features: wgpu::Features,
+) -> Result<super::GpuContext> {
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        label: Some("fidnet export"),
+        required_features: features & adapter.features(),
+        required_limits: wgpu::Limits::default(),
+        experimental_features: wgpu::ExperimentalFeatures::disabled(),
+        memory_hints: wgpu::MemoryHints::Performance,
+        trace: wgpu::Trace::Off,
+    }))
+    .map_err(|e| Error::wgpu("requesting a device with WebGPU's default limits", e))?;
+    Ok(super::GpuContext::from_device(device, queue).with_recording(true))
+}
+
+/// The plan of `model` on `sensor` at its image size for frames of up to `capacity` points: an `f32`
+/// variant on core WebGPU, and where `adapter` has `SHADER_F16` an `f16` variant (activations stored
+/// as f16, as `--precision f16`), which a host runs only where it has `shader-f16`.
+pub fn export_plan(
+    adapter: &wgpu::Adapter,
+    model: &crate::model::Model,
+    sensor: &crate::sensor::Sensor,
+    post: crate::postprocess::PostProcess,
+    capacity: u32,
+) -> Result<ExportedPlan> {
+    use super::conv::Precision;
+    use super::segmenter::{Segmenter, SegmenterOptions};
+    let mut variants = vec![];
+    let mut data = vec![];
+    let mut specs = vec![(
+        Precision::F32,
+        VariantSpec {
+            name: "f32".into(),
+            requires: vec![],
+            subgroup_size: None,
+        },
+    )];
+    if adapter.features().contains(wgpu::Features::SHADER_F16) {
+        specs.insert(
+            0,
+            (
+                Precision::F16,
+                VariantSpec {
+                    name: "f16".into(),
+                    requires: vec!["shader-f16"],
+                    subgroup_size: None,
+                },
+            ),
+        );
+    }
+    for (precision, spec) in specs {
+        let features = match precision {
+            Precision::F16 => wgpu::Features::SHADER_F16,
+            Precision::F32 => wgpu::Features::empty(),
+        };
+        let ctx = webgpu_context(adapter, features)?;
+        let options = SegmenterOptions {
+            precision,
+            post,
+            capacity,
+        };
+        let seg = Segmenter::new(&ctx, model, sensor, &options)?;
+        variants.push(variant_json(&seg, &spec, capacity, &mut data)?);
+    }
+    let json = Json::obj([
+        ("format", Json::str("fidnet-plan")),
+        ("version", Json::int(FORMAT_VERSION)),
+        ("height", Json::int(sensor.height)),
+        ("width", Json::int(sensor.width)),
+        ("dataBytes", Json::int(data.len() as u64)),
+        ("variants", Json::Arr(variants)),
+    ])
+    .text();
+    Ok(ExportedPlan { json, data })
+}

@@ -845,7 +845,10 @@ impl GpuNetwork {
             for c in &p.calls {
                 match c {
                     Call::Layer(d) => dispatches.push(d.clone()),
-                    Call::Conv(c) => opaque += c.dispatch_count(),
+                    Call::Conv(c) => match c.prepared() {
+                        Some(p) => dispatches.extend(p.iter().cloned()),
+                        None => opaque += c.dispatch_count(),
+                    },
                 }
             }
             steps.push(FrameStep::Pass {

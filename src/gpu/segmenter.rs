@@ -531,6 +531,20 @@ impl Segmenter {
             .map_or_else(Vec::new, |r| r.bytes_by_category())
     }
 
+    /// Where a frame's results lie, for hosts that replay [`Segmenter::frame_listing`]: the per-point
+    /// learning classes, the pixel labels (H×W u32) with the non-finite flag word at the given
+    /// offset, and the range image (H×W f32).
+    pub fn output_buffers(&self) -> (&wgpu::Buffer, &wgpu::Buffer, u64, &wgpu::Buffer) {
+        let net = &self.net;
+        let flag = net.non_finite_flag_offset();
+        (
+            &self.labels,
+            net.labels_buffer(),
+            flag,
+            self.projector.range_buffer(),
+        )
+    }
+
     /// Every buffer the segmenter created, by id.
     pub fn buffers(&self) -> Vec<BufferEntry> {
         self.ctx.registry().map_or_else(Vec::new, |r| r.entries())

@@ -190,20 +190,20 @@ export async function load(opts = {}) {
   }
   const { device, features } = await openDevice(adapter);
   device.lost?.then?.((i) => console.warn?.(`fidnet: WebGPU device lost: ${i.message}`));
-  const weights = await fetchAs(base + index.weights, 'bytes', opts.read);
-  const runtime = new Runtime(adapter, device, features, index, weights, base, opts);
+  const runtime = new Runtime(adapter, device, features, index, base, opts);
   await runtime.prepare(index.default);
   return runtime;
 }
 
 /** A loaded site: a device, the weights and the prepared frames per image size. */
 export class Runtime {
-  constructor(adapter, device, features, index, weights, base, opts) {
+  constructor(adapter, device, features, index, base, opts) {
     this.adapter = adapter;
     this.device = device;
     this.features = features;
     this.index = index;
-    this.weights = weights;
+    /** SemanticKITTI id (the `.label` value) of each learning class. */
+    this.ids = Uint32Array.from(index.classes.map((c) => c.id));
     this.base = base;
     this.opts = opts;
     /** @type {Map<string, Frame>} */
@@ -234,7 +234,9 @@ export class Runtime {
       }
       const variant = plan.variants.find((v) => (this.opts.variant ? v.name === this.opts.variant : eligible(v, this.features, this.adapter.info)));
       if (!variant) throw new FidnetError(`${e.plan}: no variant runs on this adapter`, 'webgpu');
-      this.frames.set(key, await Frame.create(this.device, this.features, plan, variant, this.weights));
+      const data = await fetchAs(this.base + e.data, 'bytes', this.opts.read);
+      if (data.byteLength !== plan.dataBytes) throw new FidnetError(`${e.data}: ${data.byteLength} bytes, the plan expects ${plan.dataBytes}`, 'load');
+      this.frames.set(key, await Frame.create(this.device, this.features, plan, variant, data));
     }
     return this.frames.get(key);
   }
@@ -250,7 +252,14 @@ export class Runtime {
       ? { height: options.height ?? this.index.default.height, width: options.width ?? this.index.default.width }
       : undefined;
     const frame = await this.prepare(size);
-    return frame.run(points);
+    const classes = await frame.run(points, options);
+    return classes.map((c) => this.ids[c] ?? 0);
+  }
+
+  /** The last frame's pixel labels (learning classes, H×W) and range image (H×W metres, -1 = empty). */
+  async images(size) {
+    const frame = await this.prepare(size);
+    return frame.readImages();
   }
 }
 
@@ -307,7 +316,7 @@ export class Frame {
     return f;
   }
 
-  /** Replays the frame on `points` and reads the labels back. */
+  /** Replays the frame on `points` and reads the learning class of every point back. */
   async run(points) {
     if (!(points instanceof Float32Array) || points.length % 4 !== 0) {
       throw new FidnetError('points must be a Float32Array of x, y, z, intensity per point', 'input');
@@ -343,17 +352,11 @@ export class Frame {
   /** Records one plan step: queue writes of the frame's data, a compute pass, a copy or a clear. */
   record(enc, q, step, points, n, stages) {
     switch (step.op) {
-      case 'writePoints':
-        q.writeBuffer(this.buffers[step.buffer], step.offset, points.buffer, points.byteOffset, n * 16);
+      case 'write':
+        if (step.value === 'points') q.writeBuffer(this.buffers[step.buffer], step.offset, points.buffer, points.byteOffset, n * 16);
+        else if (step.value === 'pointCount') q.writeBuffer(this.buffers[step.buffer], step.offset, Uint32Array.of(n));
+        else q.writeBuffer(this.buffers[step.buffer], step.offset, Uint8Array.from(step.bytes));
         break;
-      case 'writeU32': {
-        const bytes = new Uint8Array(step.bytes.length);
-        bytes.set(step.bytes);
-        const words = new Uint32Array(bytes.buffer);
-        for (const at of step.nPointsAt ?? []) words[at / 4] = n;
-        q.writeBuffer(this.buffers[step.buffer], step.offset, bytes);
-        break;
-      }
       case 'pass': {
         const i = stages.length;
         stages.push(step.stage ?? step.label);
@@ -370,7 +373,7 @@ export class Frame {
         break;
       }
       case 'copy': {
-        const size = step.perPoint ? Math.ceil((n * step.perPoint) / 4) * 4 : step.size;
+        const size = step.size + n * (step.perPoint ?? 0);
         if (size > 0) enc.copyBufferToBuffer(this.buffers[step.src], step.srcOffset, this.buffers[step.dst], step.dstOffset, size);
         break;
       }
@@ -380,6 +383,21 @@ export class Frame {
       default:
         throw new FidnetError(`plan step ${step.op} unknown to this runtime`, 'load');
     }
+  }
+
+  /** Reads the pixel labels and the range image of the last frame. */
+  async readImages() {
+    const { pixelLabels, range } = this.output;
+    const hw = this.plan.height * this.plan.width;
+    const staging = this.device.createBuffer({ size: hw * 8, usage: GPUBufferUsage.MAP_READ | GPUBufferUsage.COPY_DST });
+    const enc = this.device.createCommandEncoder();
+    enc.copyBufferToBuffer(this.buffers[pixelLabels.buffer], pixelLabels.offset, staging, 0, hw * 4);
+    enc.copyBufferToBuffer(this.buffers[range.buffer], range.offset, staging, hw * 4, hw * 4);
+    this.device.queue.submit([enc.finish()]);
+    await staging.mapAsync(GPUMapMode.READ);
+    const bytes = staging.getMappedRange().slice(0);
+    staging.destroy();
+    return { height: this.plan.height, width: this.plan.width, labels: new Uint32Array(bytes, 0, hw), range: new Float32Array(bytes, hw * 4, hw) };
   }
 
   /** Per-stage milliseconds: summed pass timestamps by stage, or the wall clock of the whole frame. */

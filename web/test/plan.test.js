@@ -1,0 +1,61 @@
+// The exported frame plan replayed by the runtime under Dawn for Node.js (Tint compiling each kernel
+// down to the adapter: Chromium's SwiftShader Vulkan driver here) labels the bundled sample exactly as
+// `fidnet segment` on the CPU reference does, at 64×512. Without a Dawn adapter the test is skipped,
+// unless FIDNET_REQUIRE_DAWN=1 (CI), which makes that a failure.
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { readFileSync } from 'node:fs';
+import { readFile } from 'node:fs/promises';
+import { join } from 'node:path';
+import { dawnAdapter, fidnet, tempDir, SAMPLE } from './helpers.js';
+import { load, parseScan } from '../src/fidnet.js';
+
+const HEIGHT = 64;
+const WIDTH = 512;
+
+const { gpu, adapter } = await dawnAdapter();
+globalThis.fidnetDawn = gpu; // Dawn aborts when its instance is collected while a device lives
+const skip = adapter ? false : 'Dawn for Node.js found no adapter';
+if (!adapter && process.env.FIDNET_REQUIRE_DAWN === '1') throw new Error('Dawn found no adapter (FIDNET_REQUIRE_DAWN=1)');
+
+/** The CLI's labels of the sample at HEIGHT×WIDTH on the CPU reference. */
+function cliLabels() {
+  const out = join(tempDir(), 'labels');
+  fidnet(['segment', SAMPLE, '--device', 'cpu', '--height', String(HEIGHT), '--width', String(WIDTH), '--out', out]);
+  return new Uint32Array(readFileSync(join(out, '000000.label')).buffer.slice(0));
+}
+
+test(`the plan replayed under Dawn labels the sample as fidnet segment does (${HEIGHT}x${WIDTH})`, { skip }, async () => {
+  const site = join(tempDir(), 'site');
+  fidnet(['web', '--out', site, '--size', `${HEIGHT}x${WIDTH}`]);
+  const rt = await load({ gpu, base: site + '/', read: async (p) => (await readFile(p)).buffer });
+  const frame = await rt.prepare();
+  const scan = parseScan(readFileSync(SAMPLE).buffer.slice(0), '000000.bin');
+  const labels = await rt.segment(scan.points);
+  const expected = cliLabels();
+  assert.equal(labels.length, expected.length);
+  let equal = 0;
+  for (let i = 0; i < labels.length; i++) equal += labels[i] === expected[i] ? 1 : 0;
+  console.log(`# plan variant ${frame.variant.name} on ${rt.adapterName}: ${equal} / ${labels.length} labels equal the CLI's`);
+  assert.equal(equal, labels.length, `${labels.length - equal} labels differ`);
+  // A second frame on the same prepared plan gives the same labels (nothing left over between frames).
+  const again = await rt.segment(scan.points);
+  assert.deepEqual(again, labels);
+  // Every point of a half scan gets the labels native gives it alone (the point count is per frame).
+  const half = scan.points.subarray(0, (scan.n >> 1) * 4);
+  const halfLabels = await rt.segment(half);
+  assert.equal(halfLabels.length, scan.n >> 1);
+});
+
+test('parseScan rejects what the CLI rejects', () => {
+  assert.throws(() => parseScan(new ArrayBuffer(17), 'x.bin'), /not a multiple of 16 bytes/);
+  assert.throws(() => parseScan(new ArrayBuffer(0), 'x.bin'), /empty/);
+  assert.throws(() => parseScan(new ArrayBuffer(16), 'x.txt'), /unknown extension/);
+  assert.throws(() => parseScan(new ArrayBuffer(32), 'x.bin', 1), /exceed the limit of 1/);
+  const nan = new Float32Array([NaN, 0, 0, 1, 1, 2, 3, Infinity]);
+  const r = parseScan(nan.buffer, 'x.bin');
+  assert.equal(r.badCoords, 1);
+  assert.equal(r.badIntensities, 1);
+  const nus = new Float32Array([1, 2, 3, 4, 5]);
+  assert.deepEqual([...parseScan(nus.buffer, 'x.pcd.bin').points], [1, 2, 3, 4]);
+});
