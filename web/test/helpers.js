@@ -11,6 +11,12 @@ export const ROOT = resolve(dirname(fileURLToPath(import.meta.url)), '..', '..')
 export const SWIFTSHADER_ICD = '/usr/lib/chromium/vk_swiftshader_icd.json';
 export const SAMPLE = join(ROOT, 'data', 'sample', '000000.bin');
 export const DEMO_WEIGHTS = join(ROOT, 'data', 'demo_w4.safetensors');
+/** Debian's Chromium (never a downloaded browser) and the flags for WebGPU on SwiftShader as root. */
+export const CHROMIUM = process.env.CHROMIUM || '/usr/bin/chromium';
+export const CHROMIUM_ARGS = [
+  '--enable-unsafe-webgpu', '--enable-features=Vulkan', '--use-angle=swiftshader', '--no-sandbox',
+  '--disable-background-networking', '--disable-component-update', '--disable-sync', '--no-first-run',
+];
 
 /** The fidnet binary: $FIDNET_BIN, else target/release/fidnet of this checkout. */
 export function fidnetBin() {

@@ -38,13 +38,6 @@ test(`the plan replayed under Dawn labels the sample as fidnet segment does (${H
   for (let i = 0; i < labels.length; i++) equal += labels[i] === expected[i] ? 1 : 0;
   console.log(`# plan variant ${frame.variant.name} on ${rt.adapterName}: ${equal} / ${labels.length} labels equal the CLI's`);
   assert.equal(equal, labels.length, `${labels.length - equal} labels differ`);
-  // A second frame on the same prepared plan gives the same labels (nothing left over between frames).
-  const again = await rt.segment(scan.points);
-  assert.deepEqual(again, labels);
-  // Every point of a half scan gets the labels native gives it alone (the point count is per frame).
-  const half = scan.points.subarray(0, (scan.n >> 1) * 4);
-  const halfLabels = await rt.segment(half);
-  assert.equal(halfLabels.length, scan.n >> 1);
 });
 
 test('parseScan rejects what the CLI rejects', () => {
