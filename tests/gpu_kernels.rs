@@ -130,15 +130,10 @@ fn the_frame_listing_names_every_dispatch_and_buffer() {
     };
     let seg = Segmenter::new(&ctx.with_recording(true), &model, &sensor, &options).unwrap();
     let listing = seg.frame_listing(false).unwrap();
-    let (mut listed, mut opaque, mut point_counts) = (0, 0, 0);
+    let (mut listed, mut point_counts) = (0, 0);
     for step in &listing.steps {
         match step {
-            FrameStep::Pass {
-                dispatches,
-                opaque: o,
-                ..
-            } => {
-                opaque += o;
+            FrameStep::Pass { dispatches, .. } => {
                 for d in dispatches {
                     listed += 1;
                     // Bound at the kernel's number for the name, each once, in binding order (an
@@ -166,7 +161,7 @@ fn the_frame_listing_names_every_dispatch_and_buffer() {
             _ => {}
         }
     }
-    assert_eq!(listed + opaque, seg.network().dispatches() + 10 + 2);
+    assert_eq!(listed, seg.network().dispatches() + 10 + 2);
     assert_eq!(
         point_counts, 2,
         "projection params and post-processing params"

@@ -361,9 +361,6 @@ pub enum FrameStep {
         label: String,
         /// Its dispatches, in order.
         dispatches: Vec<Prepared>,
-        /// Dispatches of the pass recorded outside this listing (the conv family until it is
-        /// converted to [`Prepared`]).
-        opaque: usize,
     },
 }
 
@@ -605,21 +602,8 @@ impl FrameListing {
                         dst.2
                     );
                 }
-                FrameStep::Pass {
-                    label,
-                    dispatches,
-                    opaque,
-                } => {
-                    let _ = writeln!(
-                        out,
-                        "{i:4} pass '{label}': {} dispatches{}",
-                        dispatches.len() + opaque,
-                        if *opaque > 0 {
-                            format!(" ({opaque} conv dispatches not listed)")
-                        } else {
-                            String::new()
-                        }
-                    );
+                FrameStep::Pass { label, dispatches } => {
+                    let _ = writeln!(out, "{i:4} pass '{label}': {} dispatches", dispatches.len());
                     for d in dispatches {
                         self.describe_dispatch(&mut out, d);
                     }

@@ -12,6 +12,7 @@ mod context;
 #[doc(hidden)]
 pub mod conv;
 pub mod dispatch;
+pub mod export;
 pub(crate) mod host_struct;
 #[doc(hidden)]
 pub mod kernels;

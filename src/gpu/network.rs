@@ -845,7 +845,6 @@ impl GpuNetwork {
             steps.push(FrameStep::Pass {
                 label: p.stage.clone(),
                 dispatches,
-                opaque: 0,
             });
         }
         steps

@@ -418,7 +418,6 @@ impl PostCall {
             FrameStep::Pass {
                 label: "fidnet post-processing".into(),
                 dispatches: self.dispatches.clone(),
-                opaque: 0,
             },
         ]
     }

@@ -867,12 +867,10 @@ impl GpuProjector {
             FrameStep::Pass {
                 label: "fidnet projection".into(),
                 dispatches: vec![fb.project.clone(), self.resolve.clone(), fb.gather.clone()],
-                opaque: 0,
             },
             FrameStep::Pass {
                 label: "fidnet fill + normals".into(),
                 dispatches: fill,
-                opaque: 0,
             },
         ])
     }
