@@ -287,18 +287,18 @@ fn mcap_mutation() {
     run_mutation(3000);
 }
 
-/// The same with 30,000 inputs: it aborts on a ~1.6 GB allocation in the mcap crate's parsing of a
-/// Channel record's metadata strings inside a chunk (a string length the record cannot hold, which
-/// binrw allocates before reading). Top-level Header, Schema and Channel records are checked by
-/// `ros::declared`; records inside chunks are not yet (open; see issue 25's report).
+/// The same with 30,000 inputs (FIDNET_BAG_MUTATIONS sets the count; 100,000 pass). Runs of this
+/// length found the mcap crate allocating what a string inside a chunk declared (1.6 and 3 GB), now
+/// refused by `ros::declared`. Opt-in for its length.
 #[test]
-#[ignore = "known open finding: mcap allocates a string's declared length inside chunks (issue 25 report)"]
+#[ignore = "long (30,000 inputs, ~40 s); run with --ignored"]
 fn mcap_mutation_long() {
     run_mutation(30_000);
 }
 
 fn run_mutation(default_inputs: usize) {
-    let dir = common::temp_dir("bag-mutation");
+    // One folder per run: the two runs may go on side by side.
+    let dir = common::temp_dir(&format!("bag-mutation-{default_inputs}"));
     let seeds = seeds(&dir);
     let inputs: usize = std::env::var("FIDNET_BAG_MUTATIONS")
         .ok()

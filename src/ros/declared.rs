@@ -6,10 +6,13 @@
 //! a 33 KB chunk that declares 2 GiB of zeros is refused as fast as one that declares 600 MiB, and
 //! one that declares 512 MiB (the record limit) as fast (its ratio is ~32,000:1). What a chunk may
 //! still declare is at most 1000 times its size on disk, or 64 MiB.
-//! (Message records inside a chunk are checked by the reader itself, before they are decompressed,
-//! against the same limit.)
+//! Inside a chunk, the records whose length-prefixed fields the reader allocates from their declared
+//! length (Schema, Channel, Metadata) are checked the same way, by streaming the chunk through its
+//! decoder once before the reader does (bounded memory: nothing is kept; the extra decompression is
+//! small beside segmenting the messages). Message records inside a chunk are checked by the reader
+//! itself against the record limit.
 
-use std::io::{BufReader, Read, Seek};
+use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::Path;
 
 use super::bag::MAX_RECORD_BYTES;
@@ -67,7 +70,7 @@ pub fn check_reader<R: Read + Seek>(mut r: R, len: u64, path: &Path) -> Result<(
             read = check_chunk(&mut r, rec_len, pos, path)?;
         }
         if let Some(layout) = string_fields(opcode) {
-            read = check_strings(&mut r, rec_len, layout, pos, path)?;
+            read = check_fields(&mut r, rec_len, layout, pos, path)?;
         }
         if opcode == OP_FOOTER {
             return Ok(());
@@ -78,61 +81,193 @@ pub fn check_reader<R: Read + Seek>(mut r: R, len: u64, path: &Path) -> Result<(
     Ok(())
 }
 
-/// The leading fields of the records whose length-prefixed strings the reader allocates from their
-/// declared length: `Some(n)` fixed bytes, `None` a u32-prefixed string or byte array. Header: two
-/// strings; Schema: id, name, encoding, data; Channel: id, schema id, topic, encoding.
-fn string_fields(opcode: u8) -> Option<&'static [Option<u8>]> {
+/// One leading field of a record: fixed bytes, a u32-prefixed string or byte array, a u64-prefixed
+/// byte array, a u32-prefixed map of strings, or a u32-prefixed map or array of fixed-size entries.
+#[derive(Clone, Copy)]
+enum Field {
+    Fixed(u8),
+    Bytes,
+    Bytes64,
+    Map,
+    FixedMap,
+}
+
+/// The leading fields of the records whose length-prefixed fields the reader allocates from their
+/// declared length (the MCAP spec's layouts, up to their last such field). A chunk at the top level
+/// is checked by [`check_chunk`]; one nested in a chunk by [`NESTED_CHUNK`].
+fn string_fields(opcode: u8) -> Option<&'static [Field]> {
+    use Field::*;
     match opcode {
-        0x01 => Some(&[None, None]),
-        0x03 => Some(&[Some(2), None, None, None]),
-        0x04 => Some(&[Some(2), Some(2), None, None]),
+        // Header: profile, library.
+        0x01 => Some(&[Bytes, Bytes]),
+        // Schema: id, name, encoding, data.
+        0x03 => Some(&[Fixed(2), Bytes, Bytes, Bytes]),
+        // Channel: id, schema id, topic, message encoding, metadata.
+        0x04 => Some(&[Fixed(2), Fixed(2), Bytes, Bytes, Map]),
+        // Message index: channel id, (time, offset) pairs.
+        0x07 => Some(&[Fixed(2), FixedMap]),
+        // Chunk index: times, chunk offset and length, index offsets, index length, compression.
+        0x08 => Some(&[Fixed(32), FixedMap, Fixed(8), Bytes]),
+        // Attachment: times, name, media type, data.
+        0x09 => Some(&[Fixed(16), Bytes, Bytes, Bytes64]),
+        // Attachment index: offset, length, times, data size, name, media type.
+        0x0A => Some(&[Fixed(40), Bytes, Bytes]),
+        // Statistics: counts and times, per-channel message counts.
+        0x0B => Some(&[Fixed(42), FixedMap]),
+        // Metadata: name, metadata.
+        0x0C => Some(&[Bytes, Map]),
+        // Metadata index: offset, length, name.
+        0x0D => Some(&[Fixed(16), Bytes]),
         _ => None,
     }
 }
 
-/// Checks that every length-prefixed field of a record (see [`string_fields`]) fits in the record:
-/// the reader would otherwise allocate what the field declares (up to 4 GiB) before finding the
-/// record too short. Returns the bytes of its body read.
-fn check_strings<R: Read + Seek>(
+/// A chunk record inside a chunk: times, uncompressed size and CRC, compression.
+const NESTED_CHUNK: &[Field] = &[Field::Fixed(28), Field::Bytes];
+
+/// Reads a u32 length that must fit in the `left` bytes after it; returns it.
+fn fitting_len<R: Read>(r: &mut R, left: u64, pos: u64, path: &Path) -> Result<u64> {
+    if left < 4 {
+        return Err(corrupt(path, pos, "a length is cut short"));
+    }
+    let mut len = [0u8; 4];
+    r.read_exact(&mut len).map_err(|e| Error::io(path, e))?;
+    let len = u32::from_le_bytes(len) as u64;
+    if len > left - 4 {
+        return Err(corrupt(
+            path,
+            pos,
+            &format!(
+                "a field declares {len} bytes but its record has {} left",
+                left - 4
+            ),
+        ));
+    }
+    Ok(len)
+}
+
+/// Skips `n` bytes by reading them (the chunk decoders cannot seek).
+fn skip<R: Read>(r: &mut R, n: u64, path: &Path) -> Result<()> {
+    let copied =
+        std::io::copy(&mut r.take(n), &mut std::io::sink()).map_err(|e| Error::io(path, e))?;
+    if copied < n {
+        return Err(Error::io(path, std::io::ErrorKind::UnexpectedEof.into()));
+    }
+    Ok(())
+}
+
+/// Checks that every length-prefixed field of a record (see [`string_fields`]) fits in the record,
+/// and every string of a map in the map: the reader would otherwise allocate what a field declares
+/// (up to 4 GiB) before finding the record too short. Returns the bytes of its body read.
+fn check_fields<R: Read>(
     r: &mut R,
     rec_len: u64,
-    layout: &[Option<u8>],
+    layout: &[Field],
     pos: u64,
     path: &Path,
 ) -> Result<u64> {
     let mut read = 0u64;
     for field in layout {
-        let skip = match field {
-            Some(n) => *n as u64,
-            None => {
-                if rec_len - read < 4 {
-                    return Err(corrupt(path, pos, "a string length is cut short"));
+        match field {
+            Field::Fixed(n) => {
+                if *n as u64 > rec_len - read {
+                    return Err(corrupt(path, pos, "a record is shorter than its fields"));
                 }
-                let mut len = [0u8; 4];
-                r.read_exact(&mut len).map_err(|e| Error::io(path, e))?;
-                read += 4;
-                u32::from_le_bytes(len) as u64
+                skip(r, *n as u64, path)?;
+                read += *n as u64;
             }
-        };
-        if skip > rec_len - read {
-            return Err(corrupt(
-                path,
-                pos,
-                &format!(
-                    "a field declares {skip} bytes but its record has {} left",
-                    rec_len - read
-                ),
-            ));
+            Field::Bytes => {
+                let len = fitting_len(r, rec_len - read, pos, path)?;
+                skip(r, len, path)?;
+                read += 4 + len;
+            }
+            Field::Bytes64 => {
+                if rec_len - read < 8 {
+                    return Err(corrupt(path, pos, "a length is cut short"));
+                }
+                let mut len = [0u8; 8];
+                r.read_exact(&mut len).map_err(|e| Error::io(path, e))?;
+                let len = u64::from_le_bytes(len);
+                if len > rec_len - read - 8 {
+                    return Err(corrupt(
+                        path,
+                        pos,
+                        &format!(
+                            "a field declares {len} bytes but its record has {} left",
+                            rec_len - read - 8
+                        ),
+                    ));
+                }
+                skip(r, len, path)?;
+                read += 8 + len;
+            }
+            Field::FixedMap => {
+                let len = fitting_len(r, rec_len - read, pos, path)?;
+                skip(r, len, path)?;
+                read += 4 + len;
+            }
+            Field::Map => {
+                let map_len = fitting_len(r, rec_len - read, pos, path)?;
+                read += 4;
+                let mut in_map = 0u64;
+                while in_map < map_len {
+                    let len = fitting_len(r, map_len - in_map, pos, path)?;
+                    skip(r, len, path)?;
+                    in_map += 4 + len;
+                }
+                read += map_len;
+            }
         }
-        r.seek_relative(skip as i64)
-            .map_err(|e| Error::io(path, e))?;
-        read += skip;
     }
     Ok(read)
 }
 
+/// Streams a chunk's `uncompressed` bytes of records from `inner` and checks the fields of each
+/// record that [`string_fields`] names (see the module).
+fn check_chunk_records<R: Read>(
+    inner: &mut R,
+    uncompressed: u64,
+    pos: u64,
+    path: &Path,
+) -> Result<()> {
+    let mut left = uncompressed;
+    while left > 0 {
+        if left < 9 {
+            return Err(corrupt(
+                path,
+                pos,
+                &format!("a record header inside the chunk is cut short ({left} of {uncompressed} bytes left)"),
+            ));
+        }
+        let mut head = [0u8; 9];
+        inner
+            .read_exact(&mut head)
+            .map_err(|e| corrupt(path, pos, &format!("chunk data: {e}")))?;
+        let rec_len = u64::from_le_bytes(head[1..].try_into().expect("8 bytes"));
+        left -= 9;
+        if rec_len > left {
+            return Err(corrupt(
+                path,
+                pos,
+                &format!("a record inside the chunk declares {rec_len} bytes but the chunk has {left} left"),
+            ));
+        }
+        let layout = match head[0] {
+            OP_CHUNK => Some(NESTED_CHUNK),
+            op => string_fields(op),
+        };
+        let read = match layout {
+            Some(layout) => check_fields(inner, rec_len, layout, pos, path)?,
+            None => 0,
+        };
+        skip(inner, rec_len - read, path)?;
+        left -= rec_len;
+    }
+    Ok(())
+}
+
 /// Checks one chunk's declared sizes; returns the bytes of its body read.
-fn check_chunk<R: Read>(r: &mut R, rec_len: u64, pos: u64, path: &Path) -> Result<u64> {
+fn check_chunk<R: Read + Seek>(r: &mut R, rec_len: u64, pos: u64, path: &Path) -> Result<u64> {
     if rec_len < CHUNK_FIXED + 8 {
         return Err(corrupt(
             path,
@@ -185,6 +320,26 @@ fn check_chunk<R: Read>(r: &mut R, rec_len: u64, pos: u64, path: &Path) -> Resul
             found: format!("{ratio}:1"),
         });
     }
+    let io = |e: std::io::Error| Error::io(path, e);
+    let data_start = r.stream_position().map_err(io)?;
+    {
+        let data = (&mut *r).take(compressed);
+        let mut inner: Box<dyn Read + '_> = match &rest[..name_len as usize] {
+            b"" => Box::new(data),
+            b"zstd" => Box::new(zstd::stream::read::Decoder::new(data).map_err(io)?),
+            b"lz4" => Box::new(lz4::Decoder::new(data).map_err(io)?),
+            // The reader names a compression it does not know.
+            _ => return Ok(header),
+        };
+        // Uncompressed records are parsed as stored, whatever the chunk declares.
+        let records = if name_len == 0 {
+            compressed
+        } else {
+            uncompressed
+        };
+        check_chunk_records(&mut inner, records, pos, path)?;
+    }
+    r.seek(SeekFrom::Start(data_start)).map_err(io)?;
     Ok(header)
 }
 
@@ -285,14 +440,91 @@ mod tests {
         check_reader(Cursor::new(bytes), bytes.len() as u64, Path::new("t.mcap"))
     }
 
+    /// A record: opcode, u64 length, body.
+    fn record(op: u8, body: &[u8]) -> Vec<u8> {
+        let mut r = vec![op];
+        r.extend((body.len() as u64).to_le_bytes());
+        r.extend(body);
+        r
+    }
+
+    /// A Channel record (id 1, schema 0) with `topic`, encoding "cdr" and a metadata map holding
+    /// one key/value whose value's length field says `value_len` (the bytes hold `value`).
+    fn channel(topic: &str, value_len: u32, value: &[u8]) -> Vec<u8> {
+        let string = |s: &[u8], len: u32| [len.to_le_bytes().as_slice(), s].concat();
+        let entry = [string(b"k", 1), string(value, value_len)].concat();
+        let body = [
+            1u16.to_le_bytes().to_vec(),
+            0u16.to_le_bytes().to_vec(),
+            string(topic.as_bytes(), topic.len() as u32),
+            string(b"cdr", 3),
+            string(&entry, entry.len() as u32),
+        ]
+        .concat();
+        record(0x04, &body)
+    }
+
+    /// A chunk (no compression) holding `records`, declaring their true size.
+    fn chunk_of(records: &[u8]) -> Vec<u8> {
+        one_chunk(records.len() as u64, records)
+    }
+
     #[test]
     fn honest_sizes_pass() {
-        check(&one_chunk(3, b"abc")).unwrap();
+        check(&chunk_of(&channel("/points", 2, b"ab"))).unwrap();
+        check(&chunk_of(&[])).unwrap();
+    }
+
+    #[test]
+    fn strings_inside_a_chunk_are_checked() {
+        // The map's value declares 1.6 GB inside a 40-byte record: refused before the reader
+        // would allocate it.
+        let e = check(&chunk_of(&channel("/points", 1_600_000_000, b"ab")))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("declares 1600000000 bytes"), "{e}");
+        // A record inside the chunk longer than the chunk.
+        let mut r = channel("/p", 2, b"ab");
+        r[1..9].copy_from_slice(&1000u64.to_le_bytes());
+        let e = check(&chunk_of(&r)).unwrap_err().to_string();
+        assert!(e.contains("declares 1000 bytes but the chunk has"), "{e}");
+    }
+
+    /// A file with one zstd chunk holding `records`.
+    fn zstd_chunk(records: &[u8]) -> Vec<u8> {
+        let frame = zstd::bulk::compress(records, 3).unwrap();
+        let mut chunk = vec![];
+        chunk.extend(0u64.to_le_bytes());
+        chunk.extend(0u64.to_le_bytes());
+        chunk.extend((records.len() as u64).to_le_bytes());
+        chunk.extend(0u32.to_le_bytes());
+        chunk.extend(4u32.to_le_bytes());
+        chunk.extend(b"zstd");
+        chunk.extend((frame.len() as u64).to_le_bytes());
+        chunk.extend(&frame);
+        [
+            MAGIC.to_vec(),
+            record(OP_CHUNK, &chunk),
+            record(OP_FOOTER, &[0u8; 20]),
+            MAGIC.to_vec(),
+        ]
+        .concat()
+    }
+
+    #[test]
+    fn strings_inside_a_zstd_chunk_are_checked() {
+        let e = check(&zstd_chunk(&channel("/points", 3_000_000_000, b"ab")))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("declares 3000000000 bytes"), "{e}");
+        check(&zstd_chunk(&channel("/points", 2, b"ab"))).unwrap();
     }
 
     #[test]
     fn a_huge_declared_chunk_is_refused() {
-        let e = check(&one_chunk(1 << 31, b"abc")).unwrap_err().to_string();
+        let e = check(&one_chunk(1 << 31, &channel("/p", 2, b"ab")))
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("uncompressed size declared: 2147483648 bytes exceeds"),
             "{e}"
@@ -327,8 +559,8 @@ mod tests {
             e.contains("compression ratio") && e.contains("exceeds the limit of 1000:1"),
             "{e}"
         );
-        // 64 MiB is under the ratio's floor.
-        check(&zeros_chunk_bag(64 << 20)).unwrap();
+        // Just under 64 MiB (whole 9-byte records) is under the ratio's floor.
+        check(&zeros_chunk_bag((64 << 20) / 9 * 9)).unwrap();
     }
 
     #[test]
