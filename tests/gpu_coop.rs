@@ -153,14 +153,25 @@ fn coop_selection_on_this_adapter() {
                 };
                 eprintln!("{p:?}: cooperative matrices not available on {}: {why}; plain kernel selected ({reason})", ctx.describe());
             }
-            Ok(cfg) => eprintln!(
-                "{p:?}: cooperative matrices available on {} ({cfg:?}); selected {}",
-                ctx.describe(),
-                match chosen {
-                    Selected::Coop(_) => "conv_coop".to_string(),
-                    Selected::Plain(why) => format!("the plain kernel: {why}"),
-                }
-            ),
+            Ok(cfg) => {
+                // Where cooperative matrices exist, the kernel is chosen exactly when its self-check
+                // passed (what `usable` reports from the context's record of that check).
+                let is_coop = matches!(chosen, Selected::Coop(_));
+                assert_eq!(
+                    is_coop,
+                    fidnet::gpu::coop::usable(ctx, p),
+                    "{p:?}: select and the recorded self-check disagree on {}",
+                    ctx.describe()
+                );
+                eprintln!(
+                    "{p:?}: cooperative matrices available on {} ({cfg:?}); selected {}",
+                    ctx.describe(),
+                    match chosen {
+                        Selected::Coop(_) => "conv_coop".to_string(),
+                        Selected::Plain(why) => format!("the plain kernel: {why}"),
+                    }
+                )
+            }
         }
     }
 }
@@ -406,7 +417,8 @@ fn coop_parity() {
     for p in [Precision::F32, Precision::F16] {
         match ConvCoop::new(ctx, p) {
             Ok(kernel) => check_cases(ctx, &kernel, "coop"),
-            Err(e) => eprintln!("skipped: {e}"),
+            // Registered only where `availability` found cooperative matrices.
+            Err(e) => panic!("{p:?}: the cooperative-matrix kernel does not build: {e}"),
         }
     }
 }
