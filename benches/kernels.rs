@@ -4,7 +4,7 @@
 
 use std::time::Instant;
 
-use fidnet::gpu::conv::{ConvArgs, ConvPipelines, ConvWeights, Precision};
+use fidnet::gpu::conv::{ConvArgs, ConvKernel, ConvPipelines, ConvWeights, Precision};
 use fidnet::gpu::GpuContext;
 
 fn env(name: &str, default: usize) -> usize {

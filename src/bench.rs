@@ -395,6 +395,47 @@ fn layer_profile(
     Ok(rows)
 }
 
+/// The cooperative-matrix conv against the plain one on `ctx`'s adapter (`fidnet bench
+/// --self-check`): one line per precision and shape, then the verdict.
+pub fn coop_self_check(ctx: &GpuContext) -> Result<String> {
+    use crate::gpu::conv::{coop, ConvPipelines, Precision};
+    use std::fmt::Write as _;
+    let (name, driver) = coop::adapter_and_driver(ctx);
+    let config = match coop::availability(ctx) {
+        Ok(c) => c,
+        Err(why) => {
+            return Ok(format!(
+                "cooperative matrices not available on {name} (driver {driver}): {why}\n"
+            ))
+        }
+    };
+    let mut out = format!(
+        "cooperative matrices on {name} (driver {driver}), subgroup size {}\n",
+        config.subgroup
+    );
+    for p in [Precision::F32, Precision::F16] {
+        let candidate = coop::ConvCoop::new(ctx, p)?;
+        let plain = ConvPipelines::new(ctx, p)?;
+        let check = coop::self_check(ctx, &candidate, &plain, coop::SelfCheckOptions::default())?;
+        for s in &check.shapes {
+            let verdict = if s.passed() { "pass" } else { "FAIL" };
+            let _ = writeln!(
+                out,
+                "self-check {p:?} {:<7} max|err| {:.3e} tolerance {:.3e} {verdict}",
+                s.shape, s.max_err, s.tolerance
+            );
+        }
+        let _ = match check.warning() {
+            Some(w) => writeln!(out, "{w}"),
+            None => writeln!(
+                out,
+                "self-check {p:?}: conv_coop agrees with the plain kernel"
+            ),
+        };
+    }
+    Ok(out)
+}
+
 /// The process's peak resident set (`VmHWM` in `/proc/self/status`), where the system reports it.
 pub fn peak_rss_bytes() -> Option<u64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;

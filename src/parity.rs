@@ -11,7 +11,7 @@ use crate::gpu::conv::Precision;
 pub fn tolerance(precision: Precision) -> f32 {
     match precision {
         Precision::F32 => 1e-4,
-        Precision::F16 => crate::gpu::coop::F16_TOLERANCE,
+        Precision::F16 => crate::gpu::conv::coop::F16_TOLERANCE,
     }
 }
 

@@ -7,12 +7,13 @@
 mod common;
 
 use fidnet::cpu::conv::{add_inplace, conv2d, conv3x3_winograd_f2, leaky_relu_inplace};
+use fidnet::gpu::conv::winograd4;
 use fidnet::gpu::conv::{
-    from_blocked, read_blocked, to_blocked, upload_blocked, ConvArgs, ConvPipelines, ConvShape,
-    ConvVariant, ConvWeights, DirectTile, LayerWeights, Precision,
+    from_blocked, read_blocked, to_blocked, upload_blocked, ConvArgs, ConvKernel, ConvPipelines,
+    ConvShape, ConvVariant, ConvWeights, DirectTile, LayerWeights, Precision,
 };
 use fidnet::gpu::kernels::Kernel;
-use fidnet::gpu::{winograd4, GpuContext};
+use fidnet::gpu::GpuContext;
 
 /// xorshift64* — deterministic test data without a rand crate.
 struct Rng(u64);

@@ -11,13 +11,13 @@ mod common;
 use std::process::ExitCode;
 
 use fidnet::cpu::conv::{add_inplace, conv2d, conv_out_size, leaky_relu_inplace};
-use fidnet::gpu::conv::{
-    from_blocked, read_blocked, to_blocked, upload_blocked, ConvArgs, ConvShape, ConvWeights,
-    Precision,
-};
-use fidnet::gpu::coop::{
-    availability, availability_of, select, select_with, Config, ConvCoop, ConvKernel, Selected,
+use fidnet::gpu::conv::coop::{
+    availability, availability_of, select, select_with, Config, ConvCoop, Selected,
     SelfCheckOptions,
+};
+use fidnet::gpu::conv::{
+    from_blocked, read_blocked, to_blocked, upload_blocked, ConvArgs, ConvKernel, ConvShape,
+    ConvWeights, Precision,
 };
 use fidnet::gpu::kernels::Kernel;
 use fidnet::gpu::GpuContext;
@@ -159,7 +159,7 @@ fn coop_selection_on_this_adapter() {
                 let is_coop = matches!(chosen, Selected::Coop(_));
                 assert_eq!(
                     is_coop,
-                    fidnet::gpu::coop::usable(ctx, p),
+                    fidnet::gpu::conv::coop::usable(ctx, p),
                     "{p:?}: select and the recorded self-check disagree on {}",
                     ctx.describe()
                 );
@@ -176,13 +176,23 @@ fn coop_selection_on_this_adapter() {
     }
 }
 
-fn emulation_supported(ctx: &GpuContext) -> bool {
+/// The emulated kernel needs subgroups and f16 of the adapter.
+fn needs_emulation(ctx: &GpuContext) -> Result<(), String> {
     let need = wgpu::Features::SUBGROUP | wgpu::Features::SHADER_F16;
-    let ok = ctx.features.contains(need);
-    if !ok {
-        eprintln!("skipping: {} lacks SUBGROUP or SHADER_F16", ctx.describe());
+    match ctx.features.contains(need) {
+        true => Ok(()),
+        false => Err(format!("{} lacks SUBGROUP or SHADER_F16", ctx.describe())),
     }
-    ok
+}
+
+/// Cooperative matrices as `availability` finds them.
+fn needs_coop(ctx: &GpuContext) -> Result<(), String> {
+    availability(ctx).map(|_| ()).map_err(|why| {
+        format!(
+            "cooperative matrices not available on {}: {why}",
+            ctx.describe()
+        )
+    })
 }
 
 /// A candidate whose self-check fails (the emulated kernel with negated weights) is replaced by the
@@ -190,9 +200,6 @@ fn emulation_supported(ctx: &GpuContext) -> bool {
 /// passes and is selected.
 fn coop_self_check_fallback() {
     let Some(ctx) = common::gpu() else { return };
-    if !emulation_supported(ctx) {
-        return;
-    }
     let _lock = common::gpu_lock();
     let p = Precision::F16;
     let info = ctx.adapter_info.clone().expect("adapter info");
@@ -400,9 +407,6 @@ fn check_cases(ctx: &GpuContext, kernel: &dyn ConvKernel, what: &str) {
 /// staging, fragment assignment, chunked accumulation and the epilogue, on any device.
 fn coop_emulated_parity() {
     let Some(ctx) = common::gpu() else { return };
-    if !emulation_supported(ctx) {
-        return;
-    }
     let _lock = common::gpu_lock();
     for p in [Precision::F32, Precision::F16] {
         let kernel = ConvCoop::new_emulated(ctx, p).expect("emulated");
@@ -425,29 +429,28 @@ fn coop_parity() {
 
 fn main() -> ExitCode {
     common::quiet_headless_vulkan();
-    let mut gpu: Vec<(&'static str, fn())> = vec![
-        (
-            "coop_selection_on_this_adapter",
-            coop_selection_on_this_adapter,
-        ),
-        ("coop_self_check_fallback", coop_self_check_fallback),
-        ("coop_emulated_parity", coop_emulated_parity),
-    ];
-    let mut ignored: Vec<(&'static str, fn())> = vec![];
-    match common::gpu().map(|c| (c.describe(), availability(c))) {
-        Some((_, Ok(_))) => gpu.push(("coop_parity", coop_parity)),
-        Some((adapter, Err(why))) => {
-            eprintln!("SKIPPED coop_parity, reported as ignored: cooperative matrices not available on {adapter}: {why}");
-            ignored.push(("coop_parity", coop_parity));
-        }
-        None => ignored.push(("coop_parity", coop_parity)),
-    }
-    common::run_tests(
+    common::run_gated_tests(
         vec![
             ("coop_wgsl_validates", coop_wgsl_validates),
             ("coop_availability_rules", coop_availability_rules),
         ],
-        gpu,
-        ignored,
+        vec![(
+            "coop_selection_on_this_adapter",
+            coop_selection_on_this_adapter,
+        )],
+        vec![
+            (
+                "coop_self_check_fallback",
+                needs_emulation,
+                coop_self_check_fallback,
+            ),
+            (
+                "coop_emulated_parity",
+                needs_emulation,
+                coop_emulated_parity,
+            ),
+            ("coop_parity", needs_coop, coop_parity),
+        ],
+        vec![],
     )
 }

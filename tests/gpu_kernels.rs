@@ -25,7 +25,7 @@ fn every_kernel_compiles_once_through_the_pipeline_cache() {
             let subgroups = ctx
                 .features
                 .contains(wgpu::Features::SUBGROUP | wgpu::Features::SHADER_F16);
-            if !subgroups || (!emulated && fidnet::gpu::coop::availability(ctx).is_err()) {
+            if !subgroups || (!emulated && fidnet::gpu::conv::coop::availability(ctx).is_err()) {
                 continue;
             }
         }

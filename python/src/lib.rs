@@ -15,7 +15,7 @@ use pyo3::types::{PyBytes, PyType};
 
 use fidnet::batch::OutputKinds;
 use fidnet::error::Error;
-use fidnet::gpu::conv::Precision;
+use fidnet::gpu::Precision;
 use fidnet::model::Model;
 use fidnet::pipeline::{DeviceChoice, OpenOptions, Pipeline, PrecisionChoice, TuneSource};
 use fidnet::postprocess::{KnnParams, PostProcess};

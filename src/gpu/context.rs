@@ -3,8 +3,8 @@
 
 use std::sync::Arc;
 
-use super::dispatch::{BufferCategory, BufferRegistry};
 use super::kernels::PipelineCache;
+use super::registry::{BufferCategory, BufferRegistry};
 use crate::error::{Error, Result};
 
 /// A device and queue with what fidnet needs to know about them.
@@ -21,7 +21,7 @@ pub struct GpuContext {
     /// The device's features (f16, timestamps).
     pub features: wgpu::Features,
     /// The adapter's cooperative matrix configurations when the device was opened with
-    /// `EXPERIMENTAL_COOPERATIVE_MATRIX` (else empty); see [`super::coop`].
+    /// `EXPERIMENTAL_COOPERATIVE_MATRIX` (else empty); see `conv::coop`.
     pub cooperative_matrix: Vec<wgpu::CooperativeMatrixProperties>,
     /// Pipelines compiled on this device ([`GpuContext::kernel`]).
     pub(crate) cache: Arc<PipelineCache>,
@@ -99,7 +99,7 @@ impl TimestampQueries {
 }
 
 /// Features fidnet uses when the adapter has them; none is required. Subgroups are for the
-/// tensor-core conv ([`super::coop`]), which also needs the experimental
+/// tensor-core conv (`conv::coop`), which also needs the experimental
 /// `EXPERIMENTAL_COOPERATIVE_MATRIX`: [`GpuContext::from_adapter`] adds that one where the adapter
 /// reports it (an application device can request it itself, with `ExperimentalFeatures::enabled`).
 pub fn wanted_features() -> wgpu::Features {
@@ -187,22 +187,12 @@ impl GpuContext {
             trace: wgpu::Trace::Off,
         }))
         .map_err(|e| Error::wgpu("requesting a device", e))?;
-        Ok(GpuContext {
-            adapter_info: Some(adapter.get_info()),
-            limits: device.limits(),
-            features: device.features(),
-            cooperative_matrix: if coop {
-                adapter.cooperative_matrix_properties()
-            } else {
-                vec![]
-            },
-            device,
-            queue,
-            cache: PipelineCache::new(),
-            tuning: None,
-            registry: None,
-            recording: false,
-        })
+        let mut ctx = GpuContext::from_device(device, queue);
+        ctx.adapter_info = Some(adapter.get_info());
+        if coop {
+            ctx.cooperative_matrix = adapter.cooperative_matrix_properties();
+        }
+        Ok(ctx)
     }
 
     /// Wraps the application's device and queue; fidnet works within whatever limits and features the
@@ -286,15 +276,25 @@ impl GpuContext {
         contents: &[u8],
         usage: wgpu::BufferUsages,
     ) -> wgpu::Buffer {
+        self.buffer_with_contents(label, contents, usage, None)
+    }
+
+    /// A buffer holding `contents`, registered under `category` (else by its usage / the default).
+    pub(super) fn buffer_with_contents(
+        &self,
+        label: &str,
+        contents: &[u8],
+        usage: wgpu::BufferUsages,
+        category: Option<BufferCategory>,
+    ) -> wgpu::Buffer {
         use wgpu::util::DeviceExt;
-        let buffer = self
-            .device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents,
-                usage,
-            });
-        self.register(&buffer, label, None, Some(contents));
+        let descriptor = wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents,
+            usage,
+        };
+        let buffer = self.device.create_buffer_init(&descriptor);
+        self.register(&buffer, label, category, Some(contents));
         buffer
     }
 

@@ -35,6 +35,7 @@ pub fn field_size<T, F>(_get: fn(&T) -> &F) -> usize {
 macro_rules! host_struct {
     ($name:ident, $ty:ident { $($field:ident),* $(,)? }) => {
         /// The layout of the struct as compiled, for the reflection test (`crate::gpu::twins`).
+        #[cfg_attr(not(feature = "internals"), allow(dead_code))]
         pub(crate) fn $name() -> $crate::gpu::host_struct::HostStruct {
                 $crate::gpu::host_struct::HostStruct {
                     name: concat!(module_path!(), "::", stringify!($ty)),

@@ -2,40 +2,46 @@
 //! `projection`, `cpu` or `postprocess` module that the tests compare it with.
 //!
 //! The embedding API is [`GpuContext`], [`segmenter`] (the whole pipeline into an application's
-//! encoder), [`projection`] and [`postprocess`] (the stages alone) and [`dispatch`] (the frame
-//! listing and buffer registry). The other modules are the executor's internals: public only so that
-//! the integration tests, benches and the CLI can reach them, hidden from the documentation and not
-//! a stable interface.
+//! encoder), [`projection`], [`network`] and [`postprocess`] (the stages alone), [`tune`] (the tune
+//! cache), [`dispatch`] (the frame listing and buffer registry) and [`export`] (a frame plan for
+//! WebGPU hosts). Everything else is the executor's internals, private to the crate; fidnet's own
+//! tests and benches see them through the `internals` feature (a dev-dependency of the crate on
+//! itself turns it on), which is not a stable interface.
+
+/// Declares the executor's internal modules: crate-private, public (and hidden from the
+/// documentation) only under the `internals` feature.
+macro_rules! internal_modules {
+    ($($m:ident),* $(,)?) => {$(
+        #[cfg(feature = "internals")]
+        #[doc(hidden)]
+        pub mod $m;
+        // Without the feature, what only the tests and benches reach (CPU twins, layouts, test
+        // constructors) is unused; with it, all of it is public.
+        #[cfg(not(feature = "internals"))]
+        #[allow(dead_code, unused_imports)]
+        pub(crate) mod $m;
+    )*};
+}
+
+internal_modules!(conv, kernels, layers, placement, plan, tuning, twins);
 
 mod compile;
 mod context;
-#[doc(hidden)]
-pub mod conv;
 pub mod dispatch;
 pub mod export;
+#[cfg_attr(not(feature = "internals"), allow(dead_code))]
 pub(crate) mod host_struct;
-#[doc(hidden)]
-pub mod kernels;
-#[doc(hidden)]
-pub mod layers;
-#[doc(hidden)]
 pub mod network;
-#[doc(hidden)]
-pub mod placement;
-#[doc(hidden)]
-pub mod plan;
 pub mod postprocess;
 pub mod precision;
 pub mod projection;
+mod registry;
 pub mod segmenter;
-#[doc(hidden)]
 pub mod tune;
-#[doc(hidden)]
-pub mod tuning;
-#[doc(hidden)]
-pub mod twins;
 
 pub use compile::DUMP_SHADERS_ENV;
 pub use context::{list_adapters, wanted_features, GpuContext, Region, TimestampQueries};
-pub use conv::{coop, winograd4};
+// The vocabulary the public modules speak (a tuned layer's shape and algorithm).
+pub use conv::{ConvShape, ConvVariant};
 pub use precision::Precision;
+pub use tuning::{TuneKey, TuneTable};

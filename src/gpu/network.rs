@@ -12,8 +12,8 @@
 //! dispatch per input chunk. Nothing is allocated per frame.
 
 use super::conv::{
-    read_blocked_at, ConvCall, ConvPipelines, ConvRegions, ConvSpec, ConvVariant, ConvWeights,
-    LayerWeights, Precision,
+    read_blocked_at, ConvCall, ConvKernel, ConvPipelines, ConvRegions, ConvRequest, ConvSpec,
+    ConvVariant, ConvWeights, LayerWeights, Precision,
 };
 use super::dispatch::{BufferCategory, FrameStep, Prepared};
 use super::layers::{FidAdd, FidSource, LayerKernels, RegionWindow};
@@ -533,9 +533,8 @@ impl Recorder<'_> {
                     output: oc.region(),
                     residual: res,
                 };
-                calls.push(Call::Conv(
-                    self.convs.prepare_in(self.ctx, weights, &spec, at)?,
-                ));
+                let call = ConvRequest::new(weights, &spec, at);
+                calls.push(Call::Conv(self.convs.prepare_in(self.ctx, call)?));
             }
         }
         Ok(calls)

@@ -13,7 +13,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::conv::call::{ConvArgs, ConvCall};
+use super::conv::call::{ConvArgs, ConvCall, ConvKernel};
 use super::conv::interface::F4_OUT_TILE;
 use super::conv::pipelines::ConvPipelines;
 use super::conv::variant::ConvVariant;

@@ -75,7 +75,7 @@ impl PrecisionArg {
     }
 
     /// The GPU precision (bf16 is an error).
-    pub fn gpu(self) -> Result<fidnet::gpu::conv::Precision> {
+    pub fn gpu(self) -> Result<fidnet::gpu::Precision> {
         self.choice().gpu()
     }
 

@@ -144,37 +144,8 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
 
 /// `fidnet bench --self-check`: the cooperative-matrix conv against the plain one on this adapter.
 fn coop_self_check(adapter: Option<&str>) -> Result<()> {
-    use fidnet::gpu::conv::{ConvPipelines, Precision};
-    use fidnet::gpu::coop;
     let ctx = fidnet::gpu::GpuContext::new(adapter)?;
-    let (name, driver) = coop::adapter_and_driver(&ctx);
-    let config = match coop::availability(&ctx) {
-        Ok(c) => c,
-        Err(why) => {
-            println!("cooperative matrices not available on {name} (driver {driver}): {why}");
-            return Ok(());
-        }
-    };
-    println!(
-        "cooperative matrices on {name} (driver {driver}), subgroup size {}",
-        config.subgroup
-    );
-    for p in [Precision::F32, Precision::F16] {
-        let candidate = coop::ConvCoop::new(&ctx, p)?;
-        let plain = ConvPipelines::new(&ctx, p)?;
-        let check = coop::self_check(&ctx, &candidate, &plain, coop::SelfCheckOptions::default())?;
-        for s in &check.shapes {
-            let verdict = if s.passed() { "pass" } else { "FAIL" };
-            println!(
-                "self-check {p:?} {:<7} max|err| {:.3e} tolerance {:.3e} {verdict}",
-                s.shape, s.max_err, s.tolerance
-            );
-        }
-        match check.warning() {
-            Some(w) => println!("{w}"),
-            None => println!("self-check {p:?}: conv_coop agrees with the plain kernel"),
-        }
-    }
+    print!("{}", fidnet::bench::coop_self_check(&ctx)?);
     Ok(())
 }
 

@@ -5,7 +5,7 @@
 
 use std::sync::OnceLock;
 
-use super::call::{invalid, Bound, ConvCall, ConvDims, ConvRegions, ConvSpec, Grid};
+use super::call::{invalid, Bound, ConvCall, ConvDims, ConvRegions, ConvRequest, ConvSpec, Grid};
 use super::shape::ConvShape;
 use super::variant::ConvVariant;
 use super::weights::{ConvWeights, LayerWeights};
@@ -169,18 +169,18 @@ impl Scratch {
 pub(crate) fn prepare_with(
     algorithm: &dyn ConvAlgorithm,
     env: &ConvEnv<'_>,
-    weights: &ConvWeights,
-    spec: &ConvSpec,
-    at: &ConvRegions<'_>,
+    call: &ConvRequest<'_>,
 ) -> Result<ConvCall> {
-    let (k, s) = (weights.kernel(), spec.stride);
+    let (k, s) = (call.weights.kernel(), call.spec.stride);
     if !algorithm.supports(k, s) {
         return Err(invalid(format!(
             "{} does not compute {k}×{k} stride {s}",
             algorithm.variant().name()
         )));
     }
-    with_plan(env, weights, spec, at, |plan| algorithm.dispatches(plan))
+    with_plan(env, call.weights, call.spec, &call.at, |plan| {
+        algorithm.dispatches(plan)
+    })
 }
 
 /// Validates one call (the shapes, channel ranges and regions every conv kernel needs) and makes

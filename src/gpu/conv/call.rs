@@ -466,3 +466,43 @@ impl ConvCall {
         }
     }
 }
+
+/// Something that prepares conv dispatches from the same inputs: [`super::ConvPipelines`] (each call
+/// with its weights' algorithm), the cooperative-matrix kernel, or the self-check's plain reference.
+pub trait ConvKernel {
+    /// Activation precision.
+    fn precision(&self) -> Precision;
+
+    /// A prepared call on buffer regions (tensor chunks inside shared buffers).
+    fn prepare_in(&self, ctx: &GpuContext, call: ConvRequest<'_>) -> Result<ConvCall>;
+
+    /// A prepared call on whole buffers.
+    fn prepare(
+        &self,
+        ctx: &GpuContext,
+        weights: &ConvWeights,
+        args: &ConvArgs,
+    ) -> Result<ConvCall> {
+        let spec = ConvSpec::of(args);
+        let at = ConvRegions::of(args);
+        self.prepare_in(ctx, ConvRequest::new(weights, &spec, at))
+    }
+}
+
+/// One conv call to prepare: its packed weights, its sizes and flags, and where its tensors lie.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvRequest<'a> {
+    /// The layer's weights, packed for some variant.
+    pub weights: &'a ConvWeights,
+    /// The call's sizes and epilogue flags.
+    pub spec: &'a ConvSpec,
+    /// Its input, output and residual regions.
+    pub at: ConvRegions<'a>,
+}
+
+impl<'a> ConvRequest<'a> {
+    /// The request of `weights` on `spec` at `at`.
+    pub fn new(weights: &'a ConvWeights, spec: &'a ConvSpec, at: ConvRegions<'a>) -> Self {
+        ConvRequest { weights, spec, at }
+    }
+}

@@ -17,7 +17,7 @@
 use std::sync::OnceLock;
 
 use super::algorithm::{prepare_with, with_plan, CallPlan, ConvAlgorithm, ConvEnv, WeightLayout};
-use super::call::{invalid, ConvArgs, ConvCall, ConvRegions, ConvSpec};
+use super::call::{invalid, ConvArgs, ConvCall, ConvKernel, ConvRequest};
 use super::direct;
 use super::interface::{COOP_STEP_K, COOP_TILE_CHANNELS, COOP_TILE_PIXELS};
 use super::shape::{conv_out_size, ConvShape};
@@ -176,31 +176,6 @@ pub fn adapter_and_driver(ctx: &GpuContext) -> (String, String) {
     }
 }
 
-/// Something that prepares conv dispatches from the same inputs: the plain kernel or this one.
-pub trait ConvKernel {
-    /// Activation precision.
-    fn precision(&self) -> Precision;
-
-    /// A prepared call on buffer regions (see [`super::ConvPipelines::prepare_in`]).
-    fn prepare_in(
-        &self,
-        ctx: &GpuContext,
-        weights: &ConvWeights,
-        spec: &ConvSpec,
-        at: ConvRegions<'_>,
-    ) -> Result<ConvCall>;
-
-    /// A prepared call on whole buffers (see [`super::ConvPipelines::prepare`]).
-    fn prepare(
-        &self,
-        ctx: &GpuContext,
-        weights: &ConvWeights,
-        args: &ConvArgs,
-    ) -> Result<ConvCall> {
-        self.prepare_in(ctx, weights, &ConvSpec::of(args), ConvRegions::of(args))
-    }
-}
-
 /// A throw-away environment (no runtime checks, its own scratch) for `f`.
 fn in_env<T>(ctx: &GpuContext, precision: Precision, f: impl FnOnce(&ConvEnv<'_>) -> T) -> T {
     let scratch = OnceLock::new();
@@ -219,16 +194,8 @@ impl ConvKernel for Plain {
     fn precision(&self) -> Precision {
         self.0
     }
-    fn prepare_in(
-        &self,
-        ctx: &GpuContext,
-        weights: &ConvWeights,
-        spec: &ConvSpec,
-        at: ConvRegions<'_>,
-    ) -> Result<ConvCall> {
-        in_env(ctx, self.0, |env| {
-            prepare_with(&direct::WIDE, env, weights, spec, &at)
-        })
+    fn prepare_in(&self, ctx: &GpuContext, call: ConvRequest<'_>) -> Result<ConvCall> {
+        in_env(ctx, self.0, |env| prepare_with(&direct::WIDE, env, &call))
     }
 }
 
@@ -245,14 +212,21 @@ impl ConvKernel for ConvCoop {
     fn precision(&self) -> Precision {
         self.precision
     }
-    fn prepare_in(
-        &self,
-        ctx: &GpuContext,
-        weights: &ConvWeights,
-        spec: &ConvSpec,
-        at: ConvRegions<'_>,
-    ) -> Result<ConvCall> {
-        ConvCoop::prepare_in(self, ctx, weights, spec, at)
+
+    /// The plain kernel's arguments and checks, on weights in the direct layout.
+    fn prepare_in(&self, ctx: &GpuContext, call: ConvRequest<'_>) -> Result<ConvCall> {
+        let variant = call.weights.variant();
+        if !variant.direct_layout() {
+            return Err(invalid(format!(
+                "conv_coop: weights packed for {}, not the direct layout",
+                variant.name()
+            )));
+        }
+        in_env(ctx, self.precision, |env| {
+            with_plan(env, call.weights, call.spec, &call.at, |plan| {
+                self.dispatches(plan)
+            })
+        })
     }
 }
 
@@ -301,25 +275,6 @@ impl ConvCoop {
     /// True for the plain-WGSL twin.
     pub fn is_emulated(&self) -> bool {
         self.emulated
-    }
-
-    /// [`super::ConvPipelines::prepare_in`] for this kernel: same arguments, same checks.
-    pub fn prepare_in(
-        &self,
-        ctx: &GpuContext,
-        weights: &ConvWeights,
-        spec: &ConvSpec,
-        at: ConvRegions<'_>,
-    ) -> Result<ConvCall> {
-        if !weights.variant().direct_layout() {
-            return Err(invalid(format!(
-                "conv_coop: weights packed for {}, not the direct layout",
-                weights.variant().name()
-            )));
-        }
-        in_env(ctx, self.precision, |env| {
-            with_plan(env, weights, spec, &at, |plan| self.dispatches(plan))
-        })
     }
 
     fn dispatches(&self, plan: &CallPlan<'_>) -> Result<ConvCall> {

@@ -39,7 +39,7 @@ pub mod winograd2;
 pub mod winograd4;
 pub mod winograd4_subgroup;
 
-pub use call::{ConvArgs, ConvCall, ConvRegions, ConvSpec};
+pub use call::{ConvArgs, ConvCall, ConvKernel, ConvRegions, ConvRequest, ConvSpec};
 pub use direct::NARROW_COUT;
 pub use interface::{DirectTile, TILE_CHANNELS, TILE_PIXELS};
 pub use pipelines::ConvPipelines;

@@ -4,8 +4,7 @@
 use std::sync::OnceLock;
 
 use super::algorithm::{prepare_with, ConvEnv, Scratch};
-use super::call::{flops, invalid, ConvArgs, ConvCall, ConvRegions, ConvSpec};
-use super::coop::ConvKernel;
+use super::call::{flops, invalid, ConvCall, ConvKernel, ConvRequest};
 use super::direct;
 use super::interface::DirectTile;
 use super::variant::ConvVariant;
@@ -88,48 +87,24 @@ impl ConvPipelines {
     pub fn flops(out_h: usize, out_w: usize, cout: usize, cin: usize, kernel: usize) -> u64 {
         flops(out_h, out_w, cout, cin, kernel)
     }
-
-    /// Validates `args` against `weights` and the buffers and creates the dispatches (uniform
-    /// buffers, bind groups, grids). Do this once per layer and buffer assignment, not per frame.
-    pub fn prepare(
-        &self,
-        ctx: &GpuContext,
-        weights: &ConvWeights,
-        args: &ConvArgs,
-    ) -> Result<ConvCall> {
-        self.prepare_in(ctx, weights, &ConvSpec::of(args), ConvRegions::of(args))
-    }
-
-    /// [`ConvPipelines::prepare`] on buffer regions (tensor chunks inside shared buffers).
-    pub fn prepare_in(
-        &self,
-        ctx: &GpuContext,
-        weights: &ConvWeights,
-        spec: &ConvSpec,
-        at: ConvRegions<'_>,
-    ) -> Result<ConvCall> {
-        let env = ConvEnv {
-            ctx,
-            precision: self.precision,
-            checked: self.checked,
-            scratch: &self.scratch,
-        };
-        prepare_with(weights.variant().algorithm(), &env, weights, spec, &at)
-    }
 }
 
 impl ConvKernel for ConvPipelines {
     fn precision(&self) -> Precision {
         self.precision
     }
-    fn prepare_in(
-        &self,
-        ctx: &GpuContext,
-        weights: &ConvWeights,
-        spec: &ConvSpec,
-        at: ConvRegions<'_>,
-    ) -> Result<ConvCall> {
-        ConvPipelines::prepare_in(self, ctx, weights, spec, at)
+
+    /// Validates the call against `weights` and the buffers and creates the dispatches of the
+    /// algorithm the weights were packed for (uniform buffers, bind groups, grids). Do this once per
+    /// layer and buffer assignment, not per frame.
+    fn prepare_in(&self, ctx: &GpuContext, call: ConvRequest<'_>) -> Result<ConvCall> {
+        let env = ConvEnv {
+            ctx,
+            precision: self.precision,
+            checked: self.checked,
+            scratch: &self.scratch,
+        };
+        prepare_with(call.weights.variant().algorithm(), &env, &call)
     }
 }
 
