@@ -97,6 +97,37 @@ impl std::fmt::Debug for Segmenter {
 /// network, after post-processing.
 const STAGE_STAMPS: u32 = 4;
 
+/// Checks the sensor and the capacity; whether the model's input has normals (8 channels) or not (5).
+fn check_inputs(model: &Model, sensor: &Sensor, options: &SegmenterOptions) -> Result<bool> {
+    sensor.validate()?;
+    if options.capacity == 0 {
+        return Err(Error::InvalidSetting(
+            "segmenter capacity must be at least one point".into(),
+        ));
+    }
+    match model.net.in_channels {
+        8 => Ok(true),
+        5 => Ok(false),
+        c => Err(Error::InvalidSetting(format!(
+            "the model takes {c} input channels; fidnet builds 8 (with normals) or 5"
+        ))),
+    }
+}
+
+/// The stage timestamps and the benchmark's per-pass timestamps, where the device has them.
+fn timestamp_sets(
+    ctx: &GpuContext,
+    net: &GpuNetwork,
+) -> (Option<TimestampQueries>, Option<TimestampQueries>) {
+    let inside_encoders = wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
+    let stages =
+        ctx.timestamp_queries("fidnet segmenter timestamps", STAGE_STAMPS, inside_encoders);
+    // upload (2) + projection and fill passes (4) + network passes + post (2) + download (2)
+    let bench_count = 2 + 4 + 2 * net.pass_stages().len() as u32 + 2 + 2;
+    let bench = ctx.timestamp_queries("fidnet bench timestamps", bench_count, inside_encoders);
+    (stages, bench)
+}
+
 impl Segmenter {
     /// Builds the pipeline for `model` and `sensor` on `ctx` (own device, or the application's via
     /// [`GpuContext::from_device`]).
@@ -106,21 +137,7 @@ impl Segmenter {
         sensor: &Sensor,
         options: &SegmenterOptions,
     ) -> Result<Segmenter> {
-        sensor.validate()?;
-        if options.capacity == 0 {
-            return Err(Error::InvalidSetting(
-                "segmenter capacity must be at least one point".into(),
-            ));
-        }
-        let with_normals = match model.net.in_channels {
-            8 => true,
-            5 => false,
-            c => {
-                return Err(Error::InvalidSetting(format!(
-                    "the model takes {c} input channels; fidnet builds 8 (with normals) or 5"
-                )))
-            }
-        };
+        let with_normals = check_inputs(model, sensor, options)?;
         let (h, w) = (sensor.height as usize, sensor.width as usize);
         let ctx = &ctx.with_registry();
         let projector = GpuProjector::new(ctx, sensor, options.capacity, with_normals)?;
@@ -151,12 +168,7 @@ impl Segmenter {
             wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             BufferCategory::Staging,
         );
-        let inside_encoders = wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
-        let timestamps =
-            ctx.timestamp_queries("fidnet segmenter timestamps", STAGE_STAMPS, inside_encoders);
-        // upload (2) + projection and fill passes (4) + network passes + post (2) + download (2)
-        let bench_count = 2 + 4 + 2 * net.pass_stages().len() as u32 + 2 + 2;
-        let bench = ctx.timestamp_queries("fidnet bench timestamps", bench_count, inside_encoders);
+        let (timestamps, bench) = timestamp_sets(ctx, &net);
         // Points are staged here and copied into the projector inside the frame, so the benchmark can
         // time the upload on the GPU too.
         let upload = ctx.create_buffer(
@@ -336,7 +348,40 @@ impl Segmenter {
             true,
         )?;
         let hw = (self.sensor.height * self.sensor.width) as u64;
-        let nb = n as u64 * 4;
+        let offset = self.copy_results(&mut enc, n as u64);
+        if let Some(ts) = &self.timestamps {
+            ts.resolve(&mut enc);
+        }
+        q.submit(Some(enc.finish()));
+        let all: Vec<u32> = self.ctx.map_and_read(&self.staging, offset)?;
+        let (n, hw) = (n, hw as usize);
+        let floats = |a: &[u32]| a.iter().map(|&b| f32::from_bits(b)).collect::<Vec<f32>>();
+        let projection = Projection::from_images(
+            scan,
+            &self.sensor,
+            floats(&all[3 * n + hw..3 * n + 2 * hw]),
+            all[3 * n + 2 * hw..3 * n + 3 * hw]
+                .iter()
+                .map(|&b| b as i32)
+                .collect(),
+            &all[n..2 * n],
+            floats(&all[2 * n..3 * n]),
+        );
+        let stage_times = self.segment_stage_times()?;
+        Ok(GpuFrame {
+            non_finite: all[all.len() - 1] != 0,
+            point_labels: all[..n].to_vec(),
+            pixel_labels: all[3 * n..3 * n + hw].to_vec(),
+            stage_times,
+            projection,
+        })
+    }
+
+    /// Copies the frame's results into the staging buffer: labels, pixels and ranges per point, the
+    /// label, range and idx images, then the non-finite flag. Returns the bytes copied.
+    fn copy_results(&self, enc: &mut wgpu::CommandEncoder, n: u64) -> u64 {
+        let hw = (self.sensor.height * self.sensor.width) as u64;
+        let nb = n * 4;
         // One read-back: labels, pixels and ranges per point, then the label, range and idx images.
         let pr = &self.projector;
         let parts: [(&wgpu::Buffer, u64); 6] = [
@@ -357,43 +402,21 @@ impl Segmenter {
         let flag_at = self.net.non_finite_flag_offset();
         enc.copy_buffer_to_buffer(self.net.labels_buffer(), flag_at, &self.staging, offset, 4);
         offset += 4;
-        if let Some(ts) = &self.timestamps {
-            ts.resolve(&mut enc);
-        }
-        q.submit(Some(enc.finish()));
-        let all: Vec<u32> = self.ctx.map_and_read(&self.staging, offset)?;
-        let (n, hw) = (n, hw as usize);
-        let floats = |a: &[u32]| a.iter().map(|&b| f32::from_bits(b)).collect::<Vec<f32>>();
-        let projection = Projection::from_images(
-            scan,
-            &self.sensor,
-            floats(&all[3 * n + hw..3 * n + 2 * hw]),
-            all[3 * n + 2 * hw..3 * n + 3 * hw]
-                .iter()
-                .map(|&b| b as i32)
-                .collect(),
-            &all[n..2 * n],
-            floats(&all[2 * n..3 * n]),
-        );
-        let stage_times = match &self.timestamps {
-            Some(ts) => {
-                let t = ts.read_ms(&self.ctx)?;
-                let d = |a: usize, b: usize| (t[b] - t[a]).max(0.0);
-                Some(vec![
-                    ("projection + fill + normals".to_string(), d(0, 1)),
-                    ("network + argmax".to_string(), d(1, 2)),
-                    ("post-processing".to_string(), d(2, 3)),
-                ])
-            }
-            None => None,
+        offset
+    }
+
+    /// The stage times of the last [`Segmenter::segment`], where the device has timestamps.
+    fn segment_stage_times(&self) -> Result<Option<Vec<(String, f64)>>> {
+        let Some(ts) = &self.timestamps else {
+            return Ok(None);
         };
-        Ok(GpuFrame {
-            non_finite: all[all.len() - 1] != 0,
-            point_labels: all[..n].to_vec(),
-            pixel_labels: all[3 * n..3 * n + hw].to_vec(),
-            stage_times,
-            projection,
-        })
+        let t = ts.read_ms(&self.ctx)?;
+        let d = |a: usize, b: usize| (t[b] - t[a]).max(0.0);
+        Ok(Some(vec![
+            ("projection + fill + normals".to_string(), d(0, 1)),
+            ("network + argmax".to_string(), d(1, 2)),
+            ("post-processing".to_string(), d(2, 3)),
+        ]))
     }
 
     /// One frame for benchmarks: the points are written to a staging buffer, copied to the projector,
