@@ -227,6 +227,28 @@ fn output_of(c: Child) -> String {
     s
 }
 
+/// Waits for the role `c`; once the node has exited (it stops after its last cloud), the role has
+/// 30 s to finish, so a node that died early fails the test then instead of after the role's
+/// own timeout.
+fn output_while_node_runs(mut c: Child, node: &mut Child) -> String {
+    let mut deadline = Instant::now() + TIMEOUT;
+    let mut node_exit = None;
+    while c.try_wait().unwrap().is_none() {
+        if node_exit.is_none() {
+            node_exit = node.try_wait().unwrap();
+            if node_exit.is_some() {
+                deadline = deadline.min(Instant::now() + Duration::from_secs(30));
+            }
+        }
+        if Instant::now() > deadline {
+            let _ = c.kill();
+            panic!("a role was still waiting {node_exit:?} after the node exited (or timed out)");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    output_of(c)
+}
+
 /// Kills the children (only the ones this test started) if the test fails half-way.
 struct Reaper(Vec<Child>);
 impl Drop for Reaper {
@@ -303,7 +325,7 @@ fn scenario() {
     std::thread::sleep(Duration::from_millis(500));
     let publ = role("pub", &dir);
     let t = Instant::now();
-    let pub_out = output_of(publ);
+    let pub_out = output_while_node_runs(publ, &mut reaper.0[0]);
     let sub_out = output_of(sub);
     let mut node = reaper.0.pop().unwrap();
     let node_lines: Vec<String> = lines.map_while(|l| l.ok()).collect();
