@@ -2,7 +2,7 @@
 // (three.js), the range image, class counts and per-stage times, and offers the .label file.
 import * as THREE from 'three';
 import { OrbitControls } from './vendor/OrbitControls.js';
-import { load, parseScan, FidnetError } from './fidnet.js';
+import { load, parseScan, FidnetError, MAX_SCAN_BYTES } from './fidnet.js';
 
 const $ = (id) => document.getElementById(id);
 const state = { runtime: null, site: null, labels: null, name: null };
@@ -118,7 +118,7 @@ async function segmentBytes(bytes, name) {
   state.labels = labels;
   state.name = name;
   const url = URL.createObjectURL(new Blob([labels.buffer], { type: 'application/octet-stream' }));
-  Object.assign($('download'), { href: url, download: name.replace(/(\.pcd)?\.bin$/i, '') + '.label', hidden: false });
+  Object.assign($('download'), { href: url, download: name.replace(/(\.pcd\.bin|\.bin|\.pcd|\.ply)$/i, '') + '.label', hidden: false });
   const notes = [];
   if (scan.badCoords) notes.push(`${scan.badCoords} points with non-finite coordinates left out (label 0)`);
   if (scan.badIntensities) notes.push(`${scan.badIntensities} non-finite or out-of-range intensities taken as 0`);
@@ -130,7 +130,7 @@ async function segmentBytes(bytes, name) {
 async function segmentFile(file) {
   try {
     document.body.dataset.state = 'busy';
-    if (file.size > 256 * 1024 * 1024) throw new FidnetError(`${file.name}: ${file.size} bytes exceed the limit of ${256 * 1024 * 1024} bytes`, 'limit');
+    if (file.size > MAX_SCAN_BYTES) throw new FidnetError(`${file.name}: ${file.size} bytes exceed the limit of ${MAX_SCAN_BYTES} bytes`, 'limit');
     await segmentBytes(await file.arrayBuffer(), file.name);
   } catch (e) {
     showError(e);

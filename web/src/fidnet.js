@@ -8,27 +8,15 @@
 //
 // Runs on `navigator.gpu` or any object with the same interface (Dawn for Node.js's `create()`).
 
+import { FidnetError } from './scan.js';
+
 /** The plan format this runtime reads (src/gpu/export.rs FORMAT_VERSION). */
 export const FORMAT_VERSION = 1;
 
-/** Largest scan file the page reads, as the CLI (fidnet::limits::MAX_SCAN_BYTES). */
-export const MAX_SCAN_BYTES = 256 * 1024 * 1024;
-/** Most points in one scan, as the CLI (fidnet::limits::MAX_SCAN_POINTS). */
-export const MAX_SCAN_POINTS = 4_000_000;
-/** Largest |intensity| taken as a measurement (fidnet::limits::MAX_ABS_INTENSITY). */
-export const MAX_ABS_INTENSITY = 1e6;
+export { FidnetError, parseScan, scanFormat, MAX_SCAN_BYTES, MAX_SCAN_POINTS, MAX_ABS_INTENSITY } from './scan.js';
 
 /** Optional WebGPU features the kernels use where the adapter has them. */
 export const WANTED_FEATURES = ['shader-f16', 'subgroups', 'timestamp-query'];
-
-/** An error a user can act on (bad file, no WebGPU, image size without a plan). */
-export class FidnetError extends Error {
-  constructor(message, kind) {
-    super(message);
-    this.name = 'FidnetError';
-    this.kind = kind;
-  }
-}
 
 /**
  * A device on `adapter` with the adapter's own limits and the wanted features it has (as native
@@ -109,51 +97,6 @@ export function workgroups(w, n) {
   const g = Math.max(1, Math.ceil((n * invocations) / group));
   const x = Math.min(g, maxX);
   return [x, Math.ceil(g / x), 1];
-}
-
-/**
- * Checks a KITTI `.bin` (x, y, z, intensity) or nuScenes `.pcd.bin` (x, y, z, intensity, ring) the way
- * the CLI does (size, whole points, point count) and returns x, y, z, intensity per point plus counts
- * of the values the projection leaves out (non-finite coordinates) or replaces (intensities).
- * @param {ArrayBuffer} bytes
- * @param {string} name the file name (its extension picks the format)
- */
-export function parseScan(bytes, name, maxPoints = MAX_SCAN_POINTS) {
-  const nuscenes = /\.pcd\.bin$/i.test(name);
-  if (!nuscenes && !/\.bin$/i.test(name)) {
-    throw new FidnetError(`${name}: unknown extension; the page reads KITTI .bin and nuScenes .pcd.bin`, 'format');
-  }
-  const row = nuscenes ? 20 : 16;
-  if (bytes.byteLength > MAX_SCAN_BYTES) {
-    throw new FidnetError(`${name}: ${bytes.byteLength} bytes exceed the limit of ${MAX_SCAN_BYTES} bytes`, 'limit');
-  }
-  if (bytes.byteLength === 0) throw new FidnetError(`${name}: the file is empty (0 bytes): it contains no points`, 'format');
-  if (bytes.byteLength % row !== 0) {
-    throw new FidnetError(
-      `${name}: size ${bytes.byteLength} bytes is not a multiple of ${row} bytes (one point = ${row / 4} ` +
-        `little-endian f32: ${nuscenes ? 'x, y, z, intensity, ring' : 'x, y, z, intensity'}); ` +
-        'the file is truncated or not in this format',
-      'format',
-    );
-  }
-  const n = bytes.byteLength / row;
-  const limit = Math.min(maxPoints, MAX_SCAN_POINTS);
-  if (n > limit) throw new FidnetError(`${name}: ${n} points exceed the limit of ${limit}`, 'limit');
-  const src = new Float32Array(bytes.slice(0));
-  let points = src;
-  if (nuscenes) {
-    points = new Float32Array(n * 4);
-    for (let i = 0; i < n; i++) points.set(src.subarray(i * 5, i * 5 + 4), i * 4);
-  }
-  let badCoords = 0;
-  let badIntensities = 0;
-  for (let i = 0; i < n; i++) {
-    const o = i * 4;
-    if (!Number.isFinite(points[o]) || !Number.isFinite(points[o + 1]) || !Number.isFinite(points[o + 2])) badCoords++;
-    const v = points[o + 3];
-    if (!Number.isFinite(v) || Math.abs(v) > MAX_ABS_INTENSITY) badIntensities++;
-  }
-  return { points, n, badCoords, badIntensities };
 }
 
 /** Fetches JSON or bytes by URL (browser `fetch`, or a `read(path)` the host passes, e.g. Node's fs). */

@@ -1,29 +1,67 @@
 // The site served from 127.0.0.1 in headless Chromium (its SwiftShader WebGPU adapter): the bundled
-// sample dropped through the file input is segmented with labels equal to `fidnet segment`'s (CPU
-// reference, 64×512), and a bad file shows the error message. Skipped where /usr/bin/chromium is
-// missing, unless FIDNET_REQUIRE_CHROMIUM=1 (CI).
+// sample dropped through the file input, and the sample written as a PCD file, are segmented with
+// labels equal to `fidnet segment`'s on the same files (CPU, 64×512), and bad files (a truncated .bin,
+// a malformed PCD) show the error message. Skipped where /usr/bin/chromium is missing, unless
+// FIDNET_REQUIRE_CHROMIUM=1 (CI).
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { existsSync, readFileSync, writeFileSync } from 'node:fs';
-import { join } from 'node:path';
+import { basename, join } from 'node:path';
 import { fidnet, tempDir, SAMPLE, CHROMIUM, CHROMIUM_ARGS } from './helpers.js';
 import { serve } from './serve.js';
+import { pcd } from './scanfiles.js';
+import { parseScan } from '../src/fidnet.js';
 
 const HEIGHT = 64;
 const WIDTH = 512;
 const skip = existsSync(CHROMIUM) ? false : `${CHROMIUM} not found`;
 if (skip && process.env.FIDNET_REQUIRE_CHROMIUM === '1') throw new Error(`${CHROMIUM} not found (FIDNET_REQUIRE_CHROMIUM=1)`);
 
-test(`the page segments the dropped sample like fidnet segment (${HEIGHT}x${WIDTH}) and reports a bad file`, { skip, timeout: 600_000 }, async () => {
+/** `fidnet segment FILE` on the CPU at HEIGHT×WIDTH: its .label values. */
+function cliLabels(file, out) {
+  fidnet(['segment', file, '--device', 'cpu', '--height', String(HEIGHT), '--width', String(WIDTH), '--out', out]);
+  const name = basename(file).replace(/(\.pcd\.bin|\.bin|\.pcd|\.ply)$/i, '');
+  return new Uint32Array(readFileSync(join(out, `${name}.label`)).buffer.slice(0));
+}
+
+/** Drops `file` through the page's file input and compares the labels with `expected`. */
+async function dropAndCompare(page, file, expected) {
+  await page.evaluate(() => (document.body.dataset.state = 'dropping'));
+  await page.setInputFiles('#file', file);
+  await page.waitForFunction(() => ['done', 'error'].includes(document.body.dataset.state), null, { timeout: 300_000 });
+  assert.equal(await page.evaluate(() => document.body.dataset.state), 'done', await page.textContent('#error'));
+  const labels = await page.evaluate(() => Array.from(window.fidnet.labels));
+  assert.equal(labels.length, expected.length);
+  let equal = 0;
+  for (let i = 0; i < labels.length; i++) equal += labels[i] === expected[i] ? 1 : 0;
+  const adapter = await page.textContent('#adapter');
+  console.log(`# page (${adapter}), ${basename(file)}: ${equal} / ${labels.length} labels equal the CLI's`);
+  assert.equal(equal, labels.length, `${labels.length - equal} labels differ`);
+  assert.ok(await page.isVisible('#download'));
+}
+
+/** Drops a bad file: the error names it and the problem; no labels are offered. */
+async function dropBad(page, file, reason) {
+  await page.evaluate(() => (document.body.dataset.state = 'dropping'));
+  await page.setInputFiles('#file', file);
+  await page.waitForFunction(() => document.body.dataset.state === 'error', null, { timeout: 60_000 });
+  assert.match(await page.textContent('#error'), reason);
+  assert.ok(!(await page.isVisible('#download')));
+}
+
+test(`the page segments the dropped sample and a PCD file like fidnet segment (${HEIGHT}x${WIDTH}) and reports bad files`, { skip, timeout: 600_000 }, async () => {
   const { chromium } = await import('playwright-core');
   const work = tempDir();
   const site = join(work, 'site');
   fidnet(['web', '--out', site, '--size', `${HEIGHT}x${WIDTH}`]);
-  const out = join(work, 'labels');
-  fidnet(['segment', SAMPLE, '--device', 'cpu', '--height', String(HEIGHT), '--width', String(WIDTH), '--out', out]);
-  const expected = new Uint32Array(readFileSync(join(out, '000000.label')).buffer.slice(0));
+  const expected = cliLabels(SAMPLE, join(work, 'labels'));
+  const cloud = join(work, 'sample.pcd');
+  writeFileSync(cloud, pcd(parseScan(readFileSync(SAMPLE).buffer.slice(0), 'x.bin').points));
+  const expectedPcd = cliLabels(cloud, join(work, 'labels-pcd'));
   const bad = join(work, 'truncated.bin');
   writeFileSync(bad, Buffer.alloc(1001));
+  const badPcd = join(work, 'broken.pcd');
+  writeFileSync(badPcd, 'VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 100\nDATA binary\n' + 'x'.repeat(24));
   const server = await serve(site);
   const browser = await chromium.launch({ executablePath: CHROMIUM, args: CHROMIUM_ARGS, headless: true });
   try {
@@ -33,23 +71,10 @@ test(`the page segments the dropped sample like fidnet segment (${HEIGHT}x${WIDT
     await page.goto(`${server.url}/index.html`);
     await page.waitForFunction(() => ['ready', 'error'].includes(document.body.dataset.state), null, { timeout: 300_000 });
     assert.equal(await page.evaluate(() => document.body.dataset.state), 'ready', await page.textContent('#error'));
-    await page.setInputFiles('#file', SAMPLE);
-    await page.waitForFunction(() => ['done', 'error'].includes(document.body.dataset.state), null, { timeout: 300_000 });
-    assert.equal(await page.evaluate(() => document.body.dataset.state), 'done', await page.textContent('#error'));
-    const labels = await page.evaluate(() => Array.from(window.fidnet.labels));
-    assert.equal(labels.length, expected.length);
-    let equal = 0;
-    for (let i = 0; i < labels.length; i++) equal += labels[i] === expected[i] ? 1 : 0;
-    const adapter = await page.textContent('#adapter');
-    console.log(`# page (${adapter}): ${equal} / ${labels.length} labels equal the CLI's`);
-    assert.equal(equal, labels.length, `${labels.length - equal} labels differ`);
-    assert.ok(await page.isVisible('#download'));
-    // A bad file: the error names it and the problem; no labels are offered.
-    await page.setInputFiles('#file', bad);
-    await page.waitForFunction(() => document.body.dataset.state === 'error', null, { timeout: 60_000 });
-    const message = await page.textContent('#error');
-    assert.match(message, /truncated\.bin: size 1001 bytes is not a multiple of 16 bytes/);
-    assert.ok(!(await page.isVisible('#download')));
+    await dropAndCompare(page, SAMPLE, expected);
+    await dropAndCompare(page, cloud, expectedPcd);
+    await dropBad(page, bad, /truncated\.bin: size 1001 bytes is not a multiple of 16 bytes/);
+    await dropBad(page, badPcd, /broken\.pcd: the data is truncated: 100 points × 12 bytes per point are declared, but only 24 bytes/);
   } finally {
     await browser.close();
     server.close();

@@ -11,11 +11,12 @@ use fidnet::gpu::export::{Json, FORMAT_VERSION};
 use fidnet::postprocess::PostProcess;
 
 /// The page and the runtime, embedded so that an installed binary writes the site anywhere.
-const SITE_FILES: [(&str, &str); 4] = [
+const SITE_FILES: [(&str, &str); 5] = [
     ("index.html", include_str!("../../../web/site/index.html")),
     ("app.js", include_str!("../../../web/site/app.js")),
     ("style.css", include_str!("../../../web/site/style.css")),
     ("fidnet.js", include_str!("../../../web/src/fidnet.js")),
+    ("scan.js", include_str!("../../../web/src/scan.js")),
 ];
 
 /// three.js files the page imports, from the npm package (`npm ci` in web/).

@@ -1,0 +1,66 @@
+// No GPU needed: PCD and PLY read as the CLI reads them (the sample's points written both ways give
+// the .bin's Float32Array bit for bit; hand-made files give hand-computed points; malformed ones the
+// CLI's refusals).
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { readFileSync } from 'node:fs';
+import { SAMPLE } from './helpers.js';
+import { pcd, ply } from './scanfiles.js';
+import { parseScan } from '../src/fidnet.js';
+
+const buf = (b) => (typeof b === 'string' ? new TextEncoder().encode(b) : b).buffer.slice(0);
+const bytesOf = (b) => b.buffer.slice(b.byteOffset, b.byteOffset + b.byteLength);
+const sample = parseScan(bytesOf(readFileSync(SAMPLE)), '000000.bin').points;
+
+function assertSamePoints(got, want) {
+  assert.equal(got.length, want.length);
+  for (let i = 0; i < want.length; i++) if (!Object.is(got[i], want[i])) assert.fail(`value ${i}: ${got[i]} != ${want[i]}`);
+}
+
+test('the sample written as PCD (binary, ascii) and PLY (binary_little_endian, ascii) reads as its .bin', () => {
+  const files = { 'b.pcd': pcd(sample), 'a.pcd': pcd(sample, 'ascii'), 'b.ply': ply(sample), 'a.ply': ply(sample, 'ascii') };
+  for (const [name, bytes] of Object.entries(files)) {
+    const r = parseScan(bytesOf(bytes), name);
+    assertSamePoints(r.points, sample);
+    console.log(`# ${name}: ${r.n} points equal the .bin's`);
+  }
+});
+
+test('PCD and PLY fields as the CLI takes them: types, order, no intensity', () => {
+  // No intensity field: 0, as the CLI; x, y, z in any order among other fields.
+  const noI = 'VERSION 0.7\nFIELDS rgb z y x\nSIZE 4 4 4 4\nTYPE U F F F\nPOINTS 2\nDATA ascii\n7 3 2 1\n\n8 -6.5 5 4e0\n';
+  assert.deepEqual([...parseScan(buf(noI), 'n.pcd').points], [1, 2, 3, 0, 4, 5, -6.5, 0]);
+  // PLY: doubles for x, y, z, an integer intensity, an element before the vertices skipped.
+  const p = 'ply\nformat ascii 1.0\nelement camera 1\nproperty float k\nelement vertex 1\nproperty double x\n' +
+    'property double y\nproperty double z\nproperty uchar Intensity\nelement face 1\nproperty list uchar int v\nend_header\n' +
+    '9.5\n0.1 -2 1e2 200\n3 0 1 2\n';
+  assert.deepEqual([...parseScan(buf(p), 'p.ply').points], [Math.fround(0.1), -2, 100, 200]);
+  // Non-finite values are kept (the projection leaves the point out, the intensity becomes 0).
+  const nan = parseScan(buf('FIELDS x y z i\nSIZE 4 4 4 4\nTYPE F F F F\nWIDTH 1\nDATA ascii\nnan 0 inf -inf\n'), 'x.pcd');
+  assert.deepEqual([nan.badCoords, nan.badIntensities], [1, 1]);
+});
+
+test('malformed PCD and PLY files are refused with the CLI\'s reasons', () => {
+  const head = 'FIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\n';
+  const cases = [
+    ['a.pcd', 'VERSION 0.7\nFIELDS x y z\n', /no DATA line found/],
+    ['b.pcd', head + 'POINTS 3\nDATA binary\n' + 'x'.repeat(40), /truncated: 3 points × 16 bytes per point are declared, but only 40 bytes/],
+    ['c.pcd', head + 'POINTS 2\nWIDTH 3\nDATA ascii\n', /POINTS 2 differs from WIDTH × HEIGHT = 3/],
+    ['d.pcd', head + 'POINTS 1\nDATA binary_compressed\n', /binary_compressed is not supported/],
+    ['e.pcd', head + 'POINTS 1\nDATA ascii\n1.00 2.00 3.00\n', /point 0: the data line has 3 values, expected 4/],
+    ['f.pcd', head + 'POINTS 1\nDATA ascii\n1 2 3 4\n5 6 7 8\n', /more than the 1 points declared/],
+    ['g.pcd', head + 'POINTS 1\nDATA ascii\n1 2 three 4\n', /point 0: 'three' is not a valid float32 value for 'z'/],
+    ['h.pcd', 'FIELDS x y x z\nSIZE 4 4 4 4\nTYPE F F F F\nPOINTS 1\nDATA ascii\n', /field 'x' appears more than once/],
+    ['i.pcd', 'FIELDS x y z\nSIZE 4 4 4\nTYPE F I F\nPOINTS 1\nDATA ascii\n', /field 'y' is int32; x, y and z must be 32- or 64-bit floats/],
+    ['a.ply', 'ply\nformat binary_big_endian 1.0\nend_header\n', /binary_big_endian is not supported/],
+    ['b.ply', 'PLY\n', /the first line is not 'ply'/],
+    ['c.ply', 'ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n', /no property 'z' \(found: x y\)/],
+    ['d.ply', 'ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n', /no end_header line/],
+    ['e.ply', 'ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n' + 'x'.repeat(12), /truncated: 2 points × 12 bytes/],
+    ['f.ply', 'ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\nend_header\n', /contains no points/],
+  ];
+  for (const [name, text, reason] of cases) {
+    assert.throws(() => parseScan(buf(text), name), (e) => e.name === 'FidnetError' && e.message.startsWith(`${name}: `) && reason.test(e.message), name);
+  }
+  assert.throws(() => parseScan(bytesOf(pcd(sample)), 'big.pcd', 1000), /124668 points exceed the limit of 1000/);
+});
