@@ -787,6 +787,21 @@ impl GpuNetwork {
         read_tensor(&self.ctx, self.precision, &self.logits, self.classes)
     }
 
+    /// Where the logits lie, for hosts that read them without Rust: `(buffer, byte offset, first
+    /// channel, channels)` per chunk, each chunk C4HW4 ([`Self::read_logits`] converts them).
+    pub fn logits_chunks(&self) -> Vec<(&wgpu::Buffer, u64, usize, usize)> {
+        let t = &self.logits;
+        t.chunks
+            .iter()
+            .map(|c| (&c.buffer, c.offset, c.c0, c.count))
+            .collect()
+    }
+
+    /// The number of classes (logit channels).
+    pub fn classes(&self) -> usize {
+        self.classes
+    }
+
     /// Reads a stage output (`stem`, `layer1` … `layer4`, `logits`) back; needs `keep_stages`.
     pub fn read_stage(&self, name: &str) -> Result<FeatureMap> {
         let (_, c, t) = self

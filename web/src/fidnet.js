@@ -6,6 +6,8 @@
 //   const fidnet = await load({ base: './' });        // pipelines and bind groups made once
 //   const labels = await fidnet.segment(points);      // Float32Array x,y,z,i → Uint32Array .label ids
 //
+//   const { labels, logits } = await fidnet.segment(points, { logits: true }); // + [20][H][W] f32
+//
 // Runs on `navigator.gpu` or any object with the same interface (Dawn for Node.js's `create()`).
 
 import { FidnetError } from './scan.js';
@@ -84,6 +86,14 @@ export function eligible(variant, features, info) {
   const min = info?.subgroupMinSize;
   const max = info?.subgroupMaxSize;
   return min === max && min === variant.subgroupSize;
+}
+
+/**
+ * The variant to run: the first of the plan's (most capable first, as exported) that is
+ * {@link eligible} on this device, so core WebGPU (`f32`) is the fallback every device takes.
+ */
+export function chooseVariant(variants, features, info) {
+  return variants.find((v) => eligible(v, features, info));
 }
 
 /**
@@ -175,7 +185,9 @@ export class Runtime {
       if (plan.format !== 'fidnet-plan' || plan.version !== FORMAT_VERSION) {
         throw new FidnetError(`${e.plan}: format ${plan.format} v${plan.version}, this runtime reads v${FORMAT_VERSION}`, 'load');
       }
-      const variant = plan.variants.find((v) => (this.opts.variant ? v.name === this.opts.variant : eligible(v, this.features, this.adapter.info)));
+      const variant = this.opts.variant
+        ? plan.variants.find((v) => v.name === this.opts.variant)
+        : chooseVariant(plan.variants, this.features, this.adapter.info);
       if (!variant) throw new FidnetError(`${e.plan}: no variant runs on this adapter`, 'webgpu');
       const data = await fetchAs(this.base + e.data, 'bytes', this.opts.read);
       if (data.byteLength !== plan.dataBytes) throw new FidnetError(`${e.data}: ${data.byteLength} bytes, the plan expects ${plan.dataBytes}`, 'load');
@@ -187,8 +199,11 @@ export class Runtime {
   /**
    * Labels every point: SemanticKITTI ids as a `.label` file holds them.
    * @param {Float32Array} points x, y, z, intensity per point
-   * @param {{height?: number, width?: number}} [options] the image size (default: the site's)
-   * @returns {Promise<Uint32Array>}
+   * @param {{height?: number, width?: number, logits?: boolean}} [options] the image size (default:
+   *   the site's); `logits: true` also reads the network's logits back
+   * @returns {Promise<Uint32Array | {labels: Uint32Array, logits: Float32Array}>} the labels, or with
+   *   `logits` both: logits planar [classes][H][W] f32 over every pixel (empty ones too), as
+   *   `fidnet segment --save-logits` writes them
    */
   async segment(points, options = {}) {
     const size = options.height || options.width
@@ -196,7 +211,8 @@ export class Runtime {
       : undefined;
     const frame = await this.prepare(size);
     const classes = await frame.run(points, options);
-    return classes.map((c) => this.ids[c] ?? 0);
+    const labels = classes.map((c) => this.ids[c] ?? 0);
+    return options.logits ? { labels, logits: await frame.readLogits() } : labels;
   }
 
   /** The last frame's pixel labels (learning classes, H×W) and range image (H×W metres, -1 = empty). */
@@ -343,6 +359,33 @@ export class Frame {
     return { height: this.plan.height, width: this.plan.width, labels: new Uint32Array(bytes, 0, hw), range: new Float32Array(bytes, hw * 4, hw) };
   }
 
+  /** The last frame's logits, planar [classes][H][W] f32 (from the plan's C4HW4 f32 or f16 chunks). */
+  async readLogits() {
+    const { classes, element, chunks } = this.output.logits;
+    const hw = this.plan.height * this.plan.width;
+    const bytesPer = element === 'f16' ? 2 : 4;
+    const sizes = chunks.map((c) => Math.ceil(c.count / 4) * hw * 4 * bytesPer);
+    const staging = this.device.createBuffer({ size: sizes.reduce((a, b) => a + b, 0), usage: GPUBufferUsage.MAP_READ | GPUBufferUsage.COPY_DST });
+    const enc = this.device.createCommandEncoder({ label: 'fidnet logits' });
+    let at = 0;
+    chunks.forEach((c, i) => {
+      enc.copyBufferToBuffer(this.buffers[c.buffer], c.offset, staging, at, sizes[i]);
+      at += sizes[i];
+    });
+    this.device.queue.submit([enc.finish()]);
+    await staging.mapAsync(GPUMapMode.READ);
+    const bytes = staging.getMappedRange().slice(0);
+    staging.destroy();
+    const out = new Float32Array(classes * hw);
+    at = 0;
+    chunks.forEach((c, i) => {
+      const raw = element === 'f16' ? halves(new Uint16Array(bytes, at, sizes[i] / 2)) : new Float32Array(bytes, at, sizes[i] / 4);
+      unblock(raw, c.c0, c.count, hw, out);
+      at += sizes[i];
+    });
+    return out;
+  }
+
   /** Per-stage milliseconds: summed pass timestamps by stage, or the wall clock of the whole frame. */
   async readTimings(stages, wall) {
     const out = { wall, source: 'wall clock', stages: {} };
@@ -357,6 +400,24 @@ export class Frame {
     out.source = 'timestamp queries';
     return out;
   }
+}
+
+/** C4HW4 (`[c/4][pixel][c%4]`) channels c0 … c0+count-1 into planar `out` ([channel][pixel]). */
+export function unblock(blocked, c0, count, hw, out) {
+  for (let c = 0; c < count; c++) {
+    const [b, j] = [c >> 2, c & 3];
+    for (let p = 0; p < hw; p++) out[(c0 + c) * hw + p] = blocked[(b * hw + p) * 4 + j];
+  }
+}
+
+/** IEEE binary16 bit patterns as numbers. */
+export function halves(u16) {
+  return Float32Array.from(u16, (h) => {
+    const e = (h >> 10) & 31;
+    const m = h & 1023;
+    const v = e === 0 ? m * 2 ** -24 : e === 31 ? (m ? NaN : Infinity) : (1 + m / 1024) * 2 ** (e - 15);
+    return h & 0x8000 ? -v : v;
+  });
 }
 
 let current = null;

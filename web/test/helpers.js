@@ -52,3 +52,21 @@ export async function dawnAdapter(flags = []) {
   const adapter = await gpu.requestAdapter();
   return { gpu, adapter };
 }
+
+/**
+ * A little-endian f32 `.npy` (format 1.0, C order) as {shape, data}; anything else is an error.
+ * @param {Buffer} bytes
+ */
+export function parseNpy(bytes) {
+  if (bytes.subarray(0, 6).toString('latin1') !== '\x93NUMPY' || bytes[6] !== 1 || bytes[7] !== 0) throw new Error('not a .npy 1.0 file');
+  const len = bytes.readUInt16LE(8);
+  const header = bytes.subarray(10, 10 + len).toString('latin1');
+  const field = (k) => header.match(new RegExp(`'${k}':\\s*([^,]+|\\([^)]*\\))`))?.[1].trim();
+  if (field('descr') !== "'<f4'") throw new Error(`.npy descr ${field('descr')}, expected '<f4'`);
+  if (field('fortran_order') !== 'False') throw new Error('.npy in Fortran order');
+  const shape = header.match(/'shape':\s*\(([^)]*)\)/)[1].split(',').filter((s) => s.trim()).map(Number);
+  const n = shape.reduce((a, b) => a * b, 1);
+  const body = bytes.subarray(10 + len);
+  if (body.byteLength !== n * 4) throw new Error(`.npy holds ${body.byteLength} bytes, shape ${shape} needs ${n * 4}`);
+  return { shape, data: new Float32Array(body.buffer.slice(body.byteOffset, body.byteOffset + body.byteLength)) };
+}

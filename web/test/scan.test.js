@@ -1,12 +1,13 @@
 // No GPU needed: PCD and PLY read as the CLI reads them (the sample's points written both ways give
 // the .bin's Float32Array bit for bit; hand-made files give hand-computed points; malformed ones the
-// CLI's refusals).
+// CLI's refusals), the variant choice and the requested features with fake adapters, and the logits'
+// C4HW4 and f16 decoding on hand values.
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { readFileSync } from 'node:fs';
 import { SAMPLE } from './helpers.js';
 import { pcd, ply } from './scanfiles.js';
-import { parseScan } from '../src/fidnet.js';
+import { parseScan, chooseVariant, openDevice, unblock, halves } from '../src/fidnet.js';
 
 const buf = (b) => (typeof b === 'string' ? new TextEncoder().encode(b) : b).buffer.slice(0);
 const bytesOf = (b) => b.buffer.slice(b.byteOffset, b.byteOffset + b.byteLength);
@@ -63,4 +64,48 @@ test('malformed PCD and PLY files are refused with the CLI\'s reasons', () => {
     assert.throws(() => parseScan(buf(text), name), (e) => e.name === 'FidnetError' && e.message.startsWith(`${name}: `) && reason.test(e.message), name);
   }
   assert.throws(() => parseScan(bytesOf(pcd(sample)), 'big.pcd', 1000), /124668 points exceed the limit of 1000/);
+});
+
+test('the variant is chosen at load by the native eligibility rules (fake adapters)', () => {
+  const variants = [
+    { name: 'f16-sg32', requires: ['shader-f16', 'subgroups'], subgroupSize: 32 },
+    { name: 'f16', requires: ['shader-f16'], subgroupSize: null },
+    { name: 'sg8', requires: ['subgroups'], subgroupSize: 8 },
+    { name: 'f32', requires: [], subgroupSize: null },
+  ];
+  const pick = (features, min, max) => chooseVariant(variants, new Set(features), { subgroupMinSize: min, subgroupMaxSize: max })?.name;
+  assert.equal(pick([], 4, 4), 'f32'); // core WebGPU
+  assert.equal(pick(['subgroups'], 4, 4), 'f32'); // SwiftShader (Dawn, Chromium): size 4 is not built
+  assert.equal(pick(['subgroups'], 8, 8), 'sg8');
+  assert.equal(pick(['subgroups'], 8, 64), 'f32'); // size not fixed
+  assert.equal(pick(['shader-f16', 'subgroups'], 32, 32), 'f16-sg32');
+  assert.equal(pick(['shader-f16', 'subgroups'], 16, 16), 'f16');
+  assert.equal(pick(['shader-f16'], undefined, undefined), 'f16');
+  assert.equal(chooseVariant(variants.slice(0, 1), new Set(), {}), undefined);
+});
+
+test('the device asks only for the wanted features the adapter has (fake adapter)', async () => {
+  let asked;
+  const adapter = {
+    features: new Set(['subgroups', 'timestamp-query', 'texture-compression-bc']),
+    limits: { maxBufferSize: 1 << 30, maxStorageBuffersPerShaderStage: 10 },
+    requestDevice: async (d) => ((asked = d), { label: d.label }),
+  };
+  const { features } = await openDevice(adapter);
+  assert.deepEqual(asked.requiredFeatures, ['subgroups', 'timestamp-query']);
+  assert.deepEqual([...features], ['subgroups', 'timestamp-query']);
+  assert.deepEqual(asked.requiredLimits, adapter.limits);
+});
+
+test('logits decoding: C4HW4 to planar, binary16 to numbers (hand values)', () => {
+  // 6 channels (2 blocks) × 2 pixels; value = 10·channel + pixel.
+  const blocked = [0, 10, 20, 30, 1, 11, 21, 31, 40, 50, 0, 0, 41, 51, 0, 0];
+  const out = new Float32Array(6 * 2);
+  unblock(blocked, 0, 6, 2, out);
+  assert.deepEqual([...out], [0, 1, 10, 11, 20, 21, 30, 31, 40, 41, 50, 51]);
+  const part = new Float32Array(8 * 2);
+  unblock([7, 0, 0, 0, 8, 0, 0, 0], 5, 1, 2, part);
+  assert.deepEqual([...part.subarray(10, 12)], [7, 8]);
+  // 1, -2, 0.5, 65504, the smallest subnormal, +inf.
+  assert.deepEqual([...halves(Uint16Array.of(0x3c00, 0xc000, 0x3800, 0x7bff, 0x0001, 0x7c00))], [1, -2, 0.5, 65504, 2 ** -24, Infinity]);
 });
