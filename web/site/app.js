@@ -122,6 +122,7 @@ async function segmentBytes(bytes, name) {
   const notes = [];
   if (scan.badCoords) notes.push(`${scan.badCoords} points with non-finite coordinates left out (label 0)`);
   if (scan.badIntensities) notes.push(`${scan.badIntensities} non-finite or out-of-range intensities taken as 0`);
+  if (scan.rings) notes.push('the file has ring indices: rows by elevation here (fidnet segment --projection spherical), the CLI by default takes them from the rings');
   $('status').textContent = `${name}: ${labels.length} points labelled at ${size.height}×${size.width}` + (notes.length ? ` — warning: ${notes.join('; ')}` : '');
   document.body.dataset.state = 'done';
   return labels;

@@ -55,7 +55,9 @@ export function parseScan(bytes, name, maxPoints = MAX_SCAN_POINTS) {
   };
   const points = DECODERS[format](new Uint8Array(bytes), fail);
   if (points.length === 0) fail('the scan contains no points');
-  return { points, n: points.length / 4, ...badValues(points) };
+  // `rings`: the file has ring indices, which the CLI's default projection takes rows from and the
+  // page does not (its plans project by elevation, as `--projection spherical`).
+  return { points, n: points.length / 4, rings: !!fail.rings, ...badValues(points) };
 }
 
 /** Points with a non-finite coordinate, and intensities that are not a measurement. */
@@ -84,6 +86,7 @@ function rawFloats(k) {
     }
     const n = u8.byteLength / row;
     fail.count(n);
+    fail.rings = k === 5;
     const src = new DataView(u8.buffer, u8.byteOffset, u8.byteLength);
     const out = new Float32Array(n * 4);
     for (let i = 0; i < n; i++) for (let j = 0; j < 4; j++) out[4 * i + j] = src.getFloat32(i * row + 4 * j, true);
@@ -151,7 +154,9 @@ function layout(fields, intensityNames, what, context, fail) {
   });
   let intensity = null;
   for (const n of intensityNames) if (!intensity) intensity = find(n);
-  return { xyz, intensity, ring: find('ring'), rowBytes: bytes, rowTokens: tokens };
+  const ring = find('ring');
+  fail.rings = !!ring;
+  return { xyz, intensity, ring, rowBytes: bytes, rowTokens: tokens };
 }
 
 /** A ring value as the CLI checks it (an integer in 0..=65535); fidnet's page projects spherically. */

@@ -39,6 +39,10 @@ test('PCD and PLY fields as the CLI takes them: types, order, no intensity', () 
   // Non-finite values are kept (the projection leaves the point out, the intensity becomes 0).
   const nan = parseScan(buf('FIELDS x y z i\nSIZE 4 4 4 4\nTYPE F F F F\nWIDTH 1\nDATA ascii\nnan 0 inf -inf\n'), 'x.pcd');
   assert.deepEqual([nan.badCoords, nan.badIntensities], [1, 1]);
+  // A ring field is checked as the CLI checks it and reported (the page does not project by rings).
+  const ring = (v) => buf(`FIELDS x y z ring\nSIZE 4 4 4 2\nTYPE F F F U\nPOINTS 1\nDATA ascii\n1 2 3 ${v}\n`);
+  assert.deepEqual([parseScan(ring(5), 'r.pcd').rings, nan.rings, parseScan(new ArrayBuffer(20), 'n.pcd.bin').rings], [true, false, true]);
+  assert.throws(() => parseScan(ring(70000), 'r.pcd'), /point 0: ring value 70000 is not an integer in 0..=65535/);
 });
 
 test('malformed PCD and PLY files are refused with the CLI\'s reasons', () => {
