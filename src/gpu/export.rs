@@ -301,154 +301,15 @@ pub fn variant_json(
     capacity: u32,
     data: &mut Vec<u8>,
 ) -> Result<Json> {
-    use super::dispatch::{FrameStep, FrameValue, Workgroups};
     let listing = seg.frame_listing(false)?;
-    let buffers = &listing.buffers;
-    let id = |b: Option<super::dispatch::BufferId>, what: &str| -> Result<Json> {
-        b.map(|b| Json::int(b.0))
-            .ok_or_else(|| Error::Internal(format!("{what}: a buffer outside the registry")))
-    };
-    let id_of = |buffer: &wgpu::Buffer| -> Result<Json> {
-        let e = buffers.iter().find(|e| e.buffer == *buffer);
-        id(e.map(|e| e.id), "an output")
-    };
-    let mut kernels: Vec<Kernel> = vec![];
-    let mut groups: Vec<Json> = vec![];
-    let mut steps = vec![];
-    for step in &listing.steps {
-        steps.push(match step {
-            FrameStep::Write {
-                buffer,
-                label,
-                offset,
-                value,
-            } => {
-                let mut f = vec![
-                    ("op", Json::str("write")),
-                    ("buffer", id(*buffer, label)?),
-                    ("offset", Json::int(*offset)),
-                ];
-                match value {
-                    FrameValue::Points => f.push(("value", Json::str("points"))),
-                    FrameValue::PointCount => f.push(("value", Json::str("pointCount"))),
-                    FrameValue::Rings => {
-                        return Err(Error::Internal("ring rows are not exported".into()))
-                    }
-                    FrameValue::Bytes(b) => f.push((
-                        "bytes",
-                        Json::Arr(b.iter().map(|&x| Json::int(x)).collect()),
-                    )),
-                }
-                Json::obj(f)
-            }
-            FrameStep::Clear {
-                buffer,
-                label,
-                offset,
-                size,
-            } => {
-                let whole = buffer
-                    .and_then(|b| buffers.get(b.0 as usize))
-                    .map_or(0, |e| e.size);
-                Json::obj([
-                    ("op", Json::str("clear")),
-                    ("buffer", id(*buffer, label)?),
-                    ("offset", Json::int(*offset)),
-                    ("size", Json::int(size.unwrap_or(whole - offset))),
-                ])
-            }
-            FrameStep::Copy {
-                src,
-                dst,
-                size,
-                per_point,
-            } => Json::obj([
-                ("op", Json::str("copy")),
-                ("src", id(src.0, &src.1)?),
-                ("srcOffset", Json::int(src.2)),
-                ("dst", id(dst.0, &dst.1)?),
-                ("dstOffset", Json::int(dst.2)),
-                ("size", Json::int(*size)),
-                ("perPoint", Json::int(*per_point)),
-            ]),
-            FrameStep::Pass { label, dispatches } => {
-                let mut list = vec![];
-                for d in dispatches {
-                    let k = match kernels.iter().position(|k| *k == d.kernel) {
-                        Some(i) => i,
-                        None => {
-                            kernels.push(d.kernel);
-                            kernels.len() - 1
-                        }
-                    };
-                    let entries = d
-                        .bindings
-                        .iter()
-                        .map(|b| {
-                            Ok(Json::obj([
-                                ("binding", Json::int(b.binding)),
-                                ("buffer", id(b.buffer, &b.label)?),
-                                ("offset", Json::int(b.offset)),
-                                ("size", Json::int(b.size)),
-                            ]))
-                        })
-                        .collect::<Result<Vec<_>>>()?;
-                    groups.push(Json::obj([
-                        ("kernel", Json::int(k as u64)),
-                        ("entries", Json::Arr(entries)),
-                    ]));
-                    let workgroups = match d.workgroups {
-                        Workgroups::PerPoint { per_point, group } => Json::obj([(
-                            "perPoint",
-                            Json::obj([
-                                ("invocations", Json::int(per_point)),
-                                ("group", Json::int(group)),
-                                ("maxX", Json::int(super::dispatch::MAX_GROUPS_PER_DIM)),
-                            ]),
-                        )]),
-                        w => Json::Arr(w.counts(0).iter().map(|&c| Json::int(c)).collect()),
-                    };
-                    list.push(Json::obj([
-                        ("kernel", Json::int(k as u64)),
-                        ("bindGroup", Json::int(groups.len() as u64 - 1)),
-                        ("workgroups", workgroups),
-                    ]));
-                }
-                Json::obj([
-                    ("op", Json::str("pass")),
-                    ("label", Json::str(label.clone())),
-                    ("dispatches", Json::Arr(list)),
-                ])
-            }
-        });
-    }
-    let buffer_table = buffers
+    let mut table = FrameTables::new(&listing.buffers);
+    let steps = listing
+        .steps
         .iter()
-        .map(|e| {
-            let init = match &e.contents {
-                Some(bytes) => {
-                    data.resize(data.len().next_multiple_of(DATA_ALIGN), 0);
-                    let at = data.len();
-                    data.extend_from_slice(bytes);
-                    Json::obj([
-                        ("offset", Json::int(at as u64)),
-                        ("size", Json::int(bytes.len() as u64)),
-                    ])
-                }
-                None => Json::Null,
-            };
-            Json::obj([
-                ("label", Json::str(e.label.clone())),
-                ("size", Json::int(e.size)),
-                // wgpu's usage bits are WebGPU's GPUBufferUsage bits.
-                ("usage", Json::int(e.usage.bits() & 0x3ff)),
-                ("category", Json::str(e.category.name())),
-                ("init", init),
-            ])
-        })
-        .collect();
-    let (labels, pixels, flag, range) = seg.output_buffers();
-    let kernels = kernels
+        .map(|step| table.step_json(step))
+        .collect::<Result<Vec<_>>>()?;
+    let kernels = table
+        .kernels
         .iter()
         .map(kernel_json)
         .collect::<Result<Vec<_>>>()?;
@@ -464,31 +325,202 @@ pub fn variant_json(
         ),
         ("maxPoints", Json::int(capacity)),
         ("kernels", Json::Arr(kernels)),
-        ("buffers", Json::Arr(buffer_table)),
-        ("bindGroups", Json::Arr(groups)),
+        ("buffers", Json::Arr(buffer_table(&listing.buffers, data))),
+        ("bindGroups", Json::Arr(std::mem::take(&mut table.groups))),
         ("frame", Json::Arr(steps)),
-        (
-            "output",
-            Json::obj([
-                (
-                    "labels",
-                    Json::obj([("buffer", id_of(labels)?), ("offset", Json::int(0u32))]),
-                ),
-                (
-                    "nonFinite",
-                    Json::obj([("buffer", id_of(pixels)?), ("offset", Json::int(flag))]),
-                ),
-                (
-                    "pixelLabels",
-                    Json::obj([("buffer", id_of(pixels)?), ("offset", Json::int(0u32))]),
-                ),
-                (
-                    "range",
-                    Json::obj([("buffer", id_of(range)?), ("offset", Json::int(0u32))]),
-                ),
-                ("logits", logits_json(seg.network(), &id_of)?),
+        ("output", output_json(seg, &table)?),
+    ]))
+}
+
+/// The kernels and bind groups a frame's steps refer to, gathered as the steps are written.
+struct FrameTables<'a> {
+    buffers: &'a [super::dispatch::BufferEntry],
+    kernels: Vec<Kernel>,
+    groups: Vec<Json>,
+}
+
+impl<'a> FrameTables<'a> {
+    fn new(buffers: &'a [super::dispatch::BufferEntry]) -> Self {
+        FrameTables {
+            buffers,
+            kernels: vec![],
+            groups: vec![],
+        }
+    }
+
+    /// A buffer's index in the table (every buffer of a frame is in the registry).
+    fn id(&self, b: Option<super::dispatch::BufferId>, what: &str) -> Result<Json> {
+        b.map(|b| Json::int(b.0))
+            .ok_or_else(|| Error::Internal(format!("{what}: a buffer outside the registry")))
+    }
+
+    fn id_of(&self, buffer: &wgpu::Buffer) -> Result<Json> {
+        let e = self.buffers.iter().find(|e| e.buffer == *buffer);
+        self.id(e.map(|e| e.id), "an output")
+    }
+
+    fn step_json(&mut self, step: &super::dispatch::FrameStep) -> Result<Json> {
+        use super::dispatch::FrameStep;
+        Ok(match step {
+            FrameStep::Write {
+                buffer,
+                label,
+                offset,
+                value,
+            } => Json::obj([
+                ("op", Json::str("write")),
+                ("buffer", self.id(*buffer, label)?),
+                ("offset", Json::int(*offset)),
+                write_value_json(value)?,
             ]),
-        ),
+            FrameStep::Clear {
+                buffer,
+                label,
+                offset,
+                size,
+            } => {
+                let whole = buffer
+                    .and_then(|b| self.buffers.get(b.0 as usize))
+                    .map_or(0, |e| e.size);
+                Json::obj([
+                    ("op", Json::str("clear")),
+                    ("buffer", self.id(*buffer, label)?),
+                    ("offset", Json::int(*offset)),
+                    ("size", Json::int(size.unwrap_or(whole - offset))),
+                ])
+            }
+            FrameStep::Copy {
+                src,
+                dst,
+                size,
+                per_point,
+            } => Json::obj([
+                ("op", Json::str("copy")),
+                ("src", self.id(src.0, &src.1)?),
+                ("srcOffset", Json::int(src.2)),
+                ("dst", self.id(dst.0, &dst.1)?),
+                ("dstOffset", Json::int(dst.2)),
+                ("size", Json::int(*size)),
+                ("perPoint", Json::int(*per_point)),
+            ]),
+            FrameStep::Pass { label, dispatches } => Json::obj([
+                ("op", Json::str("pass")),
+                ("label", Json::str(label.clone())),
+                ("dispatches", self.dispatches_json(dispatches)?),
+            ]),
+        })
+    }
+
+    /// A pass's dispatches; each adds its bind group (and its kernel, the first time) to the tables.
+    fn dispatches_json(&mut self, dispatches: &[super::dispatch::Prepared]) -> Result<Json> {
+        let mut list = vec![];
+        for d in dispatches {
+            let k = match self.kernels.iter().position(|k| *k == d.kernel) {
+                Some(i) => i,
+                None => {
+                    self.kernels.push(d.kernel);
+                    self.kernels.len() - 1
+                }
+            };
+            let entries = d
+                .bindings
+                .iter()
+                .map(|b| {
+                    Ok(Json::obj([
+                        ("binding", Json::int(b.binding)),
+                        ("buffer", self.id(b.buffer, &b.label)?),
+                        ("offset", Json::int(b.offset)),
+                        ("size", Json::int(b.size)),
+                    ]))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            self.groups.push(Json::obj([
+                ("kernel", Json::int(k as u64)),
+                ("entries", Json::Arr(entries)),
+            ]));
+            list.push(Json::obj([
+                ("kernel", Json::int(k as u64)),
+                ("bindGroup", Json::int(self.groups.len() as u64 - 1)),
+                ("workgroups", workgroups_json(d.workgroups)),
+            ]));
+        }
+        Ok(Json::Arr(list))
+    }
+}
+
+/// What a per-frame queue write writes: a symbol the host fills in, or bytes.
+fn write_value_json(value: &super::dispatch::FrameValue) -> Result<(&'static str, Json)> {
+    use super::dispatch::FrameValue;
+    match value {
+        FrameValue::Points => Ok(("value", Json::str("points"))),
+        FrameValue::PointCount => Ok(("value", Json::str("pointCount"))),
+        FrameValue::Rings => Err(Error::Internal("ring rows are not exported".into())),
+        FrameValue::Bytes(b) => Ok((
+            "bytes",
+            Json::Arr(b.iter().map(|&x| Json::int(x)).collect()),
+        )),
+    }
+}
+
+/// Fixed counts, or the per-point rule the host folds with the frame's point count.
+fn workgroups_json(workgroups: super::dispatch::Workgroups) -> Json {
+    match workgroups {
+        super::dispatch::Workgroups::PerPoint { per_point, group } => Json::obj([(
+            "perPoint",
+            Json::obj([
+                ("invocations", Json::int(per_point)),
+                ("group", Json::int(group)),
+                ("maxX", Json::int(super::dispatch::MAX_GROUPS_PER_DIM)),
+            ]),
+        )]),
+        w => Json::Arr(w.counts(0).iter().map(|&c| Json::int(c)).collect()),
+    }
+}
+
+/// The buffer table; the contents of buffers created with contents go into `data`, aligned.
+fn buffer_table(buffers: &[super::dispatch::BufferEntry], data: &mut Vec<u8>) -> Vec<Json> {
+    let mut init_of = |contents: &Option<std::sync::Arc<[u8]>>| match contents {
+        Some(bytes) => {
+            data.resize(data.len().next_multiple_of(DATA_ALIGN), 0);
+            let at = data.len();
+            data.extend_from_slice(bytes);
+            Json::obj([
+                ("offset", Json::int(at as u64)),
+                ("size", Json::int(bytes.len() as u64)),
+            ])
+        }
+        None => Json::Null,
+    };
+    buffers
+        .iter()
+        .map(|e| {
+            Json::obj([
+                ("label", Json::str(e.label.clone())),
+                ("size", Json::int(e.size)),
+                // wgpu's usage bits are WebGPU's GPUBufferUsage bits.
+                ("usage", Json::int(e.usage.bits() & 0x3ff)),
+                ("category", Json::str(e.category.name())),
+                ("init", init_of(&e.contents)),
+            ])
+        })
+        .collect()
+}
+
+/// Where the host reads a frame's results.
+fn output_json(seg: &super::segmenter::Segmenter, table: &FrameTables<'_>) -> Result<Json> {
+    let (labels, pixels, flag, range) = seg.output_buffers();
+    let at = |buffer: &wgpu::Buffer, offset: u64| -> Result<Json> {
+        Ok(Json::obj([
+            ("buffer", table.id_of(buffer)?),
+            ("offset", Json::int(offset)),
+        ]))
+    };
+    Ok(Json::obj([
+        ("labels", at(labels, 0)?),
+        ("nonFinite", at(pixels, flag)?),
+        ("pixelLabels", at(pixels, 0)?),
+        ("range", at(range, 0)?),
+        ("logits", logits_json(seg.network(), &|b| table.id_of(b))?),
     ]))
 }
 
