@@ -64,7 +64,7 @@ pub fn row_len(invocations: u64, group: u32) -> u32 {
 }
 
 impl Workgroups {
-    /// `n` invocations of a [`WORKGROUP`]-wide kernel.
+    /// `n` invocations of a 256 (`WORKGROUP`)-wide kernel.
     pub fn invocations(n: usize) -> Workgroups {
         Workgroups::Invocations {
             n: n as u64,
@@ -72,7 +72,7 @@ impl Workgroups {
         }
     }
 
-    /// One invocation per point of a [`WORKGROUP`]-wide kernel.
+    /// One invocation per point of a 256 (`WORKGROUP`)-wide kernel.
     pub fn per_point() -> Workgroups {
         Workgroups::PerPoint {
             per_point: 1,

@@ -205,7 +205,7 @@ fn uses_subgroup_builtins(source: &str) -> bool {
     })
 }
 
-/// The kernel's WGSL for a WebGPU host: [`Kernel::source`], plus `enable subgroups;` in front where
+/// The kernel's WGSL for a WebGPU host: `Kernel::source`, plus `enable subgroups;` in front where
 /// it uses subgroup builtins. WGSL requires that directive and Tint enforces it, while naga 30 refuses
 /// it ("not yet implemented"), so native compiles the source without it; this is the only change.
 pub fn webgpu_source(kernel: &Kernel) -> String {
@@ -253,7 +253,7 @@ pub fn kernel_json(kernel: &Kernel) -> Result<Json> {
     Ok(Json::Obj(fields))
 }
 
-/// Every kernel of [`Kernel::all`] as one JSON document (`{format, version, kernels: [...]}`).
+/// Every kernel of `Kernel::all` as one JSON document (`{format, version, kernels: [...]}`).
 pub fn kernel_set_json() -> Result<String> {
     let kernels = Kernel::all()
         .iter()

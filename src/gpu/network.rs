@@ -1,8 +1,8 @@
 //! The GPU executor of the network, as a composition of separate parts:
 //!
-//! 1. [`Plan::lower`] turns [`Network`] into steps (the FID head banded, see [`super::plan`]);
-//! 2. [`Placement::for_plan`] places every tensor chunk in a few shared buffers at offsets, from the
-//!    chunks' lifetimes (see [`super::placement`]);
+//! 1. `Plan::lower` (`gpu/plan.rs`) turns the model's [`Network`] into steps (the FID head banded);
+//! 2. `Placement::for_plan` (`gpu/placement.rs`) places every tensor chunk in a few shared buffers at
+//!    offsets, from the chunks' lifetimes;
 //! 3. `Tensors::allocate` creates those buffers and `Weights::upload` the weights;
 //! 4. `Recorder` turns each step into prepared dispatches (bind groups, uniforms), grouped into one
 //!    compute pass per stage run, which [`GpuNetwork::encode`] records into an encoder per frame.

@@ -34,7 +34,7 @@ impl ConvVariant {
     /// `conv.wgsl`: 128 pixels × 64 channels per workgroup, 8×4 register tile.
     pub const Direct64: ConvVariant = ConvVariant::named("direct-128x64");
     /// `conv.wgsl`: 128 pixels × 32 channels per workgroup, 8×4 register tile, 128 invocations
-    /// (tuned only for layers of at most [`NARROW_COUT`] output channels).
+    /// (tuned only for layers of at most `NARROW_COUT` (64) output channels).
     pub const Direct32: ConvVariant = ConvVariant::named("direct-128x32");
     /// `conv.wgsl`: 128 pixels × 128 channels per workgroup, 128 invocations with a 16×8 register
     /// tile.

@@ -88,7 +88,7 @@ impl ConvVariant {
         self.algorithm().kernels(&env, kernel, stride)
     }
 
-    /// Whether the variant reads the direct weight layout ([`super::weights::pack_weights`]).
+    /// Whether the variant reads the direct weight layout (`pack_weights`).
     pub fn direct_layout(self) -> bool {
         self.algorithm().layout() == WeightLayout::Direct
     }

@@ -17,7 +17,7 @@ use crate::gpu::GpuContext;
 #[allow(non_upper_case_globals)]
 impl ConvVariant {
     /// `conv_subgroup.wgsl`: implicit GEMM with the direct weight layout, one subgroup per
-    /// workgroup, weights shared by subgroup shuffles. Only where [`fixed_subgroup_size`] is some.
+    /// workgroup, weights shared by subgroup shuffles. Only where `fixed_subgroup_size` is some.
     pub const Subgroup: ConvVariant = ConvVariant::named("subgroup-4x32");
 }
 

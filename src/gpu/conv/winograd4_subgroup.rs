@@ -8,7 +8,7 @@ use super::winograd4::WinogradF4;
 #[allow(non_upper_case_globals)]
 impl ConvVariant {
     /// [`ConvVariant::WinogradF4Gemm`] with its 36 GEMMs on `conv_subgroup.wgsl` (3×3 stride 1,
-    /// where [`fixed_subgroup_size`] is some).
+    /// where `fixed_subgroup_size` is some).
     pub const WinogradF4Subgroup: ConvVariant = ConvVariant::named("winograd-f4-subgroup");
 }
 
