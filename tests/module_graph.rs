@@ -129,59 +129,72 @@ impl Graph {
     }
 }
 
-fn graph() -> (Graph, BTreeMap<String, BTreeSet<String>>) {
-    // FIDNET_MODULE_GRAPH_DIR checks another tree (e.g. an older checkout's src/gpu).
+/// The files of `src/gpu` (or `FIDNET_MODULE_GRAPH_DIR`, e.g. an older checkout's `src/gpu`).
+fn src_gpu() -> BTreeMap<String, String> {
     let dir = std::env::var_os("FIDNET_MODULE_GRAPH_DIR").map_or_else(
         || Path::new(env!("CARGO_MANIFEST_DIR")).join("src/gpu"),
         std::path::PathBuf::from,
     );
     let mut modules = BTreeMap::new();
     read_modules(&dir, &[], &mut modules);
-    let mut g = Graph {
-        modules,
-        reexports: BTreeMap::new(),
-    };
-    // Re-exports, resolved twice so that one re-exporting another lands on the defining file.
-    for _ in 0..2 {
-        let mut reexports = BTreeMap::new();
-        for (m, code) in &g.modules {
-            for line in code
-                .lines()
-                .filter_map(|l| l.trim().strip_prefix("pub use "))
-            {
-                // `pub use child::Item;` is relative to this module.
-                let anchored = ["crate", "super", "self"].contains(&path_at(line).0[0].as_str());
-                let line = match anchored {
-                    true => format!(" {line}"),
-                    false => format!(" self::{line}"),
-                };
-                for path in referenced_paths(&line) {
-                    let (Some(name), Some(target)) = (path.last(), g.resolve(m, &path)) else {
-                        continue;
+    modules
+}
+
+impl Graph {
+    /// The graph of `modules` (module path → code), with their `pub use` re-exports.
+    fn of(modules: BTreeMap<String, String>) -> Graph {
+        let mut g = Graph {
+            modules,
+            reexports: BTreeMap::new(),
+        };
+        // Re-exports, resolved twice so that one re-exporting another lands on the defining file.
+        for _ in 0..2 {
+            let mut reexports = BTreeMap::new();
+            for (m, code) in &g.modules {
+                for line in code
+                    .lines()
+                    .filter_map(|l| l.trim().strip_prefix("pub use "))
+                {
+                    // `pub use child::Item;` is relative to this module.
+                    let anchored =
+                        ["crate", "super", "self"].contains(&path_at(line).0[0].as_str());
+                    let line = match anchored {
+                        true => format!(" {line}"),
+                        false => format!(" self::{line}"),
                     };
-                    if target != *m {
-                        let items = reexports.entry(m.clone()).or_insert_with(BTreeMap::new);
-                        items.insert(name.clone(), target);
+                    for path in referenced_paths(&line) {
+                        let (Some(name), Some(target)) = (path.last(), g.resolve(m, &path)) else {
+                            continue;
+                        };
+                        if target != *m {
+                            let items = reexports.entry(m.clone()).or_insert_with(BTreeMap::new);
+                            items.insert(name.clone(), target);
+                        }
                     }
                 }
             }
+            g.reexports = reexports;
         }
-        g.reexports = reexports;
+        g
     }
-    let mut edges: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
-    for (m, code) in &g.modules {
-        let out = edges.entry(m.clone()).or_default();
-        for path in referenced_paths(code) {
-            let Some(target) = g.resolve(m, &path) else {
-                continue;
-            };
-            let is_ancestor = target.is_empty() || m.starts_with(&format!("{target}::"));
-            if target != *m && !is_ancestor {
-                out.insert(target);
+
+    /// File → the files it names (not itself, not its ancestors).
+    fn edges(&self) -> BTreeMap<String, BTreeSet<String>> {
+        let mut edges: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+        for (m, code) in &self.modules {
+            let out = edges.entry(m.clone()).or_default();
+            for path in referenced_paths(code) {
+                let Some(target) = self.resolve(m, &path) else {
+                    continue;
+                };
+                let is_ancestor = target.is_empty() || m.starts_with(&format!("{target}::"));
+                if target != *m && !is_ancestor {
+                    out.insert(target);
+                }
             }
         }
+        edges
     }
-    (g, edges)
 }
 
 /// The strongly connected components with more than one file (Tarjan).
@@ -234,7 +247,8 @@ fn circles(edges: &BTreeMap<String, BTreeSet<String>>) -> Vec<Vec<String>> {
 
 #[test]
 fn no_import_circle_inside_src_gpu() {
-    let (g, edges) = graph();
+    let g = Graph::of(src_gpu());
+    let edges = g.edges();
     let n: usize = edges.values().map(BTreeSet::len).sum();
     println!("{} files, {n} edges between them", g.modules.len());
     let found = circles(&edges);
@@ -250,21 +264,7 @@ fn a_circle_is_found() {
     modules.insert(String::new(), "pub use context::GpuContext;".to_string());
     modules.insert("context".into(), "use super::dispatch::Registry;".into());
     modules.insert("dispatch".into(), "use super::{GpuContext, Region};".into());
-    let g = Graph {
-        reexports: BTreeMap::from([(
-            String::new(),
-            BTreeMap::from([("GpuContext".to_string(), "context".to_string())]),
-        )]),
-        modules,
-    };
-    let mut edges: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
-    for (m, code) in &g.modules {
-        for p in referenced_paths(code) {
-            if let Some(t) = g.resolve(m, &p).filter(|t| t != m && !t.is_empty()) {
-                edges.entry(m.clone()).or_default().insert(t);
-            }
-        }
-    }
+    let edges = Graph::of(modules).edges();
     assert_eq!(
         circles(&edges),
         vec![vec!["context".to_string(), "dispatch".to_string()]]

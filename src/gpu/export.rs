@@ -520,27 +520,20 @@ fn output_json(seg: &super::segmenter::Segmenter, table: &FrameTables<'_>) -> Re
         ("nonFinite", at(pixels, flag)?),
         ("pixelLabels", at(pixels, 0)?),
         ("range", at(range, 0)?),
-        ("logits", logits_json(seg.network(), &|b| table.id_of(b))?),
+        ("logits", logits_json(seg.network(), table)?),
     ]))
 }
 
 /// Where the logits lie: `{classes, element, layout, chunks: [{buffer, offset, c0, count}]}`, each
 /// chunk C4HW4 (4-channel blocks of H×W pixels) of `element` (`f32` or `f16`), as
 /// [`super::network::GpuNetwork::read_logits`] reads them.
-fn logits_json(
-    net: &super::network::GpuNetwork,
-    id_of: &dyn Fn(&wgpu::Buffer) -> Result<Json>,
-) -> Result<Json> {
-    let element = match net.precision() {
-        super::conv::Precision::F32 => "f32",
-        super::conv::Precision::F16 => "f16",
-    };
+fn logits_json(net: &super::network::GpuNetwork, table: &FrameTables<'_>) -> Result<Json> {
     let chunks = net
         .logits_chunks()
         .into_iter()
         .map(|(buffer, offset, c0, count)| {
             Ok(Json::obj([
-                ("buffer", id_of(buffer)?),
+                ("buffer", table.id_of(buffer)?),
                 ("offset", Json::int(offset)),
                 ("c0", Json::int(c0 as u64)),
                 ("count", Json::int(count as u64)),
@@ -549,7 +542,7 @@ fn logits_json(
         .collect::<Result<Vec<_>>>()?;
     Ok(Json::obj([
         ("classes", Json::int(net.classes() as u64)),
-        ("element", Json::str(element)),
+        ("element", Json::str(net.precision().name())),
         ("layout", Json::str("c4hw4")),
         ("chunks", Json::Arr(chunks)),
     ]))

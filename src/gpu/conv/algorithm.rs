@@ -178,28 +178,24 @@ pub(crate) fn prepare_with(
             algorithm.variant().name()
         )));
     }
-    with_plan(env, call.weights, call.spec, &call.at, |plan| {
-        algorithm.dispatches(plan)
-    })
+    with_plan(env, call, |plan| algorithm.dispatches(plan))
 }
 
 /// Validates one call (the shapes, channel ranges and regions every conv kernel needs) and makes
 /// its dispatches with `make`.
 pub(crate) fn with_plan(
     env: &ConvEnv<'_>,
-    weights: &ConvWeights,
-    spec: &ConvSpec,
-    at: &ConvRegions<'_>,
+    call: &ConvRequest<'_>,
     make: impl FnOnce(&CallPlan<'_>) -> Result<ConvCall>,
 ) -> Result<ConvCall> {
-    let dims = ConvDims::check(env.precision, weights, spec)?;
+    let dims = ConvDims::check(env.precision, call.weights, call.spec)?;
     let max_binding = env.ctx.limits.max_storage_buffer_binding_size;
-    dims.check_regions(env.precision, max_binding, at)?;
+    dims.check_regions(env.precision, max_binding, &call.at)?;
     make(&CallPlan {
         env,
-        weights,
-        spec,
+        weights: call.weights,
+        spec: call.spec,
         dims: &dims,
-        at,
+        at: &call.at,
     })
 }

@@ -223,9 +223,7 @@ impl ConvKernel for ConvCoop {
             )));
         }
         in_env(ctx, self.precision, |env| {
-            with_plan(env, call.weights, call.spec, &call.at, |plan| {
-                self.dispatches(plan)
-            })
+            with_plan(env, &call, |plan| self.dispatches(plan))
         })
     }
 }
