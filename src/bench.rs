@@ -7,6 +7,7 @@ use std::time::Instant;
 use crate::cpu::fast::{FastCpuNetwork, LayerStat};
 use crate::cpu::{CpuExecutor, CpuPrecision, CpuSetup, PreparedCpu};
 use crate::error::Result;
+use crate::gpu::network::VariantRow;
 use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
 use crate::gpu::GpuContext;
 use crate::model::Model;
@@ -70,21 +71,6 @@ pub struct BenchReport {
     pub peak_rss_bytes: Option<u64>,
     /// GPU: the convolution kernel variant of every layer (head input slice), in execution order.
     pub variants: Vec<VariantRow>,
-}
-
-/// The kernel variant one GPU layer ran with.
-#[derive(Clone, Debug, PartialEq)]
-pub struct VariantRow {
-    /// Layer name.
-    pub layer: String,
-    /// Its stage.
-    pub stage: String,
-    /// Its tune-cache shape key.
-    pub shape: String,
-    /// Variant name.
-    pub variant: String,
-    /// Chosen by `fidnet tune` on this adapter (else the default).
-    pub tuned: bool,
 }
 
 fn stats(v: &mut [f64]) -> (f64, f64, f64) {
@@ -184,7 +170,7 @@ pub fn bench_gpu(
             .map(|r| r.total_allocated_bytes),
         layers: vec![],
         peak_rss_bytes: peak_rss_bytes(),
-        variants: variant_rows(seg.network()),
+        variants: seg.network().variant_rows(),
     })
 }
 
@@ -212,20 +198,6 @@ pub fn describe_frame(seg: &Segmenter, scan: &Scan) -> Result<String> {
         s.push_str(&format!("  {:<16} {:>10.1} MiB\n", c.name(), mib(bytes)));
     }
     Ok(s)
-}
-
-/// The kernel variant of every layer of `net`, as `bench --json` records them.
-pub fn variant_rows(net: &crate::gpu::network::GpuNetwork) -> Vec<VariantRow> {
-    net.layer_variants()
-        .iter()
-        .map(|v| VariantRow {
-            layer: v.name.clone(),
-            stage: crate::model::stage_of(&v.name),
-            shape: v.shape.key(),
-            variant: v.variant.name().into(),
-            tuned: v.tuned,
-        })
-        .collect()
 }
 
 /// Per stage, how many layers run with each kernel variant: `kernels  STAGE  N× VARIANT, …` lines.

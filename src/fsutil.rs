@@ -214,7 +214,7 @@ pub fn remove_stale_temps(dir: &Path, inputs: &[PathBuf]) -> usize {
         return 0;
     };
     let named: Vec<(&str, PathBuf)> = inputs.iter().map(|p| ("input", p.clone())).collect();
-    let protected = crate::batch::Protected::new(&named);
+    let protected = Protected::new(&named);
     let mut removed = 0;
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
@@ -269,6 +269,73 @@ fn our_temp_pid(name: &str) -> Option<u32> {
         return None;
     }
     pid.parse().ok()
+}
+
+/// Input files no output may replace, compared by resolved path and, on Unix, by device and inode
+/// (which also catches hard links).
+#[derive(Debug)]
+pub struct Protected {
+    files: Vec<ProtectedFile>,
+}
+
+/// What an input is, the input as named, its resolved path, and its (device, inode) when it exists.
+type ProtectedFile = (String, PathBuf, PathBuf, Option<(u64, u64)>);
+
+impl Protected {
+    /// Protects `inputs`, each with what it is (paths that do not exist protect nothing).
+    pub fn new(inputs: &[(&str, PathBuf)]) -> Protected {
+        let files = inputs
+            .iter()
+            .map(|(kind, p)| (kind.to_string(), p.clone(), resolve(p), file_id(p)))
+            .collect();
+        Protected { files }
+    }
+
+    /// Refuses `output` when it is one of the inputs.
+    pub fn check(&self, output: &Path) -> Result<()> {
+        let r = resolve(output);
+        let id = file_id(output);
+        for (kind, input, resolved, input_id) in &self.files {
+            if *resolved == r || (id.is_some() && id == *input_id) {
+                return Err(Error::OutputIsInput {
+                    output: output.to_path_buf(),
+                    kind: kind.clone(),
+                    input: input.clone(),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The path with links followed: the file itself when it exists, else its folder's real path joined
+/// with its name, else the absolute path.
+pub fn resolve(p: &Path) -> PathBuf {
+    if let Ok(c) = std::fs::canonicalize(p) {
+        return c;
+    }
+    if let (Some(parent), Some(name)) = (p.parent(), p.file_name()) {
+        let parent = if parent.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            parent
+        };
+        if let Ok(c) = std::fs::canonicalize(parent) {
+            return c.join(name);
+        }
+    }
+    std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf())
+}
+
+#[cfg(unix)]
+pub(crate) fn file_id(p: &Path) -> Option<(u64, u64)> {
+    use std::os::unix::fs::MetadataExt;
+    std::fs::metadata(p).ok().map(|m| (m.dev(), m.ino()))
+}
+
+#[cfg(not(unix))]
+pub(crate) fn file_id(_: &Path) -> Option<(u64, u64)> {
+    None
 }
 
 #[cfg(test)]

@@ -48,3 +48,8 @@ pub const MAX_BENCH_ITERS: usize = 100_000;
 pub const MAX_CHUNK_RATIO: u64 = 1000;
 /// Declared uncompressed chunk size below which [`MAX_CHUNK_RATIO`] does not apply.
 pub const CHUNK_RATIO_FREE_BYTES: u64 = 64 << 20;
+/// Largest MCAP record (a chunk, compressed or not, or a message) read: a 4,000,000-point cloud
+/// at 64 bytes a point, with room to spare.
+pub const MAX_RECORD_BYTES: usize = 512 << 20;
+/// Largest bag read.
+pub const MAX_BAG_BYTES: u64 = 1 << 40;

@@ -378,11 +378,11 @@ impl Pipeline {
     }
 
     /// The convolution kernel variant of every GPU layer (tuned or default); empty on the CPU.
-    pub fn kernel_variants(&self) -> Vec<crate::bench::VariantRow> {
+    pub fn kernel_variants(&self) -> Vec<crate::gpu::network::VariantRow> {
         match &self.backend {
             Backend::Gpu { seg, .. } => {
                 let seg = seg.read().unwrap_or_else(|e| e.into_inner());
-                crate::bench::variant_rows(seg.network())
+                seg.network().variant_rows()
             }
             Backend::Cpu(_) => vec![],
         }

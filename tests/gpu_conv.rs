@@ -6,13 +6,12 @@
 
 mod common;
 
-use fidnet::cpu::conv::{add_inplace, conv2d, conv3x3_winograd_f2, leaky_relu_inplace};
-use fidnet::gpu::conv::winograd4;
+use fidnet::cpu::conv::{add_inplace, conv2d, leaky_relu_inplace};
+use fidnet::cpu::winograd::{conv3x3_winograd_f2, conv3x3_winograd_f4};
 use fidnet::gpu::conv::{
     from_blocked, read_blocked, to_blocked, upload_blocked, ConvArgs, ConvKernel, ConvPipelines,
     ConvShape, ConvVariant, ConvWeights, DirectTile, LayerWeights, Precision,
 };
-use fidnet::gpu::kernels::Kernel;
 use fidnet::gpu::GpuContext;
 
 /// xorshift64* — deterministic test data without a rand crate.
@@ -584,9 +583,9 @@ fn f2_twin(d: &Data, c: &Case) -> Vec<f32> {
     conv3x3_winograd_f2(&d.input, &c.shape(), &d.weight, b)
 }
 
-/// The F(4×4) twin, [`winograd4::cpu_twin`].
+/// The F(4×4) twin, [`conv3x3_winograd_f4`].
 fn f4_twin(d: &Data, c: &Case) -> Vec<f32> {
-    winograd4::cpu_twin(&d.input, &c.shape(), &d.weight, d.bias.as_deref())
+    conv3x3_winograd_f4(&d.input, &c.shape(), &d.weight, d.bias.as_deref())
 }
 
 /// The GPU Winograd against its CPU twin (with the residual and LeakyReLU the case asks for):
@@ -784,7 +783,7 @@ fn winograd4_twin_matches_reference() {
         let b = rng.vec(cout, 0.5);
         let shape = square3(cin, cout, h, w);
         let (direct, _, _) = conv2d(&x, &shape, &wt, Some(&b));
-        let twin = winograd4::cpu_twin(&x, &shape, &wt, Some(&b));
+        let twin = conv3x3_winograd_f4(&x, &shape, &wt, Some(&b));
         let (err, scale, _) = compare(&twin, &direct);
         eprintln!("f4 twin {cin}->{cout} {h}x{w}: max|err| {err:.3e} (max|ref| {scale:.3})");
         assert!(err <= 1e-5 + 1e-5 * scale);
@@ -1000,12 +999,8 @@ fn conv_wgsl_validates() {
 /// [`conv_wgsl_validates`] for one precision and tile.
 fn validate_tile(p: Precision, caps: naga::valid::Capabilities, tile: DirectTile) {
     use naga::valid::{ValidationFlags, Validator};
-    let kernel = |size: u8, stride: u8| Kernel::Conv {
-        size,
-        stride,
-        precision: p,
-        checked: false,
-        tile,
+    let kernel = |size: usize, stride: usize| {
+        fidnet::gpu::conv::direct::kernel(tile, p, false, size, stride)
     };
     let src = kernel(1, 1).source();
     let module = naga::front::wgsl::parse_str(&src)

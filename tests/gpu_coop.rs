@@ -38,13 +38,8 @@ fn coop_kernels() -> Vec<Kernel> {
     Kernel::all()
         .into_iter()
         .filter(|k| {
-            matches!(
-                k,
-                Kernel::ConvCoop {
-                    emulated: false,
-                    ..
-                }
-            )
+            // The tensor-core kernels (their emulated twin's family is `conv_coop emulated`).
+            matches!(k, Kernel::Conv(c) if c.family.key() == "conv_coop")
         })
         .collect()
 }

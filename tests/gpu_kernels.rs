@@ -20,7 +20,7 @@ fn every_kernel_compiles_once_through_the_pipeline_cache() {
         if k.precision() == Some(Precision::F16) && !f16 {
             continue;
         }
-        if let Kernel::ConvCoop { emulated, .. } = k {
+        if let Some(emulated) = coop_emulated(&k) {
             // The tensor-core kernel needs cooperative matrices, its emulated twin subgroups.
             let subgroups = ctx
                 .features
@@ -194,3 +194,11 @@ test_main!(
         the_frame_listing_names_every_dispatch_and_buffer,
     ],
 );
+
+/// For a `conv_coop.wgsl` kernel, whether it is the emulated twin.
+fn coop_emulated(k: &Kernel) -> Option<bool> {
+    match k {
+        Kernel::Conv(c) if c.family.name() == "conv_coop" => Some(c.family.key() != "conv_coop"),
+        _ => None,
+    }
+}

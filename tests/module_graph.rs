@@ -1,25 +1,32 @@
-//! No import circle inside `src/gpu`: the graph of `crate::gpu::…`, `super::…` and `self::…` paths
-//! between its files (re-exports followed to the file that defines the item) has no cycle. A file
-//! naming its own parent module's items is not counted (a child may use what its parent holds).
+//! No import circle in any of fidnet's crates (the library under `src/`, the binary under
+//! `src/bin/fidnet/`, the Python extension under `python/src/`): the graph of `crate::…`, `super::…`
+//! and `self::…` paths between each crate's files (re-exports followed to the file that defines the
+//! item) has no cycle. A file naming its own parent module's items is not counted (a child may use
+//! what its parent holds).
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-/// Every `.rs` file under `dir` by module path (`""` for `mod.rs`, `conv::coop`, …), comments removed.
-fn read_modules(dir: &Path, prefix: &[String], out: &mut BTreeMap<String, String>) {
+/// Every `.rs` file under `dir` by module path (`""` for the crate root and `mod.rs`, `gpu::conv`,
+/// …), comments removed; the folders in `skip` (another crate's) are left out.
+fn read_modules(dir: &Path, prefix: &[String], skip: &[&Path], out: &mut BTreeMap<String, String>) {
     for entry in std::fs::read_dir(dir).unwrap() {
         let path = entry.unwrap().path();
+        if skip.contains(&path.as_path()) {
+            continue;
+        }
         let stem = path.file_stem().unwrap().to_string_lossy().into_owned();
         let mut name = prefix.to_vec();
         if path.is_dir() {
             name.push(stem);
-            read_modules(&path, &name, out);
+            read_modules(&path, &name, skip, out);
             continue;
         }
         if path.extension().is_none_or(|e| e != "rs") {
             continue;
         }
-        if stem != "mod" {
+        let is_root = prefix.is_empty() && (stem == "lib" || stem == "main");
+        if stem != "mod" && !is_root {
             name.push(stem);
         }
         let text = std::fs::read_to_string(&path).unwrap();
@@ -54,7 +61,7 @@ fn path_at(s: &str) -> (Vec<String>, &str) {
     (parts, rest)
 }
 
-/// The paths a file names from `crate::gpu`, `super` or `self`, brace groups expanded one level.
+/// The paths a file names from `crate`, `super` or `self`, brace groups expanded one level.
 fn referenced_paths(code: &str) -> Vec<Vec<String>> {
     let mut found = vec![];
     for (i, _) in code.match_indices(['c', 's']) {
@@ -94,9 +101,9 @@ impl Graph {
         let mut base: Vec<&str> = cur.split("::").filter(|s| !s.is_empty()).collect();
         let mut rest = path;
         match path.first()?.as_str() {
-            "crate" if path.get(1).map(String::as_str) == Some("gpu") => {
+            "crate" => {
                 base.clear();
-                rest = &path[2..];
+                rest = &path[1..];
             }
             "super" => {
                 while rest.first().map(String::as_str) == Some("super") {
@@ -129,14 +136,42 @@ impl Graph {
     }
 }
 
-/// The files of `src/gpu` (or `FIDNET_MODULE_GRAPH_DIR`, e.g. an older checkout's `src/gpu`).
-fn src_gpu() -> BTreeMap<String, String> {
-    let dir = std::env::var_os("FIDNET_MODULE_GRAPH_DIR").map_or_else(
-        || Path::new(env!("CARGO_MANIFEST_DIR")).join("src/gpu"),
-        std::path::PathBuf::from,
-    );
+/// One crate of fidnet: its name and root folder (the crate root file is `lib.rs` or `main.rs` in
+/// it), with the folders inside that belong to another crate.
+struct Crate {
+    name: &'static str,
+    root: PathBuf,
+    skip: Vec<PathBuf>,
+}
+
+/// fidnet's crates, or with `FIDNET_MODULE_GRAPH_DIR` the same folders of another checkout (an
+/// older tree, to see the test fail on it).
+fn crates() -> Vec<Crate> {
+    let top = std::env::var_os("FIDNET_MODULE_GRAPH_DIR")
+        .map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from);
+    vec![
+        Crate {
+            name: "library",
+            root: top.join("src"),
+            skip: vec![top.join("src/bin")],
+        },
+        Crate {
+            name: "binary",
+            root: top.join("src/bin/fidnet"),
+            skip: vec![],
+        },
+        Crate {
+            name: "python extension",
+            root: top.join("python/src"),
+            skip: vec![],
+        },
+    ]
+}
+
+fn modules_of(c: &Crate) -> BTreeMap<String, String> {
+    let skip: Vec<&Path> = c.skip.iter().map(PathBuf::as_path).collect();
     let mut modules = BTreeMap::new();
-    read_modules(&dir, &[], &mut modules);
+    read_modules(&c.root, &[], &skip, &mut modules);
     modules
 }
 
@@ -246,13 +281,25 @@ fn circles(edges: &BTreeMap<String, BTreeSet<String>>) -> Vec<Vec<String>> {
 }
 
 #[test]
-fn no_import_circle_inside_src_gpu() {
-    let g = Graph::of(src_gpu());
-    let edges = g.edges();
-    let n: usize = edges.values().map(BTreeSet::len).sum();
-    println!("{} files, {n} edges between them", g.modules.len());
-    let found = circles(&edges);
-    assert!(found.is_empty(), "import circles inside src/gpu: {found:?}");
+fn no_import_circle_in_any_crate() {
+    let mut report = vec![];
+    for c in crates() {
+        let g = Graph::of(modules_of(&c));
+        assert!(!g.modules.is_empty(), "no files under {}", c.root.display());
+        let edges = g.edges();
+        let n: usize = edges.values().map(BTreeSet::len).sum();
+        let found = circles(&edges);
+        println!(
+            "{}: {} files, {n} edges between them, {} circles",
+            c.name,
+            g.modules.len(),
+            found.len()
+        );
+        for circle in found {
+            report.push(format!("{}: {}", c.name, circle.join(" -> ")));
+        }
+    }
+    assert!(report.is_empty(), "import circles:\n{}", report.join("\n"));
 }
 
 /// The checker finds a circle where there is one: `dispatch` naming the context and the context

@@ -151,9 +151,12 @@ fn workgroup_sizes_match_the_host() {
         let [x, y, z] = ep.workgroup_size;
         assert_eq!(x * y * z, k.invocations(), "{k:?}");
         match k {
-            Kernel::Conv { .. } => {}
+            // The direct tiles of 128 and 256 invocations.
+            Kernel::Conv(c) if c.family.name() == "conv" => {}
             // One subgroup per workgroup: the lane index is the invocation index.
-            Kernel::ConvSubgroup { subgroup, .. } => assert_eq!(x, u32::from(subgroup), "{k:?}"),
+            Kernel::Conv(c) if c.family.name() == "conv_subgroup" => {
+                assert_eq!(x, u32::from(c.params.subgroup), "{k:?}")
+            }
             _ => assert_eq!(k.invocations(), WORKGROUP, "{k:?}"),
         }
     }

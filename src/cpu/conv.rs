@@ -8,8 +8,8 @@ use rayon::prelude::*;
 /// LeakyReLU's default negative slope in PyTorch (`nn.LeakyReLU()`), used by every activation.
 pub const LEAKY_SLOPE: f32 = 0.01;
 
-/// The shape vocabulary every executor shares (one definition, `gpu::conv::shape`, a leaf).
-pub use crate::gpu::conv::shape::{conv_out_size, ConvShape};
+/// The shape vocabulary every executor shares (one definition, `model::shape`, a leaf).
+pub use crate::model::shape::{conv_out_size, ConvShape};
 
 /// Output pixels per parallel band (bounds the im2col buffer to `cin·k²·BAND` floats).
 const BAND: usize = 2048;
@@ -362,110 +362,4 @@ pub fn argmax_channels(logits: &[f32], classes: usize, npix: usize) -> Vec<u32> 
             best
         })
         .collect()
-}
-
-/// 3×3 stride-1 pad-1 convolution by Winograd F(2×2, 3×3), computed as `conv_winograd.wgsl` computes
-/// it (its CPU twin): weights transformed in f64 and rounded once, then per 2×2 output tile the f32
-/// input transform `Bᵀ d B`, 16 f32 dot products over the input channels and the f32 output transform
-/// `Aᵀ M A` plus the bias. Same arguments and result as [`conv2d`] for a 3×3 stride-1 `shape`.
-pub fn conv3x3_winograd_f2(
-    input: &[f32],
-    shape: &ConvShape,
-    weight: &[f32],
-    bias: Option<&[f32]>,
-) -> Vec<f32> {
-    use crate::cpu::fast::winograd::{transform_kernel, F2};
-    assert!(
-        shape.is_3x3_s1(),
-        "winograd F(2x2, 3x3): a 3x3 stride-1 shape"
-    );
-    assert_eq!(input.len(), shape.input_len(), "winograd input size");
-    assert_eq!(weight.len(), shape.weight_len(), "winograd weight size");
-    let ConvShape {
-        cin,
-        cout,
-        in_h: h,
-        in_w: w,
-        ..
-    } = *shape;
-    // u[(co·cin + ci)·16 + f]
-    let u: Vec<f32> = (0..cout * cin)
-        .flat_map(|i| transform_kernel::<F2>(&weight[i * 9..i * 9 + 9])[..16].to_vec())
-        .map(|v| v as f32)
-        .collect();
-    let (th, tw) = (h.div_ceil(2), w.div_ceil(2));
-    let mut out = vec![0.0f32; cout * h * w];
-    let mut v = vec![0.0f32; cin * 16];
-    for ty in 0..th {
-        for tx in 0..tw {
-            for ci in 0..cin {
-                let d = patch4(&input[ci * h * w..(ci + 1) * h * w], h, w, ty, tx);
-                v[ci * 16..ci * 16 + 16].copy_from_slice(&winograd_f2_input(&d));
-            }
-            for co in 0..cout {
-                let mut m = [0.0f32; 16];
-                for ci in 0..cin {
-                    let uc = &u[(co * cin + ci) * 16..][..16];
-                    for f in 0..16 {
-                        m[f] += uc[f] * v[ci * 16 + f];
-                    }
-                }
-                let y = winograd_f2_output(&m);
-                let b = bias.map_or(0.0, |b| b[co]);
-                for (k, &yk) in y.iter().enumerate() {
-                    let (py, px) = (2 * ty + k / 2, 2 * tx + k % 2);
-                    if py < h && px < w {
-                        out[(co * h + py) * w + px] = yk + b;
-                    }
-                }
-            }
-        }
-    }
-    out
-}
-
-/// The 4×4 input patch of 2×2 tile `(ty, tx)` (rows `2ty−1 ..`, zero outside the plane).
-fn patch4(plane: &[f32], h: usize, w: usize, ty: usize, tx: usize) -> [f32; 16] {
-    let mut d = [0.0f32; 16];
-    for (i, di) in d.iter_mut().enumerate() {
-        let (y, x) = ((2 * ty + i / 4) as isize - 1, (2 * tx + i % 4) as isize - 1);
-        if y >= 0 && (y as usize) < h && x >= 0 && (x as usize) < w {
-            *di = plane[y as usize * w + x as usize];
-        }
-    }
-    d
-}
-
-/// `Bᵀ d B` of F(2×2, 3×3) in the shader's order (rows, then columns).
-fn winograd_f2_input(d: &[f32; 16]) -> [f32; 16] {
-    let bt = |a: [f32; 4]| [a[0] - a[2], a[1] + a[2], a[2] - a[1], a[1] - a[3]];
-    let mut r = [[0.0f32; 4]; 4];
-    for c in 0..4 {
-        let col = bt([d[c], d[4 + c], d[8 + c], d[12 + c]]);
-        for (xi, &v) in col.iter().enumerate() {
-            r[xi][c] = v;
-        }
-    }
-    let mut o = [0.0f32; 16];
-    for xi in 0..4 {
-        o[xi * 4..xi * 4 + 4].copy_from_slice(&bt(r[xi]));
-    }
-    o
-}
-
-/// `Aᵀ M A` of F(2×2, 3×3): the 2×2 outputs (row-major) in the shader's order (columns, then rows).
-fn winograd_f2_output(m: &[f32; 16]) -> [f32; 4] {
-    let at = |o: usize, a: f32, b: f32, c: f32| if o == 0 { a + b + c } else { a - b - c };
-    let mut y = [0.0f32; 4];
-    for (k, yk) in y.iter_mut().enumerate() {
-        let (oy, ox) = (k / 2, k % 2);
-        let r: Vec<f32> = (0..3)
-            .map(|j| {
-                let row = (oy + j) * 4 + ox;
-                at(ox, m[row], m[row + 1], m[row + 2])
-            })
-            .collect();
-        *yk = at(oy, r[0], r[1], r[2]);
-    }
-    y
 }

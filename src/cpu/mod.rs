@@ -6,6 +6,7 @@
 pub mod conv;
 pub mod fast;
 pub mod forward;
+pub mod winograd;
 
 pub use fast::bf16::Bf16Kernel;
 pub use fast::{FastCpuNetwork, FastOptions};

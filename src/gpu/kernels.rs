@@ -15,11 +15,8 @@
 use std::collections::HashMap;
 use std::sync::Mutex;
 
-use super::conv::interface::{
-    DirectTile, BINDINGS, COOP_STEP_K, COOP_TILE_CHANNELS, COOP_TILE_PIXELS, F4_OUT_TILE, FLAGS,
-    SUBGROUP_BLOCKS, SUBGROUP_LANE_PIXELS, SUBGROUP_SIZES, TILE_PIXELS, WINOGRAD_CHANNELS,
-    WINOGRAD_REG_CHANNELS, WINOGRAD_REG_TILES, WINOGRAD_TILES,
-};
+use super::conv::interface::BINDINGS;
+use super::conv::shader::ConvShader;
 use super::plan::FID_SOURCES;
 use super::precision::Precision;
 use crate::error::{Error, Result};
@@ -135,82 +132,12 @@ pub fn resolve(roots: &[&str]) -> Result<Vec<&'static str>> {
     Ok(out)
 }
 
-/// The element types of a conv-interface kernel's input and output bindings.
-struct ConvIo {
-    input: &'static str,
-    output: &'static str,
-}
-
 /// One GPU kernel: a WGSL source, its specialisation and precision.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Kernel {
-    /// `conv.wgsl`: `size`×`size` kernel (1 or 3), stride 1 or 2; `checked` keeps wgpu's runtime
-    /// bounds checks (the default pipeline is created without them, see [`super::conv::ConvPipelines`]).
-    Conv {
-        /// 1 or 3.
-        size: u8,
-        /// 1 or 2.
-        stride: u8,
-        /// Activation storage.
-        precision: Precision,
-        /// With wgpu's runtime checks.
-        checked: bool,
-        /// The workgroup and register tile (`ConvVariant::Direct`, `Direct64`, `Direct32`,
-        /// `Direct16x8`).
-        tile: DirectTile,
-    },
-    /// `conv_subgroup.wgsl`: `size`, `stride`, `precision` as for `Conv`, one subgroup of `subgroup`
-    /// lanes (the device's fixed size: 8, 16, 32 or 64) per workgroup, weights shared by shuffles.
-    ConvSubgroup {
-        /// 1 or 3.
-        size: u8,
-        /// 1 or 2.
-        stride: u8,
-        /// Activation storage.
-        precision: Precision,
-        /// The device's subgroup size.
-        subgroup: u8,
-    },
-    /// `conv_winograd.wgsl`: 3×3 stride 1 by Winograd F(2×2, 3×3); `checked` as for `Conv`.
-    ConvWinograd {
-        /// Activation storage.
-        precision: Precision,
-        /// With wgpu's runtime checks.
-        checked: bool,
-    },
-    /// `conv_winograd_reg.wgsl`: as `ConvWinograd`, register-resident.
-    ConvWinogradReg {
-        /// Activation storage.
-        precision: Precision,
-        /// With wgpu's runtime checks.
-        checked: bool,
-    },
-    /// `conv_winograd_f16.wgsl`: as `ConvWinograd` with f16 arithmetic (f16 activations only).
-    ConvWinogradF16 {
-        /// With wgpu's runtime checks.
-        checked: bool,
-    },
-    /// `conv_coop.wgsl` on cooperative matrices (see [`super::conv::coop`]): `size`, `stride` and
-    /// `precision` as for `Conv`; `subgroup` is the device's fixed subgroup size (32 or 64); `emulated`
-    /// swaps the fragment operations for plain WGSL (the test twin on devices without them).
-    ConvCoop {
-        /// 1 or 3.
-        size: u8,
-        /// 1 or 2.
-        stride: u8,
-        /// Activation storage.
-        precision: Precision,
-        /// Subgroup size the fragments are assigned for.
-        subgroup: u8,
-        /// Plain WGSL instead of cooperative matrices.
-        emulated: bool,
-    },
-    /// `winograd_f4_input.wgsl`: the F(4×4, 3×3) input transform, from activations of this
-    /// precision to f32 V (see [`super::conv::winograd4`]).
-    WinogradF4Input(Precision),
-    /// `winograd_f4_output.wgsl`: the F(4×4, 3×3) output transform and epilogue, from f32 M to
-    /// activations of this precision.
-    WinogradF4Output(Precision),
+    /// A convolution kernel: written by the algorithm file that owns its shader (see
+    /// [`super::conv::shader`]).
+    Conv(ConvShader),
     /// `pack_input.wgsl`.
     PackInput(Precision),
     /// `fid_upsample_add.wgsl`.
@@ -248,62 +175,16 @@ pub enum Kernel {
 }
 
 impl Kernel {
-    /// Every kernel the library compiles.
-    pub fn all() -> Vec<Kernel> {
+    /// Every kernel but the convolutions (which [`Kernel::all`], in `conv/registry.rs`, adds from
+    /// the conv algorithms' own lists).
+    pub fn all_but_conv() -> Vec<Kernel> {
         let mut out = vec![];
         for precision in [Precision::F32, Precision::F16] {
-            for (size, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
-                for tile in DirectTile::ALL {
-                    for checked in [false, true] {
-                        out.push(Kernel::Conv {
-                            size,
-                            stride,
-                            precision,
-                            checked,
-                            tile,
-                        });
-                    }
-                }
-            }
-            for (size, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
-                for subgroup in SUBGROUP_SIZES {
-                    out.push(Kernel::ConvSubgroup {
-                        size,
-                        stride,
-                        precision,
-                        subgroup: subgroup as u8,
-                    });
-                }
-            }
-            for checked in [false, true] {
-                out.push(Kernel::ConvWinograd { precision, checked });
-                out.push(Kernel::ConvWinogradReg { precision, checked });
-            }
-            for (size, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
-                for (subgroup, emulated) in [(32, false), (64, false), (32, true)] {
-                    out.push(Kernel::ConvCoop {
-                        size,
-                        stride,
-                        precision,
-                        subgroup,
-                        emulated,
-                    });
-                }
-            }
             out.extend([
                 Kernel::PackInput(precision),
                 Kernel::FidUpsampleAdd(precision),
                 Kernel::CopyRows(precision),
                 Kernel::Argmax(precision),
-            ]);
-        }
-        for checked in [false, true] {
-            out.push(Kernel::ConvWinogradF16 { checked });
-        }
-        for precision in [Precision::F32, Precision::F16] {
-            out.extend([
-                Kernel::WinogradF4Input(precision),
-                Kernel::WinogradF4Output(precision),
             ]);
         }
         out.extend(Self::projection());
@@ -330,14 +211,7 @@ impl Kernel {
     /// The kernel's name (also its pipeline label).
     pub fn name(&self) -> &'static str {
         match self {
-            Kernel::Conv { .. } => "conv",
-            Kernel::ConvSubgroup { .. } => "conv_subgroup",
-            Kernel::ConvCoop { .. } => "conv_coop",
-            Kernel::ConvWinograd { .. } => "conv_winograd",
-            Kernel::ConvWinogradReg { .. } => "conv_winograd_reg",
-            Kernel::ConvWinogradF16 { .. } => "conv_winograd_f16",
-            Kernel::WinogradF4Input(_) => "winograd_f4_input",
-            Kernel::WinogradF4Output(_) => "winograd_f4_output",
+            Kernel::Conv(c) => c.family.name(),
             Kernel::PackInput(_) => "pack_input",
             Kernel::FidUpsampleAdd(_) => "fid_upsample_add",
             Kernel::CopyRows(_) => "copy_rows",
@@ -361,15 +235,8 @@ impl Kernel {
     /// The activation precision of a network kernel.
     pub fn precision(&self) -> Option<Precision> {
         match *self {
-            Kernel::ConvWinogradF16 { .. } => Some(Precision::F16),
-            Kernel::Conv { precision, .. }
-            | Kernel::ConvSubgroup { precision, .. }
-            | Kernel::ConvWinograd { precision, .. }
-            | Kernel::ConvWinogradReg { precision, .. }
-            | Kernel::ConvCoop { precision, .. }
-            | Kernel::WinogradF4Input(precision)
-            | Kernel::WinogradF4Output(precision)
-            | Kernel::PackInput(precision)
+            Kernel::Conv(c) => Some(c.family.precision(&c.params)),
+            Kernel::PackInput(precision)
             | Kernel::FidUpsampleAdd(precision)
             | Kernel::CopyRows(precision)
             | Kernel::Argmax(precision) => Some(precision),
@@ -380,20 +247,7 @@ impl Kernel {
     /// The kernel's root files in `shaders/` (each with its imports; the last is the kernel's own).
     pub fn roots(&self) -> &'static [&'static str] {
         match self {
-            Kernel::Conv { .. } => &["conv.wgsl"],
-            Kernel::ConvSubgroup { .. } => &["conv_subgroup.wgsl"],
-            // The body expects the fragment operations from one of two files.
-            Kernel::ConvCoop {
-                emulated: false, ..
-            } => &["conv_coop_frag.wgsl", "conv_coop.wgsl"],
-            Kernel::ConvCoop { emulated: true, .. } => {
-                &["conv_coop_frag_emulated.wgsl", "conv_coop.wgsl"]
-            }
-            Kernel::ConvWinograd { .. } => &["conv_winograd.wgsl"],
-            Kernel::ConvWinogradReg { .. } => &["conv_winograd_reg.wgsl"],
-            Kernel::ConvWinogradF16 { .. } => &["conv_winograd_f16.wgsl"],
-            Kernel::WinogradF4Input(_) => &["winograd_f4_input.wgsl"],
-            Kernel::WinogradF4Output(_) => &["winograd_f4_output.wgsl"],
+            Kernel::Conv(c) => c.family.roots(),
             Kernel::PackInput(_) => &["pack_input.wgsl"],
             Kernel::FidUpsampleAdd(_) => &["fid_upsample_add.wgsl"],
             Kernel::CopyRows(_) => &["copy_rows.wgsl"],
@@ -414,38 +268,8 @@ impl Kernel {
 
     /// Constants the host shares with the kernel, generated into its prelude.
     pub fn shared_constants(&self) -> Vec<(&'static str, u32)> {
-        let mut out = match self {
-            Kernel::Conv { tile, .. } => vec![
-                ("BM", TILE_PIXELS as u32),
-                ("BNB", (tile.channels() / 4) as u32),
-                ("WG", tile.invocations()),
-                ("TM", tile.pixels()),
-            ],
-            Kernel::ConvSubgroup { subgroup, .. } => vec![
-                ("SG", u32::from(*subgroup)),
-                ("SP", SUBGROUP_LANE_PIXELS as u32),
-                ("SNB", SUBGROUP_BLOCKS as u32),
-                (
-                    "SQ",
-                    (4 * SUBGROUP_BLOCKS as u32).div_ceil(u32::from(*subgroup)),
-                ),
-            ],
-            Kernel::ConvWinograd { .. } | Kernel::ConvWinogradF16 { .. } => vec![
-                ("WT", WINOGRAD_TILES as u32),
-                ("WNB", (WINOGRAD_CHANNELS / 4) as u32),
-            ],
-            Kernel::ConvWinogradReg { .. } => vec![
-                ("WRT", WINOGRAD_REG_TILES as u32),
-                ("WRB", (WINOGRAD_REG_CHANNELS / 4) as u32),
-            ],
-            Kernel::ConvCoop { .. } => vec![
-                ("CBM", COOP_TILE_PIXELS as u32),
-                ("CBN", COOP_TILE_CHANNELS as u32),
-                ("CKS", COOP_STEP_K as u32),
-            ],
-            Kernel::WinogradF4Input(_) | Kernel::WinogradF4Output(_) => {
-                vec![("WM", F4_OUT_TILE as u32)]
-            }
+        match self {
+            Kernel::Conv(c) => c.shared_constants(),
             Kernel::FidUpsampleAdd(_) => vec![
                 ("FID_SOURCES", FID_SOURCES as u32),
                 ("FID_FLAG_BIAS", FID_FLAG_BIAS),
@@ -454,49 +278,29 @@ impl Kernel {
             Kernel::Knn => vec![("MAX_K", GPU_MAX_KNN_K as u32)],
             Kernel::ProjectPoints => vec![("NOT_PROJECTED", NOT_PROJECTED)],
             _ => vec![],
-        };
-        if self.conv_io().is_some() {
-            out.extend(FLAGS);
         }
-        out
     }
 
-    /// Invocations per workgroup: [`WORKGROUP`], except the 128-invocation conv tiles.
+    /// Invocations per workgroup: [`WORKGROUP`], except where a conv family says otherwise.
     pub fn invocations(&self) -> u32 {
         match self {
-            Kernel::Conv { tile, .. } => tile.invocations(),
-            Kernel::ConvSubgroup { subgroup, .. } => u32::from(*subgroup),
+            Kernel::Conv(c) => c.family.invocations(&c.params),
             _ => WORKGROUP,
         }
     }
 
     /// A convolution kernel: the interface of `conv_io.wgsl` and the shared bind-group layout.
     pub fn is_conv(&self) -> bool {
-        matches!(
-            self,
-            Kernel::Conv { .. }
-                | Kernel::ConvSubgroup { .. }
-                | Kernel::ConvCoop { .. }
-                | Kernel::ConvWinograd { .. }
-                | Kernel::ConvWinogradReg { .. }
-                | Kernel::ConvWinogradF16 { .. }
-                | Kernel::WinogradF4Input(_)
-                | Kernel::WinogradF4Output(_)
-        )
+        matches!(self, Kernel::Conv(_))
     }
 
     /// The element types of a conv-interface kernel's input and output bindings (`conv_io.wgsl`'s
     /// `InVec`, `OutVec`): the activations, except the F(4×4) transforms' f32 scratch side.
-    fn conv_io(&self) -> Option<ConvIo> {
-        const ACT: &str = "ActVec";
-        const F32: &str = "vec4<f32>";
-        let (input, output) = match self {
-            Kernel::WinogradF4Input(_) => (ACT, F32),
-            Kernel::WinogradF4Output(_) => (F32, ACT),
-            k if k.is_conv() => (ACT, ACT),
-            _ => return None,
-        };
-        Some(ConvIo { input, output })
+    fn conv_io(&self) -> Option<(&'static str, &'static str)> {
+        match self {
+            Kernel::Conv(c) => Some(c.family.io()),
+            _ => None,
+        }
     }
 
     /// The generated prelude: activation types and host constants.
@@ -508,10 +312,9 @@ impl Kernel {
         if let Some(p) = self.precision() {
             out.push_str(&format!("alias ActVec = {};\n", p.wgsl_vec4()));
         }
-        if let Some(io) = self.conv_io() {
+        if let Some((input, output)) = self.conv_io() {
             out.push_str(&format!(
-                "alias InVec = {};\nalias OutVec = {};\n",
-                io.input, io.output
+                "alias InVec = {input};\nalias OutVec = {output};\n"
             ));
         }
         for (name, value) in self.shared_constants() {
@@ -548,19 +351,7 @@ impl Kernel {
     /// Override constants the pipeline is created with.
     pub fn constants(&self) -> Vec<(&'static str, f64)> {
         match *self {
-            Kernel::Conv { size, stride, .. } | Kernel::ConvSubgroup { size, stride, .. } => {
-                vec![("KSIZE", f64::from(size)), ("STRIDE", f64::from(stride))]
-            }
-            Kernel::ConvCoop {
-                size,
-                stride,
-                subgroup,
-                ..
-            } => vec![
-                ("KSIZE", f64::from(size)),
-                ("STRIDE", f64::from(stride)),
-                ("FPS", f64::from(subgroup / 16)),
-            ],
+            Kernel::Conv(c) => c.family.constants(&c.params),
             Kernel::FillSeeds | Kernel::FillRows => vec![("WG", f64::from(WORKGROUP))],
             Kernel::Blur7Rows => vec![("AXIS", 0.0)],
             Kernel::Blur7Cols => vec![("AXIS", 1.0)],
@@ -572,14 +363,7 @@ impl Kernel {
     /// (checked by `tests/shaders_validate.rs`); the host binds by these names.
     pub fn bindings(&self) -> &'static [&'static str] {
         match self {
-            Kernel::Conv { .. }
-            | Kernel::ConvSubgroup { .. }
-            | Kernel::ConvCoop { .. }
-            | Kernel::ConvWinograd { .. }
-            | Kernel::ConvWinogradReg { .. }
-            | Kernel::ConvWinogradF16 { .. }
-            | Kernel::WinogradF4Input(_)
-            | Kernel::WinogradF4Output(_) => &BINDINGS,
+            Kernel::Conv(_) => &BINDINGS,
             Kernel::PackInput(_) => &["P", "planar", "blocked"],
             Kernel::FidUpsampleAdd(_) => &["P", "acc", "bias", "src0", "src1", "src2"],
             Kernel::CopyRows(_) => &["P", "src", "dst"],
@@ -666,11 +450,7 @@ impl Kernel {
     ///   dispatch that it never freed, the whole per-frame growth `benches/soak.py` measured.
     pub fn runtime_checks(&self) -> wgpu::ShaderRuntimeChecks {
         match self {
-            Kernel::Conv { checked: false, .. }
-            | Kernel::ConvSubgroup { .. }
-            | Kernel::ConvWinograd { checked: false, .. }
-            | Kernel::ConvWinogradReg { checked: false, .. }
-            | Kernel::ConvWinogradF16 { checked: false } => wgpu::ShaderRuntimeChecks::unchecked(),
+            Kernel::Conv(c) => c.family.runtime_checks(&c.params),
             Kernel::Argmax(_) => wgpu::ShaderRuntimeChecks {
                 force_loop_bounding: false,
                 ..wgpu::ShaderRuntimeChecks::checked()
@@ -682,45 +462,7 @@ impl Kernel {
     /// The pipeline label.
     pub fn label(&self) -> String {
         match self {
-            Kernel::Conv {
-                size,
-                stride,
-                precision,
-                checked,
-                tile,
-            } => format!(
-                "conv k{size} s{stride} {precision:?}{}{}",
-                if *checked { " checked" } else { "" },
-                tile.label()
-            ),
-            Kernel::ConvWinograd { precision, checked } => format!(
-                "conv winograd {precision:?}{}",
-                if *checked { " checked" } else { "" }
-            ),
-            Kernel::ConvWinogradReg { precision, checked } => format!(
-                "conv winograd reg {precision:?}{}",
-                if *checked { " checked" } else { "" }
-            ),
-            Kernel::ConvWinogradF16 { checked } => format!(
-                "conv winograd f16-arithmetic{}",
-                if *checked { " checked" } else { "" }
-            ),
-            Kernel::ConvCoop {
-                size,
-                stride,
-                precision,
-                subgroup,
-                emulated,
-            } => format!(
-                "conv_coop k{size} s{stride} {precision:?} sg{subgroup}{}",
-                if *emulated { " emulated" } else { "" }
-            ),
-            Kernel::ConvSubgroup {
-                size,
-                stride,
-                precision,
-                subgroup,
-            } => format!("conv subgroup k{size} s{stride} {precision:?} sg{subgroup}"),
+            Kernel::Conv(c) => c.family.label(&c.params),
             k => match k.precision() {
                 Some(p) => format!("{} {p:?}", k.name()),
                 None => k.name().to_string(),
@@ -776,24 +518,5 @@ mod tests {
             ]
         );
         assert!(resolve(&["missing.wgsl"]).is_err());
-    }
-
-    #[test]
-    fn the_prelude_sets_precision_and_scratch_types() {
-        let f16 = Kernel::WinogradF4Input(Precision::F16).source();
-        assert!(f16.starts_with("enable f16;\n"));
-        assert!(f16.contains(
-            "alias ActVec = vec4<f16>;\nalias InVec = ActVec;\nalias OutVec = vec4<f32>;\n"
-        ));
-        let coop = Kernel::ConvCoop {
-            size: 1,
-            stride: 1,
-            precision: Precision::F32,
-            subgroup: 32,
-            emulated: false,
-        }
-        .source();
-        assert!(coop.starts_with("enable f16;\nenable wgpu_cooperative_matrix;\n// Generated"));
-        assert!(!Kernel::Knn.source().contains("alias ActVec"));
     }
 }

@@ -154,6 +154,21 @@ pub struct LayerVariant {
     pub tuned: bool,
 }
 
+/// The kernel variant one GPU layer ran with.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct VariantRow {
+    /// Layer name.
+    pub layer: String,
+    /// Its stage.
+    pub stage: String,
+    /// Its tune-cache shape key.
+    pub shape: String,
+    /// Variant name.
+    pub variant: String,
+    /// Chosen by `fidnet tune` on this adapter (else the default).
+    pub tuned: bool,
+}
+
 /// Every layer (input slice) of `plan` once, with its shape (from its first step).
 fn plan_layers(net: &Network, plan: &Plan, precision: Precision) -> Vec<LayerVariant> {
     let mut out: Vec<LayerVariant> = vec![];
@@ -818,6 +833,20 @@ impl GpuNetwork {
     /// The kernel variant of every layer (head input slice), in execution order.
     pub fn layer_variants(&self) -> &[LayerVariant] {
         &self.variants
+    }
+
+    /// The kernel variant of every layer, as `bench --json` records them.
+    pub fn variant_rows(&self) -> Vec<VariantRow> {
+        self.variants
+            .iter()
+            .map(|v| VariantRow {
+                layer: v.name.clone(),
+                stage: crate::model::stage_of(&v.name),
+                shape: v.shape.key(),
+                variant: v.variant.name().into(),
+                tuned: v.tuned,
+            })
+            .collect()
     }
 
     /// Floating-point operations per stage of one frame (convolutions).

@@ -427,8 +427,8 @@ impl SliceBench {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::gpu::conv::shape::ConvShape;
     use crate::gpu::precision::Precision;
+    use crate::model::shape::ConvShape;
 
     fn shape(kernel: usize, cin: usize) -> TuneKey {
         TuneKey {

@@ -4,7 +4,7 @@
 
 use std::collections::HashMap;
 
-use super::conv::shape::ConvShape;
+use crate::model::shape::ConvShape;
 use super::conv::variant::ConvVariant;
 use super::precision::Precision;
 

@@ -8,6 +8,7 @@
 //! upsampling them) but walks the same nodes.
 
 pub mod random;
+pub mod shape;
 pub mod weights;
 
 use crate::error::{Error, Result};

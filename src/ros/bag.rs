@@ -17,11 +17,7 @@ use crate::error::{Error, Result};
 use crate::pipeline::{Pipeline, Segmentation};
 use crate::scan::Scan;
 
-/// Largest MCAP record (a chunk, compressed or not, or a message) read: a 4,000,000-point cloud
-/// at 64 bytes a point, with room to spare.
-pub const MAX_RECORD_BYTES: usize = 512 << 20;
-/// Largest bag read.
-pub const MAX_BAG_BYTES: u64 = 1 << 40;
+pub use crate::limits::{MAX_BAG_BYTES, MAX_RECORD_BYTES};
 
 /// The sensor-data QoS profile (keep last 5, best effort, volatile) in rosbag2's
 /// `offered_qos_profiles` YAML (enums as numbers, as Humble to Jazzy write them).

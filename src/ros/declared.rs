@@ -15,9 +15,8 @@
 use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::Path;
 
-use super::bag::MAX_RECORD_BYTES;
 use crate::error::{Error, Result};
-use crate::limits::{CHUNK_RATIO_FREE_BYTES, MAX_CHUNK_RATIO};
+use crate::limits::{CHUNK_RATIO_FREE_BYTES, MAX_CHUNK_RATIO, MAX_RECORD_BYTES};
 
 /// The MCAP magic, at both ends of a file.
 const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";

@@ -42,10 +42,10 @@ pub enum Command {
     Web(crate::web::WebArgs),
     /// Segment the PointCloud2 messages of a ROS 2 bag (MCAP) into a new bag.
     #[cfg(feature = "bag")]
-    Bag(crate::bag::BagArgs),
+    Bag(BagArgs),
     /// Run as a ROS 2 node (rmw_zenoh protocol; no ROS installation needed).
     #[cfg(feature = "ros")]
-    Node(crate::node::NodeArgs),
+    Node(NodeArgs),
 }
 
 #[derive(Args)]
@@ -125,50 +125,6 @@ pub struct StreamPipelineArgs {
     pub sensor: SensorArgs,
     #[command(flatten)]
     pub tuning: TuneFlags,
-}
-
-/// The library's [`fidnet::pipeline::OpenOptions`] for these flags (tune source: the hook of
-/// [`crate::tune::apply`], see [`open_pipeline`]).
-pub fn open_options(
-    device: AutoDeviceArg,
-    adapter: &Option<String>,
-    precision: PrecisionArg,
-    cpu_executor: CpuExecutorArg,
-    post: fidnet::postprocess::PostProcess,
-    capacity: u32,
-) -> fidnet::pipeline::OpenOptions {
-    use fidnet::pipeline::DeviceChoice;
-    fidnet::pipeline::OpenOptions {
-        device: match device {
-            AutoDeviceArg::Auto => DeviceChoice::Auto,
-            AutoDeviceArg::Gpu => DeviceChoice::Gpu,
-            AutoDeviceArg::Cpu => DeviceChoice::Cpu,
-        },
-        adapter: adapter.clone(),
-        precision: precision.choice(),
-        cpu_executor: cpu_executor.get(),
-        post,
-        tune: fidnet::pipeline::TuneSource::Defaults,
-        capacity,
-    }
-}
-
-/// Opens the pipeline through the library's front door, with `--tune-cache` / `--tune` applied by
-/// [`crate::tune::apply`] (which can measure and reports untuned shapes).
-pub fn open_pipeline(
-    model: fidnet::model::Model,
-    sensor: fidnet::sensor::Sensor,
-    options: &fidnet::pipeline::OpenOptions,
-    tuning: &TuneFlags,
-) -> Result<fidnet::pipeline::Pipeline> {
-    let mut tune = |ctx: &mut fidnet::gpu::GpuContext,
-                    model: &fidnet::model::Model,
-                    sensor: &fidnet::sensor::Sensor,
-                    precision| {
-        let size = (sensor.height as usize, sensor.width as usize);
-        crate::tune::apply(ctx, model, size, precision, tuning)
-    };
-    fidnet::pipeline::Pipeline::open_with(model, sensor, options, &mut tune)
 }
 
 #[derive(Args)]
@@ -525,4 +481,69 @@ pub struct ProjectArgs {
 fn iterations(min: u64) -> clap::builder::RangedU64ValueParser<usize> {
     clap::builder::RangedU64ValueParser::<usize>::new()
         .range(min..=fidnet::limits::MAX_BENCH_ITERS as u64)
+}
+
+/// `fidnet bag`.
+#[cfg(feature = "bag")]
+#[derive(Args)]
+pub struct BagArgs {
+    /// The input bag (rosbag2 MCAP; zstd/lz4 chunks or none).
+    pub input: PathBuf,
+    /// The sensor_msgs/msg/PointCloud2 topic to segment.
+    #[arg(long)]
+    pub topic: String,
+    /// The output bag (default: INPUT_STEM.fidnet.mcap beside the input).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Namespace of the output topics: NS/output/pointcloud/{segmentation,visualization,filtered}.
+    #[arg(long, default_value = "/fidnet")]
+    pub namespace: String,
+    /// Also write NS/output/pointcloud/filtered: the input's points without these classes (names
+    /// or learning ids, comma-separated, e.g. `road,sidewalk,parking`).
+    #[arg(long)]
+    pub filter: Option<String>,
+    /// Also write NNNNNN.label per scan (SemanticKITTI ids, as `fidnet segment` writes).
+    #[arg(long)]
+    pub labels_dir: Option<PathBuf>,
+    /// Also write NNNNNN_bev.png per scan into this folder: the visualization cloud of the output
+    /// bag seen from above (read back from the written bag).
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+    /// Write the output chunks uncompressed (default zstd).
+    #[arg(long)]
+    pub no_compression: bool,
+    #[command(flatten)]
+    pub pipeline: StreamPipelineArgs,
+}
+
+/// `fidnet node`.
+#[cfg(feature = "ros")]
+#[derive(Args)]
+pub struct NodeArgs {
+    /// Node name; its private namespace `~` is /NAME.
+    #[arg(long, default_value = "fidnet")]
+    pub name: String,
+    /// The input PointCloud2 topic (default ~/input/pointcloud, i.e. /NAME/input/pointcloud).
+    #[arg(long)]
+    pub input: Option<String>,
+    /// ROS domain id (default: $ROS_DOMAIN_ID or 0).
+    #[arg(long)]
+    pub domain_id: Option<u32>,
+    /// Also publish ~/output/pointcloud/filtered without these classes (names or ids, comma-separated).
+    #[arg(long)]
+    pub filter: Option<String>,
+    /// Zenoh endpoint to connect to (repeatable; default tcp/127.0.0.1:7447, the rmw_zenoh router).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Zenoh endpoint to listen on (repeatable; none by default).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// A Zenoh JSON5 configuration to start from (endpoints and scouting are still set from the flags).
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    /// Exit after this many clouds (default: run until stopped).
+    #[arg(long)]
+    pub max_clouds: Option<usize>,
+    #[command(flatten)]
+    pub pipeline: StreamPipelineArgs,
 }

@@ -5,70 +5,12 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use clap::Args;
-
 use fidnet::classes::NAMES;
 use fidnet::error::Result;
-use fidnet::pipeline::Pipeline;
-use fidnet::postprocess::KnnParams;
 use fidnet::ros::bag::{self, BagOptions};
 
-use crate::args::StreamPipelineArgs;
-
-#[derive(Args)]
-pub struct BagArgs {
-    /// The input bag (rosbag2 MCAP; zstd/lz4 chunks or none).
-    pub input: PathBuf,
-    /// The sensor_msgs/msg/PointCloud2 topic to segment.
-    #[arg(long)]
-    pub topic: String,
-    /// The output bag (default: INPUT_STEM.fidnet.mcap beside the input).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Namespace of the output topics: NS/output/pointcloud/{segmentation,visualization,filtered}.
-    #[arg(long, default_value = "/fidnet")]
-    pub namespace: String,
-    /// Also write NS/output/pointcloud/filtered: the input's points without these classes (names
-    /// or learning ids, comma-separated, e.g. `road,sidewalk,parking`).
-    #[arg(long)]
-    pub filter: Option<String>,
-    /// Also write NNNNNN.label per scan (SemanticKITTI ids, as `fidnet segment` writes).
-    #[arg(long)]
-    pub labels_dir: Option<PathBuf>,
-    /// Also write NNNNNN_bev.png per scan into this folder: the visualization cloud of the output
-    /// bag seen from above (read back from the written bag).
-    #[arg(long)]
-    pub png: Option<PathBuf>,
-    /// Write the output chunks uncompressed (default zstd).
-    #[arg(long)]
-    pub no_compression: bool,
-    #[command(flatten)]
-    pub pipeline: StreamPipelineArgs,
-}
-
-/// The pipeline for `device` (shared with `fidnet node`).
-pub fn open_pipeline(p: &StreamPipelineArgs) -> Result<Pipeline> {
-    let precision = p.precision;
-    let sensor = p.sensor.sensor()?;
-    let post = p.post.get(KnnParams::default());
-    let model = fidnet::model::Model::load_spec(&p.weights, p.seed)?;
-    let options = crate::args::open_options(
-        p.device,
-        &p.adapter,
-        precision,
-        p.cpu_executor,
-        post,
-        fidnet::pipeline::DEFAULT_GPU_CAPACITY,
-    );
-    crate::args::open_pipeline(model, sensor, &options, &p.tuning)
-}
-
-pub fn describe(pipe: &Pipeline) -> String {
-    match pipe.gpu_context() {
-        Some(ctx) => format!("GPU: {}", ctx.describe()),
-        None => "CPU (fast executor)".into(),
-    }
-}
+use crate::args::BagArgs;
+use crate::open::{describe, open_stream_pipeline};
 
 fn default_out(input: &Path) -> PathBuf {
     let stem = input
@@ -96,7 +38,7 @@ pub fn cmd_bag(a: &BagArgs) -> Result<()> {
     if a.no_compression {
         opts.compression = None;
     }
-    let pipe = open_pipeline(&a.pipeline)?;
+    let pipe = open_stream_pipeline(&a.pipeline)?;
     println!("device     {}", describe(&pipe));
     println!("input      {} (topic {})", a.input.display(), a.topic);
     let total = std::fs::metadata(&a.input).map(|m| m.len()).unwrap_or(0);

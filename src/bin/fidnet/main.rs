@@ -15,6 +15,7 @@ mod args;
 mod bag;
 #[cfg(feature = "ros")]
 mod node;
+mod open;
 mod project;
 mod segment;
 mod tune;

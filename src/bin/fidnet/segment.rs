@@ -118,7 +118,7 @@ fn open_pipeline(
     a: &SegmentArgs,
     capacity: u32,
 ) -> Result<Pipeline> {
-    let options = crate::args::open_options(
+    let options = crate::open::open_options(
         a.device,
         &a.adapter,
         a.precision,
@@ -126,7 +126,7 @@ fn open_pipeline(
         post,
         capacity,
     );
-    crate::args::open_pipeline(model, sensor, &options, &a.tuning)
+    crate::open::open_pipeline(model, sensor, &options, &a.tuning)
 }
 
 fn post_from(a: &SegmentArgs) -> Result<PostProcess> {

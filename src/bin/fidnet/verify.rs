@@ -80,10 +80,7 @@ pub fn cmd_verify(a: &VerifyArgs) -> Result<()> {
     net.upload_input(input)?;
     let (labels, _) = net.run(false)?;
     let gpu_ms = gpu_t.elapsed().as_secs_f64() * 1e3;
-    print!(
-        "{}",
-        fidnet::bench::variant_table(&fidnet::bench::variant_rows(&net))
-    );
+    print!("{}", fidnet::bench::variant_table(&net.variant_rows()));
     for (name, fm) in &cpu.stages {
         let g = net.read_stage(name)?;
         row(name, &g.data, &fm.data, tol)?;

@@ -14,7 +14,9 @@
 
 use std::sync::OnceLock;
 
-use super::gemm::{epilogue_from_avx512, Epilogue, PackedB, Placed, Seg, MR, NR};
+#[cfg(target_arch = "x86_64")]
+use super::epilogue::epilogue_from_avx512;
+use super::epilogue::{Epilogue, Placed, MR, NR};
 use super::simd::V16;
 
 /// K values per AMX tile step (64 bytes of bf16); weights and activations are padded to it.
@@ -198,19 +200,16 @@ thread_local! {
 /// Rows of A per AMX block (two 16-row tiles); A panels are padded to it.
 const AMX_ROWS: usize = 32;
 
-/// `C[m × n] = epilogue(Σ_s A_s · B_s)` in bf16 with f32 sums, as [`super::gemm::gemm`] (which
+/// `C[m × n] = epilogue(Σ_s A_s · B_s)` in bf16 with f32 sums, as the f32 GEMM (which
 /// calls this when the segments' weights are bf16).
 ///
 /// # Safety
-/// As [`super::gemm::gemm`]; every segment's weights must be [`Bf16Panels`] of one kernel, which the
+/// As the f32 GEMM's; every segment's weights must be [`Bf16Panels`] of one kernel, which the
 /// CPU has.
-pub unsafe fn gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilogue) {
-    let b0 = segs[0].b.bf16().expect("bf16 weights");
+pub unsafe fn gemm(m: usize, segs: &[Bf16Seg], c: *mut f32, ldc: usize, epi: &Epilogue) {
+    let kernel = segs[0].b.kernel;
     let rows = m.div_ceil(AMX_ROWS) * AMX_ROWS;
-    let words: usize = segs
-        .iter()
-        .map(|s| rows * s.b.bf16().expect("bf16").kp)
-        .sum();
+    let words: usize = segs.iter().map(|s| rows * s.b.kp).sum();
     PANEL_A.with(|buf| {
         let mut buf = buf.borrow_mut();
         if buf.len() < words {
@@ -220,17 +219,30 @@ pub unsafe fn gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilog
         let mut panels = Vec::with_capacity(segs.len());
         let mut off = 0;
         for s in segs {
-            let kp = s.b.bf16().expect("bf16").kp;
             let a = buf[off..].as_mut_ptr();
-            to_pairs(m, s, kp, a);
-            panels.push((a as *const u32, kp, s.b.bf16().expect("bf16")));
-            off += rows * kp;
+            to_pairs(m, s, a);
+            panels.push((a as *const u32, s.b.kp, s.b));
+            off += rows * s.b.kp;
         }
-        match b0.kernel {
+        match kernel {
             Bf16Kernel::Amx => amx::gemm(m, &panels, c, ldc, epi),
             Bf16Kernel::Avx512Bf16 => dp::gemm(m, &panels, c, ldc, epi),
         }
     });
+}
+
+/// One K segment of a bf16 GEMM: row `r` of A (f32) starts at `a + r·lda`, `k` floats of it are
+/// read against the bf16 weight panels `b`.
+#[derive(Clone, Copy)]
+pub struct Bf16Seg<'a> {
+    /// First row of A.
+    pub a: *const f32,
+    /// Row stride of A in floats.
+    pub lda: usize,
+    /// Columns of A read (the weights' rows).
+    pub k: usize,
+    /// The weights.
+    pub b: &'a Bf16Panels,
 }
 
 /// `C[m × n] = epilogue(A · B)` with A already in bf16 pairs (`kp` words a row, as
@@ -242,12 +254,11 @@ pub unsafe fn gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilog
 pub unsafe fn gemm_pairs(
     m: usize,
     a: *const u32,
-    b: &PackedB,
+    b: &Bf16Panels,
     c: *mut f32,
     ldc: usize,
     epi: &Epilogue,
 ) {
-    let b = b.bf16().expect("bf16 weights");
     let panels = [(a, b.kp, b)];
     match b.kernel {
         Bf16Kernel::Amx => amx::gemm(m, &panels, c, ldc, epi),
@@ -259,7 +270,8 @@ pub unsafe fn gemm_pairs(
 type Panel<'a> = (*const u32, usize, &'a Bf16Panels);
 
 /// Rows `0..m` of a segment's A, rounded to bf16 pairs, `kp` words a row (K padding zeroed).
-unsafe fn to_pairs(m: usize, s: &Seg, kp: usize, dst: *mut u32) {
+unsafe fn to_pairs(m: usize, s: &Bf16Seg, dst: *mut u32) {
+    let kp = s.b.kp;
     #[cfg(target_arch = "x86_64")]
     if avx512_bf16() {
         return to_pairs_avx512(m, s, kp, dst);
@@ -267,7 +279,7 @@ unsafe fn to_pairs(m: usize, s: &Seg, kp: usize, dst: *mut u32) {
     for r in 0..m {
         for p in 0..kp {
             let at = |k: usize| {
-                if k < s.b.k {
+                if k < s.k {
                     *s.a.add(r * s.lda + k)
                 } else {
                     0.0
@@ -280,9 +292,9 @@ unsafe fn to_pairs(m: usize, s: &Seg, kp: usize, dst: *mut u32) {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bf16,avx512bw")]
-unsafe fn to_pairs_avx512(m: usize, s: &Seg, kp: usize, dst: *mut u32) {
+unsafe fn to_pairs_avx512(m: usize, s: &Bf16Seg, kp: usize, dst: *mut u32) {
     use std::arch::x86_64::*;
-    let k = s.b.k;
+    let k = s.k;
     debug_assert!(
         k.is_multiple_of(16),
         "K is a multiple of 16 (channels are padded)"
@@ -414,7 +426,7 @@ mod dp {
             _mm512_storeu_ps(c.add(r * ldc + 16), acc[1]);
         }
         if let Some(p) = epi {
-            super::super::gemm::epilogue_avx512(R, c, ldc, p);
+            super::super::epilogue::epilogue_avx512(R, c, ldc, p);
         }
     }
 }

@@ -7,14 +7,14 @@
 //! A's rows stay in L1/L2 for one tile, the B panel in L2), so C is written once, already finished.
 //! An AVX-512 kernel (`std::arch`, chosen at run time) and a portable one share the driver.
 
-use super::bf16::{Bf16Kernel, Bf16Panels};
+use super::bf16::{self, Bf16Kernel, Bf16Panels, Bf16Seg};
+#[cfg(target_arch = "x86_64")]
+use super::epilogue::epilogue_avx512;
+use super::epilogue::Placed;
+/// Re-exported so that callers of [`gemm`] name one module.
+pub use super::epilogue::{Epilogue, MR, NR};
 use super::memory::ZeroedBuf;
 use super::simd::{avx512, V16};
-
-/// Output channels per packed panel (two zmm registers).
-pub const NR: usize = 32;
-/// Rows of C per microkernel call: 12 × 2 accumulators + 2 B vectors + 1 broadcast fit in 32 zmm.
-pub const MR: usize = 12;
 
 /// `n` rounded up to a whole number of panels.
 pub fn pad_n(n: usize) -> usize {
@@ -117,26 +117,6 @@ pub struct Seg<'a> {
     pub b: &'a PackedB,
 }
 
-/// What happens to a finished block of C before it is stored.
-#[derive(Clone, Copy)]
-pub struct Epilogue {
-    /// Per-column bias (`n` floats), if any.
-    pub bias: Option<*const f32>,
-    /// A matrix added to C (`addend + r·ld + col`), e.g. the residual, if any.
-    pub addend: Option<(*const f32, usize)>,
-    /// LeakyReLU slope, if the layer has one.
-    pub leaky: Option<f32>,
-}
-
-impl Epilogue {
-    /// Store the sums as they are.
-    pub const NONE: Epilogue = Epilogue {
-        bias: None,
-        addend: None,
-        leaky: None,
-    };
-}
-
 /// `C[m × n] = epilogue(Σ_s A_s · B_s)` with C's rows `ldc` floats apart. All segments must share
 /// one `n`.
 ///
@@ -151,7 +131,7 @@ pub unsafe fn gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilog
     let n = segs[0].b.n;
     debug_assert!(segs.iter().all(|s| s.b.n == n));
     if segs[0].b.bf16.is_some() {
-        return super::bf16::gemm(m, segs, c, ldc, epi);
+        return bf16_gemm(m, segs, c, ldc, epi);
     }
     let fast = avx512();
     for j in 0..n / NR {
@@ -189,6 +169,23 @@ pub unsafe fn gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilog
     }
 }
 
+/// Hands the segments to [`bf16::gemm`] as its own segments (A and the bf16 panels).
+unsafe fn bf16_gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilogue) {
+    let segs: Vec<Bf16Seg> = segs
+        .iter()
+        .map(|s| Bf16Seg {
+            a: s.a,
+            lda: s.lda,
+            k: s.b.k,
+            b: s.b
+                .bf16
+                .as_ref()
+                .expect("every segment of a bf16 GEMM is bf16"),
+        })
+        .collect();
+    bf16::gemm(m, &segs, c, ldc, epi)
+}
+
 /// One microkernel call: `C[R × NR] (+)= A[R × k] · B_panel[k × NR]`.
 struct Call {
     a: *const f32,
@@ -199,13 +196,6 @@ struct Call {
     ldc: usize,
     /// Start from the partial sums in C instead of zero.
     resume: bool,
-}
-
-/// The epilogue with the block's place in the whole matrix (row r0 of the addend, column col).
-pub(super) struct Placed<'a> {
-    pub e: &'a Epilogue,
-    pub r0: usize,
-    pub col: usize,
 }
 
 macro_rules! by_rows {
@@ -265,44 +255,6 @@ unsafe fn kernel_avx512<const R: usize>(call: &Call, epi: Option<&Placed>) {
     }
     if let Some(p) = epi {
         epilogue_avx512(R, c, ldc, p);
-    }
-}
-
-/// Applies the epilogue to an `rows × NR` block of C (just written, in L1).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-pub(super) unsafe fn epilogue_avx512(rows: usize, c: *mut f32, ldc: usize, p: &Placed) {
-    epilogue_from_avx512(rows, c, ldc, c, ldc, p)
-}
-
-/// Stores `epilogue(src)` for an `rows × NR` block to C (`src` rows `lds` floats apart; it may be
-/// C itself).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-pub(super) unsafe fn epilogue_from_avx512(
-    rows: usize,
-    src: *const f32,
-    lds: usize,
-    c: *mut f32,
-    ldc: usize,
-    p: &Placed,
-) {
-    use std::arch::x86_64::*;
-    for r in 0..rows {
-        for h in 0..2 {
-            let col = p.col + 16 * h;
-            let mut v = _mm512_loadu_ps(src.add(r * lds + 16 * h));
-            if let Some(bias) = p.e.bias {
-                v = _mm512_add_ps(v, _mm512_loadu_ps(bias.add(col)));
-            }
-            if let Some((add, ld)) = p.e.addend {
-                v = _mm512_add_ps(v, _mm512_loadu_ps(add.add((p.r0 + r) * ld + col)));
-            }
-            if let Some(slope) = p.e.leaky {
-                v = _mm512_max_ps(v, _mm512_mul_ps(v, _mm512_set1_ps(slope)));
-            }
-            _mm512_storeu_ps(c.add(r * ldc + 16 * h), v);
-        }
     }
 }
 

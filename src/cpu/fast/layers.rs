@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use super::gemm::{gemm, pad_n, Epilogue, PackedB, Seg, NR};
 use super::simd::{multiversion, with_scratch, SendConst, SendPtr, V16};
 use super::tensor::{Pool, Tensor};
-use super::winograd::{self, Bf16V, Nhwc, TileEpilogue, TileRun, WinoTile};
+use super::winograd::{self, Bf16V, Nhwc, TileEpilogue, TileRun, WinogradTile};
 use crate::model::TensorId;
 
 /// Pixels per GEMM tile: 10 microkernel row blocks; with 512 channels a tile of A is 240 KiB.
@@ -528,7 +528,14 @@ impl Wino {
         for (xi, u) in self.u.iter().enumerate() {
             let a = (vb as *const u32).add(xi * run.nt * kp);
             let c = mb.as_mut_ptr().add(xi * run.nt * cs_out);
-            super::bf16::gemm_pairs(run.nt, a, u, c, cs_out, &Epilogue::NONE);
+            super::bf16::gemm_pairs(
+                run.nt,
+                a,
+                u.bf16().expect("bf16 weights"),
+                c,
+                cs_out,
+                &Epilogue::NONE,
+            );
         }
     }
 

@@ -15,6 +15,7 @@
 //! against.
 
 pub mod bf16;
+pub mod epilogue;
 pub mod gemm;
 pub mod layers;
 pub mod memory;

@@ -7,20 +7,11 @@
 //! LeakyReLU, so a layer's output is written once, finished.
 
 use super::simd::{multiversion, V16};
+pub use crate::cpu::winograd::{transform_kernel, WinogradTile, F2, F4, F6};
 
-/// `Bᵀ`, `G`, `Aᵀ` of one Winograd variant (row-major, in f64) and its 1-D transforms.
-pub trait WinoTile {
-    /// Output tile side.
-    const M: usize;
-    /// Input tile side (`M + 2`).
-    const N: usize;
-    /// `Bᵀ`, N×N.
-    const BT: &'static [f64];
-    /// `G`, N×3.
-    const G: &'static [f64];
-    /// `Aᵀ`, M×N.
-    const AT: &'static [f64];
-
+/// The 1-D transforms of one Winograd variant on 16 channels at a time (its matrices are the
+/// reference's, [`WinogradTile`]).
+pub trait WinoTile: WinogradTile {
     /// `o[i] = Σ_k Bᵀ[i][k] d[k]` for i < N. The default is the dense product with zero terms skipped
     /// (the constants fold once the loops are unrolled); variants may write a shorter sequence.
     #[inline(always)]
@@ -54,66 +45,9 @@ fn dense<const L: usize>(mat: &[f64], rows: usize, cols: usize, x: &[V16; L], o:
     }
 }
 
-/// F(2×2, 3×3): 16 products per 4 outputs (2.25× fewer multiplications than direct).
-pub struct F2;
-/// F(4×4, 3×3): 36 products per 16 outputs (4×).
-pub struct F4;
-/// F(6×6, 3×3): 64 products per 36 outputs (5.06×), larger rounding error.
-pub struct F6;
-
-impl WinoTile for F2 {
-    const M: usize = 2;
-    const N: usize = 4;
-    #[rustfmt::skip]
-    const BT: &'static [f64] = &[
-        1.0, 0.0, -1.0, 0.0,
-        0.0, 1.0, 1.0, 0.0,
-        0.0, -1.0, 1.0, 0.0,
-        0.0, 1.0, 0.0, -1.0,
-    ];
-    #[rustfmt::skip]
-    const G: &'static [f64] = &[
-        1.0, 0.0, 0.0,
-        0.5, 0.5, 0.5,
-        0.5, -0.5, 0.5,
-        0.0, 0.0, 1.0,
-    ];
-    #[rustfmt::skip]
-    const AT: &'static [f64] = &[
-        1.0, 1.0, 1.0, 0.0,
-        0.0, 1.0, -1.0, -1.0,
-    ];
-}
+impl WinoTile for F2 {}
 
 impl WinoTile for F4 {
-    const M: usize = 4;
-    const N: usize = 6;
-    #[rustfmt::skip]
-    const BT: &'static [f64] = &[
-        4.0, 0.0, -5.0, 0.0, 1.0, 0.0,
-        0.0, -4.0, -4.0, 1.0, 1.0, 0.0,
-        0.0, 4.0, -4.0, -1.0, 1.0, 0.0,
-        0.0, -2.0, -1.0, 2.0, 1.0, 0.0,
-        0.0, 2.0, -1.0, -2.0, 1.0, 0.0,
-        0.0, 4.0, 0.0, -5.0, 0.0, 1.0,
-    ];
-    #[rustfmt::skip]
-    const G: &'static [f64] = &[
-        1.0 / 4.0, 0.0, 0.0,
-        -1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0,
-        -1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0,
-        1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0,
-        1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0,
-        0.0, 0.0, 1.0,
-    ];
-    #[rustfmt::skip]
-    const AT: &'static [f64] = &[
-        1.0, 1.0, 1.0, 1.0, 1.0, 0.0,
-        0.0, 1.0, -1.0, 2.0, -2.0, 0.0,
-        0.0, 1.0, 1.0, 4.0, 4.0, 0.0,
-        0.0, 1.0, -1.0, 8.0, -8.0, 1.0,
-    ];
-
     /// `Bᵀ d` with the shared sums factored out (12 adds, 6 scalings instead of 20 + 14).
     #[inline(always)]
     fn input_1d(d: &[V16; 8], o: &mut [V16; 8]) {
@@ -138,40 +72,6 @@ impl WinoTile for F4 {
 }
 
 impl WinoTile for F6 {
-    const M: usize = 6;
-    const N: usize = 8;
-    #[rustfmt::skip]
-    const BT: &'static [f64] = &[
-        1.0, 0.0, -21.0 / 4.0, 0.0, 21.0 / 4.0, 0.0, -1.0, 0.0,
-        0.0, 1.0, 1.0, -17.0 / 4.0, -17.0 / 4.0, 1.0, 1.0, 0.0,
-        0.0, -1.0, 1.0, 17.0 / 4.0, -17.0 / 4.0, -1.0, 1.0, 0.0,
-        0.0, 0.5, 0.25, -2.5, -1.25, 2.0, 1.0, 0.0,
-        0.0, -0.5, 0.25, 2.5, -1.25, -2.0, 1.0, 0.0,
-        0.0, 2.0, 4.0, -2.5, -5.0, 0.5, 1.0, 0.0,
-        0.0, -2.0, 4.0, 2.5, -5.0, -0.5, 1.0, 0.0,
-        0.0, -1.0, 0.0, 21.0 / 4.0, 0.0, -21.0 / 4.0, 0.0, 1.0,
-    ];
-    #[rustfmt::skip]
-    const G: &'static [f64] = &[
-        1.0, 0.0, 0.0,
-        -2.0 / 9.0, -2.0 / 9.0, -2.0 / 9.0,
-        -2.0 / 9.0, 2.0 / 9.0, -2.0 / 9.0,
-        1.0 / 90.0, 1.0 / 45.0, 2.0 / 45.0,
-        1.0 / 90.0, -1.0 / 45.0, 2.0 / 45.0,
-        32.0 / 45.0, 16.0 / 45.0, 8.0 / 45.0,
-        32.0 / 45.0, -16.0 / 45.0, 8.0 / 45.0,
-        0.0, 0.0, 1.0,
-    ];
-    #[rustfmt::skip]
-    const AT: &'static [f64] = &[
-        1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0,
-        0.0, 1.0, -1.0, 2.0, -2.0, 0.5, -0.5, 0.0,
-        0.0, 1.0, 1.0, 4.0, 4.0, 0.25, 0.25, 0.0,
-        0.0, 1.0, -1.0, 8.0, -8.0, 0.125, -0.125, 0.0,
-        0.0, 1.0, 1.0, 16.0, 16.0, 1.0 / 16.0, 1.0 / 16.0, 0.0,
-        0.0, 1.0, -1.0, 32.0, -32.0, 1.0 / 32.0, -1.0 / 32.0, 1.0,
-    ];
-
     /// `Bᵀ d` with the symmetric pairs shared (as NNPACK factors it): 26 adds, 14 scalings instead
     /// of the dense 40 + 34.
     #[inline(always)]
@@ -201,24 +101,6 @@ impl WinoTile for F6 {
         o[4] = a + c * 16.0 + e * 0.0625;
         o[5] = b + d * 32.0 + f * 0.03125 + m[7];
     }
-}
-
-/// `G g Gᵀ` (N×N, row-major, first N² of 64) of one 3×3 kernel `g`, in f64.
-pub fn transform_kernel<W: WinoTile>(g: &[f32]) -> [f64; 64] {
-    let n = W::N;
-    let mut t = [0.0f64; 24];
-    for i in 0..n {
-        for j in 0..3 {
-            t[i * 3 + j] = (0..3).map(|k| W::G[i * 3 + k] * g[k * 3 + j] as f64).sum();
-        }
-    }
-    let mut u = [0.0f64; 64];
-    for i in 0..n {
-        for j in 0..n {
-            u[i * n + j] = (0..3).map(|k| t[i * 3 + k] * W::G[j * 3 + k]).sum();
-        }
-    }
-    u
 }
 
 /// A run of `nt` tiles along tile row `ty`, starting at tile column `tx0`.

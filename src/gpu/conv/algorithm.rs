@@ -6,7 +6,8 @@
 use std::sync::OnceLock;
 
 use super::call::{invalid, Bound, ConvCall, ConvDims, ConvRegions, ConvRequest, ConvSpec, Grid};
-use super::shape::ConvShape;
+use super::shader::ConvShaderFamily;
+use crate::model::shape::ConvShape;
 use super::variant::ConvVariant;
 use super::weights::{ConvWeights, LayerWeights};
 use crate::error::Result;
@@ -75,6 +76,10 @@ pub(crate) trait ConvAlgorithm: Sync {
 
     /// `layer`'s weights in its layout (f32 values).
     fn pack(&self, layer: &LayerWeights<'_>) -> Vec<f32>;
+
+    /// The shader families it owns (what it adds to `Kernel::all`; the kernels it borrows from
+    /// another algorithm, as the F(4×4) GEMMs do, are listed by their owner).
+    fn shaders(&self) -> Vec<&'static dyn ConvShaderFamily>;
 
     /// The kernels its dispatches of a `kernel`×`kernel` stride-`stride` call run, in order.
     fn kernels(&self, env: &ConvEnv<'_>, kernel: usize, stride: usize) -> Result<Vec<Kernel>>;

@@ -5,7 +5,7 @@
 use super::interface::{
     Params, BINDINGS, FLAG_ACCUMULATE, FLAG_EPILOGUE, FLAG_LEAKY, FLAG_RESIDUAL,
 };
-use super::shape::conv_out_size;
+use crate::model::shape::conv_out_size;
 use super::weights::ConvWeights;
 use crate::error::{Error, Result};
 use crate::gpu::dispatch::{Prepared, Workgroups};

@@ -20,12 +20,13 @@ use super::algorithm::{prepare_with, with_plan, CallPlan, ConvAlgorithm, ConvEnv
 use super::call::{invalid, ConvArgs, ConvCall, ConvKernel, ConvRequest};
 use super::direct;
 use super::interface::{COOP_STEP_K, COOP_TILE_CHANNELS, COOP_TILE_PIXELS};
-use super::shape::{conv_out_size, ConvShape};
+use super::shader::{ConvShader, ConvShaderFamily, ConvShaderParams};
+use crate::model::shape::{conv_out_size, ConvShape};
 use super::variant::ConvVariant;
 use super::weights::{from_blocked, pack_weights, read_blocked, to_blocked, upload_blocked};
 use super::weights::{ConvWeights, LayerWeights};
 use crate::error::{Error, Result};
-use crate::gpu::kernels::Kernel;
+use crate::gpu::kernels::{Kernel, WORKGROUP};
 use crate::gpu::precision::Precision;
 use crate::gpu::GpuContext;
 
@@ -72,6 +73,10 @@ impl ConvAlgorithm for Coop {
         pack_weights(l.weight_oihw, l.cout, l.cin, l.kernel)
     }
 
+    fn shaders(&self) -> Vec<&'static dyn ConvShaderFamily> {
+        vec![&NATIVE, &EMULATED]
+    }
+
     fn kernels(&self, env: &ConvEnv<'_>, k: usize, stride: usize) -> Result<Vec<Kernel>> {
         let config = availability(env.ctx).map_err(invalid)?;
         Ok(vec![coop_kernel(
@@ -92,19 +97,92 @@ impl ConvAlgorithm for Coop {
     }
 }
 
-fn coop_kernel(
+/// `conv_coop.wgsl` for `kernel` × `stride` with `precision` activations, its fragments assigned
+/// for `subgroup` lanes, on cooperative matrices or (`emulated`) their plain-WGSL twin.
+pub fn coop_kernel(
     precision: Precision,
     subgroup: u32,
     emulated: bool,
     kernel: usize,
     stride: usize,
 ) -> Kernel {
-    Kernel::ConvCoop {
-        size: kernel as u8,
-        stride: stride as u8,
-        precision,
-        subgroup: subgroup as u8,
-        emulated,
+    let shader = if emulated { &EMULATED } else { &NATIVE };
+    let params = ConvShaderParams::of(kernel, stride, precision).subgroup(subgroup);
+    Kernel::Conv(ConvShader::new(shader, params))
+}
+
+/// `conv_coop.wgsl` with the fragment operations of cooperative matrices or of their emulation
+/// (the test twin on devices without them).
+pub(crate) struct CoopShader {
+    emulated: bool,
+}
+
+static NATIVE: CoopShader = CoopShader { emulated: false };
+static EMULATED: CoopShader = CoopShader { emulated: true };
+
+impl ConvShaderFamily for CoopShader {
+    fn key(&self) -> &'static str {
+        if self.emulated {
+            "conv_coop emulated"
+        } else {
+            "conv_coop"
+        }
+    }
+
+    fn name(&self) -> &'static str {
+        "conv_coop"
+    }
+
+    fn all(&self) -> Vec<ConvShaderParams> {
+        let subgroups: &[u32] = if self.emulated { &[32] } else { &[32, 64] };
+        let mut out = vec![];
+        for precision in [Precision::F32, Precision::F16] {
+            for (size, stride) in ConvShaderParams::SHAPES {
+                for &subgroup in subgroups {
+                    out.push(ConvShaderParams::of(size, stride, precision).subgroup(subgroup));
+                }
+            }
+        }
+        out
+    }
+
+    /// The body expects the fragment operations from one of two files.
+    fn roots(&self) -> &'static [&'static str] {
+        if self.emulated {
+            &["conv_coop_frag_emulated.wgsl", "conv_coop.wgsl"]
+        } else {
+            &["conv_coop_frag.wgsl", "conv_coop.wgsl"]
+        }
+    }
+
+    fn shared_constants(&self, _p: &ConvShaderParams) -> Vec<(&'static str, u32)> {
+        vec![
+            ("CBM", COOP_TILE_PIXELS as u32),
+            ("CBN", COOP_TILE_CHANNELS as u32),
+            ("CKS", COOP_STEP_K as u32),
+        ]
+    }
+
+    fn invocations(&self, _p: &ConvShaderParams) -> u32 {
+        WORKGROUP
+    }
+
+    fn constants(&self, p: &ConvShaderParams) -> Vec<(&'static str, f64)> {
+        vec![
+            ("KSIZE", f64::from(p.size)),
+            ("STRIDE", f64::from(p.stride)),
+            ("FPS", f64::from(p.subgroup / 16)),
+        ]
+    }
+
+    fn runtime_checks(&self, _p: &ConvShaderParams) -> wgpu::ShaderRuntimeChecks {
+        wgpu::ShaderRuntimeChecks::checked()
+    }
+
+    fn label(&self, p: &ConvShaderParams) -> String {
+        let (size, stride, precision, sg) = (p.size, p.stride, p.precision, p.subgroup);
+        let emulated = if self.emulated { " emulated" } else { "" };
+        format!("conv_coop k{size} s{stride} {precision:?} sg{sg}{emulated}")
     }
 }
 

@@ -16,7 +16,8 @@
 use super::algorithm::{CallPlan, ConvAlgorithm, ConvEnv, WeightLayout};
 use super::call::ConvCall;
 use super::interface::{DirectTile, TILE_PIXELS};
-use super::shape::ConvShape;
+use super::shader::{checked_suffix, ConvShader, ConvShaderFamily, ConvShaderParams};
+use crate::model::shape::ConvShape;
 use super::variant::ConvVariant;
 use super::weights::{pack_weights, LayerWeights};
 use crate::error::Result;
@@ -59,19 +60,90 @@ impl Direct {
 }
 
 /// The `conv.wgsl` kernel of `tile` for `kernel` × `stride`.
-pub(crate) fn kernel(
+pub fn kernel(
     tile: DirectTile,
     precision: Precision,
     checked: bool,
     kernel: usize,
     stride: usize,
 ) -> Kernel {
-    Kernel::Conv {
-        size: kernel as u8,
-        stride: stride as u8,
-        precision,
-        checked,
-        tile,
+    let params = ConvShaderParams::of(kernel, stride, precision).checked(checked);
+    Kernel::Conv(ConvShader::new(shader(tile), params))
+}
+
+/// `conv.wgsl` with one workgroup and register tile: the kernels of one [`Direct`] algorithm.
+pub(crate) struct DirectShader(DirectTile);
+
+static WIDE_SHADER: DirectShader = DirectShader(DirectTile::Wide);
+static HALF_SHADER: DirectShader = DirectShader(DirectTile::Half);
+static QUARTER_SHADER: DirectShader = DirectShader(DirectTile::Quarter);
+static TALL_SHADER: DirectShader = DirectShader(DirectTile::Tall);
+
+/// The shader of `tile`.
+fn shader(tile: DirectTile) -> &'static DirectShader {
+    match tile {
+        DirectTile::Wide => &WIDE_SHADER,
+        DirectTile::Half => &HALF_SHADER,
+        DirectTile::Quarter => &QUARTER_SHADER,
+        DirectTile::Tall => &TALL_SHADER,
+    }
+}
+
+impl ConvShaderFamily for DirectShader {
+    fn key(&self) -> &'static str {
+        match self.0 {
+            DirectTile::Wide => "conv 128x128",
+            DirectTile::Half => "conv 128x64",
+            DirectTile::Quarter => "conv 128x32",
+            DirectTile::Tall => "conv 16x8",
+        }
+    }
+
+    fn name(&self) -> &'static str {
+        "conv"
+    }
+
+    fn all(&self) -> Vec<ConvShaderParams> {
+        let mut out = vec![];
+        for precision in [Precision::F32, Precision::F16] {
+            for (size, stride) in ConvShaderParams::SHAPES {
+                for checked in [false, true] {
+                    out.push(ConvShaderParams::of(size, stride, precision).checked(checked));
+                }
+            }
+        }
+        out
+    }
+
+    fn roots(&self) -> &'static [&'static str] {
+        &["conv.wgsl"]
+    }
+
+    fn shared_constants(&self, _p: &ConvShaderParams) -> Vec<(&'static str, u32)> {
+        let tile = self.0;
+        vec![
+            ("BM", TILE_PIXELS as u32),
+            ("BNB", (tile.channels() / 4) as u32),
+            ("WG", tile.invocations()),
+            ("TM", tile.pixels()),
+        ]
+    }
+
+    fn invocations(&self, _p: &ConvShaderParams) -> u32 {
+        self.0.invocations()
+    }
+
+    fn constants(&self, p: &ConvShaderParams) -> Vec<(&'static str, f64)> {
+        vec![("KSIZE", f64::from(p.size)), ("STRIDE", f64::from(p.stride))]
+    }
+
+    fn label(&self, p: &ConvShaderParams) -> String {
+        let (size, stride, precision) = (p.size, p.stride, p.precision);
+        format!(
+            "conv k{size} s{stride} {precision:?}{}{}",
+            checked_suffix(p),
+            self.0.label()
+        )
     }
 }
 
@@ -109,6 +181,10 @@ impl ConvAlgorithm for Direct {
 
     fn pack(&self, l: &LayerWeights<'_>) -> Vec<f32> {
         pack_weights(l.weight_oihw, l.cout, l.cin, l.kernel)
+    }
+
+    fn shaders(&self) -> Vec<&'static dyn ConvShaderFamily> {
+        vec![shader(self.tile)]
     }
 
     fn kernels(&self, env: &ConvEnv<'_>, k: usize, stride: usize) -> Result<Vec<Kernel>> {

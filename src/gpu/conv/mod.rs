@@ -3,7 +3,7 @@
 //! algorithms ([`ConvVariant`], chosen per layer by `fidnet tune`).
 //!
 //! The files:
-//! - vocabulary (leaves): [`shape`] ([`ConvShape`]), [`variant`] ([`ConvVariant`]), [`interface`]
+//! - vocabulary (leaves): [`variant`] ([`ConvVariant`]), [`interface`]
 //!   (the uniform block, flags, binding names and tile constants the kernels' prelude is written
 //!   from);
 //! - what every variant is made of: [`call`] (a call's description, validated sizes, bind groups by
@@ -31,7 +31,7 @@ pub mod direct;
 pub mod interface;
 pub mod pipelines;
 pub mod registry;
-pub mod shape;
+pub mod shader;
 pub mod subgroup;
 pub mod variant;
 pub mod weights;
@@ -43,7 +43,7 @@ pub use call::{ConvArgs, ConvCall, ConvKernel, ConvRegions, ConvRequest, ConvSpe
 pub use direct::NARROW_COUT;
 pub use interface::{DirectTile, TILE_CHANNELS, TILE_PIXELS};
 pub use pipelines::ConvPipelines;
-pub use shape::{conv_out_size, ConvShape};
+pub use crate::model::shape::{conv_out_size, ConvShape};
 pub use subgroup::{fixed_subgroup_of, fixed_subgroup_size};
 pub use variant::ConvVariant;
 pub use weights::{

@@ -2,7 +2,8 @@
 //! new variant is one file implementing `ConvAlgorithm` and one line here.
 
 use super::algorithm::{ConvAlgorithm, ConvEnv, WeightLayout};
-use super::shape::ConvShape;
+use super::shader::ConvShader;
+use crate::model::shape::ConvShape;
 use super::variant::ConvVariant;
 use crate::error::Result;
 use crate::gpu::kernels::Kernel;
@@ -23,6 +24,21 @@ pub(crate) static ALGORITHMS: &[&dyn ConvAlgorithm] = &[
     &super::subgroup::SUBGROUP,
     &super::winograd4_subgroup::WINOGRAD4_SUBGROUP,
 ];
+
+impl Kernel {
+    /// Every kernel the library compiles: the convolutions of every algorithm's shader families (in
+    /// registry order), then the rest (here, not in `kernels.rs`, because it walks [`ALGORITHMS`]).
+    pub fn all() -> Vec<Kernel> {
+        let mut out: Vec<Kernel> = ALGORITHMS
+            .iter()
+            .flat_map(|a| a.shaders())
+            .flat_map(|f| f.all().into_iter().map(move |p| ConvShader::new(f, p)))
+            .map(Kernel::Conv)
+            .collect();
+        out.extend(Kernel::all_but_conv());
+        out
+    }
+}
 
 impl ConvVariant {
     /// Every variant, in registry order.
@@ -97,6 +113,7 @@ impl ConvVariant {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::gpu::conv::interface::DirectTile;
 
     #[test]
     fn every_variant_is_registered_once_by_name() {
@@ -110,5 +127,41 @@ mod tests {
             ConvVariant::Direct
         );
         assert_eq!(ConvVariant::from_name("no-such-kernel"), None);
+    }
+
+    #[test]
+    fn every_shader_family_is_owned_once_and_its_kernels_are_distinct() {
+        let families: Vec<&str> = ALGORITHMS
+            .iter()
+            .flat_map(|a| a.shaders())
+            .map(|f| f.key())
+            .collect();
+        for (i, key) in families.iter().enumerate() {
+            assert!(!families[..i].contains(key), "family {key} listed twice");
+        }
+        let all = Kernel::all();
+        let labels: std::collections::HashSet<String> = all.iter().map(Kernel::label).collect();
+        assert_eq!(labels.len(), all.len(), "two kernels share a pipeline label");
+        // Every kernel an algorithm dispatches is in the set (f32 and f16, every shape it computes).
+        let ctx_free_kernels = [
+            super::super::direct::kernel(DirectTile::Tall, Precision::F16, true, 3, 2),
+            super::super::winograd4::input_kernel(Precision::F16),
+            super::super::winograd4::output_kernel(Precision::F32),
+        ];
+        for k in ctx_free_kernels {
+            assert!(all.contains(&k), "{k:?} missing from Kernel::all");
+        }
+    }
+
+    #[test]
+    fn the_prelude_sets_precision_and_scratch_types() {
+        let f16 = super::super::winograd4::input_kernel(Precision::F16).source();
+        assert!(f16.starts_with("enable f16;\n"));
+        assert!(f16.contains(
+            "alias ActVec = vec4<f16>;\nalias InVec = ActVec;\nalias OutVec = vec4<f32>;\n"
+        ));
+        let coop = super::super::coop::coop_kernel(Precision::F32, 32, false, 1, 1).source();
+        assert!(coop.starts_with("enable f16;\nenable wgpu_cooperative_matrix;\n// Generated"));
+        assert!(!Kernel::Knn.source().contains("alias ActVec"));
     }
 }

@@ -7,6 +7,7 @@ use super::algorithm::{CallPlan, ConvAlgorithm, ConvEnv, WeightLayout};
 use super::call::{invalid, ConvCall};
 use super::direct::GemmKernel;
 use super::interface::{SUBGROUP_BLOCKS, SUBGROUP_LANE_PIXELS, SUBGROUP_SIZES};
+use super::shader::{ConvShader, ConvShaderFamily, ConvShaderParams};
 use super::variant::ConvVariant;
 use super::weights::{pack_weights, LayerWeights};
 use crate::error::Result;
@@ -49,12 +50,10 @@ pub(crate) fn subgroup_kernel(
     let sg = fixed_subgroup_size(ctx)
         .ok_or_else(|| invalid("the subgroup kernels need subgroups of a fixed size of 8-64"))?;
     Ok(GemmKernel {
-        kernel: Kernel::ConvSubgroup {
-            size: kernel as u8,
-            stride: stride as u8,
-            precision,
-            subgroup: sg as u8,
-        },
+        kernel: Kernel::Conv(ConvShader::new(
+            &SUBGROUP_SHADER,
+            ConvShaderParams::of(kernel, stride, precision).subgroup(sg),
+        )),
         pixels: sg as usize * SUBGROUP_LANE_PIXELS,
         channels: SUBGROUP_BLOCKS * 4,
     })
@@ -63,6 +62,67 @@ pub(crate) fn subgroup_kernel(
 /// `conv_subgroup.wgsl`'s 1×1 path on f32: the GEMMs of `winograd-f4-subgroup`.
 pub(crate) fn gemm_1x1(env: &ConvEnv<'_>) -> Result<GemmKernel> {
     subgroup_kernel(env.ctx, 1, 1, Precision::F32)
+}
+
+/// `conv_subgroup.wgsl`: `size`, `stride`, `precision` as for `conv.wgsl`, one subgroup of
+/// `subgroup` lanes (the device's fixed size: 8, 16, 32 or 64) per workgroup.
+pub(crate) struct SubgroupShader;
+
+static SUBGROUP_SHADER: SubgroupShader = SubgroupShader;
+
+impl ConvShaderFamily for SubgroupShader {
+    fn key(&self) -> &'static str {
+        "conv_subgroup"
+    }
+
+    fn name(&self) -> &'static str {
+        "conv_subgroup"
+    }
+
+    fn all(&self) -> Vec<ConvShaderParams> {
+        let mut out = vec![];
+        for precision in [Precision::F32, Precision::F16] {
+            for (size, stride) in ConvShaderParams::SHAPES {
+                for subgroup in SUBGROUP_SIZES {
+                    out.push(ConvShaderParams::of(size, stride, precision).subgroup(subgroup));
+                }
+            }
+        }
+        out
+    }
+
+    fn roots(&self) -> &'static [&'static str] {
+        &["conv_subgroup.wgsl"]
+    }
+
+    fn shared_constants(&self, p: &ConvShaderParams) -> Vec<(&'static str, u32)> {
+        let subgroup = u32::from(p.subgroup);
+        vec![
+            ("SG", subgroup),
+            ("SP", SUBGROUP_LANE_PIXELS as u32),
+            ("SNB", SUBGROUP_BLOCKS as u32),
+            ("SQ", (4 * SUBGROUP_BLOCKS as u32).div_ceil(subgroup)),
+        ]
+    }
+
+    fn invocations(&self, p: &ConvShaderParams) -> u32 {
+        u32::from(p.subgroup)
+    }
+
+    fn constants(&self, p: &ConvShaderParams) -> Vec<(&'static str, f64)> {
+        vec![("KSIZE", f64::from(p.size)), ("STRIDE", f64::from(p.stride))]
+    }
+
+    /// Always unchecked: its private arrays are indexed by constants only and every storage index is
+    /// clamped.
+    fn runtime_checks(&self, _p: &ConvShaderParams) -> wgpu::ShaderRuntimeChecks {
+        wgpu::ShaderRuntimeChecks::unchecked()
+    }
+
+    fn label(&self, p: &ConvShaderParams) -> String {
+        let (size, stride, precision, sg) = (p.size, p.stride, p.precision, p.subgroup);
+        format!("conv subgroup k{size} s{stride} {precision:?} sg{sg}")
+    }
 }
 
 /// The `subgroup-4x32` algorithm.
@@ -85,6 +145,10 @@ impl ConvAlgorithm for Subgroup {
 
     fn pack(&self, l: &LayerWeights<'_>) -> Vec<f32> {
         pack_weights(l.weight_oihw, l.cout, l.cin, l.kernel)
+    }
+
+    fn shaders(&self) -> Vec<&'static dyn ConvShaderFamily> {
+        vec![&SUBGROUP_SHADER]
     }
 
     fn kernels(&self, env: &ConvEnv<'_>, k: usize, stride: usize) -> Result<Vec<Kernel>> {

@@ -4,17 +4,18 @@
 //! 16 positions per workgroup in workgroup memory), `conv_winograd_reg.wgsl` (no workgroup memory,
 //! one tile × 8 channels per invocation, uniform weight reads) and, for f16 activations,
 //! `conv_winograd_f16.wgsl` (f16 tiles double-buffered, f16 products summed in f32). CPU twin:
-//! [`crate::cpu::conv::conv3x3_winograd_f2`].
+//! [`crate::cpu::winograd::conv3x3_winograd_f2`].
 
 use super::algorithm::{CallPlan, ConvAlgorithm, ConvEnv, WeightLayout};
 use super::call::ConvCall;
 use super::interface::{
     WINOGRAD_CHANNELS, WINOGRAD_REG_CHANNELS, WINOGRAD_REG_TILES, WINOGRAD_TILES,
 };
+use super::shader::{checked_suffix, ConvShader, ConvShaderFamily, ConvShaderParams};
 use super::variant::ConvVariant;
 use super::weights::LayerWeights;
 use crate::error::Result;
-use crate::gpu::kernels::Kernel;
+use crate::gpu::kernels::{Kernel, WORKGROUP};
 use crate::gpu::precision::Precision;
 
 #[allow(non_upper_case_globals)]
@@ -54,11 +55,16 @@ impl WinogradF2 {
     }
 
     fn kernel(&self, env: &ConvEnv<'_>) -> Kernel {
-        let (precision, checked) = (env.precision, env.checked);
+        let shader = self.shader();
+        let params = ConvShaderParams::of(3, 1, shader.precision_of(env.precision));
+        Kernel::Conv(ConvShader::new(shader, params.checked(env.checked)))
+    }
+
+    fn shader(&self) -> &'static WinogradF2Shader {
         match self.form {
-            Form::Fused => Kernel::ConvWinograd { precision, checked },
-            Form::Registers => Kernel::ConvWinogradReg { precision, checked },
-            Form::F16Arithmetic => Kernel::ConvWinogradF16 { checked },
+            Form::Fused => &FUSED_SHADER,
+            Form::Registers => &REGISTERS_SHADER,
+            Form::F16Arithmetic => &F16_SHADER,
         }
     }
 
@@ -68,6 +74,89 @@ impl WinogradF2 {
             Form::Fused | Form::F16Arithmetic => (WINOGRAD_TILES, WINOGRAD_CHANNELS),
             Form::Registers => (WINOGRAD_REG_TILES, WINOGRAD_REG_CHANNELS),
         }
+    }
+}
+
+/// One of the three F(2×2) shaders.
+pub(crate) struct WinogradF2Shader(Form);
+
+static FUSED_SHADER: WinogradF2Shader = WinogradF2Shader(Form::Fused);
+static REGISTERS_SHADER: WinogradF2Shader = WinogradF2Shader(Form::Registers);
+static F16_SHADER: WinogradF2Shader = WinogradF2Shader(Form::F16Arithmetic);
+
+impl WinogradF2Shader {
+    /// The activations it stores: f16 for the f16-arithmetic kernel, else `precision`.
+    fn precision_of(&self, precision: Precision) -> Precision {
+        match self.0 {
+            Form::F16Arithmetic => Precision::F16,
+            _ => precision,
+        }
+    }
+}
+
+impl ConvShaderFamily for WinogradF2Shader {
+    fn key(&self) -> &'static str {
+        self.name()
+    }
+
+    fn name(&self) -> &'static str {
+        match self.0 {
+            Form::Fused => "conv_winograd",
+            Form::Registers => "conv_winograd_reg",
+            Form::F16Arithmetic => "conv_winograd_f16",
+        }
+    }
+
+    fn all(&self) -> Vec<ConvShaderParams> {
+        let precisions = match self.0 {
+            Form::F16Arithmetic => &[Precision::F16][..],
+            _ => &[Precision::F32, Precision::F16][..],
+        };
+        let mut out = vec![];
+        for &precision in precisions {
+            for checked in [false, true] {
+                out.push(ConvShaderParams::of(3, 1, precision).checked(checked));
+            }
+        }
+        out
+    }
+
+    fn roots(&self) -> &'static [&'static str] {
+        match self.0 {
+            Form::Fused => &["conv_winograd.wgsl"],
+            Form::Registers => &["conv_winograd_reg.wgsl"],
+            Form::F16Arithmetic => &["conv_winograd_f16.wgsl"],
+        }
+    }
+
+    fn shared_constants(&self, _p: &ConvShaderParams) -> Vec<(&'static str, u32)> {
+        match self.0 {
+            Form::Fused | Form::F16Arithmetic => vec![
+                ("WT", WINOGRAD_TILES as u32),
+                ("WNB", (WINOGRAD_CHANNELS / 4) as u32),
+            ],
+            Form::Registers => vec![
+                ("WRT", WINOGRAD_REG_TILES as u32),
+                ("WRB", (WINOGRAD_REG_CHANNELS / 4) as u32),
+            ],
+        }
+    }
+
+    fn invocations(&self, _p: &ConvShaderParams) -> u32 {
+        WORKGROUP
+    }
+
+    fn label(&self, p: &ConvShaderParams) -> String {
+        let (precision, checked) = (p.precision, checked_suffix(p));
+        match self.0 {
+            Form::Fused => format!("conv winograd {precision:?}{checked}"),
+            Form::Registers => format!("conv winograd reg {precision:?}{checked}"),
+            Form::F16Arithmetic => format!("conv winograd f16-arithmetic{checked}"),
+        }
+    }
+
+    fn precision(&self, p: &ConvShaderParams) -> Precision {
+        self.precision_of(p.precision)
     }
 }
 
@@ -92,6 +181,10 @@ impl ConvAlgorithm for WinogradF2 {
         pack_winograd_weights(l.weight_oihw, l.cout, l.cin)
     }
 
+    fn shaders(&self) -> Vec<&'static dyn ConvShaderFamily> {
+        vec![self.shader()]
+    }
+
     fn kernels(&self, env: &ConvEnv<'_>, _k: usize, _stride: usize) -> Result<Vec<Kernel>> {
         Ok(vec![self.kernel(env)])
     }
@@ -109,7 +202,7 @@ impl ConvAlgorithm for WinogradF2 {
 /// once), row `(f·⌈cin/4⌉ + ci/4)·4 + ci%4` for transform position f < 16, column `co/4`, lane
 /// `co%4`; zero for padding channels.
 pub fn pack_winograd_weights(weight_oihw: &[f32], cout: usize, cin: usize) -> Vec<f32> {
-    use crate::cpu::fast::winograd::{transform_kernel, F2};
+    use crate::cpu::winograd::{transform_kernel, F2};
     let (cbw, cols) = (cin.div_ceil(4), cout.div_ceil(4) * 4);
     let mut packed = vec![0.0f32; 16 * cbw * 4 * cols];
     for co in 0..cout {

@@ -21,18 +21,20 @@
 //! activations the input transform reads f16 and writes f32 (`OutVec`), the GEMMs run the f32
 //! kernel, and the output transform reads f32 (`InVec`) and writes f16.
 //!
-//! CPU twin: [`cpu_twin`] (same transforms, same order of operations).
+//! CPU twin: [`crate::cpu::winograd::conv3x3_winograd_f4`] (same transforms, same order of
+//! operations).
 
 use super::algorithm::{CallPlan, ConvAlgorithm, ConvEnv, Scratch, WeightLayout};
 use super::call::{invalid, prepare, Bound, ConvCall, ConvDims, ConvRegions, ConvSpec};
 use super::direct::{self, GemmKernel};
 use super::interface::{Params, F4_OUT_TILE, TILE_PIXELS};
-use super::shape::ConvShape;
+use super::shader::{ConvShader, ConvShaderFamily, ConvShaderParams, ACTIVATIONS, F32_SCRATCH};
 use super::variant::ConvVariant;
 use super::weights::{ConvWeights, LayerWeights};
-use crate::cpu::fast::winograd::{transform_kernel, F4};
+use crate::cpu::winograd::{transform_kernel, F4};
 use crate::error::Result;
 use crate::gpu::kernels::{Kernel, WORKGROUP};
+use crate::gpu::precision::Precision;
 use crate::gpu::{GpuContext, Region};
 
 pub use super::algorithm::SCRATCH_BYTES;
@@ -67,6 +69,8 @@ pub(crate) struct WinogradF4 {
     pub(crate) gemm: fn(&ConvEnv<'_>) -> Result<GemmKernel>,
     /// Whether the device runs the GEMM kernel.
     pub(crate) runs_on: fn(&GpuContext) -> bool,
+    /// The shader families it owns (the transforms, listed by one of the variants).
+    pub(crate) owns: &'static [&'static dyn ConvShaderFamily],
 }
 
 /// `winograd-f4-gemm`: the GEMMs on `conv.wgsl`.
@@ -74,7 +78,79 @@ pub(crate) static GEMM: WinogradF4 = WinogradF4 {
     variant: ConvVariant::WinogradF4Gemm,
     gemm: direct::gemm_1x1,
     runs_on: |_| true,
+    owns: &[&INPUT, &OUTPUT],
 };
+
+/// The F(4×4) input transform (`winograd_f4_input.wgsl`: activations to f32 V) for `precision`.
+pub fn input_kernel(precision: Precision) -> Kernel {
+    Kernel::Conv(ConvShader::new(&INPUT, ConvShaderParams::of(3, 1, precision)))
+}
+
+/// The F(4×4) output transform and epilogue (`winograd_f4_output.wgsl`: f32 M to activations).
+pub fn output_kernel(precision: Precision) -> Kernel {
+    Kernel::Conv(ConvShader::new(&OUTPUT, ConvShaderParams::of(3, 1, precision)))
+}
+
+/// One of the two F(4×4) transforms.
+pub(crate) struct Transform {
+    output: bool,
+}
+
+static INPUT: Transform = Transform { output: false };
+static OUTPUT: Transform = Transform { output: true };
+
+impl ConvShaderFamily for Transform {
+    fn key(&self) -> &'static str {
+        self.name()
+    }
+
+    fn name(&self) -> &'static str {
+        if self.output {
+            "winograd_f4_output"
+        } else {
+            "winograd_f4_input"
+        }
+    }
+
+    fn all(&self) -> Vec<ConvShaderParams> {
+        [Precision::F32, Precision::F16]
+            .map(|p| ConvShaderParams::of(3, 1, p))
+            .to_vec()
+    }
+
+    fn roots(&self) -> &'static [&'static str] {
+        if self.output {
+            &["winograd_f4_output.wgsl"]
+        } else {
+            &["winograd_f4_input.wgsl"]
+        }
+    }
+
+    fn shared_constants(&self, _p: &ConvShaderParams) -> Vec<(&'static str, u32)> {
+        vec![("WM", F4_OUT_TILE as u32)]
+    }
+
+    fn invocations(&self, _p: &ConvShaderParams) -> u32 {
+        WORKGROUP
+    }
+
+    fn runtime_checks(&self, _p: &ConvShaderParams) -> wgpu::ShaderRuntimeChecks {
+        wgpu::ShaderRuntimeChecks::checked()
+    }
+
+    fn label(&self, p: &ConvShaderParams) -> String {
+        format!("{} {:?}", self.name(), p.precision)
+    }
+
+    /// V and M are f32 whatever the activations are.
+    fn io(&self) -> (&'static str, &'static str) {
+        if self.output {
+            (F32_SCRATCH, ACTIVATIONS)
+        } else {
+            (ACTIVATIONS, F32_SCRATCH)
+        }
+    }
+}
 
 impl ConvAlgorithm for WinogradF4 {
     fn variant(&self) -> ConvVariant {
@@ -97,11 +173,15 @@ impl ConvAlgorithm for WinogradF4 {
         pack_weights(l.weight_oihw, l.cout, l.cin)
     }
 
+    fn shaders(&self) -> Vec<&'static dyn ConvShaderFamily> {
+        self.owns.to_vec()
+    }
+
     fn kernels(&self, env: &ConvEnv<'_>, _k: usize, _stride: usize) -> Result<Vec<Kernel>> {
         Ok(vec![
-            Kernel::WinogradF4Input(env.precision),
+            input_kernel(env.precision),
             (self.gemm)(env)?.kernel,
-            Kernel::WinogradF4Output(env.precision),
+            output_kernel(env.precision),
         ])
     }
 
@@ -281,7 +361,7 @@ impl<'a> Call<'a> {
             ..at.input
         };
         Ok(Planned {
-            kernel: Kernel::WinogradF4Input(self.env.precision),
+            kernel: input_kernel(self.env.precision),
             params: self.slab_params(tiling, slab),
             bound: Bound {
                 inp: input,
@@ -351,7 +431,7 @@ impl<'a> Call<'a> {
         let m = scratch_region(&self.scratch.m, 0, m_bytes);
         let out_bytes = self.dims.out_bytes;
         Ok(Planned {
-            kernel: Kernel::WinogradF4Output(self.env.precision),
+            kernel: output_kernel(self.env.precision),
             params: self.slab_params(tiling, slab),
             bound: Bound {
                 inp: m,
@@ -393,118 +473,6 @@ fn scratch_region(buffer: &wgpu::Buffer, offset: u64, size: u64) -> Region<'_> {
         offset,
         size,
     }
-}
-
-/// `Bᵀ d` of one column or row of six values (the factored sums of the shader's `bt`).
-fn bt(d: [f32; 6]) -> [f32; 6] {
-    [
-        4.0 * d[0] - 5.0 * d[2] + d[4],
-        (d[3] + d[4]) - 4.0 * (d[1] + d[2]),
-        (d[4] - d[3]) + 4.0 * (d[1] - d[2]),
-        (d[4] - d[2]) + 2.0 * (d[3] - d[1]),
-        (d[4] - d[2]) + 2.0 * (d[1] - d[3]),
-        4.0 * d[1] - 5.0 * d[3] + d[5],
-    ]
-}
-
-/// `Aᵀ m` of six values (the shader's `at`).
-fn at(m: [f32; 6]) -> [f32; 4] {
-    let (a, b) = (m[1] + m[2], m[1] - m[2]);
-    let (c, d) = (m[3] + m[4], m[3] - m[4]);
-    [m[0] + a + c, b + 2.0 * d, a + 4.0 * c, b + 8.0 * d + m[5]]
-}
-
-/// `Bᵀ d B` of the 6×6 tile of planar `plane` (`h`×`w`) whose output tile is `(ty, tx)`, as ξ = 6·r + c.
-fn input_tile(plane: &[f32], h: usize, w: usize, ty: usize, tx: usize) -> [f32; POSITIONS] {
-    let px = |y: isize, x: isize| {
-        let inside = (0..h as isize).contains(&y) && (0..w as isize).contains(&x);
-        if inside {
-            plane[y as usize * w + x as usize]
-        } else {
-            0.0
-        }
-    };
-    let (y0, x0) = ((ty * OUT_TILE) as isize - 1, (tx * OUT_TILE) as isize - 1);
-    // Columns first (cols[c][r] = Σ_k Bᵀ[r][k] d[k][c]), then rows, as the shader.
-    let cols: [[f32; 6]; 6] = std::array::from_fn(|c| {
-        bt(std::array::from_fn(|k| {
-            px(y0 + k as isize, x0 + c as isize)
-        }))
-    });
-    let mut v = [0.0f32; POSITIONS];
-    for (r, row) in v.chunks_exact_mut(6).enumerate() {
-        row.copy_from_slice(&bt(std::array::from_fn(|c| cols[c][r])));
-    }
-    v
-}
-
-/// `Aᵀ m A` of one tile's 36 products: the 4×4 outputs, row-major.
-fn output_tile(m: &[f32; POSITIONS]) -> [[f32; 4]; 4] {
-    // Columns first (cols[c][a] = Σ_r Aᵀ[a][r] m[r][c]), then rows, as the shader.
-    let cols: [[f32; 4]; 6] = std::array::from_fn(|c| at(std::array::from_fn(|r| m[r * 6 + c])));
-    std::array::from_fn(|a| at(std::array::from_fn(|c| cols[c][a])))
-}
-
-/// The CPU twin of the three kernels: planar `[cin][h][w]` input, OIHW 3×3 weights, `[cout][h][w]`
-/// output with the bias added (residual and activation are the caller's, as for the other twins).
-pub fn cpu_twin(
-    input: &[f32],
-    shape: &ConvShape,
-    weight_oihw: &[f32],
-    bias: Option<&[f32]>,
-) -> Vec<f32> {
-    assert!(shape.is_3x3_s1(), "winograd f4 twin: a 3x3 stride-1 shape");
-    assert_eq!(
-        input.len(),
-        shape.input_len(),
-        "winograd f4 twin: input size"
-    );
-    assert_eq!(
-        weight_oihw.len(),
-        shape.weight_len(),
-        "winograd f4 twin: weight size"
-    );
-    let ConvShape {
-        cin,
-        cout,
-        in_h: h,
-        in_w: w,
-        ..
-    } = *shape;
-    let u: Vec<f32> = (0..cout * cin)
-        .flat_map(|i| transform_kernel::<F4>(&weight_oihw[i * 9..i * 9 + 9])[..POSITIONS].to_vec())
-        .map(|v| v as f32)
-        .collect();
-    let mut out = vec![0.0f32; cout * h * w];
-    let mut v = vec![0.0f32; cin * POSITIONS];
-    for ty in 0..h.div_ceil(OUT_TILE) {
-        for tx in 0..w.div_ceil(OUT_TILE) {
-            for ci in 0..cin {
-                let tile = input_tile(&input[ci * h * w..][..h * w], h, w, ty, tx);
-                v[ci * POSITIONS..][..POSITIONS].copy_from_slice(&tile);
-            }
-            for co in 0..cout {
-                let mut m = [0.0f32; POSITIONS];
-                for ci in 0..cin {
-                    let uc = &u[(co * cin + ci) * POSITIONS..][..POSITIONS];
-                    for xi in 0..POSITIONS {
-                        m[xi] += v[ci * POSITIONS + xi] * uc[xi];
-                    }
-                }
-                let y = output_tile(&m);
-                let b = bias.map_or(0.0, |b| b[co]);
-                for (a, row) in y.iter().enumerate() {
-                    for (c, &val) in row.iter().enumerate() {
-                        let (py, px) = (ty * OUT_TILE + a, tx * OUT_TILE + c);
-                        if py < h && px < w {
-                            out[(co * h + py) * w + px] = val + b;
-                        }
-                    }
-                }
-            }
-        }
-    }
-    out
 }
 
 #[cfg(test)]

@@ -17,4 +17,5 @@ pub(crate) static WINOGRAD4_SUBGROUP: WinogradF4 = WinogradF4 {
     variant: ConvVariant::WinogradF4Subgroup,
     gemm: gemm_1x1,
     runs_on: |ctx| fixed_subgroup_size(ctx).is_some(),
+    owns: &[],
 };
