@@ -3,7 +3,7 @@
 //! `fidnet bench`. `FIDNET_BENCH_ITERS` (default 10) and `FIDNET_BENCH_WIDTH` (default 2048) adjust it;
 //! `FIDNET_BENCH_CPU=0` skips the CPU run.
 
-use fidnet::gpu::segmenter::SegmenterOptions;
+use fidnet::gpu::frame::segmenter::SegmenterOptions;
 use fidnet::model::random::Topology;
 
 fn env(name: &str, default: usize) -> usize {
@@ -19,7 +19,7 @@ fn main() -> fidnet::Result<()> {
         width: env("FIDNET_BENCH_WIDTH", 2048) as u32,
         ..Default::default()
     };
-    let scan = fidnet::scan::read_scan(std::path::Path::new("data/sample/000000.bin"), None)?;
+    let scan = fidnet::io::scan::read_scan(std::path::Path::new("data/sample/000000.bin"), None)?;
     let model = fidnet::model::Model::random(&Topology::released(), 0)?;
     match fidnet::gpu::GpuContext::new(None) {
         Ok(ctx) => {
@@ -37,15 +37,22 @@ fn main() -> fidnet::Result<()> {
                     capacity: scan.points.len() as u32,
                     ..Default::default()
                 };
-                let r = fidnet::bench::bench_gpu(&ctx, &model, &sensor, &scan, &opts, iters, 2)?;
+                let r =
+                    fidnet::tools::bench::bench_gpu(&ctx, &model, &sensor, &scan, &opts, iters, 2)?;
                 println!("{}", r.table());
             }
         }
         Err(e) => eprintln!("no GPU: {e}"),
     }
     if env("FIDNET_BENCH_CPU", 1) == 1 {
-        let r =
-            fidnet::bench::bench_cpu(&model, &sensor, &scan, Default::default(), iters.min(3), 1)?;
+        let r = fidnet::tools::bench::bench_cpu(
+            &model,
+            &sensor,
+            &scan,
+            Default::default(),
+            iters.min(3),
+            1,
+        )?;
         print!("{}", r.table());
     }
     Ok(())

@@ -112,13 +112,14 @@ fn main() -> fidnet::Result<()> {
     conv_bench(&ctx, iters, 64, w, 128, 128, 3, 1)?;
     conv_bench(&ctx, iters, 64, w, 128, 128, 3, 2)?;
 
-    let scan = fidnet::scan::read_scan(std::path::Path::new("data/sample/000000.bin"), None)?;
+    let scan = fidnet::io::scan::read_scan(std::path::Path::new("data/sample/000000.bin"), None)?;
     let sensor = fidnet::sensor::Sensor {
         width: w as u32,
         ..Default::default()
     };
     let n = scan.points.len();
-    let projector = fidnet::gpu::projection::GpuProjector::new(&ctx, &sensor, n as u32, true)?;
+    let projector =
+        fidnet::gpu::frame::projection::GpuProjector::new(&ctx, &sensor, n as u32, true)?;
     ctx.queue.write_buffer(
         projector.points_buffer(),
         0,
@@ -134,14 +135,17 @@ fn main() -> fidnet::Result<()> {
         n as f64 / ms / 1e3
     );
 
-    let proj = fidnet::projection::project(&scan, &sensor)?;
+    let proj = fidnet::stages::projection::project(&scan, &sensor)?;
     let pred: Vec<u32> = (0..proj.height * proj.width)
         .map(|p| (p % 19 + 1) as u32)
         .collect();
-    for post in [fidnet::postprocess::PostProcess::Nla, "knn".parse()?] {
+    for post in [
+        fidnet::stages::postprocess::PostProcess::Nla,
+        "knn".parse()?,
+    ] {
         let t = Instant::now();
         for _ in 0..iters {
-            fidnet::gpu::postprocess::run_on_gpu(&ctx, &post, &proj, &pred, 20)?;
+            fidnet::gpu::frame::postprocess::run_on_gpu(&ctx, &post, &proj, &pred, 20)?;
         }
         let ms = t.elapsed().as_secs_f64() * 1e3 / iters as f64;
         println!(

@@ -11,7 +11,7 @@
 
 use std::path::Path;
 
-use fidnet::gpu::segmenter::{Segmenter, SegmenterOptions};
+use fidnet::gpu::frame::segmenter::{Segmenter, SegmenterOptions};
 use fidnet::gpu::GpuContext;
 use wgpu::util::DeviceExt;
 
@@ -64,7 +64,7 @@ pub fn run(scan_path: &Path, weights: &Path) -> fidnet::Result<(Vec<u32>, u32)> 
     )?;
 
     // 3. The application's buffers: its points (already on the GPU) and where it wants the labels.
-    let scan = fidnet::scan::read_scan(scan_path, None)?;
+    let scan = fidnet::io::scan::read_scan(scan_path, None)?;
     let n = scan.points.len() as u32;
     let points = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
         label: Some("application points"),
@@ -148,7 +148,7 @@ fn main() -> std::process::ExitCode {
         return std::process::ExitCode::FAILURE;
     }
     match run(Path::new(&args[1]), Path::new(&args[2])).and_then(|(labels, above)| {
-        fidnet::output::write_predictions(Path::new(&args[3]), &labels)?;
+        fidnet::io::output::write_predictions(Path::new(&args[3]), &labels)?;
         Ok((labels.len(), above))
     }) {
         Ok((n, above)) => {

@@ -8,13 +8,13 @@ use std::time::Instant;
 use crate::cpu::{CpuExecutor, CpuForward, CpuPrecision, CpuSetup, FeatureMap, PreparedCpu};
 use crate::error::{Error, Result};
 use crate::gpu::conv::Precision;
-use crate::gpu::segmenter::{Segmenter, SegmenterOptions};
+use crate::gpu::frame::segmenter::{Segmenter, SegmenterOptions};
 use crate::gpu::GpuContext;
+use crate::io::scan::Scan;
 use crate::model::Model;
-use crate::postprocess::{PostInput, PostProcess};
-use crate::projection::{build_input, project, InputTensor, Projection, NOT_PROJECTED};
-use crate::scan::Scan;
 use crate::sensor::Sensor;
+use crate::stages::postprocess::{PostInput, PostProcess};
+use crate::stages::projection::{build_input, project, InputTensor, Projection, NOT_PROJECTED};
 
 /// The result of segmenting one scan.
 #[derive(Clone, Debug)]
@@ -95,7 +95,7 @@ impl PrecisionChoice {
 /// Where a GPU pipeline's kernel choices come from.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub enum TuneSource {
-    /// The tune cache `fidnet tune` writes by default ([`crate::gpu::tune::default_cache_path`]).
+    /// The tune cache `fidnet tune` writes by default ([`crate::gpu::conv::tune::default_cache_path`]).
     #[default]
     DefaultCache,
     /// This tune cache file.
@@ -163,9 +163,9 @@ pub fn follow_tune_cache(ctx: &mut GpuContext, source: &TuneSource) -> Option<St
         TuneSource::Defaults => return None,
         TuneSource::Cache(p) => p.clone(),
         // No cache directory (HOME unset): nothing was tuned, the default kernels it is.
-        TuneSource::DefaultCache => crate::gpu::tune::default_cache_path()?,
+        TuneSource::DefaultCache => crate::gpu::conv::tune::default_cache_path()?,
     };
-    let e = crate::gpu::tune::use_cache(ctx, &path).err()?;
+    let e = crate::gpu::conv::tune::use_cache(ctx, &path).err()?;
     Some(format!(
         "ignoring the tune cache: {e}; using the default kernels"
     ))
@@ -406,7 +406,7 @@ impl Pipeline {
     /// Segments one scan: a learning class for every point (post-processed), the pixel classes, the
     /// projection (for counts and pictures; on a GPU as the GPU computed it), and the time of each stage.
     pub fn segment(&self, scan: &Scan, want_logits: bool) -> Result<Segmentation> {
-        crate::scan::check_rings(scan, &self.sensor)?;
+        crate::io::scan::check_rings(scan, &self.sensor)?;
         let mut times = vec![];
         match &self.backend {
             Backend::Cpu(cpu) => {
@@ -428,7 +428,10 @@ impl Pipeline {
                 let scan = scan.with_usable_intensities();
                 let frame = seg.segment(&scan)?;
                 let wall = ms(t);
-                crate::projection::ensure_usable(&scan, frame.projection.stats.filled_pixels)?;
+                crate::stages::projection::ensure_usable(
+                    &scan,
+                    frame.projection.stats.filled_pixels,
+                )?;
                 if frame.non_finite {
                     let input = build_input(
                         &frame.projection,
@@ -502,7 +505,7 @@ pub fn run_cpu(
     }
     times.extend(forward.times.iter().cloned());
     let t = Instant::now();
-    let point_labels = crate::postprocess::assign(
+    let point_labels = crate::stages::postprocess::assign(
         post,
         &PostInput::from(&projection),
         &forward.labels,

@@ -104,7 +104,7 @@ fn header(i: usize) -> Header {
 /// Small bags of the sample's first points, written by fidnet's bag writer (which the reader is
 /// compared with nowhere here: only outcomes are checked), and a chunk of zeros.
 fn seeds(dir: &Path) -> Vec<Vec<u8>> {
-    let scan = fidnet::scan::read_scan(&common::sample_scan(), None).unwrap();
+    let scan = fidnet::io::scan::read_scan(&common::sample_scan(), None).unwrap();
     let mut out = vec![];
     let rings: Vec<u16> = (0..150).map(|i| (i % 64) as u16).collect();
     let variants: [(Option<mcap::Compression>, Option<u64>, bool); 4] = [

@@ -68,7 +68,7 @@ fn project_reports_the_specs_counts_and_writes_outputs() {
     // made by weights_tools/reference_input.py): channel 4 is range/80 before hole filling, −1/80
     // where no point landed. Every point of this scan is projected (the rows are clamped).
     let points = std::fs::metadata(&scan).unwrap().len() / 16;
-    let (ref_shape, reference) = fidnet::npy::read_f32(&common::repo_path(
+    let (ref_shape, reference) = fidnet::io::npy::read_f32(&common::repo_path(
         "tests/fixtures/sample_input_reference.npy",
     ))
     .unwrap();
@@ -80,7 +80,7 @@ fn project_reports_the_specs_counts_and_writes_outputs() {
     assert_eq!(field(&out, "points"), points, "{out}");
     assert_eq!(field(&out, "filled"), filled, "{out}");
     assert_eq!(field(&out, "shared"), points - filled, "{out}");
-    let (shape, data) = fidnet::npy::read_f32(&npy).unwrap();
+    let (shape, data) = fidnet::io::npy::read_f32(&npy).unwrap();
     assert_eq!(shape, vec![8, 64, 2048]);
     assert!(data.iter().all(|v| v.is_finite()));
     let png_bytes = std::fs::read(&png).unwrap();
@@ -128,13 +128,13 @@ fn bad_scans_fail_cleanly_naming_the_file() {
 #[test]
 fn nan_points_give_a_warning_and_a_finite_tensor() {
     let dir = common::temp_dir("cli-nan");
-    let scan = fidnet::scan::read_scan(&common::sample_scan(), None).unwrap();
+    let scan = fidnet::io::scan::read_scan(&common::sample_scan(), None).unwrap();
     let mut pts: Vec<[f32; 4]> = scan.points[..5000].to_vec();
     pts.push([f32::NAN, 0.0, 0.0, 0.0]);
     pts.push([f32::INFINITY, 1.0, 0.0, 0.0]);
     pts.push([0.0, 0.0, 0.0, 0.0]);
     let path = dir.join("nan.bin");
-    fidnet::scan::write_kitti_bin(&path, &pts).unwrap();
+    fidnet::io::scan::write_kitti_bin(&path, &pts).unwrap();
     let npy = dir.join("nan.npy");
     let (code, _, err) = fidnet(&[
         "project",
@@ -147,7 +147,7 @@ fn nan_points_give_a_warning_and_a_finite_tensor() {
         err.contains("warning") && err.contains("nan.bin") && err.contains("3 of 5003"),
         "{err}"
     );
-    let (_, data) = fidnet::npy::read_f32(&npy).unwrap();
+    let (_, data) = fidnet::io::npy::read_f32(&npy).unwrap();
     assert!(data.iter().all(|v| v.is_finite()));
 }
 
@@ -226,7 +226,7 @@ fn segment_writes_labels_pictures_and_evaluates_the_demo_model() {
         logits.to_str().unwrap(),
     ]);
     assert_eq!(code, 0, "{err}");
-    let labels = fidnet::scan::read_labels(&out.join("000000.label")).unwrap();
+    let labels = fidnet::io::scan::read_labels(&out.join("000000.label")).unwrap();
     assert_eq!(labels.len(), 124_668);
     // Original SemanticKITTI ids (learning map inverse), instance 0.
     assert!(labels
@@ -240,7 +240,7 @@ fn segment_writes_labels_pictures_and_evaluates_the_demo_model() {
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
-    let (shape, _) = fidnet::npy::read_f32(&logits).unwrap();
+    let (shape, _) = fidnet::io::npy::read_f32(&logits).unwrap();
     assert_eq!(shape, vec![20, 64, 2048]);
     // The demo model card's figure: ≥ 85 % mean IoU over the classes present in its training frame.
     let line = stdout
@@ -275,14 +275,14 @@ fn segment_a_sequence_folder_writes_the_official_layout() {
     let seq = root.join("dataset/sequences/08");
     std::fs::create_dir_all(seq.join("velodyne")).unwrap();
     std::fs::create_dir_all(seq.join("labels")).unwrap();
-    let scan = fidnet::scan::read_scan(&common::sample_scan(), None).unwrap();
-    let labels = fidnet::scan::read_labels(&common::sample_labels()).unwrap();
+    let scan = fidnet::io::scan::read_scan(&common::sample_scan(), None).unwrap();
+    let labels = fidnet::io::scan::read_labels(&common::sample_labels()).unwrap();
     // Two frames: the sample and its first 60,000 points.
-    fidnet::scan::write_kitti_bin(&seq.join("velodyne/000000.bin"), &scan.points).unwrap();
-    fidnet::scan::write_labels(&seq.join("labels/000000.label"), &labels).unwrap();
-    fidnet::scan::write_kitti_bin(&seq.join("velodyne/000001.bin"), &scan.points[..60_000])
+    fidnet::io::scan::write_kitti_bin(&seq.join("velodyne/000000.bin"), &scan.points).unwrap();
+    fidnet::io::scan::write_labels(&seq.join("labels/000000.label"), &labels).unwrap();
+    fidnet::io::scan::write_kitti_bin(&seq.join("velodyne/000001.bin"), &scan.points[..60_000])
         .unwrap();
-    fidnet::scan::write_labels(&seq.join("labels/000001.label"), &labels[..60_000]).unwrap();
+    fidnet::io::scan::write_labels(&seq.join("labels/000001.label"), &labels[..60_000]).unwrap();
     let out = root.join("out");
     let (code, stdout, err) = fidnet(&[
         "segment",
@@ -298,13 +298,13 @@ fn segment_a_sequence_folder_writes_the_official_layout() {
     assert!(stdout.contains("2 scans"), "{stdout}");
     let preds = out.join("sequences/08/predictions");
     assert_eq!(
-        fidnet::scan::read_labels(&preds.join("000000.label"))
+        fidnet::io::scan::read_labels(&preds.join("000000.label"))
             .unwrap()
             .len(),
         124_668
     );
     assert_eq!(
-        fidnet::scan::read_labels(&preds.join("000001.label"))
+        fidnet::io::scan::read_labels(&preds.join("000001.label"))
             .unwrap()
             .len(),
         60_000
@@ -324,7 +324,7 @@ fn segment_a_sequence_folder_writes_the_official_layout() {
         .unwrap()
         .contains("miou"));
     // A ground-truth file whose count does not match its scan is an error naming both files.
-    fidnet::scan::write_labels(&seq.join("labels/000001.label"), &labels[..50_000]).unwrap();
+    fidnet::io::scan::write_labels(&seq.join("labels/000001.label"), &labels[..50_000]).unwrap();
     let (code, _, err) = fidnet(&[
         "segment",
         seq.to_str().unwrap(),
@@ -490,8 +490,8 @@ fn segment_outside_a_checkout_uses_the_embedded_demo_model() {
         ],
     );
     assert_eq!(code, 0, "{err}");
-    let embedded = fidnet::scan::read_labels(&dir.join("embedded/scan.label")).unwrap();
-    let file = fidnet::scan::read_labels(&dir.join("file/scan.label")).unwrap();
+    let embedded = fidnet::io::scan::read_labels(&dir.join("embedded/scan.label")).unwrap();
+    let file = fidnet::io::scan::read_labels(&dir.join("file/scan.label")).unwrap();
     assert_eq!(embedded.len(), 124_668);
     assert_eq!(embedded, file);
     // No scan given and no bundled sample under the working directory: a clear error, not a path of

@@ -28,7 +28,7 @@ use fidnet::cpu::fast::bf16::Bf16Kernel;
 use fidnet::cpu::fast::gemm::{gemm, Epilogue, PackedB, Seg};
 use fidnet::cpu::fast::{FastCpuNetwork, FastOptions};
 use fidnet::model::Model;
-use fidnet::projection::InputTensor;
+use fidnet::stages::projection::InputTensor;
 use libtest_mimic::{Arguments, Trial};
 
 const U: f64 = 1.0 / 256.0;
@@ -159,7 +159,7 @@ fn fixture(name: &str) -> PathBuf {
 }
 
 fn golden_input() -> InputTensor {
-    let (shape, data) = fidnet::npy::read_f32(&fixture("golden_input.npy")).expect("input");
+    let (shape, data) = fidnet::io::npy::read_f32(&fixture("golden_input.npy")).expect("input");
     InputTensor {
         channels: shape[0],
         height: shape[1],

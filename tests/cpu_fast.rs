@@ -15,7 +15,7 @@ use fidnet::cpu::fast::{run_conv, FastCpuNetwork, FastOptions};
 use fidnet::cpu::FeatureMap;
 use fidnet::model::random::Topology;
 use fidnet::model::{Activation, Model};
-use fidnet::projection::InputTensor;
+use fidnet::stages::projection::InputTensor;
 
 fn released() -> Model {
     Model::random(&Topology::released(), 7).expect("random model")
@@ -193,7 +193,7 @@ fn released_network_matches_reference() {
 fn golden_labels_equal() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
     let model = Model::load(&dir.join("golden_w8.safetensors")).unwrap();
-    let (shape, data) = fidnet::npy::read_f32(&dir.join("golden_input.npy")).unwrap();
+    let (shape, data) = fidnet::io::npy::read_f32(&dir.join("golden_input.npy")).unwrap();
     let input = InputTensor {
         channels: shape[0],
         height: shape[1],
@@ -224,10 +224,10 @@ fn golden_labels_equal() {
 #[ignore]
 fn sample_frame_fast_vs_reference() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let scan = fidnet::scan::read_scan(&root.join("data/sample/000000.bin"), None).unwrap();
+    let scan = fidnet::io::scan::read_scan(&root.join("data/sample/000000.bin"), None).unwrap();
     let sensor = fidnet::sensor::Sensor::default();
-    let input = fidnet::projection::build_input(
-        &fidnet::projection::project(&scan, &sensor).unwrap(),
+    let input = fidnet::stages::projection::build_input(
+        &fidnet::stages::projection::project(&scan, &sensor).unwrap(),
         &sensor,
         true,
     );

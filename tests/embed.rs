@@ -18,7 +18,7 @@ fn embedding_example_labels_equal_fidnet_segment() {
     let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/demo_w4.safetensors");
     let scan = common::sample_scan();
     let (labels, above) = embed::run(&scan, &weights).expect("embedding example");
-    let points = fidnet::scan::read_scan(&scan, None).unwrap().points;
+    let points = fidnet::io::scan::read_scan(&scan, None).unwrap().points;
     assert_eq!(labels.len(), points.len());
     assert_eq!(
         above as usize,
@@ -46,8 +46,8 @@ fn embedding_example_labels_equal_fidnet_segment() {
         "{}",
         String::from_utf8_lossy(&st.stderr)
     );
-    let cli = fidnet::scan::read_labels(&out.join("000000.label")).unwrap();
-    let ours = fidnet::output::to_original_ids(&labels).unwrap();
+    let cli = fidnet::io::scan::read_labels(&out.join("000000.label")).unwrap();
+    let ours = fidnet::io::output::to_original_ids(&labels).unwrap();
     assert_eq!(cli.len(), ours.len(), "label counts");
     let differ = cli.iter().zip(&ours).filter(|(a, b)| a != b).count();
     assert_eq!(

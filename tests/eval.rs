@@ -6,8 +6,8 @@ mod common;
 use std::path::Path;
 
 use fidnet::classes::NUM_CLASSES;
-use fidnet::eval::{distance_bin, evaluate, learning_class, Confusion, EPSILON};
-use fidnet::scan::{read_labels, read_scan, write_kitti_bin, write_labels};
+use fidnet::io::scan::{read_labels, read_scan, write_kitti_bin, write_labels};
+use fidnet::tools::eval::{distance_bin, evaluate, learning_class, Confusion, EPSILON};
 
 fn close(a: f64, b: f64) -> bool {
     (a - b).abs() < 1e-12
@@ -327,7 +327,7 @@ fn sequence_layout(name: &str) -> (std::path::PathBuf, std::path::PathBuf) {
     (data, preds)
 }
 
-fn check_layout(r: &fidnet::eval::EvalReport) {
+fn check_layout(r: &fidnet::tools::eval::EvalReport) {
     assert_eq!(r.scans(), 2);
     let (tp, fp, fne) = r.confusion.stats();
     // Scan 0: car TP 1, car→road 1, road TP 2, sidewalk→0, GT 0 ignored. Scan 1: road TP 5, road→sidewalk.
@@ -487,7 +487,9 @@ fn unknown_ids_are_reported() {
     let mut c = Confusion::new();
     c.add_classes(&[1, 0, 9, 0, 1, 0], &[1, 1, 9, 9, 11, 0])
         .unwrap();
-    let r = fidnet::eval::evaluate_with(&gt, &pred, None, fidnet::eval::UnknownIds::Warn).unwrap();
+    let r =
+        fidnet::tools::eval::evaluate_with(&gt, &pred, None, fidnet::tools::eval::UnknownIds::Warn)
+            .unwrap();
     assert_eq!(r.confusion, c);
     assert_eq!(r.unknown_ids, (2, 0));
     assert!(close(c.accuracy(), 2.0 / (3.0 + EPSILON)));

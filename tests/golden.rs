@@ -17,7 +17,7 @@ use std::process::Command;
 use fidnet::gpu::network::{GpuNetwork, PlanOptions};
 use fidnet::model::weights::WeightFile;
 use fidnet::model::Model;
-use fidnet::projection::InputTensor;
+use fidnet::stages::projection::InputTensor;
 
 /// Relative logit tolerance for f32 executors.
 const TOL: f32 = 1e-4;
@@ -36,7 +36,7 @@ fn golden_model() -> Model {
 
 /// The `[8, h, w]` input crop.
 fn golden_input() -> InputTensor {
-    let (shape, data) = fidnet::npy::read_f32(&fixture("golden_input.npy")).unwrap();
+    let (shape, data) = fidnet::io::npy::read_f32(&fixture("golden_input.npy")).unwrap();
     assert_eq!(shape.len(), 3, "input shape {shape:?}");
     InputTensor {
         channels: shape[0],
@@ -48,7 +48,7 @@ fn golden_input() -> InputTensor {
 
 /// PyTorch's `[20, h, w]` logits (`golden_logits.npy` in f32, `golden_logits_f64.npy` in f64).
 fn reference_logits(name: &str, input: &InputTensor) -> Vec<f32> {
-    let (shape, data) = fidnet::npy::read_f32(&fixture(name)).unwrap();
+    let (shape, data) = fidnet::io::npy::read_f32(&fixture(name)).unwrap();
     assert_eq!(shape, [20, input.height, input.width], "{name} shape");
     data
 }

@@ -1000,7 +1000,7 @@ fn conv_wgsl_validates() {
 fn validate_tile(p: Precision, caps: naga::valid::Capabilities, tile: DirectTile) {
     use naga::valid::{ValidationFlags, Validator};
     let kernel = |size: usize, stride: usize| {
-        fidnet::gpu::conv::direct::kernel(tile, p, false, size, stride)
+        fidnet::gpu::conv::algo::direct::kernel(tile, p, false, size, stride)
     };
     let src = kernel(1, 1).source();
     let module = naga::front::wgsl::parse_str(&src)

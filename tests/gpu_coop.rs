@@ -1,4 +1,4 @@
-//! The cooperative-matrix conv (`shaders/conv_coop.wgsl`, `fidnet::gpu::conv::coop`): naga validation of
+//! The cooperative-matrix conv (`shaders/conv_coop.wgsl`, `fidnet::gpu::conv::algo::coop`): naga validation of
 //! every specialisation with exactly the capabilities it needs (and rejection when broken), the
 //! availability rules, the self-check and its fallback (a fault injected into the candidate must
 //! disable it with one warning naming the adapter and driver), the plain-WGSL twin of the kernel
@@ -11,7 +11,7 @@ mod common;
 use std::process::ExitCode;
 
 use fidnet::cpu::conv::{add_inplace, conv2d, conv_out_size, leaky_relu_inplace};
-use fidnet::gpu::conv::coop::{
+use fidnet::gpu::conv::algo::coop::{
     availability, availability_of, select, select_with, Config, ConvCoop, Selected,
     SelfCheckOptions,
 };
@@ -19,7 +19,7 @@ use fidnet::gpu::conv::{
     from_blocked, read_blocked, to_blocked, upload_blocked, ConvArgs, ConvKernel, ConvShape,
     ConvWeights, Precision,
 };
-use fidnet::gpu::kernels::Kernel;
+use fidnet::gpu::shader::kernels::Kernel;
 use fidnet::gpu::GpuContext;
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 
@@ -154,7 +154,7 @@ fn coop_selection_on_this_adapter() {
                 let is_coop = matches!(chosen, Selected::Coop(_));
                 assert_eq!(
                     is_coop,
-                    fidnet::gpu::conv::coop::usable(ctx, p),
+                    fidnet::gpu::conv::algo::coop::usable(ctx, p),
                     "{p:?}: select and the recorded self-check disagree on {}",
                     ctx.describe()
                 );

@@ -4,11 +4,11 @@
 mod common;
 
 use fidnet::gpu::conv::Precision;
-use fidnet::gpu::dispatch::BufferCategory;
-use fidnet::gpu::kernels::Kernel;
+use fidnet::gpu::device::dispatch::BufferCategory;
+use fidnet::gpu::network::placement::{Limits, Placement};
+use fidnet::gpu::network::plan::{Budget, Plan};
 use fidnet::gpu::network::{GpuNetwork, PlanOptions};
-use fidnet::gpu::placement::{Limits, Placement};
-use fidnet::gpu::plan::{Budget, Plan};
+use fidnet::gpu::shader::kernels::Kernel;
 use fidnet::model::random::Topology;
 use fidnet::model::Model;
 
@@ -25,7 +25,9 @@ fn every_kernel_compiles_once_through_the_pipeline_cache() {
             let subgroups = ctx
                 .features
                 .contains(wgpu::Features::SUBGROUP | wgpu::Features::SHADER_F16);
-            if !subgroups || (!emulated && fidnet::gpu::conv::coop::availability(ctx).is_err()) {
+            if !subgroups
+                || (!emulated && fidnet::gpu::conv::algo::coop::availability(ctx).is_err())
+            {
                 continue;
             }
         }
@@ -115,8 +117,8 @@ fn the_network_allocates_what_placement_planned() {
 /// (3 projection + 6 fill/blur + normals) plus NLA's two; the memory categories add up to the
 /// buffers' allocated sizes and the point count reaches the parameter blocks as a symbol.
 fn the_frame_listing_names_every_dispatch_and_buffer() {
-    use fidnet::gpu::dispatch::{FrameStep, FrameValue};
-    use fidnet::gpu::segmenter::{Segmenter, SegmenterOptions};
+    use fidnet::gpu::device::dispatch::{FrameStep, FrameValue};
+    use fidnet::gpu::frame::segmenter::{Segmenter, SegmenterOptions};
     let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
     let model = Model::random(&Topology::narrow(8), 9).unwrap();

@@ -3,19 +3,19 @@
 
 mod common;
 
+use fidnet::gpu::conv::tune::TuneTable;
 use fidnet::gpu::conv::Precision;
 use fidnet::gpu::network::{layer_shapes, GpuNetwork, PlanOptions};
-use fidnet::gpu::tune::TuneTable;
 use fidnet::gpu::GpuContext;
 use fidnet::model::random::{random_state_dict, Topology};
 use fidnet::model::weights::{encode_safetensors, WeightFile};
 use fidnet::model::Model;
-use fidnet::projection::{build_input, project, InputTensor};
 use fidnet::sensor::Sensor;
+use fidnet::stages::projection::{build_input, project, InputTensor};
 
 /// Rows r0.. and columns c0.. of the sample's input tensor.
 fn sample_crop(r0: usize, h: usize, c0: usize, w: usize) -> InputTensor {
-    let scan = fidnet::scan::read_scan(&common::sample_scan(), None).unwrap();
+    let scan = fidnet::io::scan::read_scan(&common::sample_scan(), None).unwrap();
     let sensor = Sensor::default();
     let full = build_input(&project(&scan, &sensor).unwrap(), &sensor, true);
     let mut data = Vec::with_capacity(8 * h * w);
@@ -255,7 +255,7 @@ fn a_tuned_coop_choice_is_not_followed_where_coop_is_unusable() {
 
 fn copy_rows_matches_its_cpu_twin() {
     use fidnet::gpu::conv::{from_blocked, read_blocked, to_blocked, upload_blocked};
-    use fidnet::gpu::layers::{copy_rows_cpu, LayerKernels, PlanarRows, RowWindow};
+    use fidnet::gpu::network::layers::{copy_rows_cpu, LayerKernels, PlanarRows, RowWindow};
     let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
     // Source 12 channels × 7 rows × 5 columns; copy channels 4..12 (blocks 1..3), rows 2..5 into a
@@ -317,10 +317,10 @@ fn copy_rows_matches_its_cpu_twin() {
 }
 
 fn segmenter_returns_the_cpu_projection_and_the_cpu_labels() {
-    use fidnet::gpu::segmenter::{Segmenter, SegmenterOptions};
+    use fidnet::gpu::frame::segmenter::{Segmenter, SegmenterOptions};
     let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
-    let scan = fidnet::scan::read_scan(&common::sample_scan(), None).unwrap();
+    let scan = fidnet::io::scan::read_scan(&common::sample_scan(), None).unwrap();
     let sensor = Sensor {
         width: 256,
         ..Sensor::default()
@@ -353,8 +353,12 @@ fn segmenter_returns_the_cpu_projection_and_the_cpu_labels() {
             assert_eq!(frame.pixel_labels[p], out.labels[p], "pixel {p}");
         }
     }
-    let post =
-        fidnet::postprocess::assign(&Default::default(), &(&cpu).into(), &frame.pixel_labels, 20);
+    let post = fidnet::stages::postprocess::assign(
+        &Default::default(),
+        &(&cpu).into(),
+        &frame.pixel_labels,
+        20,
+    );
     assert_eq!(frame.point_labels.len(), post.len(), "point label counts");
     let differ = frame
         .point_labels
@@ -367,7 +371,7 @@ fn segmenter_returns_the_cpu_projection_and_the_cpu_labels() {
 
 fn pack_input_and_argmax_match_their_cpu_twins() {
     use fidnet::gpu::conv::{read_blocked, to_blocked, upload_blocked};
-    use fidnet::gpu::layers::LayerKernels;
+    use fidnet::gpu::network::layers::LayerKernels;
     let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
     let layers = LayerKernels::new(ctx, Precision::F32).unwrap();

@@ -1,4 +1,4 @@
-//! GPU projection stage (`fidnet::gpu::projection`) against the CPU reference (`fidnet::projection`).
+//! GPU projection stage (`fidnet::gpu::frame::projection`) against the CPU reference (`fidnet::stages::projection`).
 //!
 //! The GPU tests return early when there is no adapter (see `common::gpu`); the shader-validation and
 //! column-formula tests need no GPU.
@@ -7,12 +7,14 @@ mod common;
 
 use std::time::Instant;
 
-use fidnet::gpu::projection::{column_of_yaw, shader_sources, GpuProjectionOutput, GpuProjector};
-use fidnet::projection::{
+use fidnet::gpu::frame::projection::{
+    column_of_yaw, shader_sources, GpuProjectionOutput, GpuProjector,
+};
+use fidnet::io::scan::{read_scan, Scan};
+use fidnet::sensor::Sensor;
+use fidnet::stages::projection::{
     build_input, column_of, fill_nearest, gaussian_blur_7, project, Projection, NOT_PROJECTED,
 };
-use fidnet::scan::{read_scan, Scan};
-use fidnet::sensor::Sensor;
 
 fn load(path: &std::path::Path) -> Scan {
     read_scan(path, None).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()))

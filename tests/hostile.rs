@@ -53,7 +53,7 @@ fn assert_refused(args: &[&str], needles: &[&str]) -> String {
 }
 
 fn sample_points() -> Vec<[f32; 4]> {
-    fidnet::scan::read_scan(&common::sample_scan(), None)
+    fidnet::io::scan::read_scan(&common::sample_scan(), None)
         .unwrap()
         .points
 }
@@ -74,7 +74,7 @@ fn segment_cpu(scan: &Path, out: &Path, extra: &[&str]) -> (i32, String, String)
 }
 
 fn read_labels(p: &Path) -> Vec<u32> {
-    fidnet::scan::read_labels(p).unwrap()
+    fidnet::io::scan::read_labels(p).unwrap()
 }
 
 /// 100 points with a NaN, ±inf or 1e38 intensity: a warning with the count, and exactly the labels of
@@ -93,9 +93,9 @@ fn bad_intensities_are_zeroed_with_a_warning() {
             zeroed[i][3] = 0.0;
         }
     }
-    fidnet::scan::write_kitti_bin(&clean, &zeroed).unwrap();
+    fidnet::io::scan::write_kitti_bin(&clean, &zeroed).unwrap();
     let bad = dir.join("bad.bin");
-    fidnet::scan::write_kitti_bin(&bad, &pts).unwrap();
+    fidnet::io::scan::write_kitti_bin(&bad, &pts).unwrap();
     let (code, _, err) = segment_cpu(&bad, &dir.join("out"), &[]);
     assert_eq!(code, 0, "{err}");
     assert!(
@@ -119,7 +119,7 @@ fn bad_intensities_on_the_gpu_match_the_cpu() {
         pts[i * 1000][3] = if i % 2 == 0 { f32::NAN } else { 1e38 };
     }
     let bad = dir.join("bad.bin");
-    fidnet::scan::write_kitti_bin(&bad, &pts).unwrap();
+    fidnet::io::scan::write_kitti_bin(&bad, &pts).unwrap();
     let (code, _, err) = segment_cpu(&bad, &dir.join("cpu"), &[]);
     assert_eq!(code, 0, "{err}");
     let (code, _, err) = fidnet(&[
@@ -389,7 +389,7 @@ fn outputs_never_replace_inputs() {
     let scan = dir.join("scan.ply");
     let pts = sample_points();
     let labels: Vec<u32> = vec![40; pts.len()];
-    fidnet::viz::write_ply(&scan, &pts, &vec![9; pts.len()]).unwrap();
+    fidnet::tools::viz::write_ply(&scan, &pts, &vec![9; pts.len()]).unwrap();
     let before = std::fs::read(&scan).unwrap();
     assert_refused(
         &[
@@ -407,7 +407,7 @@ fn outputs_never_replace_inputs() {
     let bin = dir.join("000000.bin");
     std::fs::copy(common::sample_scan(), &bin).unwrap();
     let gt = dir.join("000000.label");
-    fidnet::scan::write_labels(&gt, &labels).unwrap();
+    fidnet::io::scan::write_labels(&gt, &labels).unwrap();
     let gt_before = std::fs::read(&gt).unwrap();
     // The predictions, the logits, a report or the input tensor written over an input.
     assert_refused(
@@ -459,8 +459,8 @@ fn colliding_outputs_are_an_error_listing_the_inputs() {
     std::fs::create_dir_all(&a).unwrap();
     std::fs::create_dir_all(&b).unwrap();
     let pts = sample_points();
-    fidnet::scan::write_kitti_bin(&a.join("000000.bin"), &pts[..5000]).unwrap();
-    fidnet::scan::write_kitti_bin(&b.join("000000.bin"), &pts[5000..10000]).unwrap();
+    fidnet::io::scan::write_kitti_bin(&a.join("000000.bin"), &pts[..5000]).unwrap();
+    fidnet::io::scan::write_kitti_bin(&b.join("000000.bin"), &pts[5000..10000]).unwrap();
     let out = dir.join("out");
     let err = assert_refused(
         &["segment", s(&a), s(&b), "--device", "cpu", "--out", s(&out)],
@@ -521,7 +521,7 @@ fn an_input_named_like_a_stale_temporary_file_is_kept() {
         let dir = dir.join(k.to_string());
         std::fs::create_dir_all(&dir).unwrap();
         let scan = dir.join(name);
-        fidnet::scan::write_kitti_bin(&scan, &pts[..20_000]).unwrap();
+        fidnet::io::scan::write_kitti_bin(&scan, &pts[..20_000]).unwrap();
         let before = std::fs::read(&scan).unwrap();
         let (code, _, err) = segment_cpu(&scan, &dir, &["--format", "bin"]);
         assert_eq!(code, 0, "{name}: {err}");
@@ -530,7 +530,7 @@ fn an_input_named_like_a_stale_temporary_file_is_kept() {
             before,
             "{name}: input changed"
         );
-        let label = fidnet::output::label_path(&scan, &dir);
+        let label = fidnet::io::output::label_path(&scan, &dir);
         assert_eq!(read_labels(&label).len(), 20_000, "{name}");
         assert!(!err.contains("removed"), "{name}: {err}");
     }
@@ -545,7 +545,7 @@ fn a_scan_that_fails_leaves_none_of_its_outputs() {
     std::fs::create_dir_all(&scans).unwrap();
     let pts = sample_points();
     for (i, name) in ["a.bin", "b.bin"].iter().enumerate() {
-        fidnet::scan::write_kitti_bin(&scans.join(name), &pts[i * 30_000..(i + 1) * 30_000])
+        fidnet::io::scan::write_kitti_bin(&scans.join(name), &pts[i * 30_000..(i + 1) * 30_000])
             .unwrap();
     }
     let out = dir.join("out");
@@ -661,7 +661,7 @@ fn a_batch_keeps_going_past_a_bad_scan() {
     std::fs::create_dir_all(&scans).unwrap();
     let pts = sample_points();
     for (i, name) in ["a.bin", "b.bin", "c.bin"].iter().enumerate() {
-        fidnet::scan::write_kitti_bin(&scans.join(name), &pts[i * 30_000..(i + 1) * 30_000])
+        fidnet::io::scan::write_kitti_bin(&scans.join(name), &pts[i * 30_000..(i + 1) * 30_000])
             .unwrap();
     }
     std::fs::write(scans.join("b.bin"), [0u8; 17]).unwrap();

@@ -21,10 +21,10 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use fidnet::io::scan::{read_labels_bytes, read_scan_bytes, ScanFormat};
 use fidnet::model::random::{random_state_dict, Topology};
 use fidnet::model::weights::{encode_safetensors, WeightFile};
 use fidnet::model::Model;
-use fidnet::scan::{read_labels_bytes, read_scan_bytes, ScanFormat};
 
 // ---------------------------------------------------------------------------------------------------
 // Allocation accounting

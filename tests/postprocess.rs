@@ -5,12 +5,12 @@ mod common;
 
 use std::time::Instant;
 
-use fidnet::gpu::postprocess::{run_on_gpu, GpuPostProcess, PostBuffers, PostCall};
+use fidnet::gpu::frame::postprocess::{run_on_gpu, GpuPostProcess, PostBuffers, PostCall};
 use fidnet::gpu::GpuContext;
-use fidnet::postprocess::{
+use fidnet::stages::postprocess::{
     assign, knn, nla, none, range_x80, KnnParams, PostInput, PostProcess, SEMANTIC_KITTI_CLASSES,
 };
-use fidnet::projection::{Projection, NOT_PROJECTED};
+use fidnet::stages::projection::{Projection, NOT_PROJECTED};
 use wgpu::util::DeviceExt;
 
 const C: usize = SEMANTIC_KITTI_CLASSES;
@@ -498,9 +498,9 @@ fn gpu_x80_image_is_bit_exact() {
 
 /// The sample frame and its sensor.
 fn sample() -> (Projection, fidnet::sensor::Sensor) {
-    let scan = fidnet::scan::read_scan(&common::sample_scan(), None).unwrap();
+    let scan = fidnet::io::scan::read_scan(&common::sample_scan(), None).unwrap();
     let sensor = fidnet::sensor::Sensor::default();
-    let proj = fidnet::projection::project(&scan, &sensor).unwrap();
+    let proj = fidnet::stages::projection::project(&scan, &sensor).unwrap();
     assert_eq!(proj.px.len(), 124_668);
     assert_eq!(proj.stats.shared, 25_123);
     (proj, sensor)
@@ -582,7 +582,7 @@ fn sample_frame_random_network() {
     let (proj, sensor) = sample();
     let m = fidnet::model::Model::random(&fidnet::model::random::Topology::narrow(8), 3).unwrap();
     let t = Instant::now();
-    let input = fidnet::projection::build_input(&proj, &sensor, true);
+    let input = fidnet::stages::projection::build_input(&proj, &sensor, true);
     let pred = fidnet::cpu::forward(&m, &input, false).unwrap().labels;
     eprintln!(
         "random network on the CPU: {:.1} s",

@@ -4,9 +4,9 @@
 
 mod common;
 
-use fidnet::projection::{build_input, fill_nearest, normals, project, NOT_PROJECTED};
-use fidnet::scan::{read_scan, Scan};
+use fidnet::io::scan::{read_scan, Scan};
 use fidnet::sensor::Sensor;
+use fidnet::stages::projection::{build_input, fill_nearest, normals, project, NOT_PROJECTED};
 
 fn sample() -> Scan {
     read_scan(&common::sample_scan(), None).expect("sample scan")
@@ -20,7 +20,7 @@ fn sample_frame_counts_match_the_spec() {
     assert_eq!(p.stats.shared, 25_123);
     assert_eq!(p.stats.not_projected, 0);
     // Forward (+x) lands in the middle column, the image is 64×2048.
-    assert_eq!(fidnet::projection::column_of(10.0, 0.0, 2048), 1024);
+    assert_eq!(fidnet::stages::projection::column_of(10.0, 0.0, 2048), 1024);
     assert_eq!((p.height, p.width), (64, 2048));
 }
 
@@ -30,7 +30,7 @@ fn sample_input_is_bit_identical_to_the_authors_pipeline() {
     // calculate_normal transcribed with NumPy and opencv-python (weights_tools/reference_input.py).
     let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/fixtures/sample_input_reference.npy");
-    let (shape, reference) = fidnet::npy::read_f32(&fixture).unwrap();
+    let (shape, reference) = fidnet::io::npy::read_f32(&fixture).unwrap();
     assert_eq!(shape, vec![8, 64, 2048]);
     let sensor = Sensor::default();
     let input = build_input(&project(&sample(), &sensor).unwrap(), &sensor, true);
@@ -237,7 +237,7 @@ fn ring_and_beam_table_rows_fill_real_32_beam_scans() {
         },
     )
     .unwrap();
-    let frac = |p: &fidnet::projection::Projection| {
+    let frac = |p: &fidnet::stages::projection::Projection| {
         p.stats.filled_pixels as f64 / (p.height * p.width) as f64
     };
     eprintln!(
@@ -329,9 +329,9 @@ fn hole_filling_tie_order_reaches_the_normals() {
     let (h, w) = (1, 6);
     let fill = fill_nearest(&range, h, w);
     assert_eq!(fill.nearest, vec![5.0, 5.0, 5.0, 7.0, 7.0, 8.0]);
-    let blurred = fidnet::projection::gaussian_blur_7(&fill.nearest, h, w);
+    let blurred = fidnet::stages::projection::gaussian_blur_7(&fill.nearest, h, w);
     assert_eq!(blurred[3], 6.390625);
-    let merged = fidnet::projection::merge_filled(&range, &blurred);
+    let merged = fidnet::stages::projection::merge_filled(&range, &blurred);
     let sensor = Sensor::default();
     let n = normals(
         &merged,

@@ -9,9 +9,9 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use fidnet::io::scan::{read_scan, Scan};
 use fidnet::ros::bag;
 use fidnet::ros::pointcloud2::{self, datatype, Header, PointCloud2, Time};
-use fidnet::scan::{read_scan, Scan};
 
 const TOPIC: &str = "/sensing/lidar/top/pointcloud";
 const SEG: &str = "/fidnet/output/pointcloud/segmentation";
@@ -90,8 +90,8 @@ fn segment_labels(scan: &Path, sensor: &str, dir: &Path) -> Vec<u32> {
         s(&out),
     ]);
     assert_eq!(code, 0, "segment failed: {o}{e}");
-    let label = fidnet::output::label_path(scan, &out);
-    fidnet::scan::read_labels(&label).unwrap()
+    let label = fidnet::io::output::label_path(scan, &out);
+    fidnet::io::scan::read_labels(&label).unwrap()
 }
 
 /// The `label` field of every segmentation cloud in the output bag, with its header and log time.
@@ -173,7 +173,8 @@ fn run_case(c: &Case) {
         for (l, &k) in labels.iter().zip(classes) {
             assert_eq!(fidnet::classes::learning_map(*l as u16), k as u32);
         }
-        let file = fidnet::scan::read_labels(&labels_dir.join(format!("{i:06}.label"))).unwrap();
+        let file =
+            fidnet::io::scan::read_labels(&labels_dir.join(format!("{i:06}.label"))).unwrap();
         assert_eq!(&file, &expected, "--labels-dir file equals fidnet segment");
     }
     // Visualization: rgb is the class colour; filtered: the input's points without road/sidewalk.
@@ -455,7 +456,7 @@ fn twenty_scan_bag_equals_segment() {
     std::fs::create_dir_all(&bins).unwrap();
     let mut clouds = vec![];
     for (i, pts) in scans.iter().enumerate() {
-        fidnet::scan::write_kitti_bin(&bins.join(format!("{i:06}.bin")), pts).unwrap();
+        fidnet::io::scan::write_kitti_bin(&bins.join(format!("{i:06}.bin")), pts).unwrap();
         clouds.push((
             log_time(i),
             pointcloud2::cloud_from_points(header(i), pts, None, 16),
@@ -486,7 +487,8 @@ fn twenty_scan_bag_equals_segment() {
     assert_eq!(got.len(), 20);
     for (i, (_, _, labels, _)) in got.iter().enumerate() {
         let bin = bins.join(format!("{i:06}.bin"));
-        let exp = fidnet::scan::read_labels(&fidnet::output::label_path(&bin, &seg_out)).unwrap();
+        let exp =
+            fidnet::io::scan::read_labels(&fidnet::io::output::label_path(&bin, &seg_out)).unwrap();
         assert_eq!(labels, &exp, "scan {i}: labels differ from fidnet segment");
     }
     assert!(dir.join("png/000019_bev.png").is_file());
@@ -855,6 +857,6 @@ fn write_issue25_cases() {
         "/x/output/pointcloud/segmentation",
         vec![cloud(0)],
     );
-    fidnet::scan::write_labels(&dir.join("gt999.label"), &[10, 999, 40, 0xFFFF]).unwrap();
-    fidnet::scan::write_labels(&dir.join("pred999.label"), &[10, 10, 40, 40]).unwrap();
+    fidnet::io::scan::write_labels(&dir.join("gt999.label"), &[10, 999, 40, 0xFFFF]).unwrap();
+    fidnet::io::scan::write_labels(&dir.join("pred999.label"), &[10, 10, 40, 40]).unwrap();
 }

@@ -12,10 +12,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use fidnet::io::scan::read_scan;
 use fidnet::ros::node::{self, POINT_CLOUD2_DDS, STRING_DDS};
 use fidnet::ros::pointcloud2::{self, Header, PointCloud2, Time};
 use fidnet::ros::typehash;
-use fidnet::scan::read_scan;
 use zenoh::Wait;
 
 const ENDPOINT: &str = "tcp/127.0.0.1:17447";
@@ -268,7 +268,7 @@ fn scenario() {
     let mut expected = vec![];
     for (i, pts) in clouds().iter().enumerate() {
         let bin = dir.join(format!("cloud{i}.bin"));
-        fidnet::scan::write_kitti_bin(&bin, pts).unwrap();
+        fidnet::io::scan::write_kitti_bin(&bin, pts).unwrap();
         let out = Command::new(env!("CARGO_BIN_EXE_fidnet"))
             .args([
                 "segment",
@@ -287,8 +287,11 @@ fn scenario() {
             String::from_utf8_lossy(&out.stderr)
         );
         expected.push(
-            fidnet::scan::read_labels(&fidnet::output::label_path(&bin, &dir.join("offline")))
-                .unwrap(),
+            fidnet::io::scan::read_labels(&fidnet::io::output::label_path(
+                &bin,
+                &dir.join("offline"),
+            ))
+            .unwrap(),
         );
     }
     let mut node = Command::new(env!("CARGO_BIN_EXE_fidnet"))

@@ -5,7 +5,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-use fidnet::scan::{
+use fidnet::io::scan::{
     instance, read_labels, read_labels_bytes, read_scan, read_scan_bytes, semantic,
     write_kitti_bin, write_labels, Scan, ScanFormat,
 };

@@ -8,8 +8,8 @@
 use std::path::{Path, PathBuf};
 
 use fidnet::gpu::conv::{self, Precision};
-use fidnet::gpu::kernels::{Kernel, WORKGROUP};
-use fidnet::gpu::twins::{host_twin, HostStruct};
+use fidnet::gpu::shader::kernels::{Kernel, WORKGROUP};
+use fidnet::gpu::shader::twins::{host_twin, HostStruct};
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 
 fn shader_files() -> Vec<PathBuf> {
@@ -133,7 +133,7 @@ fn binding_names_match_the_wgsl() {
         .iter()
         .filter(|n| n.starts_with("src"))
         .count();
-    assert_eq!(sources, fidnet::gpu::plan::FID_SOURCES);
+    assert_eq!(sources, fidnet::gpu::network::plan::FID_SOURCES);
 }
 
 /// Every entry point runs the invocations the host states (`WORKGROUP`, the conv tile's, or one
@@ -220,7 +220,7 @@ fn every_kernel_validates_within_default_limits() {
     for path in shader_files() {
         let name = path.file_name().unwrap().to_string_lossy().into_owned();
         let text = std::fs::read_to_string(&path).unwrap();
-        let compiled = fidnet::gpu::kernels::shader_file(&name)
+        let compiled = fidnet::gpu::shader::kernels::shader_file(&name)
             .unwrap_or_else(|_| panic!("{name} is not compiled into the library"));
         assert_eq!(compiled, text, "{name}");
         // Composed verbatim (no text is rewritten).

@@ -1,15 +1,15 @@
-//! Output paths and prediction files (`fidnet::output`) and pictures / PLY (`fidnet::viz`).
+//! Output paths and prediction files (`fidnet::io::output`) and pictures / PLY (`fidnet::tools::viz`).
 
 mod common;
 
 use std::path::{Path, PathBuf};
 
 use fidnet::classes::{learning_map, LEARNING_MAP_INV, NUM_CLASSES};
-use fidnet::output::{gt_label_for, label_path, list_scans, scan_stem, write_predictions};
-use fidnet::projection::project;
-use fidnet::scan::{read_labels, read_scan, write_kitti_bin, write_labels};
+use fidnet::io::output::{gt_label_for, label_path, list_scans, scan_stem, write_predictions};
+use fidnet::io::scan::{read_labels, read_scan, write_kitti_bin, write_labels};
 use fidnet::sensor::Sensor;
-use fidnet::viz::{
+use fidnet::stages::projection::project;
+use fidnet::tools::viz::{
     bev_rgb, comparison_rgb, label_image_rgb, labels_to_image, ply_header, write_ply,
     write_png_rgb, AGREE_RGB, DISAGREE_RGB, PLY_VERTEX_BYTES,
 };

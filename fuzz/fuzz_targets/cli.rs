@@ -61,8 +61,8 @@ fuzz_target!(|data: &[u8]| {
     // The library's own parsers for what the flags name.
     for a in &args {
         let Some(s) = a.to_str() else { continue };
-        let _ = fidnet::scan::ScanFormat::from_name(s);
-        let _ = s.parse::<fidnet::postprocess::PostProcess>();
+        let _ = fidnet::io::scan::ScanFormat::from_name(s);
+        let _ = s.parse::<fidnet::stages::postprocess::PostProcess>();
         if let Ok(sensor) = fidnet::sensor::Sensor::preset(s) {
             sensor.validate().expect("a preset is valid");
         }

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use fidnet::scan::{read_scan_bytes, Scan, ScanFormat};
+use fidnet::io::scan::{read_scan_bytes, Scan, ScanFormat};
 
 /// Parses `data` as `format` under the name `name` and checks the outcome.
 #[allow(dead_code)]

@@ -7,7 +7,7 @@ mod common;
 
 fuzz_target!(|data: &[u8]| {
     let path = std::path::Path::new("fuzz.label");
-    match fidnet::scan::read_labels_bytes(data, path) {
+    match fidnet::io::scan::read_labels_bytes(data, path) {
         Ok(labels) => assert_eq!(labels.len() * 4, data.len()),
         Err(e) => common::check_err(&e, "fuzz.label"),
     }

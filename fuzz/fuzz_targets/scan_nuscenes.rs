@@ -6,5 +6,5 @@ use libfuzzer_sys::fuzz_target;
 mod common;
 
 fuzz_target!(|data: &[u8]| {
-    common::check_scan(data, fidnet::scan::ScanFormat::NuScenesBin, "fuzz.pcd.bin");
+    common::check_scan(data, fidnet::io::scan::ScanFormat::NuScenesBin, "fuzz.pcd.bin");
 });

@@ -6,5 +6,5 @@ use libfuzzer_sys::fuzz_target;
 mod common;
 
 fuzz_target!(|data: &[u8]| {
-    common::check_scan(data, fidnet::scan::ScanFormat::Pcd, "fuzz.pcd");
+    common::check_scan(data, fidnet::io::scan::ScanFormat::Pcd, "fuzz.pcd");
 });

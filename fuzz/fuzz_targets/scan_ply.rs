@@ -6,5 +6,5 @@ use libfuzzer_sys::fuzz_target;
 mod common;
 
 fuzz_target!(|data: &[u8]| {
-    common::check_scan(data, fidnet::scan::ScanFormat::Ply, "fuzz.ply");
+    common::check_scan(data, fidnet::io::scan::ScanFormat::Ply, "fuzz.ply");
 });

@@ -13,13 +13,13 @@ use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayMethods, PyUntyped
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyType};
 
-use fidnet::batch::OutputKinds;
+use fidnet::io::batch::OutputKinds;
 use fidnet::error::Error;
 use fidnet::gpu::Precision;
 use fidnet::model::Model;
 use fidnet::pipeline::{DeviceChoice, OpenOptions, Pipeline, PrecisionChoice, TuneSource};
-use fidnet::postprocess::{KnnParams, PostProcess};
-use fidnet::scan::{Scan, ScanFormat};
+use fidnet::stages::postprocess::{KnnParams, PostProcess};
+use fidnet::io::scan::{Scan, ScanFormat};
 use fidnet::sensor::{ProjectionChoice, Sensor, SensorOverrides, PRESET_NAMES};
 
 // ---------------------------------------------------------------------------------------------
@@ -515,7 +515,7 @@ impl PySegmenter {
         learning: Vec<u32>,
         return_learning: bool,
     ) -> PyResult<Bound<'py, PyAny>> {
-        let ids = fidnet::output::to_original_ids(&learning).or_py(py)?;
+        let ids = fidnet::io::output::to_original_ids(&learning).or_py(py)?;
         let ids = u32_array(py, ids).into_any();
         if return_learning {
             Ok((ids, u32_array(py, learning)).into_pyobject(py)?.into_any())
@@ -658,7 +658,7 @@ impl PySegmenter {
         };
         let seg = py
             .detach(|| {
-                let scan = fidnet::scan::read_scan(&path, format)?;
+                let scan = fidnet::io::scan::read_scan(&path, format)?;
                 let pipe = self.pipeline_for(scan.points.len())?;
                 pipe.segment(&scan, false)
             })
@@ -695,10 +695,10 @@ impl PySegmenter {
         let pipe = self.pipeline();
         let input = py
             .detach(|| {
-                fidnet::scan::check_rings(&scan, pipe.sensor())?;
-                let p = fidnet::projection::project(&scan, pipe.sensor())?;
-                fidnet::projection::ensure_usable(&scan, p.stats.filled_pixels)?;
-                Ok(fidnet::projection::build_input(
+                fidnet::io::scan::check_rings(&scan, pipe.sensor())?;
+                let p = fidnet::stages::projection::project(&scan, pipe.sensor())?;
+                fidnet::stages::projection::ensure_usable(&scan, p.stats.filled_pixels)?;
+                Ok(fidnet::stages::projection::build_input(
                     &p,
                     pipe.sensor(),
                     pipe.model().net.wants_normals(),
@@ -821,7 +821,7 @@ fn read_scan<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f32>>> {
     let format = parse_format(format).or_py(py)?;
     let scan = py
-        .detach(|| fidnet::scan::read_scan(&path, format))
+        .detach(|| fidnet::io::scan::read_scan(&path, format))
         .or_py(py)?;
     Ok(scan_to_array(py, scan))
 }
@@ -838,7 +838,7 @@ fn parse_scan<'py>(
     let format = parse_format(format).or_py(py)?;
     let bytes = data.as_bytes();
     let scan = py
-        .detach(|| fidnet::scan::read_scan_bytes(bytes, format, &name))
+        .detach(|| fidnet::io::scan::read_scan_bytes(bytes, format, &name))
         .or_py(py)?;
     Ok(scan_to_array(py, scan))
 }
@@ -846,7 +846,7 @@ fn parse_scan<'py>(
 /// Reads a `.label` file: `(N,)` uint32, one value per point (`instance << 16 | semantic id`).
 #[pyfunction]
 fn read_label<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyArray1<u32>>> {
-    let v = py.detach(|| fidnet::scan::read_labels(&path)).or_py(py)?;
+    let v = py.detach(|| fidnet::io::scan::read_labels(&path)).or_py(py)?;
     Ok(u32_array(py, v))
 }
 
@@ -862,16 +862,16 @@ fn write_label(
     labels: &Bound<'_, PyAny>,
     learning: bool,
 ) -> PyResult<()> {
-    fidnet::batch::refuse_input_kind(&path, "labels", Some(".label")).or_py(py)?;
+    fidnet::io::batch::refuse_input_kind(&path, "labels", Some(".label")).or_py(py)?;
     let v = labels_from_array(py, labels, "labels")?;
     py.detach(|| {
         if learning {
-            fidnet::output::write_predictions(&path, &v)
+            fidnet::io::output::write_predictions(&path, &v)
         } else {
             if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-                fidnet::fsutil::create_dir_all(parent)?;
+                fidnet::io::fsutil::create_dir_all(parent)?;
             }
-            fidnet::scan::write_labels(&path, &v)
+            fidnet::io::scan::write_labels(&path, &v)
         }
     })
     .or_py(py)
@@ -887,9 +887,9 @@ fn _evaluate_paths(
     scans: Option<PathBuf>,
     unknown_ids: &str,
 ) -> PyResult<(String, String)> {
-    let policy: fidnet::eval::UnknownIds = unknown_ids.parse().or_py(py)?;
+    let policy: fidnet::tools::eval::UnknownIds = unknown_ids.parse().or_py(py)?;
     let r = py
-        .detach(|| fidnet::eval::evaluate_with(&gt, &pred, scans.as_deref(), policy))
+        .detach(|| fidnet::tools::eval::evaluate_with(&gt, &pred, scans.as_deref(), policy))
         .or_py(py)?;
     Ok((r.to_json(), r.table()))
 }
@@ -904,14 +904,14 @@ fn _evaluate_arrays(
     pred: &Bound<'_, PyAny>,
     unknown_ids: &str,
 ) -> PyResult<(String, String)> {
-    let policy: fidnet::eval::UnknownIds = unknown_ids.parse().or_py(py)?;
+    let policy: fidnet::tools::eval::UnknownIds = unknown_ids.parse().or_py(py)?;
     let g = labels_from_array(py, gt, "gt")?;
     let p = labels_from_array(py, pred, "pred")?;
     let c = py
         .detach(|| {
-            fidnet::eval::check_ids(&g, Path::new("gt"), policy)?;
-            fidnet::eval::check_ids(&p, Path::new("pred"), policy)?;
-            let mut c = fidnet::eval::Confusion::new();
+            fidnet::tools::eval::check_ids(&g, Path::new("gt"), policy)?;
+            fidnet::tools::eval::check_ids(&p, Path::new("pred"), policy)?;
+            let mut c = fidnet::tools::eval::Confusion::new();
             c.add(&g, &p)?;
             Ok(c)
         })
@@ -922,19 +922,19 @@ fn _evaluate_arrays(
 /// The scans named by a file or folder, in the order `fidnet segment` processes them.
 #[pyfunction]
 fn list_scans(py: Python<'_>, path: PathBuf) -> PyResult<Vec<PathBuf>> {
-    py.detach(|| fidnet::output::list_scans(&path)).or_py(py)
+    py.detach(|| fidnet::io::output::list_scans(&path)).or_py(py)
 }
 
 /// The `.label` path `fidnet segment --out OUT` writes for `scan`.
 #[pyfunction]
 fn label_path(scan: PathBuf, out: PathBuf) -> PathBuf {
-    fidnet::output::label_path(&scan, &out)
+    fidnet::io::output::label_path(&scan, &out)
 }
 
 /// Ground truth beside a scan (`NAME.label`, or `../labels/NAME.label` in a sequence), if any.
 #[pyfunction]
 fn gt_label_for(scan: PathBuf) -> Option<PathBuf> {
-    fidnet::output::gt_label_for(&scan)
+    fidnet::io::output::gt_label_for(&scan)
 }
 
 /// Segments `scan` (a path) and writes its `.label` under `out` exactly as `fidnet segment` does
@@ -953,13 +953,13 @@ fn _label_one(
     let bytes = data.map(|d| d.as_bytes());
     py.detach(|| -> fidnet::Result<(PathBuf, usize)> {
         let s = match bytes {
-            Some(b) => fidnet::scan::read_scan_bytes(b, seg.format, &scan)?,
-            None => fidnet::scan::read_scan(&scan, seg.format)?,
+            Some(b) => fidnet::io::scan::read_scan_bytes(b, seg.format, &scan)?,
+            None => fidnet::io::scan::read_scan(&scan, seg.format)?,
         };
         let pipe = seg.pipeline_for(s.points.len())?;
         let result = pipe.segment(&s, false)?;
-        let label = fidnet::output::label_path(&scan, &out);
-        fidnet::output::write_predictions(&label, &result.point_labels)?;
+        let label = fidnet::io::output::label_path(&scan, &out);
+        fidnet::io::output::write_predictions(&label, &result.point_labels)?;
         Ok((label, s.points.len()))
     })
     .or_py(py)
@@ -980,7 +980,7 @@ fn _plan(
         .into_iter()
         .filter(|w| w.as_os_str() != "random" && w.as_os_str() != fidnet::model::DEMO_NAME)
         .collect();
-    py.detach(|| fidnet::batch::plan(&scans, &out, &OutputKinds::default(), &other))
+    py.detach(|| fidnet::io::batch::plan(&scans, &out, &OutputKinds::default(), &other))
         .or_py(py)
         .map(|jobs| jobs.into_iter().map(|j| j.label).collect())
 }
@@ -992,7 +992,7 @@ fn _plan(
 fn _remove_stale_temps(py: Python<'_>, dirs: Vec<PathBuf>, inputs: Vec<PathBuf>) -> usize {
     py.detach(|| {
         dirs.iter()
-            .map(|d| fidnet::fsutil::remove_stale_temps(d, &inputs))
+            .map(|d| fidnet::io::fsutil::remove_stale_temps(d, &inputs))
             .sum()
     })
 }
@@ -1004,7 +1004,7 @@ fn to_learning<'py>(
     labels: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArray1<u32>>> {
     let v = labels_from_array(py, labels, "labels")?;
-    let out: Vec<u32> = v.iter().map(|&l| fidnet::eval::learning_class(l)).collect();
+    let out: Vec<u32> = v.iter().map(|&l| fidnet::tools::eval::learning_class(l)).collect();
     Ok(u32_array(py, out))
 }
 
@@ -1015,7 +1015,7 @@ fn to_original<'py>(
     learning: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArray1<u32>>> {
     let v = labels_from_array(py, learning, "learning")?;
-    let out = fidnet::output::to_original_ids(&v).or_py(py)?;
+    let out = fidnet::io::output::to_original_ids(&v).or_py(py)?;
     Ok(u32_array(py, out))
 }
 

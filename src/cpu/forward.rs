@@ -6,7 +6,7 @@ use crate::cpu::conv::{
 };
 use crate::error::{Error, Result};
 use crate::model::{Activation, Model, Network, INPUT};
-use crate::projection::InputTensor;
+use crate::stages::projection::InputTensor;
 
 /// A planar feature map.
 #[derive(Clone, Debug, PartialEq)]

@@ -14,7 +14,7 @@ pub use forward::{forward, CpuForward, FeatureMap};
 
 use crate::error::{Error, Result};
 use crate::model::Model;
-use crate::projection::InputTensor;
+use crate::stages::projection::InputTensor;
 
 /// Which CPU executor runs the network.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

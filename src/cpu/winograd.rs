@@ -143,7 +143,7 @@ pub fn transform_kernel<W: WinogradTile>(g: &[f32]) -> [f64; 64] {
 /// 3×3 stride-1 pad-1 convolution by Winograd F(2×2, 3×3), computed as `conv_winograd.wgsl` computes
 /// it (its CPU twin): weights transformed in f64 and rounded once, then per 2×2 output tile the f32
 /// input transform `Bᵀ d B`, 16 f32 dot products over the input channels and the f32 output transform
-/// `Aᵀ M A` plus the bias. Same arguments and result as [`conv2d`] for a 3×3 stride-1 `shape`.
+/// `Aᵀ M A` plus the bias. Same arguments and result as [`crate::cpu::conv::conv2d`] for a 3×3 stride-1 `shape`.
 pub fn conv3x3_winograd_f2(
     input: &[f32],
     shape: &ConvShape,

@@ -4,8 +4,8 @@
 
 use std::fmt::Write as _;
 
-use super::kernels::Kernel;
 use crate::error::{Error, Result};
+use crate::gpu::shader::kernels::Kernel;
 
 /// The format version of every JSON file this module writes (the runtime refuses others).
 pub const FORMAT_VERSION: u32 = 1;
@@ -293,10 +293,10 @@ pub struct VariantSpec {
 pub const DATA_ALIGN: usize = 256;
 
 /// The JSON of one variant: the frame listing of `seg` (the steps native fidnet records, through
-/// [`super::segmenter::Segmenter::frame_listing`]) with its kernels, buffers and bind groups;
+/// [`crate::gpu::frame::segmenter::Segmenter::frame_listing`]) with its kernels, buffers and bind groups;
 /// contents are appended to `data`.
 pub fn variant_json(
-    seg: &super::segmenter::Segmenter,
+    seg: &crate::gpu::frame::segmenter::Segmenter,
     spec: &VariantSpec,
     capacity: u32,
     data: &mut Vec<u8>,
@@ -334,13 +334,13 @@ pub fn variant_json(
 
 /// The kernels and bind groups a frame's steps refer to, gathered as the steps are written.
 struct FrameTables<'a> {
-    buffers: &'a [super::dispatch::BufferEntry],
+    buffers: &'a [crate::gpu::device::dispatch::BufferEntry],
     kernels: Vec<Kernel>,
     groups: Vec<Json>,
 }
 
 impl<'a> FrameTables<'a> {
-    fn new(buffers: &'a [super::dispatch::BufferEntry]) -> Self {
+    fn new(buffers: &'a [crate::gpu::device::dispatch::BufferEntry]) -> Self {
         FrameTables {
             buffers,
             kernels: vec![],
@@ -349,7 +349,7 @@ impl<'a> FrameTables<'a> {
     }
 
     /// A buffer's index in the table (every buffer of a frame is in the registry).
-    fn id(&self, b: Option<super::dispatch::BufferId>, what: &str) -> Result<Json> {
+    fn id(&self, b: Option<crate::gpu::device::dispatch::BufferId>, what: &str) -> Result<Json> {
         b.map(|b| Json::int(b.0))
             .ok_or_else(|| Error::Internal(format!("{what}: a buffer outside the registry")))
     }
@@ -359,8 +359,8 @@ impl<'a> FrameTables<'a> {
         self.id(e.map(|e| e.id), "an output")
     }
 
-    fn step_json(&mut self, step: &super::dispatch::FrameStep) -> Result<Json> {
-        use super::dispatch::FrameStep;
+    fn step_json(&mut self, step: &crate::gpu::device::dispatch::FrameStep) -> Result<Json> {
+        use crate::gpu::device::dispatch::FrameStep;
         Ok(match step {
             FrameStep::Write {
                 buffer,
@@ -412,7 +412,10 @@ impl<'a> FrameTables<'a> {
     }
 
     /// A pass's dispatches; each adds its bind group (and its kernel, the first time) to the tables.
-    fn dispatches_json(&mut self, dispatches: &[super::dispatch::Prepared]) -> Result<Json> {
+    fn dispatches_json(
+        &mut self,
+        dispatches: &[crate::gpu::device::dispatch::Prepared],
+    ) -> Result<Json> {
         let mut list = vec![];
         for d in dispatches {
             let k = match self.kernels.iter().position(|k| *k == d.kernel) {
@@ -449,8 +452,10 @@ impl<'a> FrameTables<'a> {
 }
 
 /// What a per-frame queue write writes: a symbol the host fills in, or bytes.
-fn write_value_json(value: &super::dispatch::FrameValue) -> Result<(&'static str, Json)> {
-    use super::dispatch::FrameValue;
+fn write_value_json(
+    value: &crate::gpu::device::dispatch::FrameValue,
+) -> Result<(&'static str, Json)> {
+    use crate::gpu::device::dispatch::FrameValue;
     match value {
         FrameValue::Points => Ok(("value", Json::str("points"))),
         FrameValue::PointCount => Ok(("value", Json::str("pointCount"))),
@@ -463,14 +468,17 @@ fn write_value_json(value: &super::dispatch::FrameValue) -> Result<(&'static str
 }
 
 /// Fixed counts, or the per-point rule the host folds with the frame's point count.
-fn workgroups_json(workgroups: super::dispatch::Workgroups) -> Json {
+fn workgroups_json(workgroups: crate::gpu::device::dispatch::Workgroups) -> Json {
     match workgroups {
-        super::dispatch::Workgroups::PerPoint { per_point, group } => Json::obj([(
+        crate::gpu::device::dispatch::Workgroups::PerPoint { per_point, group } => Json::obj([(
             "perPoint",
             Json::obj([
                 ("invocations", Json::int(per_point)),
                 ("group", Json::int(group)),
-                ("maxX", Json::int(super::dispatch::MAX_GROUPS_PER_DIM)),
+                (
+                    "maxX",
+                    Json::int(crate::gpu::device::dispatch::MAX_GROUPS_PER_DIM),
+                ),
             ]),
         )]),
         w => Json::Arr(w.counts(0).iter().map(|&c| Json::int(c)).collect()),
@@ -478,7 +486,10 @@ fn workgroups_json(workgroups: super::dispatch::Workgroups) -> Json {
 }
 
 /// The buffer table; the contents of buffers created with contents go into `data`, aligned.
-fn buffer_table(buffers: &[super::dispatch::BufferEntry], data: &mut Vec<u8>) -> Vec<Json> {
+fn buffer_table(
+    buffers: &[crate::gpu::device::dispatch::BufferEntry],
+    data: &mut Vec<u8>,
+) -> Vec<Json> {
     let mut init_of = |contents: &Option<std::sync::Arc<[u8]>>| match contents {
         Some(bytes) => {
             data.resize(data.len().next_multiple_of(DATA_ALIGN), 0);
@@ -507,7 +518,10 @@ fn buffer_table(buffers: &[super::dispatch::BufferEntry], data: &mut Vec<u8>) ->
 }
 
 /// Where the host reads a frame's results.
-fn output_json(seg: &super::segmenter::Segmenter, table: &FrameTables<'_>) -> Result<Json> {
+fn output_json(
+    seg: &crate::gpu::frame::segmenter::Segmenter,
+    table: &FrameTables<'_>,
+) -> Result<Json> {
     let (labels, pixels, flag, range) = seg.output_buffers();
     let at = |buffer: &wgpu::Buffer, offset: u64| -> Result<Json> {
         Ok(Json::obj([
@@ -526,8 +540,8 @@ fn output_json(seg: &super::segmenter::Segmenter, table: &FrameTables<'_>) -> Re
 
 /// Where the logits lie: `{classes, element, layout, chunks: [{buffer, offset, c0, count}]}`, each
 /// chunk C4HW4 (4-channel blocks of H×W pixels) of `element` (`f32` or `f16`), as
-/// [`super::network::GpuNetwork::read_logits`] reads them.
-fn logits_json(net: &super::network::GpuNetwork, table: &FrameTables<'_>) -> Result<Json> {
+/// [`crate::gpu::network::GpuNetwork::read_logits`] reads them.
+fn logits_json(net: &crate::gpu::network::GpuNetwork, table: &FrameTables<'_>) -> Result<Json> {
     let chunks = net
         .logits_chunks()
         .into_iter()
@@ -553,7 +567,7 @@ fn logits_json(net: &super::network::GpuNetwork, table: &FrameTables<'_>) -> Res
 pub fn webgpu_context(
     adapter: &wgpu::Adapter,
     features: wgpu::Features,
-) -> Result<super::GpuContext> {
+) -> Result<crate::gpu::GpuContext> {
     let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
         label: Some("fidnet export"),
         required_features: features & adapter.features(),
@@ -563,7 +577,7 @@ pub fn webgpu_context(
         trace: wgpu::Trace::Off,
     }))
     .map_err(|e| Error::wgpu("requesting a device with WebGPU's default limits", e))?;
-    Ok(super::GpuContext::from_device(device, queue).with_recording(true))
+    Ok(crate::gpu::GpuContext::from_device(device, queue).with_recording(true))
 }
 
 /// The plan of `model` on `sensor` at its image size for frames of up to `capacity` points: an `f32`
@@ -573,11 +587,11 @@ pub fn export_plan(
     adapter: &wgpu::Adapter,
     model: &crate::model::Model,
     sensor: &crate::sensor::Sensor,
-    post: crate::postprocess::PostProcess,
+    post: crate::stages::postprocess::PostProcess,
     capacity: u32,
 ) -> Result<ExportedPlan> {
-    use super::conv::Precision;
-    use super::segmenter::{Segmenter, SegmenterOptions};
+    use crate::gpu::conv::Precision;
+    use crate::gpu::frame::segmenter::{Segmenter, SegmenterOptions};
     let mut variants = vec![];
     let mut data = vec![];
     let mut specs = vec![(

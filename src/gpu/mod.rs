@@ -1,9 +1,15 @@
-//! GPU executor: WGSL compute passes on wgpu. Each kernel in `shaders/` has a CPU twin in the
-//! `projection`, `cpu` or `postprocess` module that the tests compare it with.
+//! GPU executor: WGSL compute passes on wgpu. Each kernel in `shaders/` has a CPU twin in
+//! `crate::stages` or `crate::cpu` that the tests compare it with.
 //!
-//! The embedding API is [`GpuContext`], [`segmenter`] (the whole pipeline into an application's
-//! encoder), [`projection`], [`network`] and [`postprocess`] (the stages alone), [`tune`] (the tune
-//! cache), [`dispatch`] (the frame listing and buffer registry) and [`export`] (a frame plan for
+//! The rooms: [`device`] (context, compilation, dispatch, buffers, precision), `shader` (the kernel
+//! set and its WGSL composition, host structs), `conv` (the convolution's vocabulary, `algo/` one
+//! file per algorithm, `tune/`), [`network`] (plan, placement, layers, recording), [`frame`]
+//! (projection, post-processing, the segmenter) and [`export`] (the frame plan for WebGPU hosts).
+//!
+//! The embedding API is [`GpuContext`], [`frame::segmenter`] (the whole pipeline into an
+//! application's encoder), [`frame::projection`], [`network`] and [`frame::postprocess`] (the stages
+//! alone), [`tune`] (the tune cache), [`device::dispatch`] (the frame listing and buffer registry) and
+//! [`export`] (a frame plan for
 //! WebGPU hosts). Everything else is the executor's internals, private to the crate; fidnet's own
 //! tests and benches see them through the `internals` feature (a dev-dependency of the crate on
 //! itself turns it on), which is not a stable interface.
@@ -23,25 +29,17 @@ macro_rules! internal_modules {
     )*};
 }
 
-internal_modules!(conv, kernels, layers, placement, plan, tuning, twins);
+internal_modules!(conv, shader);
 
-mod compile;
-mod context;
-pub mod dispatch;
+pub mod device;
 pub mod export;
-#[cfg_attr(not(feature = "internals"), allow(dead_code))]
-pub(crate) mod host_struct;
+pub mod frame;
 pub mod network;
-pub mod postprocess;
-pub mod precision;
-pub mod projection;
-mod registry;
-pub mod segmenter;
-pub mod tune;
 
-pub use compile::DUMP_SHADERS_ENV;
-pub use context::{list_adapters, wanted_features, GpuContext, Region, TimestampQueries};
+pub use conv::tune;
+pub use device::compile::DUMP_SHADERS_ENV;
+pub use device::context::{list_adapters, wanted_features, GpuContext, Region, TimestampQueries};
 // The vocabulary the public modules speak (a tuned layer's shape and algorithm).
+pub use conv::tune::table::{TuneKey, TuneTable};
 pub use conv::{ConvShape, ConvVariant};
-pub use precision::Precision;
-pub use tuning::{TuneKey, TuneTable};
+pub use device::precision::Precision;

@@ -12,7 +12,7 @@ pub mod shape;
 pub mod weights;
 
 use crate::error::{Error, Result};
-use crate::projection::{CHANNELS_WITHOUT_NORMALS, CHANNELS_WITH_NORMALS};
+use crate::stages::projection::{CHANNELS_WITHOUT_NORMALS, CHANNELS_WITH_NORMALS};
 use weights::WeightFile;
 
 /// `stem`, `layer1` … `layer4` or `head` for a layer's state_dict prefix (timing tables).

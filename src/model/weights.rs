@@ -55,9 +55,9 @@ fn check_header_length(path: &Path, file_len: u64) -> Result<()> {
 impl WeightFile {
     /// Reads a safetensors file.
     pub fn load(path: &Path) -> Result<WeightFile> {
-        let len = crate::fsutil::check_input(path, MAX_WEIGHT_BYTES, "weight")?;
+        let len = crate::io::fsutil::check_input(path, MAX_WEIGHT_BYTES, "weight")?;
         check_header_length(path, len)?;
-        let bytes = crate::fsutil::read_input(path, MAX_WEIGHT_BYTES, "weight")?;
+        let bytes = crate::io::fsutil::read_input(path, MAX_WEIGHT_BYTES, "weight")?;
         Self::from_bytes(&bytes, path)
     }
 
@@ -189,7 +189,7 @@ pub fn write_safetensors(
         path: path.to_path_buf(),
         msg: m,
     })?;
-    crate::fsutil::write_atomic(path, &bytes)
+    crate::io::fsutil::write_atomic(path, &bytes)
 }
 
 /// Encodes tensors as safetensors bytes.

@@ -14,8 +14,8 @@ use std::time::Instant;
 
 use super::pointcloud2::{self, PointCloud2};
 use crate::error::{Error, Result};
+use crate::io::scan::Scan;
 use crate::pipeline::{Pipeline, Segmentation};
-use crate::scan::Scan;
 
 pub use crate::limits::{MAX_BAG_BYTES, MAX_RECORD_BYTES};
 
@@ -82,9 +82,9 @@ impl BagOptions {
         v
     }
 
-    /// Every file of the run, for the output rule ([`crate::batch::RunOutputs`]).
-    pub fn run_outputs(&self, input: &Path, output: &Path) -> crate::batch::RunOutputs {
-        let mut run = crate::batch::RunOutputs::new()
+    /// Every file of the run, for the output rule ([`crate::io::batch::RunOutputs`]).
+    pub fn run_outputs(&self, input: &Path, output: &Path) -> crate::io::batch::RunOutputs {
+        let mut run = crate::io::batch::RunOutputs::new()
             .input("bag", input)
             .output("output bag", output);
         for w in &self.other_inputs {
@@ -243,7 +243,7 @@ fn open_counting(
     path: &Path,
     count: std::sync::Arc<std::sync::atomic::AtomicU64>,
 ) -> Result<BagReader> {
-    let len = crate::fsutil::check_input(path, MAX_BAG_BYTES, "bag")?;
+    let len = crate::io::fsutil::check_input(path, MAX_BAG_BYTES, "bag")?;
     super::declared::check_declared_sizes(path, len)?;
     let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
     let f = Counting { inner: f, count };
@@ -302,7 +302,7 @@ pub fn segment_bag(
     opts.run_outputs(input, output).check()?;
     let bytes_read = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
     let reader = open_counting(input, bytes_read.clone())?;
-    let mut staging = crate::fsutil::Staging::new();
+    let mut staging = crate::io::fsutil::Staging::new();
     let tmp = staging.path(output)?;
     let file = std::fs::OpenOptions::new()
         .write(true)
@@ -374,14 +374,14 @@ fn stage_pictures(
     output: &Path,
     opts: &BagOptions,
     dir: &Path,
-    staging: &mut crate::fsutil::Staging,
+    staging: &mut crate::io::fsutil::Staging,
 ) -> Result<usize> {
     let topic = opts.out_topic(super::topics::VISUALIZATION);
     let mut i = 0usize;
     for_each_cloud(written, &topic, &mut |m, t, cloud| {
         let rgb = visualization_bev(cloud, BEV_PIXELS, BEV_METRES)
             .map_err(|e| bag_error(output, m, t, e))?;
-        let png = crate::viz::encode_png_rgb(BEV_PIXELS, BEV_PIXELS, &rgb)?;
+        let png = crate::tools::viz::encode_png_rgb(BEV_PIXELS, BEV_PIXELS, &rgb)?;
         staging.write(&dir.join(format!("{i:06}_bev.png")), &png)?;
         i += 1;
         Ok(())
@@ -403,7 +403,7 @@ struct Run<'a> {
     report: BagReport,
     bytes_read: std::sync::Arc<std::sync::atomic::AtomicU64>,
     /// The run's outputs until it has succeeded.
-    staging: crate::fsutil::Staging,
+    staging: crate::io::fsutil::Staging,
 }
 
 impl Run<'_> {
@@ -527,7 +527,7 @@ impl Run<'_> {
             .map_err(|e| err(e.to_string()))?;
         let segment_ms = t_seg.elapsed().as_secs_f64() * 1e3;
         if let Some(d) = &self.opts.labels_dir {
-            let ids = crate::output::to_original_ids(&seg.point_labels)?;
+            let ids = crate::io::output::to_original_ids(&seg.point_labels)?;
             let bytes: Vec<u8> = ids.iter().flat_map(|v| v.to_le_bytes()).collect();
             self.staging
                 .write(&d.join(format!("{index:06}.label")), &bytes)?;
@@ -661,5 +661,7 @@ pub fn visualization_bev(
         points.push([f(p, x), f(p, y), f(p, z), 0.0]);
         labels.push(class_of_rgb(f(p, c)));
     }
-    Ok(crate::viz::bev_rgb(&points, &labels, size_px, metres))
+    Ok(crate::tools::viz::bev_rgb(
+        &points, &labels, size_px, metres,
+    ))
 }

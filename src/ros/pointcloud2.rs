@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 
 use super::cdr::{CdrError, Reader, Writer};
-use crate::scan::Scan;
+use crate::io::scan::Scan;
 
 /// The ROS 2 type name.
 pub const TYPE_NAME: &str = "sensor_msgs/msg/PointCloud2";

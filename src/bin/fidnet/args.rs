@@ -6,9 +6,9 @@ use std::path::{Path, PathBuf};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use fidnet::error::Result;
-use fidnet::postprocess::{KnnParams, PostProcess};
-use fidnet::scan::{read_scan, Scan, ScanFormat};
+use fidnet::io::scan::{read_scan, Scan, ScanFormat};
 use fidnet::sensor::{ProjectionChoice, Sensor, SensorOverrides};
+use fidnet::stages::postprocess::{KnnParams, PostProcess};
 
 #[derive(Parser)]
 #[command(

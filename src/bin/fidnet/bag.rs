@@ -31,7 +31,7 @@ pub fn cmd_bag(a: &BagArgs) -> Result<()> {
         .transpose()?;
     opts.labels_dir = a.labels_dir.clone();
     opts.bev_dir = a.png.clone();
-    opts.other_inputs = fidnet::batch::weight_inputs(&a.pipeline.weights);
+    opts.other_inputs = fidnet::io::batch::weight_inputs(&a.pipeline.weights);
     // Refused before the pipeline is opened: no work for a run that cannot write its outputs.
     opts.check_topics()?;
     opts.run_outputs(&a.input, &out).check()?;
@@ -83,7 +83,7 @@ pub fn cmd_bag(a: &BagArgs) -> Result<()> {
     {
         println!("           {:>2} {:<14} {k}", c, NAMES[c]);
     }
-    if let Some(kib) = fidnet::bench::peak_rss_bytes().map(|b| b / 1024) {
+    if let Some(kib) = fidnet::tools::bench::peak_rss_bytes().map(|b| b / 1024) {
         println!("memory     peak resident {:.0} MiB", kib as f64 / 1024.0);
     }
     if let Some(dir) = &a.labels_dir {

@@ -7,8 +7,8 @@ use std::time::Instant;
 use clap::Parser;
 
 use fidnet::error::{Error, Result};
-use fidnet::postprocess::KnnParams;
-use fidnet::scan::Scan;
+use fidnet::io::scan::Scan;
+use fidnet::stages::postprocess::KnnParams;
 
 mod args;
 #[cfg(feature = "bag")]
@@ -61,7 +61,7 @@ fn warn_bad_intensities(scan: &Scan) {
     }
 }
 
-fn warn_not_projected(path: &Path, stats: &fidnet::projection::ProjectionStats) {
+fn warn_not_projected(path: &Path, stats: &fidnet::stages::projection::ProjectionStats) {
     if stats.not_projected > 0 {
         eprintln!(
             "warning: {}: {} of {} points left out of the image (NaN/infinite coordinates, at the origin, \
@@ -106,7 +106,7 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
     let scan_path = scan_or_sample(&a.scan)?;
     if let Some(json) = &a.json {
         let weights = PathBuf::from(&a.weights);
-        fidnet::batch::check_single_output(json, &[scan_path.clone(), weights])?;
+        fidnet::io::batch::check_single_output(json, &[scan_path.clone(), weights])?;
     }
     let scan = a.sensor.read(&scan_path)?;
     let model = fidnet::model::Model::load_spec(&a.weights, 0)?;
@@ -115,29 +115,31 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
             executor: a.cpu_executor.get(),
             precision: a.precision.cpu()?,
         };
-        fidnet::bench::bench_cpu_with(&model, &sensor, &scan, post, a.iters, a.warmup, setup)?
+        fidnet::tools::bench::bench_cpu_with(
+            &model, &sensor, &scan, post, a.iters, a.warmup, setup,
+        )?
     } else {
         let precision = a.precision.gpu()?;
         let mut ctx = fidnet::gpu::GpuContext::new(a.adapter.as_deref())?;
         let size = (sensor.height as usize, sensor.width as usize);
         tune::apply(&mut ctx, &model, size, precision, &a.tuning)?;
-        let opts = fidnet::gpu::segmenter::SegmenterOptions {
+        let opts = fidnet::gpu::frame::segmenter::SegmenterOptions {
             precision,
             post,
             capacity: scan.points.len().max(1) as u32,
         };
         if a.list_dispatches {
             let ctx = ctx.with_recording(true);
-            let seg = fidnet::gpu::segmenter::Segmenter::new(&ctx, &model, &sensor, &opts)?;
-            print!("{}", fidnet::bench::describe_frame(&seg, &scan)?);
+            let seg = fidnet::gpu::frame::segmenter::Segmenter::new(&ctx, &model, &sensor, &opts)?;
+            print!("{}", fidnet::tools::bench::describe_frame(&seg, &scan)?);
             return Ok(());
         }
-        fidnet::bench::bench_gpu(&ctx, &model, &sensor, &scan, &opts, a.iters, a.warmup)?
+        fidnet::tools::bench::bench_gpu(&ctx, &model, &sensor, &scan, &opts, a.iters, a.warmup)?
     };
     println!("scan       {} · weights {}", scan_path.display(), a.weights);
     print!("{}", report.table());
     if let Some(path) = &a.json {
-        fidnet::fsutil::write_atomic(path, report.to_json().as_bytes())?;
+        fidnet::io::fsutil::write_atomic(path, report.to_json().as_bytes())?;
         println!("wrote      {}", path.display());
     }
     Ok(())
@@ -146,7 +148,7 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
 /// `fidnet bench --self-check`: the cooperative-matrix conv against the plain one on this adapter.
 fn coop_self_check(adapter: Option<&str>) -> Result<()> {
     let ctx = fidnet::gpu::GpuContext::new(adapter)?;
-    print!("{}", fidnet::bench::coop_self_check(&ctx)?);
+    print!("{}", fidnet::tools::bench::coop_self_check(&ctx)?);
     Ok(())
 }
 
@@ -157,10 +159,10 @@ fn cmd_eval(a: &EvalArgs) -> Result<()> {
             .flatten()
             .cloned()
             .collect();
-        fidnet::batch::check_single_output(json, &inputs)?;
+        fidnet::io::batch::check_single_output(json, &inputs)?;
     }
-    let unknown: fidnet::eval::UnknownIds = a.unknown_ids.parse()?;
-    let report = fidnet::eval::evaluate_with(&a.gt, &a.pred, a.scans.as_deref(), unknown)?;
+    let unknown: fidnet::tools::eval::UnknownIds = a.unknown_ids.parse()?;
+    let report = fidnet::tools::eval::evaluate_with(&a.gt, &a.pred, a.scans.as_deref(), unknown)?;
     let (ug, up) = report.unknown_ids;
     if ug + up > 0 {
         eprintln!(
@@ -170,7 +172,7 @@ fn cmd_eval(a: &EvalArgs) -> Result<()> {
     }
     print!("{}", report.table());
     if let Some(path) = &a.json {
-        fidnet::fsutil::write_atomic(path, report.to_json().as_bytes())?;
+        fidnet::io::fsutil::write_atomic(path, report.to_json().as_bytes())?;
         println!("wrote {}", path.display());
     }
     Ok(())

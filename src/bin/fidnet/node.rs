@@ -1,7 +1,6 @@
 //! `fidnet node`: a ROS 2 node (rmw_zenoh protocol, no ROS installation) segmenting the clouds of
 //! its input topic.
 
-
 use fidnet::error::Result;
 use fidnet::ros::node::{self, NodeOptions};
 

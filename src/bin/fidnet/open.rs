@@ -6,7 +6,7 @@ use fidnet::error::Result;
 #[cfg(feature = "bag")]
 use fidnet::pipeline::Pipeline;
 #[cfg(feature = "bag")]
-use fidnet::postprocess::KnnParams;
+use fidnet::stages::postprocess::KnnParams;
 
 #[cfg(feature = "bag")]
 use crate::args::StreamPipelineArgs;
@@ -19,7 +19,7 @@ pub fn open_options(
     adapter: &Option<String>,
     precision: PrecisionArg,
     cpu_executor: CpuExecutorArg,
-    post: fidnet::postprocess::PostProcess,
+    post: fidnet::stages::postprocess::PostProcess,
     capacity: u32,
 ) -> fidnet::pipeline::OpenOptions {
     use fidnet::pipeline::DeviceChoice;

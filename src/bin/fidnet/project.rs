@@ -3,7 +3,7 @@
 use std::time::Instant;
 
 use fidnet::error::Result;
-use fidnet::scan::Scan;
+use fidnet::io::scan::Scan;
 use fidnet::sensor::Sensor;
 
 use crate::args::{DeviceArg, ProjectArgs};
@@ -12,7 +12,7 @@ use crate::{ms, warn_bad_intensities, warn_not_projected};
 pub fn cmd_project(a: &ProjectArgs) -> Result<()> {
     let sensor = a.sensor.sensor()?;
     for out in a.save_input.iter().chain(&a.png) {
-        fidnet::batch::check_single_output(out, std::slice::from_ref(&a.scan))?;
+        fidnet::io::batch::check_single_output(out, std::slice::from_ref(&a.scan))?;
     }
     let t = Instant::now();
     let scan = a.sensor.read(&a.scan)?;
@@ -20,16 +20,16 @@ pub fn cmd_project(a: &ProjectArgs) -> Result<()> {
     warn_bad_intensities(&scan);
     let (stats, input, range, times): (
         _,
-        fidnet::projection::InputTensor,
+        fidnet::stages::projection::InputTensor,
         Vec<f32>,
         Vec<(&str, f64)>,
     ) = match a.device {
         DeviceArg::Cpu => {
             let t = Instant::now();
-            let p = fidnet::projection::project(&scan, &sensor)?;
+            let p = fidnet::stages::projection::project(&scan, &sensor)?;
             let t_proj = ms(t);
             let t = Instant::now();
-            let input = fidnet::projection::build_input(&p, &sensor, !a.no_normals);
+            let input = fidnet::stages::projection::build_input(&p, &sensor, !a.no_normals);
             let t_input = ms(t);
             (
                 p.stats,
@@ -64,7 +64,7 @@ pub fn cmd_project(a: &ProjectArgs) -> Result<()> {
         println!("           {name} {t:.2} ms");
     }
     if let Some(path) = &a.save_input {
-        fidnet::npy::write_f32(
+        fidnet::io::npy::write_f32(
             path,
             &[input.channels, input.height, input.width],
             &input.data,
@@ -79,12 +79,12 @@ pub fn cmd_project(a: &ProjectArgs) -> Result<()> {
     }
     if let Some(path) = &a.png {
         let (h, w) = (input.height, input.width);
-        let s = fidnet::viz::row_scale_for(h);
-        fidnet::viz::write_png_rgb(
+        let s = fidnet::tools::viz::row_scale_for(h);
+        fidnet::tools::viz::write_png_rgb(
             path,
             w,
             h * s,
-            &fidnet::viz::range_image_rgb(&range, h, w, s),
+            &fidnet::tools::viz::range_image_rgb(&range, h, w, s),
         )?;
         println!("wrote      {}", path.display());
     }
@@ -92,8 +92,8 @@ pub fn cmd_project(a: &ProjectArgs) -> Result<()> {
 }
 
 type GpuProjectResult = (
-    fidnet::projection::ProjectionStats,
-    fidnet::projection::InputTensor,
+    fidnet::stages::projection::ProjectionStats,
+    fidnet::stages::projection::InputTensor,
     Vec<f32>,
     Vec<(&'static str, f64)>,
 );
@@ -104,7 +104,7 @@ fn gpu_project(scan: &Scan, sensor: &Sensor, normals: bool) -> Result<GpuProject
     let t_dev = ms(t);
     eprintln!("GPU: {}", ctx.describe());
     let t = Instant::now();
-    let projector = fidnet::gpu::projection::GpuProjector::new(
+    let projector = fidnet::gpu::frame::projection::GpuProjector::new(
         &ctx,
         sensor,
         scan.points.len().max(1) as u32,

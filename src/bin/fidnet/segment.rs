@@ -7,15 +7,15 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use fidnet::batch::{OutputKinds, ScanJob};
 use fidnet::classes::{NAMES, NUM_CLASSES};
 use fidnet::error::{Error, Result};
-use fidnet::eval::Confusion;
-use fidnet::output::sibling;
+use fidnet::io::batch::{OutputKinds, ScanJob};
+use fidnet::io::output::sibling;
+use fidnet::io::scan::Scan;
 use fidnet::pipeline::{Pipeline, Segmentation};
-use fidnet::postprocess::{KnnParams, PostProcess};
-use fidnet::scan::Scan;
 use fidnet::sensor::Sensor;
+use fidnet::stages::postprocess::{KnnParams, PostProcess};
+use fidnet::tools::eval::Confusion;
 
 use crate::args::SegmentArgs;
 use crate::{ms, warn_bad_intensities, warn_not_projected};
@@ -25,10 +25,10 @@ pub fn cmd_segment(a: &SegmentArgs) -> Result<()> {
     let post = post_from(a)?;
     let mut scans = vec![];
     for s in &a.scans {
-        scans.extend(fidnet::output::list_scans(s)?);
+        scans.extend(fidnet::io::output::list_scans(s)?);
     }
     let kinds = output_kinds(a);
-    let jobs = fidnet::batch::plan(&scans, &a.out, &kinds, &weight_files(&a.weights))?;
+    let jobs = fidnet::io::batch::plan(&scans, &a.out, &kinds, &weight_files(&a.weights))?;
     remove_stale_temps(&jobs, &weight_files(&a.weights));
     let model = fidnet::model::Model::load_spec(&a.weights, a.seed)?;
     let pipe = open_pipeline(
@@ -83,7 +83,7 @@ fn weight_files(weights: &str) -> Vec<PathBuf> {
 /// Removes what interrupted runs of fidnet left in the output folders (its own temporary files, never
 /// an input of this run).
 fn remove_stale_temps(jobs: &[ScanJob], weights: &[PathBuf]) {
-    let removed = fidnet::batch::remove_stale_temps(jobs, weights);
+    let removed = fidnet::io::batch::remove_stale_temps(jobs, weights);
     if removed > 0 {
         eprintln!("note: removed {removed} temporary file(s) left by an interrupted run");
     }
@@ -166,18 +166,18 @@ fn segment_one(
         (Some(g), false) => Some(read_gt(g, &scan)?),
         _ => None,
     };
-    let mut stage = fidnet::fsutil::Staging::new();
-    fidnet::output::write_predictions(&stage.path(&job.label)?, &seg.point_labels)?;
+    let mut stage = fidnet::io::fsutil::Staging::new();
+    fidnet::io::output::write_predictions(&stage.path(&job.label)?, &seg.point_labels)?;
     if kinds.pictures {
         write_pictures(&mut stage, &job.label, &scan, &seg, gt.as_deref())?;
     }
     if kinds.ply {
         let ply = stage.path(&sibling(&job.label, ".ply"))?;
-        fidnet::viz::write_ply(&ply, &scan.points, &seg.point_labels)?;
+        fidnet::tools::viz::write_ply(&ply, &scan.points, &seg.point_labels)?;
     }
     if let (Some(l), Some(path)) = (&seg.logits, &job.logits) {
         let npy = stage.path(path)?;
-        fidnet::npy::write_f32(&npy, &[l.channels, l.height, l.width], &l.data)?;
+        fidnet::io::npy::write_f32(&npy, &[l.channels, l.height, l.width], &l.data)?;
     }
     stage.commit()?;
     let counts = class_counts(&seg.point_labels);
@@ -185,14 +185,14 @@ fn segment_one(
         print_single(job, &scan, &seg, &counts, t_read, ms(t));
     }
     let eval = match gt {
-        Some(raw) => Some((raw, fidnet::output::to_original_ids(&seg.point_labels)?)),
+        Some(raw) => Some((raw, fidnet::io::output::to_original_ids(&seg.point_labels)?)),
         None => None,
     };
     Ok(ScanDone { counts, eval })
 }
 
 fn read_gt(path: &Path, scan: &Scan) -> Result<Vec<u32>> {
-    let raw = fidnet::scan::read_labels(path)?;
+    let raw = fidnet::io::scan::read_labels(path)?;
     if raw.len() != scan.points.len() {
         return Err(Error::format(
             path,
@@ -219,7 +219,7 @@ fn class_counts(labels: &[u32]) -> [usize; NUM_CLASSES] {
 
 /// NAME.png (range image by class), NAME_bev.png, and NAME_compare.png when there is ground truth.
 fn write_pictures(
-    stage: &mut fidnet::fsutil::Staging,
+    stage: &mut fidnet::io::fsutil::Staging,
     label: &Path,
     scan: &Scan,
     seg: &Segmentation,
@@ -227,22 +227,23 @@ fn write_pictures(
 ) -> Result<()> {
     let p = &seg.projection;
     let (h, w) = (p.height, p.width);
-    let rs = fidnet::viz::row_scale_for(h);
+    let rs = fidnet::tools::viz::row_scale_for(h);
     let filled: Vec<bool> = p.range.iter().map(|&r| r > 0.0).collect();
-    let img = fidnet::viz::label_image_rgb(&seg.pixel_labels, &filled, h, w, rs);
-    fidnet::viz::write_png_rgb(&stage.path(&sibling(label, ".png"))?, w, h * rs, &img)?;
-    let bev = fidnet::viz::bev_rgb(&scan.points, &seg.point_labels, 800, 100.0);
-    fidnet::viz::write_png_rgb(&stage.path(&sibling(label, "_bev.png"))?, 800, 800, &bev)?;
+    let img = fidnet::tools::viz::label_image_rgb(&seg.pixel_labels, &filled, h, w, rs);
+    fidnet::tools::viz::write_png_rgb(&stage.path(&sibling(label, ".png"))?, w, h * rs, &img)?;
+    let bev = fidnet::tools::viz::bev_rgb(&scan.points, &seg.point_labels, 800, 100.0);
+    fidnet::tools::viz::write_png_rgb(&stage.path(&sibling(label, "_bev.png"))?, 800, 800, &bev)?;
     if let Some(raw) = gt {
         let gt_learning: Vec<u32> = raw
             .iter()
-            .map(|&v| fidnet::eval::learning_class(v))
+            .map(|&v| fidnet::tools::eval::learning_class(v))
             .collect();
-        let gt_img = fidnet::viz::labels_to_image(&gt_learning, &p.idx);
-        let pred_img = fidnet::viz::labels_to_image(&seg.point_labels, &p.idx);
-        let (rgb, cw, ch) = fidnet::viz::comparison_rgb(&pred_img, &gt_img, &filled, h, w, rs);
+        let gt_img = fidnet::tools::viz::labels_to_image(&gt_learning, &p.idx);
+        let pred_img = fidnet::tools::viz::labels_to_image(&seg.point_labels, &p.idx);
+        let (rgb, cw, ch) =
+            fidnet::tools::viz::comparison_rgb(&pred_img, &gt_img, &filled, h, w, rs);
         let compare = stage.path(&sibling(label, "_compare.png"))?;
-        fidnet::viz::write_png_rgb(&compare, cw, ch, &rgb)?;
+        fidnet::tools::viz::write_png_rgb(&compare, cw, ch, &rgb)?;
     }
     Ok(())
 }

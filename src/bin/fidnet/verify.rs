@@ -3,7 +3,7 @@
 use std::time::Instant;
 
 use fidnet::error::{Error, Result};
-use fidnet::postprocess::PostProcess;
+use fidnet::stages::postprocess::PostProcess;
 
 use crate::args::VerifyArgs;
 use crate::{scan_or_sample, warn_bad_intensities, warn_not_projected};
@@ -29,7 +29,7 @@ pub fn cmd_verify(a: &VerifyArgs) -> Result<()> {
         sensor.height,
         sensor.width
     );
-    let tol = fidnet::parity::tolerance(precision);
+    let tol = fidnet::tools::parity::tolerance(precision);
     println!("tolerance   max|gpu−cpu| ≤ {tol:e}·(1 + max|cpu|) per stage; labels must agree wherever the CPU's top-2 logit margin exceeds 4× that");
     let t = Instant::now();
     let cpu_t = Instant::now();
@@ -42,7 +42,7 @@ pub fn cmd_verify(a: &VerifyArgs) -> Result<()> {
     let (input, cpu) = (&frame.input, &frame.forward);
     let mut failed = false;
     let mut row = |name: &str, gpu: &[f32], cpu: &[f32], tol: f32| -> Result<()> {
-        let d = fidnet::parity::compare_stage(name, gpu, cpu, tol)?;
+        let d = fidnet::tools::parity::compare_stage(name, gpu, cpu, tol)?;
         failed |= !d.ok;
         println!(
             "{name:<10} max abs {:<10.3e} max rel {:<10.3e} (max |cpu| {:<9.3}) {}",
@@ -55,7 +55,7 @@ pub fn cmd_verify(a: &VerifyArgs) -> Result<()> {
     };
     println!("stage      comparison");
     // Input: the GPU projection against the CPU reference (channels 0–4 and the normals).
-    let projector = fidnet::gpu::projection::GpuProjector::new(
+    let projector = fidnet::gpu::frame::projection::GpuProjector::new(
         &ctx,
         &sensor,
         scan.points.len().max(1) as u32,
@@ -80,14 +80,17 @@ pub fn cmd_verify(a: &VerifyArgs) -> Result<()> {
     net.upload_input(input)?;
     let (labels, _) = net.run(false)?;
     let gpu_ms = gpu_t.elapsed().as_secs_f64() * 1e3;
-    print!("{}", fidnet::bench::variant_table(&net.variant_rows()));
+    print!(
+        "{}",
+        fidnet::tools::bench::variant_table(&net.variant_rows())
+    );
     for (name, fm) in &cpu.stages {
         let g = net.read_stage(name)?;
         row(name, &g.data, &fm.data, tol)?;
     }
     let npix = cpu.logits.height * cpu.logits.width;
     let gpu_labels = labels.get(..npix).unwrap_or(&labels);
-    let l = fidnet::parity::compare_labels(gpu_labels, &cpu.logits, &cpu.labels, tol)?;
+    let l = fidnet::tools::parity::compare_labels(gpu_labels, &cpu.logits, &cpu.labels, tol)?;
     failed |= !l.ok();
     println!(
         "{:<10} {}/{} agree ({:.4}%); {}/{} where the margin is decisive {}",

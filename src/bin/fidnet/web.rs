@@ -8,7 +8,7 @@ use clap::Args;
 
 use fidnet::error::{Error, Result};
 use fidnet::gpu::export::{Json, FORMAT_VERSION};
-use fidnet::postprocess::PostProcess;
+use fidnet::stages::postprocess::PostProcess;
 
 /// The page and the runtime, embedded so that an installed binary writes the site anywhere.
 const SITE_FILES: [(&str, &str); 5] = [
@@ -62,7 +62,7 @@ pub struct WebArgs {
 pub fn cmd_web(a: &WebArgs) -> Result<()> {
     if let Some(path) = &a.kernels {
         let json = fidnet::gpu::export::kernel_set_json()?;
-        fidnet::fsutil::write_atomic(path, json.as_bytes())?;
+        fidnet::io::fsutil::write_atomic(path, json.as_bytes())?;
         println!("wrote {}", path.display());
         return Ok(());
     }
@@ -82,7 +82,7 @@ pub fn cmd_web(a: &WebArgs) -> Result<()> {
         .map(|s| parse_size(s))
         .collect::<Result<Vec<_>>>()?;
     // Build beside the target and rename at the end: a failed run leaves nothing half-written.
-    let tmp = fidnet::fsutil::temp_sibling(out);
+    let tmp = fidnet::io::fsutil::temp_sibling(out);
     let result = write_site(a, &tmp, &sizes);
     if let Err(e) = result {
         let _ = std::fs::remove_dir_all(&tmp);
@@ -112,13 +112,13 @@ fn parse_size(s: &str) -> Result<(u32, u32)> {
 fn write(dir: &Path, name: &str, bytes: &[u8]) -> Result<()> {
     let path = dir.join(name);
     if let Some(parent) = path.parent() {
-        fidnet::fsutil::create_dir_all(parent)?;
+        fidnet::io::fsutil::create_dir_all(parent)?;
     }
     std::fs::write(&path, bytes).map_err(|e| Error::io(&path, e))
 }
 
 fn write_site(a: &WebArgs, dir: &Path, sizes: &[(u32, u32)]) -> Result<()> {
-    fidnet::fsutil::create_dir_all(dir)?;
+    fidnet::io::fsutil::create_dir_all(dir)?;
     for (name, text) in SITE_FILES {
         write(dir, name, text.as_bytes())?;
     }
@@ -137,7 +137,7 @@ fn write_site(a: &WebArgs, dir: &Path, sizes: &[(u32, u32)]) -> Result<()> {
         .clone()
         .or_else(|| Some(PathBuf::from(crate::SAMPLE_SCAN)).filter(|p| p.is_file()));
     if let Some(p) = &sample {
-        let bytes = fidnet::fsutil::read_input(p, fidnet::limits::MAX_SCAN_BYTES, "scan")?;
+        let bytes = fidnet::io::fsutil::read_input(p, fidnet::limits::MAX_SCAN_BYTES, "scan")?;
         write(dir, "sample.bin", &bytes)?;
     }
     let model = fidnet::model::Model::load_spec(&a.weights, 0)?;

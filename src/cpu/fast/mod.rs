@@ -31,7 +31,7 @@ use crate::cpu::conv::{argmax_channels, LEAKY_SLOPE};
 use crate::cpu::{CpuForward, FeatureMap};
 use crate::error::{Error, Result};
 use crate::model::{Activation, Model, Network, TensorId, INPUT};
-use crate::projection::InputTensor;
+use crate::stages::projection::InputTensor;
 use bf16::Bf16Kernel;
 use layers::{cs_of, pack_1x1, padded_bias, Chain, Link, Strided, Wino, WinoKind};
 use tensor::{from_planar, Pool, Tensor};

@@ -1,35 +1,35 @@
 //! [`ConvAlgorithm`]: what one convolution variant is — where it applies (pure questions on a shape,
 //! a precision and a device's features, which run nothing), how it packs a layer's weights, the
 //! kernels it needs and the dispatches of one call. Each variant is one file implementing it, listed
-//! once in [`super::registry::ALGORITHMS`].
+//! once in [`crate::gpu::conv::algorithms::ALGORITHMS`].
 
 use std::sync::OnceLock;
 
-use super::call::{invalid, Bound, ConvCall, ConvDims, ConvRegions, ConvRequest, ConvSpec, Grid};
-use super::shader::ConvShaderFamily;
+use crate::gpu::conv::call::{invalid, Bound, ConvCall, ConvDims, ConvRegions, ConvRequest, ConvSpec, Grid};
+use crate::gpu::conv::family::ConvShaderFamily;
 use crate::model::shape::ConvShape;
-use super::variant::ConvVariant;
-use super::weights::{ConvWeights, LayerWeights};
+use crate::gpu::conv::variant::ConvVariant;
+use crate::gpu::conv::weights::{ConvWeights, LayerWeights};
 use crate::error::Result;
-use crate::gpu::dispatch::BufferCategory;
-use crate::gpu::kernels::Kernel;
-use crate::gpu::precision::Precision;
+use crate::gpu::device::dispatch::BufferCategory;
+use crate::gpu::shader::kernels::Kernel;
+use crate::gpu::device::precision::Precision;
 use crate::gpu::GpuContext;
 
 /// How a variant lays out its packed weights (variants of one layout can run each other's weights).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum WeightLayout {
-    /// [`super::weights::pack_weights`]: taps × input channels × output channels.
+    /// [`crate::gpu::conv::weights::pack_weights`]: taps × input channels × output channels.
     Direct,
-    /// The F(2×2, 3×3) transform `U = G g Gᵀ` ([`super::winograd2`]).
+    /// The F(2×2, 3×3) transform `U = G g Gᵀ` ([`crate::gpu::conv::algo::winograd2`]).
     WinogradF2,
-    /// The F(4×4, 3×3) transform ([`super::winograd4`]).
+    /// The F(4×4, 3×3) transform ([`crate::gpu::conv::algo::winograd4`]).
     WinogradF4,
 }
 
 /// What a variant's dispatches are made with: the device, the activation precision, whether the
 /// kernels keep wgpu's runtime checks, and the scratch shared by the calls of one
-/// [`super::ConvPipelines`] (created on first use, by the variants that need one).
+/// [`crate::gpu::conv::ConvPipelines`] (created on first use, by the variants that need one).
 pub(crate) struct ConvEnv<'a> {
     pub(crate) ctx: &'a GpuContext,
     pub(crate) precision: Precision,
@@ -136,7 +136,7 @@ pub const SCRATCH_BYTES: u64 = 64 << 20;
 /// Scratch sizes are multiples of this (WebGPU's largest storage-offset alignment).
 const SCRATCH_ALIGN: u64 = 256;
 
-/// Two f32 scratch buffers shared by every call of one [`super::ConvPipelines`] (the dispatches of
+/// Two f32 scratch buffers shared by every call of one [`crate::gpu::conv::ConvPipelines`] (the dispatches of
 /// one device queue run in order): the F(4×4) Winograd's V (transformed input) and M (products).
 #[derive(Debug)]
 pub(crate) struct Scratch {

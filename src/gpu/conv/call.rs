@@ -2,15 +2,15 @@
 //! [`ConvRegions`], [`ConvArgs`]), its validated sizes (`ConvDims`) and uniform block, the bind
 //! group by name, and the prepared [`ConvCall`].
 
-use super::interface::{
+use crate::gpu::conv::interface::{
     Params, BINDINGS, FLAG_ACCUMULATE, FLAG_EPILOGUE, FLAG_LEAKY, FLAG_RESIDUAL,
 };
 use crate::model::shape::conv_out_size;
-use super::weights::ConvWeights;
+use crate::gpu::conv::weights::ConvWeights;
 use crate::error::{Error, Result};
-use crate::gpu::dispatch::{Prepared, Workgroups};
-use crate::gpu::kernels::Kernel;
-use crate::gpu::precision::Precision;
+use crate::gpu::device::dispatch::{Prepared, Workgroups};
+use crate::gpu::shader::kernels::Kernel;
+use crate::gpu::device::precision::Precision;
 use crate::gpu::{GpuContext, Region};
 
 pub(crate) fn invalid(msg: impl Into<String>) -> Error {
@@ -467,7 +467,7 @@ impl ConvCall {
     }
 }
 
-/// Something that prepares conv dispatches from the same inputs: [`super::ConvPipelines`] (each call
+/// Something that prepares conv dispatches from the same inputs: [`crate::gpu::conv::ConvPipelines`] (each call
 /// with its weights' algorithm), the cooperative-matrix kernel, or the self-check's plain reference.
 pub trait ConvKernel {
     /// Activation precision.

@@ -1,6 +1,6 @@
 //! The host side of the conv kernels' WGSL interface (`shaders/conv_io.wgsl`): the uniform block
 //! [`Params`], the epilogue flags, the binding names, and the tile constants that
-//! [`crate::gpu::kernels`] writes into each conv kernel's generated prelude. A leaf: it imports
+//! [`crate::gpu::shader::kernels`] writes into each conv kernel's generated prelude. A leaf: it imports
 //! nothing from `gpu`, so that both the kernel registry and every variant can use it.
 
 use bytemuck::{Pod, Zeroable};
@@ -28,7 +28,7 @@ pub struct Params {
     pub(crate) _pad: u32,
 }
 
-crate::gpu::host_struct::host_struct!(
+crate::gpu::shader::host_struct::host_struct!(
     params_layout,
     Params {
         in_h,

@@ -3,17 +3,19 @@
 //! algorithms ([`ConvVariant`], chosen per layer by `fidnet tune`).
 //!
 //! The files:
-//! - vocabulary (leaves): [`variant`] ([`ConvVariant`]), [`interface`]
-//!   (the uniform block, flags, binding names and tile constants the kernels' prelude is written
-//!   from);
+//! - vocabulary (leaves): [`variant`] ([`ConvVariant`]), [`interface`] (the uniform block, flags,
+//!   binding names and tile constants the kernels' prelude is written from), [`family`] (a conv
+//!   kernel as the kernel set sees it: [`family::ConvShaderFamily`] and its parameters); the shape
+//!   is [`crate::model::shape::ConvShape`];
 //! - what every variant is made of: [`call`] (a call's description, validated sizes, bind groups by
 //!   name, the prepared [`ConvCall`]), [`weights`] (packed weights, C4HW4 helpers), `algorithm`
 //!   (the `ConvAlgorithm` trait);
-//! - one file per algorithm: [`direct`] (four workgroup tiles of `conv.wgsl`), [`subgroup`],
-//!   [`winograd2`] (the fused F(2×2) family), [`winograd4`] (F(4×4) as transforms + GEMMs),
-//!   [`winograd4_subgroup`], [`coop`] (cooperative matrices);
-//! - [`registry`]: the list of algorithms the tuner and the planner iterate;
-//! - [`pipelines`]: [`ConvPipelines`], which prepares a call with its weights' algorithm.
+//! - [`algo`]: one file per algorithm, each with its shaders' families: `direct` (four workgroup
+//!   tiles of `conv.wgsl`), `subgroup`, `winograd2` (the fused F(2×2) family), `winograd4` (F(4×4)
+//!   as transforms + GEMMs), `winograd4_subgroup`, `coop` (cooperative matrices);
+//! - [`algorithms`]: the list of algorithms the tuner and the planner iterate (and `Kernel::all`);
+//! - [`pipelines`]: [`ConvPipelines`], which prepares a call with its weights' algorithm;
+//! - [`tune`]: the tuner that times the algorithms per layer, and its cache ([`tune::table`]).
 //!
 //! Everything that can be made ahead of time is: [`ConvPipelines`] once per device and precision,
 //! [`ConvWeights`] once per layer, [`ConvCall`] (bind groups, uniforms, grids) once per layer and
@@ -24,32 +26,29 @@
 //! with `accumulate`, and only the last with `epilogue` (bias, residual, activation); a chunked output
 //! is one call per output chunk (`out_channels`).
 
+pub mod algo;
 pub(crate) mod algorithm;
+pub mod algorithms;
 pub mod call;
-pub mod coop;
-pub mod direct;
+pub mod family;
 pub mod interface;
 pub mod pipelines;
-pub mod registry;
-pub mod shader;
-pub mod subgroup;
+pub mod tune;
 pub mod variant;
 pub mod weights;
-pub mod winograd2;
-pub mod winograd4;
-pub mod winograd4_subgroup;
 
 pub use call::{ConvArgs, ConvCall, ConvKernel, ConvRegions, ConvRequest, ConvSpec};
-pub use direct::NARROW_COUT;
+pub use algo::direct::NARROW_COUT;
 pub use interface::{DirectTile, TILE_CHANNELS, TILE_PIXELS};
 pub use pipelines::ConvPipelines;
 pub use crate::model::shape::{conv_out_size, ConvShape};
-pub use subgroup::{fixed_subgroup_of, fixed_subgroup_size};
+pub use algo::subgroup::{fixed_subgroup_of, fixed_subgroup_size};
 pub use variant::ConvVariant;
 pub use weights::{
     activation_bytes, from_blocked, pack_weights, read_blocked, read_blocked_at, to_blocked,
     upload_blocked, ConvWeights, LayerWeights,
 };
-pub use winograd2::pack_winograd_weights;
-// Every GPU module names it `crate::gpu::precision::Precision`; this path is kept for the front ends.
-pub use crate::gpu::precision::Precision;
+pub use algo::winograd2::pack_winograd_weights;
+// Every GPU module names it `crate::gpu::device::precision::Precision`; this path is kept for the
+// front ends.
+pub use crate::gpu::device::precision::Precision;

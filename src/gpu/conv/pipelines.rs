@@ -3,14 +3,14 @@
 
 use std::sync::OnceLock;
 
-use super::algorithm::{prepare_with, ConvEnv, Scratch};
-use super::call::{flops, invalid, ConvCall, ConvKernel, ConvRequest};
-use super::direct;
-use super::interface::DirectTile;
-use super::variant::ConvVariant;
-use super::weights::{ConvWeights, LayerWeights};
+use crate::gpu::conv::algorithm::{prepare_with, ConvEnv, Scratch};
+use crate::gpu::conv::call::{flops, invalid, ConvCall, ConvKernel, ConvRequest};
+use crate::gpu::conv::algo::direct;
+use crate::gpu::conv::interface::DirectTile;
+use crate::gpu::conv::variant::ConvVariant;
+use crate::gpu::conv::weights::{ConvWeights, LayerWeights};
 use crate::error::{Error, Result};
-use crate::gpu::precision::Precision;
+use crate::gpu::device::precision::Precision;
 use crate::gpu::GpuContext;
 
 /// The convolutions of one precision on one device: validates each call and makes the dispatches

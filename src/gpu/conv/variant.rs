@@ -1,6 +1,6 @@
 //! [`ConvVariant`]: which convolution algorithm a layer runs, as a small value (a leaf: the tune
 //! table and the context hold it without importing the algorithms). Each algorithm's file defines its
-//! variant's constant (`ConvVariant::Direct`, ...); [`super::registry`] maps a variant to its
+//! variant's constant (`ConvVariant::Direct`, ...); [`crate::gpu::conv::algorithms`] maps a variant to its
 //! algorithm.
 
 /// How a layer's convolution is computed: one of the algorithms of `registry::ALGORITHMS`,

@@ -1,10 +1,10 @@
 //! A layer's weights as the GPU holds them ([`ConvWeights`]: packed for one variant's layout, and the
 //! bias), the packings of the direct and F(2×2) layouts, and the C4HW4 activation helpers.
 
-use super::variant::ConvVariant;
+use crate::gpu::conv::variant::ConvVariant;
 use crate::error::Result;
-use crate::gpu::dispatch::BufferCategory;
-use crate::gpu::precision::Precision;
+use crate::gpu::device::dispatch::BufferCategory;
+use crate::gpu::device::precision::Precision;
 use crate::gpu::{GpuContext, Region};
 
 /// Layer weights packed for one variant, and the bias.

@@ -1,0 +1,7 @@
+//! Tools over the front door ([`crate::pipeline`]): timing ([`mod@bench`]), accuracy against labels
+//! ([`eval`]), executor-against-executor checks ([`parity`]) and pictures ([`viz`]).
+
+pub mod bench;
+pub mod eval;
+pub mod parity;
+pub mod viz;
