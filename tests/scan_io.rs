@@ -697,7 +697,10 @@ fn pcd_bad_layouts_are_format_errors() {
         (
             "compressed.pcd",
             pcd_text("x y z", "4 4 4", "F F F", "1 1 1", 2, "binary_compressed") + "\0\0\0\0",
-            &["binary_compressed", "not supported"],
+            &[
+                "DATA binary_compressed",
+                "must start with the compressed and uncompressed sizes",
+            ],
         ),
         (
             "no_data.pcd",

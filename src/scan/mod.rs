@@ -1,10 +1,11 @@
 //! Reading LiDAR scans and `.label` files.
 //!
-//! Formats: KITTI/SemanticKITTI `.bin` (N×4 f32), nuScenes `.pcd.bin` (N×5 f32 with ring), PCD (ascii and
-//! binary), PLY (ascii and binary_little_endian). The format is chosen from the file name unless given.
+//! Formats: KITTI/SemanticKITTI `.bin` (N×4 f32), nuScenes `.pcd.bin` (N×5 f32 with ring), PCD (ascii,
+//! binary and binary_compressed), PLY (ascii and binary_little_endian). The format is chosen from the file name unless given.
 
 mod bin;
 pub mod label;
+pub mod lzf;
 mod pcd;
 mod ply;
 
@@ -93,7 +94,7 @@ pub enum ScanFormat {
     KittiBin,
     /// nuScenes `.pcd.bin`: little-endian f32 x, y, z, intensity, ring per point.
     NuScenesBin,
-    /// Point Cloud Library `.pcd`, ascii or binary.
+    /// Point Cloud Library `.pcd`, ascii, binary or binary_compressed (LZF).
     Pcd,
     /// Stanford `.ply`, ascii or binary_little_endian.
     Ply,
@@ -446,6 +447,22 @@ impl Layout {
     /// Decodes `count` little-endian binary records from the start of `data`; bytes after them are
     /// ignored (PLY elements that follow the vertices, padding).
     pub(crate) fn decode_binary(&self, data: &[u8], count: usize, path: &Path) -> Result<Scan> {
+        self.decode_records(data, count, false, path)
+    }
+
+    /// Decodes `count` points stored field after field (PCD `binary_compressed` once decompressed:
+    /// all values of the first field, then all of the second, …, each field `SIZE × COUNT × count`
+    /// bytes), from the start of `data`.
+    pub(crate) fn decode_planar(&self, data: &[u8], count: usize, path: &Path) -> Result<Scan> {
+        self.decode_records(data, count, true, path)
+    }
+
+    /// The size in bytes of one record (the sum of every field's `SIZE × COUNT`).
+    pub(crate) fn row_bytes(&self) -> usize {
+        self.row_bytes
+    }
+
+    fn decode_records(&self, data: &[u8], count: usize, planar: bool, path: &Path) -> Result<Scan> {
         let available = data.len();
         let needed = count
             .checked_mul(self.row_bytes)
@@ -460,10 +477,20 @@ impl Layout {
                     ),
                 )
             })?;
+        let data = &data[..needed];
+        // Where point i's value of column c starts: in its record, or (planar) in its field's block,
+        // which starts at count × the field's offset in a record (used columns hold one value).
+        let at = |c: &Column, i: usize| -> usize {
+            if planar {
+                count * c.offset + i * c.ty.size()
+            } else {
+                i * self.row_bytes + c.offset
+            }
+        };
         let mut points = Vec::with_capacity(count);
         let mut ring = self.ring.as_ref().map(|_| Vec::with_capacity(count));
-        for (i, rec) in data[..needed].chunks_exact(self.row_bytes).enumerate() {
-            let value = |c: &Column| rec.get(c.offset..).and_then(|b| c.ty.read_f32(b));
+        for i in 0..count {
+            let value = |c: &Column| data.get(at(c, i)..).and_then(|b| c.ty.read_f32(b));
             let mut p = [0f32; 4];
             for (v, c) in p.iter_mut().zip(&self.xyz) {
                 *v = value(c).ok_or_else(|| short_record(path, i))?;
@@ -473,8 +500,8 @@ impl Layout {
             }
             points.push(p);
             if let (Some(c), Some(ring)) = (&self.ring, ring.as_mut()) {
-                let v = rec
-                    .get(c.offset..)
+                let v = data
+                    .get(at(c, i)..)
                     .and_then(|b| c.ty.read_f64(b))
                     .ok_or_else(|| short_record(path, i))?;
                 ring.push(ring_index(v, i, path)?);

@@ -1,12 +1,15 @@
-//! Point Cloud Library `.pcd` files, `DATA ascii` and `DATA binary` (little-endian).
+//! Point Cloud Library `.pcd` files, `DATA ascii`, `DATA binary` (little-endian) and `DATA
+//! binary_compressed` (LZF, fields stored one after another without the padding fields `_`, as PCL
+//! writes and reads them; see [`decompress`]).
 //!
 //! Header keywords: VERSION, FIELDS, SIZE, TYPE, COUNT, WIDTH, HEIGHT, VIEWPOINT, POINTS, DATA. VIEWPOINT
 //! is ignored (PCL also leaves the points in the sensor frame and keeps the viewpoint aside).
 
 use std::path::Path;
 
-use super::{next_line, FieldDecl, Layout, Scalar, Scan};
+use super::{lzf, next_line, FieldDecl, Layout, Scalar, Scan};
 use crate::error::{Error, Result};
+use crate::limits;
 
 /// Names accepted for the intensity field, in order of preference.
 const INTENSITY_NAMES: [&str; 4] = ["intensity", "i", "remission", "reflectance"];
@@ -150,13 +153,74 @@ pub(crate) fn parse(bytes: &[u8], path: &Path) -> Result<Scan> {
     match data.as_str() {
         "ascii" => layout.decode_ascii(body, count, false, path),
         "binary" => layout.decode_binary(body, count, path),
-        "binary_compressed" => Err(err(
-            "DATA binary_compressed is not supported; convert the file to binary or ascii \
-             (e.g. pcl_convert_pcd_ascii_binary in.pcd out.pcd 1)"
-                .into(),
-        )),
+        "binary_compressed" => {
+            // Padding fields ('_') are not stored in the compressed data: PCL's writer and reader
+            // (pcd_io.cpp) both skip them, so the blocks are those of the other fields, in order.
+            let stored: Vec<FieldDecl> = decls.iter().filter(|f| f.name != "_").cloned().collect();
+            let stored = Layout::new(&stored, &INTENSITY_NAMES, "field", "PCD header", path)?;
+            let data = decompress(body, count, stored.row_bytes(), path)?;
+            stored.decode_planar(&data, count, path)
+        }
         other => Err(err(format!(
-            "DATA '{other}' is not a known PCD encoding (ascii, binary)"
+            "DATA '{other}' is not a known PCD encoding (ascii, binary, binary_compressed)"
         ))),
     }
+}
+
+/// The data of a `DATA binary_compressed` file, decompressed: after the DATA line, the compressed and
+/// the uncompressed size (u32 little-endian each), then that many LZF bytes. Everything the header
+/// declares is checked before anything is allocated: the point count against
+/// [`limits::MAX_SCAN_POINTS`], the uncompressed size against `count × row_bytes` and
+/// [`limits::MAX_SCAN_BYTES`] (`row_bytes` is a record without its padding fields), the compressed size
+/// against the bytes that follow and against LZF's largest ratio.
+fn decompress(body: &[u8], count: usize, row_bytes: usize, path: &Path) -> Result<Vec<u8>> {
+    let err = |msg: String| Error::format(path, format!("DATA binary_compressed: {msg}"));
+    let size = |at: usize| u32::from_le_bytes([body[at], body[at + 1], body[at + 2], body[at + 3]]);
+    if body.len() < 8 {
+        return Err(err(format!(
+            "the data is truncated: it must start with the compressed and uncompressed sizes (8 \
+             bytes), but only {} bytes follow the header",
+            body.len()
+        )));
+    }
+    let (compressed, uncompressed) = (size(0) as usize, size(4) as usize);
+    if count > limits::MAX_SCAN_POINTS {
+        return Err(Error::Limit {
+            what: format!("{}: points in the scan", path.display()),
+            limit: limits::MAX_SCAN_POINTS.to_string(),
+            found: count.to_string(),
+        });
+    }
+    let expected = count.checked_mul(row_bytes).filter(|&e| e == uncompressed);
+    let Some(expected) = expected else {
+        return Err(err(format!(
+            "the header declares {uncompressed} uncompressed bytes, but {count} points × \
+             {row_bytes} bytes per point are {}",
+            count
+                .checked_mul(row_bytes)
+                .map_or_else(|| "more".to_string(), |e| e.to_string())
+        )));
+    };
+    if expected as u64 > limits::MAX_SCAN_BYTES {
+        return Err(Error::Limit {
+            what: format!("{}: uncompressed PCD data", path.display()),
+            limit: format!("{} bytes", limits::MAX_SCAN_BYTES),
+            found: format!("{expected} bytes"),
+        });
+    }
+    let available = body.len() - 8;
+    if compressed > available {
+        return Err(err(format!(
+            "the data is truncated: the header declares {compressed} compressed bytes, but only \
+             {available} bytes follow the sizes"
+        )));
+    }
+    if expected as u64 > compressed as u64 * lzf::MAX_RATIO {
+        return Err(err(format!(
+            "{compressed} compressed bytes cannot hold the {expected} uncompressed bytes declared \
+             (LZF expands at most {}-fold)",
+            lzf::MAX_RATIO
+        )));
+    }
+    lzf::decompress(&body[8..8 + compressed], expected).map_err(|e| err(e.to_string()))
 }

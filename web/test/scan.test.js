@@ -51,7 +51,7 @@ test('malformed PCD and PLY files are refused with the CLI\'s reasons', () => {
     ['a.pcd', 'VERSION 0.7\nFIELDS x y z\n', /no DATA line found/],
     ['b.pcd', head + 'POINTS 3\nDATA binary\n' + 'x'.repeat(40), /truncated: 3 points × 16 bytes per point are declared, but only 40 bytes/],
     ['c.pcd', head + 'POINTS 2\nWIDTH 3\nDATA ascii\n', /POINTS 2 differs from WIDTH × HEIGHT = 3/],
-    ['d.pcd', head + 'POINTS 1\nDATA binary_compressed\n', /binary_compressed is not supported/],
+    ['d.pcd', head + 'POINTS 1\nDATA binary_compressed\n', /DATA binary_compressed: the data is truncated: it must start with the compressed and uncompressed sizes/],
     ['e.pcd', head + 'POINTS 1\nDATA ascii\n1.00 2.00 3.00\n', /point 0: the data line has 3 values, expected 4/],
     ['f.pcd', head + 'POINTS 1\nDATA ascii\n1 2 3 4\n5 6 7 8\n', /more than the 1 points declared/],
     ['g.pcd', head + 'POINTS 1\nDATA ascii\n1 2 three 4\n', /point 0: 'three' is not a valid float32 value for 'z'/],
