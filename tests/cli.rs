@@ -500,3 +500,75 @@ fn segment_outside_a_checkout_uses_the_embedded_demo_model() {
     assert_ne!(code, 0);
     assert!(err.contains("name a scan"), "{err}");
 }
+
+/// `fidnet segment` on PCD `DATA binary_compressed`: the sample written as a compressed PCD (field
+/// after field, LZF literal runs, written here) labels as the `.bin`; and a shared scan vector
+/// compressed by `tests/scan_vectors/generate.py` (greedy LZF, padding and multi-count fields, a ring)
+/// labels as the same cloud in `binary` and `ascii`.
+#[test]
+fn segment_reads_pcd_binary_compressed() {
+    let out = common::temp_dir("cli-compressed");
+    let segment = |scan: &std::path::Path, name: &str| {
+        let dir = out.join(name);
+        let (code, _, err) = fidnet(&[
+            "segment",
+            scan.to_str().unwrap(),
+            "--device",
+            "cpu",
+            "--weights",
+            &demo_weights(),
+            "--out",
+            dir.to_str().unwrap(),
+            "--no-eval",
+        ]);
+        assert_eq!(code, 0, "{}: {err}", scan.display());
+        // The one .label written (named after the scan).
+        let labels: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|e| e == "label"))
+            .collect();
+        assert_eq!(labels.len(), 1, "{labels:?}");
+        std::fs::read(&labels[0]).unwrap()
+    };
+    // The sample as a compressed PCD: x, y, z, intensity (F4), each field's values in a block.
+    let scan = fidnet::scan::read_scan(&common::sample_scan(), None).unwrap();
+    let mut raw = Vec::new();
+    for k in 0..4 {
+        scan.points
+            .iter()
+            .for_each(|p| raw.extend_from_slice(&p[k].to_le_bytes()));
+    }
+    // LZF literal runs: a control byte (length − 1, below 32), then that many bytes.
+    let mut lzf = Vec::new();
+    for run in raw.chunks(32) {
+        lzf.push(run.len() as u8 - 1);
+        lzf.extend_from_slice(run);
+    }
+    let n = scan.points.len();
+    let mut pcd = format!(
+        "VERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH {n}\n\
+         HEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA binary_compressed\n"
+    )
+    .into_bytes();
+    pcd.extend_from_slice(&(lzf.len() as u32).to_le_bytes());
+    pcd.extend_from_slice(&(raw.len() as u32).to_le_bytes());
+    pcd.extend_from_slice(&lzf);
+    let pcd_path = out.join("000000.pcd");
+    std::fs::write(&pcd_path, &pcd).unwrap();
+    let from_bin = segment(&common::sample_scan(), "bin");
+    assert_eq!(from_bin.len(), 4 * 124_668);
+    assert!(
+        segment(&pcd_path, "pcd") == from_bin,
+        "the compressed PCD labels differ from the .bin's"
+    );
+    // A generated vector in its three encodings.
+    let vectors = common::repo_path("tests/scan_vectors/pcd");
+    let stem = "padding_multicount_ring";
+    let ascii = segment(&vectors.join(format!("{stem}.ascii.pcd")), "ascii");
+    assert_eq!(ascii.len(), 4 * 40);
+    for data in ["binary", "compressed", "compressed_literal"] {
+        let got = segment(&vectors.join(format!("{stem}.{data}.pcd")), data);
+        assert!(got == ascii, "{stem}.{data}.pcd labels differ from ascii's");
+    }
+}
