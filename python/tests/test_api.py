@@ -145,6 +145,48 @@ def test_input_variants_give_same_labels(cpu, points, cli_cpu_label):
     assert np.array_equal(cpu.segment(points[:, :3]), cpu.segment(xyz0))
 
 
+def _manifest_points(entry):
+    # JSON numbers (exact f32 values) or "NaN", "Infinity", "-Infinity", which float() reads.
+    return np.array([[float(v) for v in p] for p in entry["points"]], dtype=np.float32)
+
+
+def test_pcd_binary_compressed_reads_as_binary_and_ascii(cpu):
+    """PCD DATA binary_compressed: every compressed file of tests/scan_vectors/ (LZF written by its
+    generate.py, field after field; every field type, organized with NaN, padding and multi-count
+    fields, ring and intensity fields) gives the manifest's points, bit for bit as the same cloud in
+    binary and ascii, and labels as they do; a malformed one raises FormatError naming the file."""
+    vec = REPO / "tests" / "scan_vectors"
+    manifest = json.loads((vec / "manifest.json").read_text(encoding="utf-8"))
+    by_file = {v["file"]: v for v in manifest["vectors"]}
+    seen = 0
+    for v in manifest["vectors"]:
+        if ".compressed" not in v["file"] or "error" in v:
+            continue
+        ascii_name = v["same_as"]
+        got = fidnet.read_scan(vec / v["file"])
+        want = _manifest_points(by_file[ascii_name])
+        for twin in (ascii_name, ascii_name.replace(".ascii.", ".binary.")):
+            t = fidnet.read_scan(vec / twin)
+            assert got.shape == t.shape, (v["file"], twin)
+            same = (got.view(np.uint32) == t.view(np.uint32)) | (np.isnan(got) & np.isnan(t))
+            assert same.all(), (v["file"], twin)
+        xyzi = got[:, :4]
+        same = (xyzi.view(np.uint32) == want.view(np.uint32)) | (np.isnan(xyzi) & np.isnan(want))
+        assert same.all(), v["file"]
+        if "ring" in by_file[ascii_name]:
+            assert got.shape[1] == 5 and got[:, 4].tolist() == by_file[ascii_name]["ring"], v["file"]
+        seen += 1
+    assert seen >= 15
+    stem = vec / "pcd" / "padding_multicount_ring"
+    labels = cpu.segment_file(f"{stem}.compressed.pcd")
+    assert np.array_equal(labels, cpu.segment_file(f"{stem}.binary.pcd"))
+    assert np.array_equal(labels, cpu.segment_file(f"{stem}.ascii.pcd"))
+    bad = vec / "pcd" / "err_lzf_before_start.pcd"
+    with pytest.raises(fidnet.FormatError, match="back-reference before the start of the output") as e:
+        fidnet.read_scan(bad)
+    assert str(bad) in str(e.value)
+
+
 def test_ring_column(tmp_path):
     seg = fidnet.Segmenter(device="cpu", sensor="hdl32e", width=256)
     rng = np.random.default_rng(1)
