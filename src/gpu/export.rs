@@ -2,107 +2,15 @@
 //! constants, entry point, explicit bind-group layout and the WebGPU features it needs), read by the
 //! browser runtime in `web/` and by the Tint check of every kernel (`web/test/tint.test.js`).
 
-use std::fmt::Write as _;
+use schemars::JsonSchema;
+use serde::Serialize;
 
 use super::kernels::Kernel;
 use crate::error::{Error, Result};
 
-/// The format version of every JSON file this module writes (the runtime refuses others).
+/// The format version of every JSON file this module writes (the runtime refuses others). It reaches
+/// the browser runtime through the schema (`plan_schema`: `properties.version.const`), not by copy.
 pub const FORMAT_VERSION: u32 = 1;
-
-/// A JSON value, written by [`Json::write`] (fidnet has no JSON dependency; this is all it needs).
-#[derive(Clone, Debug)]
-pub enum Json {
-    /// `null`.
-    Null,
-    /// `true` / `false`.
-    Bool(bool),
-    /// A number (integers up to 2^53 are exact).
-    Num(f64),
-    /// A string.
-    Str(String),
-    /// An array.
-    Arr(Vec<Json>),
-    /// An object, keys in this order.
-    Obj(Vec<(String, Json)>),
-}
-
-impl Json {
-    /// An object from `(key, value)` pairs.
-    pub fn obj<K: Into<String>>(pairs: impl IntoIterator<Item = (K, Json)>) -> Json {
-        Json::Obj(pairs.into_iter().map(|(k, v)| (k.into(), v)).collect())
-    }
-
-    /// A string value.
-    pub fn str(s: impl Into<String>) -> Json {
-        Json::Str(s.into())
-    }
-
-    /// A number from an integer.
-    pub fn int(n: impl Into<u64>) -> Json {
-        Json::Num(n.into() as f64)
-    }
-
-    /// The value as JSON text.
-    pub fn write(&self, out: &mut String) {
-        match self {
-            Json::Null => out.push_str("null"),
-            Json::Bool(b) => out.push_str(if *b { "true" } else { "false" }),
-            Json::Num(n) if n.is_finite() => {
-                let _ = write!(out, "{n}");
-            }
-            Json::Num(_) => out.push_str("null"),
-            Json::Str(s) => write_str(out, s),
-            Json::Arr(items) => {
-                out.push('[');
-                for (i, v) in items.iter().enumerate() {
-                    if i > 0 {
-                        out.push(',');
-                    }
-                    v.write(out);
-                }
-                out.push(']');
-            }
-            Json::Obj(pairs) => {
-                out.push('{');
-                for (i, (k, v)) in pairs.iter().enumerate() {
-                    if i > 0 {
-                        out.push(',');
-                    }
-                    write_str(out, k);
-                    out.push(':');
-                    v.write(out);
-                }
-                out.push('}');
-            }
-        }
-    }
-
-    /// The value as JSON text.
-    pub fn text(&self) -> String {
-        let mut s = String::new();
-        self.write(&mut s);
-        s
-    }
-}
-
-fn write_str(out: &mut String, s: &str) {
-    out.push('"');
-    for c in s.chars() {
-        match c {
-            '"' => out.push_str("\\\""),
-            '\\' => out.push_str("\\\\"),
-            '\n' => out.push_str("\\n"),
-            '\r' => out.push_str("\\r"),
-            '\t' => out.push_str("\\t"),
-            c if (c as u32) < 0x20 => {
-                let _ = write!(out, "\\u{:04x}", c as u32);
-            }
-            c => out.push(c),
-        }
-    }
-    out.push('"');
-}
 
 /// How a binding is declared, as WebGPU's `GPUBufferBindingType` names it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -217,40 +125,123 @@ pub fn webgpu_source(kernel: &Kernel) -> String {
     }
 }
 
-/// One kernel as JSON: `label`, `name`, `entry`, `source`, `constants`, `workgroupSize`, `layout`,
-/// `requires` (WebGPU features) or `unsupported` (the reason no WebGPU host can run it).
-pub fn kernel_json(kernel: &Kernel) -> Result<Json> {
+/// One kernel as a WebGPU host reads it (the order of the fields is the order in the JSON).
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct KernelJson {
+    /// `Kernel`'s debug name, unique in the set.
+    pub label: String,
+    /// The root WGSL file's name.
+    pub name: String,
+    /// The entry point.
+    pub entry: String,
+    /// Invocations per workgroup.
+    pub workgroup_size: u32,
+    /// Override constants, by name.
+    #[serde(serialize_with = "ser_constants")]
+    #[schemars(with = "std::collections::BTreeMap<String, f64>")]
+    pub constants: Vec<(String, f64)>,
+    /// The explicit bind-group layout (group 0).
+    pub layout: Vec<LayoutEntry>,
+    /// The WebGPU features it needs (absent when no WebGPU host can run it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub requires: Option<Vec<String>>,
+    /// Why no WebGPU host can run it (absent when one can).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub unsupported: Option<String>,
+    /// Its WGSL for WebGPU ([`webgpu_source`]).
+    pub source: String,
+}
+
+/// One binding of a kernel's layout.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct LayoutEntry {
+    /// Binding number.
+    pub binding: u32,
+    /// `GPUBufferBindingType`.
+    #[serde(rename = "type")]
+    pub ty: WebgpuBindingType,
+}
+
+/// `GPUBufferBindingType`'s names of [`BindingType`].
+#[derive(Clone, Copy, Debug, Serialize, JsonSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum WebgpuBindingType {
+    /// `uniform`.
+    Uniform,
+    /// `read-only-storage`.
+    ReadOnlyStorage,
+    /// `storage`.
+    Storage,
+}
+
+impl From<BindingType> for WebgpuBindingType {
+    fn from(t: BindingType) -> Self {
+        match t {
+            BindingType::Uniform => WebgpuBindingType::Uniform,
+            BindingType::ReadOnlyStorage => WebgpuBindingType::ReadOnlyStorage,
+            BindingType::Storage => WebgpuBindingType::Storage,
+        }
+    }
+}
+
+/// Override constants as a JSON object in their order; whole numbers as integers.
+fn ser_constants<S: serde::Serializer>(
+    constants: &[(String, f64)],
+    s: S,
+) -> std::result::Result<S::Ok, S::Error> {
+    use serde::ser::SerializeMap;
+    let mut map = s.serialize_map(Some(constants.len()))?;
+    for (k, v) in constants {
+        if v.fract() == 0.0 && v.abs() < 9.007_199_254_740_992e15 {
+            map.serialize_entry(k, &(*v as i64))?;
+        } else {
+            map.serialize_entry(k, v)?;
+        }
+    }
+    map.end()
+}
+
+/// One kernel for a WebGPU host: `label`, `name`, `entry`, `workgroupSize`, `constants`, `layout`,
+/// `requires` (WebGPU features) or `unsupported` (the reason no WebGPU host can run it), `source`.
+pub fn kernel_json(kernel: &Kernel) -> Result<KernelJson> {
     let layout = layout(kernel)?
         .into_iter()
-        .map(|(binding, ty)| {
-            Json::obj([
-                ("binding", Json::int(binding)),
-                ("type", Json::str(ty.webgpu())),
-            ])
+        .map(|(binding, ty)| LayoutEntry {
+            binding,
+            ty: ty.into(),
         })
         .collect();
-    let constants = kernel
-        .constants()
-        .into_iter()
-        .map(|(k, v)| (k.to_string(), Json::Num(v)))
-        .collect();
-    let mut fields = vec![
-        ("label".to_string(), Json::str(format!("{kernel:?}"))),
-        ("name".to_string(), Json::str(kernel.name())),
-        ("entry".to_string(), Json::str(kernel.entry())),
-        ("workgroupSize".to_string(), Json::int(kernel.invocations())),
-        ("constants".to_string(), Json::Obj(constants)),
-        ("layout".to_string(), Json::Arr(layout)),
-    ];
-    match webgpu_requirements(kernel) {
-        Ok(req) => fields.push((
-            "requires".into(),
-            Json::Arr(req.into_iter().map(Json::str).collect()),
-        )),
-        Err(why) => fields.push(("unsupported".into(), Json::str(why))),
-    }
-    fields.push(("source".into(), Json::str(webgpu_source(kernel))));
-    Ok(Json::Obj(fields))
+    let (requires, unsupported) = match webgpu_requirements(kernel) {
+        Ok(req) => (Some(req.into_iter().map(String::from).collect()), None),
+        Err(why) => (None, Some(why)),
+    };
+    Ok(KernelJson {
+        label: format!("{kernel:?}"),
+        name: kernel.name().into(),
+        entry: kernel.entry().into(),
+        workgroup_size: kernel.invocations(),
+        constants: kernel
+            .constants()
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect(),
+        layout,
+        requires,
+        unsupported,
+        source: webgpu_source(kernel),
+    })
+}
+
+/// The kernel set: every kernel of `Kernel::all` (`fidnet web --kernels FILE`).
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct KernelSet {
+    /// `fidnet-kernels`.
+    pub format: String,
+    /// [`FORMAT_VERSION`].
+    pub version: u32,
+    /// The kernels.
+    pub kernels: Vec<KernelJson>,
 }
 
 /// Every kernel of `Kernel::all` as one JSON document (`{format, version, kernels: [...]}`).
@@ -259,22 +250,294 @@ pub fn kernel_set_json() -> Result<String> {
         .iter()
         .map(kernel_json)
         .collect::<Result<Vec<_>>>()?;
-    Ok(Json::obj([
-        ("format", Json::str("fidnet-kernels")),
-        ("version", Json::int(FORMAT_VERSION)),
-        ("kernels", Json::Arr(kernels)),
-    ])
-    .text())
+    to_json(&KernelSet {
+        format: "fidnet-kernels".into(),
+        version: FORMAT_VERSION,
+        kernels,
+    })
+}
+
+/// The labels of every kernel of the kernel set, in its order (`fidnet web --list-kernels`).
+pub fn kernel_labels() -> Vec<String> {
+    Kernel::all().iter().map(|k| format!("{k:?}")).collect()
+}
+
+/// `value` as compact JSON text.
+pub fn to_json<T: Serialize>(value: &T) -> Result<String> {
+    serde_json::to_string(value).map_err(|e| Error::Internal(format!("writing JSON: {e}")))
 }
 
 /// A frame plan for one image size: the JSON a WebGPU host replays and the binary file its buffers'
 /// initial contents (packed weights, lookup tables, uniforms) lie in, 256-byte aligned.
 #[derive(Debug)]
 pub struct ExportedPlan {
-    /// The plan (`format: "fidnet-plan"`).
+    /// The plan (`format: "fidnet-plan"`), as [`Plan`] serialises.
     pub json: String,
     /// The initial contents of every buffer created with contents, at the offsets the plan names.
     pub data: Vec<u8>,
+}
+
+/// The frame plan of one image size (`plan-HxW.json`); its JSON Schema is [`plan_schema`].
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct Plan {
+    /// `fidnet-plan`.
+    pub format: String,
+    /// [`FORMAT_VERSION`].
+    pub version: u32,
+    /// Image rows.
+    pub height: u32,
+    /// Image columns.
+    pub width: u32,
+    /// Length of the data file.
+    pub data_bytes: u64,
+    /// The variants, most capable first.
+    pub variants: Vec<Variant>,
+}
+
+/// One variant of a plan: its kernels, buffers, bind groups, frame steps and outputs.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct Variant {
+    /// Shown by the page (`f32`, `f16`).
+    pub name: String,
+    /// WebGPU features its kernels need.
+    pub requires: Vec<String>,
+    /// The fixed subgroup size its subgroup kernels were built for (`null`: any).
+    pub subgroup_size: Option<u32>,
+    /// Most points of a frame.
+    pub max_points: u32,
+    /// The kernels its dispatches name, by index.
+    pub kernels: Vec<KernelJson>,
+    /// The buffer table, by index.
+    pub buffers: Vec<BufferJson>,
+    /// The bind groups, by index.
+    pub bind_groups: Vec<BindGroupJson>,
+    /// The frame's steps in order.
+    pub frame: Vec<Step>,
+    /// Where the results lie.
+    pub output: Output,
+}
+
+/// One buffer of the table.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct BufferJson {
+    /// Its label.
+    pub label: String,
+    /// Allocated bytes.
+    pub size: u64,
+    /// `GPUBufferUsage` bits.
+    pub usage: u32,
+    /// What it holds (`BufferCategory::name`).
+    pub category: String,
+    /// Where its initial contents lie in the data file (`null`: none).
+    pub init: Option<Range>,
+}
+
+/// Bytes of the data file.
+#[derive(Clone, Copy, Debug, Serialize, JsonSchema)]
+pub struct Range {
+    /// First byte.
+    pub offset: u64,
+    /// Bytes.
+    pub size: u64,
+}
+
+/// One bind group: a kernel's layout and the buffer region of each binding.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct BindGroupJson {
+    /// Index in the variant's kernels.
+    pub kernel: u32,
+    /// Its bindings.
+    pub entries: Vec<BindEntry>,
+}
+
+/// One binding of a bind group.
+#[derive(Clone, Copy, Debug, Serialize, JsonSchema)]
+pub struct BindEntry {
+    /// Binding number.
+    pub binding: u32,
+    /// Index in the buffer table.
+    pub buffer: u32,
+    /// First byte.
+    pub offset: u64,
+    /// Bytes bound.
+    pub size: u64,
+}
+
+/// One step of a frame, tagged by `op`.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+#[serde(tag = "op", rename_all = "camelCase")]
+pub enum Step {
+    /// A queue write before the frame's commands: `value` (a symbol the host fills in: `points`,
+    /// `pointCount`) or `bytes`.
+    #[serde(rename_all = "camelCase")]
+    Write {
+        /// Buffer index.
+        buffer: u32,
+        /// First byte.
+        offset: u64,
+        /// The symbol written.
+        #[serde(skip_serializing_if = "Option::is_none")]
+        value: Option<WriteSymbol>,
+        /// The bytes written.
+        #[serde(skip_serializing_if = "Option::is_none")]
+        bytes: Option<Vec<u8>>,
+    },
+    /// `clearBuffer`.
+    #[serde(rename_all = "camelCase")]
+    Clear {
+        /// Buffer index.
+        buffer: u32,
+        /// First byte.
+        offset: u64,
+        /// Bytes cleared.
+        size: u64,
+    },
+    /// `copyBufferToBuffer` of `size + perPoint · points` bytes.
+    #[serde(rename_all = "camelCase")]
+    Copy {
+        /// Source buffer index.
+        src: u32,
+        /// Source offset.
+        src_offset: u64,
+        /// Destination buffer index.
+        dst: u32,
+        /// Destination offset.
+        dst_offset: u64,
+        /// Fixed bytes.
+        size: u64,
+        /// Bytes per point of the frame.
+        per_point: u64,
+    },
+    /// A compute pass.
+    #[serde(rename_all = "camelCase")]
+    Pass {
+        /// Its label (the stage).
+        label: String,
+        /// Its dispatches in order.
+        dispatches: Vec<Dispatch>,
+    },
+}
+
+/// What a `write` step writes that the host knows only per frame.
+#[derive(Clone, Copy, Debug, Serialize, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub enum WriteSymbol {
+    /// The frame's points (x, y, z, intensity f32 each).
+    Points,
+    /// The frame's point count (u32).
+    PointCount,
+}
+
+/// One dispatch of a pass.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct Dispatch {
+    /// Index in the variant's kernels.
+    pub kernel: u32,
+    /// Index in the variant's bind groups.
+    pub bind_group: u32,
+    /// Its grid.
+    pub workgroups: WorkgroupsJson,
+}
+
+/// Fixed workgroup counts `[x, y, z]`, or the per-point rule the host folds with the frame's point
+/// count.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+#[serde(untagged)]
+pub enum WorkgroupsJson {
+    /// `[x, y, z]`.
+    Fixed([u32; 3]),
+    /// `{perPoint: {...}}`.
+    #[serde(rename_all = "camelCase")]
+    PerPoint {
+        /// The rule.
+        per_point: PerPointRule,
+    },
+}
+
+/// `g = ⌈n · invocations / group⌉` workgroups as `[min(g, maxX), ⌈g / x⌉, 1]`.
+#[derive(Clone, Copy, Debug, Serialize, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct PerPointRule {
+    /// Invocations per point.
+    pub invocations: u32,
+    /// Invocations per workgroup.
+    pub group: u32,
+    /// Most workgroups along x.
+    pub max_x: u32,
+}
+
+/// Where the host reads a frame's results.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct Output {
+    /// The learning class of every point (u32).
+    pub labels: At,
+    /// The non-finite-logits flag (u32, 0 = none).
+    pub non_finite: At,
+    /// The learning class of every pixel (u32, H×W).
+    pub pixel_labels: At,
+    /// The range image (f32, H×W).
+    pub range: At,
+    /// The logits.
+    pub logits: Logits,
+}
+
+/// A place in a buffer.
+#[derive(Clone, Copy, Debug, Serialize, JsonSchema)]
+pub struct At {
+    /// Buffer index.
+    pub buffer: u32,
+    /// First byte.
+    pub offset: u64,
+}
+
+/// Where the logits lie: chunks C4HW4 (4-channel blocks of H×W pixels) of `element`, as
+/// [`super::network::GpuNetwork::read_logits`] reads them.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct Logits {
+    /// Classes.
+    pub classes: u32,
+    /// `f32` or `f16`.
+    pub element: String,
+    /// `c4hw4`.
+    pub layout: String,
+    /// The chunks, by channel.
+    pub chunks: Vec<LogitsChunk>,
+}
+
+/// Channels `c0 … c0+count-1` at `offset` of `buffer`.
+#[derive(Clone, Copy, Debug, Serialize, JsonSchema)]
+pub struct LogitsChunk {
+    /// Buffer index.
+    pub buffer: u32,
+    /// First byte.
+    pub offset: u64,
+    /// First channel.
+    pub c0: u32,
+    /// Channels.
+    pub count: u32,
+}
+
+/// The JSON Schema of [`Plan`] (draft 2020-12, derived from the structs), with `format` and
+/// `version` fixed to `fidnet-plan` and [`FORMAT_VERSION`] (`fidnet web` writes it as
+/// `plan.schema.json`; the browser runtime validates every plan against it and reads the version
+/// from it).
+pub fn plan_schema() -> serde_json::Value {
+    let mut schema = schemars::schema_for!(Plan).to_value();
+    if let Some(props) = schema.get_mut("properties").and_then(|p| p.as_object_mut()) {
+        props.insert(
+            "format".into(),
+            serde_json::json!({ "type": "string", "const": "fidnet-plan" }),
+        );
+        props.insert(
+            "version".into(),
+            serde_json::json!({ "type": "integer", "const": FORMAT_VERSION }),
+        );
+    }
+    schema
 }
 
 /// What a plan variant is for: its name, the WebGPU features it needs, and the subgroup size it was
@@ -292,7 +555,7 @@ pub struct VariantSpec {
 /// Alignment of each buffer's contents in the data file (so a host may map it in place).
 pub const DATA_ALIGN: usize = 256;
 
-/// The JSON of one variant: the frame listing of `seg` (the steps native fidnet records, through
+/// One variant: the frame listing of `seg` (the steps native fidnet records, through
 /// [`super::segmenter::Segmenter::frame_listing`]) with its kernels, buffers and bind groups;
 /// contents are appended to `data`.
 pub fn variant_json(
@@ -300,10 +563,10 @@ pub fn variant_json(
     spec: &VariantSpec,
     capacity: u32,
     data: &mut Vec<u8>,
-) -> Result<Json> {
+) -> Result<Variant> {
     let listing = seg.frame_listing(false)?;
     let mut table = FrameTables::new(&listing.buffers);
-    let steps = listing
+    let frame = listing
         .steps
         .iter()
         .map(|step| table.step_json(step))
@@ -313,30 +576,25 @@ pub fn variant_json(
         .iter()
         .map(kernel_json)
         .collect::<Result<Vec<_>>>()?;
-    Ok(Json::obj([
-        ("name", Json::str(spec.name.clone())),
-        (
-            "requires",
-            Json::Arr(spec.requires.iter().map(|&f| Json::str(f)).collect()),
-        ),
-        (
-            "subgroupSize",
-            spec.subgroup_size.map_or(Json::Null, Json::int),
-        ),
-        ("maxPoints", Json::int(capacity)),
-        ("kernels", Json::Arr(kernels)),
-        ("buffers", Json::Arr(buffer_table(&listing.buffers, data))),
-        ("bindGroups", Json::Arr(std::mem::take(&mut table.groups))),
-        ("frame", Json::Arr(steps)),
-        ("output", output_json(seg, &table)?),
-    ]))
+    let output = output_json(seg, &table)?;
+    Ok(Variant {
+        name: spec.name.clone(),
+        requires: spec.requires.iter().map(|&f| f.to_string()).collect(),
+        subgroup_size: spec.subgroup_size,
+        max_points: capacity,
+        kernels,
+        buffers: buffer_table(&listing.buffers, data),
+        bind_groups: std::mem::take(&mut table.groups),
+        frame,
+        output,
+    })
 }
 
 /// The kernels and bind groups a frame's steps refer to, gathered as the steps are written.
 struct FrameTables<'a> {
     buffers: &'a [super::dispatch::BufferEntry],
     kernels: Vec<Kernel>,
-    groups: Vec<Json>,
+    groups: Vec<BindGroupJson>,
 }
 
 impl<'a> FrameTables<'a> {
@@ -349,30 +607,40 @@ impl<'a> FrameTables<'a> {
     }
 
     /// A buffer's index in the table (every buffer of a frame is in the registry).
-    fn id(&self, b: Option<super::dispatch::BufferId>, what: &str) -> Result<Json> {
-        b.map(|b| Json::int(b.0))
+    fn id(&self, b: Option<super::dispatch::BufferId>, what: &str) -> Result<u32> {
+        b.map(|b| b.0)
             .ok_or_else(|| Error::Internal(format!("{what}: a buffer outside the registry")))
     }
 
-    fn id_of(&self, buffer: &wgpu::Buffer) -> Result<Json> {
+    fn id_of(&self, buffer: &wgpu::Buffer) -> Result<u32> {
         let e = self.buffers.iter().find(|e| e.buffer == *buffer);
         self.id(e.map(|e| e.id), "an output")
     }
 
-    fn step_json(&mut self, step: &super::dispatch::FrameStep) -> Result<Json> {
-        use super::dispatch::FrameStep;
+    fn step_json(&mut self, step: &super::dispatch::FrameStep) -> Result<Step> {
+        use super::dispatch::{FrameStep, FrameValue};
         Ok(match step {
             FrameStep::Write {
                 buffer,
                 label,
                 offset,
                 value,
-            } => Json::obj([
-                ("op", Json::str("write")),
-                ("buffer", self.id(*buffer, label)?),
-                ("offset", Json::int(*offset)),
-                write_value_json(value)?,
-            ]),
+            } => {
+                let (value, bytes) = match value {
+                    FrameValue::Points => (Some(WriteSymbol::Points), None),
+                    FrameValue::PointCount => (Some(WriteSymbol::PointCount), None),
+                    FrameValue::Rings => {
+                        return Err(Error::Internal("ring rows are not exported".into()))
+                    }
+                    FrameValue::Bytes(b) => (None, Some(b.to_vec())),
+                };
+                Step::Write {
+                    buffer: self.id(*buffer, label)?,
+                    offset: *offset,
+                    value,
+                    bytes,
+                }
+            }
             FrameStep::Clear {
                 buffer,
                 label,
@@ -382,37 +650,37 @@ impl<'a> FrameTables<'a> {
                 let whole = buffer
                     .and_then(|b| self.buffers.get(b.0 as usize))
                     .map_or(0, |e| e.size);
-                Json::obj([
-                    ("op", Json::str("clear")),
-                    ("buffer", self.id(*buffer, label)?),
-                    ("offset", Json::int(*offset)),
-                    ("size", Json::int(size.unwrap_or(whole - offset))),
-                ])
+                Step::Clear {
+                    buffer: self.id(*buffer, label)?,
+                    offset: *offset,
+                    size: size.unwrap_or(whole - offset),
+                }
             }
             FrameStep::Copy {
                 src,
                 dst,
                 size,
                 per_point,
-            } => Json::obj([
-                ("op", Json::str("copy")),
-                ("src", self.id(src.0, &src.1)?),
-                ("srcOffset", Json::int(src.2)),
-                ("dst", self.id(dst.0, &dst.1)?),
-                ("dstOffset", Json::int(dst.2)),
-                ("size", Json::int(*size)),
-                ("perPoint", Json::int(*per_point)),
-            ]),
-            FrameStep::Pass { label, dispatches } => Json::obj([
-                ("op", Json::str("pass")),
-                ("label", Json::str(label.clone())),
-                ("dispatches", self.dispatches_json(dispatches)?),
-            ]),
+            } => Step::Copy {
+                src: self.id(src.0, &src.1)?,
+                src_offset: src.2,
+                dst: self.id(dst.0, &dst.1)?,
+                dst_offset: dst.2,
+                size: *size,
+                per_point: *per_point,
+            },
+            FrameStep::Pass { label, dispatches } => Step::Pass {
+                label: label.clone(),
+                dispatches: self.dispatches_json(dispatches)?,
+            },
         })
     }
 
     /// A pass's dispatches; each adds its bind group (and its kernel, the first time) to the tables.
-    fn dispatches_json(&mut self, dispatches: &[super::dispatch::Prepared]) -> Result<Json> {
+    fn dispatches_json(
+        &mut self,
+        dispatches: &[super::dispatch::Prepared],
+    ) -> Result<Vec<Dispatch>> {
         let mut list = vec![];
         for d in dispatches {
             let k = match self.kernels.iter().position(|k| *k == d.kernel) {
@@ -421,131 +689,108 @@ impl<'a> FrameTables<'a> {
                     self.kernels.push(d.kernel);
                     self.kernels.len() - 1
                 }
-            };
+            } as u32;
             let entries = d
                 .bindings
                 .iter()
                 .map(|b| {
-                    Ok(Json::obj([
-                        ("binding", Json::int(b.binding)),
-                        ("buffer", self.id(b.buffer, &b.label)?),
-                        ("offset", Json::int(b.offset)),
-                        ("size", Json::int(b.size)),
-                    ]))
+                    Ok(BindEntry {
+                        binding: b.binding,
+                        buffer: self.id(b.buffer, &b.label)?,
+                        offset: b.offset,
+                        size: b.size,
+                    })
                 })
                 .collect::<Result<Vec<_>>>()?;
-            self.groups.push(Json::obj([
-                ("kernel", Json::int(k as u64)),
-                ("entries", Json::Arr(entries)),
-            ]));
-            list.push(Json::obj([
-                ("kernel", Json::int(k as u64)),
-                ("bindGroup", Json::int(self.groups.len() as u64 - 1)),
-                ("workgroups", workgroups_json(d.workgroups)),
-            ]));
+            self.groups.push(BindGroupJson { kernel: k, entries });
+            list.push(Dispatch {
+                kernel: k,
+                bind_group: self.groups.len() as u32 - 1,
+                workgroups: workgroups_json(d.workgroups),
+            });
         }
-        Ok(Json::Arr(list))
-    }
-}
-
-/// What a per-frame queue write writes: a symbol the host fills in, or bytes.
-fn write_value_json(value: &super::dispatch::FrameValue) -> Result<(&'static str, Json)> {
-    use super::dispatch::FrameValue;
-    match value {
-        FrameValue::Points => Ok(("value", Json::str("points"))),
-        FrameValue::PointCount => Ok(("value", Json::str("pointCount"))),
-        FrameValue::Rings => Err(Error::Internal("ring rows are not exported".into())),
-        FrameValue::Bytes(b) => Ok((
-            "bytes",
-            Json::Arr(b.iter().map(|&x| Json::int(x)).collect()),
-        )),
+        Ok(list)
     }
 }
 
 /// Fixed counts, or the per-point rule the host folds with the frame's point count.
-fn workgroups_json(workgroups: super::dispatch::Workgroups) -> Json {
+fn workgroups_json(workgroups: super::dispatch::Workgroups) -> WorkgroupsJson {
     match workgroups {
-        super::dispatch::Workgroups::PerPoint { per_point, group } => Json::obj([(
-            "perPoint",
-            Json::obj([
-                ("invocations", Json::int(per_point)),
-                ("group", Json::int(group)),
-                ("maxX", Json::int(super::dispatch::MAX_GROUPS_PER_DIM)),
-            ]),
-        )]),
-        w => Json::Arr(w.counts(0).iter().map(|&c| Json::int(c)).collect()),
+        super::dispatch::Workgroups::PerPoint { per_point, group } => WorkgroupsJson::PerPoint {
+            per_point: PerPointRule {
+                invocations: per_point,
+                group,
+                max_x: super::dispatch::MAX_GROUPS_PER_DIM,
+            },
+        },
+        w => WorkgroupsJson::Fixed(w.counts(0)),
     }
 }
 
 /// The buffer table; the contents of buffers created with contents go into `data`, aligned.
-fn buffer_table(buffers: &[super::dispatch::BufferEntry], data: &mut Vec<u8>) -> Vec<Json> {
-    let mut init_of = |contents: &Option<std::sync::Arc<[u8]>>| match contents {
-        Some(bytes) => {
+fn buffer_table(buffers: &[super::dispatch::BufferEntry], data: &mut Vec<u8>) -> Vec<BufferJson> {
+    let mut init_of = |contents: &Option<std::sync::Arc<[u8]>>| {
+        contents.as_ref().map(|bytes| {
             data.resize(data.len().next_multiple_of(DATA_ALIGN), 0);
             let at = data.len();
             data.extend_from_slice(bytes);
-            Json::obj([
-                ("offset", Json::int(at as u64)),
-                ("size", Json::int(bytes.len() as u64)),
-            ])
-        }
-        None => Json::Null,
+            Range {
+                offset: at as u64,
+                size: bytes.len() as u64,
+            }
+        })
     };
     buffers
         .iter()
-        .map(|e| {
-            Json::obj([
-                ("label", Json::str(e.label.clone())),
-                ("size", Json::int(e.size)),
-                // wgpu's usage bits are WebGPU's GPUBufferUsage bits.
-                ("usage", Json::int(e.usage.bits() & 0x3ff)),
-                ("category", Json::str(e.category.name())),
-                ("init", init_of(&e.contents)),
-            ])
+        .map(|e| BufferJson {
+            label: e.label.clone(),
+            size: e.size,
+            // wgpu's usage bits are WebGPU's GPUBufferUsage bits.
+            usage: e.usage.bits() & 0x3ff,
+            category: e.category.name().into(),
+            init: init_of(&e.contents),
         })
         .collect()
 }
 
 /// Where the host reads a frame's results.
-fn output_json(seg: &super::segmenter::Segmenter, table: &FrameTables<'_>) -> Result<Json> {
+fn output_json(seg: &super::segmenter::Segmenter, table: &FrameTables<'_>) -> Result<Output> {
     let (labels, pixels, flag, range) = seg.output_buffers();
-    let at = |buffer: &wgpu::Buffer, offset: u64| -> Result<Json> {
-        Ok(Json::obj([
-            ("buffer", table.id_of(buffer)?),
-            ("offset", Json::int(offset)),
-        ]))
+    let at = |buffer: &wgpu::Buffer, offset: u64| -> Result<At> {
+        Ok(At {
+            buffer: table.id_of(buffer)?,
+            offset,
+        })
     };
-    Ok(Json::obj([
-        ("labels", at(labels, 0)?),
-        ("nonFinite", at(pixels, flag)?),
-        ("pixelLabels", at(pixels, 0)?),
-        ("range", at(range, 0)?),
-        ("logits", logits_json(seg.network(), table)?),
-    ]))
+    Ok(Output {
+        labels: at(labels, 0)?,
+        non_finite: at(pixels, flag)?,
+        pixel_labels: at(pixels, 0)?,
+        range: at(range, 0)?,
+        logits: logits_json(seg.network(), table)?,
+    })
 }
 
-/// Where the logits lie: `{classes, element, layout, chunks: [{buffer, offset, c0, count}]}`, each
-/// chunk C4HW4 (4-channel blocks of H×W pixels) of `element` (`f32` or `f16`), as
-/// [`super::network::GpuNetwork::read_logits`] reads them.
-fn logits_json(net: &super::network::GpuNetwork, table: &FrameTables<'_>) -> Result<Json> {
+/// Where the logits lie, each chunk C4HW4 of the network's activation element.
+fn logits_json(net: &super::network::GpuNetwork, table: &FrameTables<'_>) -> Result<Logits> {
     let chunks = net
         .logits_chunks()
         .into_iter()
         .map(|(buffer, offset, c0, count)| {
-            Ok(Json::obj([
-                ("buffer", table.id_of(buffer)?),
-                ("offset", Json::int(offset)),
-                ("c0", Json::int(c0 as u64)),
-                ("count", Json::int(count as u64)),
-            ]))
+            Ok(LogitsChunk {
+                buffer: table.id_of(buffer)?,
+                offset,
+                c0: c0 as u32,
+                count: count as u32,
+            })
         })
         .collect::<Result<Vec<_>>>()?;
-    Ok(Json::obj([
-        ("classes", Json::int(net.classes() as u64)),
-        ("element", Json::str(net.precision().name())),
-        ("layout", Json::str("c4hw4")),
-        ("chunks", Json::Arr(chunks)),
-    ]))
+    Ok(Logits {
+        classes: net.classes() as u32,
+        element: net.precision().name().into(),
+        layout: "c4hw4".into(),
+        chunks,
+    })
 }
 
 /// A device on `adapter` with WebGPU's default limits and only `features`, so that what is planned
@@ -615,14 +860,13 @@ pub fn export_plan(
         let seg = Segmenter::new(&ctx, model, sensor, &options)?;
         variants.push(variant_json(&seg, &spec, capacity, &mut data)?);
     }
-    let json = Json::obj([
-        ("format", Json::str("fidnet-plan")),
-        ("version", Json::int(FORMAT_VERSION)),
-        ("height", Json::int(sensor.height)),
-        ("width", Json::int(sensor.width)),
-        ("dataBytes", Json::int(data.len() as u64)),
-        ("variants", Json::Arr(variants)),
-    ])
-    .text();
+    let json = to_json(&Plan {
+        format: "fidnet-plan".into(),
+        version: FORMAT_VERSION,
+        height: sensor.height,
+        width: sensor.width,
+        data_bytes: data.len() as u64,
+        variants,
+    })?;
     Ok(ExportedPlan { json, data })
 }

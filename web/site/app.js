@@ -1,15 +1,43 @@
+// @ts-check
 // The page: loads the runtime and the site's plans, segments a dropped or picked scan, shows the cloud
 // (three.js), the range image, class counts and per-stage times, and offers the .label file.
 import * as THREE from 'three';
 import { OrbitControls } from './vendor/OrbitControls.js';
 import { load, parseScan, FidnetError, MAX_SCAN_BYTES } from './fidnet.js';
 
-const $ = (id) => document.getElementById(id);
+/** @typedef {import('./fidnet.js').Runtime} Runtime */
+/** @typedef {import('./fidnet.js').SiteIndex} SiteIndex */
+/** @typedef {import('./fidnet.js').Timings} Timings */
+
+/**
+ * The page's element with this id (every id used here is in index.html).
+ * @param {string} id
+ * @returns {HTMLElement}
+ */
+function $(id) {
+  const el = document.getElementById(id);
+  if (!el) throw new Error(`index.html has no #${id}`);
+  return el;
+}
+/**
+ * The page's element with this id, of a type.
+ * @template {HTMLElement} T
+ * @param {string} id
+ * @param {new () => T} type
+ * @returns {T}
+ */
+function $as(id, type) {
+  const el = $(id);
+  if (!(el instanceof type)) throw new Error(`#${id} is not a ${type.name}`);
+  return el;
+}
+/** @type {{runtime: Runtime | null, site: SiteIndex | null, labels: Uint32Array | null, name: string | null}} */
 const state = { runtime: null, site: null, labels: null, name: null };
 
+/** @param {unknown} e */
 function showError(e) {
   const el = $('error');
-  el.textContent = e instanceof FidnetError ? e.message : `error: ${e?.message ?? e}`;
+  el.textContent = e instanceof FidnetError ? e.message : `error: ${e instanceof Error ? e.message : e}`;
   el.hidden = false;
   $('status').textContent = '';
 }
@@ -20,18 +48,24 @@ function clearError() {
 }
 
 // --- 3D view -------------------------------------------------------------------------------------
-const renderer = new THREE.WebGLRenderer({ canvas: $('view'), antialias: false, preserveDrawingBuffer: true });
+const renderer = new THREE.WebGLRenderer({ canvas: $as('view', HTMLCanvasElement), antialias: false, preserveDrawingBuffer: true });
 const scene = new THREE.Scene();
 const camera = new THREE.PerspectiveCamera(55, 16 / 9, 0.1, 500);
 camera.up.set(0, 0, 1);
 camera.position.set(-28, -28, 24);
 const controls = new OrbitControls(camera, renderer.domElement);
+/** @type {THREE.Points | null} */
 let cloud = null;
 function render() {
   renderer.render(scene, camera);
 }
 controls.addEventListener('change', render);
 
+/**
+ * @param {Float32Array} points x, y, z, intensity per point
+ * @param {Uint32Array} classes learning class per point
+ * @param {number[][]} rgb colour per class
+ */
 function showCloud(points, classes, rgb) {
   const n = points.length / 4;
   const pos = new Float32Array(n * 3);
@@ -56,11 +90,16 @@ function showCloud(points, classes, rgb) {
 }
 
 // --- range image, counts, times ------------------------------------------------------------------
+/**
+ * @param {{height: number, width: number, labels: Uint32Array, range: Float32Array}} images
+ * @param {number[][]} rgb
+ */
 function showRange({ height, width, labels, range }, rgb) {
-  const c = $('range');
+  const c = $as('range', HTMLCanvasElement);
   c.width = width;
   c.height = height;
   const ctx = c.getContext('2d');
+  if (!ctx) return;
   const img = ctx.createImageData(width, height);
   for (let i = 0; i < height * width; i++) {
     const col = range[i] > 0 ? rgb[labels[i]] ?? [0, 0, 0] : [0, 0, 0];
@@ -69,10 +108,14 @@ function showRange({ height, width, labels, range }, rgb) {
   ctx.putImageData(img, 0, 0);
 }
 
+/**
+ * @param {Uint32Array} classes
+ * @param {SiteIndex} site
+ */
 function showCounts(classes, site) {
   const counts = new Array(site.classes.length).fill(0);
   for (const c of classes) counts[c]++;
-  const body = $('counts').tBodies[0];
+  const body = $as('counts', HTMLTableElement).tBodies[0];
   body.replaceChildren(
     ...site.classes.map((k, i) => {
       const tr = document.createElement('tr');
@@ -83,9 +126,14 @@ function showCounts(classes, site) {
   );
 }
 
+/**
+ * @param {Timings} t
+ * @param {[string, number][]} extra
+ */
 function showTimes(t, extra) {
-  const rows = [...Object.entries(t.stages).map(([k, v]) => [k.replace(/^fidnet /, ''), v]), ['frame (wall clock)', t.wall], ...extra];
-  $('timings').tBodies[0].replaceChildren(
+  /** @type {[string, number][]} */
+  const rows = [...Object.entries(t.stages).map(([k, v]) => /** @type {[string, number]} */ ([k.replace(/^fidnet /, ''), v])), ['frame (wall clock)', t.wall], ...extra];
+  $as('timings', HTMLTableElement).tBodies[0].replaceChildren(
     ...rows.map(([k, v]) => {
       const tr = document.createElement('tr');
       tr.innerHTML = `<td>${k}</td><td class="n">${v.toFixed(1)} ms</td>`;
@@ -96,29 +144,37 @@ function showTimes(t, extra) {
 }
 
 // --- segmenting a file -----------------------------------------------------------------------------
+/**
+ * @param {ArrayBuffer} bytes
+ * @param {string} name
+ * @returns {Promise<Uint32Array>}
+ */
 async function segmentBytes(bytes, name) {
   clearError();
   $('download').hidden = true;
-  const size = JSON.parse($('size').value);
-  const scan = parseScan(bytes, name, state.site.maxPoints);
-  $('status').textContent = `segmenting ${name} (${scan.n} points)…`;
+  /** @type {{height: number, width: number}} */
+  const size = JSON.parse($as('size', HTMLSelectElement).value);
+  const site = state.site;
   const rt = state.runtime;
+  if (!site || !rt) throw new FidnetError('the page has not loaded the site yet', 'load');
+  const scan = parseScan(bytes, name, site.maxPoints);
+  $('status').textContent = `segmenting ${name} (${scan.n} points)…`;
   const t0 = performance.now();
-  const labels = await rt.segment(scan.points, size);
+  const labels = await rt.segment(scan.points, { height: size.height, width: size.width });
   const total = performance.now() - t0;
   const frame = await rt.prepare(size);
   const learning = new Uint32Array(labels.length);
-  const byId = new Map(state.site.classes.map((c, i) => [c.id, i]));
+  const byId = new Map(site.classes.map((c, i) => [c.id, i]));
   labels.forEach((id, i) => (learning[i] = byId.get(id) ?? 0));
-  const rgb = state.site.classes.map((c) => c.rgb);
+  const rgb = site.classes.map((c) => c.rgb);
   showCloud(scan.points, learning, rgb);
   showRange(await rt.images(size), rgb);
-  showCounts(learning, state.site);
-  showTimes(frame.timings, [['segment() total', total]]);
+  showCounts(learning, site);
+  if (frame.timings) showTimes(frame.timings, [['segment() total', total]]);
   state.labels = labels;
   state.name = name;
-  const url = URL.createObjectURL(new Blob([labels.buffer], { type: 'application/octet-stream' }));
-  Object.assign($('download'), { href: url, download: name.replace(/(\.pcd\.bin|\.bin|\.pcd|\.ply)$/i, '') + '.label', hidden: false });
+  const url = URL.createObjectURL(new Blob([/** @type {ArrayBuffer} */ (labels.buffer)], { type: 'application/octet-stream' }));
+  Object.assign($as('download', HTMLAnchorElement), { href: url, download: name.replace(/(\.pcd\.bin|\.bin|\.pcd|\.ply)$/i, '') + '.label', hidden: false });
   const notes = [];
   if (scan.badCoords) notes.push(`${scan.badCoords} points with non-finite coordinates left out (label 0)`);
   if (scan.badIntensities) notes.push(`${scan.badIntensities} non-finite or out-of-range intensities taken as 0`);
@@ -128,6 +184,7 @@ async function segmentBytes(bytes, name) {
   return labels;
 }
 
+/** @param {File} file */
 async function segmentFile(file) {
   try {
     document.body.dataset.state = 'busy';
@@ -139,28 +196,36 @@ async function segmentFile(file) {
   }
 }
 
-$('file').addEventListener('change', (ev) => ev.target.files[0] && segmentFile(ev.target.files[0]));
+const input = $as('file', HTMLInputElement);
+input.addEventListener('change', () => input.files?.[0] && segmentFile(input.files[0]));
 const drop = $('drop');
 drop.addEventListener('dragover', (ev) => { ev.preventDefault(); drop.classList.add('over'); });
 drop.addEventListener('dragleave', () => drop.classList.remove('over'));
 drop.addEventListener('drop', (ev) => {
   ev.preventDefault();
   drop.classList.remove('over');
-  if (ev.dataTransfer.files[0]) segmentFile(ev.dataTransfer.files[0]);
+  const file = ev.dataTransfer?.files[0];
+  if (file) segmentFile(file);
 });
 $('sample').addEventListener('click', async () => {
   try {
-    const r = await fetch(state.site.sample);
+    document.body.dataset.state = 'busy';
+    const sample = state.site?.sample;
+    if (!sample) throw new FidnetError('this site has no sample scan (fidnet web --sample FILE adds one)', 'load');
+    const r = await fetch(sample);
+    if (!r.ok) throw new FidnetError(`${sample}: HTTP ${r.status}`, 'load');
     await segmentBytes(await r.arrayBuffer(), 'sample.bin');
   } catch (e) {
     showError(e);
+    document.body.dataset.state = 'error';
   }
 });
 
 async function main() {
   try {
-    state.site = await (await fetch('plans.json')).json();
-    for (const p of state.site.plans) {
+    const site = /** @type {SiteIndex} */ (await (await fetch('plans.json')).json());
+    state.site = site;
+    for (const p of site.plans) {
       const o = document.createElement('option');
       o.value = JSON.stringify({ height: p.height, width: p.width });
       o.textContent = `${p.height}×${p.width}`;
@@ -169,7 +234,9 @@ async function main() {
     state.runtime = await load({ base: './' });
     const frame = await state.runtime.prepare();
     $('adapter').textContent = `adapter: ${state.runtime.adapterName} · kernels: ${frame.variant.name} · ${[...state.runtime.features].join(', ') || 'core WebGPU'}`;
-    $('sample').disabled = !state.site.sample;
+    const sample = $as('sample', HTMLButtonElement);
+    sample.disabled = !site.sample;
+    sample.title = site.sample ? `segments ${site.sample}, the sample scan this site was written with` : 'this site has no sample scan (fidnet web --sample FILE adds one)';
     document.body.dataset.state = 'ready';
   } catch (e) {
     showError(e);
@@ -178,14 +245,19 @@ async function main() {
   }
 }
 
-window.fidnet = {
+/** @type {any} */ (window).fidnet = {
   /** Labels `points` (Float32Array x, y, z, intensity): SemanticKITTI ids, as a .label file holds. */
+  /**
+   * @param {Float32Array} points
+   * @param {{height?: number, width?: number}} [options]
+   */
   segment: async (points, options) => {
     await ready;
-    return state.runtime.segment(points, options);
+    if (!state.runtime) throw new FidnetError('the page could not load the site', 'load');
+    return state.runtime.segment(points, { height: options?.height, width: options?.width });
   },
   get runtime() { return state.runtime; },
   get labels() { return state.labels; },
 };
 const ready = main();
-window.fidnet.ready = ready;
+/** @type {any} */ (window).fidnet.ready = ready;

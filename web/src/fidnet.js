@@ -1,3 +1,4 @@
+// @ts-check
 // fidnet's browser runtime: replays a frame plan written by `fidnet web` (src/gpu/export.rs) on
 // WebGPU. No Rust and no build step: the plan holds every kernel's WGSL, its overrides and explicit
 // bind-group layout, the buffer table, and the frame's steps in the order native fidnet dispatches them.
@@ -9,11 +10,121 @@
 //   const { labels, logits } = await fidnet.segment(points, { logits: true }); // + [20][H][W] f32
 //
 // Runs on `navigator.gpu` or any object with the same interface (Dawn for Node.js's `create()`).
+//
+// Every plan is validated on load against the site's plan.schema.json, which `fidnet web` derives from
+// the Rust structs the plan is serialised from (src/gpu/export.rs); the format version is the schema's
+// `properties.version.const`, not a copy here. The typedefs below are for tsc (web/tsconfig.json); the
+// schema is what a plan is checked against.
 
 import { FidnetError } from './scan.js';
+import { validate } from './schema.js';
 
-/** The plan format this runtime reads (src/gpu/export.rs FORMAT_VERSION). */
-export const FORMAT_VERSION = 1;
+/** @typedef {import('./schema.js').Schema} Schema */
+
+/**
+ * The site's index (`plans.json`).
+ * @typedef {object} SiteIndex
+ * @property {string} format `fidnet-site`
+ * @property {number} version the format version (the schema's)
+ * @property {Size} default the image size the page starts with
+ * @property {PlanEntry[]} plans one per image size
+ * @property {string} weights the weights the plans were made from
+ * @property {number} maxPoints most points of a scan
+ * @property {string | null} sample the sample scan's file
+ * @property {{name: string, id: number, rgb: number[]}[]} classes learning classes
+ * @property {string} [schema] the plans' JSON Schema file (default `plan.schema.json`)
+ */
+/** @typedef {{height: number, width: number}} Size */
+/** @typedef {{height: number, width: number, plan: string, data: string}} PlanEntry */
+
+/**
+ * One image size's frame plan (src/gpu/export.rs `Plan`).
+ * @typedef {object} Plan
+ * @property {string} format
+ * @property {number} version
+ * @property {number} height
+ * @property {number} width
+ * @property {number} dataBytes
+ * @property {Variant[]} variants
+ */
+/**
+ * @typedef {object} Variant
+ * @property {string} name
+ * @property {string[]} requires
+ * @property {number | null} subgroupSize
+ * @property {number} maxPoints
+ * @property {KernelJson[]} kernels
+ * @property {{label: string, size: number, usage: number, category: string, init: {offset: number, size: number} | null}[]} buffers
+ * @property {{kernel: number, entries: {binding: number, buffer: number, offset: number, size: number}[]}[]} bindGroups
+ * @property {Step[]} frame
+ * @property {Output} output
+ */
+/**
+ * One kernel (src/gpu/export.rs `KernelJson`).
+ * @typedef {object} KernelJson
+ * @property {string} label
+ * @property {string} name
+ * @property {string} entry
+ * @property {number} workgroupSize
+ * @property {Record<string, number>} constants
+ * @property {{binding: number, type: GPUBufferBindingType}[]} layout
+ * @property {string[]} [requires]
+ * @property {string} [unsupported]
+ * @property {string} source
+ */
+/**
+ * @typedef {{op: 'write', buffer: number, offset: number, value?: 'points' | 'pointCount', bytes?: number[]}
+ *   | {op: 'clear', buffer: number, offset: number, size: number}
+ *   | {op: 'copy', src: number, srcOffset: number, dst: number, dstOffset: number, size: number, perPoint: number}
+ *   | {op: 'pass', label: string, stage?: string, dispatches: Dispatch[]}} Step
+ */
+/** @typedef {{kernel: number, bindGroup: number, workgroups: Workgroups}} Dispatch */
+/** @typedef {number[] | {perPoint: {invocations: number, group: number, maxX: number}}} Workgroups */
+/** @typedef {{buffer: number, offset: number}} At */
+/**
+ * @typedef {object} Output
+ * @property {At} labels
+ * @property {At} nonFinite
+ * @property {At} pixelLabels
+ * @property {At} range
+ * @property {{classes: number, element: string, layout: string, chunks: {buffer: number, offset: number, c0: number, count: number}[]}} logits
+ */
+/**
+ * What `load` takes.
+ * @typedef {object} LoadOptions
+ * @property {string} [base] the site's URL prefix (default `./`)
+ * @property {GPU} [gpu] `navigator.gpu` or Dawn for Node.js's
+ * @property {(path: string) => Promise<ArrayBuffer>} [read] reads a file instead of `fetch`
+ * @property {string} [variant] a variant by name instead of the first eligible one
+ */
+/**
+ * @typedef {{wall: number, source: string, stages: Record<string, number>}} Timings
+ */
+
+/**
+ * The format version a plan schema fixes (`properties.version.const`).
+ * @param {Schema} schema
+ * @returns {number}
+ */
+export function formatVersion(schema) {
+  const v = schema.properties?.version?.const;
+  if (typeof v !== 'number') throw new FidnetError('the plan schema fixes no format version (properties.version.const)', 'load');
+  return v;
+}
+
+/**
+ * Checks a plan against the site's schema; the error names the field, e.g.
+ * `plan-64x512.json: plan.variants[0].frame[3].dispatches[0].workgroups: missing`.
+ * @param {Schema} schema
+ * @param {unknown} plan
+ * @param {string} file the plan's file name, for the message
+ * @returns {Plan}
+ */
+export function validatePlan(schema, plan, file) {
+  const problem = validate(schema, plan, 'plan');
+  if (problem) throw new FidnetError(`${file}: ${problem}`, 'load');
+  return /** @type {Plan} */ (plan);
+}
 
 export { FidnetError, parseScan, scanFormat, MAX_SCAN_BYTES, MAX_SCAN_POINTS, MAX_ABS_INTENSITY } from './scan.js';
 
@@ -24,13 +135,16 @@ export const WANTED_FEATURES = ['shader-f16', 'subgroups', 'timestamp-query'];
  * A device on `adapter` with the adapter's own limits and the wanted features it has (as native
  * fidnet's `GpuContext::from_adapter`).
  * @param {GPUAdapter} adapter
+ * @param {string[]} [wanted]
  * @returns {Promise<{device: GPUDevice, features: Set<string>}>}
  */
 export async function openDevice(adapter, wanted = WANTED_FEATURES) {
-  const requiredFeatures = wanted.filter((f) => adapter.features.has(f));
+  const requiredFeatures = /** @type {GPUFeatureName[]} */ (wanted.filter((f) => adapter.features.has(f)));
+  /** @type {Record<string, number>} */
   const requiredLimits = {};
+  const limits = /** @type {Record<string, unknown>} */ (/** @type {unknown} */ (adapter.limits));
   for (const key in adapter.limits) {
-    const v = adapter.limits[key];
+    const v = limits[key];
     if (typeof v === 'number') requiredLimits[key] = v;
   }
   const device = await adapter.requestDevice({ requiredFeatures, requiredLimits, label: 'fidnet' });
@@ -38,9 +152,16 @@ export async function openDevice(adapter, wanted = WANTED_FEATURES) {
 }
 
 /**
+ * A compiled kernel: its pipeline and explicit bind-group layout, or the compiler's messages.
+ * @typedef {{pipeline: GPUComputePipeline, layout: GPUBindGroupLayout, error?: undefined} | {pipeline?: undefined, layout?: undefined, error: string}} KernelPipeline
+ */
+
+/**
  * A compute pipeline of one exported kernel (`{source, entry, constants, layout}`), with its explicit
  * bind-group layout; `error` holds the compiler's messages when it fails.
- * @returns {Promise<{pipeline?: GPUComputePipeline, layout?: GPUBindGroupLayout, error?: string}>}
+ * @param {GPUDevice} device
+ * @param {KernelJson} kernel
+ * @returns {Promise<KernelPipeline>}
  */
 export async function createKernelPipeline(device, kernel) {
   device.pushErrorScope('validation');
@@ -64,14 +185,14 @@ export async function createKernelPipeline(device, kernel) {
       compute: { module, entryPoint: kernel.entry, constants: kernel.constants },
     });
   } catch (e) {
-    error = e.message;
+    error = e instanceof Error ? e.message : String(e);
   }
   const scoped = await device.popErrorScope();
   if (scoped) error = (error ? error + '\n' : '') + scoped.message;
-  if (error) {
+  if (error || !pipeline) {
     const info = await module.getCompilationInfo();
     const msgs = info.messages.map((m) => `${m.type} ${m.lineNum}:${m.linePos} ${m.message}`);
-    return { error: [error, ...msgs].join('\n') };
+    return { error: [error ?? 'no pipeline', ...msgs].join('\n') };
   }
   return { pipeline, layout };
 }
@@ -79,6 +200,10 @@ export async function createKernelPipeline(device, kernel) {
 /**
  * Whether `variant` may run on this device: every feature it requires is there, and a variant built for
  * subgroups of size S needs a device whose subgroup size is fixed at S (native `fixed_subgroup_of`).
+ * @param {Pick<Variant, 'requires' | 'subgroupSize'>} variant
+ * @param {Set<string>} features
+ * @param {{subgroupMinSize?: number, subgroupMaxSize?: number}} [info] the adapter's info
+ * @returns {boolean}
  */
 export function eligible(variant, features, info) {
   if (!variant.requires.every((f) => features.has(f))) return false;
@@ -91,6 +216,11 @@ export function eligible(variant, features, info) {
 /**
  * The variant to run: the first of the plan's (most capable first, as exported) that is
  * {@link eligible} on this device, so core WebGPU (`f32`) is the fallback every device takes.
+ * @template {Pick<Variant, 'requires' | 'subgroupSize'>} V
+ * @param {V[]} variants
+ * @param {Set<string>} features
+ * @param {{subgroupMinSize?: number, subgroupMaxSize?: number}} [info]
+ * @returns {V | undefined}
  */
 export function chooseVariant(variants, features, info) {
   return variants.find((v) => eligible(v, features, info));
@@ -100,6 +230,9 @@ export function chooseVariant(variants, features, info) {
  * Workgroup counts of a dispatch for `n` points: fixed `[x, y, z]`, or `{perPoint: {invocations,
  * group, maxX}}` folded by native fidnet's one grid rule: g = ⌈n·invocations / group⌉ workgroups,
  * x = min(g, maxX), y = ⌈g / x⌉ (at least one each).
+ * @param {Workgroups} w
+ * @param {number} n points of the frame
+ * @returns {number[]}
  */
 export function workgroups(w, n) {
   if (Array.isArray(w)) return w;
@@ -109,7 +242,27 @@ export function workgroups(w, n) {
   return [x, Math.ceil(g / x), 1];
 }
 
-/** Fetches JSON or bytes by URL (browser `fetch`, or a `read(path)` the host passes, e.g. Node's fs). */
+/**
+ * Fetches JSON or bytes by URL (browser `fetch`, or a `read(path)` the host passes, e.g. Node's fs).
+ * @overload
+ * @param {string} url
+ * @param {'json'} kind
+ * @param {LoadOptions['read']} read
+ * @returns {Promise<unknown>}
+ */
+/**
+ * @overload
+ * @param {string} url
+ * @param {'bytes'} kind
+ * @param {LoadOptions['read']} read
+ * @returns {Promise<ArrayBuffer>}
+ */
+/**
+ * @param {string} url
+ * @param {'json' | 'bytes'} kind
+ * @param {LoadOptions['read']} read
+ * @returns {Promise<unknown>}
+ */
 async function fetchAs(url, kind, read) {
   if (read) {
     const buf = await read(url);
@@ -123,7 +276,8 @@ async function fetchAs(url, kind, read) {
 /**
  * Loads the site's plans (`plans.json`: one entry per image size) and prepares the one for the default
  * size: the device, every pipeline and bind group, the weights uploaded.
- * @param {{base?: string, gpu?: GPU, read?: (path: string) => Promise<ArrayBuffer>, variant?: string}} opts
+ * @param {LoadOptions} [opts]
+ * @returns {Promise<Runtime>}
  */
 export async function load(opts = {}) {
   const gpu = opts.gpu ?? globalThis.navigator?.gpu;
@@ -137,24 +291,37 @@ export async function load(opts = {}) {
   const adapter = await gpu.requestAdapter({ powerPreference: 'high-performance' });
   if (!adapter) throw new FidnetError('WebGPU found no adapter (navigator.gpu.requestAdapter() gave null)', 'webgpu');
   const base = opts.base ?? './';
-  const index = await fetchAs(base + 'plans.json', 'json', opts.read);
-  if (index.format !== 'fidnet-site' || index.version !== FORMAT_VERSION) {
-    throw new FidnetError(`plans.json: format ${index.format} v${index.version}, this runtime reads v${FORMAT_VERSION}`, 'load');
+  const index = /** @type {SiteIndex} */ (await fetchAs(base + 'plans.json', 'json', opts.read));
+  const schemaFile = index.schema ?? 'plan.schema.json';
+  const schema = /** @type {Schema} */ (await fetchAs(base + schemaFile, 'json', opts.read));
+  const version = formatVersion(schema);
+  if (index.format !== 'fidnet-site' || index.version !== version) {
+    throw new FidnetError(`plans.json: format ${index.format} v${index.version}, its ${schemaFile} is v${version}`, 'load');
   }
   const { device, features } = await openDevice(adapter);
   device.lost?.then?.((i) => console.warn?.(`fidnet: WebGPU device lost: ${i.message}`));
-  const runtime = new Runtime(adapter, device, features, index, base, opts);
+  const runtime = new Runtime(adapter, device, features, index, schema, base, opts);
   await runtime.prepare(index.default);
   return runtime;
 }
 
 /** A loaded site: a device, the weights and the prepared frames per image size. */
 export class Runtime {
-  constructor(adapter, device, features, index, base, opts) {
+  /**
+   * @param {GPUAdapter} adapter
+   * @param {GPUDevice} device
+   * @param {Set<string>} features
+   * @param {SiteIndex} index
+   * @param {Schema} schema the plans' schema
+   * @param {string} base
+   * @param {LoadOptions} opts
+   */
+  constructor(adapter, device, features, index, schema, base, opts) {
     this.adapter = adapter;
     this.device = device;
     this.features = features;
     this.index = index;
+    this.schema = schema;
     /** SemanticKITTI id (the `.label` value) of each learning class. */
     this.ids = Uint32Array.from(index.classes.map((c) => c.id));
     this.base = base;
@@ -165,7 +332,11 @@ export class Runtime {
     this.adapterName = [info.vendor, info.architecture, info.device, info.description].filter(Boolean).join(' ') || 'unknown adapter';
   }
 
-  /** The plan entry of `{height, width}` (the default size when absent). */
+  /**
+   * The plan entry of `{height, width}` (the default size when absent).
+   * @param {Size} [size]
+   * @returns {PlanEntry}
+   */
   entry(size) {
     const want = size ?? this.index.default;
     const e = this.index.plans.find((p) => p.height === want.height && p.width === want.width);
@@ -176,15 +347,16 @@ export class Runtime {
     return e;
   }
 
-  /** Prepares (once) the frame for `size`: pipelines, buffers, bind groups. */
+  /**
+   * Prepares (once) the frame for `size`: pipelines, buffers, bind groups.
+   * @param {Size} [size]
+   * @returns {Promise<Frame>}
+   */
   async prepare(size) {
     const e = this.entry(size);
     const key = `${e.height}x${e.width}`;
     if (!this.frames.has(key)) {
-      const plan = await fetchAs(this.base + e.plan, 'json', this.opts.read);
-      if (plan.format !== 'fidnet-plan' || plan.version !== FORMAT_VERSION) {
-        throw new FidnetError(`${e.plan}: format ${plan.format} v${plan.version}, this runtime reads v${FORMAT_VERSION}`, 'load');
-      }
+      const plan = validatePlan(this.schema, await fetchAs(this.base + e.plan, 'json', this.opts.read), e.plan);
       const variant = this.opts.variant
         ? plan.variants.find((v) => v.name === this.opts.variant)
         : chooseVariant(plan.variants, this.features, this.adapter.info);
@@ -193,29 +365,43 @@ export class Runtime {
       if (data.byteLength !== plan.dataBytes) throw new FidnetError(`${e.data}: ${data.byteLength} bytes, the plan expects ${plan.dataBytes}`, 'load');
       this.frames.set(key, await Frame.create(this.device, this.features, plan, variant, data));
     }
-    return this.frames.get(key);
+    return /** @type {Frame} */ (this.frames.get(key));
   }
 
   /**
-   * Labels every point: SemanticKITTI ids as a `.label` file holds them.
+   * Labels every point with `logits: true`: the labels and the logits, planar [classes][H][W] f32 over
+   * every pixel (empty ones too), as `fidnet segment --save-logits` writes them.
+   * @overload
    * @param {Float32Array} points x, y, z, intensity per point
-   * @param {{height?: number, width?: number, logits?: boolean}} [options] the image size (default:
-   *   the site's); `logits: true` also reads the network's logits back
-   * @returns {Promise<Uint32Array | {labels: Uint32Array, logits: Float32Array}>} the labels, or with
-   *   `logits` both: logits planar [classes][H][W] f32 over every pixel (empty ones too), as
-   *   `fidnet segment --save-logits` writes them
+   * @param {{height?: number, width?: number, logits: true}} options the image size (default: the site's)
+   * @returns {Promise<{labels: Uint32Array, logits: Float32Array}>}
+   */
+  /**
+   * Labels every point: SemanticKITTI ids as a `.label` file holds them.
+   * @overload
+   * @param {Float32Array} points x, y, z, intensity per point
+   * @param {{height?: number, width?: number, logits?: false}} [options] the image size (default: the site's)
+   * @returns {Promise<Uint32Array>}
+   */
+  /**
+   * @param {Float32Array} points
+   * @param {{height?: number, width?: number, logits?: boolean}} [options]
+   * @returns {Promise<Uint32Array | {labels: Uint32Array, logits: Float32Array}>}
    */
   async segment(points, options = {}) {
     const size = options.height || options.width
       ? { height: options.height ?? this.index.default.height, width: options.width ?? this.index.default.width }
       : undefined;
     const frame = await this.prepare(size);
-    const classes = await frame.run(points, options);
+    const classes = await frame.run(points);
     const labels = classes.map((c) => this.ids[c] ?? 0);
     return options.logits ? { labels, logits: await frame.readLogits() } : labels;
   }
 
-  /** The last frame's pixel labels (learning classes, H×W) and range image (H×W metres, -1 = empty). */
+  /**
+   * The last frame's pixel labels (learning classes, H×W) and range image (H×W metres, -1 = empty).
+   * @param {Size} [size]
+   */
   async images(size) {
     const frame = await this.prepare(size);
     return frame.readImages();
@@ -224,18 +410,53 @@ export class Runtime {
 
 /** One prepared frame: buffers, pipelines and bind groups made once, one command buffer per run. */
 export class Frame {
+  /**
+   * @param {GPUDevice} device
+   * @param {Plan} plan
+   * @param {Variant} variant
+   * @param {KernelPipeline[]} kernels compiled, in the variant's order
+   */
+  constructor(device, plan, variant, kernels) {
+    this.device = device;
+    this.plan = plan;
+    this.variant = variant;
+    this.maxPoints = variant.maxPoints;
+    this.kernels = kernels;
+    /** @type {GPUBuffer[]} */
+    this.buffers = [];
+    /** @type {GPUBindGroup[]} */
+    this.bindGroups = [];
+    this.readback = device.createBuffer({ label: 'fidnet labels readback', size: Math.max(4, this.maxPoints * 4 + 4), usage: GPUBufferUsage.MAP_READ | GPUBufferUsage.COPY_DST });
+    /** @type {GPUQuerySet | null} */
+    this.querySet = null;
+    /** @type {GPUBuffer | null} */
+    this.resolve = null;
+    /** @type {GPUBuffer | null} */
+    this.stamps = null;
+    this.output = variant.output;
+    /** Milliseconds per stage of the last run (GPU timestamps where available, else wall clock). @type {Timings | null} */
+    this.timings = null;
+  }
+
+  /**
+   * Compiles the variant's kernels, creates its buffers (uploading their initial contents from
+   * `weights`, the plan's data file) and bind groups.
+   * @param {GPUDevice} device
+   * @param {Set<string>} features
+   * @param {Plan} plan
+   * @param {Variant} variant
+   * @param {ArrayBuffer} weights
+   * @returns {Promise<Frame>}
+   */
   static async create(device, features, plan, variant, weights) {
-    const f = new Frame();
-    f.device = device;
-    f.plan = plan;
-    f.variant = variant;
-    f.maxPoints = variant.maxPoints;
-    f.kernels = [];
+    /** @type {KernelPipeline[]} */
+    const kernels = [];
     for (const k of variant.kernels) {
       const r = await createKernelPipeline(device, k);
-      if (r.error) throw new FidnetError(`compiling ${k.label}: ${r.error}`, 'webgpu');
-      f.kernels.push(r);
+      if (r.error !== undefined) throw new FidnetError(`compiling ${k.label}: ${r.error}`, 'webgpu');
+      kernels.push(r);
     }
+    const f = new Frame(device, plan, variant, kernels);
     f.buffers = variant.buffers.map((b) => {
       const buffer = device.createBuffer({
         label: b.label,
@@ -253,29 +474,27 @@ export class Frame {
     f.bindGroups = variant.bindGroups.map((g) =>
       device.createBindGroup({
         label: variant.kernels[g.kernel].label,
-        layout: f.kernels[g.kernel].layout,
+        layout: /** @type {GPUBindGroupLayout} */ (kernels[g.kernel].layout),
         entries: g.entries.map(({ binding, buffer, offset, size }) => ({
           binding,
           resource: { buffer: f.buffers[buffer], offset, size },
         })),
       }),
     );
-    const out = variant.output;
-    f.readback = device.createBuffer({ label: 'fidnet labels readback', size: Math.max(4, f.maxPoints * 4 + 4), usage: GPUBufferUsage.MAP_READ | GPUBufferUsage.COPY_DST });
-    f.timed = features.has('timestamp-query');
     const passes = variant.frame.filter((s) => s.op === 'pass').length;
-    if (f.timed && passes > 0) {
+    if (features.has('timestamp-query') && passes > 0) {
       f.querySet = device.createQuerySet({ type: 'timestamp', count: passes * 2 });
       f.resolve = device.createBuffer({ size: passes * 16, usage: GPUBufferUsage.QUERY_RESOLVE | GPUBufferUsage.COPY_SRC });
       f.stamps = device.createBuffer({ size: passes * 16, usage: GPUBufferUsage.MAP_READ | GPUBufferUsage.COPY_DST });
     }
-    f.output = out;
-    /** Milliseconds per stage of the last run (GPU timestamps where available, else wall clock). */
-    f.timings = null;
     return f;
   }
 
-  /** Replays the frame on `points` and reads the learning class of every point back. */
+  /**
+   * Replays the frame on `points` and reads the learning class of every point back.
+   * @param {Float32Array} points x, y, z, intensity per point
+   * @returns {Promise<Uint32Array>}
+   */
   async run(points) {
     if (!(points instanceof Float32Array) || points.length % 4 !== 0) {
       throw new FidnetError('points must be a Float32Array of x, y, z, intensity per point', 'input');
@@ -286,13 +505,14 @@ export class Frame {
     const t0 = performance.now();
     const q = this.device.queue;
     const enc = this.device.createCommandEncoder({ label: 'fidnet frame' });
+    /** @type {string[]} */
     const stages = [];
     for (const step of this.variant.frame) this.record(enc, q, step, points, n, stages);
     const labelsBytes = n * 4;
     enc.copyBufferToBuffer(this.buffers[this.output.labels.buffer], this.output.labels.offset, this.readback, 0, labelsBytes);
     const flag = this.output.nonFinite;
     if (flag) enc.copyBufferToBuffer(this.buffers[flag.buffer], flag.offset, this.readback, labelsBytes, 4);
-    if (this.querySet) {
+    if (this.querySet && this.resolve && this.stamps) {
       enc.resolveQuerySet(this.querySet, 0, stages.length * 2, this.resolve, 0);
       enc.copyBufferToBuffer(this.resolve, 0, this.stamps, 0, stages.length * 16);
     }
@@ -308,22 +528,31 @@ export class Frame {
     return all.subarray(0, n);
   }
 
-  /** Records one plan step: queue writes of the frame's data, a compute pass, a copy or a clear. */
+  /**
+   * Records one plan step: queue writes of the frame's data, a compute pass, a copy or a clear.
+   * @param {GPUCommandEncoder} enc
+   * @param {GPUQueue} q
+   * @param {Step} step
+   * @param {Float32Array} points
+   * @param {number} n points
+   * @param {string[]} stages the passes' stages so far (timestamp query pairs)
+   */
   record(enc, q, step, points, n, stages) {
     switch (step.op) {
       case 'write':
         if (step.value === 'points') q.writeBuffer(this.buffers[step.buffer], step.offset, points.buffer, points.byteOffset, n * 16);
         else if (step.value === 'pointCount') q.writeBuffer(this.buffers[step.buffer], step.offset, Uint32Array.of(n));
-        else q.writeBuffer(this.buffers[step.buffer], step.offset, Uint8Array.from(step.bytes));
+        else q.writeBuffer(this.buffers[step.buffer], step.offset, Uint8Array.from(step.bytes ?? []));
         break;
       case 'pass': {
         const i = stages.length;
         stages.push(step.stage ?? step.label);
+        /** @type {GPUComputePassDescriptor} */
         const desc = { label: step.label };
         if (this.querySet) desc.timestampWrites = { querySet: this.querySet, beginningOfPassWriteIndex: 2 * i, endOfPassWriteIndex: 2 * i + 1 };
         const pass = enc.beginComputePass(desc);
         for (const d of step.dispatches) {
-          pass.setPipeline(this.kernels[d.kernel].pipeline);
+          pass.setPipeline(/** @type {GPUComputePipeline} */ (this.kernels[d.kernel].pipeline));
           pass.setBindGroup(0, this.bindGroups[d.bindGroup]);
           const [x, y, z] = workgroups(d.workgroups, n);
           pass.dispatchWorkgroups(x, y, z);
@@ -340,11 +569,14 @@ export class Frame {
         enc.clearBuffer(this.buffers[step.buffer], step.offset, step.size);
         break;
       default:
-        throw new FidnetError(`plan step ${step.op} unknown to this runtime`, 'load');
+        throw new FidnetError(`plan step ${/** @type {{op: string}} */ (step).op} unknown to this runtime`, 'load');
     }
   }
 
-  /** Reads the pixel labels and the range image of the last frame. */
+  /**
+   * Reads the pixel labels and the range image of the last frame.
+   * @returns {Promise<{height: number, width: number, labels: Uint32Array, range: Float32Array}>}
+   */
   async readImages() {
     const { pixelLabels, range } = this.output;
     const hw = this.plan.height * this.plan.width;
@@ -359,7 +591,10 @@ export class Frame {
     return { height: this.plan.height, width: this.plan.width, labels: new Uint32Array(bytes, 0, hw), range: new Float32Array(bytes, hw * 4, hw) };
   }
 
-  /** The last frame's logits, planar [classes][H][W] f32 (from the plan's C4HW4 f32 or f16 chunks). */
+  /**
+   * The last frame's logits, planar [classes][H][W] f32 (from the plan's C4HW4 f32 or f16 chunks).
+   * @returns {Promise<Float32Array>}
+   */
   async readLogits() {
     const { classes, element, chunks } = this.output.logits;
     const hw = this.plan.height * this.plan.width;
@@ -386,10 +621,16 @@ export class Frame {
     return out;
   }
 
-  /** Per-stage milliseconds: summed pass timestamps by stage, or the wall clock of the whole frame. */
+  /**
+   * Per-stage milliseconds: summed pass timestamps by stage, or the wall clock of the whole frame.
+   * @param {string[]} stages
+   * @param {number} wall
+   * @returns {Promise<Timings>}
+   */
   async readTimings(stages, wall) {
+    /** @type {Timings} */
     const out = { wall, source: 'wall clock', stages: {} };
-    if (!this.querySet || stages.length === 0) return out;
+    if (!this.querySet || !this.stamps || stages.length === 0) return out;
     await this.stamps.mapAsync(GPUMapMode.READ, 0, stages.length * 16);
     const t = new BigInt64Array(this.stamps.getMappedRange(0, stages.length * 16).slice(0));
     this.stamps.unmap();
@@ -402,7 +643,14 @@ export class Frame {
   }
 }
 
-/** C4HW4 (`[c/4][pixel][c%4]`) channels c0 … c0+count-1 into planar `out` ([channel][pixel]). */
+/**
+ * C4HW4 (`[c/4][pixel][c%4]`) channels c0 … c0+count-1 into planar `out` ([channel][pixel]).
+ * @param {ArrayLike<number>} blocked
+ * @param {number} c0
+ * @param {number} count
+ * @param {number} hw pixels
+ * @param {Float32Array} out
+ */
 export function unblock(blocked, c0, count, hw, out) {
   for (let c = 0; c < count; c++) {
     const [b, j] = [c >> 2, c & 3];
@@ -410,7 +658,11 @@ export function unblock(blocked, c0, count, hw, out) {
   }
 }
 
-/** IEEE binary16 bit patterns as numbers. */
+/**
+ * IEEE binary16 bit patterns as numbers.
+ * @param {Uint16Array} u16
+ * @returns {Float32Array}
+ */
 export function halves(u16) {
   return Float32Array.from(u16, (h) => {
     const e = (h >> 10) & 31;
@@ -420,15 +672,18 @@ export function halves(u16) {
   });
 }
 
+/** @type {Promise<Runtime> | null} */
 let current = null;
 
 /**
  * Loads the site once (see {@link load}) and labels `points`; `window.fidnet.segment` on the page.
  * @param {Float32Array} points x, y, z, intensity per point (a KITTI .bin's bytes)
- * @param {{height?: number, width?: number}} [options]
+ * @param {{height?: number, width?: number, load?: LoadOptions}} [options] the image size; `load`:
+ *   how the site is loaded the first time
  * @returns {Promise<Uint32Array>} SemanticKITTI ids, one per point
  */
 export async function segment(points, options = {}) {
   current ??= load(options.load ?? {});
-  return (await current).segment(points, options);
+  const { height, width } = options;
+  return (await current).segment(points, { height, width });
 }

@@ -1,13 +1,16 @@
-// The site served from 127.0.0.1 in headless Chromium (its SwiftShader WebGPU adapter): the bundled
-// sample dropped through the file input, and the sample written as a PCD file, are segmented with
-// labels equal to `fidnet segment`'s on the same files (CPU, 64×512), and bad files (a truncated .bin,
-// a malformed PCD) show the error message. Skipped where /usr/bin/chromium is missing, unless
-// FIDNET_REQUIRE_CHROMIUM=1 (CI).
+// The site served from 127.0.0.1 in headless Chromium (its SwiftShader WebGPU adapter), written by a
+// copy of the binary in a folder with no repository around (as an installed one): its file list is
+// the one written from the repository root; the sample button, the bundled sample dropped through the
+// file input, and the sample written as a PCD file are segmented with labels equal to `fidnet
+// segment`'s on the same files (CPU, 64×512), and bad files (a truncated .bin, a malformed PCD) show
+// the error message; a plan with a field removed shows the field. Skipped where /usr/bin/chromium is
+// missing, unless FIDNET_REQUIRE_CHROMIUM=1 (CI).
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { existsSync, readFileSync, writeFileSync } from 'node:fs';
-import { basename, join } from 'node:path';
-import { fidnet, tempDir, SAMPLE, CHROMIUM, CHROMIUM_ARGS } from './helpers.js';
+import { copyFileSync, cpSync, existsSync, readdirSync, readFileSync, writeFileSync } from 'node:fs';
+import { execFileSync } from 'node:child_process';
+import { basename, join, relative } from 'node:path';
+import { fidnet, fidnetBin, tempDir, SAMPLE, CHROMIUM, CHROMIUM_ARGS } from './helpers.js';
 import { serve } from './serve.js';
 import { pcd } from './scanfiles.js';
 import { parseScan } from '../src/fidnet.js';
@@ -22,6 +25,50 @@ function cliLabels(file, out) {
   fidnet(['segment', file, '--device', 'cpu', '--height', String(HEIGHT), '--width', String(WIDTH), '--out', out]);
   const name = basename(file).replace(/(\.pcd\.bin|\.bin|\.pcd|\.ply)$/i, '');
   return new Uint32Array(readFileSync(join(out, `${name}.label`)).buffer.slice(0));
+}
+
+/** Every file under `dir`, as sorted relative paths. */
+function fileList(/** @type {string} */ dir) {
+  return readdirSync(dir, { recursive: true, withFileTypes: true })
+    .filter((e) => e.isFile())
+    .map((e) => relative(dir, join(e.parentPath, e.name)))
+    .sort();
+}
+
+/**
+ * `fidnet web --out site` by a copy of the binary in a fresh folder, run from another fresh folder (no
+ * repository under either): the site an installed binary writes.
+ */
+function installedSite(/** @type {string} */ work) {
+  const bin = join(tempDir('fidnet-bin-'), 'fidnet');
+  copyFileSync(fidnetBin(), bin);
+  execFileSync('chmod', ['+x', bin]);
+  const cwd = tempDir('fidnet-elsewhere-');
+  execFileSync(bin, ['web', '--out', 'site', '--size', `${HEIGHT}x${WIDTH}`], { cwd, encoding: 'utf8' });
+  const site = join(work, 'site');
+  cpSync(join(cwd, 'site'), site, { recursive: true });
+  return site;
+}
+
+/** Waits for the page to settle after loading: `ready` or `error`. */
+async function settle(/** @type {import('playwright-core').Page} */ page) {
+  await page.waitForFunction(() => ['ready', 'error'].includes(document.body.dataset.state ?? ''), null, { timeout: 300_000 });
+  return page.evaluate(() => document.body.dataset.state);
+}
+
+/** Clicks the sample button and compares the labels with `expected`. */
+async function sampleAndCompare(/** @type {import('playwright-core').Page} */ page, /** @type {Uint32Array} */ expected) {
+  assert.ok(await page.isEnabled('#sample'), 'the sample button is enabled');
+  await page.evaluate(() => (document.body.dataset.state = 'clicking'));
+  await page.click('#sample');
+  await page.waitForFunction(() => ['done', 'error'].includes(document.body.dataset.state ?? ''), null, { timeout: 300_000 });
+  assert.equal(await page.evaluate(() => document.body.dataset.state), 'done', await page.textContent('#error') ?? '');
+  const labels = await page.evaluate(() => Array.from(/** @type {any} */ (window).fidnet.labels));
+  assert.equal(labels.length, expected.length);
+  let equal = 0;
+  for (let i = 0; i < labels.length; i++) equal += labels[i] === expected[i] ? 1 : 0;
+  console.log(`# page, the sample button: ${equal} / ${labels.length} labels equal the CLI's`);
+  assert.equal(equal, labels.length, `${labels.length - equal} labels differ`);
 }
 
 /** Drops `file` through the page's file input and compares the labels with `expected`. */
@@ -49,11 +96,22 @@ async function dropBad(page, file, reason) {
   assert.ok(!(await page.isVisible('#download')));
 }
 
-test(`the page segments the dropped sample and a PCD file like fidnet segment (${HEIGHT}x${WIDTH}) and reports bad files`, { skip, timeout: 600_000 }, async () => {
+test(`the page segments the dropped sample and a PCD file like fidnet segment (${HEIGHT}x${WIDTH}) and reports bad files`, { skip, timeout: 1_200_000 }, async () => {
   const { chromium } = await import('playwright-core');
   const work = tempDir();
-  const site = join(work, 'site');
-  fidnet(['web', '--out', site, '--size', `${HEIGHT}x${WIDTH}`]);
+  const site = installedSite(work);
+  const fromRoot = join(work, 'site-from-root');
+  fidnet(['web', '--out', fromRoot, '--size', `${HEIGHT}x${WIDTH}`]);
+  assert.deepEqual(fileList(site), fileList(fromRoot), 'the installed binary\'s site has the files of the one written from the repository root');
+  assert.ok(readFileSync(join(site, 'sample.bin')).equals(readFileSync(SAMPLE)), 'the installed binary\'s site offers the bundled sample');
+  // The same site with a field removed from the plan.
+  const spoiled = join(work, 'site-spoiled');
+  cpSync(site, spoiled, { recursive: true });
+  const planFile = `plan-${HEIGHT}x${WIDTH}.json`;
+  const plan = JSON.parse(readFileSync(join(spoiled, planFile), 'utf8'));
+  const pass = plan.variants[0].frame.findIndex((/** @type {{op: string}} */ s) => s.op === 'pass');
+  for (const v of plan.variants) delete v.frame[pass].dispatches[0].workgroups;
+  writeFileSync(join(spoiled, planFile), JSON.stringify(plan));
   const expected = cliLabels(SAMPLE, join(work, 'labels'));
   const cloud = join(work, 'sample.pcd');
   writeFileSync(cloud, pcd(parseScan(readFileSync(SAMPLE).buffer.slice(0), 'x.bin').points));
@@ -63,14 +121,22 @@ test(`the page segments the dropped sample and a PCD file like fidnet segment ($
   const badPcd = join(work, 'broken.pcd');
   writeFileSync(badPcd, 'VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 100\nDATA binary\n' + 'x'.repeat(24));
   const server = await serve(site);
+  const spoiledServer = await serve(spoiled);
   const browser = await chromium.launch({ executablePath: CHROMIUM, args: CHROMIUM_ARGS, headless: true });
   try {
+    // The plan is validated before any kernel compiles: the page shows the missing field.
+    const bad = await browser.newPage();
+    await bad.goto(`${spoiledServer.url}/index.html`);
+    assert.equal(await settle(bad), 'error');
+    assert.ok(await bad.isVisible('#error'), 'the error is shown');
+    assert.equal(await bad.textContent('#error'), `${planFile}: plan.variants[0].frame[${pass}].dispatches[0].workgroups: missing`);
+    await bad.close();
     const page = await browser.newPage();
     const logs = [];
     page.on('console', (m) => logs.push(m.text()));
     await page.goto(`${server.url}/index.html`);
-    await page.waitForFunction(() => ['ready', 'error'].includes(document.body.dataset.state), null, { timeout: 300_000 });
-    assert.equal(await page.evaluate(() => document.body.dataset.state), 'ready', await page.textContent('#error'));
+    assert.equal(await settle(page), 'ready', await page.textContent('#error') ?? '');
+    await sampleAndCompare(page, expected);
     await dropAndCompare(page, SAMPLE, expected);
     await dropAndCompare(page, cloud, expectedPcd);
     await dropBad(page, bad, /truncated\.bin: size 1001 bytes is not a multiple of 16 bytes/);
@@ -78,5 +144,6 @@ test(`the page segments the dropped sample and a PCD file like fidnet segment ($
   } finally {
     await browser.close();
     server.close();
+    spoiledServer.close();
   }
 });

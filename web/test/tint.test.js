@@ -21,9 +21,23 @@ globalThis.fidnetDawn = gpu;
 if (!adapter) throw new Error("Dawn's null backend gave no adapter");
 const { device } = await openDevice(adapter);
 
-test('the kernel set is complete and the null device has f16 and subgroups', () => {
+test('the kernel set is exactly the exporter\'s kernel list (fidnet web --list-kernels)', () => {
   assert.equal(set.format, 'fidnet-kernels');
-  assert.ok(set.kernels.length > 100, `only ${set.kernels.length} kernels`);
+  const list = fidnet(['web', '--list-kernels']).split('\n').filter((l) => l.trim());
+  const labels = set.kernels.map((/** @type {{label: string}} */ k) => k.label);
+  const dup = (/** @type {string[]} */ xs) => xs.filter((x, i) => xs.indexOf(x) !== i);
+  assert.deepEqual(dup(list), [], 'labels listed twice by --list-kernels');
+  assert.deepEqual(dup(labels), [], 'labels twice in the kernel set');
+  const inSet = new Set(labels);
+  const listed = new Set(list);
+  const missing = list.filter((l) => !inSet.has(l));
+  const extra = labels.filter((l) => !listed.has(l));
+  assert.ok(missing.length === 0 && extra.length === 0,
+    `kernel set vs --list-kernels: missing ${JSON.stringify(missing)}, extra ${JSON.stringify(extra)}`);
+  assert.ok(list.length > 0, '--list-kernels printed no kernel');
+});
+
+test('the null device has f16 and subgroups', () => {
   assert.ok(device.features.has('shader-f16') && device.features.has('subgroups'));
 });
 

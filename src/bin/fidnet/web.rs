@@ -1,43 +1,59 @@
-//! `fidnet web`: the browser version as a self-contained static site (page, runtime, frame plans and
-//! packed weights; `python3 -m http.server` serves it), or with `--kernels FILE` the kernel set as JSON
-//! (what the Tint check in `web/test/` compiles).
+//! `fidnet web`: the browser version as a self-contained static site (page, runtime, three.js, the
+//! sample scan, frame plans, their JSON Schema and packed weights, all embedded in the binary but the
+//! plans; `python3 -m http.server` serves it), or with `--kernels FILE` the kernel set as JSON (what the
+//! Tint check in `web/test/` compiles) and with `--list-kernels` its labels.
 
 use std::path::{Path, PathBuf};
 
 use clap::Args;
 
 use fidnet::error::{Error, Result};
-use fidnet::gpu::export::{Json, FORMAT_VERSION};
+use fidnet::gpu::export::{to_json, FORMAT_VERSION};
 use fidnet::postprocess::PostProcess;
+use serde::Serialize;
 
 /// The page and the runtime, embedded so that an installed binary writes the site anywhere.
-const SITE_FILES: [(&str, &str); 5] = [
+const SITE_FILES: [(&str, &str); 6] = [
     ("index.html", include_str!("../../../web/site/index.html")),
     ("app.js", include_str!("../../../web/site/app.js")),
     ("style.css", include_str!("../../../web/site/style.css")),
     ("fidnet.js", include_str!("../../../web/src/fidnet.js")),
     ("scan.js", include_str!("../../../web/src/scan.js")),
+    ("schema.js", include_str!("../../../web/src/schema.js")),
 ];
 
-/// three.js files the page imports, from the npm package (`npm ci` in web/).
-const THREE_FILES: [(&str, &str); 3] = [
-    ("build/three.module.js", "vendor/three.module.js"),
-    ("build/three.core.js", "vendor/three.core.js"),
+/// three.js files the page imports, vendored unchanged from the npm package under web/vendor/three
+/// (its README says which version; `web/test/vendor.test.js` checks them against the lockfile's).
+const THREE_FILES: [(&str, &[u8]); 3] = [
     (
-        "examples/jsm/controls/OrbitControls.js",
+        "vendor/three.module.js",
+        include_bytes!("../../../web/vendor/three/three.module.js"),
+    ),
+    (
+        "vendor/three.core.js",
+        include_bytes!("../../../web/vendor/three/three.core.js"),
+    ),
+    (
         "vendor/OrbitControls.js",
+        include_bytes!("../../../web/vendor/three/OrbitControls.js"),
     ),
 ];
+
+/// The bundled sample scan, offered on the page of every site (`--sample` replaces it).
+const SAMPLE_BYTES: &[u8] = include_bytes!("../../../data/sample/000000.bin");
 
 #[derive(Args)]
 pub struct WebArgs {
     /// The folder to write the site into (must not exist, or be empty).
-    #[arg(long, required_unless_present = "kernels")]
+    #[arg(long, required_unless_present_any = ["kernels", "list_kernels"])]
     pub out: Option<PathBuf>,
     /// Instead of a site, write every kernel of the kernel set (WGSL for WebGPU, overrides, entry
     /// point, explicit layout, WebGPU features) to this JSON file.
     #[arg(long, conflicts_with = "out")]
     pub kernels: Option<PathBuf>,
+    /// Instead of a site, print the label of every kernel of the kernel set, one a line.
+    #[arg(long, conflicts_with_all = ["out", "kernels"])]
+    pub list_kernels: bool,
     /// Weights: a safetensors file, `demo` (the embedded demo model) or `random`.
     #[arg(long, default_value = "demo")]
     pub weights: String,
@@ -47,11 +63,7 @@ pub struct WebArgs {
     /// Most points of a scan the site segments (buffers are sized for it).
     #[arg(long, default_value_t = 200_000)]
     pub max_points: u32,
-    /// The three.js npm package folder (`npm ci` in web/ installs it).
-    #[arg(long, default_value = "web/node_modules/three")]
-    pub three: PathBuf,
-    /// The sample scan offered on the page (default: the bundled sample, when under the working
-    /// directory).
+    /// The sample scan offered on the page (default: the bundled sample, embedded in the binary).
     #[arg(long)]
     pub sample: Option<PathBuf>,
     /// The adapter that plans the frames (name contains this); plans use WebGPU's default limits.
@@ -60,6 +72,12 @@ pub struct WebArgs {
 }
 
 pub fn cmd_web(a: &WebArgs) -> Result<()> {
+    if a.list_kernels {
+        for label in fidnet::gpu::export::kernel_labels() {
+            println!("{label}");
+        }
+        return Ok(());
+    }
     if let Some(path) = &a.kernels {
         let json = fidnet::gpu::export::kernel_set_json()?;
         fidnet::fsutil::write_atomic(path, json.as_bytes())?;
@@ -122,24 +140,17 @@ fn write_site(a: &WebArgs, dir: &Path, sizes: &[(u32, u32)]) -> Result<()> {
     for (name, text) in SITE_FILES {
         write(dir, name, text.as_bytes())?;
     }
-    for (from, to) in THREE_FILES {
-        let src = a.three.join(from);
-        let bytes = std::fs::read(&src).map_err(|e| {
-            Error::InvalidSetting(format!(
-                "{}: {e}; the page vendors three.js from npm: run `npm ci` in web/ or pass --three",
-                src.display()
-            ))
-        })?;
-        write(dir, to, &bytes)?;
+    for (name, bytes) in THREE_FILES {
+        write(dir, name, bytes)?;
     }
-    let sample = a
-        .sample
-        .clone()
-        .or_else(|| Some(PathBuf::from(crate::SAMPLE_SCAN)).filter(|p| p.is_file()));
-    if let Some(p) = &sample {
-        let bytes = fidnet::fsutil::read_input(p, fidnet::limits::MAX_SCAN_BYTES, "scan")?;
-        write(dir, "sample.bin", &bytes)?;
-    }
+    let sample = match &a.sample {
+        Some(p) => fidnet::fsutil::read_input(p, fidnet::limits::MAX_SCAN_BYTES, "scan")?,
+        None => SAMPLE_BYTES.to_vec(),
+    };
+    write(dir, "sample.bin", &sample)?;
+    let schema = serde_json::to_string_pretty(&fidnet::gpu::export::plan_schema())
+        .map_err(|e| Error::Internal(format!("writing the plan schema: {e}")))?;
+    write(dir, "plan.schema.json", schema.as_bytes())?;
     let model = fidnet::model::Model::load_spec(&a.weights, 0)?;
     let adapter = pick_adapter(a.adapter.as_deref())?;
     let mut plans = vec![];
@@ -166,51 +177,78 @@ fn write_site(a: &WebArgs, dir: &Path, sizes: &[(u32, u32)]) -> Result<()> {
             plan.json.len(),
             plan.data.len()
         );
-        plans.push(Json::obj([
-            ("height", Json::int(h)),
-            ("width", Json::int(w)),
-            ("plan", Json::str(json)),
-            ("data", Json::str(bin)),
-        ]));
+        plans.push(PlanEntry {
+            height: h,
+            width: w,
+            plan: json,
+            data: bin,
+        });
     }
-    let (h, w) = sizes[0];
-    let site = Json::obj([
-        ("format", Json::str("fidnet-site")),
-        ("version", Json::int(FORMAT_VERSION)),
-        (
-            "default",
-            Json::obj([("height", Json::int(h)), ("width", Json::int(w))]),
-        ),
-        ("plans", Json::Arr(plans)),
-        ("weights", Json::str(a.weights.clone())),
-        ("maxPoints", Json::int(a.max_points)),
-        (
-            "sample",
-            sample.map_or(Json::Null, |_| Json::str("sample.bin")),
-        ),
-        ("classes", classes_json()),
-    ]);
-    write(dir, "plans.json", site.text().as_bytes())
+    let (height, width) = sizes[0];
+    let site = SiteIndex {
+        format: "fidnet-site",
+        version: FORMAT_VERSION,
+        default: Size { height, width },
+        plans,
+        weights: a.weights.clone(),
+        max_points: a.max_points,
+        sample: Some("sample.bin".into()),
+        classes: classes(),
+        schema: "plan.schema.json",
+    };
+    write(dir, "plans.json", to_json(&site)?.as_bytes())
+}
+
+/// The site's index (`plans.json`).
+#[derive(Serialize)]
+#[serde(rename_all = "camelCase")]
+struct SiteIndex {
+    format: &'static str,
+    version: u32,
+    default: Size,
+    plans: Vec<PlanEntry>,
+    weights: String,
+    max_points: u32,
+    sample: Option<String>,
+    classes: Vec<Class>,
+    /// The JSON Schema every plan of the site is validated against.
+    schema: &'static str,
+}
+
+/// An image size.
+#[derive(Serialize)]
+struct Size {
+    height: u32,
+    width: u32,
+}
+
+/// One image size's plan and data file.
+#[derive(Serialize)]
+struct PlanEntry {
+    height: u32,
+    width: u32,
+    plan: String,
+    data: String,
+}
+
+/// A learning class: name, SemanticKITTI id (the `.label` value) and RGB colour.
+#[derive(Serialize)]
+struct Class {
+    name: &'static str,
+    id: u32,
+    rgb: [u8; 3],
 }
 
 /// Names, SemanticKITTI ids (`.label` values) and RGB colours of the learning classes.
-fn classes_json() -> Json {
+fn classes() -> Vec<Class> {
     use fidnet::classes::{color_rgb, LEARNING_MAP_INV, NAMES};
-    Json::Arr(
-        (0..NAMES.len())
-            .map(|c| {
-                let rgb = color_rgb(c as u32);
-                Json::obj([
-                    ("name", Json::str(NAMES[c])),
-                    ("id", Json::int(LEARNING_MAP_INV[c])),
-                    (
-                        "rgb",
-                        Json::Arr(rgb.iter().map(|&v| Json::int(v)).collect()),
-                    ),
-                ])
-            })
-            .collect(),
-    )
+    (0..NAMES.len())
+        .map(|c| Class {
+            name: NAMES[c],
+            id: LEARNING_MAP_INV[c].into(),
+            rgb: color_rgb(c as u32),
+        })
+        .collect()
 }
 
 /// The adapter whose name contains `filter`, else a GPU before a CPU rasteriser.
