@@ -96,7 +96,7 @@ async function dropBad(page, file, reason) {
   assert.ok(!(await page.isVisible('#download')));
 }
 
-test(`the page segments the dropped sample and a PCD file like fidnet segment (${HEIGHT}x${WIDTH}) and reports bad files`, { skip, timeout: 1_200_000 }, async () => {
+test(`the installed binary's site segments its sample, the dropped sample and a PCD file like fidnet segment (${HEIGHT}x${WIDTH}) and reports bad files and a bad plan`, { skip, timeout: 1_200_000 }, async () => {
   const { chromium } = await import('playwright-core');
   const work = tempDir();
   const site = installedSite(work);
@@ -125,12 +125,12 @@ test(`the page segments the dropped sample and a PCD file like fidnet segment ($
   const browser = await chromium.launch({ executablePath: CHROMIUM, args: CHROMIUM_ARGS, headless: true });
   try {
     // The plan is validated before any kernel compiles: the page shows the missing field.
-    const bad = await browser.newPage();
-    await bad.goto(`${spoiledServer.url}/index.html`);
-    assert.equal(await settle(bad), 'error');
-    assert.ok(await bad.isVisible('#error'), 'the error is shown');
-    assert.equal(await bad.textContent('#error'), `${planFile}: plan.variants[0].frame[${pass}].dispatches[0].workgroups: missing`);
-    await bad.close();
+    const refused = await browser.newPage();
+    await refused.goto(`${spoiledServer.url}/index.html`);
+    assert.equal(await settle(refused), 'error');
+    assert.ok(await refused.isVisible('#error'), 'the error is shown');
+    assert.equal(await refused.textContent('#error'), `${planFile}: plan.variants[0].frame[${pass}].dispatches[0].workgroups: missing`);
+    await refused.close();
     const page = await browser.newPage();
     const logs = [];
     page.on('console', (m) => logs.push(m.text()));
