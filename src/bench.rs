@@ -4,6 +4,8 @@
 
 use std::time::Instant;
 
+use serde::Serialize;
+
 use crate::cpu::fast::{FastCpuNetwork, LayerStat};
 use crate::cpu::{CpuExecutor, CpuPrecision, CpuSetup, PreparedCpu};
 use crate::error::Result;
@@ -72,8 +74,8 @@ pub struct BenchReport {
     pub variants: Vec<VariantRow>,
 }
 
-/// The kernel variant one GPU layer ran with.
-#[derive(Clone, Debug, PartialEq)]
+/// The kernel variant one GPU layer ran with (its fields are `bench --json`'s `variants` rows).
+#[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct VariantRow {
     /// Layer name.
     pub layer: String,
@@ -448,20 +450,6 @@ fn mib(b: u64) -> f64 {
     b as f64 / (1024.0 * 1024.0)
 }
 
-fn json_str(s: &str) -> String {
-    let mut o = String::from("\"");
-    for c in s.chars() {
-        match c {
-            '"' => o.push_str("\\\""),
-            '\\' => o.push_str("\\\\"),
-            c if (c as u32) < 0x20 => o.push_str(&format!("\\u{:04x}", c as u32)),
-            c => o.push(c),
-        }
-    }
-    o.push('"');
-    o
-}
-
 impl BenchReport {
     /// A table for people.
     pub fn table(&self) -> String {
@@ -571,80 +559,125 @@ impl BenchReport {
         s
     }
 
-    /// JSON for machines.
+    /// JSON for machines (pretty-printed, one trailing newline): the report's fields, `frame_ms` as
+    /// `{median, min, max}`, `gpu_memory` as category → bytes, each stage with its `gflops` (null
+    /// where it has no FLOPs or took no time) and each layer row as `{threads, name, algo, ms,
+    /// direct_macs, done_macs}`.
     pub fn to_json(&self) -> String {
-        let layers: Vec<String> = self
-            .layers
-            .iter()
-            .map(|r| {
-                format!(
-                    "{{\"threads\": {}, \"name\": {}, \"algo\": {}, \"ms\": {:.6}, \"direct_macs\": {}, \"done_macs\": {}}}",
-                    r.threads,
-                    json_str(&r.stat.name),
-                    json_str(&r.stat.algo),
-                    r.stat.ms,
-                    r.stat.direct_macs,
-                    r.stat.done_macs
-                )
-            })
-            .collect();
-        let stages: Vec<String> = self
-            .stages
-            .iter()
-            .map(|st| {
-                let g = if st.flops > 0 && st.median_ms > 0.0 { format!("{:.3}", st.flops as f64 / st.median_ms / 1e6) } else { "null".into() };
-                format!(
-                    "{{\"name\": {}, \"median_ms\": {:.6}, \"min_ms\": {:.6}, \"max_ms\": {:.6}, \"flops\": {}, \"gflops\": {g}}}",
-                    json_str(&st.name),
-                    st.median_ms,
-                    st.min_ms,
-                    st.max_ms,
-                    st.flops
-                )
-            })
-            .collect();
-        let variants: Vec<String> = self
-            .variants
-            .iter()
-            .map(|v| {
-                format!(
-                    "{{\"layer\": {}, \"stage\": {}, \"shape\": {}, \"variant\": {}, \"tuned\": {}}}",
-                    json_str(&v.layer),
-                    json_str(&v.stage),
-                    json_str(&v.shape),
-                    json_str(&v.variant),
-                    v.tuned
-                )
-            })
-            .collect();
-        let opt = |v: Option<u64>| v.map(|b| b.to_string()).unwrap_or_else(|| "null".into());
-        let memory: Vec<String> = self
-            .gpu_memory
-            .iter()
-            .map(|(c, b)| format!("{}: {b}", json_str(c)))
-            .collect();
-        format!(
-            "{{\n  \"kind\": {},\n  \"device\": {},\n  \"precision\": {},\n  \"post\": {},\n  \"height\": {},\n  \"width\": {},\n  \"points\": {},\n  \"iters\": {},\n  \"warmup\": {},\n  \"frame_ms\": {{\"median\": {:.6}, \"min\": {:.6}, \"max\": {:.6}}},\n  \"frame_flops\": {},\n  \"gpu_memory_bytes\": {},\n  \"gpu_memory\": {{{}}},\n  \"allocator_bytes\": {},\n  \"peak_rss_bytes\": {},\n  \"layers\": [\n    {}\n  ],\n  \"variants\": [\n    {}\n  ],\n  \"stages\": [\n    {}\n  ]\n}}\n",
-            json_str(&self.kind),
-            json_str(&self.device),
-            json_str(&self.precision),
-            json_str(&self.post),
-            self.height,
-            self.width,
-            self.points,
-            self.iters,
-            self.warmup,
-            self.frame_ms.0,
-            self.frame_ms.1,
-            self.frame_ms.2,
-            self.frame_flops,
-            opt(self.gpu_memory_bytes),
-            memory.join(", "),
-            opt(self.allocator_bytes),
-            opt(self.peak_rss_bytes),
-            layers.join(",\n    "),
-            variants.join(",\n    "),
-            stages.join(",\n    ")
-        )
+        let json = BenchJson {
+            kind: &self.kind,
+            device: &self.device,
+            precision: &self.precision,
+            post: &self.post,
+            height: self.height,
+            width: self.width,
+            points: self.points,
+            iters: self.iters,
+            warmup: self.warmup,
+            frame_ms: FrameJson {
+                median: self.frame_ms.0,
+                min: self.frame_ms.1,
+                max: self.frame_ms.2,
+            },
+            frame_flops: self.frame_flops,
+            gpu_memory_bytes: self.gpu_memory_bytes,
+            gpu_memory: NamedMap(&self.gpu_memory),
+            allocator_bytes: self.allocator_bytes,
+            peak_rss_bytes: self.peak_rss_bytes,
+            layers: self
+                .layers
+                .iter()
+                .map(|r| LayerJson {
+                    threads: r.threads,
+                    name: &r.stat.name,
+                    algo: &r.stat.algo,
+                    ms: r.stat.ms,
+                    direct_macs: r.stat.direct_macs,
+                    done_macs: r.stat.done_macs,
+                })
+                .collect(),
+            variants: &self.variants,
+            stages: self
+                .stages
+                .iter()
+                .map(|st| StageJson {
+                    name: &st.name,
+                    median_ms: st.median_ms,
+                    min_ms: st.min_ms,
+                    max_ms: st.max_ms,
+                    flops: st.flops,
+                    gflops: (st.flops > 0 && st.median_ms > 0.0)
+                        .then(|| st.flops as f64 / st.median_ms / 1e6),
+                })
+                .collect(),
+        };
+        // Strings, numbers, options, sequences and string-keyed maps: serde_json always serialises them.
+        let mut s = serde_json::to_string_pretty(&json).expect("a bench report serialises");
+        s.push('\n');
+        s
+    }
+}
+
+/// [`BenchReport::to_json`]'s object, in its key order.
+#[derive(Serialize)]
+struct BenchJson<'a> {
+    kind: &'a str,
+    device: &'a str,
+    precision: &'a str,
+    post: &'a str,
+    height: usize,
+    width: usize,
+    points: usize,
+    iters: usize,
+    warmup: usize,
+    frame_ms: FrameJson,
+    frame_flops: u64,
+    gpu_memory_bytes: Option<u64>,
+    gpu_memory: NamedMap<'a>,
+    allocator_bytes: Option<u64>,
+    peak_rss_bytes: Option<u64>,
+    layers: Vec<LayerJson<'a>>,
+    variants: &'a [VariantRow],
+    stages: Vec<StageJson<'a>>,
+}
+
+#[derive(Serialize)]
+struct FrameJson {
+    median: f64,
+    min: f64,
+    max: f64,
+}
+
+#[derive(Serialize)]
+struct LayerJson<'a> {
+    threads: usize,
+    name: &'a str,
+    algo: &'a str,
+    ms: f64,
+    direct_macs: u64,
+    done_macs: u64,
+}
+
+#[derive(Serialize)]
+struct StageJson<'a> {
+    name: &'a str,
+    median_ms: f64,
+    min_ms: f64,
+    max_ms: f64,
+    flops: u64,
+    gflops: Option<f64>,
+}
+
+/// (name, bytes) pairs as a JSON object, in their order.
+struct NamedMap<'a>(&'a [(String, u64)]);
+
+impl Serialize for NamedMap<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut m = s.serialize_map(Some(self.0.len()))?;
+        for (name, bytes) in self.0 {
+            m.serialize_entry(name, bytes)?;
+        }
+        m.end()
     }
 }

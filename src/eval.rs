@@ -18,6 +18,7 @@
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
+use serde::Serialize;
 
 use crate::classes::{learning_map, NAMES, NUM_CLASSES};
 use crate::error::{Error, Result};
@@ -317,32 +318,94 @@ impl Confusion {
         s
     }
 
-    /// The statistics as a JSON object (written by hand): `miou`, `miou_present`, `present_classes`,
-    /// `accuracy`, `labelled_points`, `iou` (class name → IoU for classes 1–19), `tp`/`fp`/`fn` (arrays
-    /// of 20) and `confusion` (20 rows = prediction, 20 columns = ground truth, raw counts).
+    /// The statistics as a JSON object: `miou`, `miou_present`, `present_classes`, `accuracy`,
+    /// `labelled_points`, `iou` (class name → IoU for classes 1–19), `tp`/`fp`/`fn` (arrays of 20) and
+    /// `confusion` (20 rows = prediction, 20 columns = ground truth, raw counts). Numbers keep every
+    /// digit (shortest round-trip form); a non-finite one, which JSON lacks, is `null`.
     pub fn to_json(&self) -> String {
-        let (tp, fp, fne) = self.stats();
-        let iou = self.iou();
-        let names: Vec<String> = (1..NUM_CLASSES)
-            .map(|c| format!("{}: {}", json_str(NAMES[c]), json_f64(iou[c])))
-            .collect();
-        let rows: Vec<String> = self.counts.iter().map(|r| json_u64s(r)).collect();
-        format!(
-            "{{\"miou\": {}, \"miou_present\": {}, \"present_classes\": {}, \"accuracy\": {}, \
-             \"labelled_points\": {}, \"iou\": {{{}}}, \"tp\": {}, \"fp\": {}, \"fn\": {}, \
-             \"confusion\": [{}]}}",
-            json_f64(self.miou()),
-            json_f64(self.miou_present()),
-            self.present().iter().filter(|&&p| p).count(),
-            json_f64(self.accuracy()),
-            self.labelled_points(),
-            names.join(", "),
-            json_u64s(&tp),
-            json_u64s(&fp),
-            json_u64s(&fne),
-            rows.join(", ")
-        )
+        to_json_text(&self.json())
     }
+
+    fn json(&self) -> ConfusionJson {
+        let (tp, fp, fne) = self.stats();
+        ConfusionJson {
+            miou: self.miou(),
+            miou_present: self.miou_present(),
+            present_classes: self.present().iter().filter(|&&p| p).count(),
+            accuracy: self.accuracy(),
+            labelled_points: self.labelled_points(),
+            iou: ClassIou(self.iou()),
+            tp,
+            fp,
+            fn_: fne,
+            confusion: self.counts,
+        }
+    }
+}
+
+/// [`Confusion::to_json`]'s object.
+#[derive(Serialize)]
+struct ConfusionJson {
+    miou: f64,
+    miou_present: f64,
+    present_classes: usize,
+    accuracy: f64,
+    labelled_points: u64,
+    iou: ClassIou,
+    tp: [u64; NUM_CLASSES],
+    fp: [u64; NUM_CLASSES],
+    #[serde(rename = "fn")]
+    fn_: [u64; NUM_CLASSES],
+    confusion: [[u64; NUM_CLASSES]; NUM_CLASSES],
+}
+
+/// IoU by class name, classes 1–19 in class order (a map, not a struct: the names are data).
+struct ClassIou([f64; NUM_CLASSES]);
+
+impl Serialize for ClassIou {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut m = s.serialize_map(Some(NUM_CLASSES - 1))?;
+        for (name, iou) in NAMES.iter().zip(&self.0).skip(1) {
+            m.serialize_entry(name, iou)?;
+        }
+        m.end()
+    }
+}
+
+/// [`EvalReport::to_json`]'s object.
+#[derive(Serialize)]
+struct ReportJson {
+    scans: usize,
+    overall: ConfusionJson,
+    distance_bins: Option<Vec<BinJson>>,
+    unbinned_points: u64,
+    unmatched_predictions: Vec<String>,
+    unknown_ids: UnknownIdsJson,
+}
+
+/// One distance bin of [`ReportJson`].
+#[derive(Serialize)]
+struct BinJson {
+    min_m: f64,
+    /// `None` (null) for the open last bin.
+    max_m: Option<f64>,
+    points: u64,
+    miou: f64,
+    miou_present: f64,
+    iou: ClassIou,
+}
+
+#[derive(Serialize)]
+struct UnknownIdsJson {
+    gt: u64,
+    pred: u64,
+}
+
+/// Pretty-printed JSON of one of this file's report structs; their fields are numbers, strings,
+/// arrays and maps with string keys, which serde_json always serialises.
+fn to_json_text<T: Serialize>(v: &T) -> String {
+    serde_json::to_string_pretty(v).expect("a report of numbers and strings serialises")
 }
 
 fn check_lengths(gt: usize, pred: usize) -> Result<()> {
@@ -352,39 +415,6 @@ fn check_lengths(gt: usize, pred: usize) -> Result<()> {
         )));
     }
     Ok(())
-}
-
-/// A JSON string literal.
-fn json_str(s: &str) -> String {
-    let mut out = String::with_capacity(s.len() + 2);
-    out.push('"');
-    for ch in s.chars() {
-        match ch {
-            '"' => out.push_str("\\\""),
-            '\\' => out.push_str("\\\\"),
-            '\n' => out.push_str("\\n"),
-            '\r' => out.push_str("\\r"),
-            '\t' => out.push_str("\\t"),
-            c if (c as u32) < 0x20 => out.push_str(&format!("\\u{:04x}", c as u32)),
-            c => out.push(c),
-        }
-    }
-    out.push('"');
-    out
-}
-
-/// A JSON number (shortest round-trip form); non-finite values, which JSON lacks, become `null`.
-fn json_f64(v: f64) -> String {
-    if v.is_finite() {
-        format!("{v:?}")
-    } else {
-        "null".into()
-    }
-}
-
-fn json_u64s(v: &[u64]) -> String {
-    let items: Vec<String> = v.iter().map(|n| n.to_string()).collect();
-    format!("[{}]", items.join(", "))
 }
 
 /// One evaluated pair of files.
@@ -489,52 +519,37 @@ impl EvalReport {
     }
 
     /// The report as JSON: `scans`, `overall` (see [`Confusion::to_json`]), `distance_bins` (null or a
-    /// list of `{min_m, max_m (null = open), points, miou, miou_present, iou}`), `unbinned_points` and
-    /// `unmatched_predictions`.
+    /// list of `{min_m, max_m (null = open), points, miou, miou_present, iou}`), `unbinned_points`,
+    /// `unmatched_predictions` (paths, lossily as UTF-8) and `unknown_ids` (`{gt, pred}`).
     pub fn to_json(&self) -> String {
-        let bins = match &self.bins {
-            None => "null".to_string(),
-            Some(bins) => {
-                let items: Vec<String> = bins
-                    .iter()
-                    .enumerate()
-                    .map(|(b, conf)| {
-                        let iou = conf.iou();
-                        let names: Vec<String> = (1..NUM_CLASSES)
-                            .map(|c| format!("{}: {}", json_str(NAMES[c]), json_f64(iou[c])))
-                            .collect();
-                        let max = DISTANCE_BIN_EDGES
-                            .get(b + 1)
-                            .map_or("null".to_string(), |m| json_f64(*m as f64));
-                        format!(
-                            "{{\"min_m\": {}, \"max_m\": {max}, \"points\": {}, \"miou\": {}, \
-                             \"miou_present\": {}, \"iou\": {{{}}}}}",
-                            json_f64(DISTANCE_BIN_EDGES[b] as f64),
-                            conf.labelled_points(),
-                            json_f64(conf.miou()),
-                            json_f64(conf.miou_present()),
-                            names.join(", ")
-                        )
-                    })
-                    .collect();
-                format!("[{}]", items.join(", "))
-            }
-        };
-        let unmatched: Vec<String> = self
-            .unmatched_predictions
-            .iter()
-            .map(|p| json_str(&p.display().to_string()))
-            .collect();
-        format!(
-            "{{\"scans\": {}, \"overall\": {}, \"distance_bins\": {bins}, \"unbinned_points\": {}, \
-             \"unmatched_predictions\": [{}], \"unknown_ids\": {{\"gt\": {}, \"pred\": {}}}}}",
-            self.scans(),
-            self.confusion.to_json(),
-            self.unbinned_points,
-            unmatched.join(", "),
-            self.unknown_ids.0,
-            self.unknown_ids.1
-        )
+        let distance_bins = self.bins.as_ref().map(|bins| {
+            bins.iter()
+                .enumerate()
+                .map(|(b, conf)| BinJson {
+                    min_m: DISTANCE_BIN_EDGES[b] as f64,
+                    max_m: DISTANCE_BIN_EDGES.get(b + 1).map(|m| *m as f64),
+                    points: conf.labelled_points(),
+                    miou: conf.miou(),
+                    miou_present: conf.miou_present(),
+                    iou: ClassIou(conf.iou()),
+                })
+                .collect()
+        });
+        to_json_text(&ReportJson {
+            scans: self.scans(),
+            overall: self.confusion.json(),
+            distance_bins,
+            unbinned_points: self.unbinned_points,
+            unmatched_predictions: self
+                .unmatched_predictions
+                .iter()
+                .map(|p| p.to_string_lossy().into_owned())
+                .collect(),
+            unknown_ids: UnknownIdsJson {
+                gt: self.unknown_ids.0,
+                pred: self.unknown_ids.1,
+            },
+        })
     }
 }
 

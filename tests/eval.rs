@@ -479,8 +479,10 @@ fn unknown_ids_are_reported() {
         "{e}"
     );
     let js = std::fs::read_to_string(&json).unwrap();
-    assert!(
-        js.contains("\"unknown_ids\": {\"gt\": 2, \"pred\": 0}"),
+    let report: serde_json::Value = serde_json::from_str(&js).unwrap();
+    assert_eq!(
+        report["unknown_ids"],
+        serde_json::json!({"gt": 2, "pred": 0}),
         "{js}"
     );
     // By hand: gt classes [1, 0, 9, 0, 1, 0], predictions [1, 1, 9, 9, 11, 0].

@@ -20,6 +20,8 @@
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use serde::Serialize;
+use serde_json::value::RawValue;
 use zenoh::Wait;
 
 use super::pointcloud2::PointCloud2;
@@ -175,6 +177,68 @@ pub fn string_cdr(s: &str) -> Vec<u8> {
     w.finish()
 }
 
+/// A `~/debug/processing` message for a segmented cloud: `{cloud, stamp, points, processing_ms,
+/// network_ms, adapter}`.
+#[derive(Serialize)]
+struct CloudDiagnostics<'a> {
+    /// The cloud's number (from 1).
+    cloud: usize,
+    /// The header stamp in seconds, written exactly (an f64 would round the nanoseconds away).
+    stamp: Box<RawValue>,
+    points: usize,
+    /// Decode to publish, milliseconds (to 0.01 ms).
+    processing_ms: f64,
+    /// Segmentation alone.
+    network_ms: f64,
+    /// `GPU: <adapter>` or `CPU reference`.
+    adapter: &'a str,
+}
+
+/// A `~/debug/processing` message for a dropped cloud: `{cloud, error}`.
+#[derive(Serialize)]
+struct DroppedCloud<'a> {
+    cloud: usize,
+    error: &'a str,
+}
+
+/// The diagnostics JSON of a segmented cloud ([`CloudDiagnostics`]).
+pub(crate) fn diagnostics_json(
+    cloud: usize,
+    stamp: super::pointcloud2::Time,
+    points: usize,
+    processing_ms: f64,
+    network_ms: f64,
+    adapter: &str,
+) -> String {
+    let hundredths = |ms: f64| (ms * 100.0).round() / 100.0;
+    let d = CloudDiagnostics {
+        cloud,
+        stamp: stamp_seconds(stamp),
+        points,
+        processing_ms: hundredths(processing_ms),
+        network_ms: hundredths(network_ms),
+        adapter,
+    };
+    serde_json::to_string(&d).expect("numbers and a string serialise")
+}
+
+/// The diagnostics JSON of a dropped cloud ([`DroppedCloud`]).
+pub(crate) fn dropped_json(cloud: usize, error: &str) -> String {
+    serde_json::to_string(&DroppedCloud { cloud, error }).expect("a number and a string serialise")
+}
+
+/// `sec + nanosec·10⁻⁹` as an exact JSON number (negative seconds and a nanosecond field past 10⁹,
+/// which a malformed message may carry, included).
+fn stamp_seconds(t: super::pointcloud2::Time) -> Box<RawValue> {
+    let ns = i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec);
+    let sign = if ns < 0 { "-" } else { "" };
+    let (whole, frac) = (
+        ns.unsigned_abs() / 1_000_000_000,
+        ns.unsigned_abs() % 1_000_000_000,
+    );
+    RawValue::from_string(format!("{sign}{whole}.{frac:09}")).expect("digits are a JSON number")
+}
+
 /// Decodes a `std_msgs/msg/String`.
 pub fn string_from_cdr(b: &[u8]) -> std::result::Result<String, super::cdr::CdrError> {
     let mut r = super::cdr::Reader::new(b)?;
@@ -196,15 +260,8 @@ pub fn zenoh_config(
         Some(p) => zenoh::Config::from_file(p).map_err(|e| zerr("zenoh config", e))?,
         None => zenoh::Config::default(),
     };
-    let json = |v: &[String]| {
-        format!(
-            "[{}]",
-            v.iter()
-                .map(|e| format!("\"{}\"", e.replace('"', "")))
-                .collect::<Vec<_>>()
-                .join(",")
-        )
-    };
+    // A list of strings as JSON (which JSON5 reads): serde_json escapes what an endpoint holds.
+    let json = |v: &[String]| serde_json::to_string(v).expect("a list of strings serialises");
     let set = |c: &mut zenoh::Config, k: &str, v: &str| {
         c.insert_json5(k, v)
             .map_err(|e| zerr(&format!("zenoh config {k}"), e))
@@ -423,10 +480,7 @@ pub fn run(
             Err(e) => {
                 // A bad message is reported and skipped: the node keeps running.
                 eprintln!("warning: {input}: cloud {count} dropped: {e}");
-                diag.put(string_cdr(&format!(
-                    "{{\"cloud\": {count}, \"error\": {:?}}}",
-                    e
-                )))?;
+                diag.put(string_cdr(&dropped_json(count, &e)))?;
                 continue;
             }
         };
@@ -451,12 +505,13 @@ pub fn run(
             }
         }
         let ms = t.elapsed().as_secs_f64() * 1e3;
-        diag.put(string_cdr(&format!(
-            "{{\"cloud\": {count}, \"stamp\": {}.{:09}, \"points\": {}, \"processing_ms\": {ms:.2}, \
-             \"network_ms\": {seg_ms:.2}, \"adapter\": {adapter:?}}}",
-            cloud.header.stamp.sec,
-            cloud.header.stamp.nanosec,
-            scan.points.len()
+        diag.put(string_cdr(&diagnostics_json(
+            count,
+            cloud.header.stamp,
+            scan.points.len(),
+            ms,
+            seg_ms,
+            &adapter,
         )))?;
         on_scan(&NodeScan {
             count,
@@ -482,5 +537,90 @@ mod tests {
         }
         o.input = Some("/sensing/lidar/top/pointcloud".into());
         o.check_topics().unwrap();
+    }
+
+    use super::super::pointcloud2::Time;
+    use serde_json::Value;
+
+    /// Quotes, backslashes, a newline in a file name, control characters, DEL and non-ASCII.
+    const NASTY: &str = "a\"b\\c\n.bin\t\r\u{0}\u{1}\u{1f}\u{7f} é → 🚗 \u{2028}";
+
+    fn parse(text: &str) -> Value {
+        serde_json::from_str(text).unwrap_or_else(|e| panic!("not JSON ({e}): {text}"))
+    }
+
+    /// The exact text of a top-level number (serde_json's `Value` would round it to an f64).
+    fn raw(text: &str, key: &str) -> String {
+        let m: std::collections::HashMap<String, Box<RawValue>> =
+            serde_json::from_str(text).unwrap();
+        m[key].get().to_string()
+    }
+
+    #[test]
+    fn diagnostics_round_trip_strings_that_need_escaping() {
+        let t = Time { sec: 1, nanosec: 2 };
+        let j = parse(&diagnostics_json(1, t, 10, 1.0, 0.5, NASTY));
+        assert_eq!(j["adapter"], NASTY);
+        let j = parse(&dropped_json(2, NASTY));
+        assert_eq!(j["error"], NASTY);
+        assert_eq!(j["cloud"], 2);
+    }
+
+    /// What the node printed before (its format strings: `{"cloud": N, "stamp": S.NNNNNNNNN,
+    /// "points": P, "processing_ms": X.XX, "network_ms": Y.YY, "adapter": "…"}` and `{"cloud": N,
+    /// "error": "…"}`), for an ASCII adapter and error: the same keys and values.
+    #[test]
+    fn diagnostics_keep_the_old_keys() {
+        let t = Time {
+            sec: 1_700_000_000,
+            nanosec: 5,
+        };
+        let text = diagnostics_json(3, t, 120_000, 12.344, 7.5, "CPU reference");
+        let old = r#"{"cloud": 3, "stamp": 1700000000.000000005, "points": 120000,
+            "processing_ms": 12.34, "network_ms": 7.50, "adapter": "CPU reference"}"#;
+        assert_eq!(parse(&text), parse(old));
+        assert_eq!(raw(&text, "stamp"), "1700000000.000000005", "every digit");
+        let old = r#"{"cloud": 4, "error": "cloud 4: 3 bytes, too short for a header"}"#;
+        let text = dropped_json(4, "cloud 4: 3 bytes, too short for a header");
+        assert_eq!(parse(&text), parse(old));
+    }
+
+    /// sec + nanosec·10⁻⁹ by hand, where the old `{sec}.{nanosec:09}` was wrong (negative seconds)
+    /// or not a time (a nanosecond field past 10⁹, which a malformed message may carry).
+    #[test]
+    fn stamps_are_exact_decimals() {
+        let stamp = |sec, nanosec| {
+            let text = diagnostics_json(1, Time { sec, nanosec }, 0, 0.0, 0.0, "");
+            raw(&text, "stamp")
+        };
+        assert_eq!(stamp(0, 0), "0.000000000");
+        assert_eq!(stamp(-1, 500_000_000), "-0.500000000");
+        assert_eq!(stamp(-2, 0), "-2.000000000");
+        assert_eq!(stamp(1, 1_500_000_000), "2.500000000");
+        assert_eq!(stamp(i32::MIN, 0), "-2147483648.000000000");
+        assert_eq!(stamp(i32::MAX, u32::MAX), "2147483651.294967295");
+    }
+
+    /// Endpoints reach Zenoh's JSON5 as a list of strings, escaped: an endpoint comes back from the
+    /// configuration as written, and one with a quote (which the old writer dropped) is either kept
+    /// as written or refused by name, never changed.
+    #[test]
+    fn endpoints_are_escaped() {
+        let endpoints = |c: &zenoh::Config, key: &str| -> Vec<String> {
+            serde_json::from_str(&c.get_json(key).unwrap()).unwrap()
+        };
+        let connect = vec!["tcp/127.0.0.1:7447".to_string()];
+        let listen = vec![
+            "tcp/127.0.0.1:7448".to_string(),
+            "udp/127.0.0.1:7449".into(),
+        ];
+        let c = zenoh_config(&connect, &listen, None).unwrap();
+        assert_eq!(endpoints(&c, "connect/endpoints"), connect);
+        assert_eq!(endpoints(&c, "listen/endpoints"), listen);
+        let quoted = vec!["tcp/127.0.0.1:1\"x".to_string()];
+        match zenoh_config(&quoted, &[], None) {
+            Ok(c) => assert_eq!(endpoints(&c, "connect/endpoints"), quoted),
+            Err(e) => assert!(e.to_string().contains("connect/endpoints"), "{e}"),
+        }
     }
 }

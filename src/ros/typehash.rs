@@ -5,6 +5,7 @@
 //! expression and liveliness token, and rosbag2 (Jazzy and later) in each channel's
 //! `topic_type_hash` metadata.
 
+use serde::Serialize;
 use sha2::{Digest, Sha256};
 
 /// `type_description_interfaces/msg/FieldType` ids used by the types here.
@@ -81,34 +82,104 @@ pub const POINT_CLOUD2: TypeDescription = TypeDescription {
     ],
 };
 
-fn json_type(t: &TypeDescription) -> String {
-    let fields: Vec<String> = t
-        .fields
-        .iter()
-        .map(|(name, id, nested)| {
-            format!(
-                "{{\"name\": \"{name}\", \"type\": {{\"type_id\": {id}, \"capacity\": 0, \
-                 \"string_capacity\": 0, \"nested_type_name\": \"{nested}\"}}}}"
-            )
-        })
-        .collect();
-    format!(
-        "{{\"type_name\": \"{}\", \"fields\": [{}]}}",
-        t.type_name,
-        fields.join(", ")
-    )
+/// `{type_description, referenced_type_descriptions}` as `rosidl_generator_type_description` hashes it.
+#[derive(Serialize)]
+struct Hashed<'a> {
+    type_description: TypeJson<'a>,
+    referenced_type_descriptions: Vec<TypeJson<'a>>,
+}
+
+#[derive(Serialize)]
+struct TypeJson<'a> {
+    type_name: &'a str,
+    fields: Vec<FieldJson<'a>>,
+}
+
+#[derive(Serialize)]
+struct FieldJson<'a> {
+    name: &'a str,
+    #[serde(rename = "type")]
+    field_type: FieldTypeJson<'a>,
+}
+
+/// `type_description_interfaces/msg/FieldType` without `default_value` (removed before hashing).
+#[derive(Serialize)]
+struct FieldTypeJson<'a> {
+    type_id: u8,
+    capacity: u64,
+    string_capacity: u64,
+    nested_type_name: &'a str,
+}
+
+impl<'a> TypeJson<'a> {
+    fn of(t: &'a TypeDescription) -> Self {
+        TypeJson {
+            type_name: t.type_name,
+            fields: t
+                .fields
+                .iter()
+                .map(|&(name, type_id, nested_type_name)| FieldJson {
+                    name,
+                    field_type: FieldTypeJson {
+                        type_id,
+                        capacity: 0,
+                        string_capacity: 0,
+                        nested_type_name,
+                    },
+                })
+                .collect(),
+        }
+    }
+}
+
+/// Python's `json.dumps` layout: one line, `", "` between items and `": "` after keys.
+struct PythonDumps;
+
+impl serde_json::ser::Formatter for PythonDumps {
+    fn begin_array_value<W: ?Sized + std::io::Write>(
+        &mut self,
+        w: &mut W,
+        first: bool,
+    ) -> std::io::Result<()> {
+        if first {
+            Ok(())
+        } else {
+            w.write_all(b", ")
+        }
+    }
+
+    fn begin_object_key<W: ?Sized + std::io::Write>(
+        &mut self,
+        w: &mut W,
+        first: bool,
+    ) -> std::io::Result<()> {
+        if first {
+            Ok(())
+        } else {
+            w.write_all(b", ")
+        }
+    }
+
+    fn begin_object_value<W: ?Sized + std::io::Write>(&mut self, w: &mut W) -> std::io::Result<()> {
+        w.write_all(b": ")
+    }
 }
 
 /// The hashed JSON of `main` with its referenced types (given in any order; sorted here).
 pub fn hashable_json(main: &TypeDescription, referenced: &[&TypeDescription]) -> String {
     let mut refs: Vec<&&TypeDescription> = referenced.iter().collect();
     refs.sort_by_key(|t| t.type_name);
-    let refs: Vec<String> = refs.iter().map(|t| json_type(t)).collect();
-    format!(
-        "{{\"type_description\": {}, \"referenced_type_descriptions\": [{}]}}",
-        json_type(main),
-        refs.join(", ")
-    )
+    let hashed = Hashed {
+        type_description: TypeJson::of(main),
+        referenced_type_descriptions: refs.into_iter().map(|t| TypeJson::of(t)).collect(),
+    };
+    let mut out = vec![];
+    let mut ser = serde_json::Serializer::with_formatter(&mut out, PythonDumps);
+    hashed
+        .serialize(&mut ser)
+        .expect("names and numbers serialise into memory");
+    // serde_json writes valid UTF-8 (the names are ASCII, as `json.dumps` would leave them).
+    String::from_utf8(out).expect("serde_json writes UTF-8")
 }
 
 /// `RIHS01_` and the lower-case hex SHA-256 of [`hashable_json`].
