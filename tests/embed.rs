@@ -10,10 +10,9 @@ mod embed;
 
 use std::process::Command;
 
-fn embedding_example_labels_equal_fidnet_segment() {
-    if common::gpu().is_none() {
-        return;
-    }
+use fidnet::gpu::GpuContext;
+
+fn embedding_example_labels_equal_fidnet_segment(_ctx: &GpuContext) {
     let _g = common::gpu_lock();
     let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/demo_w4.safetensors");
     let scan = common::sample_scan();

@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use fidnet::gpu::network::{GpuNetwork, PlanOptions};
+use fidnet::gpu::GpuContext;
 use fidnet::model::weights::WeightFile;
 use fidnet::model::Model;
 use fidnet::projection::InputTensor;
@@ -169,8 +170,7 @@ fn cpu_forward_matches_pytorch() {
     );
 }
 
-fn gpu_forward_matches_pytorch() {
-    let Some(ctx) = common::gpu() else { return };
+fn gpu_forward_matches_pytorch(ctx: &GpuContext) {
     let _g = common::gpu_lock();
     let m = golden_model();
     let input = golden_input();

@@ -375,8 +375,7 @@ fn cases() -> Vec<Case> {
     v
 }
 
-fn conv_parity_f32() {
-    let Some(ctx) = common::gpu() else { return };
+fn conv_parity_f32(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let pipes = ConvPipelines::new(ctx, Precision::F32).expect("pipelines");
     for (i, c) in cases().iter().enumerate() {
@@ -384,9 +383,14 @@ fn conv_parity_f32() {
     }
 }
 
-/// The 128-pixel × 64-channel specialisation of `conv.wgsl` on every f32 case and a few f16 ones.
-fn conv_parity_direct64() {
-    every_case(ConvVariant::Direct64, 5000, cases);
+/// The 128-pixel × 64-channel specialisation of `conv.wgsl` on every f32 case.
+fn conv_parity_direct64(ctx: &GpuContext) {
+    every_case(ctx, Precision::F32, ConvVariant::Direct64, 5000, cases);
+}
+
+/// [`conv_parity_direct64`] with f16 activations (every fourth case).
+fn conv_parity_direct64_f16(ctx: &GpuContext) {
+    every_case(ctx, Precision::F16, ConvVariant::Direct64, 5000, cases);
 }
 
 /// Cases around the 128-pixel × 32-channel tile of `Direct32`: exactly one tile, one short and one
@@ -418,31 +422,92 @@ fn direct32_cases() -> Vec<Case> {
 }
 
 /// The 128-pixel × 32-channel, 128-invocation specialisation of `conv.wgsl` on its own cases and
-/// every f32 case (channels past 32 make several channel tiles), and a few f16 ones.
-fn conv_parity_direct32() {
-    every_case(ConvVariant::Direct32, 6000, || {
-        direct32_cases().into_iter().chain(cases()).collect()
-    });
+/// every f32 case (channels past 32 make several channel tiles).
+fn conv_parity_direct32(ctx: &GpuContext) {
+    every_case(
+        ctx,
+        Precision::F32,
+        ConvVariant::Direct32,
+        6000,
+        direct32_and_all,
+    );
+}
+
+/// [`conv_parity_direct32`] with f16 activations (every fourth case).
+fn conv_parity_direct32_f16(ctx: &GpuContext) {
+    every_case(
+        ctx,
+        Precision::F16,
+        ConvVariant::Direct32,
+        6000,
+        direct32_and_all,
+    );
+}
+
+/// The 128×32 tile's cases, then every case.
+fn direct32_and_all() -> Vec<Case> {
+    direct32_cases().into_iter().chain(cases()).collect()
 }
 
 /// The 128 × 128 tile with a 16×8 register tile and 128 invocations on every f32 case (one tile,
-/// one short, several in M and N, chunks) and a few f16 ones.
-fn conv_parity_direct16x8() {
-    every_case(ConvVariant::Direct16x8, 7000, cases);
+/// one short, several in M and N, chunks).
+fn conv_parity_direct16x8(ctx: &GpuContext) {
+    every_case(ctx, Precision::F32, ConvVariant::Direct16x8, 7000, cases);
+}
+
+/// [`conv_parity_direct16x8`] with f16 activations (every fourth case).
+fn conv_parity_direct16x8_f16(ctx: &GpuContext) {
+    every_case(ctx, Precision::F16, ConvVariant::Direct16x8, 7000, cases);
 }
 
 /// The one-subgroup-per-workgroup kernel on the 128×32 tile's cases (narrow layers, one channel
-/// tile short) and every f32 case (several pixel and channel tiles, chunks, strides, the epilogue),
-/// and a few f16 ones; skipped (and said so) where the adapter has no fixed subgroup size.
-fn conv_parity_subgroup() {
-    let Some(ctx) = common::gpu() else { return };
-    if !ConvVariant::Subgroup.available_on(ctx, Precision::F32) {
-        eprintln!("skipping subgroup-4x32 parity: the adapter has no fixed subgroup size of 8-64");
-        return;
+/// tile short) and every f32 case (several pixel and channel tiles, chunks, strides, the epilogue);
+/// gated on a fixed subgroup size ([`needs_fixed_subgroup`]).
+fn conv_parity_subgroup(ctx: &GpuContext) {
+    every_case(
+        ctx,
+        Precision::F32,
+        ConvVariant::Subgroup,
+        8000,
+        direct32_and_all,
+    );
+}
+
+/// [`conv_parity_subgroup`] with f16 activations (every fourth case).
+fn conv_parity_subgroup_f16(ctx: &GpuContext) {
+    every_case(
+        ctx,
+        Precision::F16,
+        ConvVariant::Subgroup,
+        8000,
+        direct32_and_all,
+    );
+}
+
+/// The subgroup kernels' gate: a subgroup size fixed to one they are built for (8-64).
+fn needs_fixed_subgroup(ctx: &GpuContext) -> Result<(), String> {
+    match ConvVariant::Subgroup.available_on(ctx, Precision::F32) {
+        true => Ok(()),
+        false => {
+            let sizes = ctx
+                .adapter_info
+                .as_ref()
+                .map_or((0, 0), |i| (i.subgroup_min_size, i.subgroup_max_size));
+            Err(format!(
+                "{} has no fixed subgroup size of 8-64 (SUBGROUP: {}, sizes {}-{})",
+                ctx.describe(),
+                ctx.features.contains(wgpu::Features::SUBGROUP),
+                sizes.0,
+                sizes.1
+            ))
+        }
     }
-    every_case(ConvVariant::Subgroup, 8000, || {
-        direct32_cases().into_iter().chain(cases()).collect()
-    });
+}
+
+/// Both gates: SHADER_F16 and a fixed subgroup size.
+fn needs_f16_and_fixed_subgroup(ctx: &GpuContext) -> Result<(), String> {
+    common::needs_f16(ctx)?;
+    needs_fixed_subgroup(ctx)
 }
 
 /// The subgroup kernels run only where the subgroup size is fixed and one they are built for (the
@@ -459,30 +524,35 @@ fn subgroup_size_rule() {
     assert_eq!(fixed_subgroup_of(wgpu::Features::empty(), (32, 32)), None);
 }
 
-/// `variant` against the CPU reference on every case in f32 and on every fourth in f16 (where the
-/// adapter has f16 and the variant runs it), case i seeded with `seed0 + i`.
-fn every_case(variant: ConvVariant, seed0: u64, cases: impl Fn() -> Vec<Case>) {
-    let Some(ctx) = common::gpu() else { return };
+/// `variant` with `p` activations against the CPU reference on every case in f32 and on every
+/// fourth in f16, case i seeded with `seed0 + i` (f16 tests are gated on SHADER_F16; a variant
+/// that does not run `p` is a failure, not a pass).
+fn every_case(
+    ctx: &GpuContext,
+    p: Precision,
+    variant: ConvVariant,
+    seed0: u64,
+    cases: impl Fn() -> Vec<Case>,
+) {
     let _lock = common::gpu_lock();
-    for p in [Precision::F32, Precision::F16] {
-        if p == Precision::F16 && !ctx.features.contains(wgpu::Features::SHADER_F16) {
-            continue;
-        }
-        if !variant.supports_precision(p) {
-            continue;
-        }
-        let pipes = ConvPipelines::new(ctx, p).expect("pipelines");
-        let step = if p == Precision::F16 { 4 } else { 1 };
-        for (i, mut c) in cases().into_iter().enumerate().step_by(step) {
-            c.variant = variant;
-            check(ctx, &pipes, &c, seed0 + i as u64);
-        }
+    assert!(
+        variant.available_on(ctx, p),
+        "{variant:?} does not run {p:?} on {}",
+        ctx.describe()
+    );
+    let pipes = ConvPipelines::new(ctx, p).expect("pipelines");
+    let step = if p == Precision::F16 { 4 } else { 1 };
+    let mut checked = 0;
+    for (i, mut c) in cases().into_iter().enumerate().step_by(step) {
+        c.variant = variant;
+        check(ctx, &pipes, &c, seed0 + i as u64);
+        checked += 1;
     }
+    assert!(checked > 0, "no case");
 }
 
 /// The module without wgpu's runtime checks must compute exactly what the checked one does.
-fn conv_checked_matches_unchecked() {
-    let Some(ctx) = common::gpu() else { return };
+fn conv_checked_matches_unchecked(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let fast = ConvPipelines::new(ctx, Precision::F32).expect("pipelines");
     let checked = ConvPipelines::new_checked(ctx, Precision::F32).expect("checked pipelines");
@@ -514,8 +584,7 @@ fn conv_checked_matches_unchecked() {
 
 /// Grids past `max_compute_workgroups_per_dimension` fold the pixel tiles into y × z; a context whose
 /// limit is lowered to 3 exercises that path (4 pixel tiles → grid y 3, z 2, two idle workgroups).
-fn conv_folded_grid() {
-    let Some(ctx) = common::gpu() else { return };
+fn conv_folded_grid(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let mut small = ctx.clone();
     small.limits.max_compute_workgroups_per_dimension = 3;
@@ -526,12 +595,8 @@ fn conv_folded_grid() {
     check(&small, &pipes, &c, 99);
 }
 
-fn conv_parity_f16() {
-    let Some(ctx) = common::gpu() else { return };
-    if !ctx.features.contains(wgpu::Features::SHADER_F16) {
-        eprintln!("skipping f16 conv test: adapter has no SHADER_F16");
-        return;
-    }
+/// A few cases with f16 activations (gated on SHADER_F16).
+fn conv_parity_f16(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let pipes = ConvPipelines::new(ctx, Precision::F16).expect("f16 pipelines");
     let all = cases();
@@ -612,8 +677,7 @@ fn twin_error(
 }
 
 /// Every case against the reference convolution (`check`) and against `twin` (f32 pipelines).
-fn parity_with_twin(cases: &[Case], seed0: u64, twin: Twin) {
-    let Some(ctx) = common::gpu() else { return };
+fn parity_with_twin(ctx: &GpuContext, cases: &[Case], seed0: u64, twin: Twin) {
     let _lock = common::gpu_lock();
     let pipes = ConvPipelines::new(ctx, Precision::F32).expect("pipelines");
     for (i, c) in cases.iter().enumerate() {
@@ -631,13 +695,12 @@ fn parity_with_twin(cases: &[Case], seed0: u64, twin: Twin) {
     }
 }
 
-fn winograd_parity_f32() {
+fn winograd_parity_f32(ctx: &GpuContext) {
     let cases: Vec<Case> = WINOGRAD.into_iter().flat_map(winograd_cases).collect();
-    parity_with_twin(&cases, 3000, f2_twin);
+    parity_with_twin(ctx, &cases, 3000, f2_twin);
 }
 
-fn winograd_checked_matches_unchecked() {
-    let Some(ctx) = common::gpu() else { return };
+fn winograd_checked_matches_unchecked(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let fast = ConvPipelines::new(ctx, Precision::F32).expect("pipelines");
     let checked = ConvPipelines::new_checked(ctx, Precision::F32).expect("checked pipelines");
@@ -647,9 +710,11 @@ fn winograd_checked_matches_unchecked() {
         let d = make_data(&c, 8, Precision::F32);
         assert!(run_gpu(ctx, &fast, &c, &d) == run_gpu(ctx, &checked, &c, &d));
     }
-    if !ctx.features.contains(wgpu::Features::SHADER_F16) {
-        return;
-    }
+}
+
+/// [`winograd_checked_matches_unchecked`] for the f16-arithmetic Winograd (gated on SHADER_F16).
+fn winograd_f16_checked_matches_unchecked(ctx: &GpuContext) {
+    let _lock = common::gpu_lock();
     let fast = ConvPipelines::new(ctx, Precision::F16).expect("f16 pipelines");
     let checked = ConvPipelines::new_checked(ctx, Precision::F16).expect("checked f16 pipelines");
     let mut c = case("3x3 wino f16 cin13 cout20 9x33", 13, 20, 3, 1, 9, 33);
@@ -658,12 +723,8 @@ fn winograd_checked_matches_unchecked() {
     assert!(run_gpu(ctx, &fast, &c, &d) == run_gpu(ctx, &checked, &c, &d));
 }
 
-fn winograd_parity_f16() {
-    let Some(ctx) = common::gpu() else { return };
-    if !ctx.features.contains(wgpu::Features::SHADER_F16) {
-        eprintln!("skipping f16 winograd test: adapter has no SHADER_F16");
-        return;
-    }
+/// The Winograd variants with f16 activations and f16 arithmetic (gated on SHADER_F16).
+fn winograd_parity_f16(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let pipes = ConvPipelines::new(ctx, Precision::F16).expect("f16 pipelines");
     let all = WINOGRAD.into_iter().flat_map(winograd_cases);
@@ -708,20 +769,20 @@ fn winograd4_cases() -> Vec<Case> {
 }
 
 /// `winograd-f4-gemm` against the reference convolution and against its CPU twin on every F(4×4)
-/// case in f32, and against the reference on every other case with f16 activations.
-fn winograd4_parity() {
-    parity_with_twin(&winograd4_cases(), 8000, f4_twin);
-    f16_checks(&winograd4_cases(), 8200);
+/// case in f32.
+fn winograd4_parity(ctx: &GpuContext) {
+    parity_with_twin(ctx, &winograd4_cases(), 8000, f4_twin);
+}
+
+/// `winograd-f4-gemm` against the reference on every other case with f16 activations (gated on
+/// SHADER_F16).
+fn winograd4_parity_f16(ctx: &GpuContext) {
+    f16_checks(ctx, &winograd4_cases(), 8200);
 }
 
 /// Every other case with f16 activations (V and M stay f32) against the reference within the f16
-/// tolerance, where the adapter has f16.
-fn f16_checks(cases: &[Case], seed0: u64) {
-    let Some(ctx) = common::gpu() else { return };
-    if !ctx.features.contains(wgpu::Features::SHADER_F16) {
-        eprintln!("skipping f16 F(4×4) cases: adapter has no SHADER_F16");
-        return;
-    }
+/// tolerance.
+fn f16_checks(ctx: &GpuContext, cases: &[Case], seed0: u64) {
     let _lock = common::gpu_lock();
     let pipes = ConvPipelines::new(ctx, Precision::F16).expect("f16 pipelines");
     for (i, c) in cases.iter().enumerate().step_by(2) {
@@ -730,26 +791,31 @@ fn f16_checks(cases: &[Case], seed0: u64) {
 }
 
 /// `winograd-f4-subgroup` (the same transforms, the GEMMs on `conv_subgroup.wgsl`) on every F(4×4)
-/// case; skipped (and said so) where the adapter has no fixed subgroup size.
-fn winograd4_subgroup_parity() {
-    let Some(ctx) = common::gpu() else { return };
-    if !ConvVariant::WinogradF4Subgroup.available_on(ctx, Precision::F32) {
-        eprintln!("skipping winograd-f4-subgroup parity: no fixed subgroup size of 8-64");
-        return;
-    }
+/// case in f32 (gated on a fixed subgroup size).
+fn winograd4_subgroup_parity(ctx: &GpuContext) {
+    assert!(ConvVariant::WinogradF4Subgroup.available_on(ctx, Precision::F32));
+    parity_with_twin(ctx, &winograd4_subgroup_cases(), 8500, f4_twin);
+}
+
+/// [`winograd4_subgroup_parity`]'s cases, every other one with f16 activations (gated on both).
+fn winograd4_subgroup_parity_f16(ctx: &GpuContext) {
+    assert!(ConvVariant::WinogradF4Subgroup.available_on(ctx, Precision::F16));
+    f16_checks(ctx, &winograd4_subgroup_cases(), 8700);
+}
+
+/// The F(4×4) cases with the subgroup GEMMs.
+fn winograd4_subgroup_cases() -> Vec<Case> {
     let mut cases = winograd4_cases();
     for c in &mut cases {
         c.variant = ConvVariant::WinogradF4Subgroup;
     }
-    parity_with_twin(&cases, 8500, f4_twin);
-    f16_checks(&cases, 8700);
+    cases
 }
 
 /// A storage-binding limit lowered to 60000 bytes leaves the F(4×4) scratch room for 16 tiles of 6
 /// channel blocks: the 30 tiles of a 12×40 image then run in two slabs (the second partly past the
 /// image), with the input in two chunks and the fused epilogue on the last.
-fn winograd4_slabs() {
-    let Some(ctx) = common::gpu() else { return };
+fn winograd4_slabs(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let mut small = ctx.clone();
     small.limits.max_storage_buffer_binding_size = 60000;
@@ -807,8 +873,7 @@ fn winograd_twin_matches_reference() {
     }
 }
 
-fn conv_rejects_bad_args() {
-    let Some(ctx) = common::gpu() else { return };
+fn conv_rejects_bad_args(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let pipes = ConvPipelines::new(ctx, Precision::F32).expect("pipelines");
     let w = ConvWeights::upload(ctx, Precision::F32, &[0.0; 8 * 8 * 9], None, 8, 8, 3).unwrap();
@@ -887,7 +952,22 @@ fn conv_rejects_bad_args() {
         kernel,
     };
     let w4 = ConvWeights::upload_for(ctx, Precision::F32, f4, &layer(3)).unwrap();
-    assert!(pipes.prepare(ctx, &w4, &ok).is_ok());
+    let call = pipes
+        .prepare(ctx, &w4, &ok)
+        .expect("F(4x4) on a 3x3 stride-1 call");
+    // One slab of 3 tiles: the input transform, one GEMM per position of the 6×6 tile, the output
+    // transform; the 2×10 image of 8→8 channels stays 2×10 (stride 1, padding 1), 2·20·8·(8·9) FLOPs.
+    let kernels = call.kernels();
+    assert_eq!(kernels.len(), 1 + 36 + 1, "{kernels:?}");
+    assert_eq!(kernels[0], Kernel::WinogradF4Input(Precision::F32));
+    assert_eq!(kernels[37], Kernel::WinogradF4Output(Precision::F32));
+    assert!(
+        kernels[1..37].iter().all(|k| *k == kernels[1]
+            && !matches!(k, Kernel::WinogradF4Input(_) | Kernel::WinogradF4Output(_))),
+        "{kernels:?}"
+    );
+    assert_eq!(call.out_size(), (2, 10));
+    assert_eq!(call.flops(), 2 * 20 * 8 * 72);
     assert!(pipes
         .prepare(ctx, &w4, &ConvArgs { stride: 2, ..ok })
         .is_err());
@@ -896,8 +976,7 @@ fn conv_rejects_bad_args() {
 
 /// lavapipe throughput of FIDNet's dominant layer shape (128→128 3×3) on a 64×512 image.
 /// `cargo test --release --test gpu_conv -- --ignored --nocapture conv_throughput`
-fn conv_throughput() {
-    let Some(ctx) = common::gpu() else { return };
+fn conv_throughput(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let (cin, cout, h, w) = (128, 128, 64, 512);
     for (p, checked) in [
@@ -1056,20 +1135,29 @@ test_main!(
         conv_parity_direct64,
         conv_parity_direct32,
         conv_parity_direct16x8,
-        conv_parity_subgroup,
         winograd_parity_f32,
         winograd_checked_matches_unchecked,
-        winograd_parity_f16,
         winograd4_parity,
-        winograd4_subgroup_parity,
         winograd4_slabs,
         conv_parity_f32,
         conv_checked_matches_unchecked,
         conv_folded_grid,
-        conv_parity_f16,
         conv_rejects_bad_args,
     ],
-    ignored: [
+    gpu_if: [
+        conv_parity_direct64_f16 if common::needs_f16,
+        conv_parity_direct32_f16 if common::needs_f16,
+        conv_parity_direct16x8_f16 if common::needs_f16,
+        conv_parity_subgroup if needs_fixed_subgroup,
+        conv_parity_subgroup_f16 if needs_f16_and_fixed_subgroup,
+        winograd_f16_checked_matches_unchecked if common::needs_f16,
+        winograd_parity_f16 if common::needs_f16,
+        winograd4_parity_f16 if common::needs_f16,
+        winograd4_subgroup_parity if needs_fixed_subgroup,
+        winograd4_subgroup_parity_f16 if needs_f16_and_fixed_subgroup,
+        conv_parity_f16 if common::needs_f16,
+    ],
+    ignored_gpu: [
         conv_throughput,
     ],
 );

@@ -8,8 +8,6 @@
 
 mod common;
 
-use std::process::ExitCode;
-
 use fidnet::cpu::conv::{add_inplace, conv2d, conv_out_size, leaky_relu_inplace};
 use fidnet::gpu::conv::coop::{
     availability, availability_of, select, select_with, Config, ConvCoop, Selected,
@@ -137,8 +135,7 @@ fn coop_availability_rules() {
 
 /// Where the adapter has no cooperative matrices (lavapipe), the kernel is reported unavailable and
 /// the plain kernel is selected; where it has them, the selection follows the self-check.
-fn coop_selection_on_this_adapter() {
-    let Some(ctx) = common::gpu() else { return };
+fn coop_selection_on_this_adapter(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     for p in [Precision::F32, Precision::F16] {
         if p == Precision::F16 && !ctx.features.contains(wgpu::Features::SHADER_F16) {
@@ -198,8 +195,7 @@ fn needs_coop(ctx: &GpuContext) -> Result<(), String> {
 /// A candidate whose self-check fails (the emulated kernel with negated weights) is replaced by the
 /// plain kernel with one warning naming the adapter and driver; the same candidate without the fault
 /// passes and is selected.
-fn coop_self_check_fallback() {
-    let Some(ctx) = common::gpu() else { return };
+fn coop_self_check_fallback(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let p = Precision::F16;
     let info = ctx.adapter_info.clone().expect("adapter info");
@@ -405,8 +401,7 @@ fn check_cases(ctx: &GpuContext, kernel: &dyn ConvKernel, what: &str) {
 
 /// The kernel with its fragment operations in plain WGSL against the CPU twin: im2col addressing,
 /// staging, fragment assignment, chunked accumulation and the epilogue, on any device.
-fn coop_emulated_parity() {
-    let Some(ctx) = common::gpu() else { return };
+fn coop_emulated_parity(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     for p in [Precision::F32, Precision::F16] {
         let kernel = ConvCoop::new_emulated(ctx, p).expect("emulated");
@@ -415,8 +410,7 @@ fn coop_emulated_parity() {
 }
 
 /// The tensor-core kernel against the CPU twin (registered only where the adapter has them).
-fn coop_parity() {
-    let Some(ctx) = common::gpu() else { return };
+fn coop_parity(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     for p in [Precision::F32, Precision::F16] {
         match ConvCoop::new(ctx, p) {
@@ -427,30 +421,17 @@ fn coop_parity() {
     }
 }
 
-fn main() -> ExitCode {
-    common::quiet_headless_vulkan();
-    common::run_gated_tests(
-        vec![
-            ("coop_wgsl_validates", coop_wgsl_validates),
-            ("coop_availability_rules", coop_availability_rules),
-        ],
-        vec![(
-            "coop_selection_on_this_adapter",
-            coop_selection_on_this_adapter,
-        )],
-        vec![
-            (
-                "coop_self_check_fallback",
-                needs_emulation,
-                coop_self_check_fallback,
-            ),
-            (
-                "coop_emulated_parity",
-                needs_emulation,
-                coop_emulated_parity,
-            ),
-            ("coop_parity", needs_coop, coop_parity),
-        ],
-        vec![],
-    )
-}
+test_main!(
+    cpu: [
+        coop_wgsl_validates,
+        coop_availability_rules,
+    ],
+    gpu: [
+        coop_selection_on_this_adapter,
+    ],
+    gpu_if: [
+        coop_self_check_fallback if needs_emulation,
+        coop_emulated_parity if needs_emulation,
+        coop_parity if needs_coop,
+    ],
+);

@@ -9,11 +9,11 @@ use fidnet::gpu::kernels::Kernel;
 use fidnet::gpu::network::{GpuNetwork, PlanOptions};
 use fidnet::gpu::placement::{Limits, Placement};
 use fidnet::gpu::plan::{Budget, Plan};
+use fidnet::gpu::GpuContext;
 use fidnet::model::random::Topology;
 use fidnet::model::Model;
 
-fn every_kernel_compiles_once_through_the_pipeline_cache() {
-    let Some(ctx) = common::gpu() else { return };
+fn every_kernel_compiles_once_through_the_pipeline_cache(ctx: &GpuContext) {
     let _g = common::gpu_lock();
     let f16 = ctx.features.contains(wgpu::Features::SHADER_F16);
     for k in Kernel::all() {
@@ -38,8 +38,7 @@ fn every_kernel_compiles_once_through_the_pipeline_cache() {
     assert_eq!(ctx.clone().kernel(k).unwrap(), ctx.kernel(k).unwrap());
 }
 
-fn the_network_allocates_what_placement_planned() {
-    let Some(ctx) = common::gpu() else { return };
+fn the_network_allocates_what_placement_planned(ctx: &GpuContext) {
     let _g = common::gpu_lock();
     let model = Model::random(&Topology::narrow(8), 9).unwrap();
     let (h, w) = (16, 64);
@@ -114,10 +113,9 @@ fn the_network_allocates_what_placement_planned() {
 /// their numbers, each inside its buffer; the dispatch count is the network's plus the projector's
 /// (3 projection + 6 fill/blur + normals) plus NLA's two; the memory categories add up to the
 /// buffers' allocated sizes and the point count reaches the parameter blocks as a symbol.
-fn the_frame_listing_names_every_dispatch_and_buffer() {
+fn the_frame_listing_names_every_dispatch_and_buffer(ctx: &GpuContext) {
     use fidnet::gpu::dispatch::{FrameStep, FrameValue};
     use fidnet::gpu::segmenter::{Segmenter, SegmenterOptions};
-    let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
     let model = Model::random(&Topology::narrow(8), 9).unwrap();
     let sensor = fidnet::sensor::Sensor {

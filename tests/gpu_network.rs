@@ -51,11 +51,6 @@ fn errors(gpu: &[f32], cpu: &[f32]) -> (f32, f32) {
     (e, m)
 }
 
-fn check(input: &InputTensor, m: &Model, opts: &PlanOptions, tol: f32) {
-    let Some(ctx) = common::gpu() else { return };
-    check_on(ctx, input, m, opts, tol);
-}
-
 fn check_on(ctx: &GpuContext, input: &InputTensor, m: &Model, opts: &PlanOptions, tol: f32) {
     let _g = common::gpu_lock();
     let cpu = fidnet::cpu::forward(m, input, true).unwrap();
@@ -76,11 +71,18 @@ fn check_on(ctx: &GpuContext, input: &InputTensor, m: &Model, opts: &PlanOptions
             "{name}: error {e} > {tol}·(1 + {mx})"
         );
     }
-    // Labels: identical wherever the CPU's top-2 margin exceeds the logit tolerance.
+    // Labels: identical wherever the CPU's top-2 margin exceeds 4× the logit tolerance. The GPU's
+    // logits are within the tolerance of the CPU's (asserted here), so such a margin is more than
+    // twice their largest error and no GPU logit can overtake the CPU's top one.
     let logits = &cpu.logits;
     let npix = logits.height * logits.width;
     let (mut agree, mut decisive, mut decisive_agree) = (0, 0, 0);
-    let (_, lmax) = errors(&logits.data, &logits.data);
+    let gpu_logits = gpu.read_logits().unwrap();
+    let (lerr, lmax) = errors(&gpu_logits.data, &logits.data);
+    assert!(
+        lerr <= tol * (1.0 + lmax),
+        "logits: error {lerr} > {tol}·(1 + {lmax})"
+    );
     for (p, &label) in labels.iter().enumerate().take(npix) {
         let mut v: Vec<f32> = (0..logits.channels)
             .map(|c| logits.data[c * npix + p])
@@ -96,13 +98,18 @@ fn check_on(ctx: &GpuContext, input: &InputTensor, m: &Model, opts: &PlanOptions
     eprintln!(
         "labels: {agree}/{npix} agree; {decisive_agree}/{decisive} where the margin is decisive"
     );
+    assert!(
+        decisive > 0,
+        "no pixel has a decisive margin: the label check checked nothing"
+    );
     assert_eq!(decisive, decisive_agree);
 }
 
-fn whole_network_matches_cpu_on_a_sample_crop() {
+fn whole_network_matches_cpu_on_a_sample_crop(ctx: &GpuContext) {
     let input = sample_crop(24, 16, 960, 128);
     let m = model(&Topology::narrow(8), 7, "F32");
-    check(
+    check_on(
+        ctx,
         &input,
         &m,
         &PlanOptions {
@@ -113,7 +120,7 @@ fn whole_network_matches_cpu_on_a_sample_crop() {
     );
 }
 
-fn whole_network_matches_cpu_with_tensors_split_into_chunks() {
+fn whole_network_matches_cpu_with_tensors_split_into_chunks(ctx: &GpuContext) {
     // An 8 KiB binding limit splits every feature map into several buffers, as lavapipe's 128 MiB does
     // at 64×2048: exercises accumulating input chunks, output chunks and chunked residuals.
     let input = sample_crop(30, 8, 100, 24);
@@ -123,16 +130,14 @@ fn whole_network_matches_cpu_with_tensors_split_into_chunks() {
         max_binding_bytes: Some(8192),
         ..Default::default()
     };
-    check(&input, &m, &opts, 2e-4);
+    check_on(ctx, &input, &m, &opts, 2e-4);
 }
 
-fn whole_network_in_f16_is_close_to_cpu() {
-    if common::gpu().is_none() {
-        return;
-    }
+fn whole_network_in_f16_is_close_to_cpu(ctx: &GpuContext) {
     let input = sample_crop(24, 16, 960, 128);
     let m = model(&Topology::narrow(8), 7, "F16");
-    check(
+    check_on(
+        ctx,
         &input,
         &m,
         &PlanOptions {
@@ -166,8 +171,7 @@ fn tuned_context(
     tuned
 }
 
-fn whole_network_with_every_variant_matches_cpu() {
-    let Some(ctx) = common::gpu() else { return };
+fn whole_network_with_every_variant_matches_cpu(ctx: &GpuContext) {
     let input = sample_crop(24, 16, 960, 128);
     let m = model(&Topology::narrow(8), 7, "F32");
     let opts = PlanOptions {
@@ -196,8 +200,7 @@ fn whole_network_with_every_variant_matches_cpu() {
     }
 }
 
-fn whole_network_in_f16_with_every_variant_is_close_to_cpu() {
-    let Some(ctx) = common::gpu() else { return };
+fn whole_network_in_f16_with_every_variant_is_close_to_cpu(ctx: &GpuContext) {
     let input = sample_crop(24, 16, 960, 128);
     let m = model(&Topology::narrow(8), 7, "F16");
     let opts = PlanOptions {
@@ -227,9 +230,8 @@ fn coop_unusable_and_f16(ctx: &fidnet::gpu::GpuContext) -> Result<(), String> {
 /// A tuning that names the cooperative-matrix variant on an adapter where it is not usable (no
 /// cooperative matrices, or a failed self-check) is not followed: every layer gets the default, and
 /// the logits still match the CPU.
-fn a_tuned_coop_choice_is_not_followed_where_coop_is_unusable() {
+fn a_tuned_coop_choice_is_not_followed_where_coop_is_unusable(ctx: &GpuContext) {
     use fidnet::gpu::conv::ConvVariant;
-    let Some(ctx) = common::gpu() else { return };
     assert!(!ConvVariant::Coop.available_on(ctx, Precision::F16));
     let input = sample_crop(24, 16, 960, 128);
     let m = model(&Topology::narrow(8), 7, "F16");
@@ -253,10 +255,9 @@ fn a_tuned_coop_choice_is_not_followed_where_coop_is_unusable() {
     check_on(&tuned, &input, &m, &opts, 3e-2);
 }
 
-fn copy_rows_matches_its_cpu_twin() {
+fn copy_rows_matches_its_cpu_twin(ctx: &GpuContext) {
     use fidnet::gpu::conv::{from_blocked, read_blocked, to_blocked, upload_blocked};
     use fidnet::gpu::layers::{copy_rows_cpu, LayerKernels, PlanarRows, RowWindow};
-    let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
     // Source 12 channels × 7 rows × 5 columns; copy channels 4..12 (blocks 1..3), rows 2..5 into a
     // 8-channel × 4-row destination at row 1.
@@ -316,9 +317,8 @@ fn copy_rows_matches_its_cpu_twin() {
     assert_eq!(got, want);
 }
 
-fn segmenter_returns_the_cpu_projection_and_the_cpu_labels() {
+fn segmenter_returns_the_cpu_projection_and_the_cpu_labels(ctx: &GpuContext) {
     use fidnet::gpu::segmenter::{Segmenter, SegmenterOptions};
-    let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
     let scan = fidnet::scan::read_scan(&common::sample_scan(), None).unwrap();
     let sensor = Sensor {
@@ -365,10 +365,9 @@ fn segmenter_returns_the_cpu_projection_and_the_cpu_labels() {
     assert_eq!(differ, 0, "{differ} point labels differ");
 }
 
-fn pack_input_and_argmax_match_their_cpu_twins() {
+fn pack_input_and_argmax_match_their_cpu_twins(ctx: &GpuContext) {
     use fidnet::gpu::conv::{read_blocked, to_blocked, upload_blocked};
     use fidnet::gpu::layers::LayerKernels;
-    let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
     let layers = LayerKernels::new(ctx, Precision::F32).unwrap();
     // pack_input: 5 planar channels (padded to 8 with zeros) of 3×7 pixels.

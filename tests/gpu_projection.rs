@@ -8,6 +8,7 @@ mod common;
 use std::time::Instant;
 
 use fidnet::gpu::projection::{column_of_yaw, shader_sources, GpuProjectionOutput, GpuProjector};
+use fidnet::gpu::GpuContext;
 use fidnet::projection::{
     build_input, column_of, fill_nearest, gaussian_blur_7, project, Projection, NOT_PROJECTED,
 };
@@ -239,8 +240,7 @@ fn assert_same<T: PartialEq + std::fmt::Debug>(what: &str, gpu: &[T], cpu: &[T])
     }
 }
 
-fn sample_frame_matches_cpu() {
-    let Some(ctx) = common::gpu() else { return };
+fn sample_frame_matches_cpu(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let scan = load(&common::sample_scan());
     let sensor = Sensor::default();
@@ -292,8 +292,7 @@ fn sample_frame_matches_cpu() {
     );
 }
 
-fn sample_frame_without_normals() {
-    let Some(ctx) = common::gpu() else { return };
+fn sample_frame_without_normals(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let scan = load(&common::sample_scan());
     let sensor = Sensor::default();
@@ -320,8 +319,7 @@ impl Rng {
 }
 
 /// Hole filling and blur on hand-made images: labels, distances, nearest fill and blur equal the CPU's.
-fn fill_matches_cpu_on_synthetic_images() {
-    let Some(ctx) = common::gpu() else { return };
+fn fill_matches_cpu_on_synthetic_images(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
     // (name, H, W, image)
@@ -476,8 +474,7 @@ fn fill_matches_cpu_on_synthetic_images() {
 }
 
 /// nuScenes (HDL-32E, ring rows) and RELLIS VLP-32C (beam-table rows): GPU equals CPU.
-fn ring_and_beam_table_sensors_match_cpu() {
-    let Some(ctx) = common::gpu() else { return };
+fn ring_and_beam_table_sensors_match_cpu(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     for (file, preset) in [
         (
@@ -498,8 +495,7 @@ fn ring_and_beam_table_sensors_match_cpu() {
 
 /// One projector, frames of different sizes (capacity larger than n): every frame equals the CPU's, so
 /// no state leaks from a larger frame into a smaller one.
-fn varying_point_counts_under_one_projector() {
-    let Some(ctx) = common::gpu() else { return };
+fn varying_point_counts_under_one_projector(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let full = load(&common::sample_scan());
     let sensor = Sensor::default();
@@ -556,8 +552,7 @@ fn varying_point_counts_under_one_projector() {
 
 /// A sensor with sizes that are no power of two and another field of view (spherical rows, normals):
 /// the step tables and the fill work for any shape.
-fn odd_sized_sensor_matches_cpu() {
-    let Some(ctx) = common::gpu() else { return };
+fn odd_sized_sensor_matches_cpu(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let scan = load(&common::sample_scan());
     let sensor = Sensor {
@@ -576,8 +571,7 @@ fn odd_sized_sensor_matches_cpu() {
 }
 
 /// The organized RELLIS Ouster scan (rows from the storage order; 53,364 all-zero points are left out).
-fn organized_scan_matches_cpu() {
-    let Some(ctx) = common::gpu() else { return };
+fn organized_scan_matches_cpu(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let scan = load(&common::test_data().join("rellis3d_ouster_os1_64_000104.bin"));
     let sensor = Sensor::preset("os1-64").expect("preset");
@@ -591,8 +585,7 @@ fn organized_scan_matches_cpu() {
 /// Hand-made points for the special cases: exact duplicates (equal depths → lowest index), NaN, ±inf,
 /// the origin, overflowing squares, signed zeros and the other special paths of atan2f, points straight
 /// up and down, subnormal coordinates, and rings outside the image.
-fn edge_case_points_match_cpu() {
-    let Some(ctx) = common::gpu() else { return };
+fn edge_case_points_match_cpu(ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let sample = load(&common::sample_scan());
     let mut pts: Vec<[f32; 4]> = sample.points[..3000].to_vec();

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use fidnet::gpu::GpuContext;
 use fidnet::model::random::{random_state_dict, Topology};
 use fidnet::model::weights::write_safetensors;
 
@@ -110,8 +111,7 @@ fn bad_intensities_are_zeroed_with_a_warning() {
 }
 
 /// The same on the GPU: its labels equal the CPU's for the scan with the bad intensities.
-fn bad_intensities_on_the_gpu_match_the_cpu() {
-    let Some(_) = common::gpu() else { return };
+fn bad_intensities_on_the_gpu_match_the_cpu(_ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let dir = common::temp_dir("hostile-intensity-gpu");
     let mut pts = sample_points();
@@ -143,8 +143,7 @@ fn bad_intensities_on_the_gpu_match_the_cpu() {
 /// `fidnet segment` on the GPU follows the tune cache it is given (no "no tuned kernel" note once
 /// `fidnet tune` has measured the model's shapes, labels as with the default kernels), and a damaged
 /// cache is ignored with a note instead of failing the run.
-fn segment_follows_the_tune_cache_and_survives_a_damaged_one() {
-    let Some(_) = common::gpu() else { return };
+fn segment_follows_the_tune_cache_and_survives_a_damaged_one(_ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let dir = common::temp_dir("hostile-tune-cache");
     let scan = common::sample_scan();
@@ -274,8 +273,7 @@ fn overflowing_weights(dir: &Path) -> PathBuf {
 }
 
 /// On the GPU the argmax flags non-finite logits: the same error as on the CPU, no labels written.
-fn non_finite_logits_on_the_gpu_are_an_error() {
-    let Some(_) = common::gpu() else { return };
+fn non_finite_logits_on_the_gpu_are_an_error(_ctx: &GpuContext) {
     let _lock = common::gpu_lock();
     let dir = common::temp_dir("hostile-nonfinite-gpu");
     let huge = overflowing_weights(&dir);

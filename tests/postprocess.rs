@@ -319,8 +319,7 @@ fn pixels_of(w: usize, px: &[u32], py: &[u32]) -> Vec<u32> {
         .collect()
 }
 
-fn hand_made_cases_gpu() {
-    let Some(ctx) = common::gpu() else { return };
+fn hand_made_cases_gpu(ctx: &GpuContext) {
     let _g = common::gpu_lock();
     for c in cases() {
         let (px, py, u) = c.columns();
@@ -397,8 +396,7 @@ fn parsing_and_validation() {
     assert!(PostInput::new(2, 2, &[0.0; 4], &[1], &[1], &[]).is_err());
 }
 
-fn gpu_refuses_what_it_cannot_do() {
-    let Some(ctx) = common::gpu() else { return };
+fn gpu_refuses_what_it_cannot_do(ctx: &GpuContext) {
     let _g = common::gpu_lock();
     let big = PostProcess::Knn(KnnParams {
         k: 65,
@@ -441,8 +439,7 @@ impl Rng {
 
 /// The GPU's integer ×80 round trip equals the CPU's two f32 operations bit for bit: on the sample
 /// frame's range image and on random finite values of either sign (|r| ≥ 2^-119, where it is exact).
-fn gpu_x80_image_is_bit_exact() {
-    let Some(ctx) = common::gpu() else { return };
+fn gpu_x80_image_is_bit_exact(ctx: &GpuContext) {
     let _g = common::gpu_lock();
     let (proj, _) = sample();
     let (h, w) = (proj.height, proj.width);
@@ -569,16 +566,14 @@ fn compare_on_sample(ctx: &GpuContext, proj: &Projection, pred: &[u32], what: &s
     eprintln!("{what}: {occluded} points differ in depth from their pixel's winner");
 }
 
-fn sample_frame_synthetic_prediction() {
-    let Some(ctx) = common::gpu() else { return };
+fn sample_frame_synthetic_prediction(ctx: &GpuContext) {
     let (proj, _) = sample();
     let pred = synthetic_prediction(proj.height, proj.width);
     let _g = common::gpu_lock();
     compare_on_sample(ctx, &proj, &pred, "synthetic prediction");
 }
 
-fn sample_frame_random_network() {
-    let Some(ctx) = common::gpu() else { return };
+fn sample_frame_random_network(ctx: &GpuContext) {
     let (proj, sensor) = sample();
     let m = fidnet::model::Model::random(&fidnet::model::random::Topology::narrow(8), 3).unwrap();
     let t = Instant::now();
@@ -594,8 +589,7 @@ fn sample_frame_random_network() {
 
 /// Per-frame point counts: with `set_points(n)` only labels 0..n are written; the kernels' own time on
 /// the sample frame (the adapter is lavapipe in CI, so these are CPU-emulation numbers).
-fn set_points_and_timing() {
-    let Some(ctx) = common::gpu() else { return };
+fn set_points_and_timing(ctx: &GpuContext) {
     let (proj, _) = sample();
     let pred = synthetic_prediction(proj.height, proj.width);
     let _g = common::gpu_lock();

@@ -40,22 +40,10 @@ fn gpu_required() -> bool {
     std::env::var("FIDNET_REQUIRE_GPU").as_deref() == Ok("1")
 }
 
-/// The test binary's GPU context. GPU tests are registered with [`test_main!`], which reports them as
-/// ignored (skipped) when there is no adapter, so a test body only runs where this is `Some`.
-pub fn gpu() -> Option<&'static GpuContext> {
-    probe_gpu().as_ref().ok()
-}
-
-/// The harness of every test binary (`harness = false`): CPU tests always run; GPU tests run when
-/// wgpu finds an adapter, are reported as ignored with the reason when it finds none, and fail when
-/// `FIDNET_REQUIRE_GPU=1` asks for an adapter that is not there.
-pub fn run_tests(
-    cpu: Vec<(&'static str, fn())>,
-    gpu_tests: Vec<(&'static str, fn())>,
-    opt_in: Vec<(&'static str, fn())>,
-) -> ExitCode {
-    run_gated_tests(cpu, gpu_tests, vec![], opt_in)
-}
+/// A GPU test: the harness hands it the test binary's context. There is no other way for a test to
+/// get one, so a GPU test exists only by being registered with [`test_main!`] (an unregistered one
+/// is dead code, which the lints refuse), and it never runs, nor passes, without an adapter.
+pub type GpuTest = fn(&'static GpuContext);
 
 /// What a gated GPU test needs of the adapter: `Err(reason)` when it lacks it.
 pub type Requirement = fn(&GpuContext) -> Result<(), String>;
@@ -68,88 +56,97 @@ pub fn needs_f16(ctx: &GpuContext) -> Result<(), String> {
     }
 }
 
-/// [`run_tests`] with GPU tests that also need something of the adapter (`gated`): where it lacks
-/// it they are reported as ignored, with the reason printed (never passed silently).
-pub fn run_gated_tests(
-    cpu: Vec<(&'static str, fn())>,
-    mut gpu_tests: Vec<(&'static str, fn())>,
-    gated: Vec<(&'static str, Requirement, fn())>,
-    opt_in: Vec<(&'static str, fn())>,
-) -> ExitCode {
+/// The tests of one binary, as [`test_main!`] lists them.
+pub struct Tests {
+    /// Always run.
+    pub cpu: Vec<(&'static str, fn())>,
+    /// Run with the context where wgpu finds an adapter; reported as ignored (with the reason) where
+    /// it finds none, and failed there under `FIDNET_REQUIRE_GPU=1`.
+    pub gpu: Vec<(&'static str, GpuTest)>,
+    /// GPU tests that also need something of the adapter: where the adapter lacks it they are
+    /// reported as ignored with the reason printed (never passed silently), also under
+    /// `FIDNET_REQUIRE_GPU=1`, which only asks for an adapter; with no adapter they are GPU tests.
+    pub gated: Vec<(&'static str, Requirement, GpuTest)>,
+    /// Long measurements, run only on request (`-- --ignored`), like `#[ignore]`.
+    pub opt_in: Vec<(&'static str, fn())>,
+    /// GPU measurements run only on request (failed, when asked for, without an adapter).
+    pub opt_in_gpu: Vec<(&'static str, GpuTest)>,
+}
+
+/// The harness of every test binary (`harness = false`; see [`Tests`] for what runs when).
+pub fn run(t: Tests) -> ExitCode {
+    let Tests {
+        cpu,
+        mut gpu,
+        gated,
+        opt_in,
+        opt_in_gpu,
+    } = t;
+    let args = libtest_mimic::Arguments::from_args();
+    quiet_headless_vulkan();
+    let needs_adapter = !(gpu.is_empty() && gated.is_empty() && opt_in_gpu.is_empty());
+    // Probed once, before any test runs (and only by binaries that have GPU tests).
+    let adapter: Result<&'static GpuContext, String> = match needs_adapter {
+        true => probe_gpu().as_ref().map_err(Clone::clone),
+        false => Err("no GPU test here".into()),
+    };
     let mut unmet = vec![];
     for (name, needs, f) in gated {
-        match probe_gpu().as_ref().map(needs) {
+        match adapter.as_ref().map(|ctx| needs(ctx)) {
             Ok(Err(why)) => {
                 eprintln!("SKIPPED {name}, reported as ignored: {why}");
                 unmet.push((name, f));
             }
-            _ => gpu_tests.push((name, f)),
+            _ => gpu.push((name, f)),
         }
     }
-    let unmet: Vec<Trial> = unmet
-        .into_iter()
-        .map(|(name, f)| {
-            Trial::test(name, move || {
-                f();
-                Ok(())
-            })
-            .with_kind("gpu")
-            .with_ignored_flag(true)
-        })
-        .collect();
-    let args = libtest_mimic::Arguments::from_args();
-    quiet_headless_vulkan();
-    let gpu_state = if gpu_tests.is_empty() {
-        &Ok(()) as &Result<(), String>
-    } else {
-        static STATE: OnceLock<Result<(), String>> = OnceLock::new();
-        STATE.get_or_init(|| match probe_gpu() {
-            Ok(c) => {
-                eprintln!("GPU tests on {}", c.describe());
-                Ok(())
-            }
-            Err(e) => Err(e.clone()),
-        })
-    };
-    let skip = gpu_state.is_err() && !gpu_required();
-    if let Err(e) = gpu_state {
-        if skip {
-            eprintln!(
-                "SKIPPED {} GPU test(s), reported as ignored: no GPU adapter ({e}); \
-                 FIDNET_REQUIRE_GPU=1 turns this into a failure",
-                gpu_tests.len()
-            );
-        }
+    let skip = adapter.is_err() && !gpu_required();
+    match &adapter {
+        Ok(c) => eprintln!("GPU tests on {}", c.describe()),
+        Err(e) if skip && !gpu.is_empty() => eprintln!(
+            "SKIPPED {} GPU test(s), reported as ignored: no GPU adapter ({e}); \
+             FIDNET_REQUIRE_GPU=1 turns this into a failure",
+            gpu.len()
+        ),
+        Err(_) => {}
     }
-    let mut trials: Vec<Trial> = cpu
-        .into_iter()
-        .map(|(name, f)| {
-            Trial::test(name, move || {
-                f();
-                Ok(())
-            })
-        })
-        .collect();
-    trials.extend(gpu_tests.into_iter().map(|(name, f)| {
-        Trial::test(name, move || match gpu_state {
-            Ok(()) => {
-                f();
+    let with_gpu = move |name: &'static str, f: GpuTest| {
+        let adapter = adapter.clone();
+        Trial::test(name, move || match adapter {
+            Ok(ctx) => {
+                f(ctx);
                 Ok(())
             }
             Err(e) => Err(format!("no GPU adapter: {e}").into()),
         })
         .with_kind("gpu")
-        .with_ignored_flag(skip)
-    }));
-    trials.extend(unmet);
-    // Long measurements, run only on request (`-- --ignored`), like `#[ignore]`.
-    trials.extend(opt_in.into_iter().map(|(name, f)| {
+    };
+    let plain = |name: &'static str, f: fn()| {
         Trial::test(name, move || {
             f();
             Ok(())
         })
-        .with_ignored_flag(true)
-    }));
+    };
+    let mut trials: Vec<Trial> = cpu.into_iter().map(|(n, f)| plain(n, f)).collect();
+    trials.extend(
+        gpu.into_iter()
+            .map(|(n, f)| with_gpu(n, f).with_ignored_flag(skip)),
+    );
+    trials.extend(
+        unmet
+            .into_iter()
+            .map(|(n, f)| with_gpu(n, f).with_ignored_flag(true)),
+    );
+    trials.extend(
+        opt_in
+            .into_iter()
+            .map(|(n, f)| plain(n, f).with_ignored_flag(true)),
+    );
+    trials.extend(
+        opt_in_gpu
+            .into_iter()
+            .map(|(n, f)| with_gpu(n, f).with_ignored_flag(true)),
+    );
     libtest_mimic::run(&args, trials).exit_code()
 }
 
@@ -164,31 +161,29 @@ pub fn quiet_headless_vulkan() {
     }
 }
 
-/// `fn main` of a test binary: `test_main!(cpu: [a, b], gpu: [c]);` registers the named functions;
-/// `ignored: [d]` adds tests that run only on request (`-- --ignored`); `gpu_if: [e if common::needs_f16]`
-/// GPU tests reported as ignored (with the reason) where the adapter lacks what they need.
+/// `fn main` of a test binary, and the only place a test is registered: `test_main!(cpu: [a, b],
+/// gpu: [c],);` (every section ends with a comma) lists `fn a()` and `fn c(ctx: &GpuContext)`, the
+/// GPU ones handed the context; then, each optional and in this order, `gpu_if: [e if
+/// common::needs_f16],` GPU tests reported as ignored (with the reason) where the adapter lacks
+/// what they need, `ignored: [d],` CPU tests run only on request (`-- --ignored`) and
+/// `ignored_gpu: [f],` GPU ones.
 #[macro_export]
 macro_rules! test_main {
-    (cpu: [$($c:ident),* $(,)?], gpu: [$($g:ident),* $(,)?] $(,)?) => {
-        test_main!(cpu: [$($c),*], gpu: [$($g),*], ignored: []);
-    };
-    (cpu: [$($c:ident),* $(,)?], gpu: [$($g:ident),* $(,)?], gpu_if: [$($q:ident if $r:path),* $(,)?] $(,)?) => {
+    (
+        cpu: [$($c:ident),* $(,)?],
+        gpu: [$($g:ident),* $(,)?],
+        $(gpu_if: [$($q:ident if $r:path),* $(,)?],)?
+        $(ignored: [$($i:ident),* $(,)?],)?
+        $(ignored_gpu: [$($ig:ident),* $(,)?],)?
+    ) => {
         fn main() -> std::process::ExitCode {
-            common::run_gated_tests(
-                vec![$((stringify!($c), $c as fn())),*],
-                vec![$((stringify!($g), $g as fn())),*],
-                vec![$((stringify!($q), $r as common::Requirement, $q as fn())),*],
-                vec![],
-            )
-        }
-    };
-    (cpu: [$($c:ident),* $(,)?], gpu: [$($g:ident),* $(,)?], ignored: [$($i:ident),* $(,)?] $(,)?) => {
-        fn main() -> std::process::ExitCode {
-            common::run_tests(
-                vec![$((stringify!($c), $c as fn())),*],
-                vec![$((stringify!($g), $g as fn())),*],
-                vec![$((stringify!($i), $i as fn())),*],
-            )
+            common::run(common::Tests {
+                cpu: vec![$((stringify!($c), $c as fn())),*],
+                gpu: vec![$((stringify!($g), $g as common::GpuTest)),*],
+                gated: vec![$($((stringify!($q), $r as common::Requirement, $q as common::GpuTest)),*)?],
+                opt_in: vec![$($((stringify!($i), $i as fn())),*)?],
+                opt_in_gpu: vec![$($((stringify!($ig), $ig as common::GpuTest)),*)?],
+            })
         }
     };
 }
