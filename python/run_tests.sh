@@ -5,7 +5,8 @@
 # (Ray binds to the primary address by default; these tests may only talk to 127.0.0.0/8).
 # Non-interactive; as root on Debian 12. Environment: PYTHON (default python3), FIDNET_PY_VENV (default
 # python/.venv), CARGO_TARGET_DIR (shared with the CLI build when set), FIDNET_REQUIRE_GPU=1 (fail
-# instead of skipping the GPU test when there is no adapter).
+# instead of skipping the GPU test when there is no adapter), FIDNET_REQUIRE_PYTHON=1 (a missing test
+# dependency such as Hypothesis, pinned below, fails instead of skipping).
 set -euo pipefail
 cd "$(dirname "$0")"
 PY_DIR=$(pwd)
@@ -29,7 +30,7 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 PIP=("$VENV/bin/python" -m pip)
 export PATH="$VENV/bin:$PATH"   # the maturin build backend runs `maturin` from PATH
-"${PIP[@]}" install -q "maturin>=1.7,<2" "numpy>=1.21" "pytest>=7" "hypothesis>=6" "ray[data]>=2.9" </dev/null
+"${PIP[@]}" install -q "maturin>=1.7,<2" "numpy>=1.21" "pytest>=7" "hypothesis==6.170.15" "ray[data]>=2.9" </dev/null
 
 step "fidnet CLI (cargo build --release)"
 (cd "$REPO" && cargo build --release --bin fidnet -q)

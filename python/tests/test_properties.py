@@ -5,10 +5,22 @@ error class for inputs fidnet refuses. Run counts are printed (pytest -s / -rP).
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
-hypothesis = pytest.importorskip("hypothesis")
+try:
+    import hypothesis  # noqa: F401
+except ImportError:
+    # python/run_tests.sh installs it (pinned); under FIDNET_REQUIRE_PYTHON=1 (.ci/run) its absence
+    # fails the run instead of skipping these tests.
+    if os.environ.get("FIDNET_REQUIRE_PYTHON") == "1":
+        pytest.fail(
+            "FIDNET_REQUIRE_PYTHON=1 but Hypothesis is not installed (python/run_tests.sh pins it)",
+            pytrace=False,
+        )
+    pytest.skip("Hypothesis is not installed", allow_module_level=True)
 from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
 from hypothesis.extra import numpy as hnp  # noqa: E402
 
