@@ -9,11 +9,11 @@ use fidnet::gpu::network::placement::{Limits, Placement};
 use fidnet::gpu::network::plan::{Budget, Plan};
 use fidnet::gpu::network::{GpuNetwork, PlanOptions};
 use fidnet::gpu::shader::kernels::Kernel;
+use fidnet::gpu::GpuContext;
 use fidnet::model::random::Topology;
 use fidnet::model::Model;
 
-fn every_kernel_compiles_once_through_the_pipeline_cache() {
-    let Some(ctx) = common::gpu() else { return };
+fn every_kernel_compiles_once_through_the_pipeline_cache(ctx: &GpuContext) {
     let _g = common::gpu_lock();
     let f16 = ctx.features.contains(wgpu::Features::SHADER_F16);
     for k in Kernel::all() {
@@ -40,8 +40,7 @@ fn every_kernel_compiles_once_through_the_pipeline_cache() {
     assert_eq!(ctx.clone().kernel(k).unwrap(), ctx.kernel(k).unwrap());
 }
 
-fn the_network_allocates_what_placement_planned() {
-    let Some(ctx) = common::gpu() else { return };
+fn the_network_allocates_what_placement_planned(ctx: &GpuContext) {
     let _g = common::gpu_lock();
     let model = Model::random(&Topology::narrow(8), 9).unwrap();
     let (h, w) = (16, 64);
@@ -116,10 +115,9 @@ fn the_network_allocates_what_placement_planned() {
 /// their numbers, each inside its buffer; the dispatch count is the network's plus the projector's
 /// (3 projection + 6 fill/blur + normals) plus NLA's two; the memory categories add up to the
 /// buffers' allocated sizes and the point count reaches the parameter blocks as a symbol.
-fn the_frame_listing_names_every_dispatch_and_buffer() {
+fn the_frame_listing_names_every_dispatch_and_buffer(ctx: &GpuContext) {
     use fidnet::gpu::device::dispatch::{FrameStep, FrameValue};
     use fidnet::gpu::frame::segmenter::{Segmenter, SegmenterOptions};
-    let Some(ctx) = common::gpu() else { return };
     let _g = common::gpu_lock();
     let model = Model::random(&Topology::narrow(8), 9).unwrap();
     let sensor = fidnet::sensor::Sensor {

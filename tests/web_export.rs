@@ -200,8 +200,7 @@ fn the_kernel_set_conforms_to_the_schema() {
 }
 
 /// A plan exported on the adapter conforms; with a field removed it is refused, naming the field.
-fn an_exported_plan_conforms_and_a_spoiled_one_is_refused() {
-    let Some(_) = common::gpu() else { return };
+fn an_exported_plan_conforms_and_a_spoiled_one_is_refused(_ctx: &fidnet::gpu::GpuContext) {
     let _g = common::gpu_lock();
     let instance =
         wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
