@@ -4,10 +4,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use fidnet::error::{Error, Result};
-use fidnet::gpu::conv::tune::{
-    adapter_key, default_cache_path, tune, use_cache, ShapeResult, TuneCache,
-};
 use fidnet::gpu::network::{layer_shapes, LayerVariant, PlanOptions};
+use fidnet::gpu::tune::{adapter_key, default_cache_path, tune, use_cache, ShapeResult, TuneCache};
 use fidnet::gpu::GpuContext;
 use fidnet::gpu::Precision;
 use fidnet::model::Model;
