@@ -36,7 +36,7 @@ mod bin {
                     Command::Verify(a) => Some(&a.sensor),
                     Command::Segment(a) => Some(&a.sensor),
                     Command::Bench(a) => Some(&a.sensor),
-                    Command::Info(_) | Command::Eval(_) => None,
+                    _ => None,
                 };
                 if let Some(s) = sensor {
                     if let Err(e) = s.sensor() {

@@ -39,7 +39,7 @@ pub enum Command {
     /// store the fastest in the tune cache (used by bench, verify and segment).
     Tune(TuneArgs),
     /// Write the browser version as a static site (page, runtime, frame plan, weights).
-    Web(crate::web::WebArgs),
+    Web(WebArgs),
     /// Segment the PointCloud2 messages of a ROS 2 bag (MCAP) into a new bag.
     #[cfg(feature = "bag")]
     Bag(BagArgs),
@@ -546,4 +546,34 @@ pub struct NodeArgs {
     pub max_clouds: Option<usize>,
     #[command(flatten)]
     pub pipeline: StreamPipelineArgs,
+}
+
+/// `fidnet web`: the static site (page, runtime, plans) for WebGPU hosts.
+#[derive(Args)]
+pub struct WebArgs {
+    /// The folder to write the site into (must not exist, or be empty).
+    #[arg(long, required_unless_present_any = ["kernels", "list_kernels"])]
+    pub out: Option<PathBuf>,
+    /// Instead of a site, write every kernel of the kernel set (WGSL for WebGPU, overrides, entry
+    /// point, explicit layout, WebGPU features) to this JSON file.
+    #[arg(long, conflicts_with = "out")]
+    pub kernels: Option<PathBuf>,
+    /// Instead of a site, print the label of every kernel of the kernel set, one a line.
+    #[arg(long, conflicts_with_all = ["out", "kernels"])]
+    pub list_kernels: bool,
+    /// Weights: a safetensors file, `demo` (the embedded demo model) or `random`.
+    #[arg(long, default_value = "demo")]
+    pub weights: String,
+    /// Image sizes to plan, HEIGHTxWIDTH, comma-separated; the first is the page's default.
+    #[arg(long, default_value = "64x2048,64x512", value_delimiter = ',')]
+    pub size: Vec<String>,
+    /// Most points of a scan the site segments (buffers are sized for it).
+    #[arg(long, default_value_t = 200_000)]
+    pub max_points: u32,
+    /// The sample scan offered on the page (default: the bundled sample, embedded in the binary).
+    #[arg(long)]
+    pub sample: Option<PathBuf>,
+    /// The adapter that plans the frames (name contains this); plans use WebGPU's default limits.
+    #[arg(long)]
+    pub adapter: Option<String>,
 }

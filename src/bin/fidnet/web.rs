@@ -3,10 +3,9 @@
 //! plans; `python3 -m http.server` serves it), or with `--kernels FILE` the kernel set as JSON (what the
 //! Tint check in `web/test/` compiles) and with `--list-kernels` its labels.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use clap::Args;
-
+use crate::args::WebArgs;
 use fidnet::error::{Error, Result};
 use fidnet::gpu::export::{to_json, FORMAT_VERSION};
 use fidnet::stages::postprocess::PostProcess;
@@ -41,35 +40,6 @@ const THREE_FILES: [(&str, &[u8]); 3] = [
 
 /// The bundled sample scan, offered on the page of every site (`--sample` replaces it).
 const SAMPLE_BYTES: &[u8] = include_bytes!("../../../data/sample/000000.bin");
-
-#[derive(Args)]
-pub struct WebArgs {
-    /// The folder to write the site into (must not exist, or be empty).
-    #[arg(long, required_unless_present_any = ["kernels", "list_kernels"])]
-    pub out: Option<PathBuf>,
-    /// Instead of a site, write every kernel of the kernel set (WGSL for WebGPU, overrides, entry
-    /// point, explicit layout, WebGPU features) to this JSON file.
-    #[arg(long, conflicts_with = "out")]
-    pub kernels: Option<PathBuf>,
-    /// Instead of a site, print the label of every kernel of the kernel set, one a line.
-    #[arg(long, conflicts_with_all = ["out", "kernels"])]
-    pub list_kernels: bool,
-    /// Weights: a safetensors file, `demo` (the embedded demo model) or `random`.
-    #[arg(long, default_value = "demo")]
-    pub weights: String,
-    /// Image sizes to plan, HEIGHTxWIDTH, comma-separated; the first is the page's default.
-    #[arg(long, default_value = "64x2048,64x512", value_delimiter = ',')]
-    pub size: Vec<String>,
-    /// Most points of a scan the site segments (buffers are sized for it).
-    #[arg(long, default_value_t = 200_000)]
-    pub max_points: u32,
-    /// The sample scan offered on the page (default: the bundled sample, embedded in the binary).
-    #[arg(long)]
-    pub sample: Option<PathBuf>,
-    /// The adapter that plans the frames (name contains this); plans use WebGPU's default limits.
-    #[arg(long)]
-    pub adapter: Option<String>,
-}
 
 pub fn cmd_web(a: &WebArgs) -> Result<()> {
     if a.list_kernels {
