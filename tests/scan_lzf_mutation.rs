@@ -16,7 +16,6 @@
 //! `-- --nocapture` prints inputs run, crashes, the slowest input and the peak memory. Inputs that fail
 //! are written under the target's temp dir.
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
@@ -24,93 +23,25 @@ use std::time::{Duration, Instant};
 
 use fidnet::io::scan::{lzf, read_scan_bytes, ScanFormat};
 
-/// A single allocation this large fails, so a decoder that trusted a size could not take the machine
-/// down.
-const HARD_ALLOC_LIMIT: usize = 1 << 30;
+#[path = "support/counting.rs"]
+mod counting;
+
+use counting::{measured, Rng};
+
+#[global_allocator]
+static ALLOC: counting::Counting = counting::Counting;
 
 thread_local! {
-    static CURRENT: Cell<usize> = const { Cell::new(0) };
-    static PEAK: Cell<usize> = const { Cell::new(0) };
     /// Whether this thread is inside a measured call (its panics are reported with the input).
     static IN_CALL: Cell<bool> = const { Cell::new(false) };
 }
 
-/// Counts the bytes each thread holds, and the peak since the last reset.
-struct Counting;
-
-fn note_alloc(n: usize) {
-    let _ = CURRENT.try_with(|c| {
-        let v = c.get().saturating_add(n);
-        c.set(v);
-        let _ = PEAK.try_with(|p| p.set(p.get().max(v)));
-    });
-}
-
-fn note_free(n: usize) {
-    let _ = CURRENT.try_with(|c| c.set(c.get().saturating_sub(n)));
-}
-
-// SAFETY: every call is forwarded to `System`; the bookkeeping only touches const-initialised
-// thread-locals (no allocation, no destructor).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if l.size() > HARD_ALLOC_LIMIT {
-            return std::ptr::null_mut();
-        }
-        let p = unsafe { System.alloc(l) };
-        if !p.is_null() {
-            note_alloc(l.size());
-        }
-        p
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) };
-        note_free(l.size());
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
-        if new > HARD_ALLOC_LIMIT {
-            return std::ptr::null_mut();
-        }
-        let q = unsafe { System.realloc(p, l, new) };
-        if !q.is_null() {
-            note_free(l.size());
-            note_alloc(new);
-        }
-        q
-    }
-}
-
-#[global_allocator]
-static ALLOC: Counting = Counting;
-
-/// Runs `f` and returns its result with the peak of bytes it held at once (on this thread).
-fn measured<T>(f: impl FnOnce() -> T) -> (T, usize) {
-    let base = CURRENT.with(Cell::get);
-    PEAK.with(|p| p.set(base));
+/// [`measured`] with the call marked, so that the panic hook stays quiet inside it.
+fn measured_call<T>(f: impl FnOnce() -> T) -> (T, usize) {
     IN_CALL.with(|c| c.set(true));
-    let r = f();
+    let r = measured(f);
     IN_CALL.with(|c| c.set(false));
-    (r, PEAK.with(Cell::get).saturating_sub(base))
-}
-
-/// splitmix64.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn below(&mut self, n: usize) -> usize {
-        if n == 0 {
-            0
-        } else {
-            (self.next() % n as u64) as usize
-        }
-    }
+    r
 }
 
 /// An LZF decoder written as plainly as possible (byte by byte, every read through `get`), the
@@ -301,7 +232,7 @@ fn mutated_binary_compressed() {
         let mut problem = None;
         // The reader.
         let t = Instant::now();
-        let (got, held) = measured(|| {
+        let (got, held) = measured_call(|| {
             catch_unwind(AssertUnwindSafe(|| {
                 read_scan_bytes(&input, Some(ScanFormat::Pcd), path)
             }))
@@ -341,7 +272,7 @@ fn mutated_binary_compressed() {
         if let Some((declared, stream)) = stream_of(&input) {
             let expected = declared.min(stream.len() * lzf::MAX_RATIO as usize);
             let t = Instant::now();
-            let (got, held) = measured(|| catch_unwind(|| lzf::decompress(stream, expected)));
+            let (got, held) = measured_call(|| catch_unwind(|| lzf::decompress(stream, expected)));
             dt_lzf = t.elapsed();
             held_lzf = held;
             match got {
