@@ -5,56 +5,13 @@
 //!
 //!     cargo run --release --example pcd_compressed_read [ITERS]
 //!
-//! The compressor here is a plain greedy LZF (liblzf's format), the same algorithm as the tests'.
+//! The compressor is the tests' plain greedy LZF (liblzf's format, `tests/support/lzf.rs`).
 
 use std::path::Path;
 use std::time::Instant;
 
-fn lzf_compress(data: &[u8]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(data.len() + data.len() / 32 + 1);
-    let mut lit: Vec<u8> = Vec::new();
-    let flush = |out: &mut Vec<u8>, lit: &mut Vec<u8>| {
-        for c in lit.chunks(32) {
-            out.push(c.len() as u8 - 1);
-            out.extend_from_slice(c);
-        }
-        lit.clear();
-    };
-    let mut table = vec![usize::MAX; 1 << 16];
-    let mut i = 0;
-    while i < data.len() {
-        if i + 3 <= data.len() {
-            let h = ((data[i] as usize) << 8 ^ (data[i + 1] as usize) << 4 ^ data[i + 2] as usize)
-                .wrapping_mul(2654435761)
-                >> 16
-                & 0xffff;
-            let j = table[h];
-            table[h] = i;
-            if j != usize::MAX && i - j <= 8192 && data[j..j + 3] == data[i..i + 3] {
-                let most = 264.min(data.len() - i);
-                let mut len = 3;
-                while len < most && data[j + len] == data[i + len] {
-                    len += 1;
-                }
-                flush(&mut out, &mut lit);
-                let (d, l) = (i - j - 1, len - 2);
-                if l < 7 {
-                    out.push((l << 5 | d >> 8) as u8);
-                } else {
-                    out.push((7 << 5 | d >> 8) as u8);
-                    out.push((l - 7) as u8);
-                }
-                out.push((d & 0xff) as u8);
-                i += len;
-                continue;
-            }
-        }
-        lit.push(data[i]);
-        i += 1;
-    }
-    flush(&mut out, &mut lit);
-    out
-}
+#[path = "../tests/support/lzf.rs"]
+mod lzf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let iters: usize = std::env::args().nth(1).map_or(Ok(50), |s| s.parse())?;
@@ -84,7 +41,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .iter()
             .for_each(|p| planar.extend_from_slice(&p[k].to_le_bytes()));
     }
-    let z = lzf_compress(&planar);
+    let z = lzf::lzf_compress(&planar, false);
     let mut compressed = header("binary_compressed");
     compressed.extend_from_slice(&(z.len() as u32).to_le_bytes());
     compressed.extend_from_slice(&(planar.len() as u32).to_le_bytes());
