@@ -1,4 +1,4 @@
-//! The web export's JSON (src/gpu/export.rs): the JSON Schema `fidnet web` writes beside the plans
+//! The web export's JSON (src/gpu/export/): the JSON Schema `fidnet web` writes beside the plans
 //! (`plan_schema`, derived from the serde structs) accepts what the exporter writes — the kernel set on
 //! any machine, an exported plan where there is an adapter — and refuses a plan with a field removed,
 //! naming the field, through a validator written here (the JSON Schema subset the browser runtime's

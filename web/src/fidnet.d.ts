@@ -15,7 +15,7 @@
 /** @typedef {{height: number, width: number}} Size */
 /** @typedef {{height: number, width: number, plan: string, data: string}} PlanEntry */
 /**
- * One image size's frame plan (src/gpu/export.rs `Plan`).
+ * One image size's frame plan (src/gpu/export/plan.rs `Plan`).
  * @typedef {object} Plan
  * @property {string} format
  * @property {number} version
@@ -37,7 +37,7 @@
  * @property {Output} output
  */
 /**
- * One kernel (src/gpu/export.rs `KernelJson`).
+ * One kernel (src/gpu/export/kernels.rs `KernelJson`).
  * @typedef {object} KernelJson
  * @property {string} label
  * @property {string} name
@@ -395,7 +395,7 @@ export type PlanEntry = {
     data: string;
 };
 /**
- * One image size's frame plan (src/gpu/export.rs `Plan`).
+ * One image size's frame plan (src/gpu/export/plan.rs `Plan`).
  */
 export type Plan = {
     format: string;
@@ -434,7 +434,7 @@ export type Variant = {
     output: Output;
 };
 /**
- * One kernel (src/gpu/export.rs `KernelJson`).
+ * One kernel (src/gpu/export/kernels.rs `KernelJson`).
  */
 export type KernelJson = {
     label: string;

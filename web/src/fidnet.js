@@ -1,5 +1,5 @@
 // @ts-check
-// fidnet's browser runtime: replays a frame plan written by `fidnet web` (src/gpu/export.rs) on
+// fidnet's browser runtime: replays a frame plan written by `fidnet web` (src/gpu/export/) on
 // WebGPU. No Rust and no build step: the plan holds every kernel's WGSL, its overrides and explicit
 // bind-group layout, the buffer table, and the frame's steps in the order native fidnet dispatches them.
 //
@@ -12,7 +12,7 @@
 // Runs on `navigator.gpu` or any object with the same interface (Dawn for Node.js's `create()`).
 //
 // Every plan is validated on load against the site's plan.schema.json, which `fidnet web` derives from
-// the Rust structs the plan is serialised from (src/gpu/export.rs); the format version is the schema's
+// the Rust structs the plan is serialised from (src/gpu/export/); the format version is the schema's
 // `properties.version.const`, not a copy here. The typedefs below are for tsc (web/tsconfig.json); the
 // schema is what a plan is checked against.
 
@@ -38,7 +38,7 @@ import { validate } from './schema.js';
 /** @typedef {{height: number, width: number, plan: string, data: string}} PlanEntry */
 
 /**
- * One image size's frame plan (src/gpu/export.rs `Plan`).
+ * One image size's frame plan (src/gpu/export/plan.rs `Plan`).
  * @typedef {object} Plan
  * @property {string} format
  * @property {number} version
@@ -60,7 +60,7 @@ import { validate } from './schema.js';
  * @property {Output} output
  */
 /**
- * One kernel (src/gpu/export.rs `KernelJson`).
+ * One kernel (src/gpu/export/kernels.rs `KernelJson`).
  * @typedef {object} KernelJson
  * @property {string} label
  * @property {string} name

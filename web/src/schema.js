@@ -1,6 +1,6 @@
 // @ts-check
 // A small JSON Schema validator: the subset that `fidnet web`'s plan.schema.json uses (derived by
-// schemars from the serde structs of src/gpu/export.rs): $ref into $defs, type, const, enum, required,
+// schemars from the serde structs of src/gpu/export/): $ref into $defs, type, const, enum, required,
 // properties, items, prefixItems, minItems/maxItems, minimum/maximum, the uintN formats, oneOf/anyOf.
 // Keys the schema does not name are allowed (a newer exporter may add fields). The first problem is
 // reported with the path of the field, e.g. `plan.variants[0].frame[3].dispatches[0].workgroups: missing`.

@@ -376,7 +376,8 @@ impl GpuContext {
         Ok((self.prepare(kernel, &named, workgroups)?, u))
     }
 
-    fn buffer_label(&self, buffer: &wgpu::Buffer) -> String {
+    /// The registry label of `buffer` ("application buffer" outside the registry).
+    pub(crate) fn buffer_label(&self, buffer: &wgpu::Buffer) -> String {
         let id = self.buffer_id(buffer);
         match (id, &self.registry) {
             (Some(id), Some(r)) => r.lock().entries[id.0 as usize].label.clone(),

@@ -10,12 +10,17 @@
 //!
 //! Usage: [`GpuPostProcess::new`] once per image size (pipelines, the KNN weight table), then
 //! [`GpuPostProcess::prepare`] once per set of buffers (bind groups and the uniform), then per frame
-//! [`PostCall::set_points`] and [`PostCall::encode`]. [`run_on_gpu`] does all of it for data in CPU memory.
+//! play its steps ([`FrameStage::frame_steps`], as the segmenter does) or, inside an application's
+//! pass, [`PostCall::set_points`] and [`PostCall::encode`]. [`run_on_gpu`] does all of it for data in
+//! CPU memory.
 
 use bytemuck::{Pod, Zeroable};
 
 use crate::error::{Error, Result};
-use crate::gpu::device::dispatch::{BufferCategory, FrameStep, FrameValue, Prepared, Workgroups};
+use crate::gpu::device::dispatch::{
+    BufferCategory, FrameListing, FrameStep, FrameValue, Prepared, Workgroups,
+};
+use crate::gpu::device::player::{play_dispatches, FrameInputs, FrameSources, FrameStage};
 use crate::gpu::shader::kernels::Kernel;
 use crate::gpu::{GpuContext, Region};
 use crate::stages::postprocess::{inv_gaussian, KnnParams, PostInput, PostProcess};
@@ -54,6 +59,8 @@ pub struct GpuPostProcess {
 /// One prepared post-processing call: bind groups and uniform made, ready to encode every frame.
 #[derive(Debug)]
 pub struct PostCall {
+    /// The scope whose registry holds the uniform (the steps name it).
+    ctx: GpuContext,
     dispatches: Vec<Prepared>,
     uniform: wgpu::Buffer,
     capacity: usize,
@@ -261,6 +268,8 @@ impl GpuPostProcess {
     ) -> Result<PostCall> {
         let hw = self.height * self.width;
         let cap = n_points_capacity;
+        // The call's steps name its uniform by registry id.
+        let ctx = &ctx.with_registry();
         to_u32("point capacity", cap)?;
         check_buffer("pixel", bufs.pixel, cap)?;
         check_buffer("unproj_range", bufs.unproj_range, cap)?;
@@ -324,6 +333,7 @@ impl GpuPostProcess {
         named.extend([("range80", range80), ("pred", b.pred)]);
         dispatches.push(ctx.prepare(Kernel::Nla, &whole(&named), points)?);
         Ok(PostCall {
+            ctx: ctx.clone(),
             dispatches,
             uniform,
             capacity: cap,
@@ -359,6 +369,7 @@ impl GpuPostProcess {
         let mut named = b.common(&uniform);
         named.extend([("pred", b.pred), ("inv_gauss", inv_gauss)]);
         Ok(PostCall {
+            ctx: ctx.clone(),
             dispatches: vec![ctx.prepare(Kernel::Knn, &whole(&named), points)?],
             uniform,
             capacity: cap,
@@ -384,12 +395,12 @@ fn uniform<T: Pod>(ctx: &GpuContext, label: &str, params: &T) -> wgpu::Buffer {
 }
 
 impl PostCall {
-    /// Records the dispatches (NLA: the ×80 range image, then the per-point pass; otherwise one pass).
-    /// Encode it after the passes that write its inputs; wgpu orders dispatches within a pass.
+    /// Records the dispatches of the call's pass step (NLA: the ×80 range image, then the
+    /// per-point pass; otherwise one pass) into an application's pass, after the passes that write
+    /// its inputs (wgpu orders dispatches within a pass); the point count is
+    /// [`PostCall::set_points`]'s.
     pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
-        for d in &self.dispatches {
-            d.encode(pass, 0);
-        }
+        play_dispatches(pass, &self.dispatches, 0);
     }
 
     /// Sets the number of points of the next frames (≤ the capacity): the kernels write labels
@@ -405,23 +416,6 @@ impl PostCall {
         Ok(())
     }
 
-    /// The call as frame steps on context `ctx` (its registry names the buffers): the point count
-    /// written at the uniform's first word, then one pass.
-    pub fn frame_steps(&self, ctx: &GpuContext) -> Vec<FrameStep> {
-        vec![
-            FrameStep::Write {
-                buffer: ctx.buffer_id(&self.uniform),
-                label: "post-processing params".into(),
-                offset: 0,
-                value: FrameValue::PointCount,
-            },
-            FrameStep::Pass {
-                label: "fidnet post-processing".into(),
-                dispatches: self.dispatches.clone(),
-            },
-        ]
-    }
-
     /// The point capacity the call was prepared for.
     pub fn capacity(&self) -> usize {
         self.capacity
@@ -430,6 +424,25 @@ impl PostCall {
     /// NLA's ×80 range image (`f32(f32(r/80)·80)`, H×W; COPY_SRC, for checks), `None` for other methods.
     pub fn range_x80(&self) -> Option<&wgpu::Buffer> {
         self.range_x80.as_ref()
+    }
+}
+
+impl FrameStage for PostCall {
+    /// The point count written at the uniform's first word, then one pass (it reads no points:
+    /// `sources` is unused).
+    fn frame_steps(&self, _sources: &FrameSources<'_>) -> Result<Vec<FrameStep>> {
+        Ok(vec![
+            FrameStep::Write {
+                buffer: self.ctx.buffer_id(&self.uniform),
+                label: "post-processing params".into(),
+                offset: 0,
+                value: FrameValue::PointCount,
+            },
+            FrameStep::Pass {
+                label: "fidnet post-processing".into(),
+                dispatches: self.dispatches.clone(),
+            },
+        ])
     }
 }
 
@@ -492,6 +505,13 @@ pub fn run_on_gpu(
         out_labels: &out,
     };
     let call = kernels.prepare(ctx, &bufs, n)?;
-    ctx.submit_pass("fidnet post", |pass| call.encode(pass));
+    let listing = FrameListing::of_stage(&call.ctx, &call, &FrameSources::default())?;
+    let mut enc = ctx.encoder("fidnet post");
+    let inputs = FrameInputs {
+        n_points: n as u32,
+        ..FrameInputs::default()
+    };
+    listing.record(&call.ctx, &mut enc, &inputs)?;
+    ctx.queue.submit(Some(enc.finish()));
     ctx.read_buffer(&out, 0, 4 * n as u64)
 }

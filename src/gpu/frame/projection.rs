@@ -38,7 +38,10 @@ use crate::stages::projection::{
     NOT_PROJECTED,
 };
 
-use crate::gpu::device::dispatch::{BufferCategory, FrameStep, FrameValue, Prepared, Workgroups};
+use crate::gpu::device::dispatch::{
+    BufferCategory, FrameListing, FrameStep, FrameValue, Prepared, Workgroups,
+};
+use crate::gpu::device::player::{FrameInputs, FrameSources, FrameStage, PassTimestamps};
 use crate::gpu::shader::kernels::Kernel;
 use crate::gpu::{GpuContext, Region};
 
@@ -720,7 +723,8 @@ impl GpuProjector {
 
     /// Records the whole stage into `encoder`: clears the z-buffer, projects `n_points` points of
     /// `points` (`vec4<f32>` x, y, z, intensity; `rings`: one u32 per point, when the sensor takes rows from
-    /// rings), and writes the buffers this projector exposes.
+    /// rings), and writes the buffers this projector exposes. It plays the stage's
+    /// [`FrameStage::frame_steps`].
     ///
     /// The row mode follows [`RowSource::resolve`]: ring rows when `rings` is given (unless the sensor
     /// forces spherical rows), else the sensor's beam table or the spherical formula. The point count is
@@ -738,8 +742,7 @@ impl GpuProjector {
         rings: Option<&wgpu::Buffer>,
         n_points: u32,
     ) -> Result<()> {
-        let rows = self.rows_for(rings.is_some())?;
-        self.encode_rows(encoder, points, rings, n_points, rows, None)
+        self.play(encoder, points, rings, n_points, None)
     }
 
     /// [`GpuProjector::encode`] with pass timestamps written into `query_set` at `base ..= base + 3`:
@@ -753,33 +756,42 @@ impl GpuProjector {
         query_set: &wgpu::QuerySet,
         base: u32,
     ) -> Result<()> {
-        let rows = self.rows_for(rings.is_some())?;
-        self.encode_rows(
-            encoder,
-            points,
-            rings,
-            n_points,
-            rows,
-            Some((query_set, base)),
-        )
+        let set = PassTimestamps {
+            set: query_set,
+            base,
+        };
+        self.play(encoder, points, rings, n_points, Some(set))
     }
 
-    fn encode_rows(
+    fn play(
         &self,
         encoder: &mut wgpu::CommandEncoder,
         points: &wgpu::Buffer,
         rings: Option<&wgpu::Buffer>,
         n_points: u32,
-        rows: GpuRows,
-        stamps: Option<(&wgpu::QuerySet, u32)>,
+        timestamps: Option<PassTimestamps<'_>>,
     ) -> Result<()> {
         self.check_frame(points, rings, n_points)?;
-        let rings = if rows == GpuRows::Ring { rings } else { None };
-        self.ctx.queue.write_buffer(
-            &self.b.params,
-            0,
-            bytemuck::bytes_of(&self.frame_params(rows, n_points)),
-        );
+        let sources = FrameSources {
+            points: Some(points),
+            rings,
+        };
+        let inputs = FrameInputs {
+            n_points,
+            timestamps,
+            ..FrameInputs::default()
+        };
+        FrameListing::of_stage(&self.ctx, self, &sources)?.record(&self.ctx, encoder, &inputs)
+    }
+
+    /// The prepared dispatches that read `sources` (made when they change, then kept).
+    fn frame_bindings_for(
+        &self,
+        sources: &FrameSources<'_>,
+        rows: GpuRows,
+    ) -> Result<(Prepared, Prepared)> {
+        let points = sources.points.unwrap_or(&self.b.points);
+        let rings = sources.rings.filter(|_| rows == GpuRows::Ring);
         let mut frame = self.frame.lock().unwrap_or_else(|p| p.into_inner());
         let stale = frame
             .as_ref()
@@ -790,89 +802,7 @@ impl GpuProjector {
         let fb = frame
             .as_ref()
             .ok_or_else(|| Error::Internal("frame bindings just made".into()))?;
-        encoder.clear_buffer(&self.b.zdepth, 0, None);
-        encoder.clear_buffer(&self.b.zidx, 0, None);
-        let writes = |k: u32| {
-            stamps.map(|(qs, base)| wgpu::ComputePassTimestampWrites {
-                query_set: qs,
-                beginning_of_pass_write_index: Some(base + 2 * k),
-                end_of_pass_write_index: Some(base + 2 * k + 1),
-            })
-        };
-        {
-            // Projection and z-buffer, then (a second pass, timed apart) fill + blur + normals.
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("fidnet projection"),
-                timestamp_writes: writes(0),
-            });
-            for d in [&fb.project, &self.resolve, &fb.gather] {
-                d.encode(&mut pass, n_points);
-            }
-        }
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-            label: Some("fidnet fill + normals"),
-            timestamp_writes: writes(1),
-        });
-        if let Some(st) = &self.stage {
-            st.passes.iter().for_each(|d| d.encode(&mut pass, n_points));
-            st.normals.encode(&mut pass, n_points);
-        }
-        Ok(())
-    }
-
-    /// The steps [`GpuProjector::encode`] records for a frame on the projector's own point (and,
-    /// with `rings`, ring) buffers, as a listing: the parameter block (with the point count as a
-    /// symbol), the z-buffer clears, then the projection pass and the fill + normals pass.
-    pub fn frame_steps(&self, rings: bool) -> Result<Vec<FrameStep>> {
-        let rows = self.rows_for(rings)?;
-        let rings = (rows == GpuRows::Ring).then_some(&self.b.rings);
-        let mut frame = self.frame.lock().unwrap_or_else(|p| p.into_inner());
-        let stale = frame
-            .as_ref()
-            .is_none_or(|f| f.points != self.b.points || f.rings.as_ref() != rings);
-        if stale {
-            *frame = Some(self.frame_bindings(&self.b.points, rings)?);
-        }
-        let fb = frame
-            .as_ref()
-            .ok_or_else(|| Error::Internal("frame bindings just made".into()))?;
-        let params = &self.b.params;
-        let id = |b: &wgpu::Buffer| self.ctx.buffer_id(b);
-        let clear = |b: &wgpu::Buffer, label: &str| FrameStep::Clear {
-            buffer: id(b),
-            label: label.into(),
-            offset: 0,
-            size: None,
-        };
-        let mut fill = vec![];
-        if let Some(st) = &self.stage {
-            fill.extend(st.passes.iter().cloned());
-            fill.push(st.normals.clone());
-        }
-        Ok(vec![
-            FrameStep::Write {
-                buffer: id(params),
-                label: "projection params".into(),
-                offset: 0,
-                value: FrameValue::Bytes(bytemuck::bytes_of(&self.frame_params(rows, 0)).to_vec()),
-            },
-            FrameStep::Write {
-                buffer: id(params),
-                label: "projection params".into(),
-                offset: std::mem::offset_of!(Params, n_points) as u64,
-                value: FrameValue::PointCount,
-            },
-            clear(&self.b.zdepth, "projection zbuffer depth"),
-            clear(&self.b.zidx, "projection zbuffer index"),
-            FrameStep::Pass {
-                label: "fidnet projection".into(),
-                dispatches: vec![fb.project.clone(), self.resolve.clone(), fb.gather.clone()],
-            },
-            FrameStep::Pass {
-                label: "fidnet fill + normals".into(),
-                dispatches: fill,
-            },
-        ])
+        Ok((fb.project.clone(), fb.gather.clone()))
     }
 
     /// Fails when `n_points` exceeds the capacity or a buffer is too small for them.
@@ -978,41 +908,28 @@ impl GpuProjector {
                 found: n.to_string(),
             });
         }
-        let rows = self.upload_scan(scan)?;
+        let rings = RowSource::resolve(scan, &self.sensor)?.ring_u32(n);
+        let mut steps = vec![own_write(&self.ctx, &self.b.points, FrameValue::Points)];
+        if rings.is_some() {
+            steps.push(own_write(&self.ctx, &self.b.rings, FrameValue::Rings));
+        }
+        let sources = FrameSources {
+            points: None,
+            rings: rings.is_some().then_some(&self.b.rings),
+        };
+        steps.extend(self.frame_steps(&sources)?);
+        let inputs = FrameInputs {
+            n_points: n as u32,
+            points: Some(&scan.points),
+            rings: rings.as_deref(),
+            timestamps: None,
+        };
         let mut enc = self.ctx.encoder("fidnet projection");
-        self.encode_rows(
-            &mut enc,
-            &self.b.points,
-            Some(&self.b.rings),
-            n as u32,
-            rows,
-            None,
-        )?;
+        FrameListing::new(&self.ctx, steps).record(&self.ctx, &mut enc, &inputs)?;
         let (offsets, bytes) = self.copy_outputs(&mut enc, n as u64);
         self.ctx.queue.submit(Some(enc.finish()));
         let words: Vec<u32> = self.ctx.map_and_read(&self.b.staging, bytes)?;
         self.unpack(scan, &words, &offsets)
-    }
-
-    /// Writes the points (and rings) of `scan` into the projector's buffers; returns the row mode.
-    fn upload_scan(&self, scan: &Scan) -> Result<GpuRows> {
-        let n = scan.points.len();
-        let source = RowSource::resolve(scan, &self.sensor)?;
-        let queue = &self.ctx.queue;
-        if n > 0 {
-            queue.write_buffer(&self.b.points, 0, bytemuck::cast_slice(&scan.points));
-        }
-        Ok(match &source {
-            RowSource::Ring { .. } => {
-                let r = source.ring_u32(n).unwrap_or_default();
-                if n > 0 {
-                    queue.write_buffer(&self.b.rings, 0, bytemuck::cast_slice(&r));
-                }
-                GpuRows::Ring
-            }
-            RowSource::Spherical => GpuRows::Spherical,
-            RowSource::BeamTable(_) => GpuRows::BeamTable,
-        })
     }
 
     /// Copies pixel, unproj_range, range, idx and the input into the staging buffer; returns their
@@ -1126,13 +1043,81 @@ impl GpuProjector {
                 range.len()
             )));
         }
-        let queue = &self.ctx.queue;
-        queue.write_buffer(&self.b.range, 0, bytemuck::cast_slice(range));
-        queue.write_buffer(&self.b.params, 0, bytemuck::bytes_of(&self.base_params));
-        self.ctx.submit_pass("fidnet fill", |pass| {
-            st.passes.iter().for_each(|d| d.encode(pass, 0));
-        });
+        let bytes = |b: &[u8]| FrameValue::Bytes(b.to_vec());
+        let steps = vec![
+            own_write(&self.ctx, &self.b.range, bytes(bytemuck::cast_slice(range))),
+            own_write(
+                &self.ctx,
+                &self.b.params,
+                bytes(bytemuck::bytes_of(&self.base_params)),
+            ),
+            FrameStep::Pass {
+                label: "fidnet fill".into(),
+                dispatches: st.passes.clone(),
+            },
+        ];
+        let mut enc = self.ctx.encoder("fidnet fill");
+        FrameListing::new(&self.ctx, steps).record(&self.ctx, &mut enc, &FrameInputs::default())?;
+        self.ctx.queue.submit(Some(enc.finish()));
         drop(_guard);
         self.read_fill()
+    }
+}
+
+/// A queue write of `value` at the start of one of the stage's own buffers.
+fn own_write(ctx: &GpuContext, buffer: &wgpu::Buffer, value: FrameValue) -> FrameStep {
+    FrameStep::Write {
+        buffer: ctx.buffer_id(buffer),
+        label: ctx.buffer_label(buffer),
+        offset: 0,
+        value,
+    }
+}
+
+impl FrameStage for GpuProjector {
+    /// The parameter block (with the point count as a symbol), the z-buffer clears, then the
+    /// projection pass and the fill + normals pass, reading `sources`' points (the projector's own
+    /// when `None`) and rings (the row mode follows [`RowSource::resolve`] with "rings available" =
+    /// `sources.rings.is_some()`).
+    fn frame_steps(&self, sources: &FrameSources<'_>) -> Result<Vec<FrameStep>> {
+        let rows = self.rows_for(sources.rings.is_some())?;
+        let (project, gather) = self.frame_bindings_for(sources, rows)?;
+        let params = &self.b.params;
+        let id = |b: &wgpu::Buffer| self.ctx.buffer_id(b);
+        let clear = |b: &wgpu::Buffer, label: &str| FrameStep::Clear {
+            buffer: id(b),
+            label: label.into(),
+            offset: 0,
+            size: None,
+        };
+        let mut fill = vec![];
+        if let Some(st) = &self.stage {
+            fill.extend(st.passes.iter().cloned());
+            fill.push(st.normals.clone());
+        }
+        Ok(vec![
+            FrameStep::Write {
+                buffer: id(params),
+                label: "projection params".into(),
+                offset: 0,
+                value: FrameValue::Bytes(bytemuck::bytes_of(&self.frame_params(rows, 0)).to_vec()),
+            },
+            FrameStep::Write {
+                buffer: id(params),
+                label: "projection params".into(),
+                offset: std::mem::offset_of!(Params, n_points) as u64,
+                value: FrameValue::PointCount,
+            },
+            clear(&self.b.zdepth, "projection zbuffer depth"),
+            clear(&self.b.zidx, "projection zbuffer index"),
+            FrameStep::Pass {
+                label: "fidnet projection".into(),
+                dispatches: vec![project, self.resolve.clone(), gather],
+            },
+            FrameStep::Pass {
+                label: "fidnet fill + normals".into(),
+                dispatches: fill,
+            },
+        ])
     }
 }

@@ -8,6 +8,7 @@ use crate::gpu::conv::Precision;
 use crate::gpu::device::dispatch::{
     BufferCategory, BufferEntry, FrameListing, FrameStep, FrameValue,
 };
+use crate::gpu::device::player::{FrameInputs, FrameSources, FrameStage, PassTimestamps};
 use crate::gpu::frame::postprocess::{GpuPostProcess, PostBuffers, PostCall};
 use crate::gpu::frame::projection::GpuProjector;
 use crate::gpu::network::{GpuNetwork, PlanOptions, StageTimes};
@@ -95,9 +96,21 @@ impl std::fmt::Debug for Segmenter {
     }
 }
 
-/// Stage boundaries written as encoder timestamps: before projection, after projection, after the
-/// network, after post-processing.
-const STAGE_STAMPS: u32 = 4;
+/// How a frame's points arrive and its labels leave.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Delivery {
+    /// In the application's buffers, which the projection binds; the labels stay in the segmenter's.
+    Application,
+    /// Written into the projector's point (and ring) buffers.
+    Written,
+    /// Written into the upload buffer and copied into the projector inside the frame, the labels
+    /// copied into the staging buffer at its end (so that the benchmark times both on the GPU).
+    Staged,
+}
+
+/// Projection passes of a frame (projection, then fill + normals) and post-processing passes.
+const PROJECTION_PASSES: u32 = 2;
+const POST_PASSES: u32 = 1;
 
 /// Checks the sensor and the capacity; whether the model's input has normals (8 channels) or not (5).
 fn check_inputs(model: &Model, sensor: &Sensor, options: &SegmenterOptions) -> Result<bool> {
@@ -116,17 +129,23 @@ fn check_inputs(model: &Model, sensor: &Sensor, options: &SegmenterOptions) -> R
     }
 }
 
-/// The stage timestamps and the benchmark's per-pass timestamps, where the device has them.
+/// The per-pass timestamps of [`Segmenter::segment`] and the benchmark's (which also times the
+/// upload and download copies), where the device has them: two slots per timed step.
 fn timestamp_sets(
     ctx: &GpuContext,
     net: &GpuNetwork,
 ) -> (Option<TimestampQueries>, Option<TimestampQueries>) {
-    let inside_encoders = wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
-    let stages =
-        ctx.timestamp_queries("fidnet segmenter timestamps", STAGE_STAMPS, inside_encoders);
-    // upload (2) + projection and fill passes (4) + network passes + post (2) + download (2)
-    let bench_count = 2 + 4 + 2 * net.pass_stages().len() as u32 + 2 + 2;
-    let bench = ctx.timestamp_queries("fidnet bench timestamps", bench_count, inside_encoders);
+    let passes = PROJECTION_PASSES + net.pass_stages().len() as u32 + POST_PASSES;
+    let stages = ctx.timestamp_queries(
+        "fidnet segmenter timestamps",
+        2 * passes,
+        wgpu::Features::TIMESTAMP_QUERY,
+    );
+    let bench = ctx.timestamp_queries(
+        "fidnet bench timestamps",
+        2 * (passes + 2),
+        wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS,
+    );
     (stages, bench)
 }
 
@@ -237,7 +256,16 @@ impl Segmenter {
                 n_points as u64 * 4
             )));
         }
-        self.encode_frame(encoder, points, rings, n_points, false)?;
+        let sources = FrameSources {
+            points: Some(points),
+            rings,
+        };
+        let inputs = FrameInputs {
+            n_points,
+            ..FrameInputs::default()
+        };
+        self.listing(&sources, Delivery::Application)?
+            .record(&self.ctx, encoder, &inputs)?;
         if n_points > 0 {
             encoder.copy_buffer_to_buffer(&self.labels, 0, out_labels, 0, n_points as u64 * 4);
         }
@@ -246,72 +274,68 @@ impl Segmenter {
 
     /// The steps of one frame on the segmenter's own buffers ([`Segmenter::segment`] without the
     /// read-back): the points (and rings, for a sensor that takes rows from rings) written, the
-    /// projector's, the network's and the post-processing's steps, in recording order. Every pass's
-    /// dispatches are the [`crate::gpu::device::dispatch::Prepared`] values the frame records.
+    /// projector's, the network's and the post-processing's steps, in recording order. It is what
+    /// [`Segmenter::segment`] plays, and what the exporter serialises.
     pub fn frame_listing(&self, rings: bool) -> Result<FrameListing> {
+        self.listing(&self.own_sources(rings), Delivery::Written)
+    }
+
+    /// The frame's steps: the points' delivery, then every stage's [`FrameStage::frame_steps`].
+    fn listing(&self, sources: &FrameSources<'_>, delivery: Delivery) -> Result<FrameListing> {
         let pr = &self.projector;
-        let rings = rings && pr.frame_steps(true).is_ok();
-        let write = |b: &wgpu::Buffer, label: &str, value| FrameStep::Write {
-            buffer: self.ctx.buffer_id(b),
-            label: label.into(),
+        let mut steps = match delivery {
+            Delivery::Application => vec![],
+            Delivery::Written => vec![self.write(pr.points_buffer(), FrameValue::Points)],
+            Delivery::Staged => vec![self.write(&self.upload, FrameValue::Points)],
+        };
+        if delivery != Delivery::Application && sources.rings.is_some() {
+            steps.push(self.write(pr.rings_buffer(), FrameValue::Rings));
+        }
+        if delivery == Delivery::Staged {
+            steps.push(self.copy_per_point(&self.upload, pr.points_buffer(), 16));
+        }
+        let stages: [&dyn FrameStage; 3] = [pr, &self.net, &self.post];
+        for stage in stages {
+            steps.extend(stage.frame_steps(sources)?);
+        }
+        if delivery == Delivery::Staged {
+            steps.push(self.copy_per_point(&self.labels, &self.staging, 4));
+        }
+        Ok(FrameListing::new(&self.ctx, steps))
+    }
+
+    /// The projector's own point buffer, and its ring buffer when the frame has rings.
+    fn own_sources(&self, rings: bool) -> FrameSources<'_> {
+        FrameSources {
+            points: None,
+            rings: rings.then_some(self.projector.rings_buffer()),
+        }
+    }
+
+    /// A queue write of `value` at the start of `buffer` (one of the segmenter's).
+    fn write(&self, buffer: &wgpu::Buffer, value: FrameValue) -> FrameStep {
+        FrameStep::Write {
+            buffer: self.ctx.buffer_id(buffer),
+            label: self.ctx.buffer_label(buffer),
             offset: 0,
             value,
-        };
-        let mut steps = vec![write(
-            pr.points_buffer(),
-            "projection points",
-            FrameValue::Points,
-        )];
-        if rings {
-            steps.push(write(
-                pr.rings_buffer(),
-                "projection rings",
-                FrameValue::Rings,
-            ));
         }
-        steps.extend(pr.frame_steps(rings)?);
-        steps.extend(self.net.frame_steps());
-        steps.extend(self.post.frame_steps(&self.ctx));
-        Ok(FrameListing {
-            steps,
-            buffers: self.buffers(),
-        })
     }
 
-    fn encode_frame(
-        &self,
-        encoder: &mut wgpu::CommandEncoder,
-        points: &wgpu::Buffer,
-        rings: Option<&wgpu::Buffer>,
-        n: u32,
-        timed: bool,
-    ) -> Result<()> {
-        let stamps = self.timestamps.as_ref().filter(|_| timed);
-        let stamp = |enc: &mut wgpu::CommandEncoder, i: u32| {
-            if let Some(ts) = stamps {
-                enc.write_timestamp(&ts.set, i);
-            }
-        };
-        stamp(encoder, 0);
-        self.projector.encode(encoder, points, rings, n)?;
-        stamp(encoder, 1);
-        self.net.encode(encoder);
-        stamp(encoder, 2);
-        self.post.set_points(&self.ctx.queue, n as usize)?;
-        {
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("fidnet post-processing"),
-                timestamp_writes: None,
-            });
-            self.post.encode(&mut pass);
+    /// A copy of `bytes` per point from the start of `src` to the start of `dst`.
+    fn copy_per_point(&self, src: &wgpu::Buffer, dst: &wgpu::Buffer, bytes: u64) -> FrameStep {
+        let end = |b: &wgpu::Buffer| (self.ctx.buffer_id(b), self.ctx.buffer_label(b), 0);
+        FrameStep::Copy {
+            src: end(src),
+            dst: end(dst),
+            size: 0,
+            per_point: bytes,
         }
-        stamp(encoder, 3);
-        Ok(())
     }
 
-    /// Writes `scan`'s points into `dst` and, when its rows come from ring indices (from the file or an
-    /// organized layout), the rings into the projector's ring buffer, which it then returns.
-    fn stage_scan(&self, scan: &Scan, dst: &wgpu::Buffer) -> Result<Option<&wgpu::Buffer>> {
+    /// Fails when `scan` has more points than the capacity; its ring indices, when its rows come
+    /// from rings (from the file or an organized layout).
+    fn scan_rings(&self, scan: &Scan) -> Result<Option<Vec<u32>>> {
         let n = scan.points.len();
         if n > self.capacity as usize {
             return Err(Error::InvalidSetting(format!(
@@ -320,35 +344,46 @@ impl Segmenter {
                 self.capacity
             )));
         }
-        let q = &self.ctx.queue;
-        if n > 0 {
-            q.write_buffer(dst, 0, bytemuck::cast_slice(&scan.points));
+        Ok(RowSource::resolve(scan, &self.sensor)?.ring_u32(n))
+    }
+
+    /// Plays the frame of `delivery` for `scan` into `enc`, with `timestamps` (from slot 0).
+    fn play_scan(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        scan: &Scan,
+        delivery: Delivery,
+        timestamps: Option<&TimestampQueries>,
+    ) -> Result<()> {
+        let rings = self.scan_rings(scan)?;
+        let listing = self.listing(&self.own_sources(rings.is_some()), delivery)?;
+        if let Some(ts) = timestamps.filter(|ts| ts.count != listing.timestamp_slots()) {
+            return Err(Error::Internal(format!(
+                "{} timestamp slots for a frame that writes {}",
+                ts.count,
+                listing.timestamp_slots()
+            )));
         }
-        Ok(match RowSource::resolve(scan, &self.sensor)?.ring_u32(n) {
-            Some(r) => {
-                if n > 0 {
-                    q.write_buffer(self.projector.rings_buffer(), 0, bytemuck::cast_slice(&r));
-                }
-                Some(self.projector.rings_buffer())
-            }
-            None => None,
-        })
+        let inputs = FrameInputs {
+            n_points: scan.points.len() as u32,
+            points: Some(&scan.points),
+            rings: rings.as_deref(),
+            timestamps: timestamps.map(|ts| PassTimestamps {
+                set: &ts.set,
+                base: 0,
+            }),
+        };
+        listing.record(&self.ctx, enc, &inputs)
     }
 
     /// Convenience: uploads `scan`, runs one frame, and reads the labels back.
     pub fn segment(&self, scan: &Scan) -> Result<GpuFrame> {
         let _g = self.lock.lock().unwrap_or_else(|p| p.into_inner());
         let n = scan.points.len();
-        let rings = self.stage_scan(scan, self.projector.points_buffer())?;
         let q = &self.ctx.queue;
         let mut enc = self.ctx.encoder("fidnet frame");
-        self.encode_frame(
-            &mut enc,
-            self.projector.points_buffer(),
-            rings,
-            n as u32,
-            true,
-        )?;
+        let timestamps = self.timestamps.as_ref();
+        self.play_scan(&mut enc, scan, Delivery::Written, timestamps)?;
         let hw = (self.sensor.height * self.sensor.width) as u64;
         let offset = self.copy_results(&mut enc, n as u64);
         if let Some(ts) = &self.timestamps {
@@ -413,11 +448,26 @@ impl Segmenter {
             return Ok(None);
         };
         let t = ts.read_ms(&self.ctx)?;
-        let d = |a: usize, b: usize| (t[b] - t[a]).max(0.0);
+        // The summed times of passes a..b.
+        let d = |a: u32, b: u32| -> f64 {
+            (a..b)
+                .map(|p| (t[2 * p as usize + 1] - t[2 * p as usize]).max(0.0))
+                .sum()
+        };
+        let net_end = PROJECTION_PASSES + self.net.pass_stages().len() as u32;
         Ok(Some(vec![
-            ("projection + fill + normals".to_string(), d(0, 1)),
-            ("network + argmax".to_string(), d(1, 2)),
-            ("post-processing".to_string(), d(2, 3)),
+            (
+                "projection + fill + normals".to_string(),
+                d(0, PROJECTION_PASSES),
+            ),
+            (
+                "network + argmax".to_string(),
+                d(PROJECTION_PASSES, net_end),
+            ),
+            (
+                "post-processing".to_string(),
+                d(net_end, net_end + POST_PASSES),
+            ),
         ]))
     }
 
@@ -428,56 +478,14 @@ impl Segmenter {
     pub fn timed_frame(&self, scan: &Scan) -> Result<(Vec<u32>, StageTimes)> {
         let _g = self.lock.lock().unwrap_or_else(|p| p.into_inner());
         let n = scan.points.len();
-        let bytes = n as u64 * 16;
-        let rings = self.stage_scan(scan, &self.upload)?;
-        let q = &self.ctx.queue;
         let mut enc = self.ctx.encoder("fidnet timed frame");
         let b = self.bench.as_ref();
-        let stamp = |enc: &mut wgpu::CommandEncoder, i: u32| {
-            if let Some(b) = b {
-                enc.write_timestamp(&b.set, i);
-            }
-        };
-        stamp(&mut enc, 0);
-        if n > 0 {
-            enc.copy_buffer_to_buffer(&self.upload, 0, self.projector.points_buffer(), 0, bytes);
-        }
-        stamp(&mut enc, 1);
-        let points = self.projector.points_buffer();
-        match b {
-            Some(b) => self
-                .projector
-                .encode_timed(&mut enc, points, rings, n as u32, &b.set, 2)?,
-            None => self.projector.encode(&mut enc, points, rings, n as u32)?,
-        }
+        self.play_scan(&mut enc, scan, Delivery::Staged, b)?;
         let passes = self.net.pass_stages();
-        match b {
-            Some(b) => self.net.encode_timed(&mut enc, &b.set, 6),
-            None => self.net.encode(&mut enc),
-        }
-        let post0 = 6 + 2 * passes.len() as u32;
-        self.post.set_points(q, n)?;
-        {
-            let ts = b.map(|b| wgpu::ComputePassTimestampWrites {
-                query_set: &b.set,
-                beginning_of_pass_write_index: Some(post0),
-                end_of_pass_write_index: Some(post0 + 1),
-            });
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("fidnet post-processing"),
-                timestamp_writes: ts,
-            });
-            self.post.encode(&mut pass);
-        }
-        stamp(&mut enc, post0 + 2);
-        if n > 0 {
-            enc.copy_buffer_to_buffer(&self.labels, 0, &self.staging, 0, n as u64 * 4);
-        }
-        stamp(&mut enc, post0 + 3);
         if let Some(b) = b {
             b.resolve(&mut enc);
         }
-        q.submit(Some(enc.finish()));
+        self.ctx.queue.submit(Some(enc.finish()));
         let labels: Vec<u32> = if n > 0 {
             self.ctx.map_and_read(&self.staging, n as u64 * 4)?
         } else {

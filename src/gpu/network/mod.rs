@@ -20,7 +20,8 @@ use crate::gpu::conv::{
     read_blocked_at, ConvCall, ConvKernel, ConvPipelines, ConvRegions, ConvRequest, ConvSpec,
     ConvVariant, ConvWeights, LayerWeights, Precision,
 };
-use crate::gpu::device::dispatch::{BufferCategory, FrameStep, Prepared};
+use crate::gpu::device::dispatch::{BufferCategory, FrameListing, FrameStep, Prepared};
+use crate::gpu::device::player::{FrameInputs, FrameSources, FrameStage, PassTimestamps};
 use crate::gpu::network::layers::{FidAdd, FidSource, LayerKernels, RegionWindow};
 use crate::gpu::network::placement::{Limits, Placement};
 use crate::gpu::network::plan::{Budget, ConvStep, CopyRowsStep, FidAddStep, Plan, Step};
@@ -78,10 +79,11 @@ enum Call {
 }
 
 impl Call {
-    fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
+    /// Its dispatches, in order.
+    fn dispatches(&self) -> &[Prepared] {
         match self {
-            Call::Conv(c) => c.encode(pass),
-            Call::Layer(c) => c.encode(pass, 0),
+            Call::Conv(c) => c.dispatches(),
+            Call::Layer(d) => std::slice::from_ref(d),
         }
     }
 }
@@ -721,9 +723,10 @@ impl GpuNetwork {
         Ok(())
     }
 
-    /// Records the whole forward pass (one compute pass per stage run) into `encoder`.
-    pub fn encode(&self, encoder: &mut wgpu::CommandEncoder) {
-        self.encode_stamped(encoder, None);
+    /// Records the whole forward pass (one compute pass per stage run) into `encoder`: plays
+    /// [`GpuNetwork::frame_steps`].
+    pub fn encode(&self, encoder: &mut wgpu::CommandEncoder) -> Result<()> {
+        self.play(encoder, None)
     }
 
     /// [`GpuNetwork::encode`] with each pass's begin/end timestamps written into `query_set` at
@@ -733,8 +736,12 @@ impl GpuNetwork {
         encoder: &mut wgpu::CommandEncoder,
         query_set: &wgpu::QuerySet,
         base: u32,
-    ) {
-        self.encode_stamped(encoder, Some((query_set, base)));
+    ) -> Result<()> {
+        let set = PassTimestamps {
+            set: query_set,
+            base,
+        };
+        self.play(encoder, Some(set))
     }
 
     /// The stage name of each compute pass, in recording order.
@@ -742,26 +749,17 @@ impl GpuNetwork {
         self.passes.iter().map(|p| p.stage.clone()).collect()
     }
 
-    fn encode_stamped(
+    fn play(
         &self,
         encoder: &mut wgpu::CommandEncoder,
-        stamps: Option<(&wgpu::QuerySet, u32)>,
-    ) {
-        encoder.clear_buffer(&self.io.labels, self.non_finite_flag_offset(), Some(4));
-        for (i, p) in self.passes.iter().enumerate() {
-            let ts = stamps.map(|(qs, base)| wgpu::ComputePassTimestampWrites {
-                query_set: qs,
-                beginning_of_pass_write_index: Some(base + 2 * i as u32),
-                end_of_pass_write_index: Some(base + 2 * i as u32 + 1),
-            });
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some(&p.stage),
-                timestamp_writes: ts,
-            });
-            for c in &p.calls {
-                c.encode(&mut pass);
-            }
-        }
+        timestamps: Option<PassTimestamps<'_>>,
+    ) -> Result<()> {
+        let inputs = FrameInputs {
+            timestamps,
+            ..FrameInputs::default()
+        };
+        let sources = FrameSources::default();
+        FrameListing::of_stage(&self.ctx, self, &sources)?.record(&self.ctx, encoder, &inputs)
     }
 
     /// Runs one frame on the uploaded input and returns the labels (H×W); with `timed`, also the
@@ -770,8 +768,8 @@ impl GpuNetwork {
         let mut enc = self.ctx.encoder("fidnet forward");
         let stamps = self.timestamps.as_ref().filter(|_| timed);
         match stamps {
-            Some(ts) => self.encode_timed(&mut enc, &ts.set, 0),
-            None => self.encode(&mut enc),
+            Some(ts) => self.encode_timed(&mut enc, &ts.set, 0)?,
+            None => self.encode(&mut enc)?,
         }
         let bytes = (self.height * self.width * 4) as u64;
         enc.copy_buffer_to_buffer(&self.io.labels, 0, &self.io.labels_staging, 0, bytes);
@@ -869,38 +867,9 @@ impl GpuNetwork {
         self.ctx.registry().map_or_else(Vec::new, |r| r.entries())
     }
 
-    /// The network's passes as frame steps (the non-finite flag's clear, then one pass per stage
-    /// run).
-    pub fn frame_steps(&self) -> Vec<FrameStep> {
-        let labels = &self.io.labels;
-        let mut steps = vec![FrameStep::Clear {
-            buffer: self.ctx.buffer_id(labels),
-            label: "fidnet labels".into(),
-            offset: self.non_finite_flag_offset(),
-            size: Some(4),
-        }];
-        for p in &self.passes {
-            let mut dispatches = vec![];
-            for c in &p.calls {
-                match c {
-                    Call::Layer(d) => dispatches.push(d.clone()),
-                    Call::Conv(c) => dispatches.extend(c.dispatches().iter().cloned()),
-                }
-            }
-            steps.push(FrameStep::Pass {
-                label: p.stage.clone(),
-                dispatches,
-            });
-        }
-        steps
-    }
-
     /// Dispatches per frame.
     pub fn dispatches(&self) -> usize {
-        let count = |c: &Call| match c {
-            Call::Conv(c) => c.dispatch_count(),
-            Call::Layer(_) => 1,
-        };
+        let count = |c: &Call| c.dispatches().len();
         self.passes.iter().flat_map(|p| &p.calls).map(count).sum()
     }
 
@@ -944,4 +913,25 @@ fn read_tensor(
         width: t.w,
         data,
     })
+}
+
+impl FrameStage for GpuNetwork {
+    /// The network's steps (it reads no points: `sources` is unused): the non-finite flag's
+    /// clear, then one pass per stage run.
+    fn frame_steps(&self, _sources: &FrameSources<'_>) -> Result<Vec<FrameStep>> {
+        let labels = &self.io.labels;
+        let mut steps = vec![FrameStep::Clear {
+            buffer: self.ctx.buffer_id(labels),
+            label: "fidnet labels".into(),
+            offset: self.non_finite_flag_offset(),
+            size: Some(4),
+        }];
+        for p in &self.passes {
+            steps.push(FrameStep::Pass {
+                label: p.stage.clone(),
+                dispatches: p.calls.iter().flat_map(Call::dispatches).cloned().collect(),
+            });
+        }
+        Ok(steps)
+    }
 }
