@@ -144,6 +144,15 @@ pub enum Error {
         /// What is wrong, naming the message.
         msg: String,
     },
+    /// A training operation cannot run on the values it was given (a BatchNorm over one value per
+    /// channel, a label outside the classes, a loss that selects no pixel); `op` names the operation.
+    #[error("{op}: {msg}")]
+    Training {
+        /// The operation, e.g. `batch_norm_train`.
+        op: String,
+        /// What is wrong.
+        msg: String,
+    },
     /// The ROS 2 node's middleware (Zenoh) failed.
     #[error("ROS 2 node: {0}")]
     Ros(String),

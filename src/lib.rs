@@ -9,6 +9,8 @@
 //! - executors: [`cpu`] (the reference and the fast path) and [`gpu`] (WGSL compute passes);
 //! - [`pipeline`]: the front door every front end (binary, Python, page exporter) uses;
 //! - [`tools`]: benchmarks, evaluation, parity checks and pictures, over the front door;
+//! - [`train`]: the reference backward of every operation of the network and the authors' loss,
+//!   and the optimizers;
 //! - [`ros`]: ROS 2 bags and the node.
 #![warn(missing_docs)]
 pub mod classes;
@@ -23,5 +25,6 @@ pub mod ros;
 pub mod sensor;
 pub mod stages;
 pub mod tools;
+pub mod train;
 
 pub use error::{Error, Result};

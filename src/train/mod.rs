@@ -1,0 +1,29 @@
+//! Training: the plain reference backward of every operation the network and the authors' loss
+//! use, generic over [`Float`] (f32 to train, f64 for finite-difference checks), on batched planar
+//! tensors ([`Dims`]: `[batch][channels][height][width]`).
+//!
+//! - [`conv`]: the convolution (1×1 and 3×3, strides 1 and 2, the model's padding and bias);
+//! - [`batchnorm`]: BatchNorm in train mode (batch statistics, PyTorch's running-statistics update);
+//! - [`pointwise`]: LeakyReLU (slope 0.01) and the residual add;
+//! - [`fid`]: the FID decoder's bilinear upsample (`align_corners=True`) and channel concatenation;
+//! - [`softmax`], [`cross_entropy`] (class weights, range mask, hardest 15 %), [`lovasz`]
+//!   (Lovász-Softmax), [`loss`] (the authors' 1.0·WCE + 3.0·Lovász);
+//! - [`optim`]: AdamW and SGD as PyTorch steps them.
+//!
+//! The definitions follow the authors' code (`docs/reference.md` §8, "Training"); each is checked
+//! against f64 finite differences and PyTorch autograd (`tests/train_ops.rs`).
+
+pub mod batchnorm;
+pub mod conv;
+pub mod cross_entropy;
+pub mod dims;
+pub mod fid;
+pub mod float;
+pub mod loss;
+pub mod lovasz;
+pub mod optim;
+pub mod pointwise;
+pub mod softmax;
+
+pub use dims::Dims;
+pub use float::Float;

@@ -1,0 +1,349 @@
+"""The PyTorch twin of fidnet's training operations (`src/train/`): writes small seeded fixtures --
+inputs, outputs and autograd gradients, in float64 -- that `tests/train_ops.rs` compares the Rust
+reference backward with. Run by hand (CI has no torch; the fixtures are committed):
+
+    python3 -m pip install torch safetensors      # CPU is enough
+    python3 weights_tools/make_train_fixtures.py  # writes tests/data/train/*.safetensors
+
+Every operation with a tensor output y is differentiated through `(y * dy).sum()` with a random
+upstream gradient `dy` (stored); the losses are scalars and are differentiated directly.
+
+The losses are the authors' (IROS21-FIDNet-SemanticKITTI at 7f90b45): the weighted cross-entropy
+and its hard-pixel mean as `semantic_main.py` writes them, the class weights of `utils.CE_Weight`,
+and the Lovasz-Softmax functions of `utils.py` (Berman's `lovasz_losses.py`, MIT licence), copied
+below with one change: `lovasz_grad` casts the foreground flags to the probabilities' dtype instead of
+`.float()`, because `torch.dot` refuses a float32 vector against a float64 one (the authors' code runs
+in float32 under autocast, where the two agree).
+"""
+import os
+
+import torch
+import torch.nn.functional as F
+from safetensors.torch import save_file
+from torch import nn
+from torch.autograd import Variable
+
+try:
+    from itertools import ifilterfalse
+except ImportError:
+    from itertools import filterfalse as ifilterfalse
+
+OUT = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests", "data", "train"))
+DT = torch.float64
+
+
+# ---- the authors' definitions (utils.py), see the module docstring ---------------------------------
+
+class CE_Weight:
+    @staticmethod
+    def get_weight():
+        return [0.0,
+                1.0 / (0.040818519255974316 + 0.001789309418528068 + 0.001),
+                1.0 / (0.00016609538710764618 + 0.001),
+                1.0 / (0.00039838616015114444 + 0.001),
+                1.0 / (0.0020633612104619787 + 0.00010157861367183268 + 0.001),
+                1.0 / (2.7879693665067774e-05 + 0.0016218197275284021 + 0.00011351574470342043
+                       + 4.3840131989471124e-05 + 0.001),
+                1.0 / (0.00017698551338515307 + 0.00016059776092534436 + 0.001),
+                1.0 / (1.1065903904919655e-08 + 0.00012709999297008662 + 0.001),
+                1.0 / (5.532951952459828e-09 + 3.745553104802113e-05 + 0.001),
+                1.0 / (0.1987493871255525 + 4.7084144280367186e-05 + 0.001),
+                1.0 / (0.014717169549888214 + 0.001),
+                1.0 / (0.14392298360372 + 0.001),
+                1.0 / (0.0039048553037472045 + 0.001),
+                1.0 / (0.1326861944777486 + 0.001),
+                1.0 / (0.0723592229456223 + 0.001),
+                1.0 / (0.26681502148037506 + 0.001),
+                1.0 / (0.006035012012626033 + 0.001),
+                1.0 / (0.07814222006271769 + 0.001),
+                1.0 / (0.002855498193863172 + 0.001),
+                1.0 / (0.0006155958086189918 + 0.001)]
+
+
+def isnan(x):
+    return x != x
+
+
+def mean(l, ignore_nan=False, empty=0):
+    l = iter(l)
+    if ignore_nan:
+        l = ifilterfalse(isnan, l)
+    try:
+        n = 1
+        acc = next(l)
+    except StopIteration:
+        if empty == 'raise':
+            raise ValueError('Empty mean')
+        return empty
+    for n, v in enumerate(l, 2):
+        acc += v
+    if n == 1:
+        return acc
+    return acc / n
+
+
+def lovasz_grad(gt_sorted, dtype):
+    p = len(gt_sorted)
+    gts = gt_sorted.sum()
+    intersection = gts - gt_sorted.to(dtype).cumsum(0)
+    union = gts + (1 - gt_sorted).to(dtype).cumsum(0)
+    jaccard = 1. - intersection / union
+    if p > 1:  # cover 1-pixel case
+        jaccard[1:p] = jaccard[1:p] - jaccard[0:-1]
+    return jaccard
+
+
+def lovasz_softmax(probas, labels, classes='present', per_image=False, ignore=None):
+    if per_image:
+        loss = mean(lovasz_softmax_flat(*flatten_probas(prob.unsqueeze(0), lab.unsqueeze(0), ignore),
+                                        classes=classes)
+                    for prob, lab in zip(probas, labels))
+    else:
+        loss = lovasz_softmax_flat(*flatten_probas(probas, labels, ignore), classes=classes)
+    return loss
+
+
+def lovasz_softmax_flat(probas, labels, classes='present'):
+    if probas.numel() == 0:
+        return probas * 0.
+    C = probas.size(1)
+    losses = []
+    class_to_sum = list(range(C)) if classes in ['all', 'present'] else classes
+    for c in class_to_sum:
+        fg = (labels == c).to(probas.dtype)
+        if (classes == 'present' and fg.sum() == 0):
+            continue
+        if C == 1:
+            if len(classes) > 1:
+                raise ValueError('Sigmoid output possible only with 1 class')
+            class_pred = probas[:, 0]
+        else:
+            class_pred = probas[:, c]
+        errors = (Variable(fg) - class_pred).abs()
+        errors_sorted, perm = torch.sort(errors, 0, descending=True)
+        perm = perm.data
+        fg_sorted = fg[perm]
+        losses.append(torch.dot(errors_sorted, Variable(lovasz_grad(fg_sorted, probas.dtype))))
+    return mean(losses)
+
+
+def flatten_probas(probas, labels, ignore=None):
+    if probas.dim() == 3:
+        B, H, W = probas.size()
+        probas = probas.view(B, 1, H, W)
+    B, C, H, W = probas.size()
+    probas = probas.permute(0, 2, 3, 1).contiguous().view(-1, C)
+    labels = labels.view(-1)
+    if ignore is None:
+        return probas, labels
+    valid = (labels != ignore)
+    vprobas = probas[torch.squeeze(torch.nonzero(valid))]
+    vlabels = labels[valid]
+    return vprobas, vlabels
+
+
+class Lovasz_softmax(nn.Module):
+    def __init__(self, classes='present', per_image=False, ignore=None):
+        super(Lovasz_softmax, self).__init__()
+        self.classes = classes
+        self.per_image = per_image
+        self.ignore = ignore
+
+    def forward(self, probas, labels):
+        return lovasz_softmax(probas, labels, self.classes, self.per_image, self.ignore)
+
+
+def authors_cross_entropy(semantic_output, semantic_label, semantic_label_mask, top_k_percent_pixels=0.15):
+    """semantic_main.py's loss_ce, line for line (the weight list as float64 here)."""
+    weight = torch.tensor(CE_Weight.get_weight(), dtype=semantic_output.dtype)
+    WCE = nn.CrossEntropyLoss(weight=weight, ignore_index=255, reduction='none')
+    pixel_losses = WCE(semantic_output, semantic_label) * semantic_label_mask
+    pixel_losses = pixel_losses.contiguous().view(-1)
+    if top_k_percent_pixels == 1.0:
+        loss_ce = pixel_losses.mean()
+    else:
+        top_k_pixels = int(top_k_percent_pixels * pixel_losses.numel())
+        pixel_losses, _ = torch.topk(pixel_losses, top_k_pixels)
+        loss_ce = pixel_losses.mean()
+    return loss_ce
+
+
+def authors_total_loss(semantic_output, semantic_label, semantic_label_mask):
+    """semantic_main.py: weight_WCE 1.0 * loss_ce + weight_LS 3.0 * LS_loss.mean()."""
+    LS = Lovasz_softmax(ignore=0)
+    loss_ce = authors_cross_entropy(semantic_output, semantic_label, semantic_label_mask)
+    LS_loss = LS(F.softmax(semantic_output, dim=1), semantic_label)
+    return 1.0 * loss_ce + 3.0 * LS_loss.mean(), loss_ce, LS_loss
+
+
+# ---- fixtures ---------------------------------------------------------------------------------------
+
+def leaf(*shape, scale=1.0, shift=0.0):
+    return (torch.randn(*shape, dtype=DT) * scale + shift).requires_grad_()
+
+
+def grads_of(y, inputs):
+    """y and the gradients of (y * dy).sum() with respect to inputs, with the random dy."""
+    dy = torch.randn(y.shape, dtype=DT)
+    g = torch.autograd.grad((y * dy).sum(), inputs)
+    return dy, [t.detach() for t in g]
+
+
+def labels_and_mask(batch, classes, h, w):
+    """Labels with some 0 (unlabelled) and a mask = projected mask * range / 100 (0 at empty pixels)."""
+    labels = torch.randint(0, classes, (batch, h, w))
+    labels[torch.rand(batch, h, w) < 0.2] = 0
+    proj_range = torch.rand(batch, h, w, dtype=DT) * 80.0 + 1.0
+    proj_mask = (torch.rand(batch, h, w) > 0.15).to(DT)
+    return labels, proj_mask * proj_range / 100.0
+
+
+def conv_fixtures():
+    t = {}
+    for kernel, stride, bias in [(1, 1, True), (1, 2, False), (3, 1, False), (3, 2, False), (3, 1, True)]:
+        name = f"k{kernel}s{stride}{'b' if bias else ''}"
+        x = leaf(2, 3, 5, 7)
+        w = leaf(4, 3, kernel, kernel)
+        b = leaf(4) if bias else None
+        y = F.conv2d(x, w, b, stride=stride, padding=(kernel - 1) // 2)
+        inputs = [x, w] + ([b] if bias else [])
+        dy, g = grads_of(y, inputs)
+        t.update({f"{name}.x": x, f"{name}.weight": w, f"{name}.dy": dy, f"{name}.y": y,
+                  f"{name}.dx": g[0], f"{name}.dweight": g[1]})
+        if bias:
+            t.update({f"{name}.bias": b, f"{name}.dbias": g[2]})
+    return t
+
+
+def batchnorm_fixtures():
+    bn = nn.BatchNorm2d(3, eps=1e-5, momentum=0.1).to(DT)
+    with torch.no_grad():
+        bn.weight.copy_(torch.rand(3, dtype=DT) + 0.5)
+        bn.bias.copy_(torch.randn(3, dtype=DT) * 0.2)
+        bn.running_mean.copy_(torch.randn(3, dtype=DT) * 0.3)
+        bn.running_var.copy_(torch.rand(3, dtype=DT) + 0.5)
+    start = {"running_mean": bn.running_mean.clone(), "running_var": bn.running_var.clone()}
+    bn.train()
+    x = leaf(2, 3, 4, 5, scale=2.0, shift=0.7)
+    y = bn(x)
+    dy, (dx, dgamma, dbeta) = grads_of(y, [x, bn.weight, bn.bias])
+    return {"x": x, "gamma": bn.weight, "beta": bn.bias, "running_mean": start["running_mean"],
+            "running_var": start["running_var"], "dy": dy, "y": y,
+            "running_mean_after": bn.running_mean, "running_var_after": bn.running_var,
+            "dx": dx, "dgamma": dgamma, "dbeta": dbeta}
+
+
+def pointwise_fixtures():
+    x = leaf(2, 3, 4, 5)
+    y = F.leaky_relu(x, negative_slope=0.01)
+    dy, (dx,) = grads_of(y, [x])
+    a, b = leaf(2, 3, 4, 5), leaf(2, 3, 4, 5)
+    s = a + b
+    ds, (da, db) = grads_of(s, [a, b])
+    return {"leaky.x": x, "leaky.dy": dy, "leaky.y": y, "leaky.dx": dx,
+            "add.a": a, "add.b": b, "add.dy": ds, "add.y": s, "add.da": da, "add.db": db}
+
+
+def fid_fixtures():
+    t = {}
+    for h, w, oh, ow in [(3, 4, 5, 7), (2, 3, 8, 13), (1, 4, 3, 9), (4, 8, 16, 32)]:
+        name = f"up{h}x{w}to{oh}x{ow}"
+        x = leaf(2, 2, h, w)
+        y = F.interpolate(x, size=(oh, ow), mode="bilinear", align_corners=True)
+        dy, (dx,) = grads_of(y, [x])
+        t.update({f"{name}.x": x, f"{name}.dy": dy, f"{name}.y": y, f"{name}.dx": dx})
+    parts = [leaf(2, c, 3, 4) for c in (2, 3, 1)]
+    y = torch.cat(parts, dim=1)
+    dy, g = grads_of(y, parts)
+    t.update({"concat.dy": dy, "concat.y": y})
+    for i, (p, d) in enumerate(zip(parts, g)):
+        t.update({f"concat.x{i}": p, f"concat.dx{i}": d})
+    return t
+
+
+def softmax_fixtures():
+    z = leaf(2, 5, 3, 4, scale=2.0)
+    p = F.softmax(z, dim=1)
+    dy, (dz,) = grads_of(p, [z])
+    return {"z": z, "dy": dy, "p": p, "dz": dz}
+
+
+def loss_fixtures():
+    t = {}
+    labels, mask = labels_and_mask(2, 20, 6, 8)
+    logits = leaf(2, 20, 6, 8, scale=3.0)
+    ce = authors_cross_entropy(logits, labels, mask)
+    (dlogits,) = torch.autograd.grad(ce, [logits])
+    t.update({"ce.logits": logits, "ce.labels": labels, "ce.mask": mask, "ce.loss": ce.reshape(1),
+              "ce.dlogits": dlogits})
+    # Lovasz on probabilities, 6 classes, class 4 absent from the labels.
+    lab = torch.randint(0, 6, (2, 5, 7))
+    lab[lab == 4] = 3
+    lab[torch.rand(2, 5, 7) < 0.2] = 0
+    probs = F.softmax(torch.randn(2, 6, 5, 7, dtype=DT) * 2.0, dim=1).requires_grad_()
+    lv = Lovasz_softmax(ignore=0)(probs, lab)
+    (dprobs,) = torch.autograd.grad(lv, [probs])
+    t.update({"lovasz.probs": probs, "lovasz.labels": lab, "lovasz.loss": lv.reshape(1),
+              "lovasz.dprobs": dprobs})
+    # Ties: probabilities on a coarse grid, so that many errors are equal; the loss only.
+    levels = torch.tensor([0.125, 0.25, 0.5, 0.75], dtype=DT)
+    tied = levels[torch.randint(0, 4, (2, 6, 5, 7))]
+    t.update({"ties.probs": tied, "ties.labels": lab,
+              "ties.loss": Lovasz_softmax(ignore=0)(tied, lab).reshape(1)})
+    # The whole loss of the authors' training step.
+    labels, mask = labels_and_mask(2, 20, 6, 8)
+    logits = leaf(2, 20, 6, 8, scale=3.0)
+    total, ce, ls = authors_total_loss(logits, labels, mask)
+    (dlogits,) = torch.autograd.grad(total, [logits])
+    t.update({"total.logits": logits, "total.labels": labels, "total.mask": mask,
+              "total.loss": total.reshape(1), "total.ce": ce.reshape(1), "total.lovasz": ls.reshape(1),
+              "total.dlogits": dlogits})
+    return t
+
+
+def optimizer_fixtures():
+    t = {}
+    steps = 3
+    start = torch.randn(37, dtype=DT)
+    grads = [torch.randn(37, dtype=DT) for _ in range(steps)]
+    t["param"] = start
+    for i, g in enumerate(grads):
+        t[f"grad{i}"] = g
+    cases = {
+        "adamw": lambda p: torch.optim.AdamW([p], lr=2e-3, betas=(0.9, 0.999), eps=1e-8,
+                                             weight_decay=0.005, foreach=False),
+        "sgd": lambda p: torch.optim.SGD([p], lr=0.1, foreach=False),
+        "sgd_momentum": lambda p: torch.optim.SGD([p], lr=0.1, momentum=0.9, weight_decay=1e-4,
+                                                  foreach=False),
+    }
+    for name, make in cases.items():
+        p = start.clone().requires_grad_()
+        opt = make(p)
+        for i, g in enumerate(grads):
+            opt.zero_grad()
+            p.grad = g.clone()
+            opt.step()
+            t[f"{name}.after{i}"] = p.detach().clone()
+    return t
+
+
+def save(name, tensors):
+    tensors = {k: v.detach().clone().contiguous() for k, v in tensors.items()}
+    path = os.path.join(OUT, f"{name}.safetensors")
+    save_file(tensors, path, metadata={"made_by": "weights_tools/make_train_fixtures.py",
+                                       "torch": torch.__version__})
+    print(f"{path}: {len(tensors)} tensors, {os.path.getsize(path)} bytes")
+
+
+def main():
+    torch.manual_seed(31)
+    os.makedirs(OUT, exist_ok=True)
+    for name, make in [("conv", conv_fixtures), ("batchnorm", batchnorm_fixtures),
+                       ("pointwise", pointwise_fixtures), ("fid", fid_fixtures),
+                       ("softmax", softmax_fixtures), ("loss", loss_fixtures),
+                       ("optim", optimizer_fixtures)]:
+        save(name, make())
+
+
+if __name__ == "__main__":
+    main()
