@@ -8,6 +8,9 @@ reference backward with. Run by hand (CI has no torch; the fixtures are committe
 Every operation with a tensor output y is differentiated through `(y * dy).sum()` with a random
 upstream gradient `dy` (stored); the losses are scalars and are differentiated directly.
 
+`network.safetensors` is one train-mode step of a tiny FIDNet (`fidnet_torch.FIDNet`, widths / 32, one
+block per layer, 5 input channels) for `tests/train_network.rs`.
+
 The losses are the authors' (IROS21-FIDNet-SemanticKITTI at 7f90b45): the weighted cross-entropy
 and its hard-pixel mean as `semantic_main.py` writes them, the class weights of `utils.CE_Weight`,
 and the Lovasz-Softmax functions of `utils.py` (Berman's `lovasz_losses.py`, MIT licence), copied
@@ -327,6 +330,42 @@ def optimizer_fixtures():
     return t
 
 
+def network_fixtures():
+    """One train-mode step of a tiny FIDNet (the twin of weights_tools/fidnet_torch.py: released
+    topology, widths divided by 32, one block per layer, 5 input channels): the authors' loss, every
+    parameter's gradient and the BatchNorm running statistics after the forward."""
+    import sys
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from fidnet_torch import FIDNet
+    model = FIDNet(in_channels=5, width_div=32, blocks=(1, 1, 1, 1)).to(DT)
+    with torch.no_grad():
+        for name, b in model.named_buffers():
+            if name.endswith("running_mean"):
+                b.copy_(torch.randn(b.shape, dtype=DT) * 0.3)
+            elif name.endswith("running_var"):
+                b.copy_(torch.rand(b.shape, dtype=DT) + 0.5)
+        for name, p in model.named_parameters():
+            if p.dim() == 1 and (".bn" in name or "downsample.1" in name):
+                p.copy_(torch.rand(p.shape, dtype=DT) + 0.5 if name.endswith("weight")
+                        else torch.randn(p.shape, dtype=DT) * 0.2)
+    state = {k: v.detach().clone() for k, v in model.state_dict().items()
+             if not k.endswith("num_batches_tracked")}
+    x = torch.randn(2, 5, 6, 10, dtype=DT)
+    labels, mask = labels_and_mask(2, 20, 6, 10)
+    model.train()
+    logits = model(x)
+    total, ce, ls = authors_total_loss(logits, labels, mask)
+    names = [n for n, _ in model.named_parameters()]
+    grads = torch.autograd.grad(total, [p for _, p in model.named_parameters()])
+    t = {f"param.{k}": v for k, v in state.items()}
+    t.update({"input": x, "labels": labels, "mask": mask, "logits": logits,
+              "loss": total.reshape(1), "ce": ce.reshape(1), "lovasz": ls.reshape(1)})
+    t.update({f"grad.{n}": g for n, g in zip(names, grads)})
+    t.update({f"after.{k}": v for k, v in model.state_dict().items()
+              if k.endswith("running_mean") or k.endswith("running_var")})
+    return t
+
+
 def save(name, tensors):
     tensors = {k: v.detach().clone().contiguous() for k, v in tensors.items()}
     path = os.path.join(OUT, f"{name}.safetensors")
@@ -341,7 +380,7 @@ def main():
     for name, make in [("conv", conv_fixtures), ("batchnorm", batchnorm_fixtures),
                        ("pointwise", pointwise_fixtures), ("fid", fid_fixtures),
                        ("softmax", softmax_fixtures), ("loss", loss_fixtures),
-                       ("optim", optimizer_fixtures)]:
+                       ("optim", optimizer_fixtures), ("network", network_fixtures)]:
         save(name, make())
 
 

@@ -8,7 +8,10 @@
 //! - [`fid`]: the FID decoder's bilinear upsample (`align_corners=True`) and channel concatenation;
 //! - [`softmax`], [`cross_entropy`] (class weights, range mask, hardest 15 %), [`lovasz`]
 //!   (Lovász-Softmax), [`loss`] (the authors' 1.0·WCE + 3.0·Lovász);
-//! - [`optim`]: AdamW and SGD as PyTorch steps them.
+//! - [`optim`]: AdamW and SGD as PyTorch steps them;
+//! - [`params`] (a network's unfolded trainable state) and [`network`]: the whole network's
+//!   train-mode forward with saved activations ([`network::Tape`]) and its backward, walking the one
+//!   description (`model::Network`).
 //!
 //! The definitions follow the authors' code (`docs/reference.md` §8, "Training"); each is checked
 //! against f64 finite differences and PyTorch autograd (`tests/train_ops.rs`).
@@ -21,7 +24,9 @@ pub mod fid;
 pub mod float;
 pub mod loss;
 pub mod lovasz;
+pub mod network;
 pub mod optim;
+pub mod params;
 pub mod pointwise;
 pub mod softmax;
 
