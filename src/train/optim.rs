@@ -56,11 +56,6 @@ impl<T: Float> AdamState<T> {
     }
 }
 
-fn check_step<T>(param: &[T], grad: &[T], state_len: usize) -> Result<()> {
-    check_len("optimizer gradient", param.len(), grad.len())?;
-    check_len("optimizer state", param.len(), state_len)
-}
-
 impl AdamW {
     /// One step of `param` along `grad`.
     pub fn step<T: Float>(
@@ -69,8 +64,9 @@ impl AdamW {
         grad: &[T],
         state: &mut AdamState<T>,
     ) -> Result<()> {
-        check_step(param, grad, state.exp_avg.len())?;
-        check_len("optimizer state", param.len(), state.exp_avg_sq.len())?;
+        check_len("optimizer gradient", param.len(), grad.len())?;
+        check_len("AdamW first moment", param.len(), state.exp_avg.len())?;
+        check_len("AdamW second moment", param.len(), state.exp_avg_sq.len())?;
         state.step += 1;
         let t = state.step as f64;
         let decay = T::from_f64(1.0 - self.lr * self.weight_decay);
