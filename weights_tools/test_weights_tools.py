@@ -378,7 +378,8 @@ class WithTorch(Tmp):
 
     def test_converter_agrees_with_torch_load(self):
         for path in (GOLDEN_CKPT, TINY_WRAPPED, TINY_LEGACY):
-            obj = torch.load(path, map_location="cpu", weights_only=True)
+            # torch >= 2.6 refuses the legacy (pre-zip) format under weights_only; the fixture is ours.
+            obj = torch.load(path, map_location="cpu", weights_only=path != TINY_LEGACY)
             sd = obj["state_dict"] if "state_dict" in obj else obj
             mine, kinds, _ = convert.load_state_dict(path)
             self.assertEqual(list(mine), [k.removeprefix("module.") for k in sd])
