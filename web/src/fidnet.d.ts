@@ -14,58 +14,14 @@
  */
 /** @typedef {{height: number, width: number}} Size */
 /** @typedef {{height: number, width: number, plan: string, data: string}} PlanEntry */
-/**
- * One image size's frame plan (src/gpu/export/plan.rs `Plan`).
- * @typedef {object} Plan
- * @property {string} format
- * @property {number} version
- * @property {number} height
- * @property {number} width
- * @property {number} dataBytes
- * @property {Variant[]} variants
- */
-/**
- * @typedef {object} Variant
- * @property {string} name
- * @property {string[]} requires
- * @property {number | null} subgroupSize
- * @property {number} maxPoints
- * @property {KernelJson[]} kernels
- * @property {{label: string, size: number, usage: number, category: string, init: {offset: number, size: number} | null}[]} buffers
- * @property {{kernel: number, entries: {binding: number, buffer: number, offset: number, size: number}[]}[]} bindGroups
- * @property {Step[]} frame
- * @property {Output} output
- */
-/**
- * One kernel (src/gpu/export/kernels.rs `KernelJson`).
- * @typedef {object} KernelJson
- * @property {string} label
- * @property {string} name
- * @property {string} entry
- * @property {number} workgroupSize
- * @property {Record<string, number>} constants
- * @property {{binding: number, type: GPUBufferBindingType}[]} layout
- * @property {string[]} [requires]
- * @property {string} [unsupported]
- * @property {string} source
- */
-/**
- * @typedef {{op: 'write', buffer: number, offset: number, value?: 'points' | 'pointCount', bytes?: number[]}
- *   | {op: 'clear', buffer: number, offset: number, size: number}
- *   | {op: 'copy', src: number, srcOffset: number, dst: number, dstOffset: number, size: number, perPoint: number}
- *   | {op: 'pass', label: string, stage?: string, dispatches: Dispatch[]}} Step
- */
-/** @typedef {{kernel: number, bindGroup: number, workgroups: Workgroups}} Dispatch */
-/** @typedef {number[] | {perPoint: {invocations: number, group: number, maxX: number}}} Workgroups */
-/** @typedef {{buffer: number, offset: number}} At */
-/**
- * @typedef {object} Output
- * @property {At} labels
- * @property {At} nonFinite
- * @property {At} pixelLabels
- * @property {At} range
- * @property {{classes: number, element: string, layout: string, chunks: {buffer: number, offset: number, c0: number, count: number}[]}} logits
- */
+/** @typedef {import('./plan').Plan} Plan */
+/** @typedef {import('./plan').Variant} Variant */
+/** @typedef {import('./plan').KernelJson} KernelJson */
+/** @typedef {import('./plan').Step} Step */
+/** @typedef {import('./plan').Dispatch} Dispatch */
+/** @typedef {import('./plan').WorkgroupsJson} Workgroups */
+/** @typedef {import('./plan').At} At */
+/** @typedef {import('./plan').Output} Output */
 /**
  * What `load` takes.
  * @typedef {object} LoadOptions
@@ -281,8 +237,8 @@ export class Frame {
      */
     constructor(device: GPUDevice, plan: Plan, variant: Variant, kernels: KernelPipeline[]);
     device: GPUDevice;
-    plan: Plan;
-    variant: Variant;
+    plan: import("./plan").Plan;
+    variant: import("./plan").Variant;
     maxPoints: number;
     kernels: KernelPipeline[];
     /** @type {GPUBuffer[]} */
@@ -296,7 +252,7 @@ export class Frame {
     resolve: GPUBuffer | null;
     /** @type {GPUBuffer | null} */
     stamps: GPUBuffer | null;
-    output: Output;
+    output: import("./plan").Output;
     /** Milliseconds per stage of the last run (GPU timestamps where available, else wall clock). @type {Timings | null} */
     timings: Timings | null;
     /**
@@ -394,120 +350,14 @@ export type PlanEntry = {
     plan: string;
     data: string;
 };
-/**
- * One image size's frame plan (src/gpu/export/plan.rs `Plan`).
- */
-export type Plan = {
-    format: string;
-    version: number;
-    height: number;
-    width: number;
-    dataBytes: number;
-    variants: Variant[];
-};
-export type Variant = {
-    name: string;
-    requires: string[];
-    subgroupSize: number | null;
-    maxPoints: number;
-    kernels: KernelJson[];
-    buffers: {
-        label: string;
-        size: number;
-        usage: number;
-        category: string;
-        init: {
-            offset: number;
-            size: number;
-        } | null;
-    }[];
-    bindGroups: {
-        kernel: number;
-        entries: {
-            binding: number;
-            buffer: number;
-            offset: number;
-            size: number;
-        }[];
-    }[];
-    frame: Step[];
-    output: Output;
-};
-/**
- * One kernel (src/gpu/export/kernels.rs `KernelJson`).
- */
-export type KernelJson = {
-    label: string;
-    name: string;
-    entry: string;
-    workgroupSize: number;
-    constants: Record<string, number>;
-    layout: {
-        binding: number;
-        type: GPUBufferBindingType;
-    }[];
-    requires?: string[] | undefined;
-    unsupported?: string | undefined;
-    source: string;
-};
-export type Step = {
-    op: "write";
-    buffer: number;
-    offset: number;
-    value?: "points" | "pointCount";
-    bytes?: number[];
-} | {
-    op: "clear";
-    buffer: number;
-    offset: number;
-    size: number;
-} | {
-    op: "copy";
-    src: number;
-    srcOffset: number;
-    dst: number;
-    dstOffset: number;
-    size: number;
-    perPoint: number;
-} | {
-    op: "pass";
-    label: string;
-    stage?: string;
-    dispatches: Dispatch[];
-};
-export type Dispatch = {
-    kernel: number;
-    bindGroup: number;
-    workgroups: Workgroups;
-};
-export type Workgroups = number[] | {
-    perPoint: {
-        invocations: number;
-        group: number;
-        maxX: number;
-    };
-};
-export type At = {
-    buffer: number;
-    offset: number;
-};
-export type Output = {
-    labels: At;
-    nonFinite: At;
-    pixelLabels: At;
-    range: At;
-    logits: {
-        classes: number;
-        element: string;
-        layout: string;
-        chunks: {
-            buffer: number;
-            offset: number;
-            c0: number;
-            count: number;
-        }[];
-    };
-};
+export type Plan = import("./plan").Plan;
+export type Variant = import("./plan").Variant;
+export type KernelJson = import("./plan").KernelJson;
+export type Step = import("./plan").Step;
+export type Dispatch = import("./plan").Dispatch;
+export type Workgroups = import("./plan").WorkgroupsJson;
+export type At = import("./plan").At;
+export type Output = import("./plan").Output;
 /**
  * What `load` takes.
  */

@@ -13,8 +13,8 @@
 //
 // Every plan is validated on load against the site's plan.schema.json, which `fidnet web` derives from
 // the Rust structs the plan is serialised from (src/gpu/export/); the format version is the schema's
-// `properties.version.const`, not a copy here. The typedefs below are for tsc (web/tsconfig.json); the
-// schema is what a plan is checked against.
+// `properties.version.const`, not a copy here. The plan's typedefs (for tsc, web/tsconfig.json) are
+// derived from the same schema (web/src/plan.d.ts); the schema is what a plan is checked against.
 
 import { FidnetError } from './scan.js';
 import { validate } from './schema.js';
@@ -37,58 +37,15 @@ import { validate } from './schema.js';
 /** @typedef {{height: number, width: number}} Size */
 /** @typedef {{height: number, width: number, plan: string, data: string}} PlanEntry */
 
-/**
- * One image size's frame plan (src/gpu/export/plan.rs `Plan`).
- * @typedef {object} Plan
- * @property {string} format
- * @property {number} version
- * @property {number} height
- * @property {number} width
- * @property {number} dataBytes
- * @property {Variant[]} variants
- */
-/**
- * @typedef {object} Variant
- * @property {string} name
- * @property {string[]} requires
- * @property {number | null} subgroupSize
- * @property {number} maxPoints
- * @property {KernelJson[]} kernels
- * @property {{label: string, size: number, usage: number, category: string, init: {offset: number, size: number} | null}[]} buffers
- * @property {{kernel: number, entries: {binding: number, buffer: number, offset: number, size: number}[]}[]} bindGroups
- * @property {Step[]} frame
- * @property {Output} output
- */
-/**
- * One kernel (src/gpu/export/kernels.rs `KernelJson`).
- * @typedef {object} KernelJson
- * @property {string} label
- * @property {string} name
- * @property {string} entry
- * @property {number} workgroupSize
- * @property {Record<string, number>} constants
- * @property {{binding: number, type: GPUBufferBindingType}[]} layout
- * @property {string[]} [requires]
- * @property {string} [unsupported]
- * @property {string} source
- */
-/**
- * @typedef {{op: 'write', buffer: number, offset: number, value?: 'points' | 'pointCount', bytes?: number[]}
- *   | {op: 'clear', buffer: number, offset: number, size: number}
- *   | {op: 'copy', src: number, srcOffset: number, dst: number, dstOffset: number, size: number, perPoint: number}
- *   | {op: 'pass', label: string, stage?: string, dispatches: Dispatch[]}} Step
- */
-/** @typedef {{kernel: number, bindGroup: number, workgroups: Workgroups}} Dispatch */
-/** @typedef {number[] | {perPoint: {invocations: number, group: number, maxX: number}}} Workgroups */
-/** @typedef {{buffer: number, offset: number}} At */
-/**
- * @typedef {object} Output
- * @property {At} labels
- * @property {At} nonFinite
- * @property {At} pixelLabels
- * @property {At} range
- * @property {{classes: number, element: string, layout: string, chunks: {buffer: number, offset: number, c0: number, count: number}[]}} logits
- */
+// The plan's types are derived from its JSON Schema (web/src/plan.d.ts, by web/scripts/plan_types.js).
+/** @typedef {import('./plan').Plan} Plan */
+/** @typedef {import('./plan').Variant} Variant */
+/** @typedef {import('./plan').KernelJson} KernelJson */
+/** @typedef {import('./plan').Step} Step */
+/** @typedef {import('./plan').Dispatch} Dispatch */
+/** @typedef {import('./plan').WorkgroupsJson} Workgroups */
+/** @typedef {import('./plan').At} At */
+/** @typedef {import('./plan').Output} Output */
 /**
  * What `load` takes.
  * @typedef {object} LoadOptions
@@ -546,7 +503,7 @@ export class Frame {
         break;
       case 'pass': {
         const i = stages.length;
-        stages.push(step.stage ?? step.label);
+        stages.push(step.label);
         /** @type {GPUComputePassDescriptor} */
         const desc = { label: step.label };
         if (this.querySet) desc.timestampWrites = { querySet: this.querySet, beginningOfPassWriteIndex: 2 * i, endOfPassWriteIndex: 2 * i + 1 };

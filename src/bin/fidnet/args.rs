@@ -552,7 +552,7 @@ pub struct NodeArgs {
 #[derive(Args)]
 pub struct WebArgs {
     /// The folder to write the site into (must not exist, or be empty).
-    #[arg(long, required_unless_present_any = ["kernels", "list_kernels"])]
+    #[arg(long, required_unless_present_any = ["kernels", "list_kernels", "schema"])]
     pub out: Option<PathBuf>,
     /// Instead of a site, write every kernel of the kernel set (WGSL for WebGPU, overrides, entry
     /// point, explicit layout, WebGPU features) to this JSON file.
@@ -561,6 +561,10 @@ pub struct WebArgs {
     /// Instead of a site, print the label of every kernel of the kernel set, one a line.
     #[arg(long, conflicts_with_all = ["out", "kernels"])]
     pub list_kernels: bool,
+    /// Instead of a site, write the frame plan's JSON Schema (the site's `plan.schema.json`) to
+    /// this file.
+    #[arg(long, conflicts_with_all = ["out", "kernels", "list_kernels"])]
+    pub schema: Option<PathBuf>,
     /// Weights: a safetensors file, `demo` (the embedded demo model) or `random`.
     #[arg(long, default_value = "demo")]
     pub weights: String,

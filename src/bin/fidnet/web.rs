@@ -1,7 +1,8 @@
 //! `fidnet web`: the browser version as a self-contained static site (page, runtime, three.js, the
 //! sample scan, frame plans, their JSON Schema and packed weights, all embedded in the binary but the
 //! plans; `python3 -m http.server` serves it), or with `--kernels FILE` the kernel set as JSON (what the
-//! Tint check in `web/test/` compiles) and with `--list-kernels` its labels.
+//! Tint check in `web/test/` compiles), with `--schema FILE` the plan's JSON Schema (from which
+//! `web/scripts/plan_types.js` derives `web/src/plan.d.ts`) and with `--list-kernels` its labels.
 
 use std::path::Path;
 
@@ -54,6 +55,11 @@ pub fn cmd_web(a: &WebArgs) -> Result<()> {
         println!("wrote {}", path.display());
         return Ok(());
     }
+    if let Some(path) = &a.schema {
+        fidnet::io::fsutil::write_atomic(path, plan_schema_text()?.as_bytes())?;
+        println!("wrote {}", path.display());
+        return Ok(());
+    }
     let out = a
         .out
         .as_ref()
@@ -88,6 +94,12 @@ pub fn cmd_web(a: &WebArgs) -> Result<()> {
     Ok(())
 }
 
+/// The plan's JSON Schema as the site holds it (`plan.schema.json`).
+fn plan_schema_text() -> Result<String> {
+    serde_json::to_string_pretty(&fidnet::gpu::export::plan_schema())
+        .map_err(|e| Error::Internal(format!("writing the plan schema: {e}")))
+}
+
 fn parse_size(s: &str) -> Result<(u32, u32)> {
     let bad = || Error::InvalidSetting(format!("--size {s}: expected HEIGHTxWIDTH, e.g. 64x2048"));
     let (h, w) = s.split_once('x').ok_or_else(bad)?;
@@ -118,9 +130,7 @@ fn write_site(a: &WebArgs, dir: &Path, sizes: &[(u32, u32)]) -> Result<()> {
         None => SAMPLE_BYTES.to_vec(),
     };
     write(dir, "sample.bin", &sample)?;
-    let schema = serde_json::to_string_pretty(&fidnet::gpu::export::plan_schema())
-        .map_err(|e| Error::Internal(format!("writing the plan schema: {e}")))?;
-    write(dir, "plan.schema.json", schema.as_bytes())?;
+    write(dir, "plan.schema.json", plan_schema_text()?.as_bytes())?;
     let model = fidnet::model::Model::load_spec(&a.weights, 0)?;
     let adapter = pick_adapter(a.adapter.as_deref())?;
     let mut plans = vec![];
