@@ -1381,3 +1381,41 @@ fn mutated_weights() {
         6,
     );
 }
+
+/// A file declaring (and holding) one point more than the limit is refused from its declared count,
+/// before the points are built: the reader allocates a small fraction of the file's size (it used to
+/// build every point first, 16 bytes each, then refuse). Ascii and binary PCD, PLY and KITTI `.bin`.
+#[test]
+fn an_over_limit_scan_is_refused_before_its_points_are_built() {
+    let n = fidnet::limits::MAX_SCAN_POINTS + 1;
+    let pcd = |data: &str, body: Vec<u8>| {
+        let header = format!(
+            "VERSION .7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n\
+             WIDTH {n}\nHEIGHT 1\nPOINTS {n}\nDATA {data}\n"
+        );
+        [header.into_bytes(), body].concat()
+    };
+    let ply = [
+        format!("ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nend_header\n").into_bytes(),
+        b"1 2 3\n".repeat(n),
+    ]
+    .concat();
+    let files = [
+        ("over.pcd", pcd("ascii", b"1 2 3 4\n".repeat(n))),
+        ("over_binary.pcd", pcd("binary", vec![0; 16 * n])),
+        ("over.ply", ply),
+        ("over.bin", vec![0; 16 * n]),
+    ];
+    for (name, bytes) in files {
+        let (result, allocated) = measured(|| read_scan_bytes(&bytes, None, Path::new(name)));
+        match result {
+            Err(fidnet::Error::Limit { found, .. }) => assert_eq!(found, n.to_string(), "{name}"),
+            other => panic!("{name}: {other:?}"),
+        }
+        assert!(
+            allocated < bytes.len() / 8,
+            "{name}: {allocated} bytes allocated refusing a {}-byte file",
+            bytes.len()
+        );
+    }
+}

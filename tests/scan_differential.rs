@@ -11,7 +11,6 @@
 //! `FIDNET_DIFF_KEEP=DIR` keeps the files (and `outcomes.tsv`) there.
 
 #[path = "support/counting.rs"]
-#[allow(dead_code)]
 mod counting;
 
 use std::collections::BTreeMap;

@@ -454,9 +454,34 @@ function* lineSpans(u8, pos = 0) {
   }
 }
 
-/** @param {Uint8Array} u8 */
-function* nonBlankLines(u8) {
-  for (const [line] of lineSpans(u8)) if (!line.every(isAsciiSpace)) yield line;
+/**
+ * The lines of `u8` that are not blank (all ASCII whitespace), as lineSpans cuts them, in order. A
+ * cursor over the bytes: runs of blank lines are skipped byte by byte with no object per line, so the
+ * time stays linear in the bytes with a small constant (a generator over every line took 5 s for
+ * 64 MiB of newlines).
+ * @param {Uint8Array} u8
+ * @returns {{next(): {done: true, value?: undefined} | {done: false, value: Uint8Array}}}
+ */
+function nonBlankLines(u8) {
+  let pos = 0;
+  const len = u8.byteLength;
+  return {
+    next() {
+      let i = pos;
+      while (i < len && isAsciiSpace(u8[i])) i++;
+      if (i >= len) {
+        pos = len;
+        return { done: true };
+      }
+      let start = i;
+      while (start > pos && u8[start - 1] !== 10) start--;
+      let end = u8.indexOf(10, i);
+      pos = end < 0 ? len : end + 1;
+      if (end < 0) end = len;
+      if (u8[end - 1] === 13) end--;
+      return { done: false, value: u8.subarray(start, end) };
+    },
+  };
 }
 
 // --- LZF (src/io/scan/lzf.rs) -----------------------------------------------------------------------

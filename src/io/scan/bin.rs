@@ -2,12 +2,13 @@
 
 use std::path::Path;
 
-use super::{ring_index, Scan};
+use super::{check_point_count, ring_index, Scan};
 use crate::error::{Error, Result};
 
 /// Parses a KITTI `.bin`: little-endian x, y, z, intensity as f32 per point.
 pub(crate) fn parse_kitti(bytes: &[u8], path: &Path) -> Result<Scan> {
     check_multiple(bytes, 16, "x, y, z, intensity", path)?;
+    check_point_count(bytes.len() / 16, path)?;
     let points = bytes.chunks_exact(16).map(floats::<4>).collect();
     Ok(Scan {
         points,
@@ -20,6 +21,7 @@ pub(crate) fn parse_kitti(bytes: &[u8], path: &Path) -> Result<Scan> {
 pub(crate) fn parse_nuscenes(bytes: &[u8], path: &Path) -> Result<Scan> {
     check_multiple(bytes, 20, "x, y, z, intensity, ring", path)?;
     let n = bytes.len() / 20;
+    check_point_count(n, path)?;
     let mut points = Vec::with_capacity(n);
     let mut ring = Vec::with_capacity(n);
     for (i, c) in bytes.chunks_exact(20).enumerate() {

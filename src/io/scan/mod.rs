@@ -165,14 +165,21 @@ pub fn read_scan_bytes(bytes: &[u8], format: Option<ScanFormat>, source: &Path) 
     if scan.points.is_empty() {
         return Err(no_points(source, "the scan"));
     }
-    if scan.points.len() > crate::limits::MAX_SCAN_POINTS {
-        return Err(Error::Limit {
+    check_point_count(scan.points.len(), source)?;
+    Ok(scan)
+}
+
+/// Fails when a scan has more points than [`crate::limits::MAX_SCAN_POINTS`]: each reader calls it
+/// with the count a file declares, before it allocates the points (as the page's reader does).
+pub(crate) fn check_point_count(count: usize, source: &Path) -> Result<()> {
+    match count > crate::limits::MAX_SCAN_POINTS {
+        true => Err(Error::Limit {
             what: format!("{}: points in the scan", source.display()),
             limit: crate::limits::MAX_SCAN_POINTS.to_string(),
-            found: scan.points.len().to_string(),
-        });
+            found: count.to_string(),
+        }),
+        false => Ok(()),
     }
-    Ok(scan)
 }
 
 fn resolve_format(path: &Path, format: Option<ScanFormat>) -> Result<ScanFormat> {
@@ -477,6 +484,7 @@ impl Layout {
                     ),
                 )
             })?;
+        check_point_count(count, path)?;
         let data = &data[..needed];
         // Where point i's value of column c starts: in its record, or (planar) in its field's block,
         // which starts at count × the field's offset in a record (used columns hold one value).
@@ -545,6 +553,7 @@ impl Layout {
                 ),
             ));
         }
+        check_point_count(count, path)?;
         let mut points = Vec::with_capacity(count);
         let mut ring = self.ring.as_ref().map(|_| Vec::with_capacity(count));
         let mut tokens: Vec<&str> = Vec::new();

@@ -184,13 +184,7 @@ fn decompress(body: &[u8], count: usize, row_bytes: usize, path: &Path) -> Resul
         )));
     }
     let (compressed, uncompressed) = (size(0) as usize, size(4) as usize);
-    if count > limits::MAX_SCAN_POINTS {
-        return Err(Error::Limit {
-            what: format!("{}: points in the scan", path.display()),
-            limit: limits::MAX_SCAN_POINTS.to_string(),
-            found: count.to_string(),
-        });
-    }
+    super::check_point_count(count, path)?;
     let expected = count.checked_mul(row_bytes).filter(|&e| e == uncompressed);
     let Some(expected) = expected else {
         return Err(err(format!(
