@@ -2,7 +2,7 @@
 // Scan files read as the CLI reads them (src/io/scan/): KITTI .bin, nuScenes .pcd.bin, PCD (DATA ascii,
 // binary and binary_compressed) and PLY (ascii and binary_little_endian), with the CLI's limits, field
 // names and messages, so that a file gives the page the same points (and the same refusals) as
-// `fidnet segment`. tests/scan_vectors/ holds both readers to one set of files (web/test/scan_vectors.test.js
+// `fidnet segment` (the contract: docs/scan-formats.md). tests/scan_vectors/ holds both readers to one set of files (web/test/scan_vectors.test.js
 // here, tests/scan_vectors.rs for the CLI).
 // Parsed here rather than with three.js's loaders: those drop the CLI's checks (truncation, duplicate
 // or multi-valued fields, integer coordinates) and PLYLoader keeps no intensity unless told its name.
