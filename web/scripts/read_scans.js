@@ -5,7 +5,7 @@
 // (kind 'crash' for anything but a FidnetError). tests/scan_differential.rs compares these lines with
 // the CLI reader's outcome on the same files.
 //
-//   node web/scripts/read_scans.js DIR
+//   node web/scripts/read_scans.js [--time] DIR   (--time adds each read's milliseconds: ms)
 import { readdirSync, readFileSync } from 'node:fs';
 import { join } from 'node:path';
 import { parseScan, FidnetError } from '../src/scan.js';
@@ -39,6 +39,13 @@ function digest(/** @type {Float32Array} */ points, /** @type {Uint16Array | nul
 /** One file's outcome. */
 function outcome(/** @type {string} */ dir, /** @type {string} */ file) {
   const b = readFileSync(join(dir, file));
+  const t0 = performance.now();
+  const r = read(b, file);
+  return timed ? { ...r, ms: performance.now() - t0 } : r;
+}
+
+/** The outcome of reading `b` as `file`. */
+function read(/** @type {Buffer} */ b, /** @type {string} */ file) {
   try {
     const s = parseScan(b.buffer.slice(b.byteOffset, b.byteOffset + b.byteLength), file);
     return { file, ok: true, n: s.n, digest: digest(s.points, s.ring) };
@@ -48,9 +55,10 @@ function outcome(/** @type {string} */ dir, /** @type {string} */ file) {
   }
 }
 
-const dir = process.argv[2];
+const timed = process.argv[2] === '--time';
+const dir = process.argv[timed ? 3 : 2];
 if (!dir) {
-  process.stderr.write('usage: node read_scans.js DIR\n');
+  process.stderr.write('usage: node read_scans.js [--time] DIR\n');
   process.exit(2);
 }
 const lines = readdirSync(dir).sort().map((f) => JSON.stringify(outcome(dir, f)));

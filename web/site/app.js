@@ -184,16 +184,36 @@ async function segmentBytes(bytes, name) {
   return labels;
 }
 
+/** The work the page has taken, one job after another (a file picked while WebGPU prepares waits). */
+let queue = Promise.resolve();
+
+/**
+ * Runs `job` once the runtime is ready and the jobs before it are done; until then the status says
+ * what it waits for. Errors are shown, and the next job runs as usual.
+ * @param {string} what the file, for the status line
+ * @param {() => Promise<unknown>} job
+ */
+function enqueue(what, job) {
+  if (!state.runtime) $('status').textContent = `${what} will be segmented once WebGPU is ready (${progressText})…`;
+  queue = queue.then(async () => {
+    try {
+      await ready;
+      if (!state.runtime) throw new FidnetError(`${what}: not segmented: the page could not start WebGPU (${startError})`, 'load');
+      document.body.dataset.state = 'busy';
+      await job();
+    } catch (e) {
+      showError(e);
+      document.body.dataset.state = 'error';
+    }
+  });
+}
+
 /** @param {File} file */
-async function segmentFile(file) {
-  try {
-    document.body.dataset.state = 'busy';
+function segmentFile(file) {
+  enqueue(file.name, async () => {
     if (file.size > MAX_SCAN_BYTES) throw new FidnetError(`${file.name}: ${file.size} bytes exceed the limit of ${MAX_SCAN_BYTES} bytes`, 'limit');
     await segmentBytes(await file.arrayBuffer(), file.name);
-  } catch (e) {
-    showError(e);
-    document.body.dataset.state = 'error';
-  }
+  });
 }
 
 const input = $as('file', HTMLInputElement);
@@ -207,19 +227,28 @@ drop.addEventListener('drop', (ev) => {
   const file = ev.dataTransfer?.files[0];
   if (file) segmentFile(file);
 });
-$('sample').addEventListener('click', async () => {
-  try {
-    document.body.dataset.state = 'busy';
-    const sample = state.site?.sample;
-    if (!sample) throw new FidnetError('this site has no sample scan (fidnet web --sample FILE adds one)', 'load');
-    const r = await fetch(sample);
-    if (!r.ok) throw new FidnetError(`${sample}: HTTP ${r.status}`, 'load');
-    await segmentBytes(await r.arrayBuffer(), 'sample.bin');
-  } catch (e) {
-    showError(e);
-    document.body.dataset.state = 'error';
-  }
-});
+$('sample').addEventListener('click', () => enqueue('the sample scan', async () => {
+  const sample = state.site?.sample;
+  if (!sample) throw new FidnetError('this site has no sample scan (fidnet web --sample FILE adds one)', 'load');
+  const r = await fetch(sample);
+  if (!r.ok) throw new FidnetError(`${sample}: HTTP ${r.status}`, 'load');
+  await segmentBytes(await r.arrayBuffer(), 'sample.bin');
+}));
+
+/** What preparing WebGPU is doing, for the header and the waiting status. */
+let progressText = 'starting';
+/** Why WebGPU could not start, once it failed. */
+let startError = '';
+
+/** @param {import('./fidnet.js').Progress} p */
+function showProgress(p) {
+  progressText = p.stage === 'kernels' ? `compiling kernel ${p.done + 1} of ${p.total}`
+    : p.stage === 'plan' ? 'reading the frame plan'
+    : p.stage === 'data' ? 'reading the weights' : 'ready';
+  $('adapter').textContent = `preparing WebGPU: ${progressText}…`;
+  const status = $('status');
+  if (status.textContent?.includes('once WebGPU is ready')) status.textContent = status.textContent.replace(/\(.*\)…$/, `(${progressText})…`);
+}
 
 async function main() {
   try {
@@ -231,15 +260,16 @@ async function main() {
       o.textContent = `${p.height}×${p.width}`;
       $('size').append(o);
     }
-    state.runtime = await load({ base: './' });
-    const frame = await state.runtime.prepare();
-    $('adapter').textContent = `adapter: ${state.runtime.adapterName} · kernels: ${frame.variant.name} · ${[...state.runtime.features].join(', ') || 'core WebGPU'}`;
     const sample = $as('sample', HTMLButtonElement);
-    sample.disabled = !site.sample;
-    sample.title = site.sample ? `segments ${site.sample}, the sample scan this site was written with` : 'this site has no sample scan (fidnet web --sample FILE adds one)';
+    sample.title = site.sample ? `segments ${site.sample}, the sample scan this site was written with (it waits for WebGPU to be ready)` : 'this site has no sample scan (fidnet web --sample FILE adds one)';
+    const runtime = await load({ base: './', onProgress: showProgress });
+    const frame = await runtime.prepare();
+    state.runtime = runtime;
+    $('adapter').textContent = `adapter: ${runtime.adapterName} · kernels: ${frame.variant.name} · ${[...runtime.features].join(', ') || 'core WebGPU'}`;
     document.body.dataset.state = 'ready';
   } catch (e) {
     showError(e);
+    startError = e instanceof Error ? e.message : String(e);
     $('adapter').textContent = 'WebGPU unavailable';
     document.body.dataset.state = 'error';
   }

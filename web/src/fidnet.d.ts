@@ -29,6 +29,12 @@
  * @property {GPU} [gpu] `navigator.gpu` or Dawn for Node.js's
  * @property {(path: string) => Promise<ArrayBuffer>} [read] reads a file instead of `fetch`
  * @property {string} [variant] a variant by name instead of the first eligible one
+ * @property {(p: Progress) => void} [onProgress] told what preparing a frame has done so far
+ */
+/**
+ * How far preparing a frame has come: `stage` is `plan` (fetching and validating it), `data`
+ * (fetching the weights), `kernels` (compiling: `done` of `total`) or `ready`.
+ * @typedef {{stage: 'plan' | 'data' | 'kernels' | 'ready', done: number, total: number}} Progress
  */
 /**
  * @typedef {{wall: number, source: string, stages: Record<string, number>}} Timings
@@ -226,9 +232,10 @@ export class Frame {
      * @param {Plan} plan
      * @param {Variant} variant
      * @param {ArrayBuffer} weights
+     * @param {(p: Progress) => void} [progress] told after each kernel compiled
      * @returns {Promise<Frame>}
      */
-    static create(device: GPUDevice, features: Set<string>, plan: Plan, variant: Variant, weights: ArrayBuffer): Promise<Frame>;
+    static create(device: GPUDevice, features: Set<string>, plan: Plan, variant: Variant, weights: ArrayBuffer, progress?: (p: Progress) => void): Promise<Frame>;
     /**
      * @param {GPUDevice} device
      * @param {Plan} plan
@@ -378,6 +385,19 @@ export type LoadOptions = {
      * a variant by name instead of the first eligible one
      */
     variant?: string | undefined;
+    /**
+     * told what preparing a frame has done so far
+     */
+    onProgress?: ((p: Progress) => void) | undefined;
+};
+/**
+ * How far preparing a frame has come: `stage` is `plan` (fetching and validating it), `data`
+ * (fetching the weights), `kernels` (compiling: `done` of `total`) or `ready`.
+ */
+export type Progress = {
+    stage: "plan" | "data" | "kernels" | "ready";
+    done: number;
+    total: number;
 };
 export type Timings = {
     wall: number;

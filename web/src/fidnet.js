@@ -53,6 +53,12 @@ import { validate } from './schema.js';
  * @property {GPU} [gpu] `navigator.gpu` or Dawn for Node.js's
  * @property {(path: string) => Promise<ArrayBuffer>} [read] reads a file instead of `fetch`
  * @property {string} [variant] a variant by name instead of the first eligible one
+ * @property {(p: Progress) => void} [onProgress] told what preparing a frame has done so far
+ */
+/**
+ * How far preparing a frame has come: `stage` is `plan` (fetching and validating it), `data`
+ * (fetching the weights), `kernels` (compiling: `done` of `total`) or `ready`.
+ * @typedef {{stage: 'plan' | 'data' | 'kernels' | 'ready', done: number, total: number}} Progress
  */
 /**
  * @typedef {{wall: number, source: string, stages: Record<string, number>}} Timings
@@ -313,14 +319,18 @@ export class Runtime {
     const e = this.entry(size);
     const key = `${e.height}x${e.width}`;
     if (!this.frames.has(key)) {
+      const progress = this.opts.onProgress ?? (() => {});
+      progress({ stage: 'plan', done: 0, total: 1 });
       const plan = validatePlan(this.schema, await fetchAs(this.base + e.plan, 'json', this.opts.read), e.plan);
       const variant = this.opts.variant
         ? plan.variants.find((v) => v.name === this.opts.variant)
         : chooseVariant(plan.variants, this.features, this.adapter.info);
       if (!variant) throw new FidnetError(`${e.plan}: no variant runs on this adapter`, 'webgpu');
+      progress({ stage: 'data', done: 0, total: 1 });
       const data = await fetchAs(this.base + e.data, 'bytes', this.opts.read);
       if (data.byteLength !== plan.dataBytes) throw new FidnetError(`${e.data}: ${data.byteLength} bytes, the plan expects ${plan.dataBytes}`, 'load');
-      this.frames.set(key, await Frame.create(this.device, this.features, plan, variant, data));
+      this.frames.set(key, await Frame.create(this.device, this.features, plan, variant, data, progress));
+      progress({ stage: 'ready', done: 1, total: 1 });
     }
     return /** @type {Frame} */ (this.frames.get(key));
   }
@@ -403,12 +413,15 @@ export class Frame {
    * @param {Plan} plan
    * @param {Variant} variant
    * @param {ArrayBuffer} weights
+   * @param {(p: Progress) => void} [progress] told after each kernel compiled
    * @returns {Promise<Frame>}
    */
-  static async create(device, features, plan, variant, weights) {
+  static async create(device, features, plan, variant, weights, progress = () => {}) {
     /** @type {KernelPipeline[]} */
     const kernels = [];
+    const total = variant.kernels.length;
     for (const k of variant.kernels) {
+      progress({ stage: 'kernels', done: kernels.length, total });
       const r = await createKernelPipeline(device, k);
       if (r.error !== undefined) throw new FidnetError(`compiling ${k.label}: ${r.error}`, 'webgpu');
       kernels.push(r);

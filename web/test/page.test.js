@@ -2,8 +2,10 @@
 // copy of the binary in a folder with no repository around (as an installed one): its file list is
 // the one written from the repository root; the sample button, the bundled sample dropped through the
 // file input, and the sample written as a PCD file are segmented with labels equal to `fidnet
-// segment`'s on the same files (CPU, 64×512), and bad files (a truncated .bin, a malformed PCD) show
-// the error message; a plan with a field removed shows the field. Skipped where /usr/bin/chromium is
+// segment`'s on the same files (CPU, 64×512), the first picked the moment the page opens (it waits for
+// WebGPU, saying so, then is labelled); bad files (a truncated .bin, a malformed PCD) show the error
+// message, and the next good file is labelled; a plan with a field removed shows the field.
+// FIDNET_PAGE_SHOTS=DIR saves screenshots of those moments. Skipped where /usr/bin/chromium is
 // missing, unless FIDNET_REQUIRE_CHROMIUM=1 (CI).
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
@@ -56,6 +58,21 @@ async function settle(/** @type {import('playwright-core').Page} */ page) {
   return page.evaluate(() => document.body.dataset.state);
 }
 
+/** The labels equal `expected`, every one. */
+function assertSame(/** @type {number[]} */ labels, /** @type {Uint32Array} */ expected, /** @type {string} */ what) {
+  assert.equal(labels.length, expected.length);
+  let equal = 0;
+  for (let i = 0; i < labels.length; i++) equal += labels[i] === expected[i] ? 1 : 0;
+  console.log(`# page, ${what}: ${equal} / ${labels.length} labels equal the CLI's`);
+  assert.equal(equal, labels.length, `${labels.length - equal} labels differ`);
+}
+
+/** A screenshot into $FIDNET_PAGE_SHOTS (when set), for looking at. */
+async function shot(/** @type {import('playwright-core').Page} */ page, /** @type {string} */ name) {
+  const dir = process.env.FIDNET_PAGE_SHOTS;
+  if (dir) await page.screenshot({ path: join(dir, `${name}.png`), fullPage: true });
+}
+
 /** Clicks the sample button and compares the labels with `expected`. */
 async function sampleAndCompare(/** @type {import('playwright-core').Page} */ page, /** @type {Uint32Array} */ expected) {
   assert.ok(await page.isEnabled('#sample'), 'the sample button is enabled');
@@ -96,7 +113,7 @@ async function dropBad(page, file, reason) {
   assert.ok(!(await page.isVisible('#download')));
 }
 
-test(`the installed binary's site segments its sample, the dropped sample and a PCD file like fidnet segment (${HEIGHT}x${WIDTH}) and reports bad files and a bad plan`, { skip, timeout: 1_200_000 }, async () => {
+test(`the installed binary's site segments the sample picked as it opens, its sample button and a PCD file like fidnet segment (${HEIGHT}x${WIDTH}) and reports bad files (then labels a good one) and a bad plan`, { skip, timeout: 1_800_000 }, async () => {
   const { chromium } = await import('playwright-core');
   const work = tempDir();
   const site = installedSite(work);
@@ -135,12 +152,24 @@ test(`the installed binary's site segments its sample, the dropped sample and a 
     const logs = [];
     page.on('console', (m) => logs.push(m.text()));
     await page.goto(`${server.url}/index.html`);
-    assert.equal(await settle(page), 'ready', await page.textContent('#error') ?? '');
+    // A file picked the moment the page opens waits for WebGPU (the page says so) and is then labelled.
+    await page.setInputFiles('#file', SAMPLE);
+    const waiting = await page.textContent('#status');
+    assert.match(waiting ?? '', /000000\.bin will be segmented once WebGPU is ready \(.+\)…/);
+    assert.match(await page.textContent('#adapter') ?? '', /starting WebGPU|preparing WebGPU: /);
+    await shot(page, 'waiting');
+    await page.waitForFunction(() => ['done', 'error'].includes(document.body.dataset.state ?? ''), null, { timeout: 600_000 });
+    assert.equal(await page.evaluate(() => document.body.dataset.state), 'done', await page.textContent('#error') ?? '');
+    assertSame(await page.evaluate(() => Array.from(/** @type {any} */ (window).fidnet.labels)), expected, 'the file picked at once');
+    await shot(page, 'picked-at-once');
     await sampleAndCompare(page, expected);
-    await dropAndCompare(page, SAMPLE, expected);
     await dropAndCompare(page, cloud, expectedPcd);
     await dropBad(page, bad, /truncated\.bin: size 1001 bytes is not a multiple of 16 bytes/);
+    await shot(page, 'bad-file');
     await dropBad(page, badPcd, /broken\.pcd: the data is truncated: 100 points × 12 bytes per point are declared, but only 24 bytes/);
+    // After an error the next good file is labelled.
+    await dropAndCompare(page, cloud, expectedPcd);
+    await shot(page, 'good-after-error');
   } finally {
     await browser.close();
     server.close();
