@@ -181,6 +181,18 @@ const isAsciiSpace = (b) => b === 32 || b === 9 || b === 10 || b === 12 || b ===
 const words = (s) => s.split(/[ \t\n\f\r]+/).filter(Boolean);
 const lossy = new TextDecoder('utf-8', { ignoreBOM: true }); // as String::from_utf8_lossy
 const strict = new TextDecoder('utf-8', { fatal: true, ignoreBOM: true }); // as str::from_utf8
+
+/**
+ * A line as text through `decoder`, ASCII lines without it: a TextDecoder call per short line costs
+ * several times the line itself, and ASCII decodes the same under both decoders.
+ * @param {TextDecoder} decoder
+ * @param {Uint8Array} u8
+ */
+function decodeLine(decoder, u8) {
+  if (u8.length > 256) return decoder.decode(u8);
+  for (let i = 0; i < u8.length; i++) if (u8[i] > 0x7f) return decoder.decode(u8);
+  return String.fromCharCode.apply(null, /** @type {number[]} */ (/** @type {unknown} */ (u8)));
+}
 const U64_MAX = 2n ** 64n - 1n;
 
 /**
@@ -228,6 +240,8 @@ const FLOAT_TOKEN = /^[+-]?(?:inf|infinity|nan|(?:\d+\.?\d*|\.\d+)(?:e[+-]?\d+)?
 function parseToken(ty, t) {
   if (SCALARS[ty][1]) {
     if (!FLOAT_TOKEN.test(t)) return null;
+    const last = t.charCodeAt(t.length - 1);
+    if ((last >= 48 && last <= 57) || last === 46) return Number(t); // a finite number ends so
     if (/nan/i.test(t)) return NaN;
     if (/inf/i.test(t)) return t[0] === '-' ? -Infinity : Infinity;
     return Number(t);
@@ -417,7 +431,7 @@ function decodeAscii(lay, u8, count, trailing, ctx) {
     if (line.done) return ctx.fail(`the data is truncated: ${count} points are declared but the data holds ${i}`);
     let s = '';
     try {
-      s = strict.decode(line.value);
+      s = decodeLine(strict, line.value);
     } catch {
       ctx.fail(`point ${i}: the data line is not text`);
     }
@@ -561,7 +575,8 @@ function pcdHeader(u8, ctx) {
   /** @type {Partial<PcdHeader>} */
   const h = {};
   for (const [line, next] of lineSpans(u8)) {
-    const text = rustTrim(lossy.decode(line));
+    if (line[0] === 0x23) continue; // '#': a comment, whatever follows (trimming cannot change that)
+    const text = rustTrim(decodeLine(lossy, line));
     if (!text || text.startsWith('#')) continue;
     const [key, ...rest] = words(text);
     /** @param {string} what */
@@ -756,7 +771,7 @@ function plyHeader(u8, ctx) {
   const h = { format: null, elements: [] };
   let lineNo = 1;
   for (const [line, next] of spans) {
-    const text = lossy.decode(line);
+    const text = decodeLine(lossy, line);
     if (plyHeaderLine(h, words(text), ++lineNo, text, ctx)) return { ...h, body: u8.subarray(next) };
   }
   return ctx.fail('the header has no end_header line');
