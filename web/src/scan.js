@@ -178,7 +178,22 @@ const rustTrim = (s) => s.replace(TRIM, '');
 /** ASCII whitespace as Rust's u8::is_ascii_whitespace (no \v). @param {number} b */
 const isAsciiSpace = (b) => b === 32 || b === 9 || b === 10 || b === 12 || b === 13;
 /** @param {string} s */
-const words = (s) => s.split(/[ \t\n\f\r]+/).filter(Boolean);
+const words = (s) => {
+  // Split at runs of ASCII whitespace (str::split_ascii_whitespace); by hand, as a regex split and a
+  // filter allocate twice per line.
+  /** @type {string[]} */
+  const out = [];
+  let start = -1;
+  for (let i = 0; i <= s.length; i++) {
+    const c = i < s.length ? s.charCodeAt(i) : 32;
+    const space = c === 32 || c === 9 || c === 10 || c === 12 || c === 13;
+    if (space) {
+      if (start >= 0) out.push(s.slice(start, i));
+      start = -1;
+    } else if (start < 0) start = i;
+  }
+  return out;
+};
 const lossy = new TextDecoder('utf-8', { ignoreBOM: true }); // as String::from_utf8_lossy
 const strict = new TextDecoder('utf-8', { fatal: true, ignoreBOM: true }); // as str::from_utf8
 
@@ -410,6 +425,21 @@ function decodeBinary(lay, u8, count, ctx, planar = false) {
 }
 
 /**
+ * Column `c` of point `i`'s tokens as its type reads it (rounded once to f32 when `f32`).
+ * @param {string[]} tokens
+ * @param {Column} c
+ * @param {boolean} f32
+ * @param {number} i
+ * @param {Ctx} ctx
+ */
+function asciiValue(tokens, c, f32, i, ctx) {
+  const t = tokens[c.token];
+  const v = parseToken(c.ty, t);
+  if (v === null) return ctx.fail(`point ${i}: '${t}' is not a valid ${c.ty} value for '${c.name}'`);
+  return f32 && c.ty === 'float32' ? toF32(t, v) : v;
+}
+
+/**
  * `count` ascii records, one per non-blank line; more non-blank lines are an error unless `trailing`.
  * @param {Layout} lay
  * @param {Uint8Array} u8
@@ -437,16 +467,9 @@ function decodeAscii(lay, u8, count, trailing, ctx) {
     }
     const tokens = words(s);
     if (tokens.length !== lay.rowTokens) ctx.fail(`point ${i}: the data line has ${tokens.length} values, expected ${lay.rowTokens}`);
-    /** @param {Column} c @param {boolean} f32 */
-    const value = (c, f32) => {
-      const t = tokens[c.token];
-      const v = parseToken(c.ty, t);
-      if (v === null) return ctx.fail(`point ${i}: '${t}' is not a valid ${c.ty} value for '${c.name}'`);
-      return f32 && c.ty === 'float32' ? toF32(t, v) : v;
-    };
-    for (let k = 0; k < 3; k++) out[4 * i + k] = value(lay.xyz[k], true);
-    if (lay.intensity) out[4 * i + 3] = value(lay.intensity, true);
-    if (lay.ring && ring) ring[i] = checkRing(value(lay.ring, false), i, ctx);
+    for (let k = 0; k < 3; k++) out[4 * i + k] = asciiValue(tokens, lay.xyz[k], true, i, ctx);
+    if (lay.intensity) out[4 * i + 3] = asciiValue(tokens, lay.intensity, true, i, ctx);
+    if (lay.ring && ring) ring[i] = checkRing(asciiValue(tokens, lay.ring, false, i, ctx), i, ctx);
   }
   if (!trailing && !lines.next().done) ctx.fail(`the data holds more than the ${count} points declared`);
   return { points: out, ring };
