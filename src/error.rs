@@ -153,6 +153,38 @@ pub enum Error {
         /// What is wrong.
         msg: String,
     },
+    /// A scan of a training or validation set has no ground truth beside it.
+    #[error("{}: no ground truth: training needs its labels in {} (or in ../labels/ beside a velodyne/ folder, the SemanticKITTI layout)", scan.display(), expected.display())]
+    NoGroundTruth {
+        /// The scan.
+        scan: PathBuf,
+        /// Where its labels were looked for first.
+        expected: PathBuf,
+    },
+    /// A training run's folder cannot be used as asked: `--out` onto an existing run, `--resume`
+    /// of a folder that is not a run, of a finished run, or over files the run did not write.
+    #[error("{}: {msg}", path.display())]
+    RunFolder {
+        /// The folder, or the file in it that is in the way.
+        path: PathBuf,
+        /// What is wrong and what to do.
+        msg: String,
+    },
+    /// Training stopped at a step whose loss, or whose updated weights, are not finite; nothing of
+    /// that step was saved.
+    #[error("step {step} (epoch {epoch}): {what} on the batch of {}; training stopped, {}", scans.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "), match kept { Some(k) => format!("the last good checkpoint is {}", k.display()), None => "no checkpoint was written yet".to_string() })]
+    NonFiniteLoss {
+        /// The step (1-based).
+        step: u64,
+        /// Its epoch (1-based).
+        epoch: u64,
+        /// What is not finite: "the loss is not finite", "the weights after its update are not finite".
+        what: String,
+        /// The batch's scans.
+        scans: Vec<PathBuf>,
+        /// The run's last complete checkpoint.
+        kept: Option<PathBuf>,
+    },
     /// The ROS 2 node's middleware (Zenoh) failed.
     #[error("ROS 2 node: {0}")]
     Ros(String),

@@ -15,7 +15,7 @@
 use crate::error::{Error, Result};
 
 /// How the image row of a point is chosen.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum RowMode {
     /// `v = 1 − (pitch + |fov_down|)/fov`, `row = clamp(floor(v·H))` (FIDNet / RangeNet++).
     Spherical,
@@ -30,7 +30,7 @@ pub enum RowMode {
 }
 
 /// Which row mode to use for a given scan (`--projection`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum ProjectionChoice {
     /// Ring rows when the scan has ring indices or is organized, else the preset's rows.
     #[default]
@@ -42,7 +42,8 @@ pub enum ProjectionChoice {
 }
 
 /// A LiDAR sensor's projection settings.
-#[derive(Clone, Debug, PartialEq)]
+/// Serialisable, so that a training run records the sensor it projects with (`train::run`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Sensor {
     /// Preset name, or `custom`.
     pub name: String,

@@ -13,21 +13,28 @@
 //!   train-mode forward with saved activations ([`network::Tape`]) and its backward, walking the one
 //!   description (`model::Network`).
 //!
+//! - the training set ([`data`]), the recipe and optimizer ([`recipe`]), fresh weights ([`init`])
+//!   and the random draws ([`rng`]).
+//!
 //! The definitions follow the authors' code (`docs/reference.md` §8, "Training"); each is checked
 //! against f64 finite differences and PyTorch autograd (`tests/train_ops.rs`).
 
 pub mod batchnorm;
 pub mod conv;
 pub mod cross_entropy;
+pub mod data;
 pub mod dims;
 pub mod fid;
 pub mod float;
+pub mod init;
 pub mod loss;
 pub mod lovasz;
 pub mod network;
 pub mod optim;
 pub mod params;
 pub mod pointwise;
+pub mod recipe;
+pub mod rng;
 pub mod softmax;
 
 pub use dims::Dims;

@@ -88,7 +88,7 @@ pub fn check_rings(scan: &Scan, sensor: &crate::sensor::Sensor) -> Result<()> {
 }
 
 /// The file formats fidnet reads.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum ScanFormat {
     /// KITTI / SemanticKITTI `.bin`: little-endian f32 x, y, z, intensity per point.
     KittiBin,
