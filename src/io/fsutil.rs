@@ -264,7 +264,17 @@ fn our_temp_pid(name: &str) -> Option<u32> {
     let (stem, tag) = rest.rsplit_once('.')?;
     let (pid, serial) = tag.strip_prefix(TEMP_MARKER)?.split_once('-')?;
     serial.parse::<u64>().ok()?;
-    let ours = [".label", ".png", ".ply", ".npy", ".json", ".mcap", ".tsv"];
+    let ours = [
+        ".label",
+        ".png",
+        ".ply",
+        ".npy",
+        ".json",
+        ".mcap",
+        ".tsv",
+        ".safetensors",
+        ".csv",
+    ];
     if !ours.iter().any(|ext| stem.ends_with(ext)) {
         return None;
     }

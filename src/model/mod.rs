@@ -97,6 +97,11 @@ pub const DEMO_NAME: &str = "demo";
 /// The demo weights' bytes (narrow FIDNet trained on the bundled sample; `data/demo_w4.md`).
 const DEMO_WEIGHTS: &[u8] = include_bytes!("../../data/demo_w4.safetensors");
 
+/// The embedded demo weights as they are stored (f16), e.g. to fine-tune from them.
+pub fn demo_weight_file() -> Result<WeightFile> {
+    WeightFile::from_bytes(DEMO_WEIGHTS, std::path::Path::new(DEMO_NAME))
+}
+
 /// Folded parameters of one [`Conv`]: OIHW weight and bias, shared bit for bit by both executors.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ConvParams {
@@ -646,8 +651,7 @@ impl Model {
     /// The bundled demo model (`data/demo_w4.safetensors`, see `data/demo_w4.md`), embedded in the
     /// library so that an installed binary needs no file beside it.
     pub fn demo() -> Result<Model> {
-        let wf = WeightFile::from_bytes(DEMO_WEIGHTS, std::path::Path::new(DEMO_NAME))?;
-        Self::from_weight_file(&wf)
+        Self::from_weight_file(&demo_weight_file()?)
     }
 
     /// Loads `spec`: `demo` (the embedded demo model), `random` (seeded random weights of the

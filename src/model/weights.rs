@@ -197,6 +197,16 @@ pub fn encode_safetensors(
     tensors: &[(String, Vec<usize>, Vec<f32>)],
     dtype: &str,
 ) -> std::result::Result<Vec<u8>, String> {
+    encode_safetensors_with_metadata(tensors, dtype, None)
+}
+
+/// Encodes tensors as safetensors bytes with the header's `__metadata__` (string pairs; a training
+/// run stamps its files with it, `train::checkpoint`).
+pub fn encode_safetensors_with_metadata(
+    tensors: &[(String, Vec<usize>, Vec<f32>)],
+    dtype: &str,
+    metadata: Option<std::collections::HashMap<String, String>>,
+) -> std::result::Result<Vec<u8>, String> {
     // safetensors' serializer indexes names by position and panics on a repeated one.
     let mut names = std::collections::BTreeSet::new();
     if let Some(t) = tensors.iter().find(|t| !names.insert(t.0.as_str())) {
@@ -243,5 +253,5 @@ pub fn encode_safetensors(
                 .map_err(|e| format!("tensor '{}': {e}", t.0))
         })
         .collect::<std::result::Result<_, _>>()?;
-    safetensors::serialize(views, None).map_err(|e| e.to_string())
+    safetensors::serialize(views, metadata).map_err(|e| e.to_string())
 }

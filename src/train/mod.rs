@@ -13,20 +13,24 @@
 //!   train-mode forward with saved activations ([`network::Tape`]) and its backward, walking the one
 //!   description (`model::Network`).
 //!
-//! - the training set ([`data`]), the recipe and optimizer ([`recipe`]), fresh weights ([`init`])
-//!   and the random draws ([`rng`]).
+//! - running a whole training ([`run`], the front door: [`start`] and [`resume`]): the data set
+//!   ([`data`]), the recipe and optimizer ([`recipe`]), fresh weights ([`init`]), the run's files
+//!   ([`checkpoint`], [`log`], [`curves`]) and its random draws ([`rng`]).
 //!
 //! The definitions follow the authors' code (`docs/reference.md` §8, "Training"); each is checked
 //! against f64 finite differences and PyTorch autograd (`tests/train_ops.rs`).
 
 pub mod batchnorm;
+pub mod checkpoint;
 pub mod conv;
 pub mod cross_entropy;
+pub mod curves;
 pub mod data;
 pub mod dims;
 pub mod fid;
 pub mod float;
 pub mod init;
+pub mod log;
 pub mod loss;
 pub mod lovasz;
 pub mod network;
@@ -35,7 +39,9 @@ pub mod params;
 pub mod pointwise;
 pub mod recipe;
 pub mod rng;
+pub mod run;
 pub mod softmax;
 
 pub use dims::Dims;
 pub use float::Float;
+pub use run::{resume, start, Init, Observer, TrainSpec};
