@@ -37,10 +37,12 @@ pub struct LabelledScan {
 }
 
 /// Every scan named by `inputs` (as `segment` lists them), each with its ground truth
-/// (`NAME.label` beside it, or `../labels/NAME.label` beside a `velodyne/` folder). A scan without
-/// one is an [`Error::NoGroundTruth`]; a folder without scans an [`Error::Format`] naming it. Where
-/// a format's point count follows from its file size (KITTI and nuScenes `.bin`), a label file of
-/// another length is refused here, before anything runs.
+/// (`NAME.label` beside it, or `../labels/NAME.label` beside a `velodyne/` folder), checked before
+/// anything runs: a scan without one is an [`Error::NoGroundTruth`], a folder without scans an
+/// [`Error::Format`] naming it; every label file is read once (in parallel) and refused, naming it,
+/// when it holds ids outside the learning map or, where a format's point count follows from its
+/// file size (KITTI and nuScenes `.bin`), another count of labels than the scan has points (other
+/// formats are checked as each scan is read).
 pub fn find_labelled_scans(
     inputs: &[PathBuf],
     format: Option<ScanFormat>,
@@ -52,11 +54,12 @@ pub fn find_labelled_scans(
     for input in inputs {
         for scan in list_scans(input)? {
             let labels = gt_label_for(&scan).ok_or_else(|| no_ground_truth(&scan))?;
-            let item = LabelledScan { scan, labels };
-            check_label_size(&item, format)?;
-            found.push(item);
+            found.push(LabelledScan { scan, labels });
         }
     }
+    found
+        .par_iter()
+        .try_for_each(|item| check_labels(item, format))?;
     Ok(found)
 }
 
@@ -76,26 +79,44 @@ fn fixed_point_bytes(scan: &Path, format: Option<ScanFormat>) -> Option<u64> {
     }
 }
 
-/// Refuses, from the files' sizes alone, a label file that cannot have one label per point.
-fn check_label_size(item: &LabelledScan, format: Option<ScanFormat>) -> Result<()> {
+/// Refuses a label file with ids outside the learning map, or one that cannot have one label per
+/// point by the scan's file size.
+fn check_labels(item: &LabelledScan, format: Option<ScanFormat>) -> Result<()> {
+    let raw = read_labels(&item.labels)?;
+    check_known_ids(&raw, &item.labels)?;
     let Some(per_point) = fixed_point_bytes(&item.scan, format) else {
         return Ok(());
     };
-    let size = |p: &Path| {
-        std::fs::metadata(p)
-            .map(|m| m.len())
-            .map_err(|e| Error::io(p, e))
-    };
-    let (scan_bytes, label_bytes) = (size(&item.scan)?, size(&item.labels)?);
-    if scan_bytes % per_point != 0 || label_bytes == 4 * (scan_bytes / per_point) {
+    let scan_bytes = std::fs::metadata(&item.scan)
+        .map_err(|e| Error::io(&item.scan, e))?
+        .len();
+    if scan_bytes % per_point != 0 || raw.len() as u64 == scan_bytes / per_point {
         return Ok(()); // A scan of a broken size is refused by its reader, naming it.
     }
     Err(label_count_error(
         &item.labels,
-        label_bytes / 4,
+        raw.len() as u64,
         &item.scan,
         (scan_bytes / per_point) as usize,
     ))
+}
+
+/// Refuses labels with an id that is not a SemanticKITTI class (a key of `learning_map`): it would
+/// silently train as class 0.
+fn check_known_ids(raw: &[u32], labels: &Path) -> Result<()> {
+    let (unknown, first) = crate::tools::eval::unknown_ids(raw);
+    match first {
+        None => Ok(()),
+        Some((i, v)) => Err(Error::format(
+            labels,
+            format!(
+                "{unknown} of {} labels have ids outside SemanticKITTI's learning map (first: point \
+                 {i}, id {}); training would learn them as class 0 (unlabeled)",
+                raw.len(),
+                v & 0xFFFF
+            ),
+        )),
+    }
 }
 
 fn label_count_error(labels: &Path, found: u64, scan: &Path, points: usize) -> Error {
@@ -109,7 +130,7 @@ fn label_count_error(labels: &Path, found: u64, scan: &Path, points: usize) -> E
 }
 
 /// Reads the ground truth of `scan` and refuses it unless it has one label per point and every id
-/// is a SemanticKITTI class (a key of `learning_map`): an unknown id would silently train as class 0.
+/// is a SemanticKITTI class (the files may have changed since they were found).
 pub fn read_ground_truth(labels: &Path, scan: &Scan) -> Result<Vec<u32>> {
     let raw = read_labels(labels)?;
     if raw.len() != scan.points.len() {
@@ -120,18 +141,7 @@ pub fn read_ground_truth(labels: &Path, scan: &Scan) -> Result<Vec<u32>> {
             scan.points.len(),
         ));
     }
-    let (unknown, first) = crate::tools::eval::unknown_ids(&raw);
-    if let Some((i, v)) = first {
-        return Err(Error::format(
-            labels,
-            format!(
-                "{unknown} of {} labels have ids outside SemanticKITTI's learning map (first: point \
-                 {i}, id {}); training would learn them as class 0 (unlabeled)",
-                raw.len(),
-                v & 0xFFFF
-            ),
-        ));
-    }
+    check_known_ids(&raw, labels)?;
     Ok(raw)
 }
 

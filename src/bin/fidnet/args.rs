@@ -40,6 +40,8 @@ pub enum Command {
     Tune(TuneArgs),
     /// Write the browser version as a static site (page, runtime, frame plan, weights).
     Web(WebArgs),
+    /// Train or fine-tune a model on labelled scans (the authors' recipe by default), on the CPU.
+    Train(TrainArgs),
     /// Segment the PointCloud2 messages of a ROS 2 bag (MCAP) into a new bag.
     #[cfg(feature = "bag")]
     Bag(BagArgs),
@@ -576,4 +578,210 @@ pub struct WebArgs {
     /// The adapter that plans the frames (name contains this); plans use WebGPU's default limits.
     #[arg(long)]
     pub adapter: Option<String>,
+}
+
+/// Where `fidnet train` runs.
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+pub enum TrainDeviceArg {
+    /// The CPU reference backward.
+    Cpu,
+}
+
+/// How a fresh model's weights are drawn.
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+pub enum InitArg {
+    /// PyTorch's own initialisation of the modules (the authors' model sets none).
+    Kaiming,
+}
+
+/// A fresh model's architecture.
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+pub enum ArchArg {
+    /// The released model's widths.
+    Released,
+    /// The demo model's (every width a quarter).
+    Demo,
+}
+
+impl ArchArg {
+    pub fn get(self) -> fidnet::train::init::Arch {
+        match self {
+            ArchArg::Released => fidnet::train::init::Arch::Released,
+            ArchArg::Demo => fidnet::train::init::Arch::Demo,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+pub enum OptimizerArg {
+    /// AdamW (β 0.9/0.999, ε 1e-8), decoupled weight decay: the authors'.
+    Adamw,
+    /// Plain SGD (no momentum), weight decay added to the gradient.
+    Sgd,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+pub enum ScheduleArg {
+    /// The authors' rate per pair of epochs (4e-4 … 2e-3 … 2e-4), 26 epochs by default.
+    Authors,
+    /// The paper's one-cycle (cosine, peak 2e-3), 30 epochs by default.
+    Onecycle,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+pub enum AugmentArg {
+    /// x and y sign flips (p = 0.5 each), a roll by 100..=W−100 columns.
+    Authors,
+    /// None.
+    None,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+pub enum OnOffArg {
+    On,
+    Off,
+}
+
+/// The recipe flags a resumed run takes from its run.json (so they conflict with --resume).
+const RECIPE_FLAGS: [&str; 25] = [
+    "data",
+    "out",
+    "val",
+    "weights",
+    "init",
+    "arch",
+    "seed",
+    "epochs",
+    "steps",
+    "batch",
+    "optimizer",
+    "lr_schedule",
+    "lr",
+    "weight_decay",
+    "augment",
+    "shuffle",
+    "save_every",
+    "sensor",
+    "height",
+    "width",
+    "fov_up",
+    "fov_down",
+    "remission_scale",
+    "projection",
+    "format",
+];
+
+/// `fidnet train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Training scans with their .label ground truth: files, folders, SemanticKITTI sequences.
+    #[arg(required_unless_present = "resume")]
+    pub data: Vec<PathBuf>,
+    /// The run folder to create (must not exist, or be empty).
+    #[arg(long, required_unless_present = "resume")]
+    pub out: Option<PathBuf>,
+    /// Go on with the run in this folder from its last complete checkpoint, with its own settings.
+    #[arg(long, value_name = "RUN", conflicts_with_all = RECIPE_FLAGS)]
+    pub resume: Option<PathBuf>,
+    /// Validation scans, segmented and scored after each epoch (mIoU and per class).
+    #[arg(long, num_args = 1..)]
+    pub val: Vec<PathBuf>,
+    /// Fine-tune from these weights: a safetensors file (converted checkpoint, fidnet checkpoint)
+    /// or `demo`.
+    #[arg(long, conflicts_with = "init")]
+    pub weights: Option<String>,
+    /// Start from fresh weights instead (with --arch).
+    #[arg(long, value_enum)]
+    pub init: Option<InitArg>,
+    /// The architecture of fresh weights.
+    #[arg(long, value_enum, default_value_t = ArchArg::Released, requires = "init", conflicts_with = "weights")]
+    pub arch: ArchArg,
+    /// Seed of the scan order, the augmentation and fresh weights.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Epochs (default: 26 with the authors' schedule, 30 with onecycle).
+    #[arg(long, conflicts_with = "steps")]
+    pub epochs: Option<u64>,
+    /// Optimizer steps instead of epochs.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Scans per step.
+    #[arg(long, default_value_t = fidnet::train::recipe::AUTHORS_BATCH)]
+    pub batch: usize,
+    #[arg(long, value_enum, default_value_t = OptimizerArg::Adamw)]
+    pub optimizer: OptimizerArg,
+    /// The learning-rate schedule.
+    #[arg(long, value_enum, default_value_t = ScheduleArg::Authors)]
+    pub lr_schedule: ScheduleArg,
+    /// A constant learning rate instead of the schedule.
+    #[arg(long, conflicts_with = "lr_schedule")]
+    pub lr: Option<f64>,
+    /// Weight decay (AdamW's decoupled; SGD's L2).
+    #[arg(long, default_value_t = fidnet::train::recipe::AUTHORS_WEIGHT_DECAY)]
+    pub weight_decay: f64,
+    #[arg(long, value_enum, default_value_t = AugmentArg::Authors)]
+    pub augment: AugmentArg,
+    /// on: a new seeded order every epoch; off: the order given, each folder sorted by name.
+    #[arg(long, value_enum, default_value_t = OnOffArg::On)]
+    pub shuffle: OnOffArg,
+    /// A checkpoint every N steps instead of after each epoch.
+    #[arg(long, value_name = "N")]
+    pub save_every: Option<u64>,
+    #[arg(long, value_enum, default_value_t = TrainDeviceArg::Cpu)]
+    pub device: TrainDeviceArg,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+}
+
+impl TrainArgs {
+    /// The recipe the flags describe.
+    pub fn recipe(&self) -> fidnet::train::recipe::Recipe {
+        use fidnet::train::data::{Augment, Shuffle};
+        use fidnet::train::recipe::{Length, OptimizerKind, Recipe, Schedule};
+        let base = match self.lr_schedule {
+            ScheduleArg::Authors => Recipe::authors(),
+            ScheduleArg::Onecycle => Recipe::paper(),
+        };
+        let length = match (self.steps, self.epochs) {
+            (Some(s), _) => Length::Steps(s),
+            (None, Some(e)) => Length::Epochs(e),
+            (None, None) => base.length,
+        };
+        Recipe {
+            length,
+            batch: self.batch,
+            optimizer: match self.optimizer {
+                OptimizerArg::Adamw => OptimizerKind::AdamW,
+                OptimizerArg::Sgd => OptimizerKind::Sgd,
+            },
+            schedule: self
+                .lr
+                .map_or(base.schedule, |lr| Schedule::Constant { lr }),
+            weight_decay: self.weight_decay,
+            augment: match self.augment {
+                AugmentArg::Authors => Augment::Authors,
+                AugmentArg::None => Augment::None,
+            },
+            shuffle: match self.shuffle {
+                OnOffArg::On => Shuffle::On,
+                OnOffArg::Off => Shuffle::Off,
+            },
+            seed: self.seed,
+        }
+    }
+
+    /// Where the weights start: `--weights` or `--init` (one of them is needed).
+    pub fn init(&self) -> Result<fidnet::train::Init> {
+        match (&self.weights, self.init) {
+            (Some(path), _) => Ok(fidnet::train::Init::Weights { path: path.clone() }),
+            (None, Some(InitArg::Kaiming)) => Ok(fidnet::train::Init::Kaiming {
+                arch: self.arch.get(),
+            }),
+            (None, None) => Err(fidnet::Error::InvalidSetting(
+                "say where the weights start: --weights W (fine-tuning) or --init kaiming \
+                 --arch released|demo (from scratch)"
+                    .into(),
+            )),
+        }
+    }
 }

@@ -18,6 +18,7 @@ mod node;
 mod open;
 mod project;
 mod segment;
+mod train;
 mod tune;
 mod verify;
 mod web;
@@ -219,6 +220,7 @@ fn run(cli: Cli) -> ExitCode {
         Command::Eval(a) => cmd_eval(a),
         Command::Bench(a) => cmd_bench(a),
         Command::Tune(a) => tune::cmd_tune(a),
+        Command::Train(a) => train::cmd_train(a),
         Command::Web(a) => web::cmd_web(a),
         #[cfg(feature = "bag")]
         Command::Bag(a) => bag::cmd_bag(a),
