@@ -36,6 +36,7 @@ mod bin {
                     Command::Verify(a) => Some(&a.sensor),
                     Command::Segment(a) => Some(&a.sensor),
                     Command::Bench(a) => Some(&a.sensor),
+                    Command::Train(a) => Some(&a.sensor),
                     _ => None,
                 };
                 if let Some(s) = sensor {

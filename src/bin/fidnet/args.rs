@@ -785,3 +785,14 @@ impl TrainArgs {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    /// clap's own check of the definitions (every id a conflict or requirement names exists, …),
+    /// which release builds skip at run time.
+    #[test]
+    fn the_command_line_definitions_are_consistent() {
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
+    }
+}
