@@ -75,7 +75,7 @@ impl Progress {
     /// Ends the bar's line so that the next output starts on its own.
     fn clear_bar(&self) {
         if self.bar {
-            eprint!("\r{:width$}\r", "", width = 100);
+            eprint!("\r{:width$}\r", "", width = 120);
         }
     }
 
