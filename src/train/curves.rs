@@ -118,7 +118,7 @@ impl Canvas {
     }
 }
 
-/// The picture (RGB8, [`WIDTH`] × [`HEIGHT`]) of a run of `steps` steps.
+/// The picture (RGB8, `WIDTH` × `HEIGHT` pixels) of a run of `steps` steps.
 pub fn draw(losses: &[LossPoint], val: &[ValPoint], steps: u64) -> (usize, usize, Vec<u8>) {
     let mut c = Canvas::new();
     c.frame(LOSS_PANEL);

@@ -271,7 +271,7 @@ impl GpuProjector {
         &self.b.rings
     }
 
-    /// Row mode of a frame, following [`RowSource::resolve`] with "rings available" = `has_rings`.
+    /// Row mode of a frame, following [`crate::stages::projection::RowSource::resolve`] with "rings available" = `has_rings`.
     fn rows_for(&self, has_rings: bool) -> Result<GpuRows> {
         let table = || match self.sensor.rows {
             RowMode::BeamTable(_) => GpuRows::BeamTable,
@@ -293,7 +293,7 @@ impl GpuProjector {
     /// rings), and writes the buffers this projector exposes. It plays the stage's
     /// [`FrameStage::frame_steps`].
     ///
-    /// The row mode follows [`RowSource::resolve`]: ring rows when `rings` is given (unless the sensor
+    /// The row mode follows [`crate::stages::projection::RowSource::resolve`]: ring rows when `rings` is given (unless the sensor
     /// forces spherical rows), else the sensor's beam table or the spherical formula. The point count is
     /// uploaded with `Queue::write_buffer`, which takes effect at the next submit, so encode one frame per
     /// submission. Both buffers need `STORAGE` usage and at least `n_points` entries; only the first
@@ -476,7 +476,7 @@ fn own_write(ctx: &GpuContext, buffer: &wgpu::Buffer, value: FrameValue) -> Fram
 impl FrameStage for GpuProjector {
     /// The parameter block (with the point count as a symbol), the z-buffer clears, then the
     /// projection pass and the fill + normals pass, reading `sources`' points (the projector's own
-    /// when `None`) and rings (the row mode follows [`RowSource::resolve`] with "rings available" =
+    /// when `None`) and rings (the row mode follows [`crate::stages::projection::RowSource::resolve`] with "rings available" =
     /// `sources.rings.is_some()`).
     fn frame_steps(&self, sources: &FrameSources<'_>) -> Result<Vec<FrameStep>> {
         let rows = self.rows_for(sources.rings.is_some())?;
