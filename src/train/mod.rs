@@ -13,6 +13,9 @@
 //!   train-mode forward with saved activations ([`network::Tape`]) and its backward, walking the one
 //!   description (`model::Network`).
 //!
+//! - [`fast`]: the f32 fast path of the same steps (GEMM convolutions on the fast executor's
+//!   microkernel, parallel element-wise steps), which a tape runs by default ([`fast::Kernels`]).
+//!
 //! The definitions follow the authors' code (`docs/reference.md` §8, "Training"); each is checked
 //! against f64 finite differences and PyTorch autograd (`tests/train_ops.rs`).
 
@@ -20,6 +23,7 @@ pub mod batchnorm;
 pub mod conv;
 pub mod cross_entropy;
 pub mod dims;
+pub mod fast;
 pub mod fid;
 pub mod float;
 pub mod loss;

@@ -5,16 +5,14 @@
 
 use crate::error::{Error, Result};
 use crate::model::{Activation, Conv, Network, INPUT};
-use crate::train::batchnorm::{
-    batch_norm_train_backward, batch_norm_train_forward, update_running_stats, BatchStats,
-};
-use crate::train::conv::{conv2d_backward, conv2d_forward};
+use crate::train::batchnorm::{update_running_stats, BatchStats};
 use crate::train::dims::{check_len, Dims};
-use crate::train::fid::{concat_backward, concat_forward, upsample_backward, upsample_forward};
+use crate::train::fast::ops::Ops;
+use crate::train::fast::Kernels;
+use crate::train::fid::{concat_backward, concat_forward};
 use crate::train::float::Float;
 use crate::train::loss::{segmentation_loss, LossRecipe, SegmentationLoss};
 use crate::train::params::{LayerGrads, LayerParams};
-use crate::train::pointwise::{leaky_relu_backward, leaky_relu_forward};
 
 /// What the forward keeps of one layer.
 #[derive(Clone, Debug)]
@@ -28,13 +26,15 @@ struct LayerTape<T> {
 }
 
 /// A train-mode forward pass with what its backward needs: every tensor's value and, per layer,
-/// the concatenated input, the pre-BatchNorm output and the batch statistics.
+/// the concatenated input, the pre-BatchNorm output and the batch statistics; and the steps it
+/// runs on (the [`Kernels`] its forward was asked for, which its backward uses too).
 #[derive(Clone, Debug)]
 pub struct Tape<T> {
     batch: usize,
     shapes: Vec<(usize, usize)>,
     values: Vec<Vec<T>>,
     layers: Vec<LayerTape<T>>,
+    ops: Ops,
 }
 
 impl<T: Float> Tape<T> {
@@ -52,6 +52,16 @@ impl<T: Float> Tape<T> {
     /// The batch statistics of layer `i`'s BatchNorm, if it has one.
     pub fn batch_stats(&self, i: usize) -> Option<&BatchStats<T>> {
         self.layers[i].stats.as_ref()
+    }
+
+    /// The kernels its steps run on.
+    pub fn kernels(&self) -> Kernels {
+        self.ops.kernels
+    }
+
+    /// Seconds per kind of step so far (its forward, and each backward through it).
+    pub fn op_times(&self) -> Vec<(&'static str, f64)> {
+        self.ops.times.summary()
     }
 }
 
@@ -89,14 +99,20 @@ fn gather_input<T: Float>(
     for &t in &c.inputs {
         let d = tape.dims(net, t);
         let v = if (d.height, d.width) == out {
-            tape.values[t].clone()
+            None
         } else {
-            upsample_forward(&tape.values[t], d, out.0, out.1)?
+            Some(tape.ops.upsample(&tape.values[t], d, out)?)
         };
-        parts.push((v, d.channels));
+        parts.push((v, t, d.channels));
     }
-    let refs: Vec<(&[T], usize)> = parts.iter().map(|(v, ch)| (v.as_slice(), *ch)).collect();
-    Ok(Some(concat_forward(&refs, tape.batch, out.0 * out.1)?))
+    let refs: Vec<(&[T], usize)> = parts
+        .iter()
+        .map(|(v, t, ch)| (v.as_deref().unwrap_or(&tape.values[*t]), *ch))
+        .collect();
+    let concat = tape.ops.times.time("concat", || {
+        concat_forward(&refs, tape.batch, out.0 * out.1)
+    })?;
+    Ok(Some(concat))
 }
 
 /// One layer's forward; pushes its value and its tape entry.
@@ -109,7 +125,8 @@ fn layer_forward<T: Float>(
     let (ih, iw) = tape.shapes[c.inputs[0]];
     let concat = gather_input(c, tape, net, tape.shapes[c.output])?;
     let x = concat.as_deref().unwrap_or(&tape.values[c.inputs[0]]);
-    let z = conv2d_forward(
+    let ops = &tape.ops;
+    let z = ops.conv_forward(
         x,
         tape.batch,
         &c.shape(c.cin, ih, iw),
@@ -120,17 +137,15 @@ fn layer_forward<T: Float>(
     let (mut a, pre_norm, stats) = match &p.bn {
         None => (z, None, None),
         Some(bn) => {
-            let (a, stats) = batch_norm_train_forward(&z, out_dims, &bn.gamma, &bn.beta)?;
+            let (a, stats) = ops.batch_norm_forward(&z, out_dims, &bn.gamma, &bn.beta)?;
             (a, Some(z), Some(stats))
         }
     };
     if let Some(r) = c.residual {
-        a.iter_mut()
-            .zip(&tape.values[r])
-            .for_each(|(v, &s)| *v += s);
+        ops.add_assign("residual add", &mut a, &tape.values[r]);
     }
     if c.activation == Activation::LeakyRelu {
-        a = leaky_relu_forward(&a);
+        a = ops.leaky_relu(a);
     }
     tape.values[c.output] = a;
     tape.layers.push(LayerTape {
@@ -141,12 +156,24 @@ fn layer_forward<T: Float>(
     Ok(())
 }
 
-/// The train-mode forward of `input` (`dims`: batch, the model's input channels, H, W).
+/// The train-mode forward of `input` (`dims`: batch, the model's input channels, H, W) on the
+/// default kernels ([`Kernels::Fast`]).
 pub fn forward_train<T: Float>(
     net: &Network,
     params: &[LayerParams<T>],
     input: &[T],
     dims: Dims,
+) -> Result<Tape<T>> {
+    forward_train_with(net, params, input, dims, Kernels::default())
+}
+
+/// [`forward_train`] on the given kernels (the tape's backward runs on them too).
+pub fn forward_train_with<T: Float>(
+    net: &Network,
+    params: &[LayerParams<T>],
+    input: &[T],
+    dims: Dims,
+    kernels: Kernels,
 ) -> Result<Tape<T>> {
     check_params(net, params)?;
     check_len(
@@ -159,6 +186,7 @@ pub fn forward_train<T: Float>(
         shapes: net.shapes(dims.height, dims.width),
         values: vec![vec![]; net.tensors.len()],
         layers: Vec::with_capacity(net.convs.len()),
+        ops: Ops::new(kernels),
     };
     tape.values[INPUT] = input.to_vec();
     for (c, p) in net.convs.iter().zip(params) {
@@ -168,10 +196,10 @@ pub fn forward_train<T: Float>(
 }
 
 /// Adds `g` to a tensor's gradient.
-fn accumulate<T: Float>(slot: &mut Option<Vec<T>>, g: Vec<T>) {
+fn accumulate<T: Float>(ops: &Ops, slot: &mut Option<Vec<T>>, g: Vec<T>) {
     match slot {
         None => *slot = Some(g),
-        Some(s) => s.iter_mut().zip(&g).for_each(|(a, &b)| *a += b),
+        Some(s) => ops.add_assign("gradient add", s, &g),
     }
 }
 
@@ -184,20 +212,23 @@ fn scatter_input_grad<T: Float>(
     dx: Vec<T>,
     grads: &mut [Option<Vec<T>>],
 ) -> Result<()> {
+    let ops = &tape.ops;
     if c.inputs.len() == 1 {
-        accumulate(&mut grads[c.inputs[0]], dx);
+        accumulate(ops, &mut grads[c.inputs[0]], dx);
         return Ok(());
     }
     let (oh, ow) = tape.shapes[c.output];
     let channels: Vec<usize> = c.inputs.iter().map(|&t| net.tensors[t].channels).collect();
-    let parts = concat_backward(&dx, &channels, tape.batch, oh * ow)?;
+    let parts = ops.times.time("concat backward", || {
+        concat_backward(&dx, &channels, tape.batch, oh * ow)
+    })?;
     for (&t, g) in c.inputs.iter().zip(parts) {
         let d = tape.dims(net, t);
         let g = match (d.height, d.width) == (oh, ow) {
             true => g,
-            false => upsample_backward(&g, d, oh, ow)?,
+            false => ops.upsample_backward(&g, d, (oh, ow))?,
         };
-        accumulate(&mut grads[t], g);
+        accumulate(ops, &mut grads[t], g);
     }
     Ok(())
 }
@@ -212,24 +243,24 @@ fn layer_backward<T: Float>(
     dy: Vec<T>,
     grads: &mut [Option<Vec<T>>],
 ) -> Result<(LayerGrads<T>, Vec<T>)> {
-    let (c, lt) = (&net.convs[i], &tape.layers[i]);
+    let (c, lt, ops) = (&net.convs[i], &tape.layers[i], &tape.ops);
     let da = match c.activation {
-        Activation::LeakyRelu => leaky_relu_backward(&tape.values[c.output], &dy)?,
+        Activation::LeakyRelu => ops.leaky_relu_backward(&tape.values[c.output], dy)?,
         Activation::None => dy,
     };
     if let Some(r) = c.residual {
-        accumulate(&mut grads[r], da.clone());
+        accumulate(ops, &mut grads[r], da.clone());
     }
     let (dz, gamma, beta) = match (&p.bn, &lt.pre_norm, &lt.stats) {
         (Some(bn), Some(z), Some(stats)) => {
-            let g = batch_norm_train_backward(z, tape.dims(net, c.output), &bn.gamma, stats, &da)?;
+            let g = ops.batch_norm_backward(z, tape.dims(net, c.output), &bn.gamma, stats, &da)?;
             (g.input, Some(g.gamma), Some(g.beta))
         }
         _ => (da, None, None),
     };
     let (ih, iw) = tape.shapes[c.inputs[0]];
     let x = lt.concat.as_deref().unwrap_or(&tape.values[c.inputs[0]]);
-    let g = conv2d_backward(x, tape.batch, &c.shape(c.cin, ih, iw), &p.weight, &dz)?;
+    let g = ops.conv_backward(x, tape.batch, &c.shape(c.cin, ih, iw), &p.weight, &dz)?;
     let layer = LayerGrads {
         weight: g.weight,
         bias: p.bias.as_ref().map(|_| g.bias),
@@ -305,22 +336,36 @@ pub struct StepGradients<T> {
     pub tape: Tape<T>,
 }
 
-/// The recipe's loss of `batch` and every parameter's gradient (the parameters are not changed).
+/// The recipe's loss of `batch` and every parameter's gradient (the parameters are not changed),
+/// on the default kernels ([`Kernels::Fast`]).
 pub fn loss_and_gradients<T: Float>(
     net: &Network,
     params: &[LayerParams<T>],
     batch: &Batch<'_, T>,
     recipe: &LossRecipe,
 ) -> Result<StepGradients<T>> {
-    let tape = forward_train(net, params, batch.input, batch.dims)?;
+    loss_and_gradients_with(net, params, batch, recipe, Kernels::default())
+}
+
+/// [`loss_and_gradients`] on the given kernels.
+pub fn loss_and_gradients_with<T: Float>(
+    net: &Network,
+    params: &[LayerParams<T>],
+    batch: &Batch<'_, T>,
+    recipe: &LossRecipe,
+    kernels: Kernels,
+) -> Result<StepGradients<T>> {
+    let tape = forward_train_with(net, params, batch.input, batch.dims, kernels)?;
     let logit_dims = tape.dims(net, net.logits());
-    let loss = segmentation_loss(
-        tape.logits(net),
-        batch.labels,
-        batch.mask,
-        logit_dims,
-        recipe,
-    )?;
+    let loss = tape.ops.times.time("loss", || {
+        segmentation_loss(
+            tape.logits(net),
+            batch.labels,
+            batch.mask,
+            logit_dims,
+            recipe,
+        )
+    })?;
     let grads = backward(net, params, &tape, &loss.grad_logits)?;
     Ok(StepGradients { loss, grads, tape })
 }

@@ -169,6 +169,47 @@ pub unsafe fn gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilog
     }
 }
 
+/// `C[m × n] (+)= A[m × k] · B` for B given as `n / NR` contiguous panels `[k][NR]` at `b` (a
+/// panel packed per call, e.g. from activations, rather than a [`PackedB`]); with `accumulate` the
+/// products are added to C, else they replace it. No epilogue.
+///
+/// # Safety
+/// Every A row `r < m` (at `a + r·lda`) must be readable for `k` floats, `b` for `n·k` floats, and
+/// C writable for `m` rows of `n` floats (`ldc` apart); `n` must be a multiple of [`NR`].
+pub unsafe fn gemm_panels(
+    m: usize,
+    (a, lda): (*const f32, usize),
+    b: *const f32,
+    (k, n): (usize, usize),
+    (c, ldc): (*mut f32, usize),
+    accumulate: bool,
+) {
+    debug_assert_eq!(n % NR, 0);
+    let fast = avx512();
+    for j in 0..n / NR {
+        let mut r0 = 0;
+        while r0 < m {
+            let rows = MR.min(m - r0);
+            let call = Call {
+                a: a.add(r0 * lda),
+                lda,
+                b: b.add(j * k * NR),
+                k,
+                c: c.add(r0 * ldc + j * NR),
+                ldc,
+                resume: accumulate,
+            };
+            if fast {
+                #[cfg(target_arch = "x86_64")]
+                avx512_dispatch(rows, &call, None);
+            } else {
+                portable_dispatch(rows, &call, None);
+            }
+            r0 += rows;
+        }
+    }
+}
+
 /// Hands the segments to [`bf16::gemm`] as its own segments (A and the bf16 panels).
 unsafe fn bf16_gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilogue) {
     let segs: Vec<Bf16Seg> = segs
