@@ -27,8 +27,12 @@ use crate::model::shape::ConvShape;
 /// Output columns per task of a tap convolution (whole panels of [`NR`]).
 const COLUMNS_PER_TASK: usize = 8 * NR;
 
-/// Rows of the packed im2col panel one GEMM call reduces over (32 KiB of the panel).
-const REDUCTION_CHUNK: usize = 256;
+/// Rows of the packed im2col panel one GEMM call reduces over (8 KiB of the panel). Each chunk's
+/// sums are added to the tile apart, so no f32 sum runs longer than this: with 256 the released
+/// network's f32 gradients at 64×512 were 1.6× further from float64 PyTorch's than PyTorch's own
+/// f32 step (median relative L2 8.6e-3 against 5.5e-3, `tests/train_twin.rs`); with 64, level
+/// (5.3e-3), at no measurable cost.
+const REDUCTION_CHUNK: usize = 64;
 
 /// Pixels of one reduction chunk of the weight gradient (the packed output gradient's rows).
 const WEIGHT_CHUNK: usize = 256;
@@ -150,29 +154,34 @@ pub fn tap_conv(src: Planes, tc: &TapConv, bias: Option<&[f32]>, dest: Dest) {
     (0..src.batch * oh * runs).into_par_iter().for_each(|task| {
         let (n, rest) = (task / (oh * runs), task % (oh * runs));
         let (a, run) = (rest / runs, rest % runs);
-        with_scratch(k * NR + tc.rows * NR, |scratch| {
-            let (panel, tile) = scratch.split_at_mut(k * NR);
+        with_scratch(k * NR + 2 * tc.rows * NR, |scratch| {
+            let (panel, tiles) = scratch.split_at_mut(k * NR);
+            let (tile, part) = tiles.split_at_mut(tc.rows * NR);
             let end = ((run + 1) * COLUMNS_PER_TASK).min(ow);
             let mut b0 = run * COLUMNS_PER_TASK;
             while b0 < end {
                 let valid = NR.min(end - b0);
                 pack_columns(src, tc, (n, a, b0, valid), panel);
-                // In chunks of the reduction whose slice of the panel stays in L1 while every
-                // block of 12 weight rows passes over it.
+                // In chunks of the reduction (see REDUCTION_CHUNK), whose slice of the panel stays
+                // in L1 while every block of 12 weight rows passes over it.
                 for k0 in (0..k).step_by(REDUCTION_CHUNK) {
                     let kc = REDUCTION_CHUNK.min(k - k0);
+                    let into = if k0 == 0 { &mut *tile } else { &mut *part };
                     // SAFETY: the weights hold `rows` rows of k floats (columns k0..k0 + kc
-                    // read), the panel k·NR floats and the tile rows·NR floats.
+                    // read), the panel k·NR floats and each tile rows·NR floats.
                     unsafe {
                         gemm_panels(
                             tc.rows,
                             (tc.weights.as_ptr().add(k0), k),
                             panel.as_ptr().add(k0 * NR),
                             (kc, NR),
-                            (tile.as_mut_ptr(), NR),
-                            k0 > 0,
+                            (into.as_mut_ptr(), NR),
+                            false,
                         )
                     };
+                    if k0 > 0 {
+                        tile.iter_mut().zip(&*part).for_each(|(t, &p)| *t += p);
+                    }
                 }
                 store_tile(tile, tc, bias, dest, (n, a, b0, valid));
                 b0 += valid;
@@ -498,6 +507,7 @@ pub fn weight_gradient(
         .into_par_iter()
         .map(|g| {
             let mut acc = vec![0.0f32; acc_len];
+            let mut part = vec![0.0f32; acc_len];
             let mut panels = vec![0.0f32; WEIGHT_CHUNK * cp];
             for chunk in g * chunks / groups..(g + 1) * chunks / groups {
                 let (row, c) = (chunk / chunks_per_row, chunk % chunks_per_row);
@@ -510,18 +520,21 @@ pub fn weight_gradient(
                     let a0 = phases.at(tap, n, a, b0);
                     // SAFETY: rows i < cin of A start `i·plane` after a0 and hold kc floats
                     // inside the phase plane (the forward's reads, shifted by whole phases); the
-                    // panels hold cp·kc floats; the accumulator cin rows of cp floats per tap.
+                    // panels hold cp·kc floats; the partial sums cin rows of cp floats per tap.
                     unsafe {
                         gemm_panels(
                             shape.cin,
                             (phases.data.as_ptr().add(a0), phases.plane()),
                             panels.as_ptr(),
                             (kc, cp),
-                            (acc.as_mut_ptr().add(t * shape.cin * cp), cp),
-                            true,
+                            (part.as_mut_ptr().add(t * shape.cin * cp), cp),
+                            false,
                         )
                     };
                 }
+                // Each chunk's sums added apart (shorter f32 sums; their length here did not
+                // change the errors measured, the forward's did).
+                acc.iter_mut().zip(&part).for_each(|(s, &p)| *s += p);
             }
             acc
         })

@@ -115,18 +115,20 @@ pub fn batch_norm_backward(
             .sum();
         lanes.iter().sum::<f64>() + tail
     });
-    let n = stats.count as f32;
+    let n = stats.count as f64;
     let mut dx = vec![0.0f32; x.len()];
     dx.par_chunks_mut(dims.plane())
         .zip(x.par_chunks(dims.plane()).zip(dy.par_chunks(dims.plane())))
         .enumerate()
         .for_each(|(p, (out, (xs, ds)))| {
             let c = p % dims.channels;
-            let (m, inv) = (stats.mean[c], stats.inv_std[c]);
-            let scale = gamma[c] * inv / n;
-            let (sd, sdx) = (sum_dy[c] as f32, sum_dy_xhat[c] as f32);
+            // In f64: the bracket cancels most of `n·dy` where the gradient is nearly affine in
+            // x̂, and f32 rounding there is what the result would keep.
+            let (m, inv) = (stats.mean[c] as f64, stats.inv_std[c] as f64);
+            let scale = gamma[c] as f64 * inv / n;
+            let (sd, sdx) = (sum_dy[c], sum_dy_xhat[c] * inv);
             for ((o, &v), &d) in out.iter_mut().zip(xs).zip(ds) {
-                *o = scale * (n * d - sd - (v - m) * inv * sdx);
+                *o = (scale * (n * d as f64 - sd - (v as f64 - m) * sdx)) as f32;
             }
         });
     Ok(BatchNormGrads {
