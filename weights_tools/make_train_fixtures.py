@@ -9,7 +9,17 @@ Every operation with a tensor output y is differentiated through `(y * dy).sum()
 upstream gradient `dy` (stored); the losses are scalars and are differentiated directly.
 
 `network.safetensors` is one train-mode step of a tiny FIDNet (`fidnet_torch.FIDNet`, widths / 32, one
-block per layer, 5 input channels) for `tests/train_network.rs`.
+block per layer, 5 input channels) for `tests/train_network.rs`; `adamw_curve.safetensors` 20 AdamW
+steps of a narrow FIDNet on one fixed batch (the loss before each update) for `tests/train_twin.rs`.
+
+    python3 weights_tools/make_train_fixtures.py --only adamw_curve   # one committed fixture
+    python3 weights_tools/make_train_fixtures.py --released target/train-fixtures
+
+`--released DIR` writes `DIR/released_step.safetensors` (about 110 MB, so not committed): the
+released architecture at 64x512, batch 2, no augmentation -- its state, the batch, one float64 step
+(loss, logits and their gradient, every parameter's gradient, the running statistics after it), the
+same step in float32, and the float32 loss curve of 20 AdamW steps on that batch at the first
+epoch's learning rate -- which the ignored tests of `tests/train_twin.rs` compare fidnet with.
 
 The losses are the authors' (IROS21-FIDNet-SemanticKITTI at 7f90b45): the weighted cross-entropy
 and its hard-pixel mean as `semantic_main.py` writes them, the class weights of `utils.CE_Weight`,
@@ -18,7 +28,9 @@ below with one change: `lovasz_grad` casts the foreground flags to the probabili
 `.float()`, because `torch.dot` refuses a float32 vector against a float64 one (the authors' code runs
 in float32 under autocast, where the two agree).
 """
+import argparse
 import os
+import sys
 
 import torch
 import torch.nn.functional as F
@@ -330,6 +342,112 @@ def optimizer_fixtures():
     return t
 
 
+def twin_model(dtype, width_div, blocks, in_channels=8):
+    """The PyTorch twin with seeded random BatchNorm affine parameters and running statistics (so
+    that folding and the running update are exercised), the rest PyTorch's default init."""
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from fidnet_torch import FIDNet
+    model = FIDNet(in_channels=in_channels, width_div=width_div, blocks=blocks).to(dtype)
+    with torch.no_grad():
+        for name, b in model.named_buffers():
+            if name.endswith("running_mean"):
+                b.copy_(torch.randn(b.shape, dtype=dtype) * 0.3)
+            elif name.endswith("running_var"):
+                b.copy_(torch.rand(b.shape, dtype=dtype) + 0.5)
+        for name, p in model.named_parameters():
+            if p.dim() == 1 and (".bn" in name or "downsample.1" in name):
+                p.copy_(torch.rand(p.shape, dtype=dtype) + 0.5 if name.endswith("weight")
+                        else torch.randn(p.shape, dtype=dtype) * 0.2)
+    return model
+
+
+def state_of(model):
+    return {k: v.detach().clone() for k, v in model.state_dict().items()
+            if not k.endswith("num_batches_tracked")}
+
+
+def one_step(model, x, labels, mask):
+    """One train-mode forward (the running statistics move), the authors' loss and every
+    parameter's gradient, with the logits and their gradient."""
+    model.train()
+    logits = model(x)
+    total, ce, ls = authors_total_loss(logits, labels, mask)
+    params = [p for _, p in model.named_parameters()]
+    grads = torch.autograd.grad(total, [logits] + params)
+    out = {"logits": logits, "dlogits": grads[0], "loss": total.reshape(1), "ce": ce.reshape(1),
+           "lovasz": ls.reshape(1)}
+    out.update({f"grad.{n}": g for (n, _), g in zip(model.named_parameters(), grads[1:])})
+    out.update({f"after.{k}": v for k, v in model.state_dict().items()
+                if k.endswith("running_mean") or k.endswith("running_var")})
+    return out
+
+
+#: The first epoch's learning rate of the authors' table (docs/reference.md section 8).
+FIRST_EPOCH_LR = 4e-4
+
+
+def adamw_losses(model, x, labels, mask, steps):
+    """The loss before each of `steps` AdamW steps (the authors' settings) on one fixed batch."""
+    model.train()
+    opt = torch.optim.AdamW(model.parameters(), lr=FIRST_EPOCH_LR, betas=(0.9, 0.999), eps=1e-8,
+                            weight_decay=0.005, foreach=False)
+    losses = []
+    for _ in range(steps):
+        opt.zero_grad()
+        total, _, _ = authors_total_loss(model(x), labels, mask)
+        total.backward()
+        opt.step()
+        losses.append(total.detach().to(torch.float64).item())
+        print(f"  step {len(losses)}: loss {losses[-1]:.6f}", flush=True)
+    return torch.tensor(losses, dtype=torch.float64)
+
+
+def adamw_curve_fixtures():
+    """20 AdamW steps of a narrow FIDNet (widths / 16, one block per layer, 8 input channels) on
+    one 16x64 batch of 2, in float64: the starting state (f32 values), the batch and the losses."""
+    torch.manual_seed(3131)
+    model = twin_model(DT, 16, (1, 1, 1, 1))
+    with torch.no_grad():
+        for v in model.state_dict().values():
+            if v.is_floating_point():
+                v.copy_(v.to(torch.float32).to(DT))
+    state = state_of(model)
+    x = torch.randn(2, 8, 16, 64, dtype=torch.float32)
+    labels, mask = labels_and_mask(2, 20, 16, 64)
+    mask = mask.to(torch.float32)
+    losses = adamw_losses(model, x.to(DT), labels, mask.to(DT), 20)
+    t = {f"param.{k}": v.to(torch.float32) for k, v in state.items()}
+    t.update({"input": x, "labels": labels, "mask": mask, "losses": losses,
+              "lr": torch.tensor([FIRST_EPOCH_LR], dtype=DT)})
+    return t
+
+
+def released_step_fixtures():
+    """The released architecture at 64x512, batch 2: a float64 step, a float32 step and a float32
+    20-step AdamW curve from one state (its values f32, as fidnet trains) and one batch."""
+    torch.manual_seed(3132)
+    model = twin_model(torch.float32, 1, (3, 4, 6, 3))
+    state32 = state_of(model)
+    x = torch.randn(2, 8, 64, 512, dtype=torch.float32)
+    labels, mask = labels_and_mask(2, 20, 64, 512)
+    mask = mask.to(torch.float32)
+    t = {f"param.{k}": v for k, v in state32.items()}
+    t.update({"input": x, "labels": labels, "mask": mask,
+              "lr": torch.tensor([FIRST_EPOCH_LR], dtype=DT)})
+    print("released step, float64 ...", flush=True)
+    model64 = twin_model(DT, 1, (3, 4, 6, 3))
+    model64.load_state_dict({k: v.to(DT) for k, v in state32.items()}, strict=False)
+    t.update(one_step(model64, x.to(DT), labels, mask.to(DT)))
+    del model64
+    print("released step, float32 ...", flush=True)
+    step32 = one_step(model, x, labels, mask)
+    t.update({f"f32.{k}": v for k, v in step32.items() if k.startswith("grad.") or k == "loss"})
+    model.load_state_dict(state32, strict=False)
+    print("released AdamW curve, float32 ...", flush=True)
+    t["curve.losses"] = adamw_losses(model, x, labels, mask, 20)
+    return t
+
+
 def network_fixtures():
     """One train-mode step of a tiny FIDNet (the twin of weights_tools/fidnet_torch.py: released
     topology, widths divided by 32, one block per layer, 5 input channels): the authors' loss, every
@@ -366,22 +484,36 @@ def network_fixtures():
     return t
 
 
-def save(name, tensors):
+def save(name, tensors, out=OUT):
     tensors = {k: v.detach().clone().contiguous() for k, v in tensors.items()}
-    path = os.path.join(OUT, f"{name}.safetensors")
+    path = os.path.join(out, f"{name}.safetensors")
     save_file(tensors, path, metadata={"made_by": "weights_tools/make_train_fixtures.py",
                                        "torch": torch.__version__})
     print(f"{path}: {len(tensors)} tensors, {os.path.getsize(path)} bytes")
 
 
+COMMITTED = [("conv", conv_fixtures), ("batchnorm", batchnorm_fixtures),
+             ("pointwise", pointwise_fixtures), ("fid", fid_fixtures),
+             ("softmax", softmax_fixtures), ("loss", loss_fixtures),
+             ("optim", optimizer_fixtures), ("network", network_fixtures),
+             ("adamw_curve", adamw_curve_fixtures)]
+
+
 def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--only", help="write only this committed fixture (e.g. adamw_curve)")
+    ap.add_argument("--released", metavar="DIR",
+                    help="write DIR/released_step.safetensors (not committed) and nothing else")
+    args = ap.parse_args()
+    if args.released:
+        os.makedirs(args.released, exist_ok=True)
+        save("released_step", released_step_fixtures(), args.released)
+        return
     torch.manual_seed(31)
     os.makedirs(OUT, exist_ok=True)
-    for name, make in [("conv", conv_fixtures), ("batchnorm", batchnorm_fixtures),
-                       ("pointwise", pointwise_fixtures), ("fid", fid_fixtures),
-                       ("softmax", softmax_fixtures), ("loss", loss_fixtures),
-                       ("optim", optimizer_fixtures), ("network", network_fixtures)]:
-        save(name, make())
+    for name, make in COMMITTED:
+        if args.only in (None, name):
+            save(name, make())
 
 
 if __name__ == "__main__":
