@@ -16,6 +16,8 @@
 //! - running a whole training ([`run`], the front door: [`start`] and [`resume`]): the data set
 //!   ([`data`]), the recipe and optimizer ([`recipe`]), fresh weights ([`init`]), the run's files
 //!   ([`checkpoint`], [`log`], [`curves`]) and its random draws ([`rng`]).
+//! - [`fast`]: the f32 fast path of the same steps (GEMM convolutions on the fast executor's
+//!   microkernel, parallel element-wise steps), which a tape runs by default ([`fast::Kernels`]).
 //!
 //! The definitions follow the authors' code (`docs/reference.md` §8, "Training"); each is checked
 //! against f64 finite differences and PyTorch autograd (`tests/train_ops.rs`).
@@ -27,6 +29,7 @@ pub mod cross_entropy;
 pub mod curves;
 pub mod data;
 pub mod dims;
+pub mod fast;
 pub mod fid;
 pub mod float;
 pub mod init;
