@@ -140,7 +140,7 @@ fn pack_columns(
 
 /// Runs `tc` over every image of `src`, writing `bias + sums` into `dest`.
 ///
-/// Each task is one output row's run of up to [`COLUMNS_PER_TASK`] columns: per panel of 32
+/// Each task is one output row's run of up to `COLUMNS_PER_TASK` columns: per panel of 32
 /// columns it packs the im2col panel and multiplies the whole weight matrix by it into a tile,
 /// then stores the tile's valid columns at their places.
 pub fn tap_conv(src: Planes, tc: &TapConv, bias: Option<&[f32]>, dest: Dest) {
