@@ -597,13 +597,23 @@ fn a_non_finite_step_stops_naming_it_and_its_scan_and_keeps_the_last_checkpoint(
         "1",
     ]);
     let err = train_fails(&args);
-    assert!(err.contains("step 2 (epoch 1)"), "{err}");
     assert!(err.contains("not finite"), "{err}");
-    assert!(err.contains("z.bin"), "{err}");
-    assert!(err.contains("checkpoint-0001.safetensors"), "{err}");
+    // Step 2 (z.bin) overflows in its loss, or (on the fast path, whose sums differ) in the update
+    // it makes, which step 3 (a.bin) then meets: either way the step, its scan and the checkpoint
+    // before it are named.
+    let (step, scan) = match err.contains("step 2 (epoch 1)") {
+        true => (2, "z.bin"),
+        false => (3, "a.bin"),
+    };
+    assert!(err.contains(&format!("step {step} (epoch ")), "{err}");
+    assert!(err.contains(scan), "{err}");
+    let kept_name = format!("checkpoint-{:04}.safetensors", step - 1);
+    assert!(err.contains(&kept_name), "{err}");
     // The checkpoint before it is complete and loads (the loader refuses non-finite values).
-    let kept = WeightFile::load(&run.join("checkpoint-0001.safetensors")).unwrap();
+    let kept = WeightFile::load(&run.join(&kept_name)).unwrap();
     Network::from_weights(&kept).unwrap();
-    assert!(!run.join("checkpoint-0002.safetensors").exists());
+    assert!(!run
+        .join(format!("checkpoint-{step:04}.safetensors"))
+        .exists());
     assert!(!run.join("final.safetensors").exists());
 }
