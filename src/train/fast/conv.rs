@@ -64,6 +64,40 @@ impl Planes<'_> {
     }
 }
 
+/// The source planes of a convolution of `x` (a pointwise shape as one row of pixels), zero-padded
+/// into `store` when the shape pads; and the output's (rows, columns) in the same arrangement.
+fn source_planes<'a>(
+    x: &'a [f32],
+    batch: usize,
+    shape: &ConvShape,
+    store: &'a mut Vec<f32>,
+) -> (Planes<'a>, (usize, usize)) {
+    let (oh, ow) = (shape.out_h(), shape.out_w());
+    let (src_hw, out) = match is_pointwise(shape) {
+        true => ((1, shape.in_h * shape.in_w), (1, oh * ow)),
+        false => ((shape.in_h, shape.in_w), (oh, ow)),
+    };
+    let input = Planes {
+        data: x,
+        batch,
+        channels: shape.cin,
+        h: src_hw.0,
+        w: src_hw.1,
+    };
+    let pad = shape.pad();
+    if pad == 0 {
+        return (input, out);
+    }
+    *store = padded(input, pad);
+    let src = Planes {
+        data: store.as_slice(),
+        h: input.h + 2 * pad,
+        w: input.w + 2 * pad,
+        ..input
+    };
+    (src, out)
+}
+
 /// `x` with `pad` zero rows and columns on every side.
 pub fn padded(x: Planes, pad: usize) -> Vec<f32> {
     let (ph, pw) = (x.h + 2 * pad, x.w + 2 * pad);
@@ -243,30 +277,8 @@ pub fn forward(
             }
         }
     }
-    let (src_hw, out) = match is_pointwise(shape) {
-        true => ((1, shape.in_h * shape.in_w), (1, oh * ow)),
-        false => ((shape.in_h, shape.in_w), (oh, ow)),
-    };
-    let input = Planes {
-        data: x,
-        batch,
-        channels: shape.cin,
-        h: src_hw.0,
-        w: src_hw.1,
-    };
-    let pad = shape.pad();
-    let store;
-    let src = if pad == 0 {
-        input
-    } else {
-        store = padded(input, pad);
-        Planes {
-            data: &store,
-            h: input.h + 2 * pad,
-            w: input.w + 2 * pad,
-            ..input
-        }
-    };
+    let mut store = vec![];
+    let (src, out) = source_planes(x, batch, shape, &mut store);
     let tc = TapConv {
         taps: &taps,
         weights: &w,
@@ -463,31 +475,8 @@ pub fn weight_gradient(
     shape: &ConvShape,
     dy: &[f32],
 ) -> (Vec<f32>, Vec<f32>) {
-    let (oh, ow) = (shape.out_h(), shape.out_w());
-    let (src_hw, out) = match is_pointwise(shape) {
-        true => ((1, shape.in_h * shape.in_w), (1, oh * ow)),
-        false => ((shape.in_h, shape.in_w), (oh, ow)),
-    };
-    let input = Planes {
-        data: x,
-        batch,
-        channels: shape.cin,
-        h: src_hw.0,
-        w: src_hw.1,
-    };
-    let pad = shape.pad();
-    let store;
-    let src = if pad == 0 {
-        input
-    } else {
-        store = padded(input, pad);
-        Planes {
-            data: &store,
-            h: input.h + 2 * pad,
-            w: input.w + 2 * pad,
-            ..input
-        }
-    };
+    let mut store = vec![];
+    let (src, out) = source_planes(x, batch, shape, &mut store);
     let phases = Phases::new(src, shape.stride);
     let grad = Planes {
         data: dy,
