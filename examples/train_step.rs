@@ -5,7 +5,7 @@
 //! step and the process's peak resident memory.
 //!
 //!     cargo run --release --example train_step -- [--height 64] [--width 512] [--batch 2]
-//!         [--steps 3] [--kernels fast|reference] [--json OUT]
+//!         [--steps 3] [--kernels fast|reference] [--keep-freed-memory] [--json OUT]
 //!
 //! `weights_tools/bench_train_side_by_side.py` runs it beside the PyTorch twin.
 
@@ -29,6 +29,18 @@ struct Args {
     steps: usize,
     kernels: Kernels,
     json: Option<String>,
+    keep_freed_memory: bool,
+}
+
+/// Makes glibc's malloc keep freed memory for reuse instead of handing it back: every tensor over
+/// 32 MiB is otherwise its own mapping, returned on free, so each step faults in its whole tape
+/// afresh (a fifth of a 64×2048 step's time in page faults, measured with perf).
+fn keep_freed_memory() {
+    // SAFETY: mallopt only changes the allocator's thresholds; called before any large allocation.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_MAX, 0);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+    }
 }
 
 fn parse() -> Result<Args, String> {
@@ -39,6 +51,7 @@ fn parse() -> Result<Args, String> {
         steps: 3,
         kernels: Kernels::Fast,
         json: None,
+        keep_freed_memory: false,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -57,6 +70,7 @@ fn parse() -> Result<Args, String> {
                 }
             }
             "--json" => a.json = Some(value()?),
+            "--keep-freed-memory" => a.keep_freed_memory = true,
             "--bench" => {}
             other => return Err(format!("unknown argument '{other}'")),
         }
@@ -78,6 +92,9 @@ fn main() {
         eprintln!("train_step: {e}");
         std::process::exit(2)
     });
+    if args.keep_freed_memory {
+        keep_freed_memory();
+    }
     let wf = WeightFile {
         path: "random released weights".into(),
         tensors: random_state_dict(&Topology::released(), 1)
@@ -147,6 +164,7 @@ fn main() {
         "width": args.width,
         "batch": args.batch,
         "kernels": format!("{:?}", args.kernels),
+        "keep_freed_memory": args.keep_freed_memory,
         "threads": rayon::current_num_threads(),
         "step_seconds": seconds,
         "min_seconds": sorted[0],

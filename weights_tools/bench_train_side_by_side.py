@@ -12,7 +12,9 @@ update of every parameter, on the released architecture (6,054,612 parameters, r
 For each size it runs, round by round, one fidnet process (`examples/train_step.rs`, `--steps`
 steps) and one PyTorch process (`fidnet_torch.FIDNet`, eager, the same number of steps, its
 threads set to `--threads`), so a change in this shared machine's load hits both alike, and
-reports per contestant the minimum step time over all rounds, fidnet's per-op split of its last
+reports per contestant the minimum step time over all rounds (fidnet also with
+`--keep-freed-memory`: glibc's malloc told to keep freed memory, so that a step reuses the pages
+of the last instead of faulting in fresh ones), fidnet's per-op split of its last
 step, PyTorch's forward / loss / backward / optimizer split of its fastest step, and each
 process's peak resident memory (getrusage). Needs torch (pip install torch).
 """
@@ -75,12 +77,12 @@ def run_torch(h, w, steps, threads):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def run_fidnet(binary, h, w, steps, threads):
+def run_fidnet(binary, h, w, steps, threads, extra=()):
     env = dict(os.environ, RAYON_NUM_THREADS=str(threads))
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "step.json")
         subprocess.run([binary, "--height", str(h), "--width", str(w), "--steps", str(steps),
-                        "--json", path], env=env, check=True, capture_output=True)
+                        "--json", path, *extra], env=env, check=True, capture_output=True)
         with open(path) as f:
             return json.load(f)
 
@@ -104,20 +106,26 @@ def main():
           f"{args.steps} steps, min step time", flush=True)
     for size in args.sizes.split(","):
         h, w = map(int, size.split("x"))
-        fid, tor = [], []
+        fid, keep, tor = [], [], []
         for _ in range(args.rounds):
             fid.append(run_fidnet(args.fidnet, h, w, args.steps, args.threads))
             tor.append(run_torch(h, w, args.steps, args.threads))
+            keep.append(run_fidnet(args.fidnet, h, w, args.steps, args.threads,
+                                   ["--keep-freed-memory"]))
         f_best = min(fid, key=lambda r: r["min_seconds"])
         t_best = min(tor, key=lambda r: r["best"]["step"])
         f_min, t_min = f_best["min_seconds"], t_best["best"]["step"]
-        entry = {"fidnet": fid, "pytorch": tor, "fidnet_min_s": f_min, "pytorch_min_s": t_min,
-                 "ratio": f_min / t_min}
+        k_min = min(r["min_seconds"] for r in keep)
+        entry = {"fidnet": fid, "fidnet_keep_freed_memory": keep, "pytorch": tor,
+                 "fidnet_min_s": f_min, "fidnet_keep_freed_memory_min_s": k_min,
+                 "pytorch_min_s": t_min, "ratio": f_min / t_min}
         report["sizes"][size] = entry
         print(f"{size} batch 2 (PyTorch {t_best['torch']})")
         print(f"  {'fidnet train step (fast CPU trainer)':<44} {f_min * 1e3:>10.1f} ms")
         print(f"  {'PyTorch CPU train step':<44} {t_min * 1e3:>10.1f} ms")
         print(f"  {'ratio fidnet / PyTorch':<44} {f_min / t_min:>10.2f}")
+        print(f"  {'fidnet, malloc keeping freed memory':<44} {k_min * 1e3:>10.1f} ms")
+        print(f"  {'ratio of that / PyTorch':<44} {k_min / t_min:>10.2f}")
         print(f"  {'fidnet peak RSS MiB':<44} {max(r['peak_rss_bytes'] for r in fid) / 2**20:>10.0f}")
         print(f"  {'PyTorch peak RSS MiB':<44} {max(r['peak_rss_bytes'] for r in tor) / 2**20:>10.0f}")
         print("  fidnet per op (last step of the fastest process):")
