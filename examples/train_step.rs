@@ -5,7 +5,7 @@
 //! step and the process's peak resident memory.
 //!
 //!     cargo run --release --example train_step -- [--height 64] [--width 512] [--batch 2]
-//!         [--steps 3] [--kernels fast|reference] [--keep-freed-memory] [--json OUT]
+//!         [--steps 3] [--kernels fast|reference] [--default-allocator] [--json OUT]
 //!
 //! `weights_tools/bench_train_side_by_side.py` runs it beside the PyTorch twin.
 
@@ -29,18 +29,7 @@ struct Args {
     steps: usize,
     kernels: Kernels,
     json: Option<String>,
-    keep_freed_memory: bool,
-}
-
-/// Makes glibc's malloc keep freed memory for reuse instead of handing it back: every tensor over
-/// 32 MiB is otherwise its own mapping, returned on free, so each step faults in its whole tape
-/// afresh (a fifth of a 64×2048 step's time in page faults, measured with perf).
-fn keep_freed_memory() {
-    // SAFETY: mallopt only changes the allocator's thresholds; called before any large allocation.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_MAX, 0);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
-    }
+    default_allocator: bool,
 }
 
 fn parse() -> Result<Args, String> {
@@ -51,7 +40,7 @@ fn parse() -> Result<Args, String> {
         steps: 3,
         kernels: Kernels::Fast,
         json: None,
-        keep_freed_memory: false,
+        default_allocator: false,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -70,7 +59,7 @@ fn parse() -> Result<Args, String> {
                 }
             }
             "--json" => a.json = Some(value()?),
-            "--keep-freed-memory" => a.keep_freed_memory = true,
+            "--default-allocator" => a.default_allocator = true,
             "--bench" => {}
             other => return Err(format!("unknown argument '{other}'")),
         }
@@ -92,8 +81,9 @@ fn main() {
         eprintln!("train_step: {e}");
         std::process::exit(2)
     });
-    if args.keep_freed_memory {
-        keep_freed_memory();
+    // As `fidnet train` does, unless asked to time glibc's default.
+    if !args.default_allocator {
+        fidnet::train::memory::keep_freed_memory();
     }
     let wf = WeightFile {
         path: "random released weights".into(),
@@ -164,7 +154,7 @@ fn main() {
         "width": args.width,
         "batch": args.batch,
         "kernels": format!("{:?}", args.kernels),
-        "keep_freed_memory": args.keep_freed_memory,
+        "default_allocator": args.default_allocator,
         "threads": rayon::current_num_threads(),
         "step_seconds": seconds,
         "min_seconds": sorted[0],

@@ -158,15 +158,16 @@ fn sample_batch(sensor: &Sensor) -> (Vec<f32>, Vec<u32>, Vec<f32>) {
     (input, labels, mask)
 }
 
-#[test]
-fn one_sgd_step_at_rate_one_moves_every_weight_by_its_gradient() {
-    let dir = common::temp_dir("train-sgd");
+/// One SGD step at rate 1 without decay or augmentation on the 16×64 sample (plus `extra`
+/// flags), from the demo weights: the run's folder.
+fn sgd_step_run(name: &str, extra: &[&str]) -> PathBuf {
+    let dir = common::temp_dir(name);
     let data = dir.join("data");
     std::fs::create_dir_all(&data).unwrap();
     write_scan(&data, "a", 1, 1.0);
     let run = dir.join("run");
     let weights = common::repo_path("data/demo_w4.safetensors");
-    train(&[
+    let mut args = vec![
         s(&data),
         "--out",
         s(&run),
@@ -188,9 +189,15 @@ fn one_sgd_step_at_rate_one_moves_every_weight_by_its_gradient() {
         "16",
         "--width",
         "64",
-    ]);
-    // The gradient of that batch through the library, apart from the command's loop.
-    let wf = WeightFile::load(&weights).unwrap();
+    ];
+    args.extend(extra);
+    train(&args);
+    run
+}
+
+/// The demo network, its weights, and the 16×64 sensor of [`sgd_step_run`].
+fn demo_at_16x64() -> (Network, WeightFile, Vec<LayerParams<f32>>, Sensor) {
+    let wf = WeightFile::load(&common::repo_path("data/demo_w4.safetensors")).unwrap();
     let net = Network::from_weights(&wf).unwrap();
     let params: Vec<LayerParams<f32>> = params_from_weights(&net, &wf).unwrap();
     let sensor = Sensor::preset("hdl64")
@@ -200,6 +207,57 @@ fn one_sgd_step_at_rate_one_moves_every_weight_by_its_gradient() {
             width: Some(64),
             ..Default::default()
         });
+    (net, wf, params, sensor)
+}
+
+/// Whether `after` is `params` minus the gradient of `batch` (bit for bit), with the running
+/// statistics of that batch; the first difference otherwise.
+fn is_sgd_step(
+    net: &Network,
+    params: &[LayerParams<f32>],
+    after: &[LayerParams<f32>],
+    batch: &Batch<f32>,
+) -> Result<usize, String> {
+    let step = loss_and_gradients(net, params, batch, &LossRecipe::authors()).unwrap();
+    let mut expected = params.to_vec();
+    update_all_running_stats(&mut expected, &step.tape, BN_MOMENTUM).unwrap();
+    let mut moved = 0usize;
+    for (i, c) in net.convs.iter().enumerate() {
+        let (mut p0, mut p1) = (params[i].clone(), after[i].clone());
+        let grads = step.grads.layers[i].tensors();
+        for ((w0, w1), g) in p0
+            .trainable_mut()
+            .into_iter()
+            .zip(p1.trainable_mut())
+            .zip(grads)
+        {
+            for k in 0..g.len() {
+                // SGD at rate 1, no decay: final = init − gradient, one f32 subtraction.
+                if w1[k].to_bits() != (w0[k] - g[k]).to_bits() {
+                    return Err(format!(
+                        "{} [{k}]: init {} final {} gradient {}",
+                        c.name, w0[k], w1[k], g[k]
+                    ));
+                }
+                moved += (w1[k] != w0[k]) as usize;
+            }
+        }
+        let stats = |p: &LayerParams<f32>| {
+            p.bn.as_ref()
+                .map(|b| (b.running_mean.clone(), b.running_var.clone()))
+        };
+        if stats(&after[i]) != stats(&expected[i]) {
+            return Err(format!("{}: running statistics", c.name));
+        }
+    }
+    Ok(moved)
+}
+
+#[test]
+fn one_sgd_step_at_rate_one_moves_every_weight_by_its_gradient() {
+    let run = sgd_step_run("train-sgd", &[]);
+    // The gradient of that batch through the library, apart from the command's loop.
+    let (net, wf, params, sensor) = demo_at_16x64();
     let (input, labels, mask) = sample_batch(&sensor);
     let batch = Batch {
         input: &input,
@@ -207,10 +265,6 @@ fn one_sgd_step_at_rate_one_moves_every_weight_by_its_gradient() {
         labels: &labels,
         mask: &mask,
     };
-    let step = loss_and_gradients(&net, &params, &batch, &LossRecipe::authors()).unwrap();
-    let mut expected = params.clone();
-    update_all_running_stats(&mut expected, &step.tape, BN_MOMENTUM).unwrap();
-
     let out = WeightFile::load(&run.join("final.safetensors")).unwrap();
     assert_eq!(
         out.dtype_summary(),
@@ -225,42 +279,66 @@ fn one_sgd_step_at_rate_one_moves_every_weight_by_its_gradient() {
     };
     assert_eq!(shapes(&out), shapes(&wf), "the input's keys and shapes");
     let after: Vec<LayerParams<f32>> = params_from_weights(&net, &out).unwrap();
-    let mut moved = 0usize;
-    for (i, c) in net.convs.iter().enumerate() {
-        let (mut p0, mut p1) = (params[i].clone(), after[i].clone());
-        let grads = step.grads.layers[i].tensors();
-        for ((w0, w1), g) in p0
-            .trainable_mut()
-            .into_iter()
-            .zip(p1.trainable_mut())
-            .zip(grads)
-        {
-            for k in 0..g.len() {
-                // SGD at rate 1, no decay: final = init − gradient, one f32 subtraction.
-                assert_eq!(
-                    w1[k].to_bits(),
-                    (w0[k] - g[k]).to_bits(),
-                    "{} [{k}]: init {} final {} gradient {}",
-                    c.name,
-                    w0[k],
-                    w1[k],
-                    g[k]
-                );
-                moved += (w1[k] != w0[k]) as usize;
-            }
-        }
-        let stats = |p: &LayerParams<f32>| {
-            p.bn.as_ref()
-                .map(|b| (b.running_mean.clone(), b.running_var.clone()))
-        };
-        assert_eq!(
-            stats(&after[i]),
-            stats(&expected[i]),
-            "{}: running statistics",
-            c.name
-        );
-    }
+    let moved = is_sgd_step(&net, &params, &after, &batch).unwrap();
     assert!(moved > 300_000, "only {moved} weights moved");
+}
+
+/// Columns `start..start + width` of every `row`-long row of `v`, cut here apart from the library.
+fn columns<T: Copy>(v: &[T], row: usize, start: usize, width: usize) -> Vec<T> {
+    let mut out = Vec::new();
+    for r in v.chunks(row) {
+        out.extend_from_slice(&r[start..start + width]);
+    }
+    out
+}
+
+#[test]
+fn a_cropped_step_is_the_gradient_of_one_window_of_the_image() {
+    const CROP: usize = 24;
+    let run = sgd_step_run("train-sgd-crop", &["--crop-width", "24"]);
+    let (net, _, params, sensor) = demo_at_16x64();
+    let (input, labels, mask) = sample_batch(&sensor);
+    let out = WeightFile::load(&run.join("final.safetensors")).unwrap();
+    let after: Vec<LayerParams<f32>> = params_from_weights(&net, &out).unwrap();
+    // The step must be the gradient of exactly one of the 41 windows (the test does not know
+    // which the run's seed drew).
+    let mut matches = Vec::new();
+    for start in 0..=64 - CROP {
+        let (i, l, m) = (
+            columns(&input, 64, start, CROP),
+            columns(&labels, 64, start, CROP),
+            columns(&mask, 64, start, CROP),
+        );
+        let batch = Batch {
+            input: &i,
+            dims: Dims::new(1, 8, 16, CROP),
+            labels: &l,
+            mask: &m,
+        };
+        if let Ok(moved) = is_sgd_step(&net, &params, &after, &batch) {
+            matches.push((start, moved));
+        }
+    }
+    assert_eq!(
+        matches.len(),
+        1,
+        "windows whose gradient the step is: {matches:?}"
+    );
+    assert!(matches[0].1 > 300_000, "{matches:?}");
+}
+
+#[test]
+fn a_crop_wider_than_the_image_is_refused() {
+    let data = tiny_data("train-crop-wide");
+    let run = data.parent().unwrap().join("run");
+    let mut args = small_run_args(&data, &run);
+    args.extend(["--crop-width", "65"]);
+    let err = train_fails(&args);
+    assert!(
+        err.contains("--crop-width 65 must be between 1 and the image width 64"),
+        "{err}"
+    );
+    assert!(!run.exists());
 }
 
 // ---- resume ---------------------------------------------------------------------------------------

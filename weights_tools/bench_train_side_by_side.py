@@ -12,9 +12,9 @@ update of every parameter, on the released architecture (6,054,612 parameters, r
 For each size it runs, round by round, one fidnet process (`examples/train_step.rs`, `--steps`
 steps) and one PyTorch process (`fidnet_torch.FIDNet`, eager, the same number of steps, its
 threads set to `--threads`), so a change in this shared machine's load hits both alike, and
-reports per contestant the minimum step time over all rounds (fidnet also with
-`--keep-freed-memory`: glibc's malloc told to keep freed memory, so that a step reuses the pages
-of the last instead of faulting in fresh ones), fidnet's per-op split of its last
+reports per contestant the minimum step time over all rounds (fidnet as `fidnet train` runs,
+with glibc's malloc told to keep freed memory so that a step reuses the pages of the last, and
+also with `--default-allocator`, glibc's defaults, which fault a fresh tape in every step), fidnet's per-op split of its last
 step, PyTorch's forward / loss / backward / optimizer split of its fastest step, and each
 process's peak resident memory (getrusage). Needs torch (pip install torch).
 """
@@ -111,20 +111,20 @@ def main():
             fid.append(run_fidnet(args.fidnet, h, w, args.steps, args.threads))
             tor.append(run_torch(h, w, args.steps, args.threads))
             keep.append(run_fidnet(args.fidnet, h, w, args.steps, args.threads,
-                                   ["--keep-freed-memory"]))
+                                   ["--default-allocator"]))
         f_best = min(fid, key=lambda r: r["min_seconds"])
         t_best = min(tor, key=lambda r: r["best"]["step"])
         f_min, t_min = f_best["min_seconds"], t_best["best"]["step"]
         k_min = min(r["min_seconds"] for r in keep)
-        entry = {"fidnet": fid, "fidnet_keep_freed_memory": keep, "pytorch": tor,
-                 "fidnet_min_s": f_min, "fidnet_keep_freed_memory_min_s": k_min,
+        entry = {"fidnet": fid, "fidnet_default_allocator": keep, "pytorch": tor,
+                 "fidnet_min_s": f_min, "fidnet_default_allocator_min_s": k_min,
                  "pytorch_min_s": t_min, "ratio": f_min / t_min}
         report["sizes"][size] = entry
         print(f"{size} batch 2 (PyTorch {t_best['torch']})")
         print(f"  {'fidnet train step (fast CPU trainer)':<44} {f_min * 1e3:>10.1f} ms")
         print(f"  {'PyTorch CPU train step':<44} {t_min * 1e3:>10.1f} ms")
         print(f"  {'ratio fidnet / PyTorch':<44} {f_min / t_min:>10.2f}")
-        print(f"  {'fidnet, malloc keeping freed memory':<44} {k_min * 1e3:>10.1f} ms")
+        print(f"  {'fidnet, glibc malloc defaults':<44} {k_min * 1e3:>10.1f} ms")
         print(f"  {'ratio of that / PyTorch':<44} {k_min / t_min:>10.2f}")
         print(f"  {'fidnet peak RSS MiB':<44} {max(r['peak_rss_bytes'] for r in fid) / 2**20:>10.0f}")
         print(f"  {'PyTorch peak RSS MiB':<44} {max(r['peak_rss_bytes'] for r in tor) / 2**20:>10.0f}")

@@ -164,6 +164,35 @@ pub struct Augmentation {
     pub flip_y: bool,
     /// Columns rolled: column `j` of every image takes column `(j + roll) mod W`.
     pub roll: usize,
+    /// The window of columns kept after the roll (all of them when `None`).
+    pub window: Option<ColumnWindow>,
+}
+
+/// Columns `start..start + width` of every row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ColumnWindow {
+    /// The first column kept.
+    pub start: usize,
+    /// Columns kept.
+    pub width: usize,
+}
+
+impl ColumnWindow {
+    /// A window of `crop` columns at a start drawn from `0..=W − crop` (`crop` ≤ `width`).
+    pub fn draw(rng: &mut SplitMix64, width: usize, crop: usize) -> ColumnWindow {
+        ColumnWindow {
+            start: rng.below((width + 1 - crop) as u64) as usize,
+            width: crop,
+        }
+    }
+
+    /// Keeps the window's columns of every `width`-long row of `v`.
+    fn apply<T: Copy>(self, v: &[T], width: usize) -> Vec<T> {
+        v.chunks_exact(width)
+            .flat_map(|row| &row[self.start..self.start + self.width])
+            .copied()
+            .collect()
+    }
 }
 
 impl Augment {
@@ -187,6 +216,7 @@ impl Augment {
                 flip_x: rng.coin(),
                 flip_y: rng.coin(),
                 roll: ROLL_MARGIN + rng.below((width + 1 - 2 * ROLL_MARGIN) as u64) as usize,
+                window: None,
             },
         }
     }
@@ -269,7 +299,7 @@ fn roll_rows<T: Copy>(v: &mut [T], width: usize, s: usize) {
 }
 
 /// Projects `scan` (flipped first as `aug` says) with its raw ground truth (`raw`, one per point)
-/// into an [`Example`], rolled as `aug` says.
+/// into an [`Example`], rolled and cut to its column window as `aug` says.
 pub fn example_from_scan(
     mut scan: Scan,
     raw: &[u32],
@@ -287,12 +317,28 @@ pub fn example_from_scan(
     roll_rows(&mut labels, w, aug.roll);
     roll_rows(&mut mask, w, aug.roll);
     roll_rows(&mut range, w, aug.roll);
-    Ok(Example {
+    let example = Example {
         input,
         labels,
         mask,
         range,
+    };
+    Ok(match aug.window {
+        Some(window) => example.cut(window, w),
+        None => example,
     })
+}
+
+impl Example {
+    /// The example's columns of `window` (its images `width` wide).
+    fn cut(&self, window: ColumnWindow, width: usize) -> Example {
+        Example {
+            input: window.apply(&self.input, width),
+            labels: window.apply(&self.labels, width),
+            mask: window.apply(&self.mask, width),
+            range: window.apply(&self.range, width),
+        }
+    }
 }
 
 /// The scans of a run and how they are read and projected.
@@ -351,7 +397,11 @@ impl DataSet {
             .zip(augs)
             .map(|(&i, aug)| self.example(i, aug))
             .collect::<Result<_>>()?;
-        let (h, w) = (self.sensor.height as usize, self.sensor.width as usize);
+        let h = self.sensor.height as usize;
+        let w = augs
+            .first()
+            .and_then(|a| a.window)
+            .map_or(self.sensor.width as usize, |c| c.width);
         let channels = crate::stages::projection::input_channels(self.normals);
         let dims = Dims::new(examples.len(), channels, h, w);
         let mut b = TrainBatch {
@@ -394,6 +444,33 @@ mod tests {
         assert_eq!(rolls.first(), Some(&100));
         assert_eq!(rolls.last(), Some(&103));
         assert_eq!(rolls.len(), 4);
+    }
+
+    #[test]
+    fn a_window_keeps_its_columns_of_every_row_of_every_image() {
+        // Two channels of 2×4 images: values 0..16 row-major; the window is columns 1 and 2.
+        let e = Example {
+            input: (0..16).map(|v| v as f32).collect(),
+            labels: (0..8).collect(),
+            mask: (0..8).map(|v| v as f32 * 0.5).collect(),
+            range: (0..8).map(|v| -(v as f32)).collect(),
+        };
+        let cut = e.cut(ColumnWindow { start: 1, width: 2 }, 4);
+        let input: Vec<f32> = [1, 2, 5, 6, 9, 10, 13, 14].map(|v| v as f32).to_vec();
+        assert_eq!(cut.input, input);
+        assert_eq!(cut.labels, [1, 2, 5, 6]);
+        assert_eq!(cut.mask, [0.5, 1.0, 2.5, 3.0]);
+        assert_eq!(cut.range, [-1.0, -2.0, -5.0, -6.0]);
+    }
+
+    #[test]
+    fn window_starts_span_the_whole_image() {
+        let mut starts = std::collections::BTreeSet::new();
+        for k in 0..4000 {
+            let mut rng = SplitMix64::stream(3, Purpose::Augment, 0, k);
+            starts.insert(ColumnWindow::draw(&mut rng, 10, 7).start);
+        }
+        assert_eq!(starts.into_iter().collect::<Vec<_>>(), [0, 1, 2, 3]);
     }
 
     #[test]

@@ -16,6 +16,7 @@
 //! - running a whole training ([`run`], the front door: [`start`] and [`resume`]): the data set
 //!   ([`data`]), the recipe and optimizer ([`recipe`]), fresh weights ([`init`]), the run's files
 //!   ([`checkpoint`], [`log`], [`curves`]) and its random draws ([`rng`]).
+//! - [`memory`]: the allocator setting a training process wants (freed memory kept for the next step).
 //! - [`fast`]: the f32 fast path of the same steps (GEMM convolutions on the fast executor's
 //!   microkernel, parallel element-wise steps), which a tape runs by default ([`fast::Kernels`]).
 //!
@@ -36,6 +37,7 @@ pub mod init;
 pub mod log;
 pub mod loss;
 pub mod lovasz;
+pub mod memory;
 pub mod network;
 pub mod optim;
 pub mod params;

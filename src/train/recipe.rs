@@ -90,6 +90,10 @@ pub struct Recipe {
     pub augment: Augment,
     /// The order of the scans.
     pub shuffle: Shuffle,
+    /// Train on a random window of this many columns of each (rolled) image instead of all of
+    /// it: a smaller step for a CPU budget, as the demo model's recipe does.
+    #[serde(default)]
+    pub crop_width: Option<usize>,
     /// The seed of the order, the augmentation and a fresh model's weights.
     pub seed: u64,
 }
@@ -141,6 +145,7 @@ impl Recipe {
             weight_decay: AUTHORS_WEIGHT_DECAY,
             augment: Augment::Authors,
             shuffle: Shuffle::On,
+            crop_width: None,
             seed: 0,
         }
     }
@@ -187,6 +192,13 @@ impl Recipe {
                 "--weight-decay {} must be finite and at least 0",
                 self.weight_decay
             ));
+        }
+        if let Some(crop) = self.crop_width {
+            if crop == 0 || crop > width {
+                return bad(format!(
+                    "--crop-width {crop} must be between 1 and the image width {width}"
+                ));
+            }
         }
         self.augment.check_width(width)
     }

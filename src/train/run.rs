@@ -35,7 +35,9 @@ use crate::train::checkpoint::{
     architecture, check_architecture, encode_optimizer, encode_weights, load_optimizer,
     read_header, weight_file, Stamp,
 };
-use crate::train::data::{find_labelled_scans, read_ground_truth, DataSet, LabelledScan};
+use crate::train::data::{
+    find_labelled_scans, read_ground_truth, ColumnWindow, DataSet, LabelledScan,
+};
 use crate::train::init::{kaiming_state_dict, Arch};
 use crate::train::log::{
     log_columns, loss_points, rows_until, val_columns, val_header, val_line, val_points, StepRow,
@@ -653,7 +655,9 @@ impl Trainer {
             .clone()
             .map(|pos| {
                 let mut rng = SplitMix64::stream(r.seed, Purpose::Augment, epoch, pos as u64);
-                r.augment.draw(&mut rng, width)
+                let mut aug = r.augment.draw(&mut rng, width);
+                aug.window = r.crop_width.map(|c| ColumnWindow::draw(&mut rng, width, c));
+                aug
             })
             .collect();
         let indices = self.order(epoch)[span].to_vec();

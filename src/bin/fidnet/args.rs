@@ -647,7 +647,7 @@ pub enum OnOffArg {
 }
 
 /// The recipe flags a resumed run takes from its run.json (so they conflict with --resume).
-const RECIPE_FLAGS: [&str; 25] = [
+const RECIPE_FLAGS: [&str; 26] = [
     "data",
     "out",
     "val",
@@ -664,6 +664,7 @@ const RECIPE_FLAGS: [&str; 25] = [
     "weight_decay",
     "augment",
     "shuffle",
+    "crop_width",
     "save_every",
     "sensor",
     "height",
@@ -728,6 +729,9 @@ pub struct TrainArgs {
     /// on: a new seeded order every epoch; off: the order given, each folder sorted by name.
     #[arg(long, value_enum, default_value_t = OnOffArg::On)]
     pub shuffle: OnOffArg,
+    /// Train on a random window of N columns of each image (after the roll) instead of all of it.
+    #[arg(long, value_name = "N")]
+    pub crop_width: Option<usize>,
     /// A checkpoint every N steps instead of after each epoch.
     #[arg(long, value_name = "N")]
     pub save_every: Option<u64>,
@@ -770,6 +774,7 @@ impl TrainArgs {
                 OnOffArg::On => Shuffle::On,
                 OnOffArg::Off => Shuffle::Off,
             },
+            crop_width: self.crop_width,
             seed: self.seed,
         }
     }

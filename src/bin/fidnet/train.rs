@@ -20,6 +20,7 @@ const ETA_WINDOW: usize = 20;
 const BAR: usize = 24;
 
 pub fn cmd_train(a: &TrainArgs) -> Result<()> {
+    fidnet::train::memory::keep_freed_memory();
     let mut progress = Progress::new();
     let finished = match &a.resume {
         Some(dir) => fidnet::train::resume(dir, &mut progress)?,
