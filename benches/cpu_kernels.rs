@@ -3,7 +3,7 @@
 //! the figures little), best of `FIDNET_BENCH_ITERS` (default 5) runs.
 //!
 //! - GEMM `[P × K] · [K × N]` with P = 7680 pixels: the fast executor's microkernel (AVX-512 and the
-//!   portable fallback, tiles of 120 rows, bias + LeakyReLU fused), `matrixmultiply::sgemm` and the
+//!   AVX2 + FMA and portable paths where this CPU runs them, tiles of 120 rows, bias + LeakyReLU fused), `matrixmultiply::sgemm` and the
 //!   `gemm` crate on the whole matrix;
 //! - the same GEMMs in bf16 (f32 sums) with the AVX512-BF16 and AMX kernels, where the CPU has them;
 //! - whole 3×3 layers at 64×512: Winograd F(2×2), F(4×4), F(6×6) and im2col GEMM, effective GFLOP/s
@@ -12,6 +12,7 @@
 use fidnet::cpu::fast::bf16::Bf16Kernel;
 use fidnet::cpu::fast::gemm::{gemm, Epilogue, PackedB, Seg};
 use fidnet::cpu::fast::layers::WinoKind;
+use fidnet::cpu::fast::simd::{force_level, Level};
 use fidnet::cpu::fast::{FastOptions, SingleLayer};
 use fidnet::cpu::FeatureMap;
 use fidnet::model::random::Topology;
@@ -62,8 +63,15 @@ fn noise(n: usize) -> Vec<f32> {
 fn gemm_shapes(p: usize) {
     println!("GEMM [P × K]·[K × N], P = {p}, 1 thread, GFLOP/s (thread CPU time)");
     println!(
-        "{:<26} {:>10} {:>10} {:>14} {:>10} {:>12} {:>10}",
-        "K × N (layer)", "fast", "portable", "matrixmultiply", "gemm", "AVX512-BF16", "AMX-BF16"
+        "{:<26} {:>8} {:>8} {:>8} {:>14} {:>10} {:>12} {:>10}",
+        "K × N (layer)",
+        "AVX-512",
+        "AVX2",
+        "portable",
+        "matrixmultiply",
+        "gemm",
+        "AVX512-BF16",
+        "AMX-BF16"
     );
     for (k, n, what) in [
         (64, 128, "stem conv2"),
@@ -97,10 +105,16 @@ fn gemm_shapes(p: usize) {
                 unsafe { gemm(120, &[seg], c[p0 * packed.n..].as_mut_ptr(), packed.n, &epi) };
             }
         };
-        let fast = best(|| tiles(&packed));
-        fidnet::cpu::fast::simd::force_portable_kernels(true);
-        let portable = best(|| tiles(&packed));
-        fidnet::cpu::fast::simd::force_portable_kernels(false);
+        // Every path this CPU runs, widest first ("-" for the others).
+        let paths: Vec<String> = Level::ALL
+            .into_iter()
+            .rev()
+            .map(|l| match force_level(Some(l)) {
+                Ok(()) => format!("{:.1}", flops / best(|| tiles(&packed)) / 1e6),
+                Err(_) => "-".to_string(),
+            })
+            .collect();
+        force_level(None).expect("the default level");
         let bf16: Vec<String> = [Bf16Kernel::Avx512Bf16, Bf16Kernel::Amx]
             .into_iter()
             .map(|kernel| {
@@ -156,10 +170,11 @@ fn gemm_shapes(p: usize) {
         });
         let g = |ms: f64| flops / ms / 1e6;
         println!(
-            "{:<26} {:>10.1} {:>10.1} {:>14.1} {:>10.1} {:>12} {:>10}",
+            "{:<26} {:>8} {:>8} {:>8} {:>14.1} {:>10.1} {:>12} {:>10}",
             format!("{k} × {n} ({what})"),
-            g(fast),
-            g(portable),
+            paths[0],
+            paths[1],
+            paths[2],
             g(mm),
             g(gc),
             bf16[0],

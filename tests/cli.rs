@@ -572,3 +572,54 @@ fn segment_reads_pcd_binary_compressed() {
         assert!(got == ascii, "{stem}.{data}.pcd labels differ from ascii's");
     }
 }
+
+/// `FIDNET_CPU_PATH` forces a vector path this CPU runs (the header names it); an unknown value or
+/// a path the CPU lacks is a clear error, never an illegal instruction.
+#[test]
+fn cpu_path_variable_is_validated() {
+    use fidnet::cpu::fast::simd::Level;
+    let scan = common::sample_scan();
+    let out = common::temp_dir("cli-cpu-path");
+    let segment = |path: &str| {
+        let args = ["segment", scan.to_str().unwrap(), "--device", "cpu"];
+        let rest = [
+            "--weights",
+            "demo",
+            "--no-eval",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        let o = Command::new(env!("CARGO_BIN_EXE_fidnet"))
+            .env("FIDNET_CPU_PATH", path)
+            .args(args.iter().chain(&rest))
+            .output()
+            .expect("run fidnet");
+        let text = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+        (
+            o.status.code().unwrap_or(-1),
+            text(&o.stdout),
+            text(&o.stderr),
+        )
+    };
+    for bad in ["avx1024", "AVX2 ", ""] {
+        let (code, _, err) = segment(bad);
+        assert_ne!(code, 0, "FIDNET_CPU_PATH={bad:?} should fail");
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(err.contains("FIDNET_CPU_PATH"), "{bad:?}: {err}");
+    }
+    for level in Level::ALL {
+        let (code, stdout, err) = segment(level.name());
+        match level.lacks() {
+            Some(missing) => {
+                assert_ne!(code, 0, "{}: this CPU lacks {missing}", level.name());
+                assert!(!err.contains("panicked"), "{err}");
+                assert!(err.contains(missing), "{}: {err}", level.name());
+            }
+            None => {
+                assert_eq!(code, 0, "{}: {err}", level.name());
+                let kernels = format!("{} kernels", level.describe());
+                assert!(stdout.contains(&kernels), "{}: {stdout}", level.name());
+            }
+        }
+    }
+}

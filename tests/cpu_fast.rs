@@ -6,16 +6,25 @@
 //! summation order differs), Winograd F(2×2) 1e-5, F(4×4) 1e-4, F(6×6) 3e-4. Measured on the
 //! released shapes (12×22, K up to 512): GEMM ≤ 1.1e-6, F2 ≤ 9.4e-7, F4 ≤ 9.3e-6, F6 ≤ 2.1e-5 —
 //! F(6×6)'s constants (21/4, 1/90) amplify rounding about 2× over F(4×4).
+//!
+//! Every test runs once per vector path (`portable`, `avx2`, `avx512`: `simd::force_level`, one
+//! path at a time for the whole binary); the paths this CPU cannot run are reported as ignored and
+//! the binary prints SKIPPED with the reason. The AVX2 and AVX-512 kernels sum the same products in
+//! the same order (one FMA each, K ascending; the transforms are the same operations on 8 or 16
+//! lanes), so where both run their outputs must be equal bit for bit.
 
 mod common;
 use common::noise;
 use fidnet::cpu::conv::{add_inplace, conv2d, leaky_relu_inplace, upsample_bilinear_align_corners};
 use fidnet::cpu::fast::layers::WinoKind;
+use fidnet::cpu::fast::simd::{force_level, Level};
 use fidnet::cpu::fast::{run_conv, FastCpuNetwork, FastOptions};
 use fidnet::cpu::FeatureMap;
 use fidnet::model::random::Topology;
 use fidnet::model::{Activation, Model};
 use fidnet::stages::projection::InputTensor;
+use libtest_mimic::{Arguments, Trial};
+use std::sync::Mutex;
 
 fn released() -> Model {
     Model::random(&Topology::released(), 7).expect("random model")
@@ -135,29 +144,24 @@ fn every_layer(wino: Option<WinoKind>, bound_3x3: f32) {
     }
 }
 
-#[test]
 fn every_layer_shape_winograd_f4() {
     every_layer(Some(WinoKind::F4), 1e-4);
 }
 
-#[test]
 fn every_layer_shape_winograd_f2() {
     every_layer(Some(WinoKind::F2), 1e-5);
 }
 
-#[test]
 fn every_layer_shape_winograd_f6() {
     every_layer(Some(WinoKind::F6), 3e-4);
 }
 
-#[test]
 fn every_layer_shape_im2col() {
     every_layer(None, 1e-5);
 }
 
 /// The whole released network (random weights) at 24×80: stage outputs close, labels equal wherever
 /// the reference's top-2 margin is not within rounding.
-#[test]
 fn released_network_matches_reference() {
     let model = released();
     let (h, w) = (24, 80);
@@ -189,7 +193,6 @@ fn released_network_matches_reference() {
 }
 
 /// The golden fixture: the fast executor's labels equal the reference's.
-#[test]
 fn golden_labels_equal() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
     let model = Model::load(&dir.join("golden_w8.safetensors")).unwrap();
@@ -219,9 +222,7 @@ fn golden_labels_equal() {
 
 /// The bundled sample frame at 64×2048 with random weights of the released shapes and with the demo
 /// weights: max relative logit error and label agreement, fast vs reference (slow: the reference
-/// takes seconds; `cargo test --release --test cpu_fast -- --ignored --nocapture`).
-#[test]
-#[ignore]
+/// takes seconds; opt-in: `cargo test --release --test cpu_fast -- --ignored --nocapture`).
 fn sample_frame_fast_vs_reference() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let scan = fidnet::io::scan::read_scan(&root.join("data/sample/000000.bin"), None).unwrap();
@@ -253,4 +254,97 @@ fn sample_frame_fast_vs_reference() {
         assert!(e < 1e-4, "{what}: {e}");
         assert!(same as f64 >= 0.999 * n as f64, "{what}: {same}/{n}");
     }
+}
+
+/// The AVX2 and AVX-512 paths on the released network (random weights) at 24×80: logits and stage
+/// outputs equal bit for bit (the same FMAs in the same order; see the module's comment).
+fn avx2_equals_avx512() {
+    let model = released();
+    let (h, w) = (24, 80);
+    let input = InputTensor {
+        channels: 8,
+        height: h,
+        width: w,
+        data: noise(8 * h * w, 5),
+    };
+    let net = FastCpuNetwork::new(&model).unwrap();
+    let run = |l: Level| {
+        force_level(Some(l)).expect("a level this CPU runs");
+        net.forward(&input, true).unwrap()
+    };
+    let (a, b) = (run(Level::Avx2), run(Level::Avx512));
+    for ((n, x), (_, y)) in a.stages.iter().zip(&b.stages) {
+        assert!(x.data == y.data, "{n}: the AVX2 and AVX-512 outputs differ");
+    }
+    assert!(a.logits.data == b.logits.data, "logits differ");
+    assert_eq!(a.labels, b.labels);
+}
+
+/// One path at a time: `force_level` is the whole process's.
+static PATH: Mutex<()> = Mutex::new(());
+
+/// Runs `f` with the kernels forced onto `level` (a panic fails the trial, which names the path).
+fn on_level(level: Level, f: fn()) -> Result<(), libtest_mimic::Failed> {
+    let _one = PATH.lock().unwrap_or_else(|e| e.into_inner());
+    force_level(Some(level)).map_err(|e| e.to_string())?;
+    f();
+    Ok(())
+}
+
+fn main() -> std::process::ExitCode {
+    let args = Arguments::from_args();
+    let tests: [(&str, fn(), bool); 7] = [
+        (
+            "every_layer_shape_winograd_f4",
+            every_layer_shape_winograd_f4,
+            false,
+        ),
+        (
+            "every_layer_shape_winograd_f2",
+            every_layer_shape_winograd_f2,
+            false,
+        ),
+        (
+            "every_layer_shape_winograd_f6",
+            every_layer_shape_winograd_f6,
+            false,
+        ),
+        ("every_layer_shape_im2col", every_layer_shape_im2col, false),
+        (
+            "released_network_matches_reference",
+            released_network_matches_reference,
+            false,
+        ),
+        ("golden_labels_equal", golden_labels_equal, false),
+        (
+            "sample_frame_fast_vs_reference",
+            sample_frame_fast_vs_reference,
+            true,
+        ),
+    ];
+    let mut trials = vec![];
+    for level in Level::ALL {
+        let lacks = level.lacks();
+        if let Some(f) = lacks {
+            eprintln!(
+                "SKIPPED the {} tests, reported as ignored: this CPU lacks {f}",
+                level.name()
+            );
+        }
+        for (name, f, opt_in) in tests {
+            let trial = Trial::test(format!("{}::{name}", level.name()), move || {
+                on_level(level, f)
+            });
+            trials.push(trial.with_ignored_flag(opt_in || lacks.is_some()));
+        }
+    }
+    let both = Level::Avx512.lacks().or(Level::Avx2.lacks());
+    if let Some(f) = both {
+        eprintln!("SKIPPED avx2_equals_avx512, reported as ignored: this CPU lacks {f}");
+    }
+    let cross = Trial::test("avx2_equals_avx512", || {
+        on_level(Level::Avx512, avx2_equals_avx512)
+    });
+    trials.push(cross.with_ignored_flag(both.is_some()));
+    libtest_mimic::run(&args, trials).exit_code()
 }

@@ -322,10 +322,7 @@ pub fn bench_cpu_with(
 
 /// Which kernels run the network's GEMMs, for the report's device line.
 fn kernels_of(precision: CpuPrecision) -> String {
-    let simd = match crate::cpu::fast::simd::avx512() {
-        true => "AVX-512",
-        false => "portable",
-    };
+    let simd = crate::cpu::fast::simd::level().describe();
     match precision {
         CpuPrecision::F32 => format!("{simd} kernels"),
         CpuPrecision::Bf16(k) => format!("{} bf16 GEMMs, {simd} transforms", k.name()),

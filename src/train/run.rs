@@ -208,6 +208,7 @@ pub struct Finished {
 
 /// Trains as `spec` says, in a new run folder.
 pub fn start(spec: &TrainSpec, obs: &mut dyn Observer) -> Result<Finished> {
+    crate::cpu::fast::simd::requested()?;
     spec.sensor.validate()?;
     spec.recipe.validate(spec.sensor.width as usize)?;
     if spec.save_every == Some(0) {
@@ -255,6 +256,7 @@ pub fn start(spec: &TrainSpec, obs: &mut dyn Observer) -> Result<Finished> {
 
 /// Goes on with the run in `dir` from its last complete checkpoint.
 pub fn resume(dir: &Path, obs: &mut dyn Observer) -> Result<Finished> {
+    crate::cpu::fast::simd::requested()?;
     let manifest = read_manifest(dir)?;
     if dir.join(FINAL).exists() {
         return Err(Error::RunFolder {

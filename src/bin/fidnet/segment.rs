@@ -92,15 +92,20 @@ fn remove_stale_temps(jobs: &[ScanJob], weights: &[PathBuf]) {
 fn print_header(pipe: &Pipeline, a: &SegmentArgs) {
     match pipe.gpu_context() {
         Some(ctx) => println!("device     GPU: {}", ctx.describe()),
-        None => println!(
-            "device     CPU ({} executor, {} threads, {})",
-            match pipe.cpu_executor() {
-                Some(fidnet::cpu::CpuExecutor::Reference) => "reference",
-                _ => "fast",
-            },
-            rayon::current_num_threads(),
-            pipe.cpu_precision().unwrap_or_default().describe()
-        ),
+        None => {
+            let executor = match pipe.cpu_executor() {
+                Some(fidnet::cpu::CpuExecutor::Reference) => "reference executor".to_string(),
+                _ => format!(
+                    "fast executor, {} kernels",
+                    fidnet::cpu::fast::simd::level().describe()
+                ),
+            };
+            println!(
+                "device     CPU ({executor}, {} threads, {})",
+                rayon::current_num_threads(),
+                pipe.cpu_precision().unwrap_or_default().describe()
+            )
+        }
     }
     println!(
         "model      {} ({} parameters, {}), post-processing {}",

@@ -32,8 +32,12 @@ pub enum Bf16Kernel {
 }
 
 impl Bf16Kernel {
-    /// Whether this CPU (and, for AMX, the OS) can run it.
+    /// Whether this CPU (and, for AMX, the OS) can run it, and the AVX-512 path is in force (its
+    /// transforms are AVX-512 code: a narrower forced path has no bf16 kernel).
     pub fn available(self) -> bool {
+        if super::simd::level() != super::simd::Level::Avx512 {
+            return false;
+        }
         match self {
             Bf16Kernel::Amx => amx_ready(),
             Bf16Kernel::Avx512Bf16 => avx512_bf16(),

@@ -5,16 +5,17 @@
 //!
 //! The microkernel keeps an `MR × NR` block of C in registers over the whole K (K ≤ a few thousand:
 //! A's rows stay in L1/L2 for one tile, the B panel in L2), so C is written once, already finished.
-//! An AVX-512 kernel (`std::arch`, chosen at run time) and a portable one share the driver.
+//! An AVX-512 kernel (12 × 32 blocks), an AVX2 + FMA one (6 × 16: half a panel) and a portable one
+//! (`std::arch`, chosen at run time by [`level`]) share the driver.
 
 use super::bf16::{self, Bf16Kernel, Bf16Panels, Bf16Seg};
-#[cfg(target_arch = "x86_64")]
-use super::epilogue::epilogue_avx512;
 use super::epilogue::Placed;
+#[cfg(target_arch = "x86_64")]
+use super::epilogue::{epilogue_avx2, epilogue_avx512, MR_AVX2, NR_AVX2};
 /// Re-exported so that callers of [`gemm`] name one module.
 pub use super::epilogue::{Epilogue, MR, NR};
 use super::memory::ZeroedBuf;
-use super::simd::{avx512, V16};
+use super::simd::{level, Level, V16};
 
 /// `n` rounded up to a whole number of panels.
 pub fn pad_n(n: usize) -> usize {
@@ -133,38 +134,29 @@ pub unsafe fn gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilog
     if segs[0].b.bf16.is_some() {
         return bf16_gemm(m, segs, c, ldc, epi);
     }
-    let fast = avx512();
+    let micro = Micro::of(level());
     for j in 0..n / NR {
-        let mut r0 = 0;
-        while r0 < m {
-            let rows = MR.min(m - r0);
-            for (si, s) in segs.iter().enumerate() {
-                let call = Call {
-                    a: s.a.add(r0 * s.lda),
-                    lda: s.lda,
-                    b: s.b.panel(j),
-                    k: s.b.k,
-                    c: c.add(r0 * ldc + j * NR),
-                    ldc,
-                    resume: si > 0,
-                };
-                let epi = if si + 1 == segs.len() {
-                    Some(Placed {
-                        e: epi,
-                        r0,
-                        col: j * NR,
-                    })
-                } else {
-                    None
-                };
-                if fast {
-                    #[cfg(target_arch = "x86_64")]
-                    avx512_dispatch(rows, &call, epi.as_ref());
-                } else {
-                    portable_dispatch(rows, &call, epi.as_ref());
+        for c0 in (0..NR).step_by(micro.cols) {
+            let col = j * NR + c0;
+            let mut r0 = 0;
+            while r0 < m {
+                let rows = micro.rows.min(m - r0);
+                for (si, s) in segs.iter().enumerate() {
+                    let call = Call {
+                        a: s.a.add(r0 * s.lda),
+                        lda: s.lda,
+                        b: s.b.panel(j).add(c0),
+                        k: s.b.k,
+                        c: c.add(r0 * ldc + col),
+                        ldc,
+                        resume: si > 0,
+                    };
+                    let last = si + 1 == segs.len();
+                    let epi = last.then_some(Placed { e: epi, r0, col });
+                    (micro.run)(rows, &call, epi.as_ref());
                 }
+                r0 += rows;
             }
-            r0 += rows;
         }
     }
 }
@@ -185,27 +177,24 @@ pub unsafe fn gemm_panels(
     accumulate: bool,
 ) {
     debug_assert_eq!(n % NR, 0);
-    let fast = avx512();
+    let micro = Micro::of(level());
     for j in 0..n / NR {
-        let mut r0 = 0;
-        while r0 < m {
-            let rows = MR.min(m - r0);
-            let call = Call {
-                a: a.add(r0 * lda),
-                lda,
-                b: b.add(j * k * NR),
-                k,
-                c: c.add(r0 * ldc + j * NR),
-                ldc,
-                resume: accumulate,
-            };
-            if fast {
-                #[cfg(target_arch = "x86_64")]
-                avx512_dispatch(rows, &call, None);
-            } else {
-                portable_dispatch(rows, &call, None);
+        for c0 in (0..NR).step_by(micro.cols) {
+            let mut r0 = 0;
+            while r0 < m {
+                let rows = micro.rows.min(m - r0);
+                let call = Call {
+                    a: a.add(r0 * lda),
+                    lda,
+                    b: b.add(j * k * NR + c0),
+                    k,
+                    c: c.add(r0 * ldc + j * NR + c0),
+                    ldc,
+                    resume: accumulate,
+                };
+                (micro.run)(rows, &call, None);
+                r0 += rows;
             }
-            r0 += rows;
         }
     }
 }
@@ -227,7 +216,8 @@ unsafe fn bf16_gemm(m: usize, segs: &[Seg], c: *mut f32, ldc: usize, epi: &Epilo
     bf16::gemm(m, &segs, c, ldc, epi)
 }
 
-/// One microkernel call: `C[R × NR] (+)= A[R × k] · B_panel[k × NR]`.
+/// One microkernel call: `C[R × cols] (+)= A[R × k] · B[k × cols]`, B's rows [`NR`] floats apart
+/// (a panel, or the second half of one).
 struct Call {
     a: *const f32,
     lda: usize,
@@ -237,6 +227,43 @@ struct Call {
     ldc: usize,
     /// Start from the partial sums in C instead of zero.
     resume: bool,
+}
+
+/// The microkernel of one [`Level`]: the block of C one call computes, and the call.
+struct Micro {
+    /// Rows of C (at most).
+    rows: usize,
+    /// Columns of C: a whole panel, or half of one.
+    cols: usize,
+    /// Runs a call of `rows` rows (≤ `self.rows`), with the epilogue when given.
+    run: unsafe fn(usize, &Call, Option<&Placed>),
+}
+
+impl Micro {
+    fn of(level: Level) -> Micro {
+        match level {
+            #[cfg(target_arch = "x86_64")]
+            Level::Avx512 => Micro {
+                rows: MR,
+                cols: NR,
+                run: avx512_dispatch,
+            },
+            // 16 ymm hold a 6 × 16 block (two FMA pipes, five-cycle latency: 12 independent
+            // accumulators keep both busy); a 3 × 32 block also fits but streams twice the B
+            // bytes per FMA from L2, which the 64 KiB panels of K = 512 layers do not fit in L1.
+            #[cfg(target_arch = "x86_64")]
+            Level::Avx2 => Micro {
+                rows: MR_AVX2,
+                cols: NR_AVX2,
+                run: avx2_dispatch,
+            },
+            _ => Micro {
+                rows: MR,
+                cols: NR,
+                run: portable_dispatch,
+            },
+        }
+    }
 }
 
 macro_rules! by_rows {
@@ -255,8 +282,58 @@ unsafe fn avx512_dispatch(rows: usize, call: &Call, epi: Option<&Placed>) {
     by_rows!(rows, kernel_avx512, call, epi)
 }
 
+#[cfg(target_arch = "x86_64")]
+unsafe fn avx2_dispatch(rows: usize, call: &Call, epi: Option<&Placed>) {
+    match rows {
+        1 => kernel_avx2::<1>(call, epi),
+        2 => kernel_avx2::<2>(call, epi),
+        3 => kernel_avx2::<3>(call, epi),
+        4 => kernel_avx2::<4>(call, epi),
+        5 => kernel_avx2::<5>(call, epi),
+        _ => kernel_avx2::<6>(call, epi),
+    }
+}
+
 unsafe fn portable_dispatch(rows: usize, call: &Call, epi: Option<&Placed>) {
     by_rows!(rows, kernel_portable, call, epi)
+}
+
+/// The AVX2 + FMA microkernel: `R` rows × 16 columns accumulated in 2R ymm registers over one K
+/// loop, A broadcast from memory, half a B panel streamed in order (one cache line per K step).
+/// It sums the same products in the same order as the AVX-512 kernel (one FMA per product, K
+/// ascending), so the two paths give the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn kernel_avx2<const R: usize>(call: &Call, epi: Option<&Placed>) {
+    use std::arch::x86_64::*;
+    let (a, lda, c, ldc) = (call.a, call.lda, call.c, call.ldc);
+    let mut acc = [[_mm256_setzero_ps(); 2]; R];
+    if call.resume {
+        for (r, acc) in acc.iter_mut().enumerate() {
+            acc[0] = _mm256_loadu_ps(c.add(r * ldc));
+            acc[1] = _mm256_loadu_ps(c.add(r * ldc + 8));
+        }
+    }
+    let mut b = call.b;
+    for kk in 0..call.k {
+        // As in the AVX-512 kernel: the first row block of a tile finds the panel in L3.
+        _mm_prefetch::<_MM_HINT_T0>(b.add(8 * NR) as *const i8);
+        let b0 = _mm256_loadu_ps(b);
+        let b1 = _mm256_loadu_ps(b.add(8));
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let av = _mm256_broadcast_ss(&*a.add(r * lda + kk));
+            acc[0] = _mm256_fmadd_ps(av, b0, acc[0]);
+            acc[1] = _mm256_fmadd_ps(av, b1, acc[1]);
+        }
+        b = b.add(NR);
+    }
+    for (r, acc) in acc.iter().enumerate() {
+        _mm256_storeu_ps(c.add(r * ldc), acc[0]);
+        _mm256_storeu_ps(c.add(r * ldc + 8), acc[1]);
+    }
+    if let Some(p) = epi {
+        epilogue_avx2(R, c, ldc, p);
+    }
 }
 
 /// The AVX-512 microkernel: `R` rows × 32 columns accumulated in 2R zmm registers over one K loop,

@@ -113,6 +113,7 @@ impl FastCpuNetwork {
 
     /// Prepares `model`: plans the steps and packs every weight.
     pub fn with_options(model: &Model, options: FastOptions) -> Result<FastCpuNetwork> {
+        simd::requested()?;
         if let Some(k) = options.bf16 {
             require(k)?;
         }
@@ -462,15 +463,24 @@ impl FastCpuNetwork {
     }
 }
 
-/// The error for a bf16 kernel this CPU cannot run.
+/// The error for a bf16 kernel this CPU cannot run (or cannot under a narrower forced path).
 fn require(k: Bf16Kernel) -> Result<()> {
     if k.available() {
         return Ok(());
     }
+    let level = simd::level();
+    let needed_for = match level {
+        simd::Level::Avx512 => "the bf16 CPU precision".into(),
+        _ => format!(
+            "the bf16 CPU precision, whose kernels are AVX-512 code: the {} CPU path is in force ({})",
+            level.name(),
+            simd::PATH_VAR
+        ),
+    };
     Err(Error::MissingFeature {
         adapter: "this CPU".into(),
         feature: k.name().into(),
-        needed_for: "the bf16 CPU precision".into(),
+        needed_for,
     })
 }
 
@@ -514,6 +524,7 @@ pub struct SingleLayer {
 impl SingleLayer {
     /// Prepares layer `i` of `model` (its weights only).
     pub fn new(model: &Model, i: usize, options: FastOptions) -> Result<SingleLayer> {
+        simd::requested()?;
         let net = &model.net;
         let cs = tensor_cs(net);
         let c = &net.convs[i];

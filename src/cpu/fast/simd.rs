@@ -1,8 +1,10 @@
 //! A 16-lane f32 vector written as plain array code, and run-time CPU feature dispatch.
 //!
 //! The transforms (Winograd, upsampling, layout changes) are written once on [`V16`]; each hot entry
-//! point is compiled twice, inside an `avx512f` function (where LLVM turns every `V16` operation
-//! into one zmm instruction) and as portable code, and [`avx512`] picks one at run time.
+//! point is compiled three times, inside an `avx512f` function (where LLVM turns every `V16` operation
+//! into one zmm instruction), an `avx2,fma` one (two ymm instructions) and as portable code, and
+//! [`level`] picks one at run time: the widest this CPU runs, unless [`PATH_VAR`] or [`force_level`]
+//! asks for a narrower one.
 
 use std::ops::{Add, Mul, Sub};
 
@@ -89,32 +91,170 @@ impl Mul<f32> for V16 {
     }
 }
 
-/// Whether this CPU runs AVX-512F (checked once; `is_x86_feature_detected!` caches it).
+/// The vector instruction sets the fast kernels are compiled for, narrowest first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Level {
+    /// Plain code for the baseline ISA (SSE2 on x86_64).
+    Portable,
+    /// AVX2 with FMA: 16 ymm registers (Zen 2/3, Haswell and later).
+    Avx2,
+    /// AVX-512F: 32 zmm registers.
+    Avx512,
+}
+
+/// The environment variable that forces a narrower path (`portable`, `avx2` or `avx512`).
+pub const PATH_VAR: &str = "FIDNET_CPU_PATH";
+
+impl Level {
+    /// Every level, narrowest first.
+    pub const ALL: [Level; 3] = [Level::Portable, Level::Avx2, Level::Avx512];
+
+    /// The spelling [`PATH_VAR`] takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Level::Portable => "portable",
+            Level::Avx2 => "avx2",
+            Level::Avx512 => "avx512",
+        }
+    }
+
+    /// Name for reports.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Level::Portable => "portable",
+            Level::Avx2 => "AVX2+FMA",
+            Level::Avx512 => "AVX-512",
+        }
+    }
+
+    /// The level spelled `s` ([`Self::name`]).
+    pub fn parse(s: &str) -> Option<Level> {
+        Level::ALL.into_iter().find(|l| l.name() == s)
+    }
+
+    /// Whether this CPU runs the level's instructions.
+    pub fn supported(self) -> bool {
+        self.lacks().is_none()
+    }
+
+    /// The CPU features the level needs and this CPU lacks (`None` when it has them all).
+    pub fn lacks(self) -> Option<&'static str> {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::is_x86_feature_detected as has;
+            match self {
+                Level::Portable => None,
+                Level::Avx2 if !(has!("avx2") && has!("fma")) => Some("AVX2 and FMA"),
+                Level::Avx2 => None,
+                Level::Avx512 if !(has!("avx512f") && has!("avx2") && has!("fma")) => {
+                    Some("AVX-512F")
+                }
+                Level::Avx512 => None,
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        match self {
+            Level::Portable => None,
+            Level::Avx2 => Some("AVX2 and FMA (not an x86_64 CPU)"),
+            Level::Avx512 => Some("AVX-512F (not an x86_64 CPU)"),
+        }
+    }
+
+    /// The widest level this CPU runs.
+    pub fn best() -> Level {
+        *Level::ALL
+            .iter()
+            .rev()
+            .find(|l| l.supported())
+            .unwrap_or(&Level::Portable)
+    }
+
+    fn from_u8(v: u8) -> Option<Level> {
+        Level::ALL.get(v as usize).copied()
+    }
+}
+
+/// What [`PATH_VAR`] held when it was read.
+#[derive(Clone, Debug)]
+enum Asked {
+    Unset,
+    Level(Level),
+    /// Not the name of a level.
+    Unknown(String),
+    /// A level this CPU cannot run, and the features it lacks.
+    Lacking(String, &'static str),
+}
+
+/// The level [`PATH_VAR`] asks for (`Ok(None)` when it is unset), checked against this CPU; read once.
+pub fn requested() -> crate::error::Result<Option<Level>> {
+    static ASKED: std::sync::OnceLock<Asked> = std::sync::OnceLock::new();
+    let asked = ASKED.get_or_init(|| {
+        let Ok(v) = std::env::var(PATH_VAR) else {
+            return Asked::Unset;
+        };
+        match Level::parse(v.trim()) {
+            None => Asked::Unknown(v),
+            Some(l) => match l.lacks() {
+                Some(f) => Asked::Lacking(v, f),
+                None => Asked::Level(l),
+            },
+        }
+    });
+    match asked {
+        Asked::Unset => Ok(None),
+        Asked::Level(l) => Ok(Some(*l)),
+        Asked::Unknown(v) => Err(crate::error::Error::InvalidSetting(format!(
+            "{PATH_VAR}={v:?}: expected one of portable, avx2, avx512"
+        ))),
+        Asked::Lacking(v, f) => Err(crate::error::Error::MissingFeature {
+            adapter: "this CPU".into(),
+            feature: (*f).into(),
+            needed_for: format!("{PATH_VAR}={v}"),
+        }),
+    }
+}
+
+/// The level the kernels run at: forced by [`force_level`], else asked for by [`PATH_VAR`], else the
+/// widest this CPU has. An invalid [`PATH_VAR`] is reported by [`requested`] (every executor
+/// checks it when it is prepared); here it falls back to the widest level, never to one the CPU
+/// lacks.
 #[inline]
-pub fn avx512() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f") && !force_portable()
+pub fn level() -> Level {
+    match Level::from_u8(ACTIVE.load(std::sync::atomic::Ordering::Relaxed)) {
+        Some(l) => l,
+        None => {
+            let l = requested().ok().flatten().unwrap_or_else(Level::best);
+            ACTIVE.store(l as u8, std::sync::atomic::Ordering::Relaxed);
+            l
+        }
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
+}
+
+/// The level in force (see [`level`]), or [`UNSET`] before the first use.
+static ACTIVE: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(UNSET);
+const UNSET: u8 = u8::MAX;
+
+/// Forces the kernels of the whole process onto `l` (to test and time a narrower path on a wider
+/// CPU); `None` returns to [`PATH_VAR`] or the widest level. A level this CPU cannot run is an
+/// error and changes nothing.
+pub fn force_level(l: Option<Level>) -> crate::error::Result<()> {
+    if let Some(f) = l.and_then(Level::lacks) {
+        return Err(crate::error::Error::MissingFeature {
+            adapter: "this CPU".into(),
+            feature: f.into(),
+            needed_for: format!("the {} CPU kernels", l.map_or("", Level::name)),
+        });
     }
+    ACTIVE.store(
+        l.map_or(UNSET, |l| l as u8),
+        std::sync::atomic::Ordering::Relaxed,
+    );
+    Ok(())
 }
 
-static PORTABLE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
-/// Forces the portable kernels on or off (to test and time the fallback on an AVX-512 machine).
-pub fn force_portable_kernels(on: bool) {
-    PORTABLE.store(on, std::sync::atomic::Ordering::Relaxed);
-}
-
-fn force_portable() -> bool {
-    PORTABLE.load(std::sync::atomic::Ordering::Relaxed)
-}
-
-/// Defines `pub fn $name(args)` that runs `$body` compiled for AVX-512 when the CPU has it and as
-/// portable code otherwise (the body is written once).
+/// Defines `pub fn $name(args)` that runs `$body` compiled for AVX-512, for AVX2 + FMA or as
+/// portable code, by [`level`] (the body is written once; LLVM lowers each [`V16`] operation to one
+/// zmm instruction or two ymm ones).
 macro_rules! multiversion {
     ($(#[$m:meta])* $vis:vis unsafe fn $name:ident($($a:ident: $t:ty),* $(,)?) $body:block) => {
         $(#[$m])*
@@ -123,10 +263,15 @@ macro_rules! multiversion {
             unsafe fn body($($a: $t),*) $body
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx512f,avx2,fma")]
-            unsafe fn fast($($a: $t),*) { body($($a),*) }
+            unsafe fn wide($($a: $t),*) { body($($a),*) }
             #[cfg(target_arch = "x86_64")]
-            if $crate::cpu::fast::simd::avx512() {
-                return fast($($a),*);
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn avx2($($a: $t),*) { body($($a),*) }
+            #[cfg(target_arch = "x86_64")]
+            match $crate::cpu::fast::simd::level() {
+                $crate::cpu::fast::simd::Level::Avx512 => return wide($($a),*),
+                $crate::cpu::fast::simd::Level::Avx2 => return avx2($($a),*),
+                $crate::cpu::fast::simd::Level::Portable => {}
             }
             body($($a),*)
         }
