@@ -1,8 +1,18 @@
-"""Time fidnet's CPU executors, ONNX Runtime and PyTorch on the same machine in one run, so the ratio
-fidnet / ORT is measured, not remembered.
+"""Time fidnet's CPU executors, ONNX Runtime, OpenVINO and PyTorch on the same machine in one run,
+so the ratios fidnet / ORT and fidnet / OpenVINO are measured, not remembered.
 
     python3 weights_tools/bench_cpu_side_by_side.py [--sizes 64x2048,64x512] [--threads 2] [--iters 3]
-        [--pairs 5] [--fidnet target/release/fidnet] [--json out.json]
+        [--pairs 5] [--cpu-paths avx512,avx2,portable] [--executors fast,reference] [--bf16]
+        [--openvino-isas ,AVX2] [--fidnet target/release/fidnet] [--json out.json]
+
+It first prints the CPU (model, family/model, the vector extensions it has). `--cpu-paths` runs every
+fidnet measurement once per vector path (`FIDNET_CPU_PATH`; default: the widest this CPU has), so an
+AVX-512 machine also times its AVX2 path; `--bf16` adds `fidnet segment --precision bf16` beside
+OpenVINO's bf16 hint (on a CPU without bf16 instructions OpenVINO runs its hint in f32 and fidnet
+refuses: that row is then left out). `--openvino-isas` also runs OpenVINO with oneDNN's
+`ONEDNN_MAX_CPU_ISA` cap (e.g. `AVX2`), which its CPU plugin's kernels obey, so fidnet's AVX2 path
+meets OpenVINO's AVX2 kernels on an AVX-512 machine (ONNX Runtime's MLAS has no such cap: it runs its
+widest kernels).
 
 For each size it runs, in this order and interleaved round by round (so a change in the machine's
 load hits every contestant alike):
@@ -11,16 +21,18 @@ load hits every contestant alike):
   labels), min over runs;
 * PyTorch eager and ONNX Runtime (CPU provider; the same PyTorch model exported to ONNX opset 17) on
   an input of that size: the forward pass alone, min over runs;
-* at the sensor's own size only: the whole `fidnet segment --device cpu` command (process start,
+* OpenVINO's CPU plugin on the same ONNX file, compiled with `INFERENCE_PRECISION_HINT` f32 and
+  (with `--bf16`) bf16, each in a worker process of its own: the forward alone, min over runs;
+* the whole `fidnet segment --device cpu` command at that size (`--height`/`--width`; process start,
   weight loading and preparation, projection, network, post-processing, writing the labels), min over
   runs, with its peak resident memory (GNU time's maximum resident set size). It runs in `--pairs`
-  pairs with one ORT forward each, back to back, so that the two see the same machine: this VM's
-  speed drifts by up to 2x within minutes. Reported: the ratio of the two minima and the median of the
-  per-pair ratios.
+  pairs, each the command on every path followed by one ORT and one OpenVINO forward, back to back,
+  so that they see the same machine: this VM's speed drifts by up to 2x within minutes. Reported: the
+  ratios of the minima and the median of the per-pair ratios.
 
 Timings are min-of-N because the machine may be shared; `uptime`'s load is printed before and after.
 PyTorch and ORT run in worker processes of their own (see `worker`).
-Needs torch and onnxruntime (pip install torch onnxruntime onnx).
+Needs torch, onnxruntime and openvino (pip install torch onnxruntime onnx openvino); CI needs none.
 """
 import argparse
 import json
@@ -41,6 +53,20 @@ NET_STAGES = {"stem", "layer1", "layer2", "layer3", "layer4", "head", "argmax"}
 
 def load():
     return open("/proc/loadavg").read().split()[0] if os.path.exists("/proc/loadavg") else "?"
+
+
+def cpu_description():
+    """The CPU's model, family/model and vector extensions, from /proc/cpuinfo."""
+    info = {}
+    if os.path.exists("/proc/cpuinfo"):
+        for line in open("/proc/cpuinfo"):
+            k, _, v = line.partition(":")
+            info.setdefault(k.strip(), v.strip())
+    flags = info.get("flags", "").split()
+    vec = [f for f in flags if f.startswith(("avx", "fma", "amx", "sse4_2"))]
+    return (f"{info.get('model name', '?')} (family {info.get('cpu family', '?')} model "
+            f"{info.get('model', '?')}), {os.cpu_count()} logical CPUs; vector extensions: "
+            f"{' '.join(vec) or 'none'}")
 
 
 def run_timed(cmd, env):
@@ -102,6 +128,25 @@ def torch_worker(h, w, threads, iters, onnx_path):
     print(json.dumps({"pt": pt, "versions": f"PyTorch {torch.__version__}"}), flush=True)
 
 
+def openvino_worker(h, w, threads, iters, onnx_path, precision):
+    """`--worker openvino-f32|openvino-bf16`: OpenVINO's CPU plugin on `onnx_path` with that
+    inference precision hint (latency mode, `threads` threads); prints the min over `iters` forwards
+    after one warm-up, and the precision the plugin actually runs."""
+    import numpy as np
+    import openvino as ov
+
+    core = ov.Core()
+    cfg = {"INFERENCE_PRECISION_HINT": precision, "INFERENCE_NUM_THREADS": threads,
+           "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": 1}
+    compiled = core.compile_model(onnx_path, "CPU", cfg)
+    req = compiled.create_infer_request()
+    x = np.random.default_rng(0).standard_normal((1, 8, h, w), dtype=np.float32)
+    ov_ms = best(lambda: req.infer({0: x}), iters)
+    ran = str(compiled.get_property("INFERENCE_PRECISION_HINT"))
+    print(json.dumps({"ov": ov_ms, "ran": ran, "versions": f"OpenVINO {ov.__version__}"}),
+          flush=True)
+
+
 def ort_worker(h, w, threads, iters, onnx_path):
     """`--worker ort`: ONNX Runtime's CPU provider on `onnx_path`; prints the min over `iters`
     forwards after one warm-up (the forward alone: session creation and warm-up excluded)."""
@@ -129,18 +174,23 @@ def worker(kind, h, w, threads, iters, onnx_path, env):
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
-def whole_command_pairs(binary, env, pairs, ort_forward):
-    """`pairs` × (one whole `fidnet segment --device cpu` command, then `ort_forward()`), back to
-    back: [(segment wall ms, segment CPU ms, peak RSS bytes, ORT wall ms, ORT CPU ms)]."""
-    out = []
-    with tempfile.TemporaryDirectory() as d:
-        cmd = [binary, "segment", SCAN, "--device", "cpu", "--weights", "random",
-               "--no-eval", "--out", d]
-        for _ in range(pairs):
-            wall, cpu, rss = run_timed(cmd, env)
-            o_wall, o_cpu = ort_forward()
-            out.append((wall * 1e3, cpu * 1e3, rss, o_wall, o_cpu))
-    return out
+def segment_cmd(binary, h, w, out, precision):
+    """The whole `fidnet segment --device cpu` command at `h` × `w` (random released-shape weights)."""
+    return [binary, "segment", SCAN, "--device", "cpu", "--weights", "random", "--height", str(h),
+            "--width", str(w), "--precision", precision, "--no-eval", "--out", out]
+
+
+def path_env(env, path):
+    """`env` with FIDNET_CPU_PATH set to `path` (`None`: unset, the widest path)."""
+    e = dict(env)
+    e.pop("FIDNET_CPU_PATH", None)
+    if path:
+        e["FIDNET_CPU_PATH"] = path
+    return e
+
+
+def label(path, what):
+    return f"fidnet [{path or 'widest'}] {what}"
 
 
 def main():
@@ -149,19 +199,37 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--iters", type=int, default=3)
     ap.add_argument("--pairs", type=int, default=5,
-                    help="whole-command runs, each followed by one ORT forward")
+                    help="whole-command runs, each followed by one ORT and one OpenVINO forward")
     ap.add_argument("--rounds", type=int, default=1, help="repeat every measurement this many rounds")
+    ap.add_argument("--cpu-paths", default="",
+                    help="comma-separated FIDNET_CPU_PATH values (portable, avx2, avx512); "
+                         "empty: the widest this CPU has")
+    ap.add_argument("--executors", default="fast,reference", help="`fidnet bench` executors")
+    ap.add_argument("--bf16", action="store_true",
+                    help="also fidnet --precision bf16 and OpenVINO's bf16 hint")
+    ap.add_argument("--openvino-isas", default="",
+                    help="comma-separated ONEDNN_MAX_CPU_ISA caps for OpenVINO (e.g. ',AVX2': "
+                         "uncapped and AVX2), so a narrower fidnet path meets OpenVINO on the "
+                         "same instructions")
     ap.add_argument("--fidnet", default=os.path.join(REPO, "target", "release", "fidnet"))
     ap.add_argument("--json")
-    ap.add_argument("--worker", choices=("torch", "ort"), help=argparse.SUPPRESS)
+    ap.add_argument("--worker", choices=("torch", "ort", "openvino-f32", "openvino-bf16"),
+                    help=argparse.SUPPRESS)
     ap.add_argument("--size", help=argparse.SUPPRESS)
     ap.add_argument("--onnx", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
         h, w = (int(v) for v in args.size.split("x"))
+        if args.worker.startswith("openvino"):
+            return openvino_worker(h, w, args.threads, args.iters, args.onnx,
+                                   args.worker.split("-")[1])
         run = torch_worker if args.worker == "torch" else ort_worker
         return run(h, w, args.threads, args.iters, args.onnx)
     env = dict(os.environ, RAYON_NUM_THREADS=str(args.threads))
+    paths = [p for p in args.cpu_paths.split(",") if p] or [None]
+    ov_kinds = ["openvino-f32"] + (["openvino-bf16"] if args.bf16 else [])
+    isas = [i for i in args.openvino_isas.split(",")] or [""]
+    print(f"CPU: {cpu_description()}")
     print(f"load before {load()}, {args.threads} threads, min of {args.iters} runs x {args.rounds} rounds")
     results = []
     tmp_dir = tempfile.TemporaryDirectory()
@@ -169,57 +237,103 @@ def main():
     for size in args.sizes.split(","):
         h, w = (int(v) for v in size.split("x"))
         best = {}
-        pair_ratios = []
+        pair_ratios = {}
+        versions = set()
+        ran = {}
 
         def keep(k, v):
             best[k] = v if k not in best else min(best[k], v)
 
+        def ov_forwards(iters):
+            out = {}
+            for kind in ov_kinds:
+                for isa in isas:
+                    e = dict(env)
+                    if isa:
+                        e["ONEDNN_MAX_CPU_ISA"] = isa
+                    r = worker(kind, h, w, args.threads, iters, onnx_path, e)
+                    name = kind + (f" (ONEDNN_MAX_CPU_ISA={isa})" if isa else "")
+                    versions.add(r["versions"])
+                    ran[name] = r["ran"]
+                    out[name] = r["ov"]
+            return out
+
         for _ in range(args.rounds):
-            for ex in ("fast", "reference"):
-                net, frame, rss = fidnet_bench(args.fidnet, ex, h, w, env, args.iters)
-                keep(f"fidnet {ex} network", net)
-                keep(f"fidnet {ex} frame", frame)
-                if rss:
-                    best[f"fidnet {ex} bench peak RSS MiB"] = rss / 2**20
+            for path in paths:
+                for ex in [e for e in args.executors.split(",") if e]:
+                    if ex == "reference" and path != paths[0]:
+                        continue  # the reference has no vector paths
+                    net, frame, rss = fidnet_bench(args.fidnet, ex, h, w, path_env(env, path),
+                                                   args.iters)
+                    keep(label(path, f"{ex} network"), net)
+                    keep(label(path, f"{ex} frame"), frame)
+                    if rss:
+                        best[label(path, f"{ex} bench peak RSS MiB")] = rss / 2**20
             onnx_path = os.path.join(tmp, f"fidnet_{h}x{w}.onnx")
             t = worker("torch", h, w, args.threads, args.iters, onnx_path, env)
             o = worker("ort", h, w, args.threads, args.iters, onnx_path, env)
-            pt, ox, versions = t["pt"], o["ort"], f"{t['versions']}, {o['versions']}"
-            keep("PyTorch forward", pt[0])
-            keep("PyTorch forward, process CPU", pt[1])
-            keep("ORT forward", ox[0])
-            keep("ORT forward, process CPU", ox[1])
-            if (h, w) == (64, 2048):
-                def ort_forward():
-                    return worker("ort", h, w, args.threads, 1, onnx_path, env)["ort"]
-
-                for wall, cpu, rss, o_wall, o_cpu in whole_command_pairs(
-                        args.fidnet, env, args.pairs, ort_forward):
-                    keep("fidnet segment --device cpu (whole command)", wall)
-                    keep("fidnet segment, CPU (user + sys)", cpu)
-                    best["segment peak RSS MiB"] = rss / 2**20
+            versions.update([t["versions"], o["versions"]])
+            keep("PyTorch forward", t["pt"][0])
+            keep("ORT forward", o["ort"][0])
+            keep("ORT forward, process CPU", o["ort"][1])
+            for kind, v in ov_forwards(args.iters).items():
+                keep(f"{kind} forward", v[0])
+                keep(f"{kind} forward, process CPU", v[1])
+            precisions = ["f32"] + (["bf16"] if args.bf16 else [])
+            with tempfile.TemporaryDirectory() as d:
+                for i in range(args.pairs):
+                    seg = {}
+                    for path in paths:
+                        for prec in precisions:
+                            out = os.path.join(d, f"{i}-{path}-{prec}")
+                            try:
+                                wall, cpu, rss = run_timed(
+                                    segment_cmd(args.fidnet, h, w, out, prec), path_env(env, path))
+                            except RuntimeError as e:
+                                if i == 0:
+                                    print(f"  (left out: {label(path, prec)}: "
+                                          f"{str(e).strip().splitlines()[-1]})")
+                                continue
+                            k = label(path, f"segment {prec} (whole command)")
+                            keep(k, wall * 1e3)
+                            keep(label(path, f"segment {prec}, CPU (user + sys)"), cpu * 1e3)
+                            best[label(path, f"segment {prec} peak RSS MiB")] = rss / 2**20
+                            seg[(path, prec)] = wall * 1e3
+                    o_wall, o_cpu = worker("ort", h, w, args.threads, 1, onnx_path, env)["ort"]
                     keep("ORT forward", o_wall)
                     keep("ORT forward, process CPU", o_cpu)
-                    pair_ratios.append(wall / o_wall)
-        print(f"\n{h}x{w} ({versions})")
+                    ovs = {k: v[0] for k, v in ov_forwards(1).items()}
+                    for kind, v in ovs.items():
+                        keep(f"{kind} forward", v)
+                    for (path, prec), ms in seg.items():
+                        what = label(path, "segment " + prec)
+                        if prec == "f32":
+                            pair_ratios.setdefault(f"{what} / ORT", []).append(ms / o_wall)
+                        for kind, v in ovs.items():
+                            if kind.startswith(f"openvino-{prec}"):
+                                pair_ratios.setdefault(f"{what} / {kind}", []).append(ms / v)
+        print(f"\n{h}x{w} ({', '.join(sorted(versions))}; OpenVINO ran "
+              f"{', '.join(f'{k}: {v}' for k, v in ran.items())})")
         for k, v in best.items():
             unit = "" if "MiB" in k else " ms"
-            print(f"  {k:<52} {v:10.1f}{unit}")
-        ort_ms = best["ORT forward"]
-        for k in ("fidnet fast network", "fidnet fast frame", "fidnet reference network",
-                  "fidnet segment --device cpu (whole command)", "PyTorch forward"):
-            if k in best:
-                print(f"  ratio {k + ' / ORT forward':<46} {best[k] / ort_ms:10.2f}")
-        if pair_ratios:
-            best["whole command / ORT forward, median of pairs"] = statistics.median(pair_ratios)
-            print(f"  ratio {'whole command / ORT forward, median of pairs':<46} "
-                  f"{best['whole command / ORT forward, median of pairs']:10.2f}"
-                  f"  (pairs: {', '.join(f'{r:.2f}' for r in pair_ratios)})")
-        seg_cpu = best.get("fidnet segment, CPU (user + sys)")
-        if seg_cpu:
-            r = seg_cpu / best["ORT forward, process CPU"]
-            print(f"  ratio {'segment CPU time / ORT forward CPU time':<46} {r:10.2f}")
-        results.append({"height": h, "width": w, "versions": versions, "ms": best})
+            print(f"  {k:<60} {v:10.1f}{unit}")
+        ratios = {}
+        for k, v in list(best.items()):
+            if "MiB" in k or "CPU" in k or not k.startswith(("fidnet", "PyTorch")):
+                continue
+            prec = "bf16" if "bf16" in k else "f32"
+            peers = [p for p in best if p.endswith(" forward") and (
+                p.startswith(f"openvino-{prec}") or (prec == "f32" and p == "ORT forward"))]
+            for peer in peers:
+                ratios[f"{k} / {peer}"] = v / best[peer]
+        for k, r in ratios.items():
+            print(f"  ratio of minima {k:<90} {r:6.2f}")
+        for k, rs in pair_ratios.items():
+            med = statistics.median(rs)
+            ratios[f"{k}, median of pairs"] = med
+            print(f"  median of pairs {k:<90} {med:6.2f}  ({', '.join(f'{r:.2f}' for r in rs)})")
+        results.append({"height": h, "width": w, "versions": sorted(versions), "openvino_ran": ran,
+                        "cpu": cpu_description(), "ms": best, "ratios": ratios})
     print(f"\nload after {load()}")
     if args.json:
         with open(args.json, "w") as f:
