@@ -240,6 +240,7 @@ def main():
         pair_ratios = {}
         versions = set()
         ran = {}
+        left_out = set()
 
         def keep(k, v):
             best[k] = v if k not in best else min(best[k], v)
@@ -247,12 +248,19 @@ def main():
         def ov_forwards(iters):
             out = {}
             for kind in ov_kinds:
-                for isa in isas:
+                # bf16 needs AVX-512 (AVX512-BF16, AMX): under a narrower cap OpenVINO refuses it.
+                for isa in (isas if kind == "openvino-f32" else [""]):
                     e = dict(env)
                     if isa:
                         e["ONEDNN_MAX_CPU_ISA"] = isa
-                    r = worker(kind, h, w, args.threads, iters, onnx_path, e)
                     name = kind + (f" (ONEDNN_MAX_CPU_ISA={isa})" if isa else "")
+                    try:
+                        r = worker(kind, h, w, args.threads, iters, onnx_path, e)
+                    except subprocess.CalledProcessError:
+                        if name not in left_out:
+                            left_out.add(name)
+                            print(f"  (left out: {name} failed at {h}x{w})", flush=True)
+                        continue
                     versions.add(r["versions"])
                     ran[name] = r["ran"]
                     out[name] = r["ov"]

@@ -42,11 +42,7 @@ impl CpuPrecision {
     pub fn bf16() -> Result<CpuPrecision> {
         Bf16Kernel::best()
             .map(CpuPrecision::Bf16)
-            .ok_or_else(|| Error::MissingFeature {
-                adapter: "this CPU".into(),
-                feature: "AMX-BF16 or AVX512-BF16".into(),
-                needed_for: "the bf16 CPU precision".into(),
-            })
+            .ok_or_else(|| fast::bf16_missing("AMX-BF16 or AVX512-BF16"))
     }
 
     /// `f32`, `bf16 (AMX-BF16)` …, for reports.

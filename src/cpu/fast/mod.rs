@@ -465,23 +465,29 @@ impl FastCpuNetwork {
 
 /// The error for a bf16 kernel this CPU cannot run (or cannot under a narrower forced path).
 fn require(k: Bf16Kernel) -> Result<()> {
-    if k.available() {
-        return Ok(());
+    match k.available() {
+        true => Ok(()),
+        false => Err(bf16_missing(k.name())),
     }
+}
+
+/// The error for bf16 asked of a CPU without `feature`, naming a narrower forced path if one is in
+/// force (the bf16 kernels are AVX-512 code).
+pub fn bf16_missing(feature: &str) -> Error {
     let level = simd::level();
     let needed_for = match level {
         simd::Level::Avx512 => "the bf16 CPU precision".into(),
         _ => format!(
-            "the bf16 CPU precision, whose kernels are AVX-512 code: the {} CPU path is in force ({})",
+            "the bf16 CPU precision, whose kernels are AVX-512 code: the {} path is in force ({})",
             level.name(),
             simd::PATH_VAR
         ),
     };
-    Err(Error::MissingFeature {
+    Error::MissingFeature {
         adapter: "this CPU".into(),
-        feature: k.name().into(),
+        feature: feature.into(),
         needed_for,
-    })
+    }
 }
 
 /// Converts the weights of a step to bf16 panels for `k`, except those applied to the network's
