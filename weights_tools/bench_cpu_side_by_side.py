@@ -334,6 +334,15 @@ def main():
                 p.startswith(f"openvino-{prec}") or (prec == "f32" and p == "ORT forward"))]
             for peer in peers:
                 ratios[f"{k} / {peer}"] = v / best[peer]
+        # CPU time (user + sys of the whole command against the peer process's during its
+        # forwards): on a loaded machine wall time includes waiting for a core, CPU time does not.
+        for k, v in list(best.items()):
+            if not (k.startswith("fidnet") and k.endswith(", CPU (user + sys)")):
+                continue
+            prec = "bf16" if "bf16" in k else "f32"
+            for peer in [p for p in best if p.endswith(" forward, process CPU") and (
+                    p.startswith(f"openvino-{prec}") or (prec == "f32" and p.startswith("ORT")))]:
+                ratios[f"{k} / {peer}"] = v / best[peer]
         for k, r in ratios.items():
             print(f"  ratio of minima {k:<90} {r:6.2f}")
         for k, rs in pair_ratios.items():
