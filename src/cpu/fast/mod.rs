@@ -113,6 +113,7 @@ impl FastCpuNetwork {
 
     /// Prepares `model`: plans the steps and packs every weight.
     pub fn with_options(model: &Model, options: FastOptions) -> Result<FastCpuNetwork> {
+        simd::requested()?;
         if let Some(k) = options.bf16 {
             require(k)?;
         }
@@ -462,16 +463,31 @@ impl FastCpuNetwork {
     }
 }
 
-/// The error for a bf16 kernel this CPU cannot run.
+/// The error for a bf16 kernel this CPU cannot run (or cannot under a narrower forced path).
 fn require(k: Bf16Kernel) -> Result<()> {
-    if k.available() {
-        return Ok(());
+    match k.available() {
+        true => Ok(()),
+        false => Err(bf16_missing(k.name())),
     }
-    Err(Error::MissingFeature {
+}
+
+/// The error for bf16 asked of a CPU without `feature`, naming a narrower forced path if one is in
+/// force (the bf16 kernels are AVX-512 code).
+pub fn bf16_missing(feature: &str) -> Error {
+    let level = simd::level();
+    let needed_for = match level {
+        simd::Level::Avx512 => "the bf16 CPU precision".into(),
+        _ => format!(
+            "the bf16 CPU precision, whose kernels are AVX-512 code: the {} path is in force ({})",
+            level.name(),
+            simd::PATH_VAR
+        ),
+    };
+    Error::MissingFeature {
         adapter: "this CPU".into(),
-        feature: k.name().into(),
-        needed_for: "the bf16 CPU precision".into(),
-    })
+        feature: feature.into(),
+        needed_for,
+    }
 }
 
 /// Converts the weights of a step to bf16 panels for `k`, except those applied to the network's
@@ -514,6 +530,7 @@ pub struct SingleLayer {
 impl SingleLayer {
     /// Prepares layer `i` of `model` (its weights only).
     pub fn new(model: &Model, i: usize, options: FastOptions) -> Result<SingleLayer> {
+        simd::requested()?;
         let net = &model.net;
         let cs = tensor_cs(net);
         let c = &net.convs[i];
