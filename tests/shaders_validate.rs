@@ -12,15 +12,33 @@ use fidnet::gpu::shader::kernels::{Kernel, WORKGROUP};
 use fidnet::gpu::shader::twins::{host_twin, HostStruct};
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 
-fn shader_files() -> Vec<PathBuf> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .expect("shaders/ exists")
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "wgsl"))
-        .collect();
+/// Every `.wgsl` file under `shaders/` (its subfolders included), by its path from there.
+fn shader_files() -> Vec<(String, PathBuf)> {
+    fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
+        for entry in std::fs::read_dir(dir).expect("shaders/ exists") {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                walk(&path, out);
+            } else if path.extension().is_some_and(|e| e == "wgsl") {
+                out.push(path);
+            }
+        }
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    let mut files = vec![];
+    walk(&root, &mut files);
     files.sort();
     files
+        .into_iter()
+        .map(|p| {
+            let name = p
+                .strip_prefix(&root)
+                .unwrap()
+                .to_string_lossy()
+                .replace('\\', "/");
+            (name, p)
+        })
+        .collect()
 }
 
 /// A kernel as compiled: (name, source, override constants).
@@ -89,12 +107,26 @@ fn shared_constants_are_defined_once_by_the_host() {
     // conv_winograd (WT, WNB) ×4, conv_winograd_reg (WRT, WRB) ×4,
     // conv_winograd_f16 (WT, WNB) ×2, conv_coop (CBM, CBN, CKS) ×24,
     // winograd_f4_input and _output (WM) ×4, fid_upsample_add (FID_SOURCES and two flags) ×2, knn,
-    // project_points; and the four epilogue flags of each of the 134 conv-interface kernels.
+    // project_points; and the four epilogue flags of each of the 134 conv-interface kernels; and the
+    // training kernels': sgd's three flags, the two BatchNorm tile kernels' BN_TILE, the three
+    // convolution gradient kernels' GRAD_TILE and GRAD_STEP.
+    let train_constants = 3 + 2 + 3 * 2;
     let conv_kernels = Kernel::all().iter().filter(|k| k.is_conv()).count();
     assert_eq!(conv_kernels, 64 + 32 + 4 + 4 + 2 + 24 + 4);
     assert_eq!(
         seen,
-        64 * 4 + 32 * 4 + 4 * 2 + 4 * 2 + 2 * 2 + 24 * 3 + 4 + 2 * 3 + 1 + 1 + conv_kernels * 4
+        64 * 4
+            + 32 * 4
+            + 4 * 2
+            + 4 * 2
+            + 2 * 2
+            + 24 * 3
+            + 4
+            + 2 * 3
+            + 1
+            + 1
+            + conv_kernels * 4
+            + train_constants
     );
     assert_eq!(
         conv::TILE_CHANNELS / 4,
@@ -217,8 +249,7 @@ fn every_kernel_validates_within_default_limits() {
         validate(name, src, constants);
     }
     // Every file is compiled into the library (as it is on disk) and part of some validated kernel.
-    for path in shader_files() {
-        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+    for (name, path) in shader_files() {
         let text = std::fs::read_to_string(&path).unwrap();
         let compiled = fidnet::gpu::shader::kernels::shader_file(&name)
             .unwrap_or_else(|_| panic!("{name} is not compiled into the library"));
@@ -359,6 +390,7 @@ fn host_structs_match_the_wgsl_layout() {
     }
     assert!(errors.is_empty(), "{}", errors.join("\n"));
     eprintln!("compared: {compared:?}");
-    // conv Params, the four layer kernels' Params (+ FID Source), NLA, KNN, projection Params.
-    assert_eq!(compared.len(), 9, "{compared:?}");
+    // conv Params, the four layer kernels' Params (+ FID Source), NLA, KNN, projection Params; the
+    // training kernels' nine Params and BatchNorm's ChannelStats, TileMoments and GradSums.
+    assert_eq!(compared.len(), 9 + 12, "{compared:?}");
 }

@@ -29,7 +29,7 @@ macro_rules! internal_modules {
     )*};
 }
 
-internal_modules!(conv, shader);
+internal_modules!(conv, shader, train);
 
 pub mod device;
 pub mod export;

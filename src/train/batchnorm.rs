@@ -42,19 +42,25 @@ fn planes<T>(x: &[T], dims: Dims) -> impl Iterator<Item = (usize, &[T])> {
         .map(move |(p, plane)| (p % dims.channels, plane))
 }
 
+/// Refuses a batch with fewer than 2 values per channel (PyTorch's train-mode error).
+pub fn check_train_batch(dims: Dims) -> Result<()> {
+    if dims.pixels() >= 2 {
+        return Ok(());
+    }
+    Err(Error::Training {
+        op: "batch_norm_train".into(),
+        msg: format!(
+            "expected more than 1 value per channel in train mode, got input {}",
+            dims.describe()
+        ),
+    })
+}
+
 /// Mean and biased variance of each channel (two passes, as PyTorch's CPU kernel).
 pub fn batch_stats<T: Float>(x: &[T], dims: Dims) -> Result<BatchStats<T>> {
     check_len("batch_norm input", dims.len(), x.len())?;
+    check_train_batch(dims)?;
     let count = dims.pixels();
-    if count < 2 {
-        return Err(Error::Training {
-            op: "batch_norm_train".into(),
-            msg: format!(
-                "expected more than 1 value per channel in train mode, got input {}",
-                dims.describe()
-            ),
-        });
-    }
     let n = T::from_usize(count);
     let mut mean = vec![T::ZERO; dims.channels];
     for (c, plane) in planes(x, dims) {

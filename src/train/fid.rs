@@ -17,12 +17,18 @@ struct Blend<T> {
     weight_second: T,
 }
 
-fn blends<T: Float>(input: usize, out: usize) -> Vec<Blend<T>> {
-    let scale = if out > 1 && input > 1 {
+/// The source step per output coordinate, `(in − 1)/(out − 1)` in `T` (0 where either side has one
+/// coordinate); the GPU's upsample backward takes the f32 value from here.
+pub fn align_corners_scale<T: Float>(input: usize, out: usize) -> T {
+    if out > 1 && input > 1 {
         T::from_usize(input - 1) / T::from_usize(out - 1)
     } else {
         T::ZERO
-    };
+    }
+}
+
+fn blends<T: Float>(input: usize, out: usize) -> Vec<Blend<T>> {
+    let scale = align_corners_scale::<T>(input, out);
     (0..out)
         .map(|o| {
             let src = T::from_usize(o) * scale;

@@ -114,15 +114,22 @@ impl Sgd {
         }
     }
 
-    /// One step of `param` along `grad`; `buffer` is the momentum buffer (empty before the first
-    /// step with momentum).
-    pub fn step<T: Float>(&self, param: &mut [T], grad: &[T], buffer: &mut Vec<T>) -> Result<()> {
-        check_len("optimizer gradient", param.len(), grad.len())?;
+    /// Refuses what `torch.optim.SGD` refuses: Nesterov momentum without a momentum, or with
+    /// dampening.
+    pub fn check(&self) -> Result<()> {
         if self.nesterov && (self.momentum <= 0.0 || self.dampening != 0.0) {
             return Err(Error::InvalidSetting(
                 "Nesterov momentum requires a momentum and zero dampening".into(),
             ));
         }
+        Ok(())
+    }
+
+    /// One step of `param` along `grad`; `buffer` is the momentum buffer (empty before the first
+    /// step with momentum).
+    pub fn step<T: Float>(&self, param: &mut [T], grad: &[T], buffer: &mut Vec<T>) -> Result<()> {
+        check_len("optimizer gradient", param.len(), grad.len())?;
+        self.check()?;
         let wd = T::from_f64(self.weight_decay);
         let mut d: Vec<T> = param.iter().zip(grad).map(|(&p, &g)| g + wd * p).collect();
         if self.momentum != 0.0 {

@@ -18,6 +18,7 @@ use std::sync::Mutex;
 use crate::gpu::conv::interface::BINDINGS;
 use crate::gpu::conv::family::ConvShader;
 use crate::gpu::network::plan::FID_SOURCES;
+use crate::gpu::train::kernels::TrainKernel;
 use crate::gpu::device::precision::Precision;
 use crate::error::{Error, Result};
 use crate::stages::projection::NOT_PROJECTED;
@@ -30,7 +31,7 @@ macro_rules! shader {
 }
 
 /// Every WGSL file, by name (what `//! import` lines and [`Kernel::roots`] name).
-const FILES: [(&str, &str); 32] = [
+const FILES: [(&str, &str); 52] = [
     shader!("argmax.wgsl"),
     shader!("blur7.wgsl"),
     shader!("conv.wgsl"),
@@ -63,6 +64,26 @@ const FILES: [(&str, &str); 32] = [
     shader!("winograd_f4_output.wgsl"),
     shader!("winograd_f4_slab.wgsl"),
     shader!("zbuffer_resolve.wgsl"),
+    shader!("train/adamw.wgsl"),
+    shader!("train/add_into.wgsl"),
+    shader!("train/bn_common.wgsl"),
+    shader!("train/bn_grad_merge.wgsl"),
+    shader!("train/bn_grad_tiles.wgsl"),
+    shader!("train/bn_input_grad.wgsl"),
+    shader!("train/bn_normalise.wgsl"),
+    shader!("train/bn_reduce.wgsl"),
+    shader!("train/bn_running_stats.wgsl"),
+    shader!("train/bn_stats_merge.wgsl"),
+    shader!("train/bn_stats_tiles.wgsl"),
+    shader!("train/channel_slice.wgsl"),
+    shader!("train/conv_data_grad.wgsl"),
+    shader!("train/conv_grad.wgsl"),
+    shader!("train/conv_weight_grad.wgsl"),
+    shader!("train/conv_weight_grad_sum.wgsl"),
+    shader!("train/leaky_relu_backward.wgsl"),
+    shader!("train/sgd.wgsl"),
+    shader!("train/softmax_cross_entropy.wgsl"),
+    shader!("train/upsample_backward.wgsl"),
 ];
 
 /// Invocations per workgroup of every kernel but two conv tiles ([`Kernel::invocations`])
@@ -172,6 +193,8 @@ pub enum Kernel {
     NlaX80,
     /// `knn.wgsl`.
     Knn,
+    /// A training kernel (`shaders/train/`, named in [`crate::gpu::train::kernels`]).
+    Train(TrainKernel),
 }
 
 impl Kernel {
@@ -189,6 +212,7 @@ impl Kernel {
         }
         out.extend(Self::projection());
         out.extend([Kernel::Nla, Kernel::NlaX80, Kernel::Knn]);
+        out.extend(TrainKernel::ALL.map(Kernel::Train));
         out
     }
 
@@ -229,6 +253,7 @@ impl Kernel {
             Kernel::Nla => "nla",
             Kernel::NlaX80 => "nla x80",
             Kernel::Knn => "knn",
+            Kernel::Train(t) => t.name(),
         }
     }
 
@@ -263,6 +288,7 @@ impl Kernel {
             Kernel::Normals => &["normals.wgsl"],
             Kernel::Nla | Kernel::NlaX80 => &["nla.wgsl"],
             Kernel::Knn => &["knn.wgsl"],
+            Kernel::Train(t) => t.roots(),
         }
     }
 
@@ -277,6 +303,7 @@ impl Kernel {
             ],
             Kernel::Knn => vec![("MAX_K", GPU_MAX_KNN_K as u32)],
             Kernel::ProjectPoints => vec![("NOT_PROJECTED", NOT_PROJECTED)],
+            Kernel::Train(t) => t.shared_constants(),
             _ => vec![],
         }
     }
@@ -421,6 +448,7 @@ impl Kernel {
                 "inv_gauss",
                 "labels",
             ],
+            Kernel::Train(t) => t.bindings(),
         }
     }
 
@@ -495,6 +523,7 @@ impl std::fmt::Debug for Kernel {
             Kernel::Nla => "Nla",
             Kernel::NlaX80 => "NlaX80",
             Kernel::Knn => "Knn",
+            Kernel::Train(t) => return write!(f, "Train({t:?})"),
         };
         f.write_str(name)
     }

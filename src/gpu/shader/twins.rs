@@ -3,6 +3,7 @@
 //! compares each with the struct naga reflects from the kernel. Nothing imports this file.
 
 use crate::gpu::shader::kernels::Kernel;
+use crate::gpu::train::kernels::TrainKernel;
 
 /// The host twin of the WGSL struct `wgsl_struct` that `kernel` binds, if the host writes one.
 pub fn host_twin(kernel: &Kernel, wgsl_struct: &str) -> Option<HostStruct> {
@@ -19,6 +20,41 @@ pub fn host_twin(kernel: &Kernel, wgsl_struct: &str) -> Option<HostStruct> {
         (Kernel::Nla | Kernel::NlaX80, "Params") => postprocess::nla_layout(),
         (Kernel::Knn, "Params") => postprocess::knn_layout(),
         (k, "Params") if Kernel::projection().contains(k) => projection::params_layout(),
+        (Kernel::Train(t), _) => return train_twin(*t, wgsl_struct),
+        _ => return None,
+    };
+    Some(twin)
+}
+
+/// The host twin of a training kernel's struct.
+fn train_twin(kernel: TrainKernel, wgsl_struct: &str) -> Option<HostStruct> {
+    use crate::gpu::train::{batchnorm, conv, elementwise, fid, loss, optim};
+    use TrainKernel as T;
+    let bn = matches!(
+        kernel,
+        T::BnStatsTiles
+            | T::BnStatsMerge
+            | T::BnRunningStats
+            | T::BnNormalise
+            | T::BnGradTiles
+            | T::BnGradMerge
+            | T::BnInputGrad
+    );
+    let twin = match (kernel, wgsl_struct) {
+        (_, "Params") if bn => batchnorm::bn_params_layout(),
+        (_, "ChannelStats") if bn => batchnorm::channel_stats_layout(),
+        (_, "TileMoments") if bn => batchnorm::tile_moments_layout(),
+        (_, "GradSums") if bn => batchnorm::grad_sums_layout(),
+        (T::LeakyReluBackward, "Params") => elementwise::leaky_params_layout(),
+        (T::AddInto, "Params") => elementwise::add_params_layout(),
+        (T::ChannelSlice, "Params") => fid::slice_params_layout(),
+        (T::UpsampleBackward, "Params") => fid::upsample_params_layout(),
+        (T::AdamW, "Params") => optim::adamw_params_layout(),
+        (T::Sgd, "Params") => optim::sgd_params_layout(),
+        (T::ConvDataGrad | T::ConvWeightGrad | T::ConvWeightGradSum, "Params") => {
+            conv::grad_params_layout()
+        }
+        (T::SoftmaxCrossEntropy, "Params") => loss::cross_entropy_params_layout(),
         _ => return None,
     };
     Some(twin)

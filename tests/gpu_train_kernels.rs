@@ -1,0 +1,548 @@
+//! Every training kernel (`shaders/train/`) against its CPU twin in `fidnet::train` on random data:
+//! the twin runs in f64 on the same f32 inputs (the optimizers in f32, their own arithmetic), and
+//! each comparison prints its error, max |gpu − cpu| / max |cpu| over the tensor ("relative to the
+//! largest value"), before it is held to a tolerance.
+
+mod common;
+
+use fidnet::gpu::device::dispatch::BufferCategory;
+use fidnet::gpu::train::dispatches::Dispatches;
+use fidnet::gpu::train::{batchnorm, conv, elementwise, fid, loss, optim};
+use fidnet::gpu::{GpuContext, Region};
+use fidnet::model::random::Rng;
+use fidnet::model::shape::ConvShape;
+use fidnet::train::dims::Dims;
+use fidnet::train::float::convert;
+
+/// A storage buffer holding `values` (f32 or u32).
+fn upload<T: bytemuck::Pod>(ctx: &GpuContext, values: &[T]) -> wgpu::Buffer {
+    let usage =
+        wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST;
+    let bytes: &[u8] = bytemuck::cast_slice(values);
+    let padded = if bytes.is_empty() {
+        &[0u8; 4][..]
+    } else {
+        bytes
+    };
+    ctx.create_buffer_init("test tensor", padded, usage, BufferCategory::Scratch)
+}
+
+/// A zeroed storage buffer of `bytes`.
+fn zeroed(ctx: &GpuContext, bytes: u64) -> wgpu::Buffer {
+    ctx.storage("test output", bytes, BufferCategory::Scratch)
+}
+
+fn read(ctx: &GpuContext, buffer: &wgpu::Buffer, values: usize) -> Vec<f32> {
+    ctx.read_buffer(buffer, 0, values as u64 * 4).unwrap()
+}
+
+fn run(ctx: &GpuContext, dispatches: fidnet::error::Result<Dispatches>) {
+    dispatches.unwrap().submit(ctx, "test");
+}
+
+fn random(rng: &mut Rng, n: usize, lo: f32, hi: f32) -> Vec<f32> {
+    (0..n).map(|_| rng.uniform(lo, hi)).collect()
+}
+
+fn r(b: &wgpu::Buffer) -> Region<'_> {
+    Region::whole(b)
+}
+
+/// max |gpu − cpu| / max |cpu| (the largest absolute error when the reference is all zero).
+fn relative_error(gpu: &[f32], cpu: &[f64]) -> f64 {
+    assert_eq!(gpu.len(), cpu.len());
+    let scale = cpu.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let worst = gpu
+        .iter()
+        .zip(cpu)
+        .fold(0.0f64, |m, (g, c)| m.max((*g as f64 - c).abs()));
+    if scale > 0.0 {
+        worst / scale
+    } else {
+        worst
+    }
+}
+
+/// Prints the error of `what` and holds it to `tolerance`.
+fn check(what: &str, gpu: &[f32], cpu: &[f64], tolerance: f64) {
+    let e = relative_error(gpu, cpu);
+    eprintln!(
+        "{what}: max relative error {e:.3e} over {} values",
+        cpu.len()
+    );
+    assert!(e <= tolerance, "{what}: {e:e} > {tolerance:e}");
+}
+
+fn to64(v: &[f32]) -> Vec<f64> {
+    convert(v)
+}
+
+fn leaky_relu_backward_matches_the_cpu(ctx: &GpuContext) {
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(1);
+    let n = 3001;
+    let mut y = random(&mut rng, n, -1.0, 1.0);
+    y[..8].fill(0.0);
+    let dy = random(&mut rng, n, -2.0, 2.0);
+    let (yb, dyb, dxb) = (upload(ctx, &y), upload(ctx, &dy), zeroed(ctx, n as u64 * 4));
+    run(
+        ctx,
+        elementwise::leaky_relu_backward(ctx, r(&yb), r(&dyb), r(&dxb), n),
+    );
+    let cpu = fidnet::train::pointwise::leaky_relu_backward(&to64(&y), &to64(&dy)).unwrap();
+    check("leaky_relu_backward", &read(ctx, &dxb, n), &cpu, 1e-6);
+}
+
+/// The residual add's backward: dy written to one summand's gradient, added to the other's.
+fn residual_add_backward_matches_the_cpu(ctx: &GpuContext) {
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(2);
+    let n = 2500;
+    let dy = random(&mut rng, n, -1.0, 1.0);
+    let earlier = random(&mut rng, n, -1.0, 1.0);
+    let (dyb, first, second) = (
+        upload(ctx, &dy),
+        zeroed(ctx, n as u64 * 4),
+        upload(ctx, &earlier),
+    );
+    run(
+        ctx,
+        elementwise::add_into(ctx, r(&dyb), r(&first), n, false),
+    );
+    run(
+        ctx,
+        elementwise::add_into(ctx, r(&dyb), r(&second), n, true),
+    );
+    let (a, b) = fidnet::train::pointwise::residual_add_backward(&to64(&dy));
+    let summed: Vec<f64> = b.iter().zip(&earlier).map(|(g, e)| g + *e as f64).collect();
+    check("add_into (write)", &read(ctx, &first, n), &a, 0.0);
+    check(
+        "add_into (accumulate)",
+        &read(ctx, &second, n),
+        &summed,
+        1e-7,
+    );
+}
+
+fn concat_backward_matches_the_cpu(ctx: &GpuContext) {
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(3);
+    let (batch, plane, channels) = (2, 35, [3usize, 5, 1]);
+    let total: usize = channels.iter().sum();
+    let dy = random(&mut rng, batch * total * plane, -1.0, 1.0);
+    let dyb = upload(ctx, &dy);
+    let cpu = fidnet::train::fid::concat_backward(&to64(&dy), &channels, batch, plane).unwrap();
+    let mut first = 0;
+    for (c, want) in channels.iter().zip(&cpu) {
+        let out = zeroed(ctx, want.len() as u64 * 4);
+        let slice = fid::ChannelSlice {
+            batch,
+            channels: *c,
+            total,
+            first,
+            plane,
+        };
+        run(
+            ctx,
+            fid::concat_backward(ctx, r(&dyb), r(&out), slice, false),
+        );
+        check(
+            &format!(
+                "channel_slice (concat backward, channels {first}..{})",
+                first + c
+            ),
+            &read(ctx, &out, want.len()),
+            want,
+            0.0,
+        );
+        first += c;
+    }
+}
+
+fn adamw_matches_the_cpu(ctx: &GpuContext) {
+    use fidnet::train::optim::{AdamState, AdamW};
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(4);
+    let n = 1537;
+    let opt = AdamW::authors(2e-3);
+    let mut param = random(&mut rng, n, -1.0, 1.0);
+    let mut state = AdamState::<f32>::new(n);
+    let (pb, mb, vb) = (
+        upload(ctx, &param),
+        zeroed(ctx, n as u64 * 4),
+        zeroed(ctx, n as u64 * 4),
+    );
+    for step in 1..=3u64 {
+        let grad = random(&mut rng, n, -0.5, 0.5);
+        let gb = upload(ctx, &grad);
+        let buffers = optim::AdamBuffers {
+            param: r(&pb),
+            grad: r(&gb),
+            exp_avg: r(&mb),
+            exp_avg_sq: r(&vb),
+        };
+        run(ctx, optim::adamw(ctx, &opt, step, buffers, n));
+        opt.step(&mut param, &grad, &mut state).unwrap();
+    }
+    check(
+        "adamw (3 steps): weights",
+        &read(ctx, &pb, n),
+        &to64(&param),
+        1e-6,
+    );
+    check(
+        "adamw: first moment",
+        &read(ctx, &mb, n),
+        &to64(&state.exp_avg),
+        1e-6,
+    );
+    check(
+        "adamw: second moment",
+        &read(ctx, &vb, n),
+        &to64(&state.exp_avg_sq),
+        1e-6,
+    );
+}
+
+fn sgd_matches_the_cpu(ctx: &GpuContext) {
+    use fidnet::train::optim::Sgd;
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(5);
+    let n = 777;
+    let momentum = Sgd {
+        lr: 0.05,
+        momentum: 0.9,
+        dampening: 0.0,
+        weight_decay: 1e-3,
+        nesterov: true,
+    };
+    for (name, opt) in [("plain", Sgd::plain(0.1)), ("nesterov", momentum)] {
+        let mut param = random(&mut rng, n, -1.0, 1.0);
+        let mut buffer = vec![];
+        let (pb, bb) = (upload(ctx, &param), zeroed(ctx, n as u64 * 4));
+        for step in 0..3 {
+            let grad = random(&mut rng, n, -0.5, 0.5);
+            let gb = upload(ctx, &grad);
+            let m = (opt.momentum != 0.0).then_some((r(&bb), step == 0));
+            run(ctx, optim::sgd(ctx, &opt, r(&pb), r(&gb), m, n));
+            opt.step(&mut param, &grad, &mut buffer).unwrap();
+        }
+        check(
+            &format!("sgd {name} (3 steps): weights"),
+            &read(ctx, &pb, n),
+            &to64(&param),
+            1e-6,
+        );
+        if !buffer.is_empty() {
+            check(
+                &format!("sgd {name}: momentum"),
+                &read(ctx, &bb, n),
+                &to64(&buffer),
+                1e-6,
+            );
+        }
+    }
+}
+
+/// The batch statistics, the output, the running statistics and the backward, one tile per channel
+/// and several.
+fn batch_norm_matches_the_cpu(ctx: &GpuContext) {
+    use fidnet::train::batchnorm as cpu;
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(6);
+    for dims in [
+        Dims::new(2, 5, 7, 33),
+        Dims::new(2, 3, 40, 64),
+        Dims::new(1, 2, 1, 3),
+    ] {
+        let what = |s: &str| format!("{s} {}", dims.describe());
+        let x: Vec<f32> = random(&mut rng, dims.len(), -1.0, 3.0);
+        let gamma = random(&mut rng, dims.channels, 0.5, 1.5);
+        let beta = random(&mut rng, dims.channels, -0.5, 0.5);
+        let dy = random(&mut rng, dims.len(), -1.0, 1.0);
+        let running = random(&mut rng, 2 * dims.channels, 0.1, 1.0);
+        let (xb, gb, bb, dyb) = (
+            upload(ctx, &x),
+            upload(ctx, &gamma),
+            upload(ctx, &beta),
+            upload(ctx, &dy),
+        );
+        let (rmb, rvb) = (
+            upload(ctx, &running[..dims.channels]),
+            upload(ctx, &running[dims.channels..]),
+        );
+        let scratch = zeroed(ctx, batchnorm::scratch_bytes(dims));
+        let stats = zeroed(ctx, batchnorm::stats_values(dims) as u64 * 4);
+        let c = dims.channels as u64 * 4;
+        let (yb, dgb, dbb, dxb) = (
+            zeroed(ctx, dims.len() as u64 * 4),
+            zeroed(ctx, c),
+            zeroed(ctx, c),
+            zeroed(ctx, dims.len() as u64 * 4),
+        );
+        run(
+            ctx,
+            batchnorm::batch_stats(ctx, r(&xb), dims, r(&scratch), r(&stats)),
+        );
+        let affine = batchnorm::Affine {
+            gamma: r(&gb),
+            beta: r(&bb),
+        };
+        run(
+            ctx,
+            batchnorm::normalise(ctx, r(&xb), r(&stats), affine, r(&yb), dims),
+        );
+        run(
+            ctx,
+            batchnorm::update_running_stats(
+                ctx,
+                r(&stats),
+                r(&rmb),
+                r(&rvb),
+                dims,
+                cpu::BN_MOMENTUM,
+            ),
+        );
+        let b = batchnorm::BackwardBuffers {
+            x: r(&xb),
+            dy: r(&dyb),
+            stats: r(&stats),
+            gamma: r(&gb),
+            scratch: r(&scratch),
+            dgamma: r(&dgb),
+            dbeta: r(&dbb),
+            dx: r(&dxb),
+        };
+        run(ctx, batchnorm::backward(ctx, b, dims));
+
+        let (x64, g64) = (to64(&x), to64(&gamma));
+        let (y, s) = cpu::batch_norm_train_forward(&x64, dims, &g64, &to64(&beta)).unwrap();
+        let got: Vec<batchnorm::ChannelStats> = ctx.read_buffer(&stats, 0, c * 4).unwrap();
+        let field = |f: fn(&batchnorm::ChannelStats) -> f32| got.iter().map(f).collect::<Vec<_>>();
+        check(&what("bn_stats mean"), &field(|s| s.mean), &s.mean, 1e-5);
+        check(
+            &what("bn_stats variance"),
+            &field(|s| s.variance),
+            &s.var,
+            1e-5,
+        );
+        check(
+            &what("bn_stats inv_std"),
+            &field(|s| s.inv_std),
+            &s.inv_std,
+            1e-5,
+        );
+        check(&what("bn_normalise"), &read(ctx, &yb, dims.len()), &y, 1e-5);
+        let (mut rm, mut rv) = (
+            to64(&running[..dims.channels]),
+            to64(&running[dims.channels..]),
+        );
+        cpu::update_running_stats(&mut rm, &mut rv, &s, cpu::BN_MOMENTUM).unwrap();
+        check(
+            &what("bn_running_stats mean"),
+            &read(ctx, &rmb, dims.channels),
+            &rm,
+            1e-5,
+        );
+        check(
+            &what("bn_running_stats var"),
+            &read(ctx, &rvb, dims.channels),
+            &rv,
+            1e-5,
+        );
+        let grads = cpu::batch_norm_train_backward(&x64, dims, &g64, &s, &to64(&dy)).unwrap();
+        check(
+            &what("bn backward dγ"),
+            &read(ctx, &dgb, dims.channels),
+            &grads.gamma,
+            1e-5,
+        );
+        check(
+            &what("bn backward dβ"),
+            &read(ctx, &dbb, dims.channels),
+            &grads.beta,
+            1e-5,
+        );
+        check(
+            &what("bn backward dx"),
+            &read(ctx, &dxb, dims.len()),
+            &grads.input,
+            1e-4,
+        );
+    }
+}
+
+fn upsample_backward_matches_the_cpu(ctx: &GpuContext) {
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(7);
+    for (dims, oh, ow) in [
+        (Dims::new(2, 3, 4, 8), 16, 64),
+        (Dims::new(1, 2, 3, 5), 7, 13),
+        (Dims::new(1, 1, 1, 3), 4, 9),
+        (Dims::new(1, 2, 4, 4), 4, 4),
+        (Dims::new(1, 1, 8, 16), 64, 128),
+    ] {
+        let dy = random(&mut rng, dims.batch * dims.channels * oh * ow, -1.0, 1.0);
+        let (dyb, dxb) = (upload(ctx, &dy), zeroed(ctx, dims.len() as u64 * 4));
+        run(
+            ctx,
+            fid::upsample_backward(ctx, r(&dyb), r(&dxb), dims, oh, ow),
+        );
+        let cpu = fidnet::train::fid::upsample_backward(&to64(&dy), dims, oh, ow).unwrap();
+        let what = format!("upsample_backward {} -> {oh}x{ow}", dims.describe());
+        check(&what, &read(ctx, &dxb, dims.len()), &cpu, 1e-6);
+    }
+}
+
+/// Both gradients of one convolution against the CPU's, the data gradient also accumulated.
+fn check_conv(ctx: &GpuContext, rng: &mut Rng, shape: ConvShape, batch: usize, tolerance: f64) {
+    let x = random(rng, batch * shape.input_len(), -1.0, 1.0);
+    let w = random(rng, shape.weight_len(), -0.5, 0.5);
+    let dy = random(rng, batch * shape.output_len(), -1.0, 1.0);
+    let earlier = random(rng, x.len(), -1.0, 1.0);
+    let (xb, wb, dyb, dxb) = (
+        upload(ctx, &x),
+        upload(ctx, &w),
+        upload(ctx, &dy),
+        upload(ctx, &earlier),
+    );
+    let scratch = zeroed(ctx, conv::weight_grad_scratch_bytes(&shape, batch));
+    let dwb = zeroed(ctx, shape.weight_len() as u64 * 4);
+    run(
+        ctx,
+        conv::data_grad(ctx, &shape, batch, r(&dyb), r(&wb), r(&dxb), true),
+    );
+    let b = conv::WeightGradBuffers {
+        x: r(&xb),
+        dy: r(&dyb),
+        scratch: r(&scratch),
+        dw: r(&dwb),
+    };
+    run(ctx, conv::weight_grad(ctx, &shape, batch, b, false));
+    let cpu = fidnet::train::conv::conv2d_backward(&to64(&x), batch, &shape, &to64(&w), &to64(&dy))
+        .unwrap();
+    let dx: Vec<f64> = cpu
+        .input
+        .iter()
+        .zip(&earlier)
+        .map(|(g, e)| g + *e as f64)
+        .collect();
+    let what = format!(
+        "{}x{} s{} {}->{} {}x{} batch {batch}",
+        shape.kernel, shape.kernel, shape.stride, shape.cin, shape.cout, shape.in_h, shape.in_w
+    );
+    let (chunk, chunks) = conv::weight_grad_chunks(&shape, batch);
+    check(
+        &format!("conv_data_grad {what} (accumulated)"),
+        &read(ctx, &dxb, dx.len()),
+        &dx,
+        tolerance,
+    );
+    check(
+        &format!("conv_weight_grad {what} ({chunks} chunks of {chunk} pixels)"),
+        &read(ctx, &dwb, shape.weight_len()),
+        &cpu.weight,
+        tolerance,
+    );
+}
+
+fn conv_gradients_match_the_cpu(ctx: &GpuContext) {
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(8);
+    for (kernel, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
+        for (cin, cout, h, w) in [(5, 7, 9, 11), (70, 20, 6, 10)] {
+            let shape = ConvShape {
+                cin,
+                cout,
+                kernel,
+                stride,
+                in_h: h,
+                in_w: w,
+            };
+            check_conv(ctx, &mut rng, shape, 2, 1e-5);
+        }
+    }
+}
+
+/// A layer of the released width on a band of a 64×2048 scan, batch 2: the weight gradient's
+/// reduction in many chunks.
+fn conv_gradients_match_the_cpu_at_a_realistic_size(ctx: &GpuContext) {
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(9);
+    let shape = ConvShape {
+        cin: 128,
+        cout: 128,
+        kernel: 3,
+        stride: 1,
+        in_h: 8,
+        in_w: 256,
+    };
+    check_conv(ctx, &mut rng, shape, 2, 1e-5);
+}
+
+fn softmax_cross_entropy_matches_the_cpu(ctx: &GpuContext) {
+    use fidnet::train::cross_entropy as cpu;
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(10);
+    let dims = Dims::new(2, fidnet::classes::NUM_CLASSES, 8, 24);
+    let logits = random(&mut rng, dims.len(), -4.0, 4.0);
+    let labels: Vec<u32> = (0..dims.pixels())
+        .map(|_| (rng.next_f32() * 20.0) as u32 % 20)
+        .collect();
+    let mask = random(&mut rng, dims.pixels(), 0.0, 1.2);
+    let weights: Vec<f32> = cpu::class_weights().iter().map(|&w| w as f32).collect();
+    let bufs = [
+        upload(ctx, &logits),
+        upload(ctx, &labels),
+        upload(ctx, &mask),
+        upload(ctx, &weights),
+    ];
+    let (losses, grad) = (
+        zeroed(ctx, dims.pixels() as u64 * 4),
+        zeroed(ctx, dims.len() as u64 * 4),
+    );
+    let b = loss::CrossEntropyBuffers {
+        logits: r(&bufs[0]),
+        labels: r(&bufs[1]),
+        mask: r(&bufs[2]),
+        weights: r(&bufs[3]),
+        losses: r(&losses),
+        grad: r(&grad),
+    };
+    run(
+        ctx,
+        loss::softmax_cross_entropy(ctx, b, dims, dims.pixels()),
+    );
+    let (z, m, w) = (to64(&logits), to64(&mask), to64(&weights));
+    let pixel = cpu::pixel_losses(&z, &labels, &m, dims, &w).unwrap();
+    // Every pixel chosen: the mean over all of them.
+    let all = cpu::weighted_cross_entropy(&z, &labels, &m, dims, &w, 1.0).unwrap();
+    check(
+        "softmax_cross_entropy pixel losses",
+        &read(ctx, &losses, dims.pixels()),
+        &pixel,
+        1e-5,
+    );
+    check(
+        "softmax_cross_entropy gradient",
+        &read(ctx, &grad, dims.len()),
+        &all.grad,
+        1e-5,
+    );
+}
+
+test_main!(
+    cpu: [],
+    gpu: [
+        leaky_relu_backward_matches_the_cpu,
+        residual_add_backward_matches_the_cpu,
+        concat_backward_matches_the_cpu,
+        adamw_matches_the_cpu,
+        sgd_matches_the_cpu,
+        batch_norm_matches_the_cpu,
+        upsample_backward_matches_the_cpu,
+        conv_gradients_match_the_cpu,
+        conv_gradients_match_the_cpu_at_a_realistic_size,
+        softmax_cross_entropy_matches_the_cpu,
+    ],
+);
