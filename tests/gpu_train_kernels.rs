@@ -419,6 +419,8 @@ fn check_conv(ctx: &GpuContext, rng: &mut Rng, shape: ConvShape, batch: usize, t
         dw: r(&dwb),
     };
     run(ctx, conv::weight_grad(ctx, &shape, batch, b, false));
+    let dbb = zeroed(ctx, shape.cout as u64 * 4);
+    run(ctx, conv::bias_grad(ctx, &shape, batch, r(&dyb), r(&dbb)));
     let cpu = fidnet::train::conv::conv2d_backward(&to64(&x), batch, &shape, &to64(&w), &to64(&dy))
         .unwrap();
     let dx: Vec<f64> = cpu
@@ -442,6 +444,13 @@ fn check_conv(ctx: &GpuContext, rng: &mut Rng, shape: ConvShape, batch: usize, t
         &format!("conv_weight_grad {what} ({chunks} chunks of {chunk} pixels)"),
         &read(ctx, &dwb, shape.weight_len()),
         &cpu.weight,
+        tolerance,
+    );
+    let db = read(ctx, &dbb, shape.cout);
+    check(
+        &format!("channel_sum (conv bias grad) {what}"),
+        &db,
+        &cpu.bias,
         tolerance,
     );
 }
@@ -478,6 +487,25 @@ fn conv_gradients_match_the_cpu_at_a_realistic_size(ctx: &GpuContext) {
         in_w: 256,
     };
     check_conv(ctx, &mut rng, shape, 2, 1e-5);
+}
+
+/// The full frame of a training step, 64×2048 batch 2, at narrow widths (the f64 reference of the
+/// released 128 channels takes minutes on two cores): the weight gradient's reduction over 262,144
+/// output pixels in 256 chunks, and a stride-2 layer's. Opt-in (`-- --ignored`).
+fn conv_gradients_match_the_cpu_at_64x2048_batch_2(ctx: &GpuContext) {
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(11);
+    for (cin, cout, stride) in [(16, 16, 1), (16, 32, 2)] {
+        let shape = ConvShape {
+            cin,
+            cout,
+            kernel: 3,
+            stride,
+            in_h: 64,
+            in_w: 2048,
+        };
+        check_conv(ctx, &mut rng, shape, 2, 1e-5);
+    }
 }
 
 fn softmax_cross_entropy_matches_the_cpu(ctx: &GpuContext) {
@@ -531,8 +559,69 @@ fn softmax_cross_entropy_matches_the_cpu(ctx: &GpuContext) {
     );
 }
 
+/// Every output pixel lands in exactly one chunk, chunks are whole reduction steps, and the scratch
+/// stays within its cap unless one chunk is all there is.
+fn weight_gradient_chunks_cover_every_pixel_within_the_scratch() {
+    use fidnet::gpu::train::kernels::GRAD_STEP;
+    for (cin, cout, h, w, batch) in [
+        (128, 128, 64, 2048, 2),
+        (512, 128, 1, 1, 1),
+        (8, 64, 64, 2048, 16),
+    ] {
+        let shape = ConvShape {
+            cin,
+            cout,
+            kernel: 3,
+            stride: 1,
+            in_h: h,
+            in_w: w,
+        };
+        let pixels = batch * h * w;
+        let (chunk, chunks) = conv::weight_grad_chunks(&shape, batch);
+        assert_eq!(chunk % GRAD_STEP as usize, 0);
+        assert!(
+            chunk * chunks >= pixels && chunk * (chunks - 1) < pixels,
+            "{chunk} x {chunks}"
+        );
+        let scratch = conv::weight_grad_scratch_bytes(&shape, batch);
+        assert!(
+            chunks == 1 || scratch <= conv::WEIGHT_GRAD_SCRATCH_MAX,
+            "{scratch}"
+        );
+    }
+}
+
+/// A buffer smaller than the operation's tensors, or a slice beyond the concatenation, is refused
+/// before anything is dispatched, naming what it is for.
+fn undersized_buffers_are_refused(ctx: &GpuContext) {
+    let _g = common::gpu_lock();
+    let small = zeroed(ctx, 16);
+    let big = zeroed(ctx, 4096);
+    let err = elementwise::leaky_relu_backward(ctx, r(&big), r(&big), r(&small), 100).unwrap_err();
+    assert!(err.to_string().contains("dx"), "{err}");
+    let shape = ConvShape {
+        cin: 4,
+        cout: 4,
+        kernel: 3,
+        stride: 1,
+        in_h: 8,
+        in_w: 8,
+    };
+    let err = conv::data_grad(ctx, &shape, 1, r(&big), r(&big), r(&small), false).unwrap_err();
+    assert!(err.to_string().contains("conv input gradient"), "{err}");
+    let slice = fid::ChannelSlice {
+        batch: 1,
+        channels: 3,
+        total: 4,
+        first: 2,
+        plane: 4,
+    };
+    let err = fid::concat_backward(ctx, r(&big), r(&big), slice, false).unwrap_err();
+    assert!(err.to_string().contains("channels 2..5"), "{err}");
+}
+
 test_main!(
-    cpu: [],
+    cpu: [weight_gradient_chunks_cover_every_pixel_within_the_scratch],
     gpu: [
         leaky_relu_backward_matches_the_cpu,
         residual_add_backward_matches_the_cpu,
@@ -544,5 +633,7 @@ test_main!(
         conv_gradients_match_the_cpu,
         conv_gradients_match_the_cpu_at_a_realistic_size,
         softmax_cross_entropy_matches_the_cpu,
+        undersized_buffers_are_refused,
     ],
+    ignored_gpu: [conv_gradients_match_the_cpu_at_64x2048_batch_2],
 );

@@ -4,7 +4,8 @@
 //! The rooms: [`device`] (context, compilation, dispatch, buffers, precision), `shader` (the kernel
 //! set and its WGSL composition, host structs), `conv` (the convolution's vocabulary, `algo/` one
 //! file per algorithm, `tune/`), [`network`] (plan, placement, layers, recording), [`frame`]
-//! (projection, post-processing, the segmenter) and [`export`] (the frame plan for WebGPU hosts).
+//! (projection, post-processing, the segmenter), [`export`] (the frame plan for WebGPU hosts) and
+//! `train` (the training kernels' host side: each backward op of `crate::train` as dispatches).
 //!
 //! The embedding API is [`GpuContext`], [`frame::segmenter`] (the whole pipeline into an
 //! application's encoder), [`frame::projection`], [`network`] and [`frame::postprocess`] (the stages

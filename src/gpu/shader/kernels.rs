@@ -31,7 +31,7 @@ macro_rules! shader {
 }
 
 /// Every WGSL file, by name (what `//! import` lines and [`Kernel::roots`] name).
-const FILES: [(&str, &str); 52] = [
+const FILES: [(&str, &str); 53] = [
     shader!("argmax.wgsl"),
     shader!("blur7.wgsl"),
     shader!("conv.wgsl"),
@@ -76,6 +76,7 @@ const FILES: [(&str, &str); 52] = [
     shader!("train/bn_stats_merge.wgsl"),
     shader!("train/bn_stats_tiles.wgsl"),
     shader!("train/channel_slice.wgsl"),
+    shader!("train/channel_sum.wgsl"),
     shader!("train/conv_data_grad.wgsl"),
     shader!("train/conv_grad.wgsl"),
     shader!("train/conv_weight_grad.wgsl"),

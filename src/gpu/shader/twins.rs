@@ -39,6 +39,7 @@ fn train_twin(kernel: TrainKernel, wgsl_struct: &str) -> Option<HostStruct> {
             | T::BnGradTiles
             | T::BnGradMerge
             | T::BnInputGrad
+            | T::ChannelSum
     );
     let twin = match (kernel, wgsl_struct) {
         (_, "Params") if bn => batchnorm::bn_params_layout(),

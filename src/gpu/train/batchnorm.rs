@@ -7,7 +7,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::error::Result;
 use crate::gpu::device::dispatch::Workgroups;
-use crate::gpu::train::dispatches::{check_region, count_u32, row_len, Dispatches};
+use crate::gpu::train::dispatches::{check_region, count_u32, fixed_grid, row_len, Dispatches};
 use crate::gpu::train::kernels::{TrainKernel, BN_TILE};
 use crate::gpu::{GpuContext, Region};
 use crate::model::BN_EPS;
@@ -124,6 +124,12 @@ pub fn stats_values(dims: Dims) -> usize {
 
 fn params(dims: Dims, momentum: f64) -> Result<BnParams> {
     check_train_batch(dims)?;
+    channel_params(dims, momentum)
+}
+
+/// The parameter block of a per-channel pass over `dims` (no batch-size rule: the bias gradient's
+/// too).
+fn channel_params(dims: Dims, momentum: f64) -> Result<BnParams> {
     let count = dims.pixels() as f64;
     Ok(BnParams {
         batch: count_u32("batch", dims.batch)?,
@@ -141,12 +147,14 @@ fn params(dims: Dims, momentum: f64) -> Result<BnParams> {
     })
 }
 
-/// Grids: per (tile, channel), per channel, per element / per channel (256-wide, folded).
-fn per_tile(dims: Dims) -> Workgroups {
-    Workgroups::Fixed([tiles(dims) as u32, dims.channels as u32, 1])
+/// One workgroup per (tile, channel).
+fn per_tile(dims: Dims) -> Result<Workgroups> {
+    fixed_grid("BatchNorm tiles", [tiles(dims), dims.channels, 1])
 }
-fn per_channel(dims: Dims) -> Workgroups {
-    Workgroups::Fixed([dims.channels as u32, 1, 1])
+
+/// One workgroup per channel.
+fn per_channel(dims: Dims) -> Result<Workgroups> {
+    fixed_grid("BatchNorm channels", [dims.channels, 1, 1])
 }
 
 /// The batch statistics of `x` (`dims`) into `stats` ([`ChannelStats`] per channel).
@@ -163,9 +171,9 @@ pub fn batch_stats(
     let p = params(dims, 0.0)?;
     let mut out = Dispatches::default();
     let first = [("x", x), ("tiles", scratch)];
-    out.add(ctx, TrainKernel::BnStatsTiles, &p, &first, per_tile(dims))?;
+    out.add(ctx, TrainKernel::BnStatsTiles, &p, &first, per_tile(dims)?)?;
     let second = [("tiles", scratch), ("stats", stats)];
-    out.add(ctx, TrainKernel::BnStatsMerge, &p, &second, per_channel(dims))?;
+    out.add(ctx, TrainKernel::BnStatsMerge, &p, &second, per_channel(dims)?)?;
     Ok(out)
 }
 
@@ -277,9 +285,9 @@ pub fn backward(ctx: &GpuContext, b: BackwardBuffers<'_>, dims: Dims) -> Result<
     };
     let mut out = Dispatches::default();
     let tiles = [("x", b.x), ("dy", b.dy), ("stats", b.stats), ("sums", b.scratch)];
-    out.add(ctx, TrainKernel::BnGradTiles, &p, &tiles, per_tile(dims))?;
+    out.add(ctx, TrainKernel::BnGradTiles, &p, &tiles, per_tile(dims)?)?;
     let merge = [("sums", b.scratch), ("dgamma", b.dgamma), ("dbeta", b.dbeta)];
-    out.add(ctx, TrainKernel::BnGradMerge, &p, &merge, per_channel(dims))?;
+    out.add(ctx, TrainKernel::BnGradMerge, &p, &merge, per_channel(dims)?)?;
     let dx = [
         ("x", b.x),
         ("dy", b.dy),
@@ -291,5 +299,22 @@ pub fn backward(ctx: &GpuContext, b: BackwardBuffers<'_>, dims: Dims) -> Result<
     ];
     let grid = Workgroups::invocations(dims.len());
     out.add(ctx, TrainKernel::BnInputGrad, &p, &dx, grid)?;
+    Ok(out)
+}
+
+/// Each channel's sum of `x` (`dims`) into `sums`: the convolution's bias gradient from `dy`
+/// (`channel_sum.wgsl`, which shares BatchNorm's per-channel indexing and reduction).
+pub fn channel_sums(
+    ctx: &GpuContext,
+    x: Region<'_>,
+    sums: Region<'_>,
+    dims: Dims,
+) -> Result<Dispatches> {
+    check_region("per-channel sum input", &x, dims.len())?;
+    check_region("per-channel sums", &sums, dims.channels)?;
+    let p = channel_params(dims, 0.0)?;
+    let mut out = Dispatches::default();
+    let storage = [("x", x), ("sums", sums)];
+    out.add(ctx, TrainKernel::ChannelSum, &p, &storage, per_channel(dims)?)?;
     Ok(out)
 }

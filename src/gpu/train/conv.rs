@@ -2,17 +2,19 @@
 //! (any square kernel with the model's padding): the data gradient, a transposed convolution
 //! (`conv_data_grad.wgsl`), and the weight gradient, a reduction over every output pixel of the
 //! batch split into chunks that run side by side and are then added in order
-//! (`conv_weight_grad.wgsl`, `conv_weight_grad_sum.wgsl`: no float atomics). CPU twin:
+//! (`conv_weight_grad.wgsl`, `conv_weight_grad_sum.wgsl`: no float atomics), and the bias gradient
+//! (`channel_sum.wgsl`). CPU twin:
 //! `crate::train::conv::conv2d_backward`.
 
 use bytemuck::{Pod, Zeroable};
 
 use crate::error::Result;
 use crate::gpu::device::dispatch::Workgroups;
-use crate::gpu::train::dispatches::{check_region, count_u32, row_len, Dispatches};
+use crate::gpu::train::dispatches::{check_region, count_u32, fixed_grid, row_len, Dispatches};
 use crate::gpu::train::kernels::{TrainKernel, GRAD_STEP, GRAD_TILE};
 use crate::gpu::{GpuContext, Region};
 use crate::model::shape::ConvShape;
+use crate::train::dims::Dims;
 
 /// Output pixels one chunk of the weight gradient reduces, where the scratch allows.
 pub const WEIGHT_GRAD_CHUNK: usize = 1024;
@@ -101,8 +103,8 @@ fn params(shape: &ConvShape, batch: usize, accumulate: bool) -> Result<GradParam
 }
 
 /// Workgroups of `GRAD_TILE` along `n`.
-fn tiles(n: usize) -> u32 {
-    n.div_ceil(GRAD_TILE as usize) as u32
+fn tiles(n: usize) -> usize {
+    n.div_ceil(GRAD_TILE as usize)
 }
 
 /// The input gradient `dx` (`[batch][cin][in_h][in_w]`) from `dy` and the OIHW `weight`; added to
@@ -122,11 +124,23 @@ pub fn data_grad(
     check_region("conv input gradient", &dx, batch * shape.input_len())?;
     let p = params(shape, batch, accumulate)?;
     let pixels = batch * shape.in_h * shape.in_w;
-    let grid = Workgroups::Fixed([tiles(shape.cin), tiles(pixels), 1]);
+    let grid = fixed_grid("conv data gradient tiles", [tiles(shape.cin), tiles(pixels), 1])?;
     let storage = [("dy", dy), ("weight", weight), ("dx", dx)];
     let mut out = Dispatches::default();
     out.add(ctx, TrainKernel::ConvDataGrad, &p, &storage, grid)?;
     Ok(out)
+}
+
+/// The bias gradient `db` (Σ dy per output channel over the batch).
+pub fn bias_grad(
+    ctx: &GpuContext,
+    shape: &ConvShape,
+    batch: usize,
+    dy: Region<'_>,
+    db: Region<'_>,
+) -> Result<Dispatches> {
+    let dims = Dims::new(batch, shape.cout, shape.out_h(), shape.out_w());
+    crate::gpu::train::batchnorm::channel_sums(ctx, dy, db, dims)
 }
 
 /// The buffers of the weight gradient.
@@ -157,7 +171,8 @@ pub fn weight_grad(
     check_region("conv weight gradient", &b.dw, shape.weight_len())?;
     let p = params(shape, batch, accumulate)?;
     let columns = shape.cin * shape.taps();
-    let grid = Workgroups::Fixed([tiles(columns), tiles(shape.cout), p.chunks]);
+    let tiles = [tiles(columns), tiles(shape.cout), p.chunks as usize];
+    let grid = fixed_grid("conv weight gradient tiles", tiles)?;
     let mut out = Dispatches::default();
     let shares = [("x", b.x), ("dy", b.dy), ("partial", b.scratch)];
     out.add(ctx, TrainKernel::ConvWeightGrad, &p, &shares, grid)?;

@@ -5,7 +5,7 @@
 use bytemuck::Pod;
 
 use crate::error::{Error, Result};
-use crate::gpu::device::dispatch::{Prepared, Workgroups};
+use crate::gpu::device::dispatch::{Prepared, Workgroups, MAX_GROUPS_PER_DIM};
 use crate::gpu::shader::kernels::Kernel;
 use crate::gpu::train::kernels::TrainKernel;
 use crate::gpu::{GpuContext, Region};
@@ -84,4 +84,17 @@ pub fn count_u32(what: &str, n: usize) -> Result<u32> {
         limit: format!("{} values", u32::MAX),
         found: format!("{n} values"),
     })
+}
+
+/// A grid of exactly `groups` workgroups (tiles × channels, chunks), refused where a dimension
+/// exceeds what every device accepts.
+pub fn fixed_grid(what: &str, groups: [usize; 3]) -> Result<Workgroups> {
+    match groups.iter().find(|&&g| g > MAX_GROUPS_PER_DIM as usize) {
+        None => Ok(Workgroups::Fixed(groups.map(|g| g.max(1) as u32))),
+        Some(g) => Err(Error::Limit {
+            what: format!("GPU training kernel {what}"),
+            limit: format!("{MAX_GROUPS_PER_DIM} workgroups per grid dimension"),
+            found: format!("{g} workgroups"),
+        }),
+    }
 }

@@ -5,7 +5,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::gpu::device::dispatch::Workgroups;
 use crate::gpu::train::dispatches::{check_region, count_u32, row_len, Dispatches};
 use crate::gpu::train::kernels::TrainKernel;
@@ -124,7 +124,13 @@ pub fn concat_backward(
     accumulate: bool,
 ) -> Result<Dispatches> {
     let s = slice;
-    crate::train::dims::check_len("concat slice end", s.total, s.total.max(s.first + s.channels))?;
+    if s.first + s.channels > s.total {
+        return Err(Error::ShapeMismatch {
+            what: "concat input's channels".into(),
+            expected: format!("within the concatenation's {} channels", s.total),
+            found: format!("channels {}..{}", s.first, s.first + s.channels),
+        });
+    }
     let n = s.batch * s.channels * s.plane;
     check_region("concat output gradient", &dy, s.batch * s.total * s.plane)?;
     check_region("concat input gradient", &grad, n)?;

@@ -52,13 +52,15 @@ pub enum TrainKernel {
     ConvWeightGrad,
     /// `conv_weight_grad_sum.wgsl`: the chunks' shares summed in order.
     ConvWeightGradSum,
+    /// `channel_sum.wgsl`: each channel's sum (the convolution's bias gradient).
+    ChannelSum,
     /// `softmax_cross_entropy.wgsl`.
     SoftmaxCrossEntropy,
 }
 
 impl TrainKernel {
     /// Every training kernel.
-    pub const ALL: [TrainKernel; 17] = [
+    pub const ALL: [TrainKernel; 18] = [
         TrainKernel::LeakyReluBackward,
         TrainKernel::AddInto,
         TrainKernel::ChannelSlice,
@@ -75,6 +77,7 @@ impl TrainKernel {
         TrainKernel::ConvDataGrad,
         TrainKernel::ConvWeightGrad,
         TrainKernel::ConvWeightGradSum,
+        TrainKernel::ChannelSum,
         TrainKernel::SoftmaxCrossEntropy,
     ];
 
@@ -97,6 +100,7 @@ impl TrainKernel {
             TrainKernel::ConvDataGrad => "conv_data_grad",
             TrainKernel::ConvWeightGrad => "conv_weight_grad",
             TrainKernel::ConvWeightGradSum => "conv_weight_grad_sum",
+            TrainKernel::ChannelSum => "channel_sum",
             TrainKernel::SoftmaxCrossEntropy => "softmax_cross_entropy",
         }
     }
@@ -120,6 +124,7 @@ impl TrainKernel {
             TrainKernel::ConvDataGrad => &["train/conv_data_grad.wgsl"],
             TrainKernel::ConvWeightGrad => &["train/conv_weight_grad.wgsl"],
             TrainKernel::ConvWeightGradSum => &["train/conv_weight_grad_sum.wgsl"],
+            TrainKernel::ChannelSum => &["train/channel_sum.wgsl"],
             TrainKernel::SoftmaxCrossEntropy => &["train/softmax_cross_entropy.wgsl"],
         }
     }
@@ -143,6 +148,7 @@ impl TrainKernel {
             TrainKernel::ConvDataGrad => &["P", "dy", "weight", "dx"],
             TrainKernel::ConvWeightGrad => &["P", "x", "dy", "partial"],
             TrainKernel::ConvWeightGradSum => &["P", "partial", "dw"],
+            TrainKernel::ChannelSum => &["P", "x", "sums"],
             TrainKernel::SoftmaxCrossEntropy => &[
                 "P", "logits", "labels", "mask", "weights", "losses", "grad",
             ],

@@ -5,7 +5,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::gpu::device::dispatch::Workgroups;
 use crate::gpu::train::dispatches::{check_region, count_u32, row_len, Dispatches};
 use crate::gpu::train::kernels::TrainKernel;
@@ -73,6 +73,12 @@ pub fn softmax_cross_entropy(
         ("cross_entropy gradient", &b.grad, dims.len()),
     ] {
         check_region(what, r, n)?;
+    }
+    if k == 0 || k > dims.pixels() {
+        return Err(Error::Training {
+            op: "cross_entropy".into(),
+            msg: format!("the mean over {k} of {} pixels", dims.pixels()),
+        });
     }
     let params = CrossEntropyParams {
         batch: count_u32("cross_entropy batch", dims.batch)?,
