@@ -559,6 +559,111 @@ fn softmax_cross_entropy_matches_the_cpu(ctx: &GpuContext) {
     );
 }
 
+/// The authors' loss term: the mean of the hardest 15 % of the pixel losses and its gradient, with
+/// a fifth of the pixels masked out (losses of exactly 0).
+fn hardest_cross_entropy_matches_the_cpu(ctx: &GpuContext) {
+    use fidnet::train::cross_entropy as cpu;
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(12);
+    let dims = Dims::new(2, fidnet::classes::NUM_CLASSES, 16, 40);
+    let logits = random(&mut rng, dims.len(), -4.0, 4.0);
+    let labels: Vec<u32> = (0..dims.pixels())
+        .map(|_| (rng.next_f32() * 20.0) as u32 % 20)
+        .collect();
+    let mask: Vec<f32> = (0..dims.pixels())
+        .map(|_| {
+            if rng.next_f32() < 0.2 {
+                0.0
+            } else {
+                rng.uniform(0.1, 1.2)
+            }
+        })
+        .collect();
+    let weights: Vec<f32> = cpu::class_weights().iter().map(|&w| w as f32).collect();
+    let bufs = [
+        upload(ctx, &logits),
+        upload(ctx, &labels),
+        upload(ctx, &mask),
+        upload(ctx, &weights),
+    ];
+    let (losses, grad, loss) = (
+        zeroed(ctx, dims.pixels() as u64 * 4),
+        zeroed(ctx, dims.len() as u64 * 4),
+        zeroed(ctx, 4),
+    );
+    let k = cpu::hardest_count(dims.pixels(), cpu::HARDEST_FRACTION).unwrap();
+    let b = loss::CrossEntropyBuffers {
+        logits: r(&bufs[0]),
+        labels: r(&bufs[1]),
+        mask: r(&bufs[2]),
+        weights: r(&bufs[3]),
+        losses: r(&losses),
+        grad: r(&grad),
+    };
+    run(ctx, loss::softmax_cross_entropy(ctx, b, dims, k));
+    let h = loss::HardestBuffers {
+        losses: r(&losses),
+        grad: r(&grad),
+        loss: r(&loss),
+    };
+    run(ctx, loss::hardest_mean(ctx, h, dims, k));
+    let (z, m, w) = (to64(&logits), to64(&mask), to64(&weights));
+    let want =
+        cpu::weighted_cross_entropy(&z, &labels, &m, dims, &w, cpu::HARDEST_FRACTION).unwrap();
+    check(
+        &format!("hardest_* loss (k = {k} of {})", dims.pixels()),
+        &read(ctx, &loss, 1),
+        &[want.loss],
+        1e-6,
+    );
+    check(
+        "hardest_* gradient",
+        &read(ctx, &grad, dims.len()),
+        &want.grad,
+        1e-5,
+    );
+}
+
+/// The selection alone on losses with many equal values (and a NaN, the largest as in topk), at a
+/// small size and at a 64×2048 batch of 2: the pixels it keeps are `cross_entropy::hardest`'s, the
+/// earlier pixel first among equal losses.
+fn hardest_selection_takes_ties_in_pixel_order(ctx: &GpuContext) {
+    use fidnet::train::cross_entropy as cpu;
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(13);
+    let values = [0.0f32, 0.5, 1.0, 2.0, 3.0];
+    for dims in [Dims::new(1, 1, 37, 61), Dims::new(2, 1, 64, 2048)] {
+        let mut losses: Vec<f32> = (0..dims.pixels())
+            .map(|_| values[(rng.next_f32() * 5.0) as usize % 5])
+            .collect();
+        losses[100] = f32::NAN;
+        for fraction in [cpu::HARDEST_FRACTION, 0.5, 0.9] {
+            let k = cpu::hardest_count(dims.pixels(), fraction).unwrap();
+            let ones = vec![1.0f32; dims.len()];
+            let (lb, gb, loss) = (upload(ctx, &losses), upload(ctx, &ones), zeroed(ctx, 4));
+            let h = loss::HardestBuffers {
+                losses: r(&lb),
+                grad: r(&gb),
+                loss: r(&loss),
+            };
+            run(ctx, loss::hardest_mean(ctx, h, dims, k));
+            let kept: Vec<usize> = read(ctx, &gb, dims.len())
+                .iter()
+                .enumerate()
+                .filter(|(_, g)| **g != 0.0)
+                .map(|(i, _)| i)
+                .collect();
+            let want = cpu::hardest(&losses, fraction).unwrap();
+            assert!(kept == want, "{}, fraction {fraction}", dims.describe());
+            eprintln!(
+                "hardest_* selection {}, fraction {fraction}: the same {k} of {} pixels as the CPU's",
+                dims.describe(),
+                dims.pixels()
+            );
+        }
+    }
+}
+
 /// Every output pixel lands in exactly one chunk, chunks are whole reduction steps, and the scratch
 /// stays within its cap unless one chunk is all there is.
 fn weight_gradient_chunks_cover_every_pixel_within_the_scratch() {
@@ -633,6 +738,8 @@ test_main!(
         conv_gradients_match_the_cpu,
         conv_gradients_match_the_cpu_at_a_realistic_size,
         softmax_cross_entropy_matches_the_cpu,
+        hardest_cross_entropy_matches_the_cpu,
+        hardest_selection_takes_ties_in_pixel_order,
         undersized_buffers_are_refused,
     ],
     ignored_gpu: [conv_gradients_match_the_cpu_at_64x2048_batch_2],

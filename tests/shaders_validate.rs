@@ -391,6 +391,7 @@ fn host_structs_match_the_wgsl_layout() {
     assert!(errors.is_empty(), "{}", errors.join("\n"));
     eprintln!("compared: {compared:?}");
     // conv Params, the four layer kernels' Params (+ FID Source), NLA, KNN, projection Params; the
-    // training kernels' nine Params and BatchNorm's ChannelStats, TileMoments and GradSums.
-    assert_eq!(compared.len(), 9 + 12, "{compared:?}");
+    // training kernels' ten Params, BatchNorm's ChannelStats, TileMoments and GradSums, and the
+    // hardest-pixel selection's SelectState.
+    assert_eq!(compared.len(), 9 + 14, "{compared:?}");
 }

@@ -1,5 +1,5 @@
 //! import train/bn_common.wgsl
-//! import train/bn_reduce.wgsl
+//! import train/workgroup_sum.wgsl
 // The backward's sums, second pass: one workgroup per channel sums its tiles (a strided run per
 // invocation, then a fixed tree) into dγ = Σ dy · x̂ and dβ = Σ dy. CPU twin:
 // `train::batchnorm::batch_norm_train_backward`.

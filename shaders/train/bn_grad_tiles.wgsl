@@ -1,5 +1,5 @@
 //! import train/bn_common.wgsl
-//! import train/bn_reduce.wgsl
+//! import train/workgroup_sum.wgsl
 // The backward's sums, first pass: workgroup (t, c) sums dy and dy · x̂ (x̂ = (x − mean)/√(var + ε))
 // over values t·BN_TILE .. (t+1)·BN_TILE of channel c. CPU twin: `train::batchnorm::batch_norm_train_backward`.
 

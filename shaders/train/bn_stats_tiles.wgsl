@@ -1,5 +1,5 @@
 //! import train/bn_common.wgsl
-//! import train/bn_reduce.wgsl
+//! import train/workgroup_sum.wgsl
 // The batch statistics, first pass: workgroup (t, c) takes values t·BN_TILE .. (t+1)·BN_TILE of
 // channel c and writes their count, mean and sum of squared deviations from that mean (two passes
 // over the tile, as PyTorch's two passes over the channel). `bn_stats_merge.wgsl` merges the tiles.

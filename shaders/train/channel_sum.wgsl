@@ -1,5 +1,5 @@
 //! import train/bn_common.wgsl
-//! import train/bn_reduce.wgsl
+//! import train/workgroup_sum.wgsl
 // The sum of each channel of a planar tensor over its batch · plane values: the convolution's bias
 // gradient (Σ dy per output channel). One workgroup per channel, each invocation over a strided
 // run, then a fixed tree (no atomics). CPU twin: `train::conv::conv2d_backward` (its bias gradient).

@@ -96,19 +96,22 @@ pub fn pixel_losses<T: Float>(
         .collect())
 }
 
-/// The indices of the `⌊fraction · len⌋` largest losses (`torch.topk`; among equal losses the
-/// earlier pixel, which changes nothing in the mean; NaN counts as the largest, as in topk).
-pub fn hardest(losses: &[impl Float], fraction: f64) -> Result<Vec<usize>> {
-    let k = (fraction * losses.len() as f64) as usize;
+/// How many of `len` pixel losses the hardest `fraction` is (`⌊fraction · len⌋`), refused when none.
+pub fn hardest_count(len: usize, fraction: f64) -> Result<usize> {
+    let k = (fraction * len as f64) as usize;
     if k == 0 {
         return Err(Error::Training {
             op: "cross_entropy".into(),
-            msg: format!(
-                "the hardest {fraction} of {} pixel losses is no pixel",
-                losses.len()
-            ),
+            msg: format!("the hardest {fraction} of {len} pixel losses is no pixel"),
         });
     }
+    Ok(k.min(len))
+}
+
+/// The indices of the `⌊fraction · len⌋` largest losses (`torch.topk`; among equal losses the
+/// earlier pixel, which changes nothing in the mean; NaN counts as the largest, as in topk).
+pub fn hardest(losses: &[impl Float], fraction: f64) -> Result<Vec<usize>> {
+    let k = hardest_count(losses.len(), fraction)?;
     let mut order: Vec<usize> = (0..losses.len()).collect();
     let by_loss_descending = |a: &usize, b: &usize| -> Ordering {
         losses[*b]

@@ -31,7 +31,7 @@ macro_rules! shader {
 }
 
 /// Every WGSL file, by name (what `//! import` lines and [`Kernel::roots`] name).
-const FILES: [(&str, &str); 53] = [
+const FILES: [(&str, &str); 61] = [
     shader!("argmax.wgsl"),
     shader!("blur7.wgsl"),
     shader!("conv.wgsl"),
@@ -71,7 +71,7 @@ const FILES: [(&str, &str); 53] = [
     shader!("train/bn_grad_tiles.wgsl"),
     shader!("train/bn_input_grad.wgsl"),
     shader!("train/bn_normalise.wgsl"),
-    shader!("train/bn_reduce.wgsl"),
+    shader!("train/workgroup_sum.wgsl"),
     shader!("train/bn_running_stats.wgsl"),
     shader!("train/bn_stats_merge.wgsl"),
     shader!("train/bn_stats_tiles.wgsl"),
@@ -81,6 +81,14 @@ const FILES: [(&str, &str); 53] = [
     shader!("train/conv_grad.wgsl"),
     shader!("train/conv_weight_grad.wgsl"),
     shader!("train/conv_weight_grad_sum.wgsl"),
+    shader!("train/hardest_apply.wgsl"),
+    shader!("train/hardest_choose.wgsl"),
+    shader!("train/hardest_common.wgsl"),
+    shader!("train/hardest_digit.wgsl"),
+    shader!("train/hardest_histogram.wgsl"),
+    shader!("train/hardest_loss.wgsl"),
+    shader!("train/hardest_offsets.wgsl"),
+    shader!("train/hardest_ties.wgsl"),
     shader!("train/leaky_relu_backward.wgsl"),
     shader!("train/sgd.wgsl"),
     shader!("train/softmax_cross_entropy.wgsl"),

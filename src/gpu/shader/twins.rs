@@ -41,6 +41,16 @@ fn train_twin(kernel: TrainKernel, wgsl_struct: &str) -> Option<HostStruct> {
             | T::BnInputGrad
             | T::ChannelSum
     );
+    let hardest = matches!(
+        kernel,
+        T::HardestHistogram
+            | T::HardestDigit
+            | T::HardestTies
+            | T::HardestOffsets
+            | T::HardestChoose
+            | T::HardestLoss
+            | T::HardestApply
+    );
     let twin = match (kernel, wgsl_struct) {
         (_, "Params") if bn => batchnorm::bn_params_layout(),
         (_, "ChannelStats") if bn => batchnorm::channel_stats_layout(),
@@ -56,6 +66,8 @@ fn train_twin(kernel: TrainKernel, wgsl_struct: &str) -> Option<HostStruct> {
             conv::grad_params_layout()
         }
         (T::SoftmaxCrossEntropy, "Params") => loss::cross_entropy_params_layout(),
+        (_, "Params") if hardest => loss::hardest_params_layout(),
+        (_, "SelectState") if hardest => loss::select_state_layout(),
         _ => return None,
     };
     Some(twin)

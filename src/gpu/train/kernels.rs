@@ -56,11 +56,25 @@ pub enum TrainKernel {
     ChannelSum,
     /// `softmax_cross_entropy.wgsl`.
     SoftmaxCrossEntropy,
+    /// `hardest_histogram.wgsl`: one radix-select pass's histogram of the pixel losses' keys.
+    HardestHistogram,
+    /// `hardest_digit.wgsl`: the pass's digit decided.
+    HardestDigit,
+    /// `hardest_ties.wgsl`: each block's ties at the k-th largest loss.
+    HardestTies,
+    /// `hardest_offsets.wgsl`: the ties before each block (a prefix sum).
+    HardestOffsets,
+    /// `hardest_choose.wgsl`: the chosen pixels and each block's sum of their losses.
+    HardestChoose,
+    /// `hardest_loss.wgsl`: the mean of the chosen losses.
+    HardestLoss,
+    /// `hardest_apply.wgsl`: the gradient kept at the chosen pixels only.
+    HardestApply,
 }
 
 impl TrainKernel {
     /// Every training kernel.
-    pub const ALL: [TrainKernel; 18] = [
+    pub const ALL: [TrainKernel; 25] = [
         TrainKernel::LeakyReluBackward,
         TrainKernel::AddInto,
         TrainKernel::ChannelSlice,
@@ -79,6 +93,13 @@ impl TrainKernel {
         TrainKernel::ConvWeightGradSum,
         TrainKernel::ChannelSum,
         TrainKernel::SoftmaxCrossEntropy,
+        TrainKernel::HardestHistogram,
+        TrainKernel::HardestDigit,
+        TrainKernel::HardestTies,
+        TrainKernel::HardestOffsets,
+        TrainKernel::HardestChoose,
+        TrainKernel::HardestLoss,
+        TrainKernel::HardestApply,
     ];
 
     /// The kernel's name (its file's stem; also its pipeline label).
@@ -102,6 +123,13 @@ impl TrainKernel {
             TrainKernel::ConvWeightGradSum => "conv_weight_grad_sum",
             TrainKernel::ChannelSum => "channel_sum",
             TrainKernel::SoftmaxCrossEntropy => "softmax_cross_entropy",
+            TrainKernel::HardestHistogram => "hardest_histogram",
+            TrainKernel::HardestDigit => "hardest_digit",
+            TrainKernel::HardestTies => "hardest_ties",
+            TrainKernel::HardestOffsets => "hardest_offsets",
+            TrainKernel::HardestChoose => "hardest_choose",
+            TrainKernel::HardestLoss => "hardest_loss",
+            TrainKernel::HardestApply => "hardest_apply",
         }
     }
 
@@ -126,6 +154,13 @@ impl TrainKernel {
             TrainKernel::ConvWeightGradSum => &["train/conv_weight_grad_sum.wgsl"],
             TrainKernel::ChannelSum => &["train/channel_sum.wgsl"],
             TrainKernel::SoftmaxCrossEntropy => &["train/softmax_cross_entropy.wgsl"],
+            TrainKernel::HardestHistogram => &["train/hardest_histogram.wgsl"],
+            TrainKernel::HardestDigit => &["train/hardest_digit.wgsl"],
+            TrainKernel::HardestTies => &["train/hardest_ties.wgsl"],
+            TrainKernel::HardestOffsets => &["train/hardest_offsets.wgsl"],
+            TrainKernel::HardestChoose => &["train/hardest_choose.wgsl"],
+            TrainKernel::HardestLoss => &["train/hardest_loss.wgsl"],
+            TrainKernel::HardestApply => &["train/hardest_apply.wgsl"],
         }
     }
 
@@ -152,6 +187,13 @@ impl TrainKernel {
             TrainKernel::SoftmaxCrossEntropy => &[
                 "P", "logits", "labels", "mask", "weights", "losses", "grad",
             ],
+            TrainKernel::HardestHistogram => &["P", "losses", "state", "histogram"],
+            TrainKernel::HardestDigit => &["P", "histogram", "state"],
+            TrainKernel::HardestTies => &["P", "losses", "state", "tie_counts"],
+            TrainKernel::HardestOffsets => &["P", "tie_counts", "tie_offsets"],
+            TrainKernel::HardestChoose => &["P", "losses", "state", "tie_offsets", "chosen", "loss_sums"],
+            TrainKernel::HardestLoss => &["P", "loss_sums", "loss"],
+            TrainKernel::HardestApply => &["P", "chosen", "grad"],
         }
     }
 

@@ -8,7 +8,8 @@
 //! - [`fid`]: the FID upsample's backward (a gather) and the concatenation's (channel slices);
 //! - [`batchnorm`]: train-mode BatchNorm's batch statistics, output, running statistics and backward;
 //! - [`conv`]: the convolution's data and weight gradients;
-//! - [`loss`]: softmax and the weighted, masked cross-entropy per pixel;
+//! - [`loss`]: softmax and the weighted, masked cross-entropy per pixel, and the mean of the hardest
+//!   15 % of the pixel losses (a radix select);
 //! - [`optim`]: AdamW and SGD in place on flat weight buffers.
 
 pub mod batchnorm;
