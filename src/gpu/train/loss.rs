@@ -9,7 +9,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::error::{Error, Result};
 use crate::gpu::device::dispatch::{BufferCategory, Workgroups};
-use crate::gpu::train::dispatches::{check_region, count_u32, fixed_grid, row_len, Dispatches};
+use crate::gpu::train::dispatches::{check_region, count_u32, row_len, Dispatches};
 use crate::gpu::train::kernels::TrainKernel;
 use crate::gpu::{GpuContext, Region};
 use crate::train::dims::Dims;
@@ -152,6 +152,82 @@ pub struct HardestBuffers<'a> {
     pub loss: Region<'a>,
 }
 
+/// The selection's scratch between its passes.
+struct Selection {
+    state: wgpu::Buffer,
+    histogram: wgpu::Buffer,
+    tie_counts: wgpu::Buffer,
+    tie_offsets: wgpu::Buffer,
+    chosen: wgpu::Buffer,
+    loss_sums: wgpu::Buffer,
+}
+
+impl Selection {
+    fn new(ctx: &GpuContext, pixels: usize) -> Selection {
+        let blocks = pixels.div_ceil(256) as u64;
+        let scratch = |label: &str, bytes: u64| ctx.storage(label, bytes, BufferCategory::Scratch);
+        Selection {
+            state: scratch("fidnet hardest state", 8),
+            histogram: scratch("fidnet hardest histogram", 256 * 4),
+            tie_counts: scratch("fidnet hardest tie counts", blocks * 4),
+            tie_offsets: scratch("fidnet hardest tie offsets", blocks * 4),
+            chosen: scratch("fidnet hardest chosen", pixels as u64 * 4),
+            loss_sums: scratch("fidnet hardest loss sums", blocks * 4),
+        }
+    }
+
+    /// The four radix passes: the k-th largest key and the ties still to take, into `state`.
+    fn radix_select(&self, ctx: &GpuContext, out: &mut Dispatches, base: HardestParams, losses: Region<'_>) -> Result<()> {
+        let (state, histogram) = (Region::whole(&self.state), Region::whole(&self.histogram));
+        let one = Workgroups::Fixed([1, 1, 1]);
+        for shift in [24, 16, 8, 0] {
+            let p = HardestParams { shift, ..base };
+            let hist = [("losses", losses), ("state", state), ("histogram", histogram)];
+            out.add(ctx, TrainKernel::HardestHistogram, &p, &hist, Workgroups::invocations(base.n as usize))?;
+            let digit = [("histogram", histogram), ("state", state)];
+            out.add(ctx, TrainKernel::HardestDigit, &p, &digit, one)?;
+        }
+        Ok(())
+    }
+
+    /// The chosen pixels (ties in pixel order) and each block's sum of their losses.
+    fn choose(&self, ctx: &GpuContext, out: &mut Dispatches, base: HardestParams, losses: Region<'_>) -> Result<()> {
+        let state = Region::whole(&self.state);
+        let (counts, offsets) = (Region::whole(&self.tie_counts), Region::whole(&self.tie_offsets));
+        let per_pixel = Workgroups::invocations(base.n as usize);
+        let ties = [("losses", losses), ("state", state), ("tie_counts", counts)];
+        out.add(ctx, TrainKernel::HardestTies, &base, &ties, per_pixel)?;
+        let scan = [("tie_counts", counts), ("tie_offsets", offsets)];
+        out.add(ctx, TrainKernel::HardestOffsets, &base, &scan, Workgroups::Fixed([1, 1, 1]))?;
+        let choose = [
+            ("losses", losses),
+            ("state", state),
+            ("tie_offsets", offsets),
+            ("chosen", Region::whole(&self.chosen)),
+            ("loss_sums", Region::whole(&self.loss_sums)),
+        ];
+        out.add(ctx, TrainKernel::HardestChoose, &base, &choose, per_pixel)
+    }
+
+    /// The mean of the chosen losses into `loss`, and the gradient zeroed at the other pixels.
+    fn reduce(&self, ctx: &GpuContext, out: &mut Dispatches, base: HardestParams, b: &HardestBuffers<'_>, dims: Dims) -> Result<()> {
+        let mean = [("loss_sums", Region::whole(&self.loss_sums)), ("loss", b.loss)];
+        out.add(ctx, TrainKernel::HardestLoss, &base, &mean, Workgroups::Fixed([1, 1, 1]))?;
+        let apply = [("chosen", Region::whole(&self.chosen)), ("grad", b.grad)];
+        let p = HardestParams {
+            row_len: row_len(dims.len()),
+            ..base
+        };
+        out.add(ctx, TrainKernel::HardestApply, &p, &apply, Workgroups::invocations(dims.len()))
+    }
+
+    fn hold(self, out: &mut Dispatches) {
+        for buffer in [self.state, self.histogram, self.tie_counts, self.tie_offsets, self.chosen, self.loss_sums] {
+            out.hold(buffer);
+        }
+    }
+}
+
 /// The mean of the `k` largest pixel losses (the earlier pixel first among equal ones), and the
 /// gradient kept at those pixels only; `dims` are the logits'. The selection's scratch is made here
 /// and held with the dispatches.
@@ -166,61 +242,22 @@ pub fn hardest_mean(
     check_region("cross_entropy gradient", &b.grad, dims.len())?;
     check_region("loss", &b.loss, 1)?;
     check_k(k, n)?;
-    let blocks = n.div_ceil(256);
     let base = HardestParams {
         n: count_u32("pixels", n)?,
         row_len: row_len(n),
         shift: 0,
         k: k as u32,
-        blocks: count_u32("pixel blocks", blocks)?,
+        blocks: count_u32("pixel blocks", n.div_ceil(256))?,
         classes: count_u32("classes", dims.channels)?,
         plane: count_u32("plane", dims.plane())?,
         _pad: 0,
     };
-    let scratch = |label: &str, bytes: usize| ctx.storage(label, bytes as u64, BufferCategory::Scratch);
-    let state = scratch("fidnet hardest state", 8);
-    let histogram = scratch("fidnet hardest histogram", 256 * 4);
-    let tie_counts = scratch("fidnet hardest tie counts", blocks * 4);
-    let tie_offsets = scratch("fidnet hardest tie offsets", blocks * 4);
-    let chosen = scratch("fidnet hardest chosen", n * 4);
-    let loss_sums = scratch("fidnet hardest loss sums", blocks * 4);
-    let (s, h) = (Region::whole(&state), Region::whole(&histogram));
-    let (tc, to) = (Region::whole(&tie_counts), Region::whole(&tie_offsets));
-    let (ch, ls) = (Region::whole(&chosen), Region::whole(&loss_sums));
-    let per_pixel = Workgroups::invocations(n);
-    let one = fixed_grid("hardest selection", [1, 1, 1])?;
+    let selection = Selection::new(ctx, n);
     let mut out = Dispatches::default();
-    for shift in [24, 16, 8, 0] {
-        let p = HardestParams { shift, ..base };
-        let hist = [("losses", b.losses), ("state", s), ("histogram", h)];
-        out.add(ctx, TrainKernel::HardestHistogram, &p, &hist, per_pixel)?;
-        let digit = [("histogram", h), ("state", s)];
-        out.add(ctx, TrainKernel::HardestDigit, &p, &digit, one)?;
-    }
-    let ties = [("losses", b.losses), ("state", s), ("tie_counts", tc)];
-    out.add(ctx, TrainKernel::HardestTies, &base, &ties, per_pixel)?;
-    let offsets = [("tie_counts", tc), ("tie_offsets", to)];
-    out.add(ctx, TrainKernel::HardestOffsets, &base, &offsets, one)?;
-    let choose = [
-        ("losses", b.losses),
-        ("state", s),
-        ("tie_offsets", to),
-        ("chosen", ch),
-        ("loss_sums", ls),
-    ];
-    out.add(ctx, TrainKernel::HardestChoose, &base, &choose, per_pixel)?;
-    let mean = [("loss_sums", ls), ("loss", b.loss)];
-    out.add(ctx, TrainKernel::HardestLoss, &base, &mean, one)?;
-    let apply = [("chosen", ch), ("grad", b.grad)];
-    let grid = Workgroups::invocations(dims.len());
-    let p = HardestParams {
-        row_len: row_len(dims.len()),
-        ..base
-    };
-    out.add(ctx, TrainKernel::HardestApply, &p, &apply, grid)?;
-    for buffer in [state, histogram, tie_counts, tie_offsets, chosen, loss_sums] {
-        out.hold(buffer);
-    }
+    selection.radix_select(ctx, &mut out, base, b.losses)?;
+    selection.choose(ctx, &mut out, base, b.losses)?;
+    selection.reduce(ctx, &mut out, base, &b, dims)?;
+    selection.hold(&mut out);
     Ok(out)
 }
 
