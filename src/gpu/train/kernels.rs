@@ -6,9 +6,11 @@
 /// Values of one channel a BatchNorm tile reduces (4 per invocation of a 256-wide workgroup).
 pub const BN_TILE: u32 = 1024;
 /// Side of the convolution gradients' workgroup tile (pixels or channels): 64 × 64 outputs, 4 × 4
-/// per invocation.
+/// per invocation. Fixed by the kernels' 16 × 16 invocation roles (`conv_grad.wgsl`); shared so the
+/// host's grids and the kernels' tile origins agree.
 pub const GRAD_TILE: u32 = 64;
-/// Depth of one step of the convolution gradients' reduction (values of K staged per step).
+/// Depth of one step of the convolution gradients' reduction (values of K staged per step; one per
+/// row of 16 invocations, so fixed like [`GRAD_TILE`]).
 pub const GRAD_STEP: u32 = 16;
 /// `sgd.wgsl`'s flag: keep a momentum buffer.
 pub const SGD_FLAG_MOMENTUM: u32 = 1;
