@@ -23,6 +23,7 @@ use rayon::prelude::*;
 use crate::cpu::fast::gemm::{gemm_panels, NR};
 use crate::cpu::fast::simd::{with_scratch, SendPtr};
 use crate::model::shape::ConvShape;
+use crate::train::fast::winograd;
 
 /// Output columns per task of a tap convolution (whole panels of [`NR`]).
 const COLUMNS_PER_TASK: usize = 8 * NR;
@@ -196,32 +197,49 @@ pub fn tap_conv(src: Planes, tc: &TapConv, bias: Option<&[f32]>, dest: Dest) {
             while b0 < end {
                 let valid = NR.min(end - b0);
                 pack_columns(src, tc, (n, a, b0, valid), panel);
-                // In chunks of the reduction (see REDUCTION_CHUNK), whose slice of the panel stays
-                // in L1 while every block of 12 weight rows passes over it.
-                for k0 in (0..k).step_by(REDUCTION_CHUNK) {
-                    let kc = REDUCTION_CHUNK.min(k - k0);
-                    let into = if k0 == 0 { &mut *tile } else { &mut *part };
-                    // SAFETY: the weights hold `rows` rows of k floats (columns k0..k0 + kc
-                    // read), the panel k·NR floats and each tile rows·NR floats.
-                    unsafe {
-                        gemm_panels(
-                            tc.rows,
-                            (tc.weights.as_ptr().add(k0), k),
-                            panel.as_ptr().add(k0 * NR),
-                            (kc, NR),
-                            (into.as_mut_ptr(), NR),
-                            false,
-                        )
-                    };
-                    if k0 > 0 {
-                        tile.iter_mut().zip(&*part).for_each(|(t, &p)| *t += p);
-                    }
-                }
+                gemm_chunked(tc.rows, tc.weights, panel, k, tile, part);
                 store_tile(tile, tc, bias, dest, (n, a, b0, valid));
                 b0 += valid;
             }
         })
     });
+}
+
+/// `tile[rows × NR] = a[rows × k] · panel[k × NR]`, summed in chunks of [`REDUCTION_CHUNK`] of
+/// the reduction (each chunk's slice of the panel stays in L1 while every block of 12 rows of `a`
+/// passes over it), each chunk's sums added to the tile apart (`part` holds them).
+pub(super) fn gemm_chunked(
+    rows: usize,
+    a: &[f32],
+    panel: &[f32],
+    k: usize,
+    tile: &mut [f32],
+    part: &mut [f32],
+) {
+    assert!(a.len() >= rows * k && panel.len() >= k * NR);
+    assert!(tile.len() >= rows * NR && part.len() >= rows * NR);
+    for k0 in (0..k).step_by(REDUCTION_CHUNK) {
+        let kc = REDUCTION_CHUNK.min(k - k0);
+        let into = if k0 == 0 { &mut *tile } else { &mut *part };
+        // SAFETY: `a` holds `rows` rows of k floats (columns k0..k0 + kc read), the panel k·NR
+        // floats and each tile rows·NR floats (checked above).
+        unsafe {
+            gemm_panels(
+                rows,
+                (a.as_ptr().add(k0), k),
+                panel.as_ptr().add(k0 * NR),
+                (kc, NR),
+                (into.as_mut_ptr(), NR),
+                false,
+            )
+        };
+        if k0 > 0 {
+            tile[..rows * NR]
+                .iter_mut()
+                .zip(&part[..rows * NR])
+                .for_each(|(t, &p)| *t += p);
+        }
+    }
 }
 
 /// Writes a tile's first `valid` columns (plus the bias) to their places in `dest`.
@@ -250,6 +268,26 @@ fn kernel_taps(k: usize) -> Vec<(usize, usize)> {
     (0..k * k).map(|t| (t / k, t % k)).collect()
 }
 
+/// Whether the convolution runs as Winograd F(2×2, 3×3) (3×3, stride 1, padding 1).
+fn is_winograd(shape: &ConvShape) -> bool {
+    shape.kernel == 3 && shape.stride == 1 && shape.pad() == 1
+}
+
+/// The OIHW `[cin][cout][3][3]` weight of the data gradient of a 3×3 stride-1 convolution:
+/// `w'[i][o][ty][tx] = w[o][i][2 − ty][2 − tx]`.
+fn flipped_transpose(weight: &[f32], shape: &ConvShape) -> Vec<f32> {
+    let (cin, cout) = (shape.cin, shape.cout);
+    let mut w = vec![0.0f32; weight.len()];
+    for o in 0..cout {
+        for i in 0..cin {
+            for t in 0..9 {
+                w[(i * cout + o) * 9 + t] = weight[(o * cin + i) * 9 + 8 - t];
+            }
+        }
+    }
+    w
+}
+
 /// Whether the convolution is a plain matrix product over each image's pixels (1×1, stride 1),
 /// so that an image can be taken as one row of `h·w` pixels.
 fn is_pointwise(shape: &ConvShape) -> bool {
@@ -264,6 +302,16 @@ pub fn forward(
     weight: &[f32],
     bias: Option<&[f32]>,
 ) -> Vec<f32> {
+    if is_winograd(shape) {
+        let x = Planes {
+            data: x,
+            batch,
+            channels: shape.cin,
+            h: shape.in_h,
+            w: shape.in_w,
+        };
+        return winograd::conv3x3(x, weight, shape.cout, bias);
+    }
     let (oh, ow) = (shape.out_h(), shape.out_w());
     let mut y = vec![0.0f32; batch * shape.cout * oh * ow];
     // [cout][taps][cin] from OIHW.
@@ -299,6 +347,16 @@ pub fn forward(
 
 /// The gradient of [`forward`]'s input from the output's gradient `dy`.
 pub fn input_gradient(dy: &[f32], batch: usize, shape: &ConvShape, weight: &[f32]) -> Vec<f32> {
+    if is_winograd(shape) {
+        let grad = Planes {
+            data: dy,
+            batch,
+            channels: shape.cout,
+            h: shape.out_h(),
+            w: shape.out_w(),
+        };
+        return winograd::conv3x3(grad, &flipped_transpose(weight, shape), shape.cin, None);
+    }
     let (oh, ow) = (shape.out_h(), shape.out_w());
     let (k, s, p) = (shape.kernel, shape.stride, shape.pad());
     let mut dx = vec![0.0f32; batch * shape.input_len()];

@@ -1,12 +1,13 @@
 //! The fast path of the training's f32 steps, twins of the plain references beside it: the
 //! convolution's forward and both gradients as GEMMs on the fast executor's microkernel
-//! ([`conv`]), and the train-mode BatchNorm, LeakyReLU, the residual add and the upsample over
+//! ([`conv`]; the 3×3 stride-1 forward and data gradient as Winograd F(2×2, 3×3), [`winograd`]), and the train-mode BatchNorm, LeakyReLU, the residual add and the upsample over
 //! rayon with sums in f64 lanes ([`elementwise`]). [`crate::train::network`] picks them per tape
 //! ([`Kernels`]); `tests/train_fast.rs` holds each to its reference.
 
 pub mod conv;
 pub mod elementwise;
 pub mod ops;
+pub mod winograd;
 
 use std::any::TypeId;
 
