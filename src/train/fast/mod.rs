@@ -6,7 +6,9 @@
 
 pub mod conv;
 pub mod elementwise;
+pub mod gemm;
 pub mod ops;
+pub mod planes;
 pub mod winograd;
 
 use std::any::TypeId;

@@ -15,7 +15,8 @@ use rayon::prelude::*;
 
 use crate::cpu::fast::gemm::NR;
 use crate::cpu::fast::simd::{multiversion, with_scratch, SendPtr};
-use crate::train::fast::conv::{gemm_chunked, Planes};
+use crate::train::fast::gemm::gemm_chunked;
+use crate::train::fast::planes::Planes;
 
 /// Entries of a transformed 4×4 tile.
 const XI: usize = 16;
