@@ -508,52 +508,88 @@ fn conv_gradients_match_the_cpu_at_64x2048_batch_2(ctx: &GpuContext) {
     }
 }
 
+/// Random logits and labels at `dims`, a mask drawn after them by `mask`, the authors' class
+/// weights, and the GPU's softmax cross-entropy over them (its pixel losses and logit gradient)
+/// choosing `k` pixels.
+struct CrossEntropyRun {
+    logits: Vec<f32>,
+    labels: Vec<u32>,
+    mask: Vec<f32>,
+    weights: Vec<f32>,
+    losses: wgpu::Buffer,
+    grad: wgpu::Buffer,
+}
+
+impl CrossEntropyRun {
+    fn new(
+        ctx: &GpuContext,
+        rng: &mut Rng,
+        dims: Dims,
+        mask: impl FnOnce(&mut Rng) -> Vec<f32>,
+        k: usize,
+    ) -> CrossEntropyRun {
+        use fidnet::train::cross_entropy as cpu;
+        let logits = random(rng, dims.len(), -4.0, 4.0);
+        let labels: Vec<u32> = (0..dims.pixels())
+            .map(|_| (rng.next_f32() * 20.0) as u32 % 20)
+            .collect();
+        let mask = mask(rng);
+        let weights: Vec<f32> = cpu::class_weights().iter().map(|&w| w as f32).collect();
+        let bufs = [
+            upload(ctx, &logits),
+            upload(ctx, &labels),
+            upload(ctx, &mask),
+            upload(ctx, &weights),
+        ];
+        let (losses, grad) = (
+            zeroed(ctx, dims.pixels() as u64 * 4),
+            zeroed(ctx, dims.len() as u64 * 4),
+        );
+        let b = loss::CrossEntropyBuffers {
+            logits: r(&bufs[0]),
+            labels: r(&bufs[1]),
+            mask: r(&bufs[2]),
+            weights: r(&bufs[3]),
+            losses: r(&losses),
+            grad: r(&grad),
+        };
+        run(ctx, loss::softmax_cross_entropy(ctx, b, dims, k));
+        CrossEntropyRun {
+            logits,
+            labels,
+            mask,
+            weights,
+            losses,
+            grad,
+        }
+    }
+
+    /// The logits, mask and class weights in f64, as the CPU twins take them.
+    fn inputs64(&self) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        (to64(&self.logits), to64(&self.mask), to64(&self.weights))
+    }
+}
+
 fn softmax_cross_entropy_matches_the_cpu(ctx: &GpuContext) {
     use fidnet::train::cross_entropy as cpu;
     let _g = common::gpu_lock();
     let mut rng = Rng::new(10);
     let dims = Dims::new(2, fidnet::classes::NUM_CLASSES, 8, 24);
-    let logits = random(&mut rng, dims.len(), -4.0, 4.0);
-    let labels: Vec<u32> = (0..dims.pixels())
-        .map(|_| (rng.next_f32() * 20.0) as u32 % 20)
-        .collect();
-    let mask = random(&mut rng, dims.pixels(), 0.0, 1.2);
-    let weights: Vec<f32> = cpu::class_weights().iter().map(|&w| w as f32).collect();
-    let bufs = [
-        upload(ctx, &logits),
-        upload(ctx, &labels),
-        upload(ctx, &mask),
-        upload(ctx, &weights),
-    ];
-    let (losses, grad) = (
-        zeroed(ctx, dims.pixels() as u64 * 4),
-        zeroed(ctx, dims.len() as u64 * 4),
-    );
-    let b = loss::CrossEntropyBuffers {
-        logits: r(&bufs[0]),
-        labels: r(&bufs[1]),
-        mask: r(&bufs[2]),
-        weights: r(&bufs[3]),
-        losses: r(&losses),
-        grad: r(&grad),
-    };
-    run(
-        ctx,
-        loss::softmax_cross_entropy(ctx, b, dims, dims.pixels()),
-    );
-    let (z, m, w) = (to64(&logits), to64(&mask), to64(&weights));
-    let pixel = cpu::pixel_losses(&z, &labels, &m, dims, &w).unwrap();
+    let mask = |rng: &mut Rng| random(rng, dims.pixels(), 0.0, 1.2);
+    let ce = CrossEntropyRun::new(ctx, &mut rng, dims, mask, dims.pixels());
+    let (z, m, w) = ce.inputs64();
+    let pixel = cpu::pixel_losses(&z, &ce.labels, &m, dims, &w).unwrap();
     // Every pixel chosen: the mean over all of them.
-    let all = cpu::weighted_cross_entropy(&z, &labels, &m, dims, &w, 1.0).unwrap();
+    let all = cpu::weighted_cross_entropy(&z, &ce.labels, &m, dims, &w, 1.0).unwrap();
     check(
         "softmax_cross_entropy pixel losses",
-        &read(ctx, &losses, dims.pixels()),
+        &read(ctx, &ce.losses, dims.pixels()),
         &pixel,
         1e-5,
     );
     check(
         "softmax_cross_entropy gradient",
-        &read(ctx, &grad, dims.len()),
+        &read(ctx, &ce.grad, dims.len()),
         &all.grad,
         1e-5,
     );
@@ -566,59 +602,38 @@ fn hardest_cross_entropy_matches_the_cpu(ctx: &GpuContext) {
     let _g = common::gpu_lock();
     let mut rng = Rng::new(12);
     let dims = Dims::new(2, fidnet::classes::NUM_CLASSES, 16, 40);
-    let logits = random(&mut rng, dims.len(), -4.0, 4.0);
-    let labels: Vec<u32> = (0..dims.pixels())
-        .map(|_| (rng.next_f32() * 20.0) as u32 % 20)
-        .collect();
-    let mask: Vec<f32> = (0..dims.pixels())
-        .map(|_| {
-            if rng.next_f32() < 0.2 {
-                0.0
-            } else {
-                rng.uniform(0.1, 1.2)
-            }
-        })
-        .collect();
-    let weights: Vec<f32> = cpu::class_weights().iter().map(|&w| w as f32).collect();
-    let bufs = [
-        upload(ctx, &logits),
-        upload(ctx, &labels),
-        upload(ctx, &mask),
-        upload(ctx, &weights),
-    ];
-    let (losses, grad, loss) = (
-        zeroed(ctx, dims.pixels() as u64 * 4),
-        zeroed(ctx, dims.len() as u64 * 4),
-        zeroed(ctx, 4),
-    );
-    let k = cpu::hardest_count(dims.pixels(), cpu::HARDEST_FRACTION).unwrap();
-    let b = loss::CrossEntropyBuffers {
-        logits: r(&bufs[0]),
-        labels: r(&bufs[1]),
-        mask: r(&bufs[2]),
-        weights: r(&bufs[3]),
-        losses: r(&losses),
-        grad: r(&grad),
+    let mask = |rng: &mut Rng| -> Vec<f32> {
+        (0..dims.pixels())
+            .map(|_| {
+                if rng.next_f32() < 0.2 {
+                    0.0
+                } else {
+                    rng.uniform(0.1, 1.2)
+                }
+            })
+            .collect()
     };
-    run(ctx, loss::softmax_cross_entropy(ctx, b, dims, k));
+    let k = cpu::hardest_count(dims.pixels(), cpu::HARDEST_FRACTION).unwrap();
+    let ce = CrossEntropyRun::new(ctx, &mut rng, dims, mask, k);
+    let loss_buf = zeroed(ctx, 4);
     let h = loss::HardestBuffers {
-        losses: r(&losses),
-        grad: r(&grad),
-        loss: r(&loss),
+        losses: r(&ce.losses),
+        grad: r(&ce.grad),
+        loss: r(&loss_buf),
     };
     run(ctx, loss::hardest_mean(ctx, h, dims, k));
-    let (z, m, w) = (to64(&logits), to64(&mask), to64(&weights));
+    let (z, m, w) = ce.inputs64();
     let want =
-        cpu::weighted_cross_entropy(&z, &labels, &m, dims, &w, cpu::HARDEST_FRACTION).unwrap();
+        cpu::weighted_cross_entropy(&z, &ce.labels, &m, dims, &w, cpu::HARDEST_FRACTION).unwrap();
     check(
         &format!("hardest_* loss (k = {k} of {})", dims.pixels()),
-        &read(ctx, &loss, 1),
+        &read(ctx, &loss_buf, 1),
         &[want.loss],
         1e-6,
     );
     check(
         "hardest_* gradient",
-        &read(ctx, &grad, dims.len()),
+        &read(ctx, &ce.grad, dims.len()),
         &want.grad,
         1e-5,
     );
