@@ -165,7 +165,7 @@ pub fn tap_conv(src: Planes, tc: &TapConv, bias: Option<&[f32]>, dest: Dest) {
             while b0 < end {
                 let valid = NR.min(end - b0);
                 pack_columns(src, tc, (n, a, b0, valid), panel);
-                gemm_chunked(tc.rows, tc.weights, panel, k, tile, part);
+                gemm_chunked(tc.rows, (tc.weights, k), panel, k, tile, part, false);
                 store_tile(tile, tc, bias, dest, (n, a, b0, valid));
                 b0 += valid;
             }

@@ -15,13 +15,18 @@ use rayon::prelude::*;
 
 use crate::cpu::fast::gemm::NR;
 use crate::cpu::fast::simd::{multiversion, with_scratch, SendPtr};
-use crate::train::fast::gemm::gemm_chunked;
+use crate::train::fast::gemm::{gemm_chunked, REDUCTION_CHUNK};
 use crate::train::fast::planes::Planes;
 
 /// Entries of a transformed 4×4 tile.
 const XI: usize = 16;
 /// Panels of [`NR`] tiles per task.
 const PANELS_PER_TASK: usize = 2;
+/// Input channels transformed and multiplied at a time: the 16 panels of 128 channels (256 KiB)
+/// stay in L2 while their products run, where 512 channels' (1 MiB) did not (the head's 512 → 128
+/// forward ran at half the speed of its data gradient). Whole reduction chunks, so a split
+/// reduction sums as an unsplit one.
+const CHANNEL_GROUP: usize = 2 * REDUCTION_CHUNK;
 
 /// `[16][rows][cin]`: `G g Gᵀ` of every 3×3 kernel of an OIHW `[rows][cin][3][3]` weight.
 fn transform_weights(weight: &[f32], rows: usize, cin: usize) -> Vec<f32> {
@@ -100,16 +105,18 @@ impl TileSource {
 }
 
 multiversion! {
-    /// Packs `Bᵀ d B` of the `NR` tiles from `tb0` of tile row `ta` of image `n` into
-    /// `[16][cin][NR]` panels (tiles past the image read zeros, so transform to zeros).
+    /// Packs `Bᵀ d B` of input channels `group.0..group.0 + group.1` (of `cin`) of the `NR`
+    /// tiles from `tb0` of tile row `ta` of image `n` into `[16][group.1][NR]` panels (tiles past
+    /// the image read zeros, so transform to zeros).
     ///
     /// # Safety
-    /// `panels` holds 16·cin·NR floats.
+    /// `panels` holds 16·group.1·NR floats.
     // The transforms index several arrays by the same tile column.
     #[allow(clippy::needless_range_loop)]
-    unsafe fn pack_tiles(src: &TileSource, cin: usize, n: usize, ta: usize, tb0: usize, panels: &mut [f32]) {
-        for i in 0..cin {
-            let p = n * cin + i;
+    unsafe fn pack_tiles(src: &TileSource, cin: usize, group: (usize, usize), n: usize, ta: usize, tb0: usize, panels: &mut [f32]) {
+        let (first, channels) = group;
+        for i in 0..channels {
+            let p = n * cin + first + i;
             // Bᵀ d along rows, for each of the tile's four columns c: q[k][c][j].
             let mut q = [[[0.0f32; NR]; 4]; 4];
             for c in 0..4 {
@@ -123,7 +130,7 @@ multiversion! {
             }
             // Then along columns: entry 4k + x of each tile.
             for (k, qk) in q.iter().enumerate() {
-                let at = |x: usize| ((4 * k + x) * cin + i) * NR;
+                let at = |x: usize| ((4 * k + x) * channels + i) * NR;
                 for j in 0..NR {
                     let (a, b, c, d) = (qk[0][j], qk[1][j], qk[2][j], qk[3][j]);
                     panels[at(0) + j] = a - c;
@@ -198,7 +205,8 @@ pub fn conv3x3(x: Planes, weight: &[f32], rows: usize, bias: Option<&[f32]>) -> 
     (0..x.batch * th * runs).into_par_iter().for_each(|task| {
         let (n, rest) = (task / (th * runs), task % (th * runs));
         let (ta, run) = (rest / runs, rest % runs);
-        let (panel_len, tile_len) = (XI * cin * NR, rows * NR);
+        let group = CHANNEL_GROUP.min(cin);
+        let (panel_len, tile_len) = (XI * group * NR, rows * NR);
         with_scratch(panel_len + (XI + 1) * tile_len, |scratch| {
             let (panels, rest) = scratch.split_at_mut(panel_len);
             let (m, part) = rest.split_at_mut(XI * tile_len);
@@ -206,14 +214,19 @@ pub fn conv3x3(x: Planes, weight: &[f32], rows: usize, bias: Option<&[f32]>) -> 
             let mut tb0 = run * per_task;
             while tb0 < end {
                 let valid = NR.min(end - tb0);
-                // SAFETY: the panels hold 16·cin·NR floats; the tiles' outputs are this task's.
-                unsafe { pack_tiles(&src, cin, n, ta, tb0, panels) };
-                for xi in 0..XI {
-                    let a = &v[xi * rows * cin..][..rows * cin];
-                    let b = &panels[xi * cin * NR..][..cin * NR];
-                    let tile = &mut m[xi * tile_len..][..tile_len];
-                    gemm_chunked(rows, a, b, cin, tile, &mut part[..tile_len]);
+                for first in (0..cin).step_by(group) {
+                    let channels = group.min(cin - first);
+                    // SAFETY: the panels hold 16·group·NR floats.
+                    unsafe { pack_tiles(&src, cin, (first, channels), n, ta, tb0, panels) };
+                    for xi in 0..XI {
+                        let a = &v[xi * rows * cin + first..];
+                        let b = &panels[xi * channels * NR..][..channels * NR];
+                        let tile = &mut m[xi * tile_len..][..tile_len];
+                        let part = &mut part[..tile_len];
+                        gemm_chunked(rows, (a, cin), b, channels, tile, part, first > 0);
+                    }
                 }
+                // SAFETY: the tiles' outputs are this task's.
                 unsafe { store_tiles(m, (rows, oh, ow), bias, (n, ta, tb0, valid), out) };
                 tb0 += valid;
             }
