@@ -42,7 +42,9 @@ fn best_ms(rounds: usize, mut f: impl FnMut()) -> (f64, f64) {
             f();
             (t.elapsed().as_secs_f64() * 1e3, cpu_ms() - c)
         })
-        .fold((f64::INFINITY, f64::INFINITY), |a, b| (a.0.min(b.0), a.1.min(b.1)))
+        .fold((f64::INFINITY, f64::INFINITY), |a, b| {
+            (a.0.min(b.0), a.1.min(b.1))
+        })
 }
 
 fn main() {
@@ -68,7 +70,9 @@ fn main() {
     let mut count: BTreeMap<(usize, usize, usize, usize, usize, usize), usize> = BTreeMap::new();
     for c in &net.convs {
         let (ih, iw) = sizes[c.inputs[0]];
-        *count.entry((c.cin, c.cout, c.kernel, c.stride, ih, iw)).or_default() += 1;
+        *count
+            .entry((c.cin, c.cout, c.kernel, c.stride, ih, iw))
+            .or_default() += 1;
     }
     let mut rng = Rng::new(3);
     let mut total = [(0.0f64, 0.0f64); 3];
@@ -81,15 +85,28 @@ fn main() {
         if only_cin != 0 && cin != only_cin {
             continue;
         }
-        let c = net.convs.iter().find(|c| (c.cin, c.cout, c.kernel, c.stride) == (cin, cout, k, s));
+        let c = net
+            .convs
+            .iter()
+            .find(|c| (c.cin, c.cout, c.kernel, c.stride) == (cin, cout, k, s));
         let shape = c.expect("the shape's conv").shape(cin, ih, iw);
-        let x: Vec<f32> = (0..batch * shape.input_len()).map(|_| rng.uniform(-1.0, 1.0)).collect();
-        let wt: Vec<f32> = (0..shape.weight_len()).map(|_| rng.uniform(-0.1, 0.1)).collect();
-        let dy: Vec<f32> = (0..batch * shape.output_len()).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let x: Vec<f32> = (0..batch * shape.input_len())
+            .map(|_| rng.uniform(-1.0, 1.0))
+            .collect();
+        let wt: Vec<f32> = (0..shape.weight_len())
+            .map(|_| rng.uniform(-0.1, 0.1))
+            .collect();
+        let dy: Vec<f32> = (0..batch * shape.output_len())
+            .map(|_| rng.uniform(-1.0, 1.0))
+            .collect();
         let t = [
             best_ms(rounds, || drop(conv::forward(&x, batch, &shape, &wt, None))),
-            best_ms(rounds, || drop(conv::input_gradient(&dy, batch, &shape, &wt))),
-            best_ms(rounds, || drop(conv::weight_gradient(&x, batch, &shape, &dy))),
+            best_ms(rounds, || {
+                drop(conv::input_gradient(&dy, batch, &shape, &wt))
+            }),
+            best_ms(rounds, || {
+                drop(conv::weight_gradient(&x, batch, &shape, &dy))
+            }),
         ];
         for (a, v) in total.iter_mut().zip(t) {
             *a = (a.0 + v.0 * n as f64, a.1 + v.1 * n as f64);
@@ -104,7 +121,10 @@ fn main() {
     }
     let cell = |(wall, cpu): (f64, f64)| format!("{wall:.0} ms wall / {cpu:.0} ms CPU");
     println!("total (each shape × its count):");
-    for (name, t) in ["forward", "data gradient", "weight gradient"].iter().zip(total) {
+    for (name, t) in ["forward", "data gradient", "weight gradient"]
+        .iter()
+        .zip(total)
+    {
         println!("  {name}: {}", cell(t));
     }
 }

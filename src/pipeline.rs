@@ -92,13 +92,14 @@ impl PrecisionChoice {
     }
 }
 
-/// Where a GPU pipeline's kernel choices come from.
+/// Where a pipeline's kernel choices come from.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub enum TuneSource {
-    /// The tune cache `fidnet tune` writes by default ([`crate::gpu::conv::tune::default_cache_path`]).
+    /// The tune cache `fidnet tune` writes by default: the GPU's
+    /// ([`crate::gpu::conv::tune::default_cache_path`]) or the CPU's ([`cpu_cache_path`]).
     #[default]
     DefaultCache,
-    /// This tune cache file.
+    /// This tune cache file (for either device: each keys its lines by its own device).
     Cache(PathBuf),
     /// None: the default kernels.
     Defaults,
@@ -171,6 +172,42 @@ pub fn follow_tune_cache(ctx: &mut GpuContext, source: &TuneSource) -> Option<St
     ))
 }
 
+/// The CPU tune cache `fidnet tune --device cpu` writes by default (`cpu-tune.tsv` in fidnet's
+/// cache directory).
+pub fn cpu_cache_path() -> Option<PathBuf> {
+    crate::io::tune_file::cache_path(crate::cpu::fast::tune::CPU_CACHE_NAME)
+}
+
+/// The fast CPU executor's tuned choices for this CPU, its vector path and `precision` at the
+/// sensor's frame size, from the cache `source` names (none stored, or no cache: `None`); a
+/// damaged cache is an error.
+pub fn cpu_tuning(
+    source: &TuneSource,
+    sensor: &Sensor,
+    precision: CpuPrecision,
+) -> Result<Option<crate::cpu::fast::tune::CpuTuning>> {
+    use crate::cpu::fast::{tune, FastOptions};
+    let path = match source {
+        TuneSource::Defaults => return Ok(None),
+        TuneSource::Cache(p) => p.clone(),
+        TuneSource::DefaultCache => match cpu_cache_path() {
+            Some(p) => p,
+            None => return Ok(None),
+        },
+    };
+    let file = crate::io::tune_file::TuneFile::load(&path)?;
+    let options = FastOptions {
+        bf16: match precision {
+            CpuPrecision::F32 => None,
+            CpuPrecision::Bf16(k) => Some(k),
+        },
+        ..FastOptions::default()
+    };
+    let frame = (sensor.height as usize, sensor.width as usize);
+    let t = tune::CpuTuning::from_file(&file, &tune::cpu_key(&options), frame);
+    Ok((!t.choices.is_empty()).then_some(t))
+}
+
 /// A model and sensor set up on one device, reused for many scans.
 #[derive(Debug)]
 pub struct Pipeline {
@@ -178,6 +215,8 @@ pub struct Pipeline {
     sensor: Sensor,
     post: PostProcess,
     backend: Backend,
+    /// What opening it had to tell the user (e.g. an ignored CPU tune cache).
+    notes: Vec<String>,
 }
 
 fn ms(t: Instant) -> f64 {
@@ -219,7 +258,16 @@ impl Pipeline {
             sensor,
             post,
             backend: Backend::Cpu(Box::new(prepared)),
+            notes: vec![],
         })
+    }
+
+    /// How many layers of the CPU executor run a tuned kernel choice, when on the CPU.
+    pub fn cpu_tuned_layers(&self) -> Option<usize> {
+        match &self.backend {
+            Backend::Cpu(c) => Some(c.tuned_layers()),
+            Backend::Gpu { .. } => None,
+        }
     }
 
     /// The CPU executor, when on the CPU.
@@ -263,6 +311,7 @@ impl Pipeline {
                 seg: RwLock::new(Arc::new(seg)),
                 precision,
             },
+            notes: vec![],
         })
     }
 
@@ -276,8 +325,15 @@ impl Pipeline {
             notes.extend(follow_tune_cache(ctx, &options.tune));
             Ok(())
         };
-        let pipeline = Self::open_with(model, sensor, options, &mut tune)?;
+        let mut pipeline = Self::open_with(model, sensor, options, &mut tune)?;
+        notes.append(&mut pipeline.notes);
         Ok(Opened { pipeline, notes })
+    }
+
+    /// What opening the pipeline had to tell the user, one line each (e.g. an ignored CPU tune
+    /// cache; [`Pipeline::open`] moves them into [`Opened::notes`]).
+    pub fn notes(&self) -> &[String] {
+        &self.notes
     }
 
     /// [`Pipeline::open`] with `tune` instead of `options.tune` setting the GPU context's kernel
@@ -298,12 +354,25 @@ impl Pipeline {
             tune(&mut ctx, &model, &sensor, precision)?;
             Pipeline::gpu(&ctx, model, sensor, post, precision, capacity)
         };
-        let cpu = |model, sensor, precision: CpuPrecision| {
+        let cpu = |model, sensor: Sensor, precision: CpuPrecision| {
+            // A damaged cache is not worth failing a run for: say so and use the defaults.
+            let (tuning, note) = match cpu_tuning(&options.tune, &sensor, precision) {
+                Ok(t) => (t, None),
+                Err(e) => (
+                    None,
+                    Some(format!(
+                        "ignoring the CPU tune cache: {e}; using the default kernels"
+                    )),
+                ),
+            };
             let setup = CpuSetup {
                 executor: options.cpu_executor,
                 precision,
+                tuning: tuning.map(Arc::new),
             };
-            Pipeline::cpu_setup(model, sensor, post, setup)
+            let mut p = Pipeline::cpu_setup(model, sensor, post, setup)?;
+            p.notes.extend(note);
+            Ok(p)
         };
         let adapter = options.adapter.as_deref();
         match options.device {

@@ -204,7 +204,7 @@ fn golden_labels_equal() {
         data,
     };
     let reference = fidnet::cpu::forward(&model, &input, false).unwrap();
-    for wino in [WinoKind::F4, WinoKind::F2] {
+    for wino in [WinoKind::F4, WinoKind::F2, WinoKind::F6] {
         let opts = FastOptions {
             winograd: Some(wino),
             ..FastOptions::default()

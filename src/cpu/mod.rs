@@ -54,13 +54,15 @@ impl CpuPrecision {
     }
 }
 
-/// How the network runs on the CPU: the executor and its arithmetic.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+/// How the network runs on the CPU: the executor, its arithmetic and its measured kernel choices.
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct CpuSetup {
     /// The executor.
     pub executor: CpuExecutor,
     /// Its arithmetic (bf16 needs the fast executor).
     pub precision: CpuPrecision,
+    /// The fast executor's tuned choices for this CPU (`fast::tune`); none: its defaults.
+    pub tuning: Option<std::sync::Arc<fast::tune::CpuTuning>>,
 }
 
 /// Runs `model` on `input` with `executor` (for one frame; to run many, prepare a
@@ -113,7 +115,10 @@ impl PreparedCpu {
                     bf16,
                     ..FastOptions::default()
                 };
-                PreparedCpu::Fast(Box::new(FastCpuNetwork::with_options(model, options)?))
+                let tuning = setup.tuning.as_deref();
+                PreparedCpu::Fast(Box::new(FastCpuNetwork::with_tuning(
+                    model, options, tuning,
+                )?))
             }
         })
     }
@@ -126,6 +131,14 @@ impl PreparedCpu {
                 .bf16
                 .map_or(CpuPrecision::F32, CpuPrecision::Bf16),
             PreparedCpu::Reference => CpuPrecision::F32,
+        }
+    }
+
+    /// How many layers run a tuned kernel choice (0 on the reference).
+    pub fn tuned_layers(&self) -> usize {
+        match self {
+            PreparedCpu::Fast(f) => f.tuned_layers(),
+            PreparedCpu::Reference => 0,
         }
     }
 

@@ -7,3 +7,4 @@ pub mod fsutil;
 pub mod npy;
 pub mod output;
 pub mod scan;
+pub mod tune_file;

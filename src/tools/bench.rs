@@ -261,7 +261,7 @@ pub fn bench_cpu_with(
     setup: CpuSetup,
 ) -> Result<BenchReport> {
     let t = Instant::now();
-    let cpu = PreparedCpu::with_setup(setup, model)?;
+    let cpu = PreparedCpu::with_setup(setup.clone(), model)?;
     let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
     let mut samples = vec![];
     let mut walls = vec![];

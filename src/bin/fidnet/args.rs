@@ -88,13 +88,15 @@ impl PrecisionArg {
     }
 }
 
-/// Where the kernel choices come from (shared by the GPU subcommands).
+/// Where the kernel choices come from (shared by the subcommands that run the network).
 #[derive(Args, Clone)]
 pub struct TuneFlags {
-    /// The tune cache file (default: $XDG_CACHE_HOME/fidnet/tune.tsv or ~/.cache/fidnet/tune.tsv).
+    /// The tune cache file (default: $XDG_CACHE_HOME/fidnet/tune.tsv or ~/.cache/fidnet/tune.tsv
+    /// on the GPU, cpu-tune.tsv beside it on the CPU).
     #[arg(long)]
     pub tune_cache: Option<PathBuf>,
-    /// Run `fidnet tune` for this model and size first (and store it in the cache).
+    /// Run `fidnet tune` for this model and size first (and store it in the cache; on the CPU
+    /// with `--device cpu`).
     #[arg(long)]
     pub tune: bool,
 }
@@ -134,13 +136,18 @@ pub struct TuneArgs {
     /// Weights: a safetensors file, `demo` (the embedded demo model) or `random` (the released shapes, seeded).
     #[arg(long, default_value = "random")]
     pub weights: String,
-    /// Activation storage precisions to tune (comma-separated).
+    /// What to tune: the GPU's convolution kernels, or the fast CPU executor's 3×3 layers (on the
+    /// vector path this process runs; cached per CPU model in ~/.cache/fidnet/cpu-tune.tsv).
+    #[arg(long, value_enum, default_value_t = TuneDeviceArg::Gpu)]
+    pub device: TuneDeviceArg,
+    /// Precisions to tune (comma-separated; f32 and f16 on the GPU, f32 and bf16 on the CPU).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "f32")]
     pub precision: Vec<PrecisionArg>,
     /// GPU adapter whose name contains this.
     #[arg(long)]
     pub adapter: Option<String>,
-    /// The tune cache file (default: $XDG_CACHE_HOME/fidnet/tune.tsv or ~/.cache/fidnet/tune.tsv).
+    /// The tune cache file (default: $XDG_CACHE_HOME/fidnet/tune.tsv or ~/.cache/fidnet/tune.tsv;
+    /// cpu-tune.tsv beside it for --device cpu).
     #[arg(long)]
     pub tune_cache: Option<PathBuf>,
     #[command(flatten)]
@@ -167,6 +174,12 @@ pub struct VerifyArgs {
     pub tuning: TuneFlags,
     #[command(flatten)]
     pub sensor: SensorArgs,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+pub enum TuneDeviceArg {
+    Gpu,
+    Cpu,
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]

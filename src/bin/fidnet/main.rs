@@ -20,6 +20,7 @@ mod project;
 mod segment;
 mod train;
 mod tune;
+mod tune_cpu;
 mod verify;
 mod web;
 
@@ -112,9 +113,11 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
     let scan = a.sensor.read(&scan_path)?;
     let model = fidnet::model::Model::load_spec(&a.weights, 0)?;
     let report = if a.cpu {
+        let precision = a.precision.cpu()?;
         let setup = fidnet::cpu::CpuSetup {
             executor: a.cpu_executor.get(),
-            precision: a.precision.cpu()?,
+            precision,
+            tuning: tune_cpu::tuning(&a.tuning, &model, &sensor, precision)?,
         };
         fidnet::tools::bench::bench_cpu_with(
             &model, &sensor, &scan, post, a.iters, a.warmup, setup,
@@ -201,6 +204,14 @@ fn quiet_headless_vulkan() -> Option<PathBuf> {
 }
 
 fn main() -> ExitCode {
+    // A closed stdout (`fidnet segment … | head`) ends the process quietly, as it ends other Unix
+    // tools, instead of a panic in `println!` (Rust ignores SIGPIPE by default). Every file is
+    // written atomically, so nothing half-written is left.
+    #[cfg(target_os = "linux")]
+    // SAFETY: restoring a signal's default disposition before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     // Parse first: --help and usage errors exit here, before anything is created.
     let cli = Cli::parse();
     let runtime_dir = quiet_headless_vulkan();
@@ -219,6 +230,7 @@ fn run(cli: Cli) -> ExitCode {
         Command::Segment(a) => segment::cmd_segment(a),
         Command::Eval(a) => cmd_eval(a),
         Command::Bench(a) => cmd_bench(a),
+        Command::Tune(a) if a.device == TuneDeviceArg::Cpu => tune_cpu::cmd_tune_cpu(a),
         Command::Tune(a) => tune::cmd_tune(a),
         Command::Train(a) => train::cmd_train(a),
         Command::Web(a) => web::cmd_web(a),

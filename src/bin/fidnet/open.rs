@@ -53,7 +53,18 @@ pub fn open_pipeline(
         let size = (sensor.height as usize, sensor.width as usize);
         crate::tune::apply(ctx, model, size, precision, tuning)
     };
-    fidnet::pipeline::Pipeline::open_with(model, sensor, options, &mut tune)
+    // The GPU's choices come through the hook; the CPU's from the cache the flags name, measured
+    // first with --tune when the command runs on the CPU.
+    let mut options = options.clone();
+    options.tune = crate::tune_cpu::source(tuning);
+    if tuning.tune && options.device == fidnet::pipeline::DeviceChoice::Cpu {
+        crate::tune_cpu::tuning(tuning, &model, &sensor, options.precision.cpu()?)?;
+    }
+    let pipeline = fidnet::pipeline::Pipeline::open_with(model, sensor, &options, &mut tune)?;
+    for n in pipeline.notes() {
+        eprintln!("note: {n}");
+    }
+    Ok(pipeline)
 }
 
 /// The pipeline of the streaming commands (`fidnet bag`, `fidnet node`).

@@ -96,8 +96,12 @@ fn print_header(pipe: &Pipeline, a: &SegmentArgs) {
             let executor = match pipe.cpu_executor() {
                 Some(fidnet::cpu::CpuExecutor::Reference) => "reference executor".to_string(),
                 _ => format!(
-                    "fast executor, {} kernels",
-                    fidnet::cpu::fast::simd::level().describe()
+                    "fast executor, {} kernels{}",
+                    fidnet::cpu::fast::simd::level().describe(),
+                    match pipe.cpu_tuned_layers() {
+                        Some(n) if n > 0 => format!(", {n} layers tuned"),
+                        _ => String::new(),
+                    }
                 ),
             };
             println!(

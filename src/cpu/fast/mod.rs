@@ -21,6 +21,7 @@ pub mod layers;
 pub mod memory;
 pub mod simd;
 pub mod tensor;
+pub mod tune;
 pub mod winograd;
 
 use std::time::Instant;
@@ -90,10 +91,29 @@ pub struct FastCpuNetwork {
     cs: Vec<usize>,
     pool: Pool,
     options: FastOptions,
+    /// Layers that run a tuned choice ([`tune::CpuTuning`]) instead of the options' default.
+    tuned: usize,
 }
 
 fn leaky(a: Activation) -> Option<f32> {
     (a == Activation::LeakyRelu).then_some(LEAKY_SLOPE)
+}
+
+/// `options` with layer `i`'s tuned Winograd choice, if `tuning` holds one.
+fn tuned_options(
+    options: FastOptions,
+    tuning: Option<&tune::CpuTuning>,
+    model: &Model,
+    i: usize,
+) -> FastOptions {
+    match tuning.and_then(|t| t.choose(model, i)) {
+        Some(c) => FastOptions {
+            winograd: Some(c.kind),
+            wino_tiles: c.tiles,
+            ..options
+        },
+        None => options,
+    }
 }
 
 /// Output-to-input size ratio of every tensor, structurally (the same for any input size).
@@ -113,6 +133,16 @@ impl FastCpuNetwork {
 
     /// Prepares `model`: plans the steps and packs every weight.
     pub fn with_options(model: &Model, options: FastOptions) -> Result<FastCpuNetwork> {
+        Self::with_tuning(model, options, None)
+    }
+
+    /// As [`Self::with_options`], each 3×3 stride-1 layer with the choice `tuning` holds for its
+    /// shape (the options' Winograd where it holds none).
+    pub fn with_tuning(
+        model: &Model,
+        options: FastOptions,
+        tuning: Option<&tune::CpuTuning>,
+    ) -> Result<FastCpuNetwork> {
         simd::requested()?;
         if let Some(k) = options.bf16 {
             require(k)?;
@@ -172,10 +202,18 @@ impl FastCpuNetwork {
                         .collect();
                     Step::Chain(Chain { links })
                 } else {
-                    Self::spatial(model, g[0], &cs, options)
+                    Self::spatial(
+                        model,
+                        g[0],
+                        &cs,
+                        tuned_options(options, tuning, model, g[0]),
+                    )
                 }
             })
             .collect();
+        let tuned = (0..net.convs.len())
+            .filter(|&i| tuning.is_some_and(|t| t.choose(model, i).is_some()))
+            .count();
         if let Some(k) = options.bf16 {
             steps.par_iter_mut().for_each(|s| to_bf16(s, k));
         }
@@ -185,7 +223,13 @@ impl FastCpuNetwork {
             cs,
             pool: Pool::default(),
             options,
+            tuned,
         })
+    }
+
+    /// How many layers run a tuned choice.
+    pub fn tuned_layers(&self) -> usize {
+        self.tuned
     }
 
     /// A 1×1 stride-1 layer: its inputs split into same-resolution K segments and coarse partials.
@@ -551,6 +595,7 @@ impl SingleLayer {
             cs,
             pool: Pool::default(),
             options,
+            tuned: 0,
         };
         Ok(SingleLayer {
             net: shell,
