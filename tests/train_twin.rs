@@ -5,7 +5,9 @@
 //! - the released architecture at 64×512, batch 2 (opt-in: its 110 MB fixture is generated into
 //!   `target/train-fixtures/` by `python3 weights_tools/make_train_fixtures.py --released
 //!   target/train-fixtures`, which needs torch): one step's loss, every gradient and the BatchNorm
-//!   running statistics against float64, and the 20-step AdamW loss curve against PyTorch float32.
+//!   running statistics against float64, and the 20-step AdamW loss curve against PyTorch float32;
+//! - the same step from a trained state on real data (opt-in: the demo model on two windows of the
+//!   bundled frame, `--trained` in `make_train_fixtures.py`), where the gradient goal of 1e-3 holds.
 //!
 //! `cargo test --release --test train_twin -- --include-ignored --nocapture` runs all and prints
 //! the figures.
@@ -28,6 +30,11 @@ const CURVE_TOLERANCE: f64 = 0.01;
 const RELEASED: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/target/train-fixtures/released_step.safetensors"
+);
+
+const TRAINED: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/target/train-fixtures/trained_step.safetensors"
 );
 
 /// A fixture file of the twin.
@@ -333,26 +340,35 @@ fn running_stats_error<T: fidnet::train::Float>(
     worst
 }
 
-#[test]
-#[ignore = "needs target/train-fixtures/released_step.safetensors (110 MB, not committed): \
-            python3 weights_tools/make_train_fixtures.py --released target/train-fixtures (torch)"]
-fn released_step_matches_the_pytorch_twin() {
-    let fx = Fixture::open(RELEASED);
+/// One step's figures against the twin's float64 step.
+struct StepFigures {
+    /// Relative error of the loss.
+    loss: f64,
+    /// Worst per-tensor relative L2 of fidnet's f32 gradients, and of PyTorch's own f32 step's.
+    worst: f64,
+    torch32_worst: f64,
+    /// Worst relative L2 of the BatchNorm running statistics after the step.
+    stats: f64,
+}
+
+/// fidnet's f32 step from the fixture's state on its batch against the twin's float64 step (and
+/// PyTorch's f32 step beside it), with the figures printed.
+fn step_against_the_twin(fx: &Fixture, what: &str) -> StepFigures {
     let (net, mut params) = fx.model();
-    let data = Data::of(&fx);
+    let data = Data::of(fx);
     let step = loss_and_gradients(&net, &params, &data.batch(), &LossRecipe::authors()).unwrap();
     update_all_running_stats(&mut params, &step.tape, BN_MOMENTUM).unwrap();
     let loss = fx.f64("loss")[0];
     let loss_err = ((step.loss.total as f64 - loss) / loss).abs();
     let torch32_err = ((fx.f64("f32.loss")[0] - loss) / loss).abs();
-    println!("\nreleased architecture, 64x512 batch 2, one step against PyTorch float64");
+    println!("\n{what}, one step against PyTorch float64");
     println!(
         "loss {loss:.6}: fidnet f32 relative error {loss_err:.2e} (PyTorch f32 {torch32_err:.2e})"
     );
     let logits_err = rel_l2(&f64s(step.tape.logits(&net)), &fx.f64("logits"));
     let dlogits_err = rel_l2(&f64s(&step.loss.grad_logits), &fx.f64("dlogits"));
     println!("logits relative L2 {logits_err:.2e}, their gradient {dlogits_err:.2e}");
-    let ours = gradient_errors(&fx, &net, &gradients(&step.grads));
+    let ours = gradient_errors(fx, &net, &gradients(&step.grads));
     let (_, worst) = summarise("gradients, fidnet f32", &ours);
     for (e, name) in ours.0.iter().rev().take(5) {
         println!("  {name:<44} {e:.2e}");
@@ -369,28 +385,63 @@ fn released_step_matches_the_pytorch_twin() {
         .collect();
     let (_, torch32_worst) = summarise(
         "gradients, PyTorch f32",
-        &gradient_errors(&fx, &net, &torch32),
+        &gradient_errors(fx, &net, &torch32),
     );
     // The backward alone, from PyTorch's exact logit gradient.
     let tape = forward_train(&net, &fx.model().1, &data.input, data.dims).unwrap();
     let from_torch = backward(&net, &fx.model().1, &tape, &fx.f32("dlogits")).unwrap();
     summarise(
         "gradients, fidnet f32 from PyTorch's logit gradient",
-        &gradient_errors(&fx, &net, &gradients(&from_torch)),
+        &gradient_errors(fx, &net, &gradients(&from_torch)),
     );
-    let stats = running_stats_error(&fx, &net, &params);
+    let stats = running_stats_error(fx, &net, &params);
     println!(
         "BatchNorm running statistics: worst relative L2 {:.2e} ({})",
         stats.0, stats.1
     );
-    assert!(loss_err <= 1e-5, "loss {loss_err:.3e}");
-    assert!(stats.0 <= 1e-5, "{stats:?}");
+    StepFigures {
+        loss: loss_err,
+        worst,
+        torch32_worst,
+        stats: stats.0,
+    }
+}
+
+#[test]
+#[ignore = "needs target/train-fixtures/released_step.safetensors (110 MB, not committed): \
+            python3 weights_tools/make_train_fixtures.py --released target/train-fixtures (torch)"]
+fn released_step_matches_the_pytorch_twin() {
+    let fx = Fixture::open(RELEASED);
+    let f = step_against_the_twin(&fx, "released architecture (random init), 64x512 batch 2");
+    assert!(f.loss <= 1e-5, "loss {:.3e}", f.loss);
+    assert!(f.stats <= 1e-5, "running statistics {:.3e}", f.stats);
     // The goal is 1e-3 per tensor; this random-init state's train-mode BatchNorms amplify f32
     // rounding beyond it in PyTorch's own f32 step too (median 5.5e-3), so the bound is PyTorch
     // f32's worst with half again as margin.
     assert!(
-        worst <= 1e-3_f64.max(1.5 * torch32_worst),
-        "whole step {worst:.3e} (PyTorch f32 {torch32_worst:.3e})"
+        f.worst <= 1e-3_f64.max(1.5 * f.torch32_worst),
+        "whole step {:.3e} (PyTorch f32 {:.3e})",
+        f.worst,
+        f.torch32_worst
+    );
+}
+
+/// From a trained state on real data — the demo model, which fidnet trained on the bundled
+/// frame, on two 64×512 windows of that frame — the f32 step meets the gradient goal itself.
+#[test]
+#[ignore = "needs target/train-fixtures/trained_step.safetensors (not committed): cargo run \
+            --release --example write_train_batch -- target/train-fixtures/trained_batch.safetensors, \
+            then python3 weights_tools/make_train_fixtures.py --trained target/train-fixtures (torch)"]
+fn trained_step_matches_the_pytorch_twin() {
+    let fx = Fixture::open(TRAINED);
+    let f = step_against_the_twin(&fx, "demo model (trained), bundled frame, 2 × 64x512");
+    assert!(f.loss <= 1e-5, "loss {:.3e}", f.loss);
+    assert!(f.stats <= 1e-5, "running statistics {:.3e}", f.stats);
+    assert!(
+        f.worst <= 1e-3,
+        "whole step {:.3e} (PyTorch f32 {:.3e})",
+        f.worst,
+        f.torch32_worst
     );
 }
 

@@ -15,6 +15,11 @@ steps of a narrow FIDNet on one fixed batch (the loss before each update) for `t
     python3 weights_tools/make_train_fixtures.py --only adamw_curve   # one committed fixture
     python3 weights_tools/make_train_fixtures.py --released target/train-fixtures
 
+`--trained DIR` writes `DIR/trained_step.safetensors` the same way from a trained state on real
+data: the demo model (`data/demo_w4.safetensors`, which fidnet trained on the bundled frame) on two
+64x512 windows of that frame, read from `DIR/trained_batch.safetensors` (`cargo run --release
+--example write_train_batch -- DIR/trained_batch.safetensors`: the batch as fidnet builds it).
+
 `--released DIR` writes `DIR/released_step.safetensors` (about 110 MB, so not committed): the
 released architecture at 64x512, batch 2, no augmentation -- its state, the batch, one float64 step
 (loss, logits and their gradient, every parameter's gradient, the running statistics after it), the
@@ -448,6 +453,32 @@ def released_step_fixtures():
     return t
 
 
+def trained_step_fixtures(batch_path):
+    """The demo model (data/demo_w4.safetensors, trained by fidnet on the bundled frame) on a batch
+    of that real frame (written by `cargo run --release --example write_train_batch`): a float64
+    and a float32 step from the trained state, keyed as `released_step_fixtures` keys its step."""
+    from safetensors.torch import load_file
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from fidnet_torch import FIDNet
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    state32 = {k: v.to(torch.float32)
+               for k, v in load_file(os.path.join(repo, "data", "demo_w4.safetensors")).items()}
+    batch = load_file(batch_path)
+    x, labels, mask = batch["input"], batch["labels"], batch["mask"]
+    t = {f"param.{k}": v for k, v in state32.items() if not k.endswith("num_batches_tracked")}
+    t.update({"input": x, "labels": labels, "mask": mask})
+    steps = {}
+    for dtype in (DT, torch.float32):
+        model = FIDNet(in_channels=8, width_div=4, blocks=(3, 4, 6, 3)).to(dtype)
+        model.load_state_dict({k: v.to(dtype) for k, v in state32.items()}, strict=False)
+        print(f"trained (demo) step, {dtype} ...", flush=True)
+        steps[dtype] = one_step(model, x.to(dtype), labels, mask.to(dtype))
+    t.update(steps[DT])
+    t.update({f"f32.{k}": v for k, v in steps[torch.float32].items()
+              if k.startswith("grad.") or k == "loss"})
+    return t
+
+
 def network_fixtures():
     """One train-mode step of a tiny FIDNet (the twin of weights_tools/fidnet_torch.py: released
     topology, widths divided by 32, one block per layer, 5 input channels): the authors' loss, every
@@ -504,7 +535,14 @@ def main():
     ap.add_argument("--only", help="write only this committed fixture (e.g. adamw_curve)")
     ap.add_argument("--released", metavar="DIR",
                     help="write DIR/released_step.safetensors (not committed) and nothing else")
+    ap.add_argument("--trained", metavar="DIR",
+                    help="write DIR/trained_step.safetensors from DIR/trained_batch.safetensors "
+                         "(cargo run --release --example write_train_batch) and nothing else")
     args = ap.parse_args()
+    if args.trained:
+        batch = os.path.join(args.trained, "trained_batch.safetensors")
+        save("trained_step", trained_step_fixtures(batch), args.trained)
+        return
     if args.released:
         os.makedirs(args.released, exist_ok=True)
         save("released_step", released_step_fixtures(), args.released)

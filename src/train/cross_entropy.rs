@@ -141,7 +141,10 @@ pub fn weighted_cross_entropy<T: Float>(
     let losses = pixel_losses(logits, labels, mask, dims, weights)?;
     let chosen = hardest(&losses, fraction)?;
     let k = T::from_usize(chosen.len());
-    let loss = chosen.iter().map(|&p| losses[p]).sum::<T>() / k;
+    // Summed in f64, as the Lovász dot product is (a running f32 sum of thousands of pixels'
+    // losses drifts further than f32 keeps the rest of the step).
+    let total: f64 = chosen.iter().map(|&p| losses[p].to_f64()).sum();
+    let loss = T::from_f64(total) / k;
     let mut grad = vec![T::ZERO; logits.len()];
     for &p in &chosen {
         let (n, q) = split_pixel(dims, p);

@@ -83,13 +83,15 @@ fn class_loss<T: Float>(e: &ClassErrors<T>, probs: &[T], scale: T, grad: &mut [T
     order.sort_by(|&a, &b| e.error[b].to_f64().total_cmp(&e.error[a].to_f64()));
     let fg_sorted: Vec<bool> = order.iter().map(|&j| e.foreground[j]).collect();
     let increments = jaccard_increments::<T>(&fg_sorted);
-    let mut loss = T::ZERO;
+    // The dot product summed in f64: in f32, a running sum over a batch's pixels drifted the
+    // loss 2.8e-5 from float64's at a trained state (where the per-pixel terms are tiny).
+    let mut loss = 0.0f64;
     for (&j, &g) in order.iter().zip(&increments) {
-        loss += e.error[j] * g;
+        loss += e.error[j].to_f64() * g.to_f64();
         let i = e.index[j];
         grad[i] += scale * g * error_slope(e.foreground[j], probs[i]);
     }
-    loss
+    T::from_f64(loss)
 }
 
 /// The Lovász-Softmax loss of the class probabilities `probs` (`[B][C][H][W]`, a softmax output)
