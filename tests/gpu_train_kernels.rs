@@ -7,7 +7,7 @@ mod common;
 
 use fidnet::gpu::device::dispatch::BufferCategory;
 use fidnet::gpu::train::dispatches::Dispatches;
-use fidnet::gpu::train::{batchnorm, conv, elementwise, fid, loss, optim};
+use fidnet::gpu::train::{batchnorm, conv, elementwise, fid, loss, lovasz, optim};
 use fidnet::gpu::{GpuContext, Region};
 use fidnet::model::random::Rng;
 use fidnet::model::shape::ConvShape;
@@ -518,6 +518,7 @@ struct CrossEntropyRun {
     weights: Vec<f32>,
     losses: wgpu::Buffer,
     grad: wgpu::Buffer,
+    probs: wgpu::Buffer,
 }
 
 impl CrossEntropyRun {
@@ -541,8 +542,9 @@ impl CrossEntropyRun {
             upload(ctx, &mask),
             upload(ctx, &weights),
         ];
-        let (losses, grad) = (
+        let (losses, grad, probs) = (
             zeroed(ctx, dims.pixels() as u64 * 4),
+            zeroed(ctx, dims.len() as u64 * 4),
             zeroed(ctx, dims.len() as u64 * 4),
         );
         let b = loss::CrossEntropyBuffers {
@@ -552,6 +554,7 @@ impl CrossEntropyRun {
             weights: r(&bufs[3]),
             losses: r(&losses),
             grad: r(&grad),
+            probs: r(&probs),
         };
         run(ctx, loss::softmax_cross_entropy(ctx, b, dims, k));
         CrossEntropyRun {
@@ -561,6 +564,7 @@ impl CrossEntropyRun {
             weights,
             losses,
             grad,
+            probs,
         }
     }
 
@@ -592,6 +596,12 @@ fn softmax_cross_entropy_matches_the_cpu(ctx: &GpuContext) {
         &read(ctx, &ce.grad, dims.len()),
         &all.grad,
         1e-5,
+    );
+    check(
+        "softmax_cross_entropy softmax",
+        &read(ctx, &ce.probs, dims.len()),
+        &fidnet::train::softmax::softmax_forward(&z, dims).unwrap(),
+        1e-6,
     );
 }
 
@@ -679,6 +689,203 @@ fn hardest_selection_takes_ties_in_pixel_order(ctx: &GpuContext) {
     }
 }
 
+/// The GPU's Lovász term of `probs` against `labels`: its loss and probability gradient.
+fn gpu_lovasz(ctx: &GpuContext, probs: &[f32], labels: &[u32], dims: Dims) -> (f32, Vec<f32>) {
+    let (pb, lb) = (upload(ctx, probs), upload(ctx, labels));
+    let (grad, loss) = (zeroed(ctx, dims.len() as u64 * 4), zeroed(ctx, 4));
+    let b = lovasz::LovaszBuffers {
+        probs: r(&pb),
+        labels: r(&lb),
+        grad: r(&grad),
+        loss: r(&loss),
+    };
+    run(ctx, lovasz::lovasz_softmax(ctx, b, dims));
+    (read(ctx, &loss, 1)[0], read(ctx, &grad, dims.len()))
+}
+
+/// Labels drawn from `0..classes` (0 the ignored one) at `dims`.
+fn random_labels(rng: &mut Rng, dims: Dims, classes: u32) -> Vec<u32> {
+    (0..dims.pixels())
+        .map(|_| (rng.next_f32() * classes as f32) as u32 % classes)
+        .collect()
+}
+
+/// Holds the GPU's Lovász loss and gradient to `train::lovasz` (in f64 on the same inputs).
+fn check_lovasz(ctx: &GpuContext, what: &str, probs: &[f32], labels: &[u32], dims: Dims) {
+    let (loss, grad) = gpu_lovasz(ctx, probs, labels, dims);
+    let want = fidnet::train::lovasz::lovasz_softmax(&to64(probs), labels, dims).unwrap();
+    check(
+        &format!("lovasz_* loss, {what}"),
+        &[loss],
+        &[want.loss],
+        1e-5,
+    );
+    check(
+        &format!("lovasz_* gradient, {what}"),
+        &grad,
+        &want.grad,
+        1e-5,
+    );
+}
+
+/// Softmax probabilities of random logits, a tenth of the pixels labelled 0 (ignored) or more, at a
+/// small size, with only a few classes present, and at 64×512 batch 2.
+fn lovasz_softmax_matches_the_cpu(ctx: &GpuContext) {
+    use fidnet::train::softmax::softmax_forward;
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(20);
+    let classes = fidnet::classes::NUM_CLASSES;
+    for (dims, present) in [
+        (Dims::new(2, classes, 16, 40), classes as u32),
+        (Dims::new(1, classes, 9, 31), 4),
+        (Dims::new(2, classes, 64, 512), classes as u32),
+    ] {
+        let logits = random(&mut rng, dims.len(), -4.0, 4.0);
+        let probs = softmax_forward(&logits, dims).unwrap();
+        let labels = random_labels(&mut rng, dims, present);
+        let what = format!("{}, labels below {present}", dims.describe());
+        check_lovasz(ctx, &what, &probs, &labels, dims);
+    }
+}
+
+/// Many equal errors (probabilities from five values): the GPU keeps the CPU's order among them (the
+/// pixel order), and the loss does not change when the pixels are permuted, which reorders every
+/// tie; all probabilities 1/2 give the hand-derived loss 1/2 (a constant error e has the extension
+/// e · J(all pixels) = e).
+fn lovasz_ties_do_not_change_the_loss(ctx: &GpuContext) {
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(21);
+    let dims = Dims::new(2, 6, 24, 64);
+    let values = [0.0f32, 0.25, 0.5, 0.75, 1.0];
+    let probs: Vec<f32> = (0..dims.len())
+        .map(|_| values[(rng.next_f32() * 5.0) as usize % 5])
+        .collect();
+    let labels = random_labels(&mut rng, dims, 6);
+    check_lovasz(ctx, "five probability values", &probs, &labels, dims);
+    // Pixels reversed within each image and the images swapped: the same sets of errors per class.
+    let plane = dims.plane();
+    let flip = |p: usize| (dims.pixels() - 1 - p) % dims.pixels();
+    let flipped_labels: Vec<u32> = (0..dims.pixels()).map(|p| labels[flip(p)]).collect();
+    let mut flipped_probs = vec![0.0f32; dims.len()];
+    for p in 0..dims.pixels() {
+        let (n, q) = (p / plane, p % plane);
+        let (fnn, fq) = (flip(p) / plane, flip(p) % plane);
+        for c in 0..dims.channels {
+            flipped_probs[dims.plane_offset(n, c) + q] = probs[dims.plane_offset(fnn, c) + fq];
+        }
+    }
+    let (loss, _) = gpu_lovasz(ctx, &probs, &labels, dims);
+    let (flipped, _) = gpu_lovasz(ctx, &flipped_probs, &flipped_labels, dims);
+    eprintln!("lovasz_* loss with many ties: {loss}, pixels permuted: {flipped}");
+    assert!(
+        (loss - flipped).abs() <= 1e-6 * loss.abs(),
+        "{loss} vs {flipped}"
+    );
+    let (half, _) = gpu_lovasz(ctx, &vec![0.5; dims.len()], &labels, dims);
+    assert!(
+        (half - 0.5).abs() <= 1e-6,
+        "constant error 1/2: loss {half}"
+    );
+}
+
+/// No labelled pixel: loss 0 and gradient 0 (the authors' code gives NaN).
+fn lovasz_without_a_labelled_pixel_is_zero(ctx: &GpuContext) {
+    let _g = common::gpu_lock();
+    let dims = Dims::new(1, 5, 3, 7);
+    let (loss, grad) = gpu_lovasz(ctx, &vec![0.3; dims.len()], &vec![0; dims.pixels()], dims);
+    assert_eq!(loss, 0.0);
+    assert!(grad.iter().all(|&g| g == 0.0));
+}
+
+/// The authors' whole loss on the GPU (softmax cross-entropy, hardest 15 %, Lovász on the same
+/// softmax, its gradient weighted 3 and added through the softmax's backward) against
+/// `train::loss::segmentation_loss`.
+fn authors_loss_matches_the_cpu(ctx: &GpuContext) {
+    use fidnet::train::cross_entropy as cpu;
+    use fidnet::train::loss::{segmentation_loss, LossRecipe};
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(22);
+    let dims = Dims::new(2, fidnet::classes::NUM_CLASSES, 16, 64);
+    let mask = |rng: &mut Rng| random(rng, dims.pixels(), 0.0, 1.2);
+    let k = cpu::hardest_count(dims.pixels(), cpu::HARDEST_FRACTION).unwrap();
+    let ce = CrossEntropyRun::new(ctx, &mut rng, dims, mask, k);
+    let (ce_loss, lovasz_loss, dprobs) = (
+        zeroed(ctx, 4),
+        zeroed(ctx, 4),
+        zeroed(ctx, dims.len() as u64 * 4),
+    );
+    let h = loss::HardestBuffers {
+        losses: r(&ce.losses),
+        grad: r(&ce.grad),
+        loss: r(&ce_loss),
+    };
+    run(ctx, loss::hardest_mean(ctx, h, dims, k));
+    let labels = upload(ctx, &ce.labels);
+    let b = lovasz::LovaszBuffers {
+        probs: r(&ce.probs),
+        labels: r(&labels),
+        grad: r(&dprobs),
+        loss: r(&lovasz_loss),
+    };
+    run(ctx, lovasz::lovasz_softmax(ctx, b, dims));
+    let recipe = LossRecipe::authors();
+    let back = loss::SoftmaxBackwardBuffers {
+        probs: r(&ce.probs),
+        dprobs: r(&dprobs),
+        grad: r(&ce.grad),
+    };
+    run(
+        ctx,
+        loss::softmax_backward(ctx, back, dims, recipe.lovasz_weight as f32, true),
+    );
+    let (z, m, _) = ce.inputs64();
+    let want = segmentation_loss(&z, &ce.labels, &m, dims, &recipe).unwrap();
+    let total = recipe.cross_entropy_weight as f32 * read(ctx, &ce_loss, 1)[0]
+        + recipe.lovasz_weight as f32 * read(ctx, &lovasz_loss, 1)[0];
+    check(
+        "the authors' loss (1 x WCE + 3 x Lovasz)",
+        &[total],
+        &[want.total],
+        1e-5,
+    );
+    check(
+        "its logits' gradient",
+        &read(ctx, &ce.grad, dims.len()),
+        &want.grad_logits,
+        1e-5,
+    );
+}
+
+/// `softmax_backward.wgsl`, written and added, against `softmax::softmax_backward`.
+fn softmax_backward_matches_the_cpu(ctx: &GpuContext) {
+    use fidnet::train::softmax::{softmax_backward, softmax_forward};
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(23);
+    let dims = Dims::new(2, 7, 9, 13);
+    let probs = softmax_forward(&random(&mut rng, dims.len(), -3.0, 3.0), dims).unwrap();
+    let dprobs = random(&mut rng, dims.len(), -1.0, 1.0);
+    let before = random(&mut rng, dims.len(), -1.0, 1.0);
+    let (pb, db) = (upload(ctx, &probs), upload(ctx, &dprobs));
+    let scaled: Vec<f64> = dprobs.iter().map(|&d| 3.0 * d as f64).collect();
+    let want = softmax_backward(&to64(&probs), &scaled, dims).unwrap();
+    for accumulate in [false, true] {
+        let grad = upload(ctx, &before);
+        let b = loss::SoftmaxBackwardBuffers {
+            probs: r(&pb),
+            dprobs: r(&db),
+            grad: r(&grad),
+        };
+        run(ctx, loss::softmax_backward(ctx, b, dims, 3.0, accumulate));
+        let expected: Vec<f64> = want
+            .iter()
+            .zip(&before)
+            .map(|(w, &b)| w + if accumulate { b as f64 } else { 0.0 })
+            .collect();
+        let what = format!("softmax_backward, accumulate {accumulate}");
+        check(&what, &read(ctx, &grad, dims.len()), &expected, 1e-6);
+    }
+}
+
 /// Every output pixel lands in exactly one chunk, chunks are whole reduction steps, and the scratch
 /// stays within its cap unless one chunk is all there is.
 fn weight_gradient_chunks_cover_every_pixel_within_the_scratch() {
@@ -738,6 +945,17 @@ fn undersized_buffers_are_refused(ctx: &GpuContext) {
     };
     let err = fid::concat_backward(ctx, r(&big), r(&big), slice, false).unwrap_err();
     assert!(err.to_string().contains("channels 2..5"), "{err}");
+    let b = lovasz::LovaszBuffers {
+        probs: r(&big),
+        labels: r(&big),
+        grad: r(&small),
+        loss: r(&big),
+    };
+    let err = lovasz::lovasz_softmax(ctx, b, Dims::new(1, 4, 4, 8)).unwrap_err();
+    assert!(
+        err.to_string().contains("lovasz probability gradient"),
+        "{err}"
+    );
 }
 
 test_main!(
@@ -755,6 +973,11 @@ test_main!(
         softmax_cross_entropy_matches_the_cpu,
         hardest_cross_entropy_matches_the_cpu,
         hardest_selection_takes_ties_in_pixel_order,
+        lovasz_softmax_matches_the_cpu,
+        lovasz_ties_do_not_change_the_loss,
+        lovasz_without_a_labelled_pixel_is_zero,
+        softmax_backward_matches_the_cpu,
+        authors_loss_matches_the_cpu,
         undersized_buffers_are_refused,
     ],
     ignored_gpu: [conv_gradients_match_the_cpu_at_64x2048_batch_2],

@@ -1,9 +1,10 @@
 // The authors' weighted, masked cross-entropy per pixel with its logits' gradient: loss[p] =
 // w[y] · (log Σ_c exp z_c − z_y) · mask[p], and grad[c] = w[y] · mask[p] / k · (softmax_c − [c = y]),
-// where k is the number of pixels the loss averages. The hardest-15 % selection (which zeroes the
-// gradient of the pixels it leaves out, k being the chosen count) is a later pass. Labels are checked
-// on the host before upload (`train::cross_entropy::check_labels`); one past the classes gives 0 here.
-// CPU twin: `train::cross_entropy::pixel_losses` and `weighted_cross_entropy`.
+// where k is the number of pixels the loss averages; the softmax itself is written too, for the
+// Lovász term (`lovasz_*.wgsl`). The hardest-15 % selection (which zeroes the gradient of the pixels
+// it leaves out, k being the chosen count) is a later pass. Labels are checked on the host before
+// upload (`train::cross_entropy::check_labels`); one past the classes gives 0 here. CPU twins:
+// `train::cross_entropy::pixel_losses` and `weighted_cross_entropy`, `train::softmax::softmax_forward`.
 
 struct Params {
     batch: u32,
@@ -24,6 +25,7 @@ struct Params {
 @group(0) @binding(4) var<storage, read> weights: array<f32>;
 @group(0) @binding(5) var<storage, read_write> losses: array<f32>;
 @group(0) @binding(6) var<storage, read_write> grad: array<f32>;
+@group(0) @binding(7) var<storage, read_write> probs: array<f32>;
 
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -51,6 +53,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let scale = w * mask[p] / P.k;
     for (var c = 0u; c < P.classes; c++) {
         let at = first + c * P.plane;
-        grad[at] = scale * (exp(logits[at] - lse) - select(0.0, 1.0, c == yc));
+        let p = exp(logits[at] - lse);
+        probs[at] = p;
+        grad[at] = scale * (p - select(0.0, 1.0, c == yc));
     }
 }

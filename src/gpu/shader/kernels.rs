@@ -31,7 +31,7 @@ macro_rules! shader {
 }
 
 /// Every WGSL file, by name (what `//! import` lines and [`Kernel::roots`] name).
-const FILES: [(&str, &str); 61] = [
+const FILES: [(&str, &str); 71] = [
     shader!("argmax.wgsl"),
     shader!("blur7.wgsl"),
     shader!("conv.wgsl"),
@@ -90,7 +90,17 @@ const FILES: [(&str, &str); 61] = [
     shader!("train/hardest_offsets.wgsl"),
     shader!("train/hardest_ties.wgsl"),
     shader!("train/leaky_relu_backward.wgsl"),
+    shader!("train/lovasz_common.wgsl"),
+    shader!("train/lovasz_digit_counts.wgsl"),
+    shader!("train/lovasz_digits.wgsl"),
+    shader!("train/lovasz_errors.wgsl"),
+    shader!("train/lovasz_fg_counts.wgsl"),
+    shader!("train/lovasz_grad.wgsl"),
+    shader!("train/lovasz_loss.wgsl"),
+    shader!("train/lovasz_scan.wgsl"),
+    shader!("train/lovasz_scatter.wgsl"),
     shader!("train/sgd.wgsl"),
+    shader!("train/softmax_backward.wgsl"),
     shader!("train/softmax_cross_entropy.wgsl"),
     shader!("train/upsample_backward.wgsl"),
 ];

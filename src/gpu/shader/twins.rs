@@ -28,7 +28,7 @@ pub fn host_twin(kernel: &Kernel, wgsl_struct: &str) -> Option<HostStruct> {
 
 /// The host twin of a training kernel's struct.
 fn train_twin(kernel: TrainKernel, wgsl_struct: &str) -> Option<HostStruct> {
-    use crate::gpu::train::{batchnorm, conv, elementwise, fid, loss, optim};
+    use crate::gpu::train::{batchnorm, conv, elementwise, fid, loss, lovasz, optim};
     use TrainKernel as T;
     let bn = matches!(
         kernel,
@@ -51,6 +51,16 @@ fn train_twin(kernel: TrainKernel, wgsl_struct: &str) -> Option<HostStruct> {
             | T::HardestLoss
             | T::HardestApply
     );
+    let lovasz = matches!(
+        kernel,
+        T::LovaszErrors
+            | T::LovaszDigitCounts
+            | T::LovaszScan
+            | T::LovaszScatter
+            | T::LovaszFgCounts
+            | T::LovaszGrad
+            | T::LovaszLoss
+    );
     let twin = match (kernel, wgsl_struct) {
         (_, "Params") if bn => batchnorm::bn_params_layout(),
         (_, "ChannelStats") if bn => batchnorm::channel_stats_layout(),
@@ -68,6 +78,8 @@ fn train_twin(kernel: TrainKernel, wgsl_struct: &str) -> Option<HostStruct> {
         (T::SoftmaxCrossEntropy, "Params") => loss::cross_entropy_params_layout(),
         (_, "Params") if hardest => loss::hardest_params_layout(),
         (_, "SelectState") if hardest => loss::select_state_layout(),
+        (_, "Params") if lovasz => lovasz::lovasz_params_layout(),
+        (T::SoftmaxBackward, "Params") => loss::softmax_backward_params_layout(),
         _ => return None,
     };
     Some(twin)

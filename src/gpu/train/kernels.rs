@@ -12,6 +12,9 @@ pub const GRAD_TILE: u32 = 64;
 /// Depth of one step of the convolution gradients' reduction (values of K staged per step; one per
 /// row of 16 invocations, so fixed like [`GRAD_TILE`]).
 pub const GRAD_STEP: u32 = 16;
+/// Buckets of one pass of the Lovász radix sort (4-bit digits; `lovasz_digits.wgsl` packs exactly
+/// this many 16-bit counters).
+pub const LOVASZ_DIGITS: u32 = 16;
 /// `sgd.wgsl`'s flag: keep a momentum buffer.
 pub const SGD_FLAG_MOMENTUM: u32 = 1;
 /// `sgd.wgsl`'s flag: the momentum buffer starts as this step's gradient.
@@ -72,11 +75,27 @@ pub enum TrainKernel {
     HardestLoss,
     /// `hardest_apply.wgsl`: the gradient kept at the chosen pixels only.
     HardestApply,
+    /// `lovasz_errors.wgsl`: each class's error keys and pixel indices, the sort's input.
+    LovaszErrors,
+    /// `lovasz_digit_counts.wgsl`: one radix pass's digit counts per block.
+    LovaszDigitCounts,
+    /// `lovasz_scan.wgsl`: an exclusive prefix sum of each row of counts, and its total.
+    LovaszScan,
+    /// `lovasz_scatter.wgsl`: one radix pass's stable moves.
+    LovaszScatter,
+    /// `lovasz_fg_counts.wgsl`: the foreground entries per block of the sorted rows.
+    LovaszFgCounts,
+    /// `lovasz_grad.wgsl`: the Lovász gradient, the probabilities' gradient, the loss per block.
+    LovaszGrad,
+    /// `lovasz_loss.wgsl`: the loss over the present classes.
+    LovaszLoss,
+    /// `softmax_backward.wgsl`: the softmax's backward, scaled, written or added.
+    SoftmaxBackward,
 }
 
 impl TrainKernel {
     /// Every training kernel.
-    pub const ALL: [TrainKernel; 25] = [
+    pub const ALL: [TrainKernel; 33] = [
         TrainKernel::LeakyReluBackward,
         TrainKernel::AddInto,
         TrainKernel::ChannelSlice,
@@ -102,6 +121,14 @@ impl TrainKernel {
         TrainKernel::HardestChoose,
         TrainKernel::HardestLoss,
         TrainKernel::HardestApply,
+        TrainKernel::LovaszErrors,
+        TrainKernel::LovaszDigitCounts,
+        TrainKernel::LovaszScan,
+        TrainKernel::LovaszScatter,
+        TrainKernel::LovaszFgCounts,
+        TrainKernel::LovaszGrad,
+        TrainKernel::LovaszLoss,
+        TrainKernel::SoftmaxBackward,
     ];
 
     /// The kernel's name (its file's stem; also its pipeline label).
@@ -132,6 +159,14 @@ impl TrainKernel {
             TrainKernel::HardestChoose => "hardest_choose",
             TrainKernel::HardestLoss => "hardest_loss",
             TrainKernel::HardestApply => "hardest_apply",
+            TrainKernel::LovaszErrors => "lovasz_errors",
+            TrainKernel::LovaszDigitCounts => "lovasz_digit_counts",
+            TrainKernel::LovaszScan => "lovasz_scan",
+            TrainKernel::LovaszScatter => "lovasz_scatter",
+            TrainKernel::LovaszFgCounts => "lovasz_fg_counts",
+            TrainKernel::LovaszGrad => "lovasz_grad",
+            TrainKernel::LovaszLoss => "lovasz_loss",
+            TrainKernel::SoftmaxBackward => "softmax_backward",
         }
     }
 
@@ -163,6 +198,14 @@ impl TrainKernel {
             TrainKernel::HardestChoose => &["train/hardest_choose.wgsl"],
             TrainKernel::HardestLoss => &["train/hardest_loss.wgsl"],
             TrainKernel::HardestApply => &["train/hardest_apply.wgsl"],
+            TrainKernel::LovaszErrors => &["train/lovasz_errors.wgsl"],
+            TrainKernel::LovaszDigitCounts => &["train/lovasz_digit_counts.wgsl"],
+            TrainKernel::LovaszScan => &["train/lovasz_scan.wgsl"],
+            TrainKernel::LovaszScatter => &["train/lovasz_scatter.wgsl"],
+            TrainKernel::LovaszFgCounts => &["train/lovasz_fg_counts.wgsl"],
+            TrainKernel::LovaszGrad => &["train/lovasz_grad.wgsl"],
+            TrainKernel::LovaszLoss => &["train/lovasz_loss.wgsl"],
+            TrainKernel::SoftmaxBackward => &["train/softmax_backward.wgsl"],
         }
     }
 
@@ -187,7 +230,7 @@ impl TrainKernel {
             TrainKernel::ConvWeightGradSum => &["P", "partial", "dw"],
             TrainKernel::ChannelSum => &["P", "x", "sums"],
             TrainKernel::SoftmaxCrossEntropy => &[
-                "P", "logits", "labels", "mask", "weights", "losses", "grad",
+                "P", "logits", "labels", "mask", "weights", "losses", "grad", "probs",
             ],
             TrainKernel::HardestHistogram => &["P", "losses", "state", "histogram"],
             TrainKernel::HardestDigit => &["P", "histogram", "state"],
@@ -196,6 +239,18 @@ impl TrainKernel {
             TrainKernel::HardestChoose => &["P", "losses", "state", "tie_offsets", "chosen", "loss_sums"],
             TrainKernel::HardestLoss => &["P", "loss_sums", "loss"],
             TrainKernel::HardestApply => &["P", "chosen", "grad"],
+            TrainKernel::LovaszErrors => &["P", "probs", "labels", "keys", "pixels"],
+            TrainKernel::LovaszDigitCounts => &["P", "keys", "counts"],
+            TrainKernel::LovaszScan => &["P", "values", "totals"],
+            TrainKernel::LovaszScatter => &[
+                "P", "keys_in", "pixels_in", "offsets", "keys_out", "pixels_out",
+            ],
+            TrainKernel::LovaszFgCounts => &["P", "labels", "pixels", "fg_counts"],
+            TrainKernel::LovaszGrad => &[
+                "P", "probs", "labels", "pixels", "fg_offsets", "class_pixels", "grad", "loss_sums",
+            ],
+            TrainKernel::LovaszLoss => &["P", "class_pixels", "loss_sums", "loss"],
+            TrainKernel::SoftmaxBackward => &["P", "probs", "dprobs", "grad"],
         }
     }
 
@@ -214,6 +269,9 @@ impl TrainKernel {
                 ("GRAD_TILE", GRAD_TILE),
                 ("GRAD_STEP", GRAD_STEP),
             ],
+            TrainKernel::LovaszDigitCounts | TrainKernel::LovaszScatter => {
+                vec![("DIGITS", LOVASZ_DIGITS)]
+            }
             _ => vec![],
         }
     }

@@ -2,8 +2,10 @@
 //! (`softmax_cross_entropy.wgsl`, the gradient of a mean over `k` pixels), then the mean of the
 //! hardest `k` (`hardest_*.wgsl`: a radix select of the k-th largest loss over the f32 bits as
 //! ordered u32 keys, 8 bits a pass, the ties at it taken in pixel order through a prefix sum, the
-//! chosen losses summed in a fixed order, the other pixels' gradient zeroed). CPU twins:
-//! `crate::train::cross_entropy::{pixel_losses, hardest, weighted_cross_entropy}`.
+//! chosen losses summed in a fixed order, the other pixels' gradient zeroed); and the softmax's
+//! backward (`softmax_backward.wgsl`), by which the Lovász term's gradient joins the logits'. CPU
+//! twins: `crate::train::cross_entropy::{pixel_losses, hardest, weighted_cross_entropy}`,
+//! `crate::train::softmax::{softmax_forward, softmax_backward}`.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -96,9 +98,12 @@ pub struct CrossEntropyBuffers<'a> {
     pub losses: Region<'a>,
     /// The logits' gradient (written).
     pub grad: Region<'a>,
+    /// The softmax of the logits (written, `[B][classes][H][W]`), for the Lovász term.
+    pub probs: Region<'a>,
 }
 
-/// Every pixel's loss, and the gradient of their mean over `k` pixels (`dims` are the logits').
+/// Every pixel's loss, the gradient of their mean over `k` pixels, and the softmax (`dims` are the
+/// logits').
 pub fn softmax_cross_entropy(
     ctx: &GpuContext,
     b: CrossEntropyBuffers<'_>,
@@ -112,6 +117,7 @@ pub fn softmax_cross_entropy(
         ("cross_entropy class weights", &b.weights, dims.channels),
         ("cross_entropy pixel losses", &b.losses, dims.pixels()),
         ("cross_entropy gradient", &b.grad, dims.len()),
+        ("cross_entropy probabilities", &b.probs, dims.len()),
     ] {
         check_region(what, r, n)?;
     }
@@ -133,6 +139,7 @@ pub fn softmax_cross_entropy(
         ("weights", b.weights),
         ("losses", b.losses),
         ("grad", b.grad),
+        ("probs", b.probs),
     ];
     let mut out = Dispatches::default();
     let grid = Workgroups::invocations(dims.pixels());
@@ -258,6 +265,78 @@ pub fn hardest_mean(
     selection.choose(ctx, &mut out, base, b.losses)?;
     selection.reduce(ctx, &mut out, base, &b, dims)?;
     selection.hold(&mut out);
+    Ok(out)
+}
+
+/// `Params` of `softmax_backward.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct SoftmaxBackwardParams {
+    batch: u32,
+    classes: u32,
+    plane: u32,
+    row_len: u32,
+    weight: f32,
+    accumulate: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+crate::gpu::shader::host_struct::host_struct!(
+    softmax_backward_params_layout,
+    SoftmaxBackwardParams {
+        batch,
+        classes,
+        plane,
+        row_len,
+        weight,
+        accumulate,
+        _pad0,
+        _pad1
+    }
+);
+
+/// What the softmax's backward reads and writes.
+#[derive(Clone, Copy)]
+pub struct SoftmaxBackwardBuffers<'a> {
+    /// The softmax output `[B][classes][H][W]`.
+    pub probs: Region<'a>,
+    /// Its gradient.
+    pub dprobs: Region<'a>,
+    /// The logits' gradient (written, or added into).
+    pub grad: Region<'a>,
+}
+
+/// `grad (+)= weight · p · (dp − Σ p · dp)` per pixel (`dims` are the logits'); `accumulate` adds
+/// into `grad` (the cross-entropy's gradient already there) instead of overwriting it.
+pub fn softmax_backward(
+    ctx: &GpuContext,
+    b: SoftmaxBackwardBuffers<'_>,
+    dims: Dims,
+    weight: f32,
+    accumulate: bool,
+) -> Result<Dispatches> {
+    for (what, r) in [
+        ("softmax output", &b.probs),
+        ("softmax output gradient", &b.dprobs),
+        ("logits gradient", &b.grad),
+    ] {
+        check_region(what, r, dims.len())?;
+    }
+    let params = SoftmaxBackwardParams {
+        batch: count_u32("softmax batch", dims.batch)?,
+        classes: count_u32("softmax classes", dims.channels)?,
+        plane: count_u32("softmax plane", dims.plane())?,
+        row_len: row_len(dims.pixels()),
+        weight,
+        accumulate: u32::from(accumulate),
+        _pad0: 0,
+        _pad1: 0,
+    };
+    let storage = [("probs", b.probs), ("dprobs", b.dprobs), ("grad", b.grad)];
+    let mut out = Dispatches::default();
+    let grid = Workgroups::invocations(dims.pixels());
+    out.add(ctx, TrainKernel::SoftmaxBackward, &params, &storage, grid)?;
     Ok(out)
 }
 

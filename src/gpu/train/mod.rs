@@ -9,7 +9,8 @@
 //! - [`batchnorm`]: train-mode BatchNorm's batch statistics, output, running statistics and backward;
 //! - [`conv`]: the convolution's data and weight gradients;
 //! - [`loss`]: softmax and the weighted, masked cross-entropy per pixel, and the mean of the hardest
-//!   15 % of the pixel losses (a radix select);
+//!   15 % of the pixel losses (a radix select), and the softmax's backward;
+//! - [`lovasz`]: the Lovász-Softmax term (a radix sort of each class's errors);
 //! - [`optim`]: AdamW and SGD in place on flat weight buffers.
 
 pub mod batchnorm;
@@ -19,4 +20,5 @@ pub mod elementwise;
 pub mod fid;
 pub mod kernels;
 pub mod loss;
+pub mod lovasz;
 pub mod optim;
