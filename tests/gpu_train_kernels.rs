@@ -748,6 +748,19 @@ fn lovasz_softmax_matches_the_cpu(ctx: &GpuContext) {
     }
 }
 
+/// At 64×2048 batch 2 (opt-in: 20 rows of 262,144 entries sorted, and the f64 twin): the sort's 1,024
+/// blocks a row, the scans' runs of several values an invocation.
+fn lovasz_softmax_matches_the_cpu_at_64x2048_batch_2(ctx: &GpuContext) {
+    use fidnet::train::softmax::softmax_forward;
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(24);
+    let dims = Dims::new(2, fidnet::classes::NUM_CLASSES, 64, 2048);
+    let logits = random(&mut rng, dims.len(), -4.0, 4.0);
+    let probs = softmax_forward(&logits, dims).unwrap();
+    let labels = random_labels(&mut rng, dims, dims.channels as u32);
+    check_lovasz(ctx, &dims.describe(), &probs, &labels, dims);
+}
+
 /// Many equal errors (probabilities from five values): the GPU keeps the CPU's order among them (the
 /// pixel order), and the loss does not change when the pixels are permuted, which reorders every
 /// tie; all probabilities 1/2 give the hand-derived loss 1/2 (a constant error e has the extension
@@ -980,5 +993,8 @@ test_main!(
         authors_loss_matches_the_cpu,
         undersized_buffers_are_refused,
     ],
-    ignored_gpu: [conv_gradients_match_the_cpu_at_64x2048_batch_2],
+    ignored_gpu: [
+        conv_gradients_match_the_cpu_at_64x2048_batch_2,
+        lovasz_softmax_matches_the_cpu_at_64x2048_batch_2,
+    ],
 );
