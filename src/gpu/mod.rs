@@ -44,3 +44,5 @@ pub use device::context::{list_adapters, wanted_features, GpuContext, Region, Ti
 pub use conv::tune::table::{TuneKey, TuneTable};
 pub use conv::{ConvShape, ConvVariant};
 pub use device::precision::Precision;
+// A training step's memory plan (`fidnet train --dry-run`), computed without a device.
+pub use train::plan::{MemoryByCategory, PlannedBuffer, TrainPlan};

@@ -309,6 +309,11 @@ fn absolute(items: Vec<LabelledScan>) -> Vec<LabelledScan> {
         .collect()
 }
 
+/// The network the run starts from (its architecture; `fidnet train --dry-run` plans its memory).
+pub fn initial_network(init: &Init, seed: u64) -> Result<crate::model::Network> {
+    crate::model::Network::from_weights(&initial_weights(init, seed)?)
+}
+
 /// The starting weights as stored (any dtype; read as f32).
 fn initial_weights(init: &Init, seed: u64) -> Result<WeightFile> {
     match init {

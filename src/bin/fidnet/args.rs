@@ -680,11 +680,15 @@ const RECIPE_FLAGS: [&str; 26] = [
 #[derive(Args)]
 pub struct TrainArgs {
     /// Training scans with their .label ground truth: files, folders, SemanticKITTI sequences.
-    #[arg(required_unless_present = "resume")]
+    #[arg(required_unless_present_any = ["resume", "dry_run"])]
     pub data: Vec<PathBuf>,
     /// The run folder to create (must not exist, or be empty).
-    #[arg(long, required_unless_present = "resume")]
+    #[arg(long, required_unless_present_any = ["resume", "dry_run"])]
     pub out: Option<PathBuf>,
+    /// Print the memory one training step on the GPU needs at this size (the sensor's rows by
+    /// --crop-width or its columns) and batch, by category, and stop: no data read, nothing written.
+    #[arg(long, conflicts_with = "resume")]
+    pub dry_run: bool,
     /// Go on with the run in this folder from its last complete checkpoint, with its own settings.
     #[arg(long, value_name = "RUN", conflicts_with_all = RECIPE_FLAGS)]
     pub resume: Option<PathBuf>,

@@ -20,6 +20,9 @@ const ETA_WINDOW: usize = 20;
 const BAR: usize = 24;
 
 pub fn cmd_train(a: &TrainArgs) -> Result<()> {
+    if a.dry_run {
+        return dry_run(a);
+    }
     fidnet::train::memory::keep_freed_memory();
     let mut progress = Progress::new();
     let finished = match &a.resume {
@@ -32,6 +35,46 @@ pub fn cmd_train(a: &TrainArgs) -> Result<()> {
         finished.weights.display(),
         finished.steps,
         finished.seconds
+    );
+    Ok(())
+}
+
+/// `--dry-run`: the step's memory plan, by category, in MiB.
+fn dry_run(a: &TrainArgs) -> Result<()> {
+    let recipe = a.recipe();
+    let net = fidnet::train::run::initial_network(&a.init()?, a.seed)?;
+    let sensor = a.sensor.sensor()?;
+    let (height, width) = (
+        sensor.height as usize,
+        recipe.crop_width.unwrap_or(sensor.width as usize),
+    );
+    let plan = fidnet::gpu::TrainPlan::new(&net, height, width, recipe.batch, recipe.optimizer);
+    let memory = plan.memory();
+    let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
+    println!(
+        "dry run    one training step on the GPU: {height}x{width}, batch {}, {:?}, {} buffers",
+        recipe.batch,
+        recipe.optimizer,
+        plan.buffers.len()
+    );
+    println!(
+        "{:<18} {:>12} {:>14}",
+        "category", "buffers MiB", "allocated MiB"
+    );
+    for (category, listed, placed) in &memory.rows {
+        println!(
+            "{:<18} {:>12.1} {:>14.1}",
+            category.name(),
+            mib(*listed),
+            mib(*placed)
+        );
+    }
+    let listed: u64 = memory.rows.iter().map(|r| r.1).sum();
+    println!(
+        "{:<18} {:>12.1} {:>14.1}",
+        "total",
+        mib(listed),
+        mib(memory.total())
     );
     Ok(())
 }

@@ -8,12 +8,17 @@ use std::sync::{Arc, Mutex};
 /// What a buffer holds, for the memory figure.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum BufferCategory {
-    /// The network's activation arenas, its planar input and its pixel labels.
+    /// The network's activation arenas, its planar input and its pixel labels (in training, the
+    /// tensors the forward keeps for the backward).
     Activations,
     /// Convolution weights and biases as packed for their kernel variant.
     Weights,
     /// Per-layer scratch (Winograd V/M, split-K partials).
     Scratch,
+    /// Training: the weights' and the activations' gradients.
+    Gradients,
+    /// Training: the optimizer's state (AdamW's moments, SGD's momentum).
+    OptimizerState,
     /// The projection stage: points, rings, step tables, z-buffer, range/idx images, hole filling.
     Projector,
     /// Post-processing: per-point labels, the ×80 range image, the KNN weight table.
@@ -28,10 +33,12 @@ pub enum BufferCategory {
 
 impl BufferCategory {
     /// Every category, in report order.
-    pub const ALL: [BufferCategory; 8] = [
+    pub const ALL: [BufferCategory; 10] = [
         BufferCategory::Activations,
         BufferCategory::Weights,
         BufferCategory::Scratch,
+        BufferCategory::Gradients,
+        BufferCategory::OptimizerState,
         BufferCategory::Projector,
         BufferCategory::PostProcessing,
         BufferCategory::Staging,
@@ -45,6 +52,8 @@ impl BufferCategory {
             BufferCategory::Activations => "activations",
             BufferCategory::Weights => "weights",
             BufferCategory::Scratch => "scratch",
+            BufferCategory::Gradients => "gradients",
+            BufferCategory::OptimizerState => "optimizer state",
             BufferCategory::Projector => "projector",
             BufferCategory::PostProcessing => "post-processing",
             BufferCategory::Staging => "staging",

@@ -169,17 +169,35 @@ struct Selection {
     loss_sums: wgpu::Buffer,
 }
 
+/// The selection's scratch buffers' labels and bytes, in [`Selection`]'s field order.
+fn selection_layout(pixels: usize) -> [(&'static str, u64); 6] {
+    let blocks = pixels.div_ceil(256) as u64;
+    [
+        ("fidnet hardest state", 8),
+        ("fidnet hardest histogram", 256 * 4),
+        ("fidnet hardest tie counts", blocks * 4),
+        ("fidnet hardest tie offsets", blocks * 4),
+        ("fidnet hardest chosen", pixels as u64 * 4),
+        ("fidnet hardest loss sums", blocks * 4),
+    ]
+}
+
+/// Bytes of the scratch [`hardest_mean`] makes over `pixels` pixel losses.
+pub fn hardest_scratch_bytes(pixels: usize) -> u64 {
+    selection_layout(pixels).iter().map(|(_, b)| b).sum()
+}
+
 impl Selection {
     fn new(ctx: &GpuContext, pixels: usize) -> Selection {
-        let blocks = pixels.div_ceil(256) as u64;
-        let scratch = |label: &str, bytes: u64| ctx.storage(label, bytes, BufferCategory::Scratch);
+        let [state, histogram, tie_counts, tie_offsets, chosen, loss_sums] = selection_layout(pixels)
+            .map(|(label, bytes)| ctx.storage(label, bytes, BufferCategory::Scratch));
         Selection {
-            state: scratch("fidnet hardest state", 8),
-            histogram: scratch("fidnet hardest histogram", 256 * 4),
-            tie_counts: scratch("fidnet hardest tie counts", blocks * 4),
-            tie_offsets: scratch("fidnet hardest tie offsets", blocks * 4),
-            chosen: scratch("fidnet hardest chosen", pixels as u64 * 4),
-            loss_sums: scratch("fidnet hardest loss sums", blocks * 4),
+            state,
+            histogram,
+            tie_counts,
+            tie_offsets,
+            chosen,
+            loss_sums,
         }
     }
 

@@ -72,19 +72,38 @@ struct Scratch {
     loss_sums: wgpu::Buffer,
 }
 
+/// The scratch buffers' labels and sizes in 4-byte values, in [`Scratch`]'s field order.
+fn scratch_layout(dims: Dims) -> [(&'static str, u64); 8] {
+    let (rows, n) = (dims.channels as u64, dims.pixels() as u64);
+    let blocks = dims.pixels().div_ceil(BLOCK) as u64;
+    [
+        ("fidnet lovasz keys", rows * n),
+        ("fidnet lovasz keys", rows * n),
+        ("fidnet lovasz pixels", rows * n),
+        ("fidnet lovasz pixels", rows * n),
+        ("fidnet lovasz digit counts", rows * LOVASZ_DIGITS as u64 * blocks),
+        ("fidnet lovasz foreground counts", rows * blocks),
+        ("fidnet lovasz class pixels", rows),
+        ("fidnet lovasz loss sums", rows * blocks),
+    ]
+}
+
+/// Bytes of the scratch [`lovasz_softmax`] makes at `dims` (the probabilities').
+pub fn scratch_bytes(dims: Dims) -> u64 {
+    scratch_layout(dims).iter().map(|(_, v)| v.max(&1) * 4).sum()
+}
+
 impl Scratch {
     fn new(ctx: &GpuContext, dims: Dims) -> Scratch {
-        let (rows, n) = (dims.channels as u64, dims.pixels() as u64);
-        let blocks = dims.pixels().div_ceil(BLOCK) as u64;
-        let scratch =
-            |label: &str, values: u64| ctx.storage(label, values.max(1) * 4, BufferCategory::Scratch);
+        let [k0, k1, p0, p1, digits, fg, classes, sums] = scratch_layout(dims)
+            .map(|(label, values)| ctx.storage(label, values.max(1) * 4, BufferCategory::Scratch));
         Scratch {
-            keys: [0, 1].map(|_| scratch("fidnet lovasz keys", rows * n)),
-            pixels: [0, 1].map(|_| scratch("fidnet lovasz pixels", rows * n)),
-            digit_counts: scratch("fidnet lovasz digit counts", rows * LOVASZ_DIGITS as u64 * blocks),
-            fg_counts: scratch("fidnet lovasz foreground counts", rows * blocks),
-            class_pixels: scratch("fidnet lovasz class pixels", rows),
-            loss_sums: scratch("fidnet lovasz loss sums", rows * blocks),
+            keys: [k0, k1],
+            pixels: [p0, p1],
+            digit_counts: digits,
+            fg_counts: fg,
+            class_pixels: classes,
+            loss_sums: sums,
         }
     }
 

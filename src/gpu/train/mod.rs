@@ -11,7 +11,8 @@
 //! - [`loss`]: softmax and the weighted, masked cross-entropy per pixel, and the mean of the hardest
 //!   15 % of the pixel losses (a radix select), and the softmax's backward;
 //! - [`lovasz`]: the Lovász-Softmax term (a radix sort of each class's errors);
-//! - [`optim`]: AdamW and SGD in place on flat weight buffers.
+//! - [`optim`]: AdamW and SGD in place on flat weight buffers;
+//! - [`plan`]: the memory of one training step, by category, computed without a device.
 
 pub mod batchnorm;
 pub mod conv;
@@ -22,3 +23,4 @@ pub mod kernels;
 pub mod loss;
 pub mod lovasz;
 pub mod optim;
+pub mod plan;
