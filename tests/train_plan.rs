@@ -95,7 +95,7 @@ fn placement_never_shares_memory_between_live_buffers() {
 fn dry_run_prints_the_plan_by_category() {
     let out = Command::new(env!("CARGO_BIN_EXE_fidnet"))
         .args(["train", "--dry-run", "--init", "kaiming", "--arch", "demo"])
-        .args(["--batch", "2", "--height", "16", "--width", "64"])
+        .args(["--batch", "2", "--height", "16", "--width", "256"])
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -104,7 +104,7 @@ fn dry_run_prints_the_plan_by_category() {
         "{stdout}{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let plan = TrainPlan::new(&network(Arch::Demo), 16, 64, 2, OptimizerKind::AdamW);
+    let plan = TrainPlan::new(&network(Arch::Demo), 16, 256, 2, OptimizerKind::AdamW);
     let total_mib = plan.memory().total() as f64 / (1u64 << 20) as f64;
     let total = stdout
         .lines()
@@ -125,11 +125,27 @@ fn dry_run_prints_the_plan_by_category() {
     }
 }
 
+/// A batch or crop no run can follow is refused as a training run refuses it, naming the flag.
+fn dry_run_refuses_what_a_run_refuses() {
+    for (flag, value) in [("--batch", "0"), ("--crop-width", "9000")] {
+        let out = Command::new(env!("CARGO_BIN_EXE_fidnet"))
+            .args(["train", "--dry-run", "--init", "kaiming", flag, value])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && stderr.contains(flag),
+            "{flag} {value}: {stderr}"
+        );
+    }
+}
+
 test_main!(
     cpu: [
         weights_and_optimizer_state_follow_the_weight_file,
         placement_never_shares_memory_between_live_buffers,
         dry_run_prints_the_plan_by_category,
+        dry_run_refuses_what_a_run_refuses,
     ],
     gpu: [],
 );

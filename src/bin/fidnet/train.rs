@@ -44,6 +44,7 @@ fn dry_run(a: &TrainArgs) -> Result<()> {
     let recipe = a.recipe();
     let net = fidnet::train::run::initial_network(&a.init()?, a.seed)?;
     let sensor = a.sensor.sensor()?;
+    recipe.validate(sensor.width as usize)?;
     let (height, width) = (
         sensor.height as usize,
         recipe.crop_width.unwrap_or(sensor.width as usize),
