@@ -186,7 +186,7 @@ pub fn cpu_tuning(
     sensor: &Sensor,
     precision: CpuPrecision,
 ) -> Result<Option<crate::cpu::fast::tune::CpuTuning>> {
-    use crate::cpu::fast::{tune, FastOptions};
+    use crate::cpu::fast::tune;
     let path = match source {
         TuneSource::Defaults => return Ok(None),
         TuneSource::Cache(p) => p.clone(),
@@ -196,13 +196,7 @@ pub fn cpu_tuning(
         },
     };
     let file = crate::io::tune_file::TuneFile::load(&path)?;
-    let options = FastOptions {
-        bf16: match precision {
-            CpuPrecision::F32 => None,
-            CpuPrecision::Bf16(k) => Some(k),
-        },
-        ..FastOptions::default()
-    };
+    let options = precision.fast_options();
     let frame = (sensor.height as usize, sensor.width as usize);
     let t = tune::CpuTuning::from_file(&file, &tune::cpu_key(&options), frame);
     Ok((!t.choices.is_empty()).then_some(t))

@@ -45,6 +45,22 @@ impl CpuPrecision {
             .ok_or_else(|| fast::bf16_missing("AMX-BF16 or AVX512-BF16"))
     }
 
+    /// The bf16 kernel it runs, if any.
+    pub fn bf16_kernel(self) -> Option<Bf16Kernel> {
+        match self {
+            CpuPrecision::F32 => None,
+            CpuPrecision::Bf16(k) => Some(k),
+        }
+    }
+
+    /// The fast executor's default options for this arithmetic.
+    pub fn fast_options(self) -> FastOptions {
+        FastOptions {
+            bf16: self.bf16_kernel(),
+            ..FastOptions::default()
+        }
+    }
+
     /// `f32`, `bf16 (AMX-BF16)` …, for reports.
     pub fn describe(self) -> String {
         match self {
@@ -99,10 +115,7 @@ impl PreparedCpu {
     /// Prepares the executor and precision of `setup` for `model`; bf16 on the reference, or on
     /// a CPU without the kernel, is an error.
     pub fn with_setup(setup: CpuSetup, model: &Model) -> Result<PreparedCpu> {
-        let bf16 = match setup.precision {
-            CpuPrecision::F32 => None,
-            CpuPrecision::Bf16(k) => Some(k),
-        };
+        let bf16 = setup.precision.bf16_kernel();
         Ok(match setup.executor {
             CpuExecutor::Reference if bf16.is_some() => {
                 return Err(Error::InvalidSetting(
@@ -111,10 +124,7 @@ impl PreparedCpu {
             }
             CpuExecutor::Reference => PreparedCpu::Reference,
             CpuExecutor::Fast => {
-                let options = FastOptions {
-                    bf16,
-                    ..FastOptions::default()
-                };
+                let options = setup.precision.fast_options();
                 let tuning = setup.tuning.as_deref();
                 PreparedCpu::Fast(Box::new(FastCpuNetwork::with_tuning(
                     model, options, tuning,

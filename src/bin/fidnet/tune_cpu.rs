@@ -5,7 +5,6 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use fidnet::cpu::fast::tune::{cpu_key, record, tune, CpuShapeResult, CpuTuning};
-use fidnet::cpu::fast::FastOptions;
 use fidnet::cpu::CpuPrecision;
 use fidnet::error::{Error, Result};
 use fidnet::io::tune_file::TuneFile;
@@ -25,16 +24,6 @@ fn cache_path(flags: &Option<PathBuf>) -> Result<PathBuf> {
     })
 }
 
-fn fast_options(precision: CpuPrecision) -> FastOptions {
-    FastOptions {
-        bf16: match precision {
-            CpuPrecision::F32 => None,
-            CpuPrecision::Bf16(k) => Some(k),
-        },
-        ..FastOptions::default()
-    }
-}
-
 /// Times the candidates of every 3×3 stride-1 shape of `model` at `frame`, prints a row per
 /// shape, stores the choices in the cache at `path`.
 fn tune_and_store(
@@ -46,7 +35,7 @@ fn tune_and_store(
     let t = Instant::now();
     // A damaged cache is refused before the measuring, not after.
     let mut file = TuneFile::load(path)?;
-    let options = fast_options(precision);
+    let options = precision.fast_options();
     let key = cpu_key(&options);
     println!(
         "{:<26} {:<66} chosen",
