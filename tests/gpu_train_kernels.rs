@@ -394,6 +394,79 @@ fn upsample_backward_matches_the_cpu(ctx: &GpuContext) {
     }
 }
 
+/// A convolution's train-mode forward against the CPU's, with its bias and without.
+fn check_conv_forward(ctx: &GpuContext, rng: &mut Rng, shape: ConvShape, batch: usize) {
+    let x = random(rng, batch * shape.input_len(), -1.0, 1.0);
+    let w = random(rng, shape.weight_len(), -0.5, 0.5);
+    let bias = random(rng, shape.cout, -1.0, 1.0);
+    let (xb, wb, bb) = (upload(ctx, &x), upload(ctx, &w), upload(ctx, &bias));
+    let what = format!(
+        "{}x{} s{} {}->{} {}x{} batch {batch}",
+        shape.kernel, shape.kernel, shape.stride, shape.cin, shape.cout, shape.in_h, shape.in_w
+    );
+    for with_bias in [true, false] {
+        // Filled with garbage first, so that a value the kernel fails to write shows.
+        let yb = upload(ctx, &vec![f32::NAN; batch * shape.output_len()]);
+        let b = conv::ForwardBuffers {
+            x: r(&xb),
+            weight: r(&wb),
+            bias: with_bias.then(|| r(&bb)),
+            y: r(&yb),
+        };
+        run(ctx, conv::forward(ctx, &shape, batch, b));
+        let cpu_bias = with_bias.then(|| to64(&bias));
+        let cpu = fidnet::train::conv::conv2d_forward(
+            &to64(&x),
+            batch,
+            &shape,
+            &to64(&w),
+            cpu_bias.as_deref(),
+        )
+        .unwrap();
+        let gpu = read(ctx, &yb, cpu.len());
+        let bias_word = if with_bias { "with bias" } else { "no bias" };
+        check(
+            &format!("conv_forward {what} {bias_word}"),
+            &gpu,
+            &cpu,
+            1e-5,
+        );
+    }
+}
+
+fn conv_forward_matches_the_cpu(ctx: &GpuContext) {
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(12);
+    for (kernel, stride) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
+        for (cin, cout, h, w) in [(5, 7, 9, 11), (70, 20, 6, 10)] {
+            let shape = ConvShape {
+                cin,
+                cout,
+                kernel,
+                stride,
+                in_h: h,
+                in_w: w,
+            };
+            check_conv_forward(ctx, &mut rng, shape, 2);
+        }
+    }
+}
+
+/// The released width on a band of a 64×2048 scan, batch 2, as the gradients' realistic test.
+fn conv_forward_matches_the_cpu_at_a_realistic_size(ctx: &GpuContext) {
+    let _g = common::gpu_lock();
+    let mut rng = Rng::new(13);
+    let shape = ConvShape {
+        cin: 128,
+        cout: 128,
+        kernel: 3,
+        stride: 1,
+        in_h: 8,
+        in_w: 256,
+    };
+    check_conv_forward(ctx, &mut rng, shape, 2);
+}
+
 /// Both gradients of one convolution against the CPU's, the data gradient also accumulated.
 fn check_conv(ctx: &GpuContext, rng: &mut Rng, shape: ConvShape, batch: usize, tolerance: f64) {
     let x = random(rng, batch * shape.input_len(), -1.0, 1.0);
@@ -949,6 +1022,16 @@ fn undersized_buffers_are_refused(ctx: &GpuContext) {
     };
     let err = conv::data_grad(ctx, &shape, 1, r(&big), r(&big), r(&small), false).unwrap_err();
     assert!(err.to_string().contains("conv input gradient"), "{err}");
+    let two = zeroed(ctx, 8);
+    let b = conv::ForwardBuffers {
+        x: r(&big),
+        weight: r(&big),
+        // Two values for four output channels.
+        bias: Some(r(&two)),
+        y: r(&big),
+    };
+    let err = conv::forward(ctx, &shape, 1, b).unwrap_err();
+    assert!(err.to_string().contains("conv bias"), "{err}");
     let slice = fid::ChannelSlice {
         batch: 1,
         channels: 3,
@@ -981,6 +1064,8 @@ test_main!(
         sgd_matches_the_cpu,
         batch_norm_matches_the_cpu,
         upsample_backward_matches_the_cpu,
+        conv_forward_matches_the_cpu,
+        conv_forward_matches_the_cpu_at_a_realistic_size,
         conv_gradients_match_the_cpu,
         conv_gradients_match_the_cpu_at_a_realistic_size,
         softmax_cross_entropy_matches_the_cpu,

@@ -109,8 +109,9 @@ fn shared_constants_are_defined_once_by_the_host() {
     // winograd_f4_input and _output (WM) ×4, fid_upsample_add (FID_SOURCES and two flags) ×2, knn,
     // project_points; and the four epilogue flags of each of the 134 conv-interface kernels; and the
     // training kernels': sgd's three flags, the two BatchNorm tile kernels' BN_TILE, the three
-    // convolution gradient kernels' GRAD_TILE and GRAD_STEP, the two Lovász radix kernels' DIGITS.
-    let train_constants = 3 + 2 + 3 * 2 + 2;
+    // train-mode convolution kernels' (forward and gradients) GRAD_TILE and GRAD_STEP, the two Lovász
+    // radix kernels' DIGITS.
+    let train_constants = 3 + 2 + 4 * 2 + 2;
     let conv_kernels = Kernel::all().iter().filter(|k| k.is_conv()).count();
     assert_eq!(conv_kernels, 64 + 32 + 4 + 4 + 2 + 24 + 4);
     assert_eq!(

@@ -1,7 +1,7 @@
-// What the convolution gradients share: the parameter block of one convolution over a batch of
-// planar tensors (`x` `[batch][cin][in_h][in_w]`, `dy` `[batch][cout][out_h][out_w]`, OIHW weights,
-// padding `(kernel − 1)/2` with zeros) and the tap arithmetic: which input position a tap of an
-// output position reads. Both kernels are implicit GEMMs in GRAD_TILE × GRAD_TILE workgroup tiles, 4 × 4 outputs
+// What the train-mode convolution's kernels (its forward and both gradients) share: the parameter
+// block of one convolution over a batch of planar tensors (`x` `[batch][cin][in_h][in_w]`, `y` and
+// `dy` `[batch][cout][out_h][out_w]`, OIHW weights, padding `(kernel − 1)/2` with zeros) and the tap
+// arithmetic: which input position a tap of an output position reads. All three are implicit GEMMs in GRAD_TILE × GRAD_TILE workgroup tiles, 4 × 4 outputs
 // per invocation, the reduction staged GRAD_STEP deep in workgroup memory.
 
 struct Params {
@@ -21,7 +21,8 @@ struct Params {
     // Add to the gradient instead of writing it.
     accumulate: u32,
     row_len: u32,
-    _pad0: u32,
+    // The forward adds the bias.
+    has_bias: u32,
     _pad1: u32,
 }
 

@@ -31,7 +31,7 @@ macro_rules! shader {
 }
 
 /// Every WGSL file, by name (what `//! import` lines and [`Kernel::roots`] name).
-const FILES: [(&str, &str); 71] = [
+const FILES: [(&str, &str); 72] = [
     shader!("argmax.wgsl"),
     shader!("blur7.wgsl"),
     shader!("conv.wgsl"),
@@ -78,6 +78,7 @@ const FILES: [(&str, &str); 71] = [
     shader!("train/channel_slice.wgsl"),
     shader!("train/channel_sum.wgsl"),
     shader!("train/conv_data_grad.wgsl"),
+    shader!("train/conv_forward.wgsl"),
     shader!("train/conv_grad.wgsl"),
     shader!("train/conv_weight_grad.wgsl"),
     shader!("train/conv_weight_grad_sum.wgsl"),

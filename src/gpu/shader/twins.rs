@@ -72,8 +72,8 @@ fn train_twin(kernel: TrainKernel, wgsl_struct: &str) -> Option<HostStruct> {
         (T::UpsampleBackward, "Params") => fid::upsample_params_layout(),
         (T::AdamW, "Params") => optim::adamw_params_layout(),
         (T::Sgd, "Params") => optim::sgd_params_layout(),
-        (T::ConvDataGrad | T::ConvWeightGrad | T::ConvWeightGradSum, "Params") => {
-            conv::grad_params_layout()
+        (T::ConvForward | T::ConvDataGrad | T::ConvWeightGrad | T::ConvWeightGradSum, "Params") => {
+            conv::conv_params_layout()
         }
         (T::SoftmaxCrossEntropy, "Params") => loss::cross_entropy_params_layout(),
         (_, "Params") if hardest => loss::hardest_params_layout(),

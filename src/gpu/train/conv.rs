@@ -1,15 +1,16 @@
-//! The convolution's gradients on the GPU, direct tiled kernels for 1×1 and 3×3 at strides 1 and 2
-//! (any square kernel with the model's padding): the data gradient, a transposed convolution
+//! The train-mode convolution on the GPU, direct tiled kernels for 1×1 and 3×3 at strides 1 and 2
+//! (any square kernel with the model's padding): the forward with its bias, unfolded
+//! (`conv_forward.wgsl`), the data gradient, a transposed convolution
 //! (`conv_data_grad.wgsl`), and the weight gradient, a reduction over every output pixel of the
 //! batch split into chunks that run side by side and are then added in order
 //! (`conv_weight_grad.wgsl`, `conv_weight_grad_sum.wgsl`: no float atomics), and the bias gradient
 //! (`channel_sum.wgsl`). CPU twin:
-//! `crate::train::conv::conv2d_backward`.
+//! `crate::train::conv::conv2d_forward` and `conv2d_backward`.
 
 use bytemuck::{Pod, Zeroable};
 
 use crate::error::Result;
-use crate::gpu::device::dispatch::Workgroups;
+use crate::gpu::device::dispatch::{BufferCategory, Workgroups};
 use crate::gpu::train::dispatches::{check_region, count_u32, fixed_grid, row_len, Dispatches};
 use crate::gpu::train::kernels::{TrainKernel, GRAD_STEP, GRAD_TILE};
 use crate::gpu::{GpuContext, Region};
@@ -21,10 +22,10 @@ pub const WEIGHT_GRAD_CHUNK: usize = 1024;
 /// Most bytes of the weight gradient's per-chunk scratch (fewer, longer chunks beyond).
 pub const WEIGHT_GRAD_SCRATCH_MAX: u64 = 64 << 20;
 
-/// `Params` of the `conv_*grad*.wgsl` kernels (`conv_grad.wgsl`).
+/// `Params` of the `conv_forward.wgsl` and `conv_*grad*.wgsl` kernels (`conv_grad.wgsl`).
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
-struct GradParams {
+struct ConvParams {
     batch: u32,
     cin: u32,
     cout: u32,
@@ -39,13 +40,13 @@ struct GradParams {
     chunks: u32,
     accumulate: u32,
     row_len: u32,
-    _pad0: u32,
+    has_bias: u32,
     _pad1: u32,
 }
 
 crate::gpu::shader::host_struct::host_struct!(
-    grad_params_layout,
-    GradParams {
+    conv_params_layout,
+    ConvParams {
         batch,
         cin,
         cout,
@@ -60,7 +61,7 @@ crate::gpu::shader::host_struct::host_struct!(
         chunks,
         accumulate,
         row_len,
-        _pad0,
+        has_bias,
         _pad1
     }
 );
@@ -79,10 +80,10 @@ pub fn weight_grad_scratch_bytes(shape: &ConvShape, batch: usize) -> u64 {
     (weight_grad_chunks(shape, batch).1 * shape.weight_len() * 4) as u64
 }
 
-fn params(shape: &ConvShape, batch: usize, accumulate: bool) -> Result<GradParams> {
+fn params(shape: &ConvShape, batch: usize, accumulate: bool) -> Result<ConvParams> {
     let (chunk, chunks) = weight_grad_chunks(shape, batch);
     let u = |what: &str, n: usize| count_u32(what, n);
-    Ok(GradParams {
+    Ok(ConvParams {
         batch: u("conv batch", batch)?,
         cin: u("conv input channels", shape.cin)?,
         cout: u("conv output channels", shape.cout)?,
@@ -97,7 +98,7 @@ fn params(shape: &ConvShape, batch: usize, accumulate: bool) -> Result<GradParam
         chunks: u("conv chunks", chunks)?,
         accumulate: accumulate.into(),
         row_len: row_len(shape.weight_len()),
-        _pad0: 0,
+        has_bias: 0,
         _pad1: 0,
     })
 }
@@ -105,6 +106,55 @@ fn params(shape: &ConvShape, batch: usize, accumulate: bool) -> Result<GradParam
 /// Workgroups of `GRAD_TILE` along `n`.
 fn tiles(n: usize) -> usize {
     n.div_ceil(GRAD_TILE as usize)
+}
+
+/// `y = conv(x, weight) + bias` (`y` `[batch][cout][out_h][out_w]` from `x`
+/// `[batch][cin][in_h][in_w]` and the OIHW `weight`), written.
+pub fn forward(
+    ctx: &GpuContext,
+    shape: &ConvShape,
+    batch: usize,
+    b: ForwardBuffers<'_>,
+) -> Result<Dispatches> {
+    check_region("conv input", &b.x, batch * shape.input_len())?;
+    check_region("conv weight", &b.weight, shape.weight_len())?;
+    check_region("conv output", &b.y, batch * shape.output_len())?;
+    let mut p = params(shape, batch, false)?;
+    let mut out = Dispatches::default();
+    let stand_in;
+    let bias = match b.bias {
+        Some(bias) => {
+            check_region("conv bias", &bias, shape.cout)?;
+            p.has_bias = 1;
+            bias
+        }
+        None => {
+            // WGSL has no optional binding: an unread one-value stand-in, held with the dispatch.
+            stand_in = ctx.storage("fidnet conv no bias", 4, BufferCategory::Scratch);
+            Region::whole(&stand_in)
+        }
+    };
+    let pixels = batch * shape.out_h() * shape.out_w();
+    let grid = fixed_grid("conv forward tiles", [tiles(shape.cout), tiles(pixels), 1])?;
+    let storage = [("x", b.x), ("weight", b.weight), ("bias", bias), ("y", b.y)];
+    out.add(ctx, TrainKernel::ConvForward, &p, &storage, grid)?;
+    if b.bias.is_none() {
+        out.hold(bias.buffer.clone());
+    }
+    Ok(out)
+}
+
+/// The buffers of the forward.
+#[derive(Clone, Copy)]
+pub struct ForwardBuffers<'a> {
+    /// The input.
+    pub x: Region<'a>,
+    /// The OIHW weight.
+    pub weight: Region<'a>,
+    /// The bias, where the convolution has one.
+    pub bias: Option<Region<'a>>,
+    /// The output (written).
+    pub y: Region<'a>,
 }
 
 /// The input gradient `dx` (`[batch][cin][in_h][in_w]`) from `dy` and the OIHW `weight`; added to

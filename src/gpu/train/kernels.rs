@@ -5,7 +5,7 @@
 
 /// Values of one channel a BatchNorm tile reduces (4 per invocation of a 256-wide workgroup).
 pub const BN_TILE: u32 = 1024;
-/// Side of the convolution gradients' workgroup tile (pixels or channels): 64 × 64 outputs, 4 × 4
+/// Side of the train-mode convolution kernels' workgroup tile (pixels or channels): 64 × 64 outputs, 4 × 4
 /// per invocation. Fixed by the kernels' 16 × 16 invocation roles (`conv_grad.wgsl`); shared so the
 /// host's grids and the kernels' tile origins agree.
 pub const GRAD_TILE: u32 = 64;
@@ -51,6 +51,8 @@ pub enum TrainKernel {
     BnInputGrad,
     /// `upsample_backward.wgsl`.
     UpsampleBackward,
+    /// `conv_forward.wgsl`: the convolution with its bias, unfolded (train mode).
+    ConvForward,
     /// `conv_data_grad.wgsl`.
     ConvDataGrad,
     /// `conv_weight_grad.wgsl`: one chunk of pixels' share of the weight gradient.
@@ -95,7 +97,7 @@ pub enum TrainKernel {
 
 impl TrainKernel {
     /// Every training kernel.
-    pub const ALL: [TrainKernel; 33] = [
+    pub const ALL: [TrainKernel; 34] = [
         TrainKernel::LeakyReluBackward,
         TrainKernel::AddInto,
         TrainKernel::ChannelSlice,
@@ -109,6 +111,7 @@ impl TrainKernel {
         TrainKernel::BnGradMerge,
         TrainKernel::BnInputGrad,
         TrainKernel::UpsampleBackward,
+        TrainKernel::ConvForward,
         TrainKernel::ConvDataGrad,
         TrainKernel::ConvWeightGrad,
         TrainKernel::ConvWeightGradSum,
@@ -147,6 +150,7 @@ impl TrainKernel {
             TrainKernel::BnGradMerge => "bn_grad_merge",
             TrainKernel::BnInputGrad => "bn_input_grad",
             TrainKernel::UpsampleBackward => "upsample_backward",
+            TrainKernel::ConvForward => "conv_forward",
             TrainKernel::ConvDataGrad => "conv_data_grad",
             TrainKernel::ConvWeightGrad => "conv_weight_grad",
             TrainKernel::ConvWeightGradSum => "conv_weight_grad_sum",
@@ -186,6 +190,7 @@ impl TrainKernel {
             TrainKernel::BnGradMerge => &["train/bn_grad_merge.wgsl"],
             TrainKernel::BnInputGrad => &["train/bn_input_grad.wgsl"],
             TrainKernel::UpsampleBackward => &["train/upsample_backward.wgsl"],
+            TrainKernel::ConvForward => &["train/conv_forward.wgsl"],
             TrainKernel::ConvDataGrad => &["train/conv_data_grad.wgsl"],
             TrainKernel::ConvWeightGrad => &["train/conv_weight_grad.wgsl"],
             TrainKernel::ConvWeightGradSum => &["train/conv_weight_grad_sum.wgsl"],
@@ -225,6 +230,7 @@ impl TrainKernel {
             TrainKernel::BnGradMerge => &["P", "sums", "dgamma", "dbeta"],
             TrainKernel::BnInputGrad => &["P", "x", "dy", "stats", "gamma", "dgamma", "dbeta", "dx"],
             TrainKernel::UpsampleBackward => &["P", "dy", "dx"],
+            TrainKernel::ConvForward => &["P", "x", "weight", "bias", "y"],
             TrainKernel::ConvDataGrad => &["P", "dy", "weight", "dx"],
             TrainKernel::ConvWeightGrad => &["P", "x", "dy", "partial"],
             TrainKernel::ConvWeightGradSum => &["P", "partial", "dw"],
@@ -263,7 +269,8 @@ impl TrainKernel {
                 ("SGD_FLAG_NESTEROV", SGD_FLAG_NESTEROV),
             ],
             TrainKernel::BnStatsTiles | TrainKernel::BnGradTiles => vec![("BN_TILE", BN_TILE)],
-            TrainKernel::ConvDataGrad
+            TrainKernel::ConvForward
+            | TrainKernel::ConvDataGrad
             | TrainKernel::ConvWeightGrad
             | TrainKernel::ConvWeightGradSum => vec![
                 ("GRAD_TILE", GRAD_TILE),
