@@ -228,8 +228,8 @@ fn coop_unusable_and_f16(ctx: &fidnet::gpu::GpuContext) -> Result<(), String> {
 }
 
 /// A tuning that names the cooperative-matrix variant on an adapter where it is not usable (no
-/// cooperative matrices, or a failed self-check) is not followed: every layer gets the default, and
-/// the logits still match the CPU.
+/// cooperative matrices, or a failed self-check) is not followed: every layer gets the default
+/// rule's choice, and the logits still match the CPU.
 fn a_tuned_coop_choice_is_not_followed_where_coop_is_unusable(ctx: &GpuContext) {
     use fidnet::gpu::conv::ConvVariant;
     assert!(!ConvVariant::Coop.available_on(ctx, Precision::F16));
@@ -247,10 +247,14 @@ fn a_tuned_coop_choice_is_not_followed_where_coop_is_unusable(ctx: &GpuContext) 
     let mut tuned = ctx.clone();
     tuned.tuning = Some(std::sync::Arc::new(table));
     let net = GpuNetwork::new(&tuned, &m, input.height, input.width, &opts, None).unwrap();
+    let traits = fidnet::gpu::AdapterTraits::of(&tuned);
+    let rule = |v: &fidnet::gpu::network::LayerVariant| {
+        fidnet::gpu::default_variant(&traits, &v.shape.conv, Precision::F16)
+    };
     assert!(net
         .layer_variants()
         .iter()
-        .all(|v| v.variant == ConvVariant::Direct && !v.tuned));
+        .all(|v| v.variant == rule(v) && v.variant != ConvVariant::Coop && !v.tuned));
     drop(net);
     check_on(&tuned, &input, &m, &opts, 3e-2);
 }

@@ -41,6 +41,7 @@ pub use conv::tune;
 pub use device::compile::DUMP_SHADERS_ENV;
 pub use device::context::{list_adapters, wanted_features, GpuContext, Region, TimestampQueries};
 // The vocabulary the public modules speak (a tuned layer's shape and algorithm).
+pub use conv::rule::{default_variant, AdapterTraits};
 pub use conv::tune::table::{TuneKey, TuneTable};
 pub use conv::{ConvShape, ConvVariant};
 pub use device::precision::Precision;

@@ -15,6 +15,8 @@
 //!   as transforms + GEMMs), `winograd4_subgroup`, `coop` (cooperative matrices);
 //! - [`algorithms`]: the list of algorithms the tuner and the planner iterate (and `Kernel::all`);
 //! - [`pipelines`]: [`ConvPipelines`], which prepares a call with its weights' algorithm;
+//! - [`rule`]: the variant a layer runs without a tuned choice (from the adapter's traits and the
+//!   layer's shape);
 //! - [`tune`]: the tuner that times the algorithms per layer, and its cache ([`tune::table`]).
 //!
 //! Everything that can be made ahead of time is: [`ConvPipelines`] once per device and precision,
@@ -33,6 +35,7 @@ pub mod call;
 pub mod family;
 pub mod interface;
 pub mod pipelines;
+pub mod rule;
 pub mod tune;
 pub mod variant;
 pub mod weights;

@@ -26,7 +26,7 @@ pub struct GpuContext {
     /// Pipelines compiled on this device ([`GpuContext::kernel`]).
     pub(crate) cache: Arc<PipelineCache>,
     /// The kernel variant per layer shape measured on this adapter (`fidnet tune`); `None` uses
-    /// [`crate::gpu::conv::ConvVariant::Direct`] everywhere.
+    /// the default rule ([`crate::gpu::conv::rule::default_variant`]) everywhere.
     pub tuning: Option<Arc<crate::gpu::conv::tune::table::TuneTable>>,
     /// Every buffer made through this context scope ([`GpuContext::with_registry`]); `None` on a
     /// fresh context (buffers are then made unrecorded).

@@ -15,6 +15,7 @@ internal_modules!(layers, placement, plan);
 
 use crate::cpu::FeatureMap;
 use crate::error::{Error, Result};
+use crate::gpu::conv::rule::{default_variant, AdapterTraits};
 use crate::gpu::conv::tune::table::TuneKey;
 use crate::gpu::conv::{
     read_blocked_at, ConvCall, ConvKernel, ConvPipelines, ConvRegions, ConvRequest, ConvSpec,
@@ -154,7 +155,7 @@ pub struct LayerVariant {
     pub shape: TuneKey,
     /// The variant.
     pub variant: ConvVariant,
-    /// Whether the variant came from the adapter's tuning (else the default).
+    /// Whether the variant came from the adapter's tuning (else the default rule).
     pub tuned: bool,
 }
 
@@ -169,7 +170,7 @@ pub struct VariantRow {
     pub shape: String,
     /// Variant name.
     pub variant: String,
-    /// Chosen by `fidnet tune` on this adapter (else the default).
+    /// Chosen by `fidnet tune` on this adapter (else the default rule).
     pub tuned: bool,
 }
 
@@ -203,17 +204,8 @@ fn plan_layers(net: &Network, plan: &Plan, precision: Precision) -> Vec<LayerVar
     out
 }
 
-/// The variant of a layer without a tuned choice: the cooperative-matrix kernel where it is usable
-/// (tensor cores win on every shape where they exist), else the 128×128 direct kernel.
-fn default_variant(ctx: &GpuContext, precision: Precision) -> ConvVariant {
-    if ConvVariant::Coop.available_on(ctx, precision) {
-        ConvVariant::Coop
-    } else {
-        ConvVariant::Direct
-    }
-}
-
-/// [`plan_layers`] with each layer's variant from the context's tuning (the default without one).
+/// [`plan_layers`] with each layer's variant from the context's tuning, else from the default rule
+/// ([`default_variant`]); a choice the adapter cannot run now falls back to `direct-128x128`.
 fn choose_variants(
     ctx: &GpuContext,
     net: &Network,
@@ -221,17 +213,15 @@ fn choose_variants(
     precision: Precision,
 ) -> Vec<LayerVariant> {
     let mut layers = plan_layers(net, plan, precision);
-    let default = default_variant(ctx, precision);
+    let traits = AdapterTraits::of(ctx);
     for l in &mut layers {
-        l.variant = default;
-        let tuned = ctx.tuning.as_ref().and_then(|t| t.choose(&l.shape));
         let fits = |v: &ConvVariant| {
             v.computes(&l.shape.conv, precision) && v.available_on(ctx, precision)
         };
-        if let Some(v) = tuned.filter(fits) {
-            l.variant = v;
-            l.tuned = true;
-        }
+        let tuned = ctx.tuning.as_ref().and_then(|t| t.choose(&l.shape));
+        let rule = Some(default_variant(&traits, &l.shape.conv, precision)).filter(fits);
+        l.tuned = tuned.filter(fits).is_some();
+        l.variant = tuned.filter(fits).or(rule).unwrap_or(ConvVariant::Direct);
     }
     layers
 }

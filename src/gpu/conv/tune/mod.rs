@@ -5,7 +5,8 @@
 //! it (a band of rows sized to about [`TUNE_FLOPS`], grown on fast devices, never the whole frame on a
 //! slow one) and keeps the fastest. The choices are stored in a cache file ([`TuneCache`]) keyed by
 //! adapter name, driver, backend and [`KERNEL_SET_VERSION`]; [`GpuNetwork`](crate::gpu::network::GpuNetwork)
-//! reads them from [`GpuContext::tuning`] and uses [`ConvVariant::Direct`] for every shape without one.
+//! reads them from [`GpuContext::tuning`] and uses the default rule
+//! ([`crate::gpu::conv::rule::default_variant`]) for every shape without one.
 //!
 //! The file is plain text, one choice per line: `adapter-key TAB shape-key TAB variant TAB ms`, `#`
 //! comments; later lines win.
