@@ -40,6 +40,8 @@ pub const MAX_FOV_DEG: f32 = 90.0;
 pub const MAX_KNN_SEARCH: usize = 15;
 /// Largest remission scale (a file's intensities are multiplied by it).
 pub const MAX_REMISSION_SCALE: f32 = 1e6;
+/// Longest first-use tuning a GPU command may be given (`--tune-budget`, seconds): an hour.
+pub const MAX_TUNE_BUDGET_S: u64 = 3600;
 /// Most measured iterations of `fidnet bench`.
 pub const MAX_BENCH_ITERS: usize = 100_000;
 /// Largest ratio of an MCAP chunk's declared uncompressed size to its compressed size, for chunks

@@ -193,6 +193,48 @@ fn segment_follows_the_tune_cache_and_survives_a_damaged_one(_ctx: &GpuContext) 
     }
 }
 
+/// `--tune-budget`: a run that meets untuned shapes tunes them and stores the choices, so the next
+/// run is tuned (no "no tuned kernel" note) with the same labels; a damaged cache is left byte for
+/// byte as it was, the run going on with the default rule.
+fn segment_tunes_on_first_use_within_its_budget(_ctx: &GpuContext) {
+    let _lock = common::gpu_lock();
+    let dir = common::temp_dir("hostile-tune-budget");
+    let scan = common::sample_scan();
+    let segment = |out: &str, cache: &Path, budget: &str| {
+        let out = dir.join(out);
+        let mut args = vec!["segment", s(&scan), "--device", "gpu", "--no-eval"];
+        args.extend(["--height", "8", "--width", "256", "--weights", "demo"]);
+        args.extend([
+            "--tune-cache",
+            s(cache),
+            "--tune-budget",
+            budget,
+            "--out",
+            s(&out),
+        ]);
+        let (code, _, err) = fidnet(&args);
+        assert_eq!(code, 0, "{err}");
+        (err, read_labels(&out.join("000000.label")))
+    };
+    let cache = dir.join("tune.tsv");
+    let (err, first) = segment("first", &cache, "600");
+    assert!(err.contains("untuned layer shapes in"), "{err}");
+    assert!(!err.contains("left for the next run"), "{err}");
+    assert!(cache.is_file(), "{err}");
+    let (err, second) = segment("second", &cache, "0");
+    assert!(
+        !err.contains("no tuned kernel") && !err.contains("tuning"),
+        "{err}"
+    );
+    assert_eq!(first, second);
+    let damaged = dir.join("damaged.tsv");
+    let bytes = b"not a tune cache\n\0\xff";
+    std::fs::write(&damaged, bytes).unwrap();
+    let (err, _) = segment("damaged", &damaged, "600");
+    assert!(err.contains("not tuning on first use"), "{err}");
+    assert_eq!(std::fs::read(&damaged).unwrap(), bytes);
+}
+
 fn demo_tensors() -> Tensors {
     let wf = fidnet::model::weights::WeightFile::load(
         &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/demo_w4.safetensors"),
@@ -701,5 +743,6 @@ test_main!(
         bad_intensities_on_the_gpu_match_the_cpu,
         non_finite_logits_on_the_gpu_are_an_error,
         segment_follows_the_tune_cache_and_survives_a_damaged_one,
+        segment_tunes_on_first_use_within_its_budget,
     ],
 );

@@ -97,6 +97,15 @@ pub struct TuneFlags {
     /// Run `fidnet tune` for this model and size first (and store it in the cache).
     #[arg(long)]
     pub tune: bool,
+    /// First-use tuning: time the variants of the layer shapes this adapter has no tuned choice
+    /// for, the largest layers first, for at most about this many seconds, and store the choices
+    /// (0: never; the shapes left keep the default rule's kernel until a later run or `fidnet tune`).
+    #[arg(long, default_value_t = 0, value_parser = tune_budget())]
+    pub tune_budget: u64,
+}
+
+fn tune_budget() -> clap::builder::RangedU64ValueParser<u64> {
+    clap::builder::RangedU64ValueParser::<u64>::new().range(0..=fidnet::limits::MAX_TUNE_BUDGET_S)
 }
 
 /// The model, device and sensor of the streaming commands (`fidnet bag`, `fidnet node`).

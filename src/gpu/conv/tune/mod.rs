@@ -228,6 +228,35 @@ pub fn tune(
     Ok(out)
 }
 
+/// [`tune`] within `budget`: the distinct shapes of `shapes` in the order given (most worth it
+/// first), each started only while the time spent plus the longest shape so far still fits the
+/// budget (the first is always started, so one shape may overrun it). The shapes not reached are
+/// not in the result.
+pub fn tune_within(
+    ctx: &GpuContext,
+    shapes: &[TuneKey],
+    budget: std::time::Duration,
+    mut progress: impl FnMut(&ShapeResult),
+) -> Result<Vec<ShapeResult>> {
+    let start = Instant::now();
+    let mut longest = std::time::Duration::ZERO;
+    let mut out: Vec<ShapeResult> = vec![];
+    for s in shapes {
+        if out.iter().any(|r| r.shape == *s) {
+            continue;
+        }
+        if !out.is_empty() && start.elapsed() + longest > budget {
+            break;
+        }
+        let t = Instant::now();
+        let r = tune_shape(ctx, s)?;
+        longest = longest.max(t.elapsed());
+        progress(&r);
+        out.push(r);
+    }
+    Ok(out)
+}
+
 /// Rows of the first slice of `shape`: about [`slice_flops`], at most the input, at least and a
 /// multiple of 2, or of 4 for 3×3 stride-1 shapes (the F(4×4) Winograd's output tiles are 4 rows: a
 /// 2-row slice would make it compute twice the rows the layer has per row it is timed on).
