@@ -221,7 +221,9 @@ pub fn tune(
             continue;
         }
         seen.push(*s);
-        let r = tune_shape(ctx, s)?;
+        let Some(r) = tune_shape_until(ctx, s, None)? else {
+            continue;
+        };
         progress(&r);
         out.push(r);
     }
@@ -229,9 +231,9 @@ pub fn tune(
 }
 
 /// [`tune`] within `budget`: the distinct shapes of `shapes` in the order given (most worth it
-/// first), each started only while the time spent plus the longest shape so far still fits the
-/// budget (the first is always started, so one shape may overrun it). The shapes not reached are
-/// not in the result.
+/// first), each started only while the time spent plus the longest shape so far fits the budget,
+/// and given up (the shape left untuned) when the budget runs out while it is measured, so the
+/// budget is overrun by at most one measurement. The shapes not tuned are not in the result.
 pub fn tune_within(
     ctx: &GpuContext,
     shapes: &[TuneKey],
@@ -239,17 +241,20 @@ pub fn tune_within(
     mut progress: impl FnMut(&ShapeResult),
 ) -> Result<Vec<ShapeResult>> {
     let start = Instant::now();
+    let deadline = start + budget;
     let mut longest = std::time::Duration::ZERO;
     let mut out: Vec<ShapeResult> = vec![];
     for s in shapes {
         if out.iter().any(|r| r.shape == *s) {
             continue;
         }
-        if !out.is_empty() && start.elapsed() + longest > budget {
+        if start.elapsed() + longest > budget {
             break;
         }
         let t = Instant::now();
-        let r = tune_shape(ctx, s)?;
+        let Some(r) = tune_shape_until(ctx, s, Some(deadline))? else {
+            break;
+        };
         longest = longest.max(t.elapsed());
         progress(&r);
         out.push(r);
@@ -298,7 +303,14 @@ fn slice_cols(shape: &TuneKey, rows: usize) -> usize {
     cols.next_multiple_of(128).clamp(MIN_SLICE_COLS, in_w)
 }
 
-fn tune_shape(ctx: &GpuContext, shape: &TuneKey) -> Result<ShapeResult> {
+/// Times every variant of `shape` that the adapter runs and picks the fastest; given up (`None`)
+/// when `deadline` passes before its last measurement (never without one).
+fn tune_shape_until(
+    ctx: &GpuContext,
+    shape: &TuneKey,
+    deadline: Option<Instant>,
+) -> Result<Option<ShapeResult>> {
+    let late = || deadline.is_some_and(|d| Instant::now() > d);
     let variants: Vec<ConvVariant> = shape
         .variants()
         .into_iter()
@@ -311,6 +323,9 @@ fn tune_shape(ctx: &GpuContext, shape: &TuneKey) -> Result<ShapeResult> {
     while rows < shape.conv.in_h && bench.once(ctx, ConvVariant::Direct)? < MIN_SLICE_MS {
         rows = (rows * 2).min(shape.conv.in_h);
         bench = SliceBench::new(ctx, shape, rows, cols)?;
+    }
+    if late() {
+        return Ok(None);
     }
     let calls = variants
         .iter()
@@ -326,6 +341,9 @@ fn tune_shape(ctx: &GpuContext, shape: &TuneKey) -> Result<ShapeResult> {
     let mut times: Vec<(ConvVariant, f64)> = variants.iter().map(|&v| (v, f64::MAX)).collect();
     for _ in 0..ROUNDS {
         for (t, call) in times.iter_mut().zip(&calls) {
+            if late() {
+                return Ok(None);
+            }
             t.1 = t.1.min(SliceBench::measure(ctx, call)?);
         }
     }
@@ -333,13 +351,13 @@ fn tune_shape(ctx: &GpuContext, shape: &TuneKey) -> Result<ShapeResult> {
         .iter()
         .min_by(|a, b| a.1.total_cmp(&b.1))
         .map_or(ConvVariant::Direct, |t| t.0);
-    Ok(ShapeResult {
+    Ok(Some(ShapeResult {
         shape: *shape,
         rows,
         cols,
         times,
         chosen,
-    })
+    }))
 }
 
 /// Random data of one slice of a shape, on the device.
