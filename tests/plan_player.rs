@@ -40,9 +40,45 @@ fn export(dir: &Path, max_points: u32) -> (PathBuf, PathBuf) {
     (json, bin)
 }
 
+/// A tune cache that pins `direct-128x128` on every layer shape of the demo model at `precision` on
+/// `ctx`'s adapter: the kernels an exported plan carries (its WebGPU context describes no adapter,
+/// so the default rule gives the direct tile), which `segment` would otherwise replace by the
+/// rule's choice for this adapter (other variants, other rounding: a near-tie may flip a label).
+fn direct_cache(ctx: &GpuContext, dir: &Path, precision: &str) -> PathBuf {
+    use fidnet::gpu::tune::{adapter_key, ShapeResult, TuneCache};
+    use fidnet::gpu::{ConvVariant, Precision};
+    let model = fidnet::model::Model::load_spec("demo", 0).expect("demo model");
+    let opts = fidnet::gpu::network::PlanOptions {
+        precision: match precision {
+            "f16" => Precision::F16,
+            _ => Precision::F32,
+        },
+        ..Default::default()
+    };
+    let layers =
+        fidnet::gpu::network::layer_shapes(ctx, &model, HEIGHT as usize, WIDTH as usize, &opts)
+            .expect("layer shapes");
+    let direct: Vec<ShapeResult> = layers
+        .iter()
+        .map(|l| ShapeResult {
+            shape: l.shape,
+            rows: 1,
+            cols: 1,
+            times: vec![(ConvVariant::Direct, 1.0)],
+            chosen: ConvVariant::Direct,
+        })
+        .collect();
+    let mut cache = TuneCache::default();
+    cache.update(&adapter_key(ctx), &direct);
+    let path = dir.join(format!("direct-{precision}.tsv"));
+    cache.save(&path).expect("save the tune cache");
+    path
+}
+
 /// The learning classes `fidnet segment` writes for the sample on the GPU at `precision` (its
-/// `.label` file holds raw SemanticKITTI ids, mapped back here), with no tune cache.
-fn segment_classes(dir: &Path, precision: &str) -> Vec<u32> {
+/// `.label` file holds raw SemanticKITTI ids, mapped back here), with the plan's kernels.
+fn segment_classes(ctx: &GpuContext, dir: &Path, precision: &str) -> Vec<u32> {
+    let cache = direct_cache(ctx, dir, precision);
     let out = dir.join(format!("segment-{precision}"));
     let status = Command::new(env!("CARGO_BIN_EXE_fidnet"))
         .arg("segment")
@@ -56,7 +92,8 @@ fn segment_classes(dir: &Path, precision: &str) -> Vec<u32> {
         ])
         .arg("--out")
         .arg(&out)
-        .env("XDG_CACHE_HOME", dir.join("no-cache"))
+        .arg("--tune-cache")
+        .arg(&cache)
         .status()
         .expect("run fidnet segment");
     assert!(status.success(), "fidnet segment failed");
@@ -94,7 +131,7 @@ fn the_played_plan_labels_the_sample_as_segment_does(ctx: &'static GpuContext) {
             Err(e) => panic!("opening variant {name}: {e}"),
         };
         let labels = player.segment(&scan.points).expect("a played frame");
-        let expected = segment_classes(&dir, name);
+        let expected = segment_classes(ctx, &dir, name);
         assert_eq!(labels.len(), expected.len());
         let differ = labels.iter().zip(&expected).filter(|(a, b)| a != b).count();
         let classes: std::collections::BTreeSet<_> = expected.iter().collect();
