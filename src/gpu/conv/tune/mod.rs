@@ -5,7 +5,8 @@
 //! it (a band of rows sized to about [`TUNE_FLOPS`], grown on fast devices, never the whole frame on a
 //! slow one) and keeps the fastest. The choices are stored in a cache file ([`TuneCache`]) keyed by
 //! adapter name, driver, backend and [`KERNEL_SET_VERSION`]; [`GpuNetwork`](crate::gpu::network::GpuNetwork)
-//! reads them from [`GpuContext::tuning`] and uses [`ConvVariant::Direct`] for every shape without one.
+//! reads them from [`GpuContext::tuning`] and uses the default rule
+//! ([`crate::gpu::conv::rule::default_variant`]) for every shape without one.
 //!
 //! The file is plain text, one choice per line: `adapter-key TAB shape-key TAB variant TAB ms`, `#`
 //! comments; later lines win.
@@ -220,7 +221,41 @@ pub fn tune(
             continue;
         }
         seen.push(*s);
-        let r = tune_shape(ctx, s)?;
+        let Some(r) = tune_shape_until(ctx, s, None)? else {
+            continue;
+        };
+        progress(&r);
+        out.push(r);
+    }
+    Ok(out)
+}
+
+/// [`tune`] within `budget`: the distinct shapes of `shapes` in the order given (most worth it
+/// first), each started only while the time spent plus the longest shape so far fits the budget,
+/// and given up (the shape left untuned) when the budget runs out while it is measured, so the
+/// budget is overrun by at most one measurement. The shapes not tuned are not in the result.
+pub fn tune_within(
+    ctx: &GpuContext,
+    shapes: &[TuneKey],
+    budget: std::time::Duration,
+    mut progress: impl FnMut(&ShapeResult),
+) -> Result<Vec<ShapeResult>> {
+    let start = Instant::now();
+    let deadline = start + budget;
+    let mut longest = std::time::Duration::ZERO;
+    let mut out: Vec<ShapeResult> = vec![];
+    for s in shapes {
+        if out.iter().any(|r| r.shape == *s) {
+            continue;
+        }
+        if start.elapsed() + longest > budget {
+            break;
+        }
+        let t = Instant::now();
+        let Some(r) = tune_shape_until(ctx, s, Some(deadline))? else {
+            break;
+        };
+        longest = longest.max(t.elapsed());
         progress(&r);
         out.push(r);
     }
@@ -268,7 +303,14 @@ fn slice_cols(shape: &TuneKey, rows: usize) -> usize {
     cols.next_multiple_of(128).clamp(MIN_SLICE_COLS, in_w)
 }
 
-fn tune_shape(ctx: &GpuContext, shape: &TuneKey) -> Result<ShapeResult> {
+/// Times every variant of `shape` that the adapter runs and picks the fastest; given up (`None`)
+/// when `deadline` passes before its last measurement (never without one).
+fn tune_shape_until(
+    ctx: &GpuContext,
+    shape: &TuneKey,
+    deadline: Option<Instant>,
+) -> Result<Option<ShapeResult>> {
+    let late = || deadline.is_some_and(|d| Instant::now() > d);
     let variants: Vec<ConvVariant> = shape
         .variants()
         .into_iter()
@@ -281,6 +323,9 @@ fn tune_shape(ctx: &GpuContext, shape: &TuneKey) -> Result<ShapeResult> {
     while rows < shape.conv.in_h && bench.once(ctx, ConvVariant::Direct)? < MIN_SLICE_MS {
         rows = (rows * 2).min(shape.conv.in_h);
         bench = SliceBench::new(ctx, shape, rows, cols)?;
+    }
+    if late() {
+        return Ok(None);
     }
     let calls = variants
         .iter()
@@ -296,6 +341,9 @@ fn tune_shape(ctx: &GpuContext, shape: &TuneKey) -> Result<ShapeResult> {
     let mut times: Vec<(ConvVariant, f64)> = variants.iter().map(|&v| (v, f64::MAX)).collect();
     for _ in 0..ROUNDS {
         for (t, call) in times.iter_mut().zip(&calls) {
+            if late() {
+                return Ok(None);
+            }
             t.1 = t.1.min(SliceBench::measure(ctx, call)?);
         }
     }
@@ -303,13 +351,13 @@ fn tune_shape(ctx: &GpuContext, shape: &TuneKey) -> Result<ShapeResult> {
         .iter()
         .min_by(|a, b| a.1.total_cmp(&b.1))
         .map_or(ConvVariant::Direct, |t| t.0);
-    Ok(ShapeResult {
+    Ok(Some(ShapeResult {
         shape: *shape,
         rows,
         cols,
         times,
         chosen,
-    })
+    }))
 }
 
 /// Random data of one slice of a shape, on the device.
