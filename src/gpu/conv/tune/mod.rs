@@ -89,20 +89,16 @@ pub fn adapter_key(ctx: &GpuContext) -> String {
     )
 }
 
-/// The cache file: every adapter's choices.
+/// The cache file: every adapter's choices (an [`crate::io::tune_file::TuneFile`], which keeps
+/// the lines of other devices and of variants this build does not know when it is saved).
 #[derive(Clone, Debug, Default)]
 pub struct TuneCache {
-    /// `(adapter key, shape key, variant, ms)` in file order.
-    lines: Vec<(String, String, ConvVariant, f64)>,
+    file: crate::io::tune_file::TuneFile,
 }
 
 /// `$XDG_CACHE_HOME/fidnet/tune.tsv`, else `$HOME/.cache/fidnet/tune.tsv`.
 pub fn default_cache_path() -> Option<PathBuf> {
-    let base = std::env::var_os("XDG_CACHE_HOME")
-        .filter(|v| !v.is_empty())
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))?;
-    Some(base.join("fidnet").join("tune.tsv"))
+    crate::io::tune_file::cache_path("tune.tsv")
 }
 
 /// Makes `ctx` follow the choices the tune cache at `path` holds for its adapter (none stored: the
@@ -117,40 +113,18 @@ pub fn use_cache(ctx: &mut GpuContext, path: &Path) -> Result<()> {
 impl TuneCache {
     /// Reads `path`; a missing file is an empty cache.
     pub fn load(path: &Path) -> Result<TuneCache> {
-        match std::fs::metadata(path) {
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(TuneCache::default()),
-            _ => {}
-        }
-        // Bounded and regular-file only: a cache path may name anything (a FIFO, /dev/zero).
-        let bytes =
-            crate::io::fsutil::read_input(path, crate::limits::MAX_TUNE_CACHE_BYTES, "tune cache")?;
-        let text = String::from_utf8(bytes).map_err(|_| Error::format(path, "not UTF-8 text"))?;
-        let mut lines = vec![];
-        for (n, line) in text.lines().enumerate() {
-            if line.trim().is_empty() || line.starts_with('#') {
-                continue;
-            }
-            let bad = |msg: &str| Error::format(path, format!("line {}: {msg}", n + 1));
-            let f: Vec<&str> = line.split('\t').collect();
-            let [adapter, shape, variant, ms] = f[..] else {
-                return Err(bad("expected 4 tab-separated fields"));
-            };
-            // A variant this build does not know (another version) is skipped, not an error.
-            let Some(v) = ConvVariant::from_name(variant) else {
-                continue;
-            };
-            let ms: f64 = ms.parse().map_err(|_| bad("bad milliseconds"))?;
-            lines.push((adapter.to_string(), shape.to_string(), v, ms));
-        }
-        Ok(TuneCache { lines })
+        Ok(TuneCache {
+            file: crate::io::tune_file::TuneFile::load(path)?,
+        })
     }
 
-    /// The choices stored for `adapter` (a key from [`adapter_key`]).
+    /// The choices stored for `adapter` (a key from [`adapter_key`]); a variant this build does
+    /// not know (another version's) is skipped.
     pub fn table(&self, adapter: &str) -> TuneTable {
         let mut t = TuneTable::default();
-        for (a, shape, v, _) in &self.lines {
-            if a == adapter {
-                t.choices.insert(shape.clone(), *v);
+        for (shape, variant) in self.file.choices(adapter) {
+            if let Some(v) = ConvVariant::from_name(variant) {
+                t.choices.insert(shape.to_string(), v);
             }
         }
         t
@@ -159,26 +133,15 @@ impl TuneCache {
     /// Replaces `adapter`'s choice for each tuned shape.
     pub fn update(&mut self, adapter: &str, results: &[ShapeResult]) {
         for r in results {
-            let key = r.shape.key();
-            self.lines
-                .retain(|(a, s, _, _)| !(a == adapter && *s == key));
-            self.lines
-                .push((adapter.to_string(), key, r.chosen, r.chosen_ms()));
+            let (key, name) = (r.shape.key(), r.chosen.name());
+            self.file.set(adapter, &key, name, r.chosen_ms());
         }
     }
 
     /// Writes the cache to `path` (atomically, creating its directory).
     pub fn save(&self, path: &Path) -> Result<()> {
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-        }
-        let mut text = String::from(
-            "# fidnet tune cache: adapter | driver | backend | kernel set, layer shape, variant, ms\n",
-        );
-        for (a, s, v, ms) in &self.lines {
-            text.push_str(&format!("{a}\t{s}\t{}\t{ms:.3}\n", v.name()));
-        }
-        crate::io::fsutil::write_atomic(path, text.as_bytes())
+        let header = "fidnet tune cache: adapter | driver | backend | kernel set, layer shape, variant, ms";
+        self.file.save(path, header)
     }
 }
 
@@ -547,8 +510,16 @@ mod tests {
         assert!(matches!(TuneCache::load(&path), Err(Error::Format { .. })));
         assert!(TuneCache::load(&dir.join("missing.tsv"))
             .unwrap()
+            .file
             .lines
             .is_empty());
+        // A line of another device or of a variant this build does not know survives a save.
+        let foreign = "cpu X | avx2 | f32 | cpu kernels v1\tk3s1 8>8 4x4\tf6x24\t1.000\n";
+        std::fs::write(&path, format!("gpu\tk3s1 1>1 2x2 f32\tfuture-kernel\t1.0\n{foreign}"))
+            .unwrap();
+        TuneCache::load(&path).unwrap().save(&path).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains("future-kernel") && text.contains(foreign), "{text}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
