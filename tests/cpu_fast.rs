@@ -194,15 +194,7 @@ fn released_network_matches_reference() {
 
 /// The golden fixture: the fast executor's labels equal the reference's.
 fn golden_labels_equal() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
-    let model = Model::load(&dir.join("golden_w8.safetensors")).unwrap();
-    let (shape, data) = fidnet::io::npy::read_f32(&dir.join("golden_input.npy")).unwrap();
-    let input = InputTensor {
-        channels: shape[0],
-        height: shape[1],
-        width: shape[2],
-        data,
-    };
+    let (model, input) = common::golden_model_and_input();
     let reference = fidnet::cpu::forward(&model, &input, false).unwrap();
     for wino in [WinoKind::F4, WinoKind::F2, WinoKind::F6] {
         let opts = FastOptions {

@@ -12,21 +12,8 @@ use fidnet::cpu::fast::tune::{cpu_key, CpuTuning, WinoChoice, CANDIDATES};
 use fidnet::cpu::fast::{FastCpuNetwork, FastOptions};
 use fidnet::io::tune_file::TuneFile;
 use fidnet::model::Model;
-use fidnet::stages::projection::InputTensor;
 
 const SIZE: [&str; 4] = ["--height", "16", "--width", "64"];
-
-fn fidnet(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_fidnet"))
-        .args(args)
-        .output()
-        .expect("run fidnet");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -70,7 +57,7 @@ fn tune_writes_a_line_per_shape_and_segment_follows_it_on_this_cpu_only() {
         s(&cache),
     ];
     tune.extend(SIZE);
-    let (code, _, err) = fidnet(&tune);
+    let (code, _, err) = common::fidnet_bin(&tune);
     assert_eq!(code, 0, "{err}");
     let file = TuneFile::load(&cache).unwrap();
     assert!(
@@ -93,7 +80,7 @@ fn tune_writes_a_line_per_shape_and_segment_follows_it_on_this_cpu_only() {
         let mut args = vec!["segment", s(&scan), "--device", "cpu", "--no-eval"];
         args.extend(SIZE);
         args.extend(["--tune-cache", s(cache), "--out", s(&out)]);
-        let (code, stdout, err) = fidnet(&args);
+        let (code, stdout, err) = common::fidnet_bin(&args);
         assert_eq!(code, 0, "{err}");
         let labels = std::fs::read(out.join("000000.label")).unwrap();
         (stdout, err, labels)
@@ -144,15 +131,7 @@ fn tune_writes_a_line_per_shape_and_segment_follows_it_on_this_cpu_only() {
 /// Winograd variants), and the number of tuned layers is what the tuning names.
 #[test]
 fn every_candidate_keeps_the_reference_labels() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
-    let model = Model::load(&dir.join("golden_w8.safetensors")).unwrap();
-    let (shape, data) = fidnet::io::npy::read_f32(&dir.join("golden_input.npy")).unwrap();
-    let input = InputTensor {
-        channels: shape[0],
-        height: shape[1],
-        width: shape[2],
-        data,
-    };
+    let (model, input) = common::golden_model_and_input();
     let reference = fidnet::cpu::forward(&model, &input, false).unwrap();
     let frame = (input.height, input.width);
     let sizes = model.net.shapes(frame.0, frame.1);

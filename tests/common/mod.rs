@@ -214,3 +214,33 @@ pub fn noise(n: usize, seed: u64) -> Vec<f32> {
         })
         .collect()
 }
+
+/// Runs the `fidnet` binary: its exit code (−1 when a signal ended it), stdout and stderr.
+pub fn fidnet_bin(args: &[&str]) -> (i32, String, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_fidnet"))
+        .args(args)
+        .output()
+        .expect("run fidnet");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// The golden fixture's model (`tests/fixtures/golden_w8.safetensors`) and input tensor.
+pub fn golden_model_and_input() -> (
+    fidnet::model::Model,
+    fidnet::stages::projection::InputTensor,
+) {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    let model = fidnet::model::Model::load(&dir.join("golden_w8.safetensors")).unwrap();
+    let (shape, data) = fidnet::io::npy::read_f32(&dir.join("golden_input.npy")).unwrap();
+    let input = fidnet::stages::projection::InputTensor {
+        channels: shape[0],
+        height: shape[1],
+        width: shape[2],
+        data,
+    };
+    (model, input)
+}

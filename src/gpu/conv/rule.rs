@@ -73,8 +73,8 @@ pub const SMALL_IMAGE_PIXELS: usize = 2048;
 ///   shape of its tables: lane-varying workgroup-memory loads are loops over lanes there, shuffles
 ///   are not.
 /// - A software rasteriser without (SwiftShader): `winograd-f4-gemm` on 3×3 stride 1 of at least
-///   [`SMALL_IMAGE_PIXELS`] output pixels, `direct-128x32` on narrow layers (at most
-///   [`NARROW_COUT`] output channels), `direct-128x128-16x8` elsewhere — again the tuner's choice on
+///   `SMALL_IMAGE_PIXELS` (2048) output pixels, `direct-128x32` on narrow layers (at most
+///   `NARROW_COUT` (64) output channels), `direct-128x128-16x8` elsewhere — again the tuner's choice on
 ///   every shape.
 /// - Every other adapter: `direct-128x128` (no table of a GPU yet; the shared-memory tile is the
 ///   layout GPUs are built for).
