@@ -172,8 +172,16 @@ fn the_frame_listing_names_every_dispatch_and_buffer(ctx: &GpuContext) {
     assert_eq!(memory.iter().map(|m| m.1).sum::<u64>(), sizes);
     assert_eq!(seg.memory_bytes(), sizes);
     for (c, bytes) in &memory {
-        // Scratch only with F(4×4) layers; queries only where the device has timestamps.
-        if !matches!(c, BufferCategory::Scratch | BufferCategory::Queries) {
+        // Scratch only with F(4×4) layers; queries only where the device has timestamps; the
+        // training categories never in an inference frame.
+        let optional = matches!(
+            c,
+            BufferCategory::Scratch
+                | BufferCategory::Queries
+                | BufferCategory::Gradients
+                | BufferCategory::OptimizerState
+        );
+        if !optional {
             assert!(*bytes > 0, "{} holds nothing", c.name());
         }
     }
