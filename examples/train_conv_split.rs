@@ -9,9 +9,8 @@
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use fidnet::model::random::{random_state_dict, Rng, Topology};
-use fidnet::model::weights::{RawTensor, WeightFile};
-use fidnet::model::Network;
+use fidnet::model::random::{Rng, Topology};
+use fidnet::model::Model;
 use fidnet::train::fast::conv;
 
 fn arg(name: &str, default: usize) -> usize {
@@ -55,17 +54,9 @@ fn main() {
         arg("--rounds", 2),
     );
     fidnet::train::memory::keep_freed_memory();
-    let wf = WeightFile {
-        path: "random released weights".into(),
-        tensors: random_state_dict(&Topology::released(), 1)
-            .into_iter()
-            .map(|(name, shape, data)| {
-                let dtype = "F32".into();
-                (name, RawTensor { shape, data, dtype })
-            })
-            .collect(),
-    };
-    let net = Network::from_weights(&wf).expect("released topology");
+    let net = Model::random(&Topology::released(), 1)
+        .expect("released topology")
+        .net;
     let sizes = net.shapes(h, w);
     let mut count: BTreeMap<(usize, usize, usize, usize, usize, usize), usize> = BTreeMap::new();
     for c in &net.convs {

@@ -57,8 +57,9 @@ pub fn open_pipeline(
     // first with --tune when the command runs on the CPU.
     let mut options = options.clone();
     options.tune = crate::tune_cpu::source(tuning);
-    if tuning.tune && options.device == fidnet::pipeline::DeviceChoice::Cpu {
-        crate::tune_cpu::tuning(tuning, &model, &sensor, options.precision.cpu()?)?;
+    // The pipeline reads the cache itself when it opens on the CPU: only the measuring is here.
+    if options.device == fidnet::pipeline::DeviceChoice::Cpu {
+        crate::tune_cpu::tune_if_asked(tuning, &model, &sensor, options.precision.cpu()?)?;
     }
     let pipeline = fidnet::pipeline::Pipeline::open_with(model, sensor, &options, &mut tune)?;
     for n in pipeline.notes() {

@@ -91,6 +91,20 @@ pub fn source(flags: &TuneFlags) -> TuneSource {
         .map_or(TuneSource::DefaultCache, TuneSource::Cache)
 }
 
+/// With `--tune`, measures `model`'s 3×3 shapes at the sensor's size and stores the choices.
+pub fn tune_if_asked(
+    flags: &TuneFlags,
+    model: &Model,
+    sensor: &Sensor,
+    precision: CpuPrecision,
+) -> Result<()> {
+    if flags.tune {
+        let frame = (sensor.height as usize, sensor.width as usize);
+        tune_and_store(model, frame, precision, &cache_path(&flags.tune_cache)?)?;
+    }
+    Ok(())
+}
+
 /// Measures first with `--tune`, then the CPU's stored choices for `model` (a damaged cache is
 /// a note: the default kernels run).
 pub fn tuning(
@@ -99,10 +113,7 @@ pub fn tuning(
     sensor: &Sensor,
     precision: CpuPrecision,
 ) -> Result<Option<Arc<CpuTuning>>> {
-    if flags.tune {
-        let frame = (sensor.height as usize, sensor.width as usize);
-        tune_and_store(model, frame, precision, &cache_path(&flags.tune_cache)?)?;
-    }
+    tune_if_asked(flags, model, sensor, precision)?;
     match cpu_tuning(&source(flags), sensor, precision) {
         Ok(t) => Ok(t.map(Arc::new)),
         Err(e) => {
